@@ -1,0 +1,203 @@
+"""Command line: `rtrf-pipeline run | demo | status`."""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+from dataclasses import asdict
+from pathlib import Path
+
+import yaml
+
+from .errors import PipelineError
+from .stages import STAGE_NAMES
+
+DEFAULT_OUT = "rtrf-out"
+
+
+def _stage_list(text: str | None, what: str) -> list[str]:
+    if not text:
+        return []
+    names = [s.strip() for s in text.split(",") if s.strip()]
+    bad = [n for n in names if n not in STAGE_NAMES]
+    if bad:
+        raise PipelineError(f"{what}: unknown stage '{bad[0]}'", f"stages are: {', '.join(STAGE_NAMES)}")
+    return names
+
+
+def _check_out(out: Path) -> None:
+    if out.exists() and not out.is_dir():
+        raise PipelineError(f"--out {out}: exists and is a file", "pass a folder path (new or one made by an earlier run)")
+    parent = out if out.exists() else next((p for p in out.parents if p.exists()), Path("."))
+    if not os.access(parent, os.W_OK):
+        raise PipelineError(f"--out {out}: no permission to write in {parent}", "choose a folder you can write to")
+
+
+def input_kind(source: Path) -> str:
+    from .formats import detect_format
+    if not source.exists():
+        raise PipelineError(f"INPUT {source}: does not exist", "pass a folder of photos or a posed dataset")
+    if source.is_file():
+        raise PipelineError(f"INPUT {source}: is a file", "pass the folder that holds the photos")
+    fmt = detect_format(source)
+    return fmt or "photos"
+
+
+def build_config(args):
+    from .config import load_config, parse_set
+    overrides = [parse_set(s) for s in (args.set or [])]
+    if args.views is not None:
+        overrides.append(("views.count", args.views))
+    if args.view_strategy:
+        overrides.append(("views.strategy", args.view_strategy))
+    if args.view_indices:
+        try:
+            idx = [int(x) for x in args.view_indices.split(",") if x.strip()]
+        except ValueError:
+            raise PipelineError(f"--view-indices '{args.view_indices}' is not a list of integers",
+                                "write it as 26,86,2,55") from None
+        overrides.append(("views.indices", idx))
+        if not args.view_strategy:
+            overrides.append(("views.strategy", "indices"))
+    if args.seed is not None:
+        overrides.append(("seed", args.seed))
+    if args.time_budget is not None:
+        overrides.append(("train.time_budget_s", float(args.time_budget) * 60))
+    return load_config(args.preset, Path(args.config) if args.config else None, overrides)
+
+
+def run_pipeline(source: Path, out: Path, cfg, targets: list[str], force: set[str], echo=print) -> list:
+    from .dag import Engine
+    from .stages import Plan, build_stages
+    _check_out(out)
+    kind = input_kind(source)
+    plan = Plan(cfg, source.resolve(), kind)
+    stages = build_stages(plan)
+    names = {s.name for s in stages}
+    targets = [t for t in targets if t in names] or ["report"]
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "config.yaml").write_text(yaml.safe_dump(asdict(cfg), sort_keys=False))
+    echo(f"input: {source} ({'photos: structure from motion will run' if kind == 'photos' else kind + ' dataset: poses given, no structure from motion'})")
+    engine = Engine(stages, out, plan, plan.source, echo)
+    results = engine.run(targets, force & names)
+    return results
+
+
+def cmd_run(args) -> int:
+    cfg = build_config(args)
+    targets = _stage_list(args.outputs, "--outputs") or ["report"]
+    force = set(_stage_list(args.force, "--force"))
+    out = Path(args.out)
+    results = run_pipeline(Path(args.input), out, cfg, targets, force)
+    _print_summary(out, results)
+    return 0
+
+
+def _print_summary(out: Path, results) -> None:
+    print("\nsummary:")
+    for r in results:
+        print(f"  {r.name:9s} {r.action:6s} {r.seconds:8.1f} s  {r.reason if r.action == 'ran' else ''}")
+    for name, files in (("evaluate", ["metrics.json"]), ("mesh", ["mesh.ply", "mesh.glb"]),
+                        ("video", ["turntable.mp4", "turntable_depth.mp4"]), ("report", ["report.html"])):
+        for f in files:
+            p = out / name / f
+            if p.exists():
+                print(f"  output: {p}")
+    metrics = out / "evaluate" / "metrics.json"
+    if metrics.exists() and any(r.name == "evaluate" for r in results):
+        m = json.loads(metrics.read_text())["mean"]
+        if m["psnr"] is not None:
+            print(f"  held-out PSNR {m['psnr']:.2f} dB, SSIM {m['ssim']:.3f}")
+
+
+def cmd_demo(args) -> int:
+    from examples.procedural import make_capture
+    out = Path(args.out)
+    _check_out(out)
+    capture = out / "capture"
+    if not (capture / "images").exists() or len(list((capture / "images").glob("*.jpg"))) < args.photos:
+        print(f"rendering the embedded capture ({args.photos} photos) into {capture} ...")
+        make_capture(capture, n_views=args.photos)
+    args.input = str(capture / "images")
+    args.out = str(out / "run")
+    return cmd_run(args)
+
+
+def cmd_status(args) -> int:
+    out = Path(args.out)
+    state_path = out / "state.json"
+    if not state_path.exists():
+        raise PipelineError(f"{out}: no run has written here (state.json missing)", "run `rtrf-pipeline run` first")
+    from . import cache
+    state = json.loads(state_path.read_text())
+    print(f"{'stage':9s} {'state':8s} {'key':14s} {'seconds':>8s}  files")
+    for name in STAGE_NAMES:
+        if name not in state:
+            print(f"{name:9s} missing")
+            continue
+        s = state[name]
+        entry = out / s["entry"]
+        manifest, problem = cache.verify(entry)
+        status = "done" if manifest else "stale"
+        files = ", ".join(sorted(manifest["files"])[:6]) + (" ..." if manifest and len(manifest["files"]) > 6 else "") if manifest else problem
+        print(f"{name:9s} {status:8s} {s['key'][:12]:14s} {s.get('seconds') or 0:8.1f}  {files}")
+    return 0
+
+
+def parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="rtrf-pipeline", description="Photos -> poses -> sparse-view radiance field -> mesh, videos, report.",
+                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    sub = p.add_subparsers(dest="verb", required=True)
+
+    def run_options(sp, with_input: bool = True) -> None:
+        if with_input:
+            sp.add_argument("input", help="a folder of photos (structure from motion runs) or a posed dataset "
+                            "(Blender/NeRF-synthetic, nerfstudio/instant-ngp transforms.json, COLMAP, LLFF, NSVF)")
+        sp.add_argument("--views", type=int, default=None, help="training views (default: views.count of the preset, 10)")
+        sp.add_argument("--view-strategy", choices=["spread", "even", "indices", "random"], default=None,
+                        help="how to choose the training views (default spread: farthest-point over positions and directions)")
+        sp.add_argument("--view-indices", default=None, help="comma-separated indices into the training candidates (implies --view-strategy indices)")
+        sp.add_argument("--preset", default=None, help="a preset from configs/ (default, fast, paper, ...); default: default")
+        sp.add_argument("--config", default=None, help="a YAML config file instead of a preset")
+        sp.add_argument("--set", action="append", metavar="KEY=VALUE", help="override any config key, e.g. train.iters=2000 (repeatable)")
+        sp.add_argument("--outputs", default=None, help=f"comma-separated stages to produce (and what they need); default: all ({','.join(STAGE_NAMES)})")
+        sp.add_argument("--force", default=None, help="comma-separated stages to re-run even when cached")
+        sp.add_argument("--seed", type=int, default=None, help="random seed (default 0)")
+        sp.add_argument("--time-budget", type=float, default=None, metavar="MINUTES",
+                        help="train for this wall-clock budget; schedules follow it (default: a fixed step count)")
+
+    r = sub.add_parser("run", help="run the pipeline on photos or a posed dataset", formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    run_options(r)
+    r.add_argument("--out", default=DEFAULT_OUT, help="output folder (cache, stage links, state)")
+    r.set_defaults(func=cmd_run)
+
+    d = sub.add_parser("demo", help="render the embedded example capture and run the pipeline on it",
+                       formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    run_options(d, with_input=False)
+    d.add_argument("--out", default="rtrf-demo", help="output folder (capture/ and run/ go inside)")
+    d.add_argument("--photos", type=int, default=30, help="photos rendered on the orbit")
+    d.set_defaults(func=cmd_demo)
+
+    s = sub.add_parser("status", help="each stage's state, cache key, run time and files",
+                       formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    s.add_argument("out", help="an output folder of an earlier run")
+    s.set_defaults(func=cmd_status)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except PipelineError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("\ninterrupted: finished stages are cached, the interrupted stage left no output "
+              "(training resumes from its last checkpoint)", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

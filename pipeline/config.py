@@ -1,0 +1,245 @@
+"""Typed configuration: dataclasses, YAML presets in configs/, and `--set key=value` overrides.
+
+An unknown key or a value of the wrong type stops with a PipelineError naming the key and the
+closest valid one. The effective configuration is what the stages hash into their cache keys.
+"""
+from __future__ import annotations
+
+import dataclasses
+import difflib
+import typing
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import yaml
+
+from rtrf.field import FieldConfig
+from rtrf.trainer import TrainConfig
+
+from .errors import PipelineError
+
+CONFIG_DIR = Path(__file__).resolve().parent.parent / "configs"
+
+
+@dataclass
+class IngestConfig:
+    max_side: int = 1600          # photos are downscaled so their longest side is at most this (pixels)
+    min_images: int = 3           # fewer usable images than this is an error
+
+
+@dataclass
+class PosesConfig:
+    camera_model: str = "SIMPLE_RADIAL"
+    max_image_size: int = 1600    # SIFT extraction resize (pixels)
+    max_num_features: int = 8192
+    matcher: str = "exhaustive"   # or "sequential" for ordered video frames
+    min_registered_fraction: float = 0.8
+    max_mean_reprojection_px: float = 2.0
+
+
+@dataclass
+class FrameConfig:
+    camera_radius: float = 3.0            # photos: cameras are scaled to this mean distance from the centre
+    box_percentiles: list[float] = field(default_factory=lambda: [1.0, 99.0])  # of the sparse points
+    box_padding: float = 0.15             # fraction of the box size added on every side
+
+
+@dataclass
+class ViewsConfig:
+    count: int = 10                       # training views (--views)
+    strategy: str = "spread"              # spread | even | indices | random
+    indices: list[int] = field(default_factory=list)  # with strategy "indices" (--view-indices)
+
+
+@dataclass
+class TrainStageConfig(TrainConfig):
+    max_side: int = 400                   # training images are downscaled to this longest side (pixels)
+    background: str = "auto"              # auto (white for masked data, learned for photos) | white | black | learned
+    device: str = "auto"                  # auto (CUDA when present) | cpu | cuda
+    threads: int = 0                      # CPU threads for torch; 0 = all cores
+    eval_views: int = 3                   # held-out views in the training log's PSNR ...
+    eval_max_side: int = 100              # ... rendered at this longest side
+
+
+@dataclass
+class EvaluateConfig:
+    every: int = 1                        # evaluate every K-th held-out view
+    save_renders: bool = True
+
+
+@dataclass
+class MeshConfig:
+    resolution: int = 256                 # marching-cubes grid vertices per axis
+    level_alpha: float = 0.005            # iso-level on alpha = 1 - exp(-sigma * cell diagonal)
+    min_component_fraction: float = 0.02  # drop connected components with fewer faces than this fraction
+    frame: str = "capture"                # capture (the input's own frame) | normalized
+
+
+@dataclass
+class VideoConfig:
+    frames: int = 72
+    fps: int = 24
+    max_side: int = 0                     # 0 = the training resolution
+    crf: int = 18
+    depth: bool = True                    # also write the colour-mapped depth video
+
+
+@dataclass
+class ReportConfig:
+    thumbnails: int = 6                   # held-out views shown with ground truth beside the render
+
+
+@dataclass
+class Config:
+    seed: int = 0
+    ingest: IngestConfig = field(default_factory=IngestConfig)
+    poses: PosesConfig = field(default_factory=PosesConfig)
+    frame: FrameConfig = field(default_factory=FrameConfig)
+    views: ViewsConfig = field(default_factory=ViewsConfig)
+    model: FieldConfig = field(default_factory=FieldConfig)
+    train: TrainStageConfig = field(default_factory=TrainStageConfig)
+    evaluate: EvaluateConfig = field(default_factory=EvaluateConfig)
+    mesh: MeshConfig = field(default_factory=MeshConfig)
+    video: VideoConfig = field(default_factory=VideoConfig)
+    report: ReportConfig = field(default_factory=ReportConfig)
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+# -- validation ----------------------------------------------------------------------------------
+def _suggest(key: str, options: list[str]) -> str:
+    close = difflib.get_close_matches(key, options, n=1, cutoff=0.5)
+    return f"did you mean '{close[0]}'?" if close else f"valid keys: {', '.join(options)}"
+
+
+def _coerce(value, tp, key: str):
+    origin = typing.get_origin(tp)
+    if origin is list:
+        (item_tp,) = typing.get_args(tp)
+        if isinstance(value, (int, float)) and not isinstance(value, bool):
+            value = [value]
+        if not isinstance(value, (list, tuple)):
+            raise PipelineError(f"config key '{key}' needs a list, got {value!r}",
+                                f"write it as [a, b, ...] or a,b,...")
+        return [_coerce(v, item_tp, f"{key}[{i}]") for i, v in enumerate(value)]
+    if tp is bool:
+        if isinstance(value, bool):
+            return value
+        raise PipelineError(f"config key '{key}' needs true or false, got {value!r}", "use true or false")
+    if tp is int:
+        if isinstance(value, int) and not isinstance(value, bool):
+            return value
+        if isinstance(value, float) and value.is_integer():
+            return int(value)
+        raise PipelineError(f"config key '{key}' needs an integer, got {value!r}", "give a whole number")
+    if tp is float:
+        if isinstance(value, (int, float)) and not isinstance(value, bool):
+            return float(value)
+        raise PipelineError(f"config key '{key}' needs a number, got {value!r}", "give a number such as 0.5")
+    if tp is str:
+        if isinstance(value, str):
+            return value
+        raise PipelineError(f"config key '{key}' needs text, got {value!r}", "quote the value")
+    raise TypeError(f"unsupported config type {tp} for {key}")
+
+
+def _apply(obj, data: dict, prefix: str = "") -> None:
+    if not isinstance(data, dict):
+        raise PipelineError(f"config section '{prefix.rstrip('.') or '(top level)'}' must be a mapping, got {data!r}",
+                            "write it as key: value lines")
+    hints = typing.get_type_hints(type(obj))
+    names = [f.name for f in dataclasses.fields(obj)]
+    for key, value in data.items():
+        full = f"{prefix}{key}"
+        if key not in names:
+            raise PipelineError(f"unknown config key '{full}'", _suggest(str(key), names))
+        current = getattr(obj, key)
+        if dataclasses.is_dataclass(current):
+            _apply(current, value, f"{full}.")
+        else:
+            setattr(obj, key, _coerce(value, hints[key], full))
+
+
+def _check(cfg: Config) -> None:
+    choices = {"views.strategy": (cfg.views.strategy, ("spread", "even", "indices", "random")),
+               "train.background": (cfg.train.background, ("auto", "white", "black", "learned")),
+               "train.device": (cfg.train.device, ("auto", "cpu", "cuda")),
+               "mesh.frame": (cfg.mesh.frame, ("capture", "normalized")),
+               "poses.matcher": (cfg.poses.matcher, ("exhaustive", "sequential"))}
+    for key, (value, options) in choices.items():
+        if value not in options:
+            raise PipelineError(f"config key '{key}' is '{value}'", f"use one of: {', '.join(options)}")
+    positive = {"train.iters": cfg.train.iters, "train.batch_rays": cfg.train.batch_rays,
+                "train.max_side": cfg.train.max_side, "mesh.resolution": cfg.mesh.resolution,
+                "video.frames": cfg.video.frames, "video.fps": cfg.video.fps, "evaluate.every": cfg.evaluate.every,
+                "model.channels": cfg.model.channels, "model.mlp_width": cfg.model.mlp_width}
+    for key, value in positive.items():
+        if value <= 0:
+            raise PipelineError(f"config key '{key}' must be positive, got {value}", "give a value above 0")
+    if cfg.mesh.resolution < 8:
+        raise PipelineError(f"config key 'mesh.resolution' is {cfg.mesh.resolution}", "use at least 8 (default 256)")
+
+
+def available_presets() -> list[str]:
+    return sorted(p.stem for p in CONFIG_DIR.glob("*.yaml"))
+
+
+def read_yaml(path: Path) -> dict:
+    try:
+        data = yaml.safe_load(Path(path).read_text())
+    except yaml.YAMLError as e:
+        raise PipelineError(f"{path}: not valid YAML ({str(e).splitlines()[0]})", "fix the file's syntax") from None
+    except OSError as e:
+        raise PipelineError(f"{path}: cannot be read ({e.strerror})", "check the path") from None
+    if data is None:
+        return {}
+    if not isinstance(data, dict):
+        raise PipelineError(f"{path}: the top level must be a mapping of sections", "see configs/default.yaml")
+    return data
+
+
+def parse_set(item: str) -> tuple[str, object]:
+    """'train.iters=2000' -> ('train.iters', 2000), the value read as YAML."""
+    if "=" not in item:
+        raise PipelineError(f"--set '{item}' is not key=value", "write it as --set train.iters=2000")
+    key, raw = item.split("=", 1)
+    try:
+        value = yaml.safe_load(raw) if raw.strip() else ""
+    except yaml.YAMLError:
+        value = raw
+    if isinstance(value, str) and "," in value:
+        value = [yaml.safe_load(v) for v in value.split(",")]
+    return key.strip(), value
+
+
+def nest(key: str, value) -> dict:
+    out: dict = {}
+    node = out
+    parts = key.split(".")
+    for p in parts[:-1]:
+        node = node.setdefault(p, {})
+    node[parts[-1]] = value
+    return out
+
+
+def load_config(preset: str | None = None, config_file: Path | None = None,
+                overrides: list[tuple[str, object]] | None = None) -> Config:
+    """Defaults, then the preset (configs/NAME.yaml) or a config file, then overrides, validated."""
+    cfg = Config()
+    if preset and config_file:
+        raise PipelineError("--preset and --config both given", "use one of them")
+    if preset:
+        path = CONFIG_DIR / f"{preset}.yaml"
+        if not path.exists():
+            names = available_presets()
+            raise PipelineError(f"unknown preset '{preset}'", _suggest(preset, names) + f" (presets: {', '.join(names)})")
+        _apply(cfg, read_yaml(path))
+    elif config_file:
+        _apply(cfg, read_yaml(Path(config_file)))
+    else:
+        _apply(cfg, read_yaml(CONFIG_DIR / "default.yaml"))
+    for key, value in overrides or []:
+        _apply(cfg, nest(key, value))
+    _check(cfg)
+    return cfg

@@ -1,0 +1,249 @@
+"""A DAG of cached stages.
+
+A stage's cache key hashes (name, version, effective parameters, the digests of its inputs'
+entries, the versions of libraries that change its result). Entries live in OUT/cache/<stage>/<key>;
+OUT/<stage> links to the entry the last run used. Each run prints, per stage, `ran` (and why) or
+`reused`. A lock keeps two runs from writing one output folder at once.
+"""
+from __future__ import annotations
+
+import fcntl
+import importlib.metadata
+import json
+import os
+import shutil
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+from . import cache
+from .errors import PipelineError
+
+
+@dataclass
+class StageContext:
+    """What a stage's run function gets.
+
+    out: the (temporary) folder to write outputs into; inputs: dependency name -> its entry folder;
+    work: a persistent scratch folder for this key (resumable state such as checkpoints);
+    params: the stage's effective parameters; log: prints a line under the stage's name.
+    """
+
+    name: str
+    out: Path
+    inputs: dict[str, Path]
+    work: Path
+    params: dict
+    source: Path | None
+    log: Callable[[str], None]
+
+
+@dataclass
+class Stage:
+    """name, version (bump when the stage's output changes for the same inputs), deps, and:
+    params(plan) -> the effective parameters; run(ctx) -> a JSON-able summary dict."""
+
+    name: str
+    version: int
+    deps: list[str]
+    params: Callable[[object], dict]
+    run: Callable[[StageContext], dict]
+    libraries: list[str] = field(default_factory=list)
+    hashes_source: bool = False   # the key includes a digest of the input folder's files
+
+
+def library_versions(names: list[str]) -> dict[str, str]:
+    out = {}
+    for n in names:
+        try:
+            out[n] = importlib.metadata.version(n)
+        except importlib.metadata.PackageNotFoundError:
+            out[n] = "absent"
+    return out
+
+
+def source_digest(path: Path) -> str:
+    """Digest of a file or folder: names, sizes and contents of every file (hidden files skipped)."""
+    path = Path(path)
+    if path.is_file():
+        return cache.file_digest(path)
+    items = []
+    for rel in cache.tree_files(path):
+        if any(part.startswith(".") for part in rel.parts):
+            continue
+        items.append((rel.as_posix(), cache.file_digest(path / rel)))
+    return cache.json_digest(items)
+
+
+class OutputLock:
+    """An exclusive lock on OUT/.lock; a second run stops with a clear message."""
+
+    def __init__(self, out: Path) -> None:
+        self.path = out / ".lock"
+        self.fd = None
+
+    def __enter__(self):
+        self.fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            fcntl.flock(self.fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            os.close(self.fd)
+            holder = self.path.read_text().strip() or "another process"
+            raise PipelineError(f"{self.path.parent}: another run is using this output folder ({holder})",
+                                "wait for it to finish, or pass a different --out") from None
+        os.ftruncate(self.fd, 0)
+        os.write(self.fd, f"pid {os.getpid()}".encode())
+        return self
+
+    def __exit__(self, *exc):
+        os.ftruncate(self.fd, 0)
+        fcntl.flock(self.fd, fcntl.LOCK_UN)
+        os.close(self.fd)
+
+
+def _diff(old: dict, new: dict, prefix: str = "") -> list[str]:
+    changes = []
+    for k in sorted(set(old) | set(new)):
+        a, b = old.get(k, "<absent>"), new.get(k, "<absent>")
+        if isinstance(a, dict) and isinstance(b, dict):
+            changes += _diff(a, b, f"{prefix}{k}.")
+        elif a != b:
+            changes.append(f"{prefix}{k}: {a} -> {b}")
+    return changes
+
+
+@dataclass
+class StageResult:
+    name: str
+    action: str            # "ran" | "reused"
+    reason: str
+    key: str
+    entry: Path
+    seconds: float
+    summary: dict
+
+
+class Engine:
+    """Runs the stages a target set needs, in dependency order, against OUT/cache."""
+
+    def __init__(self, stages: list[Stage], out: Path, plan, source: Path | None,
+                 echo: Callable[[str], None] = print) -> None:
+        self.stages = {s.name: s for s in stages}
+        self.out = Path(out)
+        self.cache_root = self.out / "cache"
+        self.plan = plan
+        self.source = source
+        self.echo = echo
+
+    def needed(self, targets: list[str]) -> list[str]:
+        order, seen = [], set()
+
+        def visit(name: str) -> None:
+            if name in seen:
+                return
+            seen.add(name)
+            for d in self.stages[name].deps:
+                visit(d)
+            order.append(name)
+
+        for t in targets:
+            visit(t)
+        return order
+
+    def key_material(self, stage: Stage, dep_digests: dict[str, str]) -> dict:
+        material = {"stage": stage.name, "version": stage.version, "params": stage.params(self.plan),
+                    "inputs": dep_digests, "libraries": library_versions(stage.libraries)}
+        if stage.hashes_source and self.source is not None:
+            material["source"] = source_digest(self.source)
+        return material
+
+    def state(self) -> dict:
+        path = self.out / "state.json"
+        if path.exists():
+            try:
+                return json.loads(path.read_text())
+            except ValueError:
+                return {}
+        return {}
+
+    def _save_state(self, state: dict) -> None:
+        tmp = self.out / "state.json.tmp"
+        tmp.write_text(json.dumps(state, indent=1, default=str))
+        tmp.replace(self.out / "state.json")
+
+    def _why(self, name: str, material: dict, problem: str, previous: dict | None, forced: bool) -> str:
+        if forced:
+            return "forced"
+        if previous and previous.get("key") and previous["key"] != cache.json_digest(material):
+            changes = _diff(previous.get("material", {}), material)
+            if changes:
+                return "changed " + "; ".join(changes[:4]) + (" ..." if len(changes) > 4 else "")
+        if problem and problem != "no entry":
+            return f"cache entry invalid: {problem}"
+        return "no cache entry"
+
+    def _link(self, name: str, entry: Path) -> None:
+        link = self.out / name
+        if link.is_symlink() or link.is_file():
+            link.unlink()
+        elif link.is_dir():
+            shutil.rmtree(link)
+        link.symlink_to(os.path.relpath(entry, self.out))
+
+    def run(self, targets: list[str], force: set[str] = frozenset()) -> list[StageResult]:
+        self.cache_root.mkdir(parents=True, exist_ok=True)
+        with OutputLock(self.out):
+            cache.clean_tmp(self.cache_root)
+            state = self.state()
+            results, digests, entries = [], {}, {}
+            for name in self.needed(targets):
+                stage = self.stages[name]
+                material = self.key_material(stage, {d: digests[d] for d in stage.deps})
+                key = cache.json_digest(material)
+                entry = self.cache_root / name / key[:16]
+                manifest, problem = cache.verify(entry)
+                previous = state.get(name)
+                forced = name in force
+                t0 = time.time()
+                if manifest is not None and not forced:
+                    action, reason = "reused", "cache entry valid"
+                    self.echo(f"[{name}] reused ({key[:12]})")
+                else:
+                    reason = self._why(name, material, problem, previous, forced)
+                    self.echo(f"[{name}] running: {reason}")
+                    manifest = self._execute(stage, material, key, entry, entries)
+                    action = "ran"
+                seconds = time.time() - t0 if action == "ran" else manifest.get("seconds", 0.0)
+                digests[name] = manifest["digest"]
+                entries[name] = entry
+                self._link(name, entry)
+                res = StageResult(name, action, reason, key, entry, round(time.time() - t0, 3),
+                                  manifest.get("summary", {}))
+                results.append(res)
+                state[name] = {"key": key, "material": material, "entry": str(entry.relative_to(self.out)),
+                               "action": action, "reason": reason, "seconds": manifest.get("seconds"),
+                               "finished": time.strftime("%Y-%m-%d %H:%M:%S")}
+                self._save_state(state)
+                if action == "ran":
+                    self.echo(f"[{name}] done in {seconds:.1f} s")
+            return results
+
+    def _execute(self, stage: Stage, material: dict, key: str, entry: Path, entries: dict[str, Path]) -> dict:
+        tmp = cache.new_tmp_dir(self.cache_root, stage.name)
+        work = self.cache_root / ".work" / f"{stage.name}-{key[:16]}"
+        work.mkdir(parents=True, exist_ok=True)
+        ctx = StageContext(stage.name, tmp, {d: entries[d] for d in stage.deps}, work, material["params"],
+                           self.source, lambda msg: self.echo(f"[{stage.name}] {msg}"))
+        t0 = time.time()
+        try:
+            summary = stage.run(ctx) or {}
+            meta = {"stage": stage.name, "key": key, "material": material, "summary": summary,
+                    "seconds": round(time.time() - t0, 3), "created": time.strftime("%Y-%m-%d %H:%M:%S")}
+            manifest = cache.write_manifest(tmp, meta)
+            cache.commit(tmp, entry)
+        except BaseException:
+            shutil.rmtree(tmp, ignore_errors=True)
+            raise
+        shutil.rmtree(work, ignore_errors=True)
+        return manifest

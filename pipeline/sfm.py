@@ -1,0 +1,541 @@
+"""Structure from motion with pycolmap (4.2.x): photos -> undistorted pinhole cameras + sparse points.
+
+A ladder of attempts, stopped at the first one that registers enough images and passes
+self-checks that catch a wrong model without ground truth:
+
+1. ``incremental``: default SIFT features, default matching, default incremental mapper.
+2. ``sparse``: the sparse-set preset (COLMAP FAQ): SIFT with affine shape estimation, domain size
+   pooling and peak threshold 0.004 (its own feature extraction), guided matching, relaxed two-view
+   and initial-pair thresholds, registration thresholds that still refuse weak poses.
+3. ``global``: the global (GLOMAP) mapper on the sparse preset's features and matches.
+
+Self-checks per attempt (``_check``): enough registered images (``min_registered_fraction``, at
+least 3), mean reprojection error, mean track length, every registered camera sees most of its
+observed points in front of it, every registered camera looks toward the points' centroid. When
+several attempts produced models, the kept one is compared with the others on shared images and a
+disagreement is reported in ``SfmResult.warnings``.
+
+The kept model is undistorted to PINHOLE with ``pycolmap.undistort_images``; the undistorted images
+are written to ``undistorted_dir`` under their original file names (``undistorted_dir / name``,
+same format, JPEG at quality 100), sized as the returned cameras say. Poses are converted to the
+project's convention: c2w = inverse([cam_from_world; 0 0 0 1]), OpenCV axes.
+"""
+from __future__ import annotations
+
+import math
+import shutil
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from pipeline.errors import PipelineError
+from pipeline.pose_eval import cameras_from_reconstruction, compare_poses
+from rtrf.cameras import Cameras
+
+MIN_IMAGES = 3
+"""Fewer photos than this cannot give a checked reconstruction."""
+MIN_MEAN_TRACK_LENGTH = 2.5
+"""Self-check: mean number of images observing a sparse point (a wrong model has short tracks)."""
+MIN_FRACTION_IN_FRONT = 0.5
+"""Self-check: every registered camera must have more than this fraction of its observed points in front."""
+DISAGREE_ROTATION_DEG = 5.0
+DISAGREE_POSITION_FRAC = 0.05
+"""Two attempts disagree when, on their shared images, the median rotation error after similarity
+alignment exceeds DISAGREE_ROTATION_DEG or the median position error exceeds this fraction of the
+camera extent."""
+UNDISTORTED_JPEG_QUALITY = 100
+
+_CAMERA_MODELS = ("SIMPLE_PINHOLE", "PINHOLE", "SIMPLE_RADIAL", "RADIAL", "OPENCV", "FULL_OPENCV")
+_MATCHERS = ("exhaustive", "sequential")
+
+
+@dataclass
+class SfmOptions:
+    """Settings of `run_sfm`.
+
+    camera_model: COLMAP camera model to estimate before undistortion. SIMPLE_RADIAL (focal, principal
+        point fixed at the centre, one radial term) suits small sets; richer models overfit with few
+        photos. One of SIMPLE_PINHOLE, PINHOLE, SIMPLE_RADIAL, RADIAL, OPENCV, FULL_OPENCV.
+    max_image_size: SIFT extraction works on images resized so their longer side is at most this many
+        pixels (keypoints are mapped back to full resolution; outputs stay full size).
+    max_num_features: most SIFT features kept per image.
+    matcher: "exhaustive" (every pair; photo sets) or "sequential" (each image against the next ones
+        in file-name order; ordered video frames).
+    min_registered_fraction: an attempt passes only if at least this fraction of the input images
+        (and at least 3) is registered.
+    max_mean_reprojection_px: an attempt passes only if its mean reprojection error (pixels) is at most this.
+    seed: random seed for pycolmap (`set_random_seed`) and every mapper / RANSAC `random_seed`.
+    """
+
+    camera_model: str = "SIMPLE_RADIAL"
+    max_image_size: int = 1600
+    max_num_features: int = 8192
+    matcher: str = "exhaustive"
+    min_registered_fraction: float = 0.8
+    max_mean_reprojection_px: float = 2.0
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if self.camera_model not in _CAMERA_MODELS:
+            raise PipelineError(f"sfm camera_model {self.camera_model!r} is not supported",
+                                f"use one of {', '.join(_CAMERA_MODELS)}")
+        if self.matcher not in _MATCHERS:
+            raise PipelineError(f"sfm matcher {self.matcher!r} is not supported",
+                                "use 'exhaustive' for photos or 'sequential' for ordered video frames")
+        if not 0.0 < self.min_registered_fraction <= 1.0:
+            raise PipelineError(f"sfm min_registered_fraction {self.min_registered_fraction} is not in (0, 1]",
+                                "use e.g. 0.8")
+        if self.max_image_size < 64 or self.max_num_features < 64:
+            raise PipelineError("sfm max_image_size and max_num_features must be at least 64",
+                                "use e.g. max_image_size 1600, max_num_features 8192")
+        if self.max_mean_reprojection_px <= 0:
+            raise PipelineError("sfm max_mean_reprojection_px must be positive", "use e.g. 2.0")
+
+
+@dataclass
+class SfmResult:
+    """Outcome of `run_sfm`.
+
+    names: registered image names (subset of the input names, input order).
+    cameras: undistorted PINHOLE cameras of the registered images, in `names` order, c2w with OpenCV
+        axes; sizes are those of the undistorted images `undistorted_dir / name`.
+    points: (P, 3) float64 sparse points in the cameras' world frame.
+    point_colors: (P, 3) uint8 RGB colours of the points.
+    unregistered: input name -> reason: "no features", "no matches" (no verified pair with any other
+        image) or "not registered" (matched, but the mapper did not place it).
+    rung: name of the kept attempt ("incremental", "sparse" or "global").
+    attempts: one dict per attempt run: name, registered, n_images, n_models, n_points,
+        mean_reprojection_error, mean_track_length, min_fraction_in_front (worst camera),
+        fraction_in_front (all observations), fraction_looking_at_centroid, passed (bool),
+        why_not (list of str, empty when passed), seconds.
+    mean_reprojection_error: of the kept model, pixels.
+    timings: seconds per step (features_*, matches_*, mapping_*, undistort, total).
+    warnings: e.g. attempts that disagree.
+    """
+
+    names: list[str]
+    cameras: Cameras
+    points: np.ndarray
+    point_colors: np.ndarray
+    unregistered: dict[str, str]
+    rung: str
+    attempts: list[dict]
+    mean_reprojection_error: float
+    timings: dict[str, float]
+    warnings: list[str] = field(default_factory=list)
+
+
+# ---------------------------------------------------------------------------------------------
+# features and matches
+
+
+def _extraction_options(pycolmap, options: SfmOptions, sparse: bool):
+    ext = pycolmap.FeatureExtractionOptions()
+    ext.max_image_size = options.max_image_size
+    ext.use_gpu = False
+    ext.sift.max_num_features = options.max_num_features
+    if sparse:
+        ext.sift.estimate_affine_shape = True
+        ext.sift.domain_size_pooling = True
+        ext.sift.peak_threshold = 0.004
+    return ext
+
+
+def _extract(pycolmap, db_path: Path, image_dir: Path, names: list[str], single_camera: bool,
+             options: SfmOptions, sparse: bool) -> None:
+    pycolmap.set_random_seed(options.seed)
+    reader = pycolmap.ImageReaderOptions()
+    reader.camera_model = options.camera_model
+    pycolmap.extract_features(
+        database_path=str(db_path), image_path=str(image_dir), image_names=list(names),
+        camera_mode=pycolmap.CameraMode.SINGLE if single_camera else pycolmap.CameraMode.PER_IMAGE,
+        reader_options=reader, extraction_options=_extraction_options(pycolmap, options, sparse),
+        device=pycolmap.Device.cpu)
+
+
+def _match(pycolmap, db_path: Path, options: SfmOptions, sparse: bool) -> None:
+    pycolmap.set_random_seed(options.seed)
+    matching = pycolmap.FeatureMatchingOptions()
+    matching.use_gpu = False
+    verification = pycolmap.TwoViewGeometryOptions()
+    verification.ransac.random_seed = options.seed
+    if sparse:
+        matching.guided_matching = True
+        verification.min_num_inliers = 10
+    if options.matcher == "sequential":
+        pycolmap.match_sequential(str(db_path), matching_options=matching,
+                                  pairing_options=pycolmap.SequentialPairingOptions(),
+                                  verification_options=verification, device=pycolmap.Device.cpu)
+    else:
+        pycolmap.match_exhaustive(str(db_path), matching_options=matching,
+                                  pairing_options=pycolmap.ExhaustivePairingOptions(),
+                                  verification_options=verification, device=pycolmap.Device.cpu)
+
+
+def _database_summary(pycolmap, db_path: Path, min_inliers: int) -> tuple[dict[str, int], dict[str, int], int]:
+    """(keypoints per image name, verified partners per image name, number of verified pairs)."""
+    db = pycolmap.Database.open(str(db_path))
+    try:
+        images = db.read_all_images()
+        name_of = {im.image_id: im.name for im in images}
+        keypoints = {im.name: db.num_keypoints_for_image(im.image_id) for im in images}
+        partners = {im.name: 0 for im in images}
+        pair_ids, inliers = db.read_two_view_geometry_num_inliers()
+        n_pairs = 0
+        for pair_id, n_in in zip(pair_ids, inliers):
+            if n_in < min_inliers:
+                continue
+            id1, id2 = pycolmap.pair_id_to_image_pair(pair_id)
+            n_pairs += 1
+            partners[name_of[id1]] += 1
+            partners[name_of[id2]] += 1
+    finally:
+        db.close()
+    return keypoints, partners, n_pairs
+
+
+# ---------------------------------------------------------------------------------------------
+# mapping
+
+
+def _incremental_options(pycolmap, options: SfmOptions, sparse: bool, n_images: int):
+    opts = pycolmap.IncrementalPipelineOptions()
+    opts.random_seed = options.seed
+    opts.mapper.random_seed = options.seed
+    opts.triangulation.random_seed = options.seed
+    opts.min_model_size = MIN_IMAGES
+    if sparse:
+        opts.min_num_matches = 10
+        opts.mapper.init_min_num_inliers = 25
+        opts.mapper.init_min_tri_angle = 4.0
+        # Relaxed from the defaults (30, 0.25) but stricter than the FAQ's (12, 0.15): weak poses of
+        # repetitive texture registered wrongly at the FAQ values (capture-notes).
+        opts.mapper.abs_pose_min_num_inliers = 20
+        opts.mapper.abs_pose_min_inlier_ratio = 0.2
+        if n_images <= 3:
+            opts.triangulation.ignore_two_view_tracks = False
+    return opts
+
+
+def _global_options(pycolmap, options: SfmOptions):
+    opts = pycolmap.GlobalPipelineOptions()
+    opts.random_seed = options.seed
+    opts.min_num_matches = 10
+    opts.min_model_size = MIN_IMAGES
+    m = opts.mapper
+    m.random_seed = options.seed
+    m.rotation_averaging.random_seed = options.seed
+    m.global_positioning.random_seed = options.seed
+    m.retriangulation.random_seed = options.seed
+    m.global_positioning.use_gpu = False
+    m.bundle_adjustment.ceres.use_gpu = False
+    return opts
+
+
+def _run_mapper(pycolmap, kind: str, db_path: Path, image_dir: Path, out_dir: Path, names: list[str],
+                options: SfmOptions) -> dict:
+    if out_dir.exists():
+        shutil.rmtree(out_dir)
+    out_dir.mkdir(parents=True)
+    pycolmap.set_random_seed(options.seed)
+    if kind == "global":
+        opts = _global_options(pycolmap, options)
+        opts.image_names = list(names)
+        models = pycolmap.global_mapping(str(db_path), str(image_dir), str(out_dir), options=opts)
+    else:
+        opts = _incremental_options(pycolmap, options, sparse=(kind == "sparse"), n_images=len(names))
+        opts.image_names = list(names)
+        models = pycolmap.incremental_mapping(str(db_path), str(image_dir), str(out_dir), options=opts)
+    return dict(models or {})
+
+
+def _model_stats(rec) -> dict:
+    """Quality numbers of one reconstruction, none of which need ground truth."""
+    point_ids = list(rec.point3D_ids())
+    xyz = {pid: rec.point3D(pid).xyz for pid in point_ids}
+    stats = {"registered": int(rec.num_reg_images()), "n_points": len(point_ids),
+             "mean_reprojection_error": float(rec.compute_mean_reprojection_error()) if point_ids else math.inf,
+             "mean_track_length": float(rec.compute_mean_track_length()) if point_ids else 0.0}
+    if not point_ids:
+        stats.update(min_fraction_in_front=0.0, fraction_in_front=0.0, fraction_looking_at_centroid=0.0)
+        return stats
+    centroid = np.median(np.array(list(xyz.values())), axis=0)
+    n_front = n_obs = n_looking = 0
+    worst = 1.0
+    reg_ids = list(rec.reg_image_ids())
+    for image_id in reg_ids:
+        image = rec.image(image_id)
+        ids = [p.point3D_id for p in image.points2D if p.has_point3D()]
+        m = np.eye(4)
+        m[:3] = image.cam_from_world().matrix()
+        if ids:
+            pts = np.array([xyz[i] for i in ids])
+            z = pts @ m[2, :3] + m[2, 3]
+            front = int((z > 0).sum())
+            n_front += front
+            n_obs += len(ids)
+            worst = min(worst, front / len(ids))
+        else:
+            worst = 0.0
+        c2w = np.linalg.inv(m)
+        to_centroid = centroid - c2w[:3, 3]
+        if float(c2w[:3, 2] @ to_centroid) > 0:
+            n_looking += 1
+    stats.update(min_fraction_in_front=float(worst), fraction_in_front=n_front / max(n_obs, 1),
+                 fraction_looking_at_centroid=n_looking / max(len(reg_ids), 1))
+    return stats
+
+
+def _check(stats: dict, needed: int, options: SfmOptions) -> list[str]:
+    """Reasons an attempt fails its self-checks (empty list: it passes)."""
+    why = []
+    if stats["registered"] < needed:
+        why.append(f"registered {stats['registered']} < {needed} needed")
+    if not stats["mean_reprojection_error"] <= options.max_mean_reprojection_px:
+        why.append(f"mean reprojection error {stats['mean_reprojection_error']:.2f} px > "
+                   f"{options.max_mean_reprojection_px:.2f}")
+    if stats["mean_track_length"] < MIN_MEAN_TRACK_LENGTH:
+        why.append(f"mean track length {stats['mean_track_length']:.2f} < {MIN_MEAN_TRACK_LENGTH}")
+    if stats["min_fraction_in_front"] <= MIN_FRACTION_IN_FRONT:
+        why.append(f"a camera has only {100 * stats['min_fraction_in_front']:.0f}% of its points in front")
+    if stats["fraction_looking_at_centroid"] < 1.0:
+        why.append(f"{100 * (1 - stats['fraction_looking_at_centroid']):.0f}% of cameras look away from the points")
+    return why
+
+
+def _score(stats: dict, why: list[str]) -> tuple:
+    """Order models of one attempt: passing first, then most registered, then lowest reprojection error."""
+    return (not why, stats["registered"], -stats["mean_reprojection_error"])
+
+
+# ---------------------------------------------------------------------------------------------
+# undistortion and conversion
+
+
+def _undistort(pycolmap, rec, image_dir: Path, names: list[str], work_dir: Path,
+               undistorted_dir: Path) -> tuple[list[str], Cameras, np.ndarray, np.ndarray]:
+    model_dir = work_dir / "kept_model"
+    out = work_dir / "undistorted"
+    for d in (model_dir, out):
+        if d.exists():
+            shutil.rmtree(d)
+    model_dir.mkdir(parents=True)
+    rec.write(str(model_dir))
+    reg_names = {rec.image(i).name for i in rec.reg_image_ids()}
+    kept = [n for n in names if n in reg_names]
+    pycolmap.undistort_images(str(out), str(model_dir), str(image_dir), image_names=kept,
+                              output_type="COLMAP", jpeg_quality=UNDISTORTED_JPEG_QUALITY)
+    und = pycolmap.Reconstruction(str(out / "sparse"))
+    _, cams = cameras_from_reconstruction(und, kept)
+    if not all(und.camera(und.image(i).camera_id).model_name == "PINHOLE" for i in und.reg_image_ids()):
+        raise RuntimeError("undistortion did not produce PINHOLE cameras")
+    from PIL import Image
+    undistorted_dir.mkdir(parents=True, exist_ok=True)
+    for k, name in enumerate(kept):
+        src, dst = out / "images" / name, undistorted_dir / name
+        dst.parent.mkdir(parents=True, exist_ok=True)
+        shutil.move(str(src), str(dst))
+        with Image.open(dst) as im:
+            w, h = im.size
+        if (w, h) != (cams.width[k], cams.height[k]):
+            raise RuntimeError(f"undistorted {name} is {w}x{h}, its camera says {cams.width[k]}x{cams.height[k]}")
+    ids = list(und.point3D_ids())
+    points = np.array([und.point3D(i).xyz for i in ids], np.float64).reshape(-1, 3)
+    colors = np.array([und.point3D(i).color for i in ids], np.uint8).reshape(-1, 3)
+    return kept, cams, points, colors
+
+
+# ---------------------------------------------------------------------------------------------
+
+
+def _unregistered_reasons(names: list[str], registered: set[str], keypoints: dict[str, int],
+                          partners: dict[str, int]) -> dict[str, str]:
+    reasons = {}
+    for n in names:
+        if n in registered:
+            continue
+        if keypoints.get(n, 0) == 0:
+            reasons[n] = "no features"
+        elif partners.get(n, 0) == 0:
+            reasons[n] = "no matches"
+        else:
+            reasons[n] = "not registered"
+    return reasons
+
+
+def _read_sizes(image_dir: Path, names: list[str]) -> dict[str, tuple[int, int]]:
+    from PIL import Image, UnidentifiedImageError
+    missing = [n for n in names if not (image_dir / n).is_file()]
+    if missing:
+        raise PipelineError(f"{len(missing)} photo(s) not found in {image_dir}: {', '.join(missing[:10])}",
+                            "check the image folder and the list of names")
+    sizes = {}
+    for n in names:
+        try:
+            with Image.open(image_dir / n) as im:
+                sizes[n] = im.size
+        except (UnidentifiedImageError, OSError) as e:
+            raise PipelineError(f"{image_dir / n} is not a readable image ({e})",
+                                "remove it from the folder or convert it to JPEG/PNG") from e
+    return sizes
+
+
+def run_sfm(image_dir: Path, names: list[str], work_dir: Path, undistorted_dir: Path,
+            options: SfmOptions, log: Callable[[str], None] = print) -> SfmResult:
+    """Poses and sparse points for the photos `names` (file names inside `image_dir`).
+
+    `work_dir` is scratch (databases, sparse models; reused runs are overwritten). Undistorted
+    images are written to `undistorted_dir / name` (original file names). Raises PipelineError when
+    fewer than 3 photos are given, a photo is missing or unreadable, or no attempt of the ladder
+    registers enough images and passes its self-checks.
+    """
+    import pycolmap
+
+    t_start = time.perf_counter()
+    image_dir, work_dir, undistorted_dir = Path(image_dir), Path(work_dir), Path(undistorted_dir)
+    names = list(names)
+    if len(set(names)) != len(names):
+        raise PipelineError("the list of photos names an image twice", "pass each photo once")
+    if len(names) < MIN_IMAGES:
+        raise PipelineError(f"structure from motion needs at least {MIN_IMAGES} photos of the scene, got {len(names)}",
+                            "take more photos around the object, each overlapping its neighbours")
+    sizes = _read_sizes(image_dir, names)
+    single_camera = len(set(sizes.values())) == 1
+    needed = max(MIN_IMAGES, math.ceil(options.min_registered_fraction * len(names) - 1e-9))
+    work_dir.mkdir(parents=True, exist_ok=True)
+    timings: dict[str, float] = {}
+    attempts: list[dict] = []
+    models: dict[str, object] = {}          # attempt name -> its chosen reconstruction
+    groups: dict[str, list[list[str]]] = {}  # attempt name -> registered names of each model, best first
+    summaries: dict[str, tuple] = {}        # feature set -> (keypoints, partners)
+    warnings: list[str] = []
+
+    old_level = pycolmap.logging.minloglevel
+    pycolmap.logging.minloglevel = 2     # COLMAP's INFO/WARNING flood; results are logged here
+    try:
+        def features(kind: str) -> Path:
+            db = work_dir / f"{kind}.db"
+            if kind in summaries:
+                return db
+            for suffix in ("", "-wal", "-shm"):
+                Path(str(db) + suffix).unlink(missing_ok=True)
+            t0 = time.perf_counter()
+            _extract(pycolmap, db, image_dir, names, single_camera, options, sparse=(kind == "sparse"))
+            timings[f"features_{kind}"] = time.perf_counter() - t0
+            keypoints, _, _ = _database_summary(pycolmap, db, 0)
+            log(f"sfm: {kind} features: {len(keypoints)} images, "
+                f"median {int(np.median(list(keypoints.values()) or [0]))} keypoints "
+                f"({'one shared camera' if single_camera else 'one camera per image'}), "
+                f"{timings[f'features_{kind}']:.1f} s")
+            t0 = time.perf_counter()
+            _match(pycolmap, db, options, sparse=(kind == "sparse"))
+            timings[f"matches_{kind}"] = time.perf_counter() - t0
+            min_inliers = 10 if kind == "sparse" else 15
+            keypoints, partners, n_pairs = _database_summary(pycolmap, db, min_inliers)
+            summaries[kind] = (keypoints, partners)
+            lonely = [n for n in names if partners.get(n, 0) == 0]
+            log(f"sfm: {kind} {options.matcher} matching: {n_pairs} verified pairs"
+                + (f", no verified pair for {', '.join(lonely)}" if lonely else "")
+                + f", {timings[f'matches_{kind}']:.1f} s")
+            return db
+
+        ladder = [("incremental", "default", "incremental"), ("sparse", "sparse", "sparse"),
+                  ("global", "sparse", "global")]
+        kept = None
+        for rung, feature_set, mapper in ladder:
+            db = features(feature_set)
+            t0 = time.perf_counter()
+            record = {"name": rung, "n_images": len(names)}
+            try:
+                found = _run_mapper(pycolmap, mapper, db, image_dir, work_dir / f"sparse_{rung}", names, options)
+                error = None
+            except Exception as e:  # pycolmap raises on degenerate input; treat as a failed attempt
+                found, error = {}, f"{type(e).__name__}: {e}"
+            candidates = []
+            for rec in found.values():
+                stats = _model_stats(rec)
+                candidates.append((_score(stats, _check(stats, needed, options)), stats, rec))
+            if candidates:
+                candidates.sort(key=lambda c: c[0], reverse=True)
+                _, stats, rec = candidates[0]
+                why = _check(stats, needed, options)
+                models[rung] = rec
+                groups[rung] = [sorted((r.image(i).name for i in r.reg_image_ids()), key=names.index)
+                                for _, _, r in candidates]
+            else:
+                stats = {"registered": 0, "n_points": 0, "mean_reprojection_error": math.inf,
+                         "mean_track_length": 0.0, "min_fraction_in_front": 0.0, "fraction_in_front": 0.0,
+                         "fraction_looking_at_centroid": 0.0}
+                why = [error or ("no model (no good initial image pair)" if mapper != "global" else "no model")]
+            seconds = time.perf_counter() - t0
+            timings[f"mapping_{rung}"] = seconds
+            record.update(stats)
+            record.update(n_models=len(found), passed=not why, why_not=why, seconds=seconds)
+            attempts.append(record)
+            log(f"sfm: attempt {rung}: {stats['registered']}/{len(names)} registered "
+                f"({len(found)} model(s)), reprojection {stats['mean_reprojection_error']:.2f} px, "
+                f"track length {stats['mean_track_length']:.2f}, "
+                f"in front {100 * stats['min_fraction_in_front']:.0f}% (worst camera), "
+                f"{'passed' if not why else 'failed: ' + '; '.join(why)}, {seconds:.1f} s")
+            if not why:
+                kept = rung
+                break
+
+        if kept is None:
+            best = max(attempts, key=lambda a: a["registered"])
+            best_groups = groups.get(best["name"], [])
+            reg = set(best_groups[0]) if best_groups else set()
+            reasons = _unregistered_reasons(names, reg, *summaries[dict((r, f) for r, f, _ in ladder)[best["name"]]])
+            separate = [g for g in best_groups[1:] if g]
+            in_separate = {n for g in separate for n in g}
+            lonely = {n: r for n, r in reasons.items() if n not in in_separate}
+            raise PipelineError((
+                f"structure from motion failed: at best {best['registered']} of {len(names)} photos registered "
+                f"together (attempt {best['name']}; {needed} needed). Every attempt failed its checks: "
+                + "; ".join(f"{a['name']}: {', '.join(a['why_not'])}" for a in attempts) + ". "
+                + (f"Registered together: {', '.join(best_groups[0])}. " if best_groups else "")
+                + "".join(f"Did not connect to them (a separate model): {', '.join(g)}. " for g in separate)
+                + (f"Did not connect: {', '.join(f'{n} ({r})' for n, r in lonely.items())}." if lonely else "")
+            ).strip(),
+                "take more photos of one scene with more overlap between neighbours (about 60-80 %, small "
+                "steps around the object), remove photos of other scenes, or record a video and pass its "
+                "frames with matcher 'sequential'")
+
+        rec = models[kept]
+        _, kept_cams = cameras_from_reconstruction(rec)
+        kept_names = sorted(rec.image(i).name for i in rec.reg_image_ids())
+        for other, other_rec in models.items():
+            if other == kept:
+                continue
+            other_names, other_cams = cameras_from_reconstruction(other_rec)
+            try:
+                err = compare_poses(other_names, other_cams, kept_names, kept_cams)
+            except ValueError:
+                continue
+            if err.rotation_median_deg > DISAGREE_ROTATION_DEG or err.position_median_frac > DISAGREE_POSITION_FRAC:
+                msg = (f"attempts {kept} and {other} disagree on {err.n_shared} shared images: median rotation "
+                       f"{err.rotation_median_deg:.1f} deg, position {100 * err.position_median_frac:.1f} % of extent")
+                warnings.append(msg)
+                log("sfm: warning: " + msg)
+
+        t0 = time.perf_counter()
+        reg_names, cams, points, colors = _undistort(pycolmap, rec, image_dir, names, work_dir, undistorted_dir)
+        timings["undistort"] = time.perf_counter() - t0
+        log(f"sfm: undistorted {len(reg_names)} images to {undistorted_dir} "
+            f"({cams.width[0]}x{cams.height[0]} pinhole), {timings['undistort']:.1f} s")
+
+        feature_set = next(f for r, f, _ in ladder if r == kept)
+        unregistered = _unregistered_reasons(names, set(reg_names), *summaries[feature_set])
+        if unregistered:
+            log("sfm: unregistered: " + ", ".join(f"{n} ({r})" for n, r in unregistered.items()))
+    finally:
+        pycolmap.logging.minloglevel = old_level
+    timings["total"] = time.perf_counter() - t_start
+    kept_attempt = next(a for a in attempts if a["name"] == kept)
+    return SfmResult(names=reg_names, cameras=cams, points=points, point_colors=colors,
+                     unregistered=unregistered, rung=kept, attempts=attempts,
+                     mean_reprojection_error=float(kept_attempt["mean_reprojection_error"]),
+                     timings=timings, warnings=warnings)

@@ -1,0 +1,84 @@
+"""Helpers the field stages share: device choice, images at training resolution, the trained model."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+
+from rtrf.cameras import Cameras
+from rtrf.model import BACKGROUND_COLORS, SceneModel, load_model
+
+
+def pick_device(name: str) -> torch.device:
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if name == "cuda" and not torch.cuda.is_available():
+        from ..errors import PipelineError
+        raise PipelineError("train.device is 'cuda' but no CUDA device is available", "use --set train.device=auto")
+    return torch.device(name)
+
+
+def set_threads(n: int) -> None:
+    if n > 0:
+        torch.set_num_threads(n)
+
+
+def background_for(scene: dict, choice: str) -> str:
+    """The background model: masked data composite over their colour; photos get a learned one."""
+    if choice != "auto":
+        return choice
+    return scene["background"] if scene["background"] in BACKGROUND_COLORS else "learned"
+
+
+def read_image(path: Path, size: tuple[int, int], background: str) -> np.ndarray:
+    """Image as (H, W, 3) float32 in [0, 1] at size (W, H); alpha composited over the background colour."""
+    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if img is None:
+        raise OSError(f"cannot read {path}")
+    if img.ndim == 2:
+        img = np.repeat(img[..., None], 3, -1)
+    scale = 255.0 if img.dtype == np.uint8 else 65535.0
+    img = img.astype(np.float32) / scale
+    if (img.shape[1], img.shape[0]) != tuple(size):
+        img = cv2.resize(img, tuple(size), interpolation=cv2.INTER_AREA)
+    rgb = img[..., 2::-1] if img.shape[-1] >= 3 else img
+    if img.shape[-1] == 4:
+        alpha = img[..., 3:4]
+        bg = np.array(BACKGROUND_COLORS.get(background, (1.0, 1.0, 1.0)), np.float32)
+        rgb = rgb * alpha + bg * (1 - alpha)
+    return np.ascontiguousarray(rgb, dtype=np.float32)
+
+
+def views_at(cams: Cameras, index: list[int], max_side: int) -> Cameras:
+    """Cameras `index` resized so that each image's longest side is at most `max_side`."""
+    parts = []
+    for i in index:
+        c = cams.subset([i])
+        s = min(1.0, max_side / max(int(c.width[0]), int(c.height[0])))
+        parts.append(c.resized(s) if s < 1 else c)
+    return Cameras(np.concatenate([p.c2w for p in parts]), np.concatenate([p.fx for p in parts]),
+                   np.concatenate([p.fy for p in parts]), np.concatenate([p.cx for p in parts]),
+                   np.concatenate([p.cy for p in parts]), np.concatenate([p.width for p in parts]),
+                   np.concatenate([p.height for p in parts]))
+
+
+def load_views(scene: dict, cams: Cameras, image_entry: Path, index: list[int], max_side: int,
+               background: str) -> tuple[Cameras, list[np.ndarray]]:
+    """Cameras and images of `index` at training resolution."""
+    sub = views_at(cams, index, max_side)
+    images = [read_image(image_entry / scene["files"][i], (int(sub.width[k]), int(sub.height[k])), background)
+              for k, i in enumerate(index)]
+    return sub, images
+
+
+def load_trained(train_entry: Path, device: torch.device) -> tuple[SceneModel, dict]:
+    model, extra = load_model(train_entry / "model.pt", device)
+    model.eval()
+    return model, extra
+
+
+def read_json(path: Path) -> dict:
+    return json.loads(Path(path).read_text())

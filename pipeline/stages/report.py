@@ -1,0 +1,177 @@
+"""report: one self-contained HTML page (images, plots and videos embedded) that explains the run."""
+from __future__ import annotations
+
+import base64
+import html
+import io
+import json
+from pathlib import Path
+
+import numpy as np
+
+from .common import read_json
+
+
+def _img_tag(data: bytes, mime: str = "image/png", alt: str = "", width: int | None = None) -> str:
+    w = f' width="{width}"' if width else ""
+    return f'<img alt="{html.escape(alt)}"{w} src="data:{mime};base64,{base64.b64encode(data).decode()}">'
+
+
+def _fig_png(fig) -> bytes:
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=100)
+    return buf.getvalue()
+
+
+def _plt():
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    return plt
+
+
+def error_time_plot(log: list[dict]) -> bytes:
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    steps = [r for r in log if r.get("psnr") is not None]
+    ax.plot([r["wall_s"] for r in steps], [r["psnr"] for r in steps], label="training batch PSNR", lw=1)
+    held = [r for r in log if r.get("heldout_psnr") is not None]
+    if held:
+        ax.plot([r["wall_s"] for r in held], [r["heldout_psnr"] for r in held], "o-", label="held-out PSNR (log subset)")
+    ax.set_xlabel("training wall time (s)")
+    ax.set_ylabel("PSNR (dB)")
+    ax.grid(alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    data = _fig_png(fig)
+    plt.close(fig)
+    return data
+
+
+def mesh_preview(ply: Path) -> bytes:
+    import trimesh
+    plt = _plt()
+    mesh = trimesh.load(ply, process=False)
+    v = np.asarray(mesh.vertices)
+    colors = np.asarray(mesh.visual.vertex_colors)[:, :3] / 255.0
+    rng = np.random.default_rng(0)
+    pick = rng.choice(len(v), min(len(v), 40000), replace=False)
+    fig = plt.figure(figsize=(5, 5))
+    ax = fig.add_subplot(projection="3d")
+    ax.scatter(v[pick, 0], v[pick, 1], v[pick, 2], c=colors[pick], s=0.5, depthshade=False)
+    ax.set_box_aspect(np.ptp(v, 0) + 1e-9)
+    ax.set_axis_off()
+    fig.tight_layout()
+    data = _fig_png(fig)
+    plt.close(fig)
+    return data
+
+
+def _table(rows: list[list], head: list[str]) -> str:
+    out = ["<table><tr>" + "".join(f"<th>{html.escape(h)}</th>" for h in head) + "</tr>"]
+    for r in rows:
+        out.append("<tr>" + "".join(f"<td>{html.escape(str(c))}</td>" for c in r) + "</tr>")
+    return "\n".join(out) + "</table>"
+
+
+def _fmt(x, nd=2):
+    return "-" if x is None else (f"{x:.{nd}f}" if isinstance(x, float) else str(x))
+
+
+def run_report(inputs: dict[str, Path], out: Path, params: dict, log) -> dict:
+    sections = []
+    ingest = read_json(inputs["ingest"] / "ingest.json")
+    cap = [f"<p>{len(ingest['images'])} images accepted, {len(ingest.get('rejected', []))} rejected, "
+           f"{len(ingest.get('skipped_non_images', []))} non-image files skipped.</p>"]
+    if ingest.get("rejected"):
+        cap.append(_table([[r["file"], r["reason"]] for r in ingest["rejected"]], ["file", "reason"]))
+    if "poses" in inputs:
+        poses = read_json(inputs["poses"] / "poses.json")
+        cap.append(f"<p>Structure from motion registered <b>{poses['registered']} of {poses['total']}</b> photos "
+                   f"({poses['rung']} mapping, mean reprojection error {poses['mean_reprojection_error_px']:.2f} px, "
+                   f"{poses['points']} sparse points).</p>")
+        if poses["unregistered"]:
+            cap.append(_table([[k, v] for k, v in poses["unregistered"].items()], ["photo", "why not registered"]))
+        cap.append(_table([[a.get("name"), a.get("registered"), _fmt(a.get("mean_reprojection_error")),
+                            _fmt(a.get("mean_track_length")), "yes" if a.get("passed") else "; ".join(a.get("why_not", [])),
+                            _fmt(a.get("seconds"), 1)] for a in poses["attempts"]],
+                          ["attempt", "registered", "reproj. px", "track length", "passed checks", "s"]))
+        for w in poses.get("warnings", []):
+            cap.append(f"<p class=warn>{html.escape(w)}</p>")
+    else:
+        cap.append(f"<p>Posed dataset ({html.escape(ingest.get('format', ''))}): structure from motion was not needed.</p>")
+    sections.append(("Capture", "\n".join(cap)))
+
+    views = read_json(inputs["views"] / "views.json")
+    sections.append(("Cameras", f"<p>{len(views['train'])} training views ({views['strategy']}), "
+                     f"{len(views['heldout'])} held out ({html.escape(views['heldout_source'])}).</p>"
+                     + _img_tag((inputs["views"] / "cameras_top.png").read_bytes(), alt="cameras from above")))
+
+    train = read_json(inputs["train"] / "train.json")
+    log_records = [json.loads(l) for l in (inputs["train"] / "train_log.jsonl").read_text().splitlines()]
+    events = [r for r in log_records if "event" in r]
+    sections.append(("Error against time",
+                     _img_tag(error_time_plot(log_records), alt="PSNR against training time")
+                     + f"<p>{train['steps']} steps in {train['train_seconds']:.0f} s on {train['device']}, "
+                       f"{train['parameters']:,} parameters, {_fmt(train['rays_per_s'], 0)} rays/s, "
+                       f"{_fmt(train['samples_per_ray'], 1)} samples per ray, {train['skipped_steps']} skipped steps.</p>"
+                     + _table([[r["step"], r["wall_s"], r["event"]] for r in events], ["step", "s", "event"])))
+
+    metrics = read_json(inputs["evaluate"] / "metrics.json")
+    rows, thumbs = [], []
+    from .common import read_image
+    scene = read_json(inputs["frame"] / "scene.json")
+    name_to_index = {n: i for i, n in enumerate(scene["names"])}
+    pick = set(np.linspace(0, len(metrics["views"]) - 1, min(params["thumbnails"], len(metrics["views"]))).astype(int).tolist()) if metrics["views"] else set()
+    for k, v in enumerate(metrics["views"]):
+        rows.append([v["name"], _fmt(v["psnr"]), _fmt(v["ssim"], 3)])
+        render = inputs["evaluate"] / v["file"]
+        if k in pick and render.exists():
+            import imageio.v3 as iio
+            r = iio.imread(render)
+            gt = read_image(inputs[scene_image_stage(inputs)] / scene["files"][name_to_index[v["name"]]],
+                            (r.shape[1], r.shape[0]), metrics["background"])
+            both = np.concatenate([(gt * 255 + 0.5).astype(np.uint8), r[..., :3]], 1)
+            thumbs.append(f"<figure>{_img_tag(iio.imwrite('<bytes>', both, extension='.png'), alt=v['name'], width=min(800, both.shape[1]))}"
+                          f"<figcaption>{html.escape(v['name'])}: ground truth | render, {v['psnr']:.2f} dB</figcaption></figure>")
+    mean = metrics["mean"]
+    sections.append(("Held-out views",
+                     f"<p>Mean over {metrics['n_views']} views: <b>PSNR {_fmt(mean['psnr'])} dB</b>, SSIM {_fmt(mean['ssim'], 3)}; "
+                     f"LPIPS {html.escape(metrics['lpips'])}. Image size {metrics['image_size']}, background {metrics['background']}.</p>"
+                     + "".join(thumbs) + _table(rows, ["view", "PSNR (dB)", "SSIM"])))
+
+    if "mesh" in inputs:
+        m = read_json(inputs["mesh"] / "mesh.json")
+        sections.append(("Mesh", f"<p>{m['vertices']:,} vertices, {m['faces']:,} faces, watertight: {m['watertight']}, "
+                         f"{m['components_dropped']} floater component(s) dropped, level alpha {m['level']}, "
+                         f"resolution {m['resolution']}, {m['frame']} frame. Files: mesh.ply, mesh.glb.</p>"
+                         + _img_tag(mesh_preview(inputs["mesh"] / "mesh.ply"), alt="mesh preview")))
+    if "video" in inputs:
+        vids = []
+        for name in sorted(p.name for p in inputs["video"].glob("*.mp4")):
+            data = base64.b64encode((inputs["video"] / name).read_bytes()).decode()
+            vids.append(f'<figure><video controls loop muted width="480" src="data:video/mp4;base64,{data}"></video>'
+                        f"<figcaption>{name}</figcaption></figure>")
+        sections.append(("Videos", "".join(vids)))
+
+    stage_rows = []
+    for name, entry in inputs.items():
+        man = read_json(entry / "manifest.json")
+        stage_rows.append([name, _fmt(man.get("seconds"), 1), man.get("created", ""), man.get("key", "")[:12]])
+    sections.append(("Stages", _table(stage_rows, ["stage", "seconds (when it ran)", "created", "cache key"])))
+    sections.append(("Left out", "<ul>" + "".join(f"<li>{html.escape(x)}</li>" for x in train["left_out"]) + "</ul>"))
+
+    body = "\n".join(f'<section id="{t.lower().replace(" ", "-")}"><h2>{t}</h2>\n{c}\n</section>' for t, c in sections)
+    page = f"""<!doctype html><html><head><meta charset="utf-8"><title>rtrf-pipeline report</title>
+<style>body{{font-family:sans-serif;max-width:1000px;margin:2em auto;color:#222}} table{{border-collapse:collapse;margin:.5em 0}}
+td,th{{border:1px solid #ccc;padding:2px 8px;font-size:13px}} figure{{display:inline-block;margin:4px}} .warn{{color:#a40}}</style>
+</head><body><h1>rtrf-pipeline report</h1>
+<p>Held-out PSNR <b>{_fmt(mean['psnr'])} dB</b> over {metrics['n_views']} views, trained {train['steps']} steps in {train['train_seconds']:.0f} s.</p>
+{body}</body></html>"""
+    (out / "report.html").write_text(page)
+    log(f"report.html: {len(sections)} sections, {len(page) / 1e6:.1f} MB")
+    return {"sections": [t for t, _ in sections]}
+
+
+def scene_image_stage(inputs: dict[str, Path]) -> str:
+    return "poses" if "poses" in inputs else "ingest"

@@ -1,0 +1,113 @@
+"""train: fit the radiance field to the training views; resumable from its checkpoint."""
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import fields
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from rtrf.encoding import resolution_for_voxels
+from rtrf.field import FieldConfig
+from rtrf.model import SceneModel, save_model
+from rtrf.trainer import RayBank, TrainConfig, Trainer, TrainingDiverged
+
+from ..errors import PipelineError
+from .common import background_for, load_views, pick_device, read_json, set_threads
+from .frame import load_scene
+
+
+def left_out(field_cfg: FieldConfig, background: str, scene: dict) -> list[str]:
+    """What this scene's model does without, and why."""
+    out = []
+    if field_cfg.curriculum_start == field_cfg.curriculum_end:
+        out.append("channel curriculum: off in this configuration (start == end)")
+    if background != "learned":
+        out.append(f"background model: none, the images are masked and composited over {background}")
+    if scene.get("times") is None:
+        out.append("time axes: none, the scene is static")
+    if not field_cfg.use_planes:
+        out.append("plane features: off (coordinate MLP only)")
+    return out
+
+
+def run_train(frame_entry: Path, views_entry: Path, image_entry: Path, out: Path, work: Path,
+              params: dict, log) -> dict:
+    tp = params["train"]
+    set_threads(tp["threads"])
+    device = pick_device(tp["device"])
+    scene, cams = load_scene(frame_entry)
+    views = read_json(views_entry / "views.json")
+    background = background_for(scene, tp["background"])
+    train_cams, images = load_views(scene, cams, image_entry, views["train_index"], tp["max_side"], background)
+    eval_index = views["heldout_index"][:: max(1, len(views["heldout_index"]) // max(1, tp["eval_views"]))][: tp["eval_views"]]
+    eval_set = load_views(scene, cams, image_entry, eval_index, tp["eval_max_side"], background) if eval_index else None
+    field_cfg = FieldConfig(**params["model"])
+    train_cfg = TrainConfig(**{f.name: tp[f.name] for f in fields(TrainConfig)})
+    train_cfg.seed = params["seed"]
+    torch.manual_seed(params["seed"])
+    aabb = torch.tensor(scene["aabb"], dtype=torch.float32)
+    size = (aabb[1] - aabb[0]).tolist()
+    occ = [max(4, round(train_cfg.occupancy_resolution * s / max(size))) for s in size]
+    model = SceneModel(field_cfg, aabb, resolution_for_voxels(train_cfg.voxels_init, size), background, occ,
+                       train_cfg.step_ratio, train_cfg.max_samples)
+    log_path = work / "train_log.jsonl"
+    ckpt = work / "checkpoint.pt"
+
+    def append(rec: dict) -> None:
+        with open(log_path, "a") as f:
+            f.write(json.dumps(rec) + "\n")
+
+    trainer = Trainer(model, train_cfg, RayBank.from_images(train_cams, images), eval_set, ckpt, append, device)
+    if trainer.load_checkpoint(ckpt):
+        log(f"resumed from checkpoint at step {trainer.step}")
+        append({"step": trainer.step, "wall_s": round(trainer.elapsed, 3), "event": f"resumed at step {trainer.step}"})
+    else:
+        log_path.unlink(missing_ok=True)
+    n_params = sum(p.numel() for p in model.parameters())
+    budget = f"{train_cfg.time_budget_s:.0f} s budget" if train_cfg.time_budget_s > 0 else f"{train_cfg.iters} steps"
+    log(f"{len(images)} views at {int(train_cams.width[0])}x{int(train_cams.height[0])}, {budget}, "
+        f"{n_params:,} parameters, background {background}, device {device}")
+    for line in left_out(field_cfg, background, scene):
+        log(f"left out: {line}")
+    total = train_cfg.iters if train_cfg.time_budget_s <= 0 else 1000
+    bar = tqdm(total=total, initial=int(trainer.progress() * total), desc="train", unit="step" if
+               train_cfg.time_budget_s <= 0 else "‰", dynamic_ncols=True, mininterval=1.0)
+
+    def progress(tr: Trainer, rec: dict) -> None:
+        bar.n = int(tr.progress() * total)
+        post = {"loss": f"{rec['loss']:.4f}" if rec["loss"] else "-", "psnr": f"{rec['psnr']:.2f}" if rec["psnr"] else "-",
+                "rays/s": f"{rec['rays_per_s']:.0f}"}
+        if rec.get("heldout_psnr"):
+            post["heldout"] = f"{rec['heldout_psnr']:.2f}"
+        bar.set_postfix(post)
+        bar.refresh()
+
+    t0 = time.time()
+    try:
+        trainer.train(progress)
+    except TrainingDiverged as e:
+        raise PipelineError(f"training diverged: {e}", "lower train.lr_grid / train.lr_net, or check the poses") from None
+    finally:
+        bar.close()
+    save_model(out / "model.pt", model, {"step": trainer.step, "elapsed_s": trainer.elapsed})
+    records = [json.loads(line) for line in log_path.read_text().splitlines()]
+    (out / "train_log.jsonl").write_text(log_path.read_text())
+    steps = [r for r in records if "loss" in r]
+    last = steps[-1] if steps else {}
+    heldout = [r for r in steps if r.get("heldout_psnr") is not None]
+    summary = {"steps": trainer.step, "train_seconds": round(trainer.elapsed, 2),
+               "stage_seconds_this_run": round(time.time() - t0, 2), "parameters": n_params,
+               "final_train_psnr": last.get("psnr"), "final_heldout_psnr": heldout[-1]["heldout_psnr"] if heldout else None,
+               "rays_per_s": float(np.mean([r["rays_per_s"] for r in steps])) if steps else None,
+               "samples_per_ray": float(np.mean([r["samples_per_ray"] for r in steps])) if steps else None,
+               "skipped_steps": trainer.skipped, "background": background, "device": str(device),
+               "resolution": model.resolution, "left_out": left_out(field_cfg, background, scene),
+               "image_size": [int(train_cams.width[0]), int(train_cams.height[0])]}
+    (out / "train.json").write_text(json.dumps(summary, indent=1))
+    log(f"{trainer.step} steps in {trainer.elapsed:.0f} s, train PSNR {summary['final_train_psnr'] or float('nan'):.2f} dB"
+        + (f", held-out PSNR {summary['final_heldout_psnr']:.2f} dB (log subset)" if heldout else ""))
+    return {k: summary[k] for k in ("steps", "train_seconds", "final_train_psnr", "final_heldout_psnr", "parameters")}

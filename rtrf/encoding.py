@@ -1,0 +1,129 @@
+"""Factorised grid encodings: TensoRF's vector-matrix (VM) and HexPlane's space-time planes.
+
+One class covers both. A *component* is a pair of factors; each factor is a grid over one axis
+(a line) or two axes (a plane) of the normalised input coordinate. The component's feature is the
+elementwise product of its two factors' bilinearly interpolated C channels, and the components'
+features are concatenated (RTRF, 3C values) or summed over components (TensoRF).
+
+Static VM:   ((0, 1), (2,)), ((0, 2), (1,)), ((1, 2), (0,))   - plane XY with line Z, ...
+HexPlane:    ((0, 1), (2, 3)), ((0, 2), (1, 3)), ((1, 2), (0, 3))  - plane XY with plane ZT, ...
+"""
+from __future__ import annotations
+
+import math
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+Axes = tuple[int, ...]
+Component = tuple[Axes, Axes]
+
+VM_COMPONENTS: tuple[Component, ...] = (((0, 1), (2,)), ((0, 2), (1,)), ((1, 2), (0,)))
+HEXPLANE_COMPONENTS: tuple[Component, ...] = (((0, 1), (2, 3)), ((0, 2), (1, 3)), ((1, 2), (0, 3)))
+
+
+class FactorisedGrid(nn.Module):
+    """Grid factors over axis pairs of a coordinate in [-1, 1]^D.
+
+    Args:
+        components: the (factor axes, factor axes) pairs, see the module docstring.
+        channels: C, channels per factor.
+        resolution: grid cells (vertices) per axis, length D.
+        init_std: factors start as N(0, init_std^2).
+        combine: "concat" -> (N, n_components * C); "sum" -> (N, C) summed over components.
+    """
+
+    def __init__(self, components: tuple[Component, ...], channels: int, resolution: list[int],
+                 init_std: float = 0.1, combine: str = "concat") -> None:
+        super().__init__()
+        if combine not in ("concat", "sum"):
+            raise ValueError(f"combine must be 'concat' or 'sum', got {combine!r}")
+        self.components = tuple((tuple(a), tuple(b)) for a, b in components)
+        self.channels = channels
+        self.combine = combine
+        self.resolution = list(resolution)
+        self.factors = nn.ParameterList()
+        for comp in self.components:
+            for axes in comp:
+                self.factors.append(nn.Parameter(init_std * torch.randn(self._shape(axes, self.resolution))))
+
+    @property
+    def out_dim(self) -> int:
+        return self.channels * (len(self.components) if self.combine == "concat" else 1)
+
+    def _shape(self, axes: Axes, resolution: list[int]) -> tuple[int, ...]:
+        # grid_sample's 2D input is (1, C, H, W) with x indexing W and y indexing H.
+        # A plane over (a, b) is stored as H = res[b], W = res[a]; a line over (a,) as (res[a], 1).
+        if len(axes) == 2:
+            return (1, self.channels, resolution[axes[1]], resolution[axes[0]])
+        return (1, self.channels, resolution[axes[0]], 1)
+
+    @staticmethod
+    def _sample(factor: torch.Tensor, coords: torch.Tensor, axes: Axes) -> torch.Tensor:
+        """Bilinear lookup of factor (1, C, H, W) at coords (N, D) -> (N, C)."""
+        if len(axes) == 2:
+            grid = coords[:, list(axes)]
+        else:
+            grid = torch.stack([torch.zeros_like(coords[:, axes[0]]), coords[:, axes[0]]], -1)
+        out = F.grid_sample(factor, grid.view(1, -1, 1, 2), mode="bilinear", align_corners=True)
+        return out.view(factor.shape[1], -1).t()
+
+    def forward(self, coords: torch.Tensor) -> torch.Tensor:
+        """coords (N, D) in [-1, 1] -> features (N, out_dim)."""
+        feats = []
+        for i, comp in enumerate(self.components):
+            a = self._sample(self.factors[2 * i], coords, comp[0])
+            b = self._sample(self.factors[2 * i + 1], coords, comp[1])
+            feats.append(a * b)
+        if self.combine == "sum":
+            return torch.stack(feats, 0).sum(0)
+        return torch.cat(feats, -1)
+
+    @torch.no_grad()
+    def upsample(self, resolution: list[int]) -> None:
+        """Resample every factor to a new per-axis resolution (bilinear, align_corners=True)."""
+        for i, comp in enumerate(self.components):
+            for j, axes in enumerate(comp):
+                k = 2 * i + j
+                shape = self._shape(axes, resolution)
+                self.factors[k] = nn.Parameter(F.interpolate(self.factors[k].data, size=shape[2:],
+                                                             mode="bilinear", align_corners=True))
+        self.resolution = list(resolution)
+
+    def smoothness(self) -> torch.Tensor:
+        """Mean squared first difference over every factor axis of extent > 1 (quadratic TV).
+
+        Axes of extent 1 (the width of a line, a 1x1 plane) contribute nothing: their difference
+        count is zero, and the term is guarded instead of dividing 0 by 0.
+        """
+        total = self.factors[0].new_zeros(())
+        for f in self.factors:
+            for dim in (2, 3):
+                if f.shape[dim] > 1:
+                    total = total + f.diff(dim=dim).square().mean()
+        return total
+
+    def l1(self) -> torch.Tensor:
+        """Mean absolute value over all factors."""
+        return sum(f.abs().mean() for f in self.factors) / len(self.factors)
+
+
+def log_spaced_resolutions(n_init: int, n_final: int, n_steps: int) -> list[int]:
+    """Voxel counts log-spaced from n_init to n_final (inclusive) over n_steps + 1 values.
+
+    Returns the total voxel count at each stage (TensoRF's N_voxel_list, without the first).
+    """
+    if n_steps <= 0:
+        return []
+    vals = torch.exp(torch.linspace(math.log(n_init), math.log(n_final), n_steps + 1))
+    return [int(round(v.item())) for v in vals[1:]]
+
+
+def resolution_for_voxels(n_voxels: int, aabb_size: list[float]) -> list[int]:
+    """Per-axis grid resolution with about n_voxels cells in total, cells cubic in world units."""
+    volume = 1.0
+    for s in aabb_size:
+        volume *= s
+    side = (volume / n_voxels) ** (1 / 3)
+    return [max(2, int(round(s / side))) for s in aabb_size]

@@ -1,0 +1,145 @@
+"""The RTRF radiance field: a coordinate MLP on raw xyz joined to multi-plane features.
+
+Static field of method.md: VM features (3 plane x line products, concatenated), weighted by the
+channel-wise curriculum, concatenated with the normalised coordinate and fed to a mixing MLP with
+a concatenation skip; density softplus(o0 + shift) (times the distance scale, so it is per world
+unit), colour from an SH + positional-encoding head on the remaining outputs.
+"""
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from .curriculum import ChannelCurriculum
+from .encoding import VM_COMPONENTS, FactorisedGrid
+from .sh import positional_encoding, sh_basis
+
+
+@dataclass
+class FieldConfig:
+    """Architecture of the field (what a checkpoint needs to rebuild it)."""
+
+    channels: int = 16            # C, channels per plane and per line
+    use_planes: bool = True       # False: pure coordinate MLP (the `coord-mlp` baseline)
+    use_coords: bool = True       # False: the MLP sees plane features only
+    mlp_width: int = 64           # mixing MLP width (reference: 256)
+    color_width: int = 64         # colour head width (reference: 256)
+    feature_dim: int = 27         # mixing-MLP outputs passed to the colour head
+    density_shift: float = -10.0  # sigma = softplus(o0 + shift)
+    distance_scale: float = 25.0  # multiplies sigma: reference ray distances are scaled by 25
+    sh_degree: int = 3
+    view_frequencies: int = 2     # positional-encoding frequencies of the view direction
+    init_std: float = 0.1         # planes and lines ~ N(0, init_std^2)
+    curriculum_start: float = 0.1 # training progress where channels start fading in
+    curriculum_end: float = 0.5   # ... and where all are on; equal values switch the curriculum off
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def _linear(n_in: int, n_out: int) -> nn.Linear:
+    layer = nn.Linear(n_in, n_out)
+    nn.init.xavier_uniform_(layer.weight, gain=nn.init.calculate_gain("relu"))
+    nn.init.zeros_(layer.bias)
+    return layer
+
+
+class RTRFField(nn.Module):
+    """Radiance field over an axis-aligned box.
+
+    Args:
+        config: architecture.
+        aabb: (2, 3) box in world units; points are normalised to [-1, 1]^3 inside it.
+        resolution: initial grid vertices per axis (3 ints).
+    """
+
+    def __init__(self, config: FieldConfig, aabb: torch.Tensor, resolution: list[int]) -> None:
+        super().__init__()
+        if not (config.use_planes or config.use_coords):
+            raise ValueError("the field needs planes, coordinates or both")
+        self.config = config
+        self.register_buffer("aabb", torch.as_tensor(aabb, dtype=torch.float32).reshape(2, 3).clone())
+        c = config
+        self.grid = FactorisedGrid(VM_COMPONENTS, c.channels, resolution, c.init_std) if c.use_planes else None
+        n_grid = self.grid.out_dim if self.grid is not None else 0
+        n_in = n_grid + (3 if c.use_coords else 0)
+        self.curriculum = ChannelCurriculum(c.curriculum_start, c.curriculum_end, c.channels,
+                                            len(VM_COMPONENTS))
+        self.l1 = _linear(n_in, c.mlp_width)
+        self.l2 = _linear(c.mlp_width, c.mlp_width)
+        self.l3 = _linear(n_in + c.mlp_width, c.mlp_width)
+        self.l4 = _linear(c.mlp_width, 1 + c.feature_dim)
+        n_view = (c.sh_degree + 1) ** 2 + 3 + 6 * c.view_frequencies
+        self.c1 = _linear(n_view + c.feature_dim, c.color_width)
+        self.c2 = _linear(c.color_width, 3)
+
+    def normalize(self, xyz: torch.Tensor) -> torch.Tensor:
+        """World points (N, 3) -> box coordinates in [-1, 1]^3 (outside points land outside)."""
+        return 2 * (xyz - self.aabb[0]) / (self.aabb[1] - self.aabb[0]) - 1
+
+    def query(self, xyz: torch.Tensor, progress: float | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """Density and colour features at world points.
+
+        xyz: (N, 3) world units. progress: training progress in [0, 1) for the curriculum, None
+        when evaluating. Returns sigma (N,) per world unit (>= 0) and features (N, feature_dim).
+        """
+        xn = self.normalize(xyz)
+        parts = []
+        if self.grid is not None:
+            w = self.curriculum.weights(progress)
+            if w is not None and not bool(w.any()):
+                # Before the curriculum starts the planes contribute zeros: skip computing them.
+                parts.append(xn.new_zeros(xn.shape[0], self.grid.out_dim))
+            else:
+                f = self.grid(xn)
+                parts.append(f if w is None else f * w.to(f.device, f.dtype))
+        if self.config.use_coords:
+            parts.append(xn)
+        u = torch.cat(parts, -1) if len(parts) > 1 else parts[0]
+        h = F.relu(self.l2(F.relu(self.l1(u))))
+        o = self.l4(F.relu(self.l3(torch.cat([u, h], -1))))
+        pre = (o[:, 0].float() + self.config.density_shift).clamp(max=1e4)
+        sigma = F.softplus(pre) * self.config.distance_scale
+        return sigma, o[:, 1:]
+
+    def density(self, xyz: torch.Tensor) -> torch.Tensor:
+        """sigma (N,) per world unit at world points (N, 3), as at evaluation."""
+        return self.query(xyz, None)[0]
+
+    def color(self, features: torch.Tensor, dirs: torch.Tensor) -> torch.Tensor:
+        """RGB (N, 3) in [0, 1] from features (N, feature_dim) and unit view directions (N, 3)."""
+        c = self.config
+        view = [sh_basis(dirs, c.sh_degree), features.to(dirs.dtype), dirs,
+                positional_encoding(dirs, c.view_frequencies)]
+        return torch.sigmoid(self.c2(F.relu(self.c1(torch.cat(view, -1)))))
+
+
+class DirectionalBackground(nn.Module):
+    """Learned background colour for unmasked captures: a small MLP on the view direction.
+
+    Lets the field leave distant scenery to the background instead of filling the box with fog.
+    """
+
+    def __init__(self, width: int = 32, sh_degree: int = 3) -> None:
+        super().__init__()
+        self.sh_degree = sh_degree
+        self.l1 = _linear((sh_degree + 1) ** 2, width)
+        self.l2 = _linear(width, 3)
+
+    def forward(self, dirs: torch.Tensor) -> torch.Tensor:
+        """Unit directions (N, 3) -> RGB (N, 3) in [0, 1]."""
+        return torch.sigmoid(self.l2(F.relu(self.l1(sh_basis(dirs, self.sh_degree)))))
+
+
+class ConstantBackground(nn.Module):
+    """A fixed background colour (masked data composited over white, black, ...)."""
+
+    def __init__(self, rgb: tuple[float, float, float]) -> None:
+        super().__init__()
+        self.register_buffer("rgb", torch.tensor(rgb, dtype=torch.float32))
+
+    def forward(self, dirs: torch.Tensor) -> torch.Tensor:
+        return self.rgb.to(dirs.device).expand(dirs.shape[0], 3)

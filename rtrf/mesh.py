@@ -1,0 +1,419 @@
+"""Coloured triangle meshes from a density field: dense grid, marching cubes, floaters, colours.
+
+The field is given as two callables that take and return torch tensors on `device`:
+
+- `density_fn(points (M, 3) float32, world units) -> sigma (M,)`, volume density per world unit
+  (the sigma of the volume rendering equation, after its activation, >= 0);
+- `color_fn(points (M, 3) float32, dirs (M, 3) float32 unit) -> rgb (M, 3)` in 0..1 (tensor or
+  numpy array). `extract_mesh` calls it with the mesh vertices and `dirs = -normal`, the inward
+  direction, i.e. the direction of a view ray that looks at the vertex from straight outside.
+
+Two ways to colour vertices (capture-notes, "Mesh from a density field"):
+
+- the simple one: query the field's colour at the vertex with the view direction `dirs`,
+  `color_fn = lambda p, d: field.color(p, d)`; fast, but the surface sits at a low alpha level
+  where colour may be washed out;
+- a short inward ray (nerfstudio's texturing idea): render a ray that starts just outside the
+  surface and points inward, `color_fn = inward_ray_color_fn(render_fn, offset, length)` (see
+  `inward_ray_colors`), which composites what a camera looking at the surface would see.
+
+The level is set on alpha = 1 - exp(-sigma * step) rather than on sigma, so that the same level
+means the same opacity whatever the scene scale; `step` defaults to the length of one grid cell's
+diagonal (world units), and can be set to the renderer's step size instead.
+
+Memory: the only grid-sized array is one float32 (R, R, R) grid (512 MB at 512^3), converted to
+alpha in place; points are generated and evaluated in chunks of `chunk` points.
+"""
+from __future__ import annotations
+
+import os
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+import trimesh
+
+DensityFn = Callable[[torch.Tensor], torch.Tensor]
+ColorFn = Callable[[torch.Tensor, torch.Tensor], "torch.Tensor | np.ndarray"]
+RenderFn = Callable[[torch.Tensor, torch.Tensor, float, float], "torch.Tensor | np.ndarray"]
+
+DEFAULT_GREY = (200, 200, 200, 255)
+"""RGBA vertex colour used when no colour function is given."""
+
+
+class EmptyFieldError(ValueError):
+    """The grid holds no surface: every alpha is below the level (nothing is opaque enough)."""
+
+
+class FullFieldError(ValueError):
+    """The grid holds no surface: every alpha is above the level (the whole box is occupied)."""
+
+
+class DecimationUnavailableError(RuntimeError):
+    """`max_faces` was requested but no mesh decimation backend is installed."""
+
+
+@dataclass
+class MeshResult:
+    """A mesh extracted from a field.
+
+    mesh: trimesh.Trimesh, world units, built with process=False, faces wound outward,
+        vertex colours (V, 4) RGBA uint8 in `mesh.visual.vertex_colors`.
+    stats: {"vertices", "faces", "components_kept", "components_dropped", "faces_dropped",
+        "volume" (world units^3), "watertight", "bounds" ([[min xyz], [max xyz]]), "level" (alpha),
+        "step" (world units), "alpha_min", "alpha_max", "resolution" ([Rx, Ry, Rz]), "decimated",
+        "seconds"}.
+    """
+
+    mesh: trimesh.Trimesh
+    stats: dict = field(default_factory=dict)
+
+
+# -- grid ------------------------------------------------------------------------------------
+
+def _resolution3(resolution: int | tuple) -> tuple[int, int, int]:
+    if isinstance(resolution, (int, np.integer)):
+        res = (int(resolution),) * 3
+    else:
+        res = tuple(int(r) for r in resolution)
+    if len(res) != 3 or min(res) < 2:
+        raise ValueError(f"resolution must be an int or 3 ints, each >= 2, got {resolution!r}")
+    return res  # type: ignore[return-value]
+
+
+def _aabb_numpy(aabb) -> np.ndarray:
+    if hasattr(aabb, "detach"):
+        aabb = aabb.detach().cpu().numpy()
+    box = np.asarray(aabb, np.float64).reshape(2, 3)
+    if not np.all(box[1] > box[0]):
+        raise ValueError(f"aabb must be [[min xyz], [max xyz]] with max > min, got {box.tolist()}")
+    return box
+
+
+def _to_numpy(x) -> np.ndarray:
+    if hasattr(x, "detach"):
+        x = x.detach().float().cpu().numpy()
+    return np.asarray(x)
+
+
+def grid_spacing(aabb, resolution: int | tuple) -> np.ndarray:
+    """(3,) distance between neighbouring grid vertices, world units: (max - min) / (R - 1)."""
+    box = _aabb_numpy(aabb)
+    return (box[1] - box[0]) / (np.array(_resolution3(resolution), np.float64) - 1)
+
+
+@torch.no_grad()
+def density_grid(density_fn: DensityFn, aabb, resolution: int | tuple, chunk: int = 2 ** 18,
+                 device: torch.device | str = "cpu") -> np.ndarray:
+    """Density sampled at the vertices of a regular grid spanning `aabb`.
+
+    density_fn: (M, 3) float32 tensor of world points on `device` -> (M,) sigma per world unit.
+    aabb: (2, 3) [[min xyz], [max xyz]], world units (tensor or array).
+    resolution: R or (Rx, Ry, Rz) vertices per axis; vertex i on axis a sits at
+        linspace(min[a], max[a], R[a])[i], so the spacing is (max - min) / (R - 1).
+    chunk: points per density_fn call (bounds the memory of the field evaluation).
+    Returns (Rx, Ry, Rz) float32 numpy array indexed [ix, iy, iz].
+    """
+    box = _aabb_numpy(aabb)
+    res = _resolution3(resolution)
+    axes = [torch.linspace(float(box[0, a]), float(box[1, a]), res[a], dtype=torch.float64,
+                           device=device).to(torch.float32) for a in range(3)]
+    total = res[0] * res[1] * res[2]
+    out = np.empty(total, np.float32)
+    plane = res[1] * res[2]
+    chunk = max(1, int(chunk))
+    for start in range(0, total, chunk):
+        idx = torch.arange(start, min(start + chunk, total), device=device, dtype=torch.int64)
+        ix = torch.div(idx, plane, rounding_mode="floor")
+        rem = idx - ix * plane
+        iy = torch.div(rem, res[2], rounding_mode="floor")
+        iz = rem - iy * res[2]
+        pts = torch.stack([axes[0][ix], axes[1][iy], axes[2][iz]], dim=-1)
+        sigma = density_fn(pts)
+        sigma = sigma.reshape(-1)
+        if sigma.shape[0] != pts.shape[0]:
+            raise ValueError(f"density_fn returned {sigma.shape[0]} values for {pts.shape[0]} points")
+        out[start:start + len(idx)] = sigma.detach().to(torch.float32).cpu().numpy()
+    return out.reshape(res)
+
+
+def density_to_alpha_(grid: np.ndarray, step: float) -> np.ndarray:
+    """In place: sigma grid -> alpha = 1 - exp(-max(sigma, 0) * step); NaN becomes 0.
+
+    grid: float32 array of sigma per world unit; step: world units. Returns `grid`.
+    """
+    np.nan_to_num(grid, copy=False, nan=0.0, posinf=np.finfo(np.float32).max, neginf=0.0)
+    np.maximum(grid, 0.0, out=grid)
+    np.multiply(grid, np.float32(-step), out=grid)
+    np.exp(grid, out=grid)
+    np.subtract(np.float32(1.0), grid, out=grid)
+    return grid
+
+
+# -- extraction ------------------------------------------------------------------------------
+
+def decimation_available() -> bool:
+    """Whether `max_faces` can be honoured (trimesh's quadric decimation needs fast_simplification)."""
+    try:
+        import fast_simplification  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+def _check_decimation(max_faces: int | None) -> None:
+    if max_faces is None:
+        return
+    if int(max_faces) < 4:
+        raise ValueError(f"max_faces must be at least 4, got {max_faces}")
+    if not decimation_available():
+        raise DecimationUnavailableError(
+            "max_faces needs mesh decimation, which trimesh does through the optional package "
+            "'fast-simplification' (not installed): install it (pip install fast-simplification) "
+            "or leave max_faces unset")
+
+
+def _decimate(mesh: trimesh.Trimesh, max_faces: int) -> trimesh.Trimesh:
+    simple = mesh.simplify_quadric_decimation(face_count=int(max_faces))
+    return trimesh.Trimesh(np.asarray(simple.vertices), np.asarray(simple.faces), process=False)
+
+
+def _drop_floaters(mesh: trimesh.Trimesh, min_component_fraction: float) -> tuple[trimesh.Trimesh, int, int, int]:
+    """(mesh of kept components, kept, dropped, faces dropped)."""
+    parts = mesh.split(only_watertight=False)
+    if len(parts) <= 1:
+        return mesh, max(1, len(parts)), 0, 0
+    counts = np.array([len(p.faces) for p in parts])
+    total = counts.sum()
+    keep = counts >= float(min_component_fraction) * total
+    keep[int(np.argmax(counts))] = True
+    kept = [p for p, k in zip(parts, keep) if k]
+    out = kept[0] if len(kept) == 1 else trimesh.util.concatenate(kept)
+    out = trimesh.Trimesh(np.asarray(out.vertices), np.asarray(out.faces), process=False)
+    return out, int(keep.sum()), int((~keep).sum()), int(counts[~keep].sum())
+
+
+@torch.no_grad()
+def _vertex_colors(color_fn: ColorFn | None, vertices: np.ndarray, normals: np.ndarray,
+                   chunk: int, device) -> np.ndarray:
+    n = len(vertices)
+    rgba = np.empty((n, 4), np.uint8)
+    if color_fn is None:
+        rgba[:] = DEFAULT_GREY
+        return rgba
+    rgba[:, 3] = 255
+    for start in range(0, n, chunk):
+        sl = slice(start, min(start + chunk, n))
+        pts = torch.from_numpy(np.ascontiguousarray(vertices[sl], np.float32)).to(device)
+        dirs = torch.from_numpy(np.ascontiguousarray(-normals[sl], np.float32)).to(device)
+        rgb = _to_numpy(color_fn(pts, dirs)).reshape(-1, 3).astype(np.float32)
+        if len(rgb) != sl.stop - sl.start:
+            raise ValueError(f"color_fn returned {len(rgb)} colours for {sl.stop - sl.start} points")
+        rgba[sl, :3] = np.round(np.clip(np.nan_to_num(rgb), 0.0, 1.0) * 255.0).astype(np.uint8)
+    return rgba
+
+
+def extract_mesh(density_fn: DensityFn, color_fn: ColorFn | None, aabb, resolution: int | tuple = 256,
+                 level_alpha: float = 0.005, step: float | None = None,
+                 min_component_fraction: float = 0.02, max_faces: int | None = None,
+                 chunk: int = 2 ** 18, device: torch.device | str = "cpu") -> MeshResult:
+    """Mesh the surface alpha = `level_alpha` of a density field inside `aabb`.
+
+    density_fn: (M, 3) float32 world points -> (M,) sigma per world unit (see module doc).
+    color_fn: (points (M, 3), dirs (M, 3) = -outward normal) -> rgb (M, 3) in 0..1, or None for
+        a uniform grey (`DEFAULT_GREY`).
+    aabb: (2, 3) [[min xyz], [max xyz]] world units; resolution: R or (Rx, Ry, Rz) grid vertices.
+    level_alpha: iso level on alpha = 1 - exp(-sigma * step) (TensoRF uses 0.005).
+    step: world units; None means the length of one grid cell's diagonal,
+        ||(max - min) / (R - 1)||. Pass the renderer's step size to match its opacities.
+    min_component_fraction: connected components with fewer than this fraction of all faces are
+        dropped as floaters (the largest component is always kept); 0 keeps everything.
+    max_faces: decimate to at most this many faces (needs fast-simplification; raises
+        `DecimationUnavailableError` up front when it is missing); None keeps every face.
+    chunk: points per density_fn / color_fn call; device: where the points are made.
+
+    Marching cubes runs on the alpha grid with gradient_direction="ascent", so faces wind outward
+    (positive volume). A surface that reaches the box's faces is left open there (not
+    watertight). Raises `EmptyFieldError` when max alpha <= level and `FullFieldError` when
+    min alpha >= level (no level crossing, so no surface).
+    """
+    from skimage.measure import marching_cubes
+
+    t0 = time.perf_counter()
+    _check_decimation(max_faces)
+    box = _aabb_numpy(aabb)
+    res = _resolution3(resolution)
+    spacing = grid_spacing(box, res)
+    if step is None:
+        step = float(np.linalg.norm(spacing))
+    if not step > 0:
+        raise ValueError(f"step must be positive, got {step}")
+    if not 0.0 < level_alpha < 1.0:
+        raise ValueError(f"level_alpha must lie strictly between 0 and 1, got {level_alpha}")
+
+    grid = density_grid(density_fn, box, res, chunk=chunk, device=device)
+    alpha = density_to_alpha_(grid, step)
+    a_min, a_max = float(alpha.min()), float(alpha.max())
+    where = f"in the box {box.tolist()} at resolution {list(res)} (step {step:.4g})"
+    if a_max <= level_alpha:
+        raise EmptyFieldError(
+            f"no surface: the largest alpha {where} is {a_max:.4g}, not above the level "
+            f"{level_alpha:.4g}; the field is empty there (check the box, or lower level_alpha)")
+    if a_min >= level_alpha:
+        raise FullFieldError(
+            f"no surface: the smallest alpha {where} is {a_min:.4g}, not below the level "
+            f"{level_alpha:.4g}; the whole box is occupied (enlarge the box, or raise level_alpha)")
+
+    verts, faces, _, _ = marching_cubes(alpha, level=float(level_alpha),
+                                        spacing=tuple(float(s) for s in spacing),
+                                        gradient_direction="ascent", allow_degenerate=False)
+    del alpha, grid
+    if len(faces) == 0:
+        raise EmptyFieldError(f"no surface: marching cubes found no faces {where} at level {level_alpha:.4g}")
+    verts = verts.astype(np.float64) + box[0]
+    mesh = trimesh.Trimesh(verts, faces.astype(np.int64), process=False)
+    mesh, kept, dropped, faces_dropped = _drop_floaters(mesh, min_component_fraction)
+
+    decimated = False
+    if max_faces is not None and len(mesh.faces) > int(max_faces):
+        mesh = _decimate(mesh, int(max_faces))
+        decimated = True
+
+    normals = np.asarray(mesh.vertex_normals, np.float64)
+    colors = _vertex_colors(color_fn, np.asarray(mesh.vertices), normals, chunk, device)
+    mesh = trimesh.Trimesh(np.asarray(mesh.vertices), np.asarray(mesh.faces),
+                           vertex_colors=colors, process=False)
+    stats = {
+        "vertices": int(len(mesh.vertices)),
+        "faces": int(len(mesh.faces)),
+        "components_kept": kept,
+        "components_dropped": dropped,
+        "faces_dropped": faces_dropped,
+        "volume": float(mesh.volume),
+        "watertight": bool(mesh.is_watertight),
+        "bounds": np.asarray(mesh.bounds).tolist(),
+        "level": float(level_alpha),
+        "step": float(step),
+        "alpha_min": a_min,
+        "alpha_max": a_max,
+        "resolution": list(res),
+        "decimated": decimated,
+        "seconds": time.perf_counter() - t0,
+    }
+    return MeshResult(mesh, stats)
+
+
+# -- colours from short inward rays ----------------------------------------------------------
+
+@torch.no_grad()
+def inward_ray_colors(render_fn: RenderFn, vertices, normals, offset: float, length: float,
+                      chunk: int = 2 ** 16, device: torch.device | str = "cpu") -> np.ndarray:
+    """Colour surface points by rendering a short ray that looks at each one from outside.
+
+    vertices: (M, 3) world points; normals: (M, 3) outward normals (normalised here), tensors or
+    arrays. Ray k starts at vertices[k] + offset * n_k and points along -n_k; it is rendered over
+    t in [0, length] (world units; `length` is the whole ray, so it crosses the surface when
+    length > offset; e.g. offset = 2 voxels, length = 4 voxels).
+    render_fn(origins (m, 3) float32, dirs (m, 3) float32 unit, near: float, far: float)
+        -> rgb (m, 3) in 0..1, called with at most `chunk` rays at a time on `device`.
+    Returns (M, 3) float32 numpy array.
+    """
+    v = torch.as_tensor(_to_numpy(vertices), dtype=torch.float32).reshape(-1, 3)
+    n = torch.as_tensor(_to_numpy(normals), dtype=torch.float32).reshape(-1, 3)
+    if v.shape != n.shape:
+        raise ValueError(f"vertices {tuple(v.shape)} and normals {tuple(n.shape)} differ in shape")
+    n = n / n.norm(dim=-1, keepdim=True).clamp_min(1e-12)
+    out = np.empty((len(v), 3), np.float32)
+    for start in range(0, len(v), chunk):
+        sl = slice(start, min(start + chunk, len(v)))
+        nn = n[sl].to(device)
+        origins = v[sl].to(device) + float(offset) * nn
+        rgb = _to_numpy(render_fn(origins, -nn, 0.0, float(length))).reshape(-1, 3)
+        if len(rgb) != sl.stop - sl.start:
+            raise ValueError(f"render_fn returned {len(rgb)} colours for {sl.stop - sl.start} rays")
+        out[sl] = rgb
+    return out
+
+
+def inward_ray_color_fn(render_fn: RenderFn, offset: float, length: float, chunk: int = 2 ** 16,
+                        device: torch.device | str = "cpu") -> ColorFn:
+    """A `color_fn` for `extract_mesh` that uses `inward_ray_colors` (dirs = -normal)."""
+    def color_fn(points: torch.Tensor, dirs: torch.Tensor) -> np.ndarray:
+        return inward_ray_colors(render_fn, points, -dirs, offset, length, chunk=chunk, device=device)
+    return color_fn
+
+
+# -- output ----------------------------------------------------------------------------------
+
+def _check_similarity(transform: np.ndarray) -> np.ndarray:
+    t = np.asarray(transform, np.float64)
+    if t.shape != (4, 4):
+        raise ValueError(f"transform must be a 4x4 matrix, got shape {t.shape}")
+    if not np.allclose(t[3], [0, 0, 0, 1]):
+        raise ValueError(f"transform's last row must be [0, 0, 0, 1], got {t[3].tolist()}")
+    a = t[:3, :3]
+    s2 = np.mean(np.sum(a * a, axis=0))
+    if s2 <= 0 or not np.allclose(a.T @ a, s2 * np.eye(3), rtol=1e-6, atol=1e-9 * max(1.0, s2)):
+        raise ValueError("transform must be a similarity (rotation times uniform scale, plus translation)")
+    return t
+
+
+def _atomic_export(mesh: trimesh.Trimesh, path: Path, file_type: str, **kwargs) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    try:
+        data = mesh.export(file_type=file_type, **kwargs)
+        tmp.write_bytes(data if isinstance(data, bytes) else data.encode())
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+
+
+def save_mesh(mesh: trimesh.Trimesh, ply_path: str | Path, glb_path: str | Path | None = None,
+              transform: np.ndarray | None = None) -> trimesh.Trimesh:
+    """Write a binary PLY (with RGBA uint8 vertex colours) and optionally a GLB.
+
+    transform: optional (4, 4) similarity (rotation times uniform scale, plus translation)
+        applied to a copy of the mesh before writing, e.g. the inverse of the scene normalisation
+        to go back to the capture's own frame; `mesh` itself is not changed.
+    Each file is written to a temporary name in its folder and then renamed. Returns the mesh as
+    written.
+    """
+    out = mesh.copy()
+    if transform is not None:
+        out.apply_transform(_check_similarity(transform))
+    _atomic_export(out, Path(ply_path), "ply", encoding="binary")
+    if glb_path is not None:
+        _atomic_export(out, Path(glb_path), "glb")
+    return out
+
+
+# -- evaluation ------------------------------------------------------------------------------
+
+def fscore(pred: trimesh.Trimesh, gt: trimesh.Trimesh, threshold: float, n_samples: int = 100000,
+           seed: int = 0) -> dict[str, float]:
+    """Surface precision, recall and F-score at a distance threshold.
+
+    n_samples points are sampled uniformly (by area) on each surface; precision is the fraction of
+    pred points within `threshold` (world units) of the nearest gt point, recall the fraction of
+    gt points within `threshold` of the nearest pred point, fscore = 2PR / (P + R) (0 when both
+    are 0). Both surfaces are sampled with the same `seed`, so a mesh against itself scores 1.
+    Returns {"precision", "recall", "fscore", "threshold", "n_samples"}.
+    """
+    from scipy.spatial import cKDTree
+
+    if len(pred.faces) == 0 or len(gt.faces) == 0:
+        raise ValueError("fscore needs two meshes with faces")
+    p, _ = trimesh.sample.sample_surface(pred, int(n_samples), seed=seed)
+    g, _ = trimesh.sample.sample_surface(gt, int(n_samples), seed=seed)
+    d_pg, _ = cKDTree(g).query(p, k=1)
+    d_gp, _ = cKDTree(p).query(g, k=1)
+    precision = float(np.mean(d_pg <= threshold))
+    recall = float(np.mean(d_gp <= threshold))
+    f = 0.0 if precision + recall == 0 else 2 * precision * recall / (precision + recall)
+    return {"precision": precision, "recall": recall, "fscore": float(f),
+            "threshold": float(threshold), "n_samples": int(n_samples)}

@@ -1,0 +1,61 @@
+"""A binary occupancy grid over the scene box that lets the sampler skip empty space."""
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+
+class OccupancyGrid(nn.Module):
+    """Cells of the box marked occupied where the field's opacity can be seen.
+
+    Args:
+        aabb: (2, 3) box, world units.
+        resolution: cells per axis (3 ints).
+    All cells start occupied; `update` re-marks them from the field's density.
+    """
+
+    def __init__(self, aabb: torch.Tensor, resolution: list[int]) -> None:
+        super().__init__()
+        self.register_buffer("aabb", torch.as_tensor(aabb, dtype=torch.float32).reshape(2, 3).clone())
+        self.register_buffer("occupied", torch.ones(*resolution, dtype=torch.bool))
+
+    @property
+    def resolution(self) -> torch.Tensor:
+        return torch.tensor(self.occupied.shape, device=self.aabb.device)
+
+    def cell_index(self, xyz: torch.Tensor) -> torch.Tensor:
+        """World points (N, 3) -> integer cell indices (N, 3), clamped into the grid."""
+        res = self.resolution
+        ijk = ((xyz - self.aabb[0]) / (self.aabb[1] - self.aabb[0]) * res).long()
+        return torch.minimum(ijk.clamp(min=0), res - 1)
+
+    def query(self, xyz: torch.Tensor) -> torch.Tensor:
+        """Occupancy (N,) bool at world points (N, 3); points outside the box are empty."""
+        inside = ((xyz >= self.aabb[0]) & (xyz <= self.aabb[1])).all(-1)
+        ijk = self.cell_index(xyz)
+        return self.occupied[ijk[:, 0], ijk[:, 1], ijk[:, 2]] & inside
+
+    @torch.no_grad()
+    def update(self, density_fn, step: float, threshold: float, dilation: int = 3,
+               chunk: int = 65536, generator: torch.Generator | None = None) -> float:
+        """Re-mark cells: occupied where alpha = 1 - exp(-sigma * step) > threshold.
+
+        sigma is taken at one jittered point per cell (density_fn: (M, 3) -> (M,)), then
+        max-pooled over `dilation`^3 cells so thin surfaces survive. Returns the occupied fraction.
+        """
+        res = self.occupied.shape
+        device = self.aabb.device
+        axes = [torch.arange(n, device=device, dtype=torch.float32) for n in res]
+        ijk = torch.stack(torch.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)
+        size = (self.aabb[1] - self.aabb[0]) / torch.tensor(res, device=device)
+        alpha = torch.empty(ijk.shape[0], device=device)
+        for s in range(0, ijk.shape[0], chunk):
+            jitter = torch.rand(ijk[s:s + chunk].shape, generator=generator, device="cpu").to(device)
+            pts = self.aabb[0] + (ijk[s:s + chunk] + jitter) * size
+            alpha[s:s + chunk] = 1 - torch.exp(-density_fn(pts).float() * step)
+        grid = alpha.reshape(1, 1, *res)
+        if dilation > 1:
+            grid = F.max_pool3d(grid, dilation, stride=1, padding=dilation // 2)
+        self.occupied = grid[0, 0] > threshold
+        return float(self.occupied.float().mean())

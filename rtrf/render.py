@@ -1,0 +1,173 @@
+"""Ray-box intersection, stratified sampling with empty-space skipping, and compositing.
+
+Samples are held as a dense (R, S) layout with a validity mask; the network runs only on the
+valid (packed) samples, so skipped space costs nothing but index bookkeeping. Compositing is in
+float32 and telescoping, so the weights of a ray sum to at most 1 by construction.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+from .occupancy import OccupancyGrid
+
+SIGMA_MAX = 1e10
+"""Densities are clamped to this (per world unit) before compositing; +inf becomes it."""
+
+
+def ray_aabb(origins: torch.Tensor, dirs: torch.Tensor, aabb: torch.Tensor,
+             near: float = 0.0) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Slab intersection of rays with a box.
+
+    origins, dirs: (R, 3); aabb: (2, 3). Returns t_near (R,), t_far (R,) (clamped to start at
+    `near`, so rays starting inside the box begin at `near`) and hit (R,) bool (t_far > t_near).
+    Rays parallel to a face are handled by the sign-preserving reciprocal (no NaN).
+    """
+    tiny = 1e-12
+    safe = torch.where(dirs.abs() < tiny, torch.full_like(dirs, tiny) * torch.where(dirs < 0, -1.0, 1.0), dirs)
+    inv = 1.0 / safe
+    t0 = (aabb[0] - origins) * inv
+    t1 = (aabb[1] - origins) * inv
+    t_near = torch.minimum(t0, t1).amax(-1).clamp(min=near)
+    t_far = torch.maximum(t0, t1).amin(-1)
+    hit = t_far > t_near
+    return t_near, torch.where(hit, t_far, t_near), hit
+
+
+@dataclass
+class Samples:
+    """Packed samples along a batch of R rays.
+
+    ray: (M,) long, the ray of each valid sample; slot: (M,) long, its index along the ray;
+    xyz: (M, 3) world positions; delta: (M,) segment lengths, world units; t: (M,) distance;
+    n_slots: S, the dense width.
+    """
+
+    ray: torch.Tensor
+    slot: torch.Tensor
+    xyz: torch.Tensor
+    delta: torch.Tensor
+    t: torch.Tensor
+    n_slots: int
+
+
+def sample_rays(origins: torch.Tensor, dirs: torch.Tensor, aabb: torch.Tensor, step: float,
+                occupancy: OccupancyGrid | None = None, jitter: bool = False,
+                generator: torch.Generator | None = None, max_samples: int = 1024,
+                near: float = 0.0) -> Samples:
+    """Stratified samples every `step` world units inside the box, empty cells dropped.
+
+    With `jitter`, each ray gets its own uniform offset in [0, step) (per-ray stratified
+    jitter; the reference shares one offset across the batch). Returns packed Samples.
+    """
+    t_near, t_far, hit = ray_aabb(origins, dirs, aabb, near)
+    span = (t_far - t_near).max() if hit.any() else torch.zeros(())
+    n = int(min(max_samples, max(1, int(torch.ceil(span / step).item()))))
+    r = origins.shape[0]
+    offset = (torch.rand(r, 1, generator=generator, device="cpu").to(origins.device)
+              if jitter else torch.full((r, 1), 0.5, device=origins.device))
+    t = t_near[:, None] + (torch.arange(n, device=origins.device, dtype=origins.dtype) + offset) * step
+    valid = (t < t_far[:, None]) & hit[:, None]
+    ray, slot = valid.nonzero(as_tuple=True)
+    tt = t[ray, slot]
+    xyz = origins[ray] + dirs[ray] * tt[:, None]
+    if occupancy is not None and ray.numel():
+        keep = occupancy.query(xyz)
+        ray, slot, tt, xyz = ray[keep], slot[keep], tt[keep], xyz[keep]
+    delta = torch.full_like(tt, step)
+    return Samples(ray, slot, xyz, delta, tt, n)
+
+
+def composite_weights(sigma: torch.Tensor, delta: torch.Tensor) -> torch.Tensor:
+    """Volume-rendering weights from densities and segment lengths along rays.
+
+    sigma, delta: (R, S), sigma per world unit (>= 0, +inf allowed), delta world units (>= 0).
+    Returns weights (R, S), float32: w_i = T_i - T_{i+1} with T_i = exp(-sum_{j<i} sigma_j delta_j).
+    The weights are non-negative and sum to 1 - T_S <= 1; gradients stay finite.
+    """
+    sigma = torch.nan_to_num(sigma.float(), nan=0.0, posinf=SIGMA_MAX).clamp(0.0, SIGMA_MAX)
+    tau = sigma * delta.float().clamp(min=0.0)
+    cum = torch.cumsum(tau, dim=-1)
+    trans = torch.exp(-torch.cat([torch.zeros_like(cum[:, :1]), cum], -1))  # (R, S+1)
+    return (trans[:, :-1] - trans[:, 1:]).clamp(min=0.0)
+
+
+def scatter_dense(values: torch.Tensor, samples: Samples, n_rays: int) -> torch.Tensor:
+    """Packed per-sample values (M, ...) -> dense (R, S, ...) with zeros at empty slots."""
+    out = values.new_zeros((n_rays, samples.n_slots) + tuple(values.shape[1:]))
+    out[samples.ray, samples.slot] = values
+    return out
+
+
+@dataclass
+class RenderOutput:
+    """Per-ray results: rgb (R, 3), depth (R,) expected distance (far where empty), acc (R,) opacity,
+    n_samples: valid samples evaluated by the network."""
+
+    rgb: torch.Tensor
+    depth: torch.Tensor
+    acc: torch.Tensor
+    n_samples: int
+
+
+def render_rays(field, background, origins: torch.Tensor, dirs: torch.Tensor, step: float,
+                occupancy: OccupancyGrid | None = None, progress: float | None = None,
+                jitter: bool = False, generator: torch.Generator | None = None,
+                color_threshold: float = 1e-4, max_samples: int = 1024, near: float = 0.0) -> RenderOutput:
+    """Render R rays through `field` (RTRFField-like) over `background`.
+
+    Colour is evaluated only at samples whose weight exceeds `color_threshold` (the reference's
+    rule; weights are detached for the selection only).
+    """
+    r = origins.shape[0]
+    s = sample_rays(origins, dirs, field.aabb, step, occupancy, jitter, generator, max_samples, near)
+    bg = background(dirs)
+    if s.ray.numel() == 0:
+        zeros = origins.new_zeros(r)
+        return RenderOutput(bg, zeros, zeros, 0)
+    sigma, feats = field.query(s.xyz, progress)
+    weights = composite_weights(scatter_dense(sigma, s, r), scatter_dense(s.delta, s, r))
+    w = weights[s.ray, s.slot]
+    use = w.detach() > color_threshold
+    rgb_s = torch.zeros(s.ray.shape[0], 3, device=origins.device, dtype=torch.float32)
+    if bool(use.any()):
+        rgb_s = rgb_s.index_put((use.nonzero(as_tuple=True)[0],),
+                                field.color(feats[use], dirs[s.ray[use]]).float())
+    acc = weights.sum(-1)
+    rgb = torch.zeros(r, 3, device=origins.device).index_add(0, s.ray, w[:, None] * rgb_s)
+    t_dense = scatter_dense(s.t, s, r)
+    depth = (weights * t_dense).sum(-1)
+    rgb = rgb + (1 - acc)[:, None] * bg
+    return RenderOutput(rgb, depth, acc, int(s.ray.numel()))
+
+
+@torch.no_grad()
+def render_chunked(field, background, origins: torch.Tensor, dirs: torch.Tensor, step: float,
+                   occupancy: OccupancyGrid | None = None, chunk: int = 8192, near: float = 0.0) -> RenderOutput:
+    """Evaluation rendering of many rays in memory-bounded chunks (no gradients)."""
+    outs = [render_rays(field, background, origins[i:i + chunk], dirs[i:i + chunk], step,
+                        occupancy, None, near=near) for i in range(0, origins.shape[0], chunk)]
+    return RenderOutput(torch.cat([o.rgb for o in outs]), torch.cat([o.depth for o in outs]),
+                        torch.cat([o.acc for o in outs]), sum(o.n_samples for o in outs))
+
+
+@torch.no_grad()
+def render_segment(field, origins: torch.Tensor, dirs: torch.Tensor, near: float, far: float,
+                   n_samples: int = 32) -> torch.Tensor:
+    """Colour seen along short rays over t in [near, far], no background: rgb (R, 3) in [0, 1].
+
+    The composite is normalised by the ray's opacity (a ray that sees nothing returns the colour
+    at its last sample), so surface colours are not darkened by the missing background.
+    """
+    r = origins.shape[0]
+    delta = (far - near) / n_samples
+    t = near + (torch.arange(n_samples, device=origins.device, dtype=origins.dtype) + 0.5) * delta
+    xyz = (origins[:, None] + dirs[:, None] * t[None, :, None]).reshape(-1, 3)
+    sigma, feats = field.query(xyz, None)
+    d = dirs[:, None].expand(r, n_samples, 3).reshape(-1, 3)
+    rgb = field.color(feats, d).float().reshape(r, n_samples, 3)
+    weights = composite_weights(sigma.reshape(r, n_samples), torch.full((r, n_samples), delta, device=origins.device))
+    acc = weights.sum(-1, keepdim=True)
+    out = (weights[..., None] * rgb).sum(1)
+    return torch.where(acc > 1e-6, out / acc.clamp(min=1e-6), rgb[:, -1])

@@ -1,0 +1,25 @@
+"""Schedules expressed in training progress p in [0, 1], so an iteration count and a time
+budget drive the same run: p = step / iters, or p = elapsed / budget."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+
+@dataclass
+class EventSchedule:
+    """Events at fixed progress points; `due` reports each one once, in order."""
+
+    points: list[float]
+    next_index: int = 0
+
+    def due(self, progress: float) -> list[int]:
+        fired = []
+        while self.next_index < len(self.points) and progress >= self.points[self.next_index]:
+            fired.append(self.next_index)
+            self.next_index += 1
+        return fired
+
+
+def decayed_lr(base: float, progress: float, since: float, final_factor: float) -> float:
+    """Exponential decay to `final_factor` over a whole run, restarted at progress `since`."""
+    return base * final_factor ** max(0.0, progress - since)

@@ -1,0 +1,301 @@
+"""Training loop for a SceneModel on a bank of rays: schedules, NaN guard, log, resumable checkpoints."""
+from __future__ import annotations
+
+import copy
+import json
+import math
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+import torch
+
+from .cameras import Cameras
+from .encoding import log_spaced_resolutions, resolution_for_voxels
+from .field import FieldConfig
+from .model import SceneModel
+from .schedule import EventSchedule, decayed_lr
+
+CHECKPOINT_FORMAT = "rtrf-train-checkpoint-v1"
+
+
+@dataclass
+class TrainConfig:
+    """Optimisation schedule. Every point in time is a fraction of training progress (0..1)."""
+
+    iters: int = 3000                   # steps when no time budget is set
+    time_budget_s: float = 0.0          # > 0: progress = elapsed / budget and the run ends with it
+    batch_rays: int = 4096
+    lr_grid: float = 0.02               # planes and lines
+    lr_net: float = 1e-3                # MLPs and background
+    lr_final_factor: float = 0.1        # exponential decay to this over a run
+    lr_reset_on_upsample: bool = True   # the decay restarts at each grid upsample
+    voxels_init: int = 48 ** 3          # grid size at the start
+    voxels_final: int = 128 ** 3        # ... and after the last upsample
+    upsample_at: list[float] = field(default_factory=lambda: [0.12, 0.17, 0.23, 0.3, 0.37, 0.43, 0.5])
+    occupancy_at: list[float] = field(default_factory=lambda: [0.067, 0.133])
+    occupancy_resolution: int = 128     # cells along the longest box side
+    occupancy_threshold: float = 1e-4   # alpha of one sample step below which a cell is empty
+    step_ratio: float = 0.5             # sample spacing / grid cell size
+    max_samples: int = 1024             # cap on samples across the box diagonal
+    tv_weight: float = 9e-4             # quadratic smoothness on planes and lines
+    l1_weight: float = 8e-5             # L1 on planes and lines ...
+    l1_weight_late: float = 4e-5        # ... after the first occupancy update
+    log_every: int = 50
+    eval_every: int = 250               # held-out PSNR on a small fixed subset
+    checkpoint_every: int = 250
+    max_bad_steps: int = 20             # consecutive non-finite steps before giving up
+    seed: int = 0
+
+
+@dataclass
+class RayBank:
+    """All training rays: origins, dirs (N, 3) float32; rgb (N, 3) in [0, 1]."""
+
+    origins: torch.Tensor
+    dirs: torch.Tensor
+    rgb: torch.Tensor
+
+    @staticmethod
+    def from_images(cameras: Cameras, images: list[np.ndarray]) -> "RayBank":
+        o, d, c = [], [], []
+        for i, img in enumerate(images):
+            oi, di = cameras.rays(i)
+            o.append(oi)
+            d.append(di)
+            c.append(torch.from_numpy(np.ascontiguousarray(img[..., :3], dtype=np.float32)).reshape(-1, 3))
+        return RayBank(torch.cat(o), torch.cat(d), torch.cat(c))
+
+    def to(self, device) -> "RayBank":
+        return RayBank(self.origins.to(device), self.dirs.to(device), self.rgb.to(device))
+
+
+class TrainingDiverged(RuntimeError):
+    """Raised after `max_bad_steps` consecutive non-finite steps."""
+
+
+def mse_to_psnr(mse: float) -> float:
+    return -10.0 * math.log10(max(mse, 1e-10))
+
+
+class Trainer:
+    """Trains a SceneModel; every `checkpoint_every` steps it writes a checkpoint it can resume from.
+
+    eval_set: a few (cameras, images) at low resolution for the held-out PSNR in the log.
+    log_fn: receives each log record (a dict) — the caller appends it as a JSON line.
+    """
+
+    def __init__(self, model: SceneModel, config: TrainConfig, rays: RayBank,
+                 eval_set: tuple[Cameras, list[np.ndarray]] | None = None,
+                 checkpoint_path: Path | None = None, log_fn: Callable[[dict], None] | None = None,
+                 device: torch.device | str = "cpu") -> None:
+        self.model = model.to(device)
+        self.cfg = config
+        self.rays = rays.to(device)
+        self.eval_set = eval_set
+        self.checkpoint_path = checkpoint_path
+        self.log_fn = log_fn or (lambda rec: None)
+        self.device = torch.device(device)
+        self.generator = torch.Generator().manual_seed(config.seed)
+        n_up = len(config.upsample_at)
+        self.voxel_steps = log_spaced_resolutions(config.voxels_init, config.voxels_final, n_up)
+        self.upsamples = EventSchedule(list(config.upsample_at))
+        self.occupancy_updates = EventSchedule(list(config.occupancy_at))
+        self.step = 0
+        self.elapsed = 0.0
+        self.lr_since = 0.0
+        self.lr_mult = 1.0
+        self.skipped = 0
+        self.bad_in_a_row = 0
+        self.l1_weight = config.l1_weight
+        self.optimizer = self._make_optimizer()
+        self._good = None
+
+    # -- schedule ------------------------------------------------------------------------
+    def progress(self) -> float:
+        if self.cfg.time_budget_s > 0:
+            return min(1.0, self.elapsed / self.cfg.time_budget_s)
+        return min(1.0, self.step / max(1, self.cfg.iters))
+
+    def done(self) -> bool:
+        return self.progress() >= 1.0
+
+    def _make_optimizer(self) -> torch.optim.Optimizer:
+        grid = list(self.model.field.grid.parameters()) if self.model.field.grid is not None else []
+        grid_ids = {id(p) for p in grid}
+        net = [p for p in self.model.parameters() if id(p) not in grid_ids]
+        groups = [{"params": net, "lr": self.cfg.lr_net, "base_lr": self.cfg.lr_net}]
+        if grid:
+            groups.append({"params": grid, "lr": self.cfg.lr_grid, "base_lr": self.cfg.lr_grid})
+        return torch.optim.Adam(groups, betas=(0.9, 0.99))
+
+    def _set_lr(self, progress: float) -> None:
+        for g in self.optimizer.param_groups:
+            g["lr"] = decayed_lr(g["base_lr"], progress, self.lr_since, self.cfg.lr_final_factor) * self.lr_mult
+
+    def _apply_events(self, progress: float) -> list[str]:
+        events = []
+        for k in self.occupancy_updates.due(progress):
+            frac = self.model.occupancy.update(self.model.field.density, self.model.step,
+                                               self.cfg.occupancy_threshold, generator=self.generator)
+            self.l1_weight = self.cfg.l1_weight_late
+            events.append(f"occupancy update {k + 1}: {frac:.1%} of cells occupied")
+        for k in self.upsamples.due(progress):
+            if self.model.field.grid is None:
+                continue
+            size = (self.model.aabb[1] - self.model.aabb[0]).tolist()
+            res = resolution_for_voxels(self.voxel_steps[k], size)
+            self.model.set_resolution(res)
+            self.optimizer = self._make_optimizer()
+            if self.cfg.lr_reset_on_upsample:
+                self.lr_since = progress
+            events.append(f"grid upsampled to {res}")
+        return events
+
+    # -- one step --------------------------------------------------------------------------
+    def _loss(self, progress: float) -> tuple[torch.Tensor, float, int]:
+        n = self.rays.rgb.shape[0]
+        idx = torch.randint(0, n, (self.cfg.batch_rays,), generator=self.generator).to(self.device)
+        out = self.model.render(self.rays.origins[idx], self.rays.dirs[idx], progress, jitter=True,
+                                generator=self.generator)
+        mse = torch.mean((out.rgb - self.rays.rgb[idx]) ** 2)
+        loss = mse
+        grid = self.model.field.grid
+        if grid is not None and self.cfg.tv_weight > 0:
+            loss = loss + self.cfg.tv_weight * grid.smoothness()
+        if grid is not None and self.l1_weight > 0:
+            loss = loss + self.l1_weight * grid.l1()
+        return loss, float(mse.detach()), out.n_samples
+
+    def _finite_grads(self) -> bool:
+        grads = [p.grad for p in self.model.parameters() if p.grad is not None]
+        return all(bool(torch.isfinite(g).all()) for g in grads)
+
+    def _snapshot(self) -> None:
+        self._good = (copy.deepcopy(self.model.state_dict()), copy.deepcopy(self.optimizer.state_dict()),
+                      list(self.model.resolution))
+
+    def _restore(self) -> None:
+        if self._good is None:
+            return
+        state, opt, res = self._good
+        if res != self.model.resolution:
+            self.model.set_resolution(res)
+            self.optimizer = self._make_optimizer()
+        self.model.load_state_dict(state)
+        self.optimizer.load_state_dict(opt)
+
+    # -- evaluation on the small held-out subset ----------------------------------------------
+    @torch.no_grad()
+    def heldout_psnr(self) -> float | None:
+        if not self.eval_set:
+            return None
+        cams, images = self.eval_set
+        vals = []
+        for i, img in enumerate(images):
+            rgb = self.model.render_camera(cams, i)["rgb"]
+            vals.append(mse_to_psnr(float(np.mean((rgb - img[..., :3]) ** 2))))
+        return float(np.mean(vals))
+
+    # -- the loop ------------------------------------------------------------------------------
+    def train(self, progress_bar=None) -> SceneModel:
+        """Run until progress reaches 1, resuming from the checkpoint when one exists."""
+        cfg = self.cfg
+        window_rays, window_samples, window_time, window_mse = 0, 0, 0.0, []
+        self._snapshot()
+        while not self.done():
+            t0 = time.perf_counter()
+            p = self.progress()
+            events = self._apply_events(p)
+            self._set_lr(p)
+            loss, mse, n_samples = self._loss(p)
+            self.optimizer.zero_grad(set_to_none=True)
+            ok = math.isfinite(float(loss.detach()))
+            if ok:
+                loss.backward()
+                ok = self._finite_grads()
+            if ok:
+                self.optimizer.step()
+                self.bad_in_a_row = 0
+                window_mse.append(mse)
+            else:
+                self.skipped += 1
+                self.bad_in_a_row += 1
+                self.lr_mult *= 0.5
+                self._restore()
+                events.append(f"non-finite loss or gradient: step skipped, state restored, lr x{self.lr_mult:g}")
+                if self.bad_in_a_row >= cfg.max_bad_steps:
+                    raise TrainingDiverged(f"{self.bad_in_a_row} consecutive non-finite steps at step {self.step}")
+            self.step += 1
+            dt = time.perf_counter() - t0
+            self.elapsed += dt
+            window_rays += cfg.batch_rays
+            window_samples += n_samples
+            window_time += dt
+            for e in events:
+                self.log_fn({"step": self.step, "wall_s": round(self.elapsed, 3), "event": e})
+            last = self.done()
+            if self.step % cfg.log_every == 0 or last:
+                rec = {"step": self.step, "wall_s": round(self.elapsed, 3), "progress": round(self.progress(), 4),
+                       "loss": float(loss.detach()) if ok else None,
+                       "psnr": mse_to_psnr(float(np.mean(window_mse))) if window_mse else None,
+                       "rays_per_s": round(window_rays / max(window_time, 1e-9), 1),
+                       "samples_per_ray": round(window_samples / max(window_rays, 1), 2),
+                       "skipped": self.skipped, "lr_net": self.optimizer.param_groups[0]["lr"]}
+                if self.step % cfg.eval_every == 0 or last:
+                    t1 = time.perf_counter()
+                    rec["heldout_psnr"] = self.heldout_psnr()
+                    self.elapsed += time.perf_counter() - t1
+                self.log_fn(rec)
+                if progress_bar is not None:
+                    progress_bar(self, rec)
+                window_rays, window_samples, window_time, window_mse = 0, 0, 0.0, []
+                if ok:
+                    self._snapshot()
+            if self.checkpoint_path is not None and (self.step % cfg.checkpoint_every == 0) and not last:
+                self.save_checkpoint(self.checkpoint_path)
+        return self.model
+
+    # -- checkpoints ----------------------------------------------------------------------------
+    def state(self) -> dict:
+        return {"step": self.step, "elapsed": self.elapsed, "lr_since": self.lr_since,
+                "lr_mult": self.lr_mult, "skipped": self.skipped, "l1_weight": self.l1_weight,
+                "upsample_next": self.upsamples.next_index, "occupancy_next": self.occupancy_updates.next_index}
+
+    def save_checkpoint(self, path: Path) -> None:
+        """Model arguments + state_dict, optimiser, schedule position and RNG states; atomic."""
+        path = Path(path)
+        tmp = path.with_suffix(".tmp")
+        torch.save({"format": CHECKPOINT_FORMAT, "model_args": self.model.constructor_args(),
+                    "model": self.model.state_dict(), "optimizer": self.optimizer.state_dict(),
+                    "state": self.state(), "train_config": asdict(self.cfg),
+                    "generator": self.generator.get_state(), "torch_rng": torch.get_rng_state()}, tmp)
+        tmp.replace(path)
+
+    def load_checkpoint(self, path: Path) -> bool:
+        """Resume from `path`; False (and nothing changed) when it is missing or unreadable."""
+        path = Path(path)
+        if not path.exists():
+            return False
+        try:
+            data = torch.load(path, map_location="cpu", weights_only=True)
+        except Exception:  # truncated or foreign file: start over rather than crash
+            return False
+        if data.get("format") != CHECKPOINT_FORMAT:
+            return False
+        args = data["model_args"]
+        self.model.set_resolution(args["resolution"])
+        self.model.occupancy.occupied = torch.ones(args["occupancy_resolution"], dtype=torch.bool)
+        self.model.load_state_dict(data["model"])
+        self.model.to(self.device)
+        s = data["state"]
+        self.step, self.elapsed, self.lr_since = s["step"], s["elapsed"], s["lr_since"]
+        self.lr_mult, self.skipped, self.l1_weight = s["lr_mult"], s["skipped"], s["l1_weight"]
+        self.upsamples.next_index, self.occupancy_updates.next_index = s["upsample_next"], s["occupancy_next"]
+        self.optimizer = self._make_optimizer()
+        self.optimizer.load_state_dict(data["optimizer"])
+        self.generator.set_state(data["generator"])
+        torch.set_rng_state(data["torch_rng"])
+        return True

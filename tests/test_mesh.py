@@ -1,0 +1,187 @@
+import math
+
+import numpy as np
+import pytest
+import torch
+import trimesh
+
+from rtrf.mesh import (DecimationUnavailableError, EmptyFieldError, FullFieldError, MeshResult,
+                       decimation_available, density_grid, extract_mesh, fscore, grid_spacing,
+                       inward_ray_color_fn, inward_ray_colors, save_mesh)
+
+R_SPHERE = 0.5
+BOX = torch.tensor([[-0.55, -0.55, -0.55], [0.55, 0.55, 0.55]])
+
+
+def sphere_density(p: torch.Tensor) -> torch.Tensor:
+    return torch.where(p.norm(dim=-1) < R_SPHERE, 1e3, 0.0)
+
+
+def position_color(p: torch.Tensor, d: torch.Tensor) -> torch.Tensor:
+    return (p - BOX[0]) / (BOX[1] - BOX[0])
+
+
+@pytest.fixture(scope="module")
+def sphere() -> MeshResult:
+    return extract_mesh(sphere_density, position_color, BOX, resolution=128)
+
+
+def test_density_grid_vertices_and_chunking():
+    box = torch.tensor([[0.0, -1.0, 2.0], [1.0, 1.0, 3.0]])
+
+    def f(p):
+        return p[:, 0] + 10 * p[:, 1] + 100 * p[:, 2]
+
+    res = (3, 4, 5)
+    grid = density_grid(f, box, res, chunk=7)
+    assert grid.shape == res and grid.dtype == np.float32
+    xs, ys, zs = (np.linspace(box[0, a].item(), box[1, a].item(), res[a]) for a in range(3))
+    ref = xs[:, None, None] + 10 * ys[None, :, None] + 100 * zs[None, None, :]
+    assert np.allclose(grid, ref, atol=1e-4)
+    assert np.array_equal(grid, density_grid(f, box, res, chunk=1000))
+    assert np.allclose(grid_spacing(box, res), [0.5, 2 / 3, 0.25])
+
+
+def test_sphere_mesh(sphere):
+    mesh, stats = sphere.mesh, sphere.stats
+    voxel = float(grid_spacing(BOX, 128).max())
+    radius = np.linalg.norm(mesh.vertices, axis=1)
+    assert np.all(np.abs(radius - R_SPHERE) <= voxel)
+    true_volume = 4 / 3 * math.pi * R_SPHERE ** 3
+    assert mesh.volume > 0  # outward winding
+    assert mesh.volume == pytest.approx(true_volume, rel=0.03)
+    assert mesh.is_watertight and stats["watertight"]
+    assert stats["faces"] == len(mesh.faces) and stats["vertices"] == len(mesh.vertices)
+    assert stats["components_kept"] == 1 and stats["components_dropped"] == 0
+    assert stats["resolution"] == [128, 128, 128] and stats["level"] == 0.005
+    assert stats["step"] == pytest.approx(float(np.linalg.norm(grid_spacing(BOX, 128))))
+    # outward normals, colours from the colour function
+    assert np.mean(np.sum(mesh.vertex_normals * mesh.vertices, axis=1) > 0) > 0.99
+    colors = mesh.visual.vertex_colors
+    assert colors.dtype == np.uint8 and colors.shape == (len(mesh.vertices), 4)
+    expected = np.round(np.clip(position_color(torch.from_numpy(mesh.vertices).float(), None).numpy(), 0, 1) * 255)
+    assert np.abs(colors[:, :3].astype(int) - expected).max() <= 1
+    assert np.all(colors[:, 3] == 255)
+
+
+def test_level_on_alpha_uses_cell_diagonal_step():
+    # a smooth field whose alpha crosses the level exactly at radius 0.4
+    box = torch.tensor([[-0.6] * 3, [0.6] * 3])
+    res = 40
+    step = float(np.linalg.norm(grid_spacing(box, res)))
+    sigma_at_level = -math.log(1 - 0.005) / step
+
+    def f(p):
+        return sigma_at_level * torch.exp(-(p.norm(dim=-1) - 0.4) / 0.05)
+
+    out = extract_mesh(f, None, box, resolution=res)
+    assert out.mesh.volume == pytest.approx(4 / 3 * math.pi * 0.4 ** 3, rel=0.02)
+    assert np.all(out.mesh.visual.vertex_colors == [200, 200, 200, 255])
+    # an explicit, 10x larger step moves the surface outwards
+    bigger = extract_mesh(f, None, box, resolution=res, step=10 * step)
+    assert bigger.mesh.volume > 1.3 * out.mesh.volume
+
+
+def test_floater_removed():
+    box = torch.tensor([[-1.0] * 3, [1.0] * 3])
+    blob = torch.tensor([0.8, 0.8, 0.8])
+
+    def f(p):
+        inside = (p.norm(dim=-1) < R_SPHERE) | ((p - blob).norm(dim=-1) < 0.04)
+        return torch.where(inside, 1e3, 0.0)
+
+    out = extract_mesh(f, None, box, resolution=48)
+    assert out.stats["components_kept"] == 1 and out.stats["components_dropped"] == 1
+    assert out.stats["faces_dropped"] > 0
+    assert np.linalg.norm(out.mesh.vertices, axis=1).max() < 0.6
+    kept_all = extract_mesh(f, None, box, resolution=48, min_component_fraction=0.0)
+    assert kept_all.stats["components_kept"] == 2
+
+
+def test_empty_and_full_fields_raise_clear_errors():
+    with pytest.raises(EmptyFieldError, match=r"largest alpha .* is 0.*level 0\.005"):
+        extract_mesh(lambda p: torch.zeros(len(p)), None, BOX, resolution=8)
+    with pytest.raises(FullFieldError, match=r"smallest alpha .* is 1.*level 0\.005"):
+        extract_mesh(lambda p: torch.full((len(p),), 1e4), None, BOX, resolution=8)
+    assert issubclass(EmptyFieldError, ValueError) and issubclass(FullFieldError, ValueError)
+
+
+def test_max_faces():
+    if decimation_available():
+        out = extract_mesh(sphere_density, None, BOX, resolution=32, max_faces=500)
+        assert len(out.mesh.faces) <= 500 and out.stats["decimated"]
+    else:
+        with pytest.raises(DecimationUnavailableError, match="fast-simplification"):
+            extract_mesh(sphere_density, None, BOX, resolution=32, max_faces=500)
+
+
+def test_inward_ray_colors_builds_rays_in_chunks():
+    calls = []
+
+    def render_fn(origins, dirs, near, far):
+        calls.append((origins.clone(), dirs.clone(), near, far))
+        return torch.sigmoid(origins)
+
+    v = np.random.default_rng(0).normal(size=(10, 3))
+    n = 3.0 * v  # not unit on purpose
+    rgb = inward_ray_colors(render_fn, v, n, offset=0.1, length=0.3, chunk=4)
+    assert rgb.shape == (10, 3) and rgb.dtype == np.float32
+    assert [len(c[0]) for c in calls] == [4, 4, 2]
+    origins = torch.cat([c[0] for c in calls]).numpy()
+    dirs = torch.cat([c[1] for c in calls]).numpy()
+    unit = v / np.linalg.norm(v, axis=1, keepdims=True)
+    assert np.allclose(origins, v + 0.1 * unit, atol=1e-6)
+    assert np.allclose(dirs, -unit, atol=1e-6)
+    assert all(c[2] == 0.0 and c[3] == pytest.approx(0.3) for c in calls)
+
+    # as a colour function of extract_mesh: rays start outside the sphere and point inwards
+    seen = []
+
+    def render_colour(origins, dirs, near, far):
+        seen.append((origins.norm(dim=-1).min().item(), (dirs * origins).sum(-1).max().item()))
+        return torch.full((len(origins), 3), 0.5)
+
+    out = extract_mesh(sphere_density, inward_ray_color_fn(render_colour, 0.05, 0.1), BOX, resolution=24)
+    assert min(s[0] for s in seen) > R_SPHERE
+    assert max(s[1] for s in seen) < 0
+    assert np.all(out.mesh.visual.vertex_colors[:, :3] == 128)
+
+
+def test_ply_round_trip_and_glb(sphere, tmp_path):
+    ply, glb = tmp_path / "m.ply", tmp_path / "m.glb"
+    save_mesh(sphere.mesh, ply, glb)
+    assert ply.read_bytes().startswith(b"ply\nformat binary_little_endian")
+    loaded = trimesh.load(ply)
+    assert len(loaded.vertices) == len(sphere.mesh.vertices)
+    assert np.array_equal(loaded.visual.vertex_colors, sphere.mesh.visual.vertex_colors)
+    scene = trimesh.load(glb)
+    geom = list(scene.geometry.values())[0] if isinstance(scene, trimesh.Scene) else scene
+    assert len(geom.vertices) == len(sphere.mesh.vertices)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["m.glb", "m.ply"]  # no temporaries left
+
+
+def test_save_mesh_transform(sphere, tmp_path):
+    angle = np.radians(30)
+    t = np.eye(4)
+    t[:3, :3] = 2.0 * np.array([[np.cos(angle), -np.sin(angle), 0], [np.sin(angle), np.cos(angle), 0], [0, 0, 1]])
+    t[:3, 3] = [1.0, -2.0, 3.0]
+    before = sphere.mesh.vertices.copy()
+    written = save_mesh(sphere.mesh, tmp_path / "t.ply", transform=t)
+    assert np.array_equal(sphere.mesh.vertices, before)  # input untouched
+    loaded = trimesh.load(tmp_path / "t.ply")
+    expected = before @ t[:3, :3].T + t[:3, 3]
+    assert np.allclose(loaded.vertices, expected, atol=1e-5)
+    assert np.allclose(written.vertices, expected)
+    assert loaded.volume == pytest.approx(8 * sphere.mesh.volume, rel=1e-4)
+    with pytest.raises(ValueError, match="similarity"):
+        save_mesh(sphere.mesh, tmp_path / "bad.ply", transform=np.diag([1.0, 2.0, 1.0, 1.0]))
+
+
+def test_fscore(sphere):
+    same = fscore(sphere.mesh, sphere.mesh, threshold=0.005, n_samples=20000)
+    assert same["precision"] == same["recall"] == same["fscore"] == 1.0
+    shifted = sphere.mesh.copy()
+    shifted.apply_translation([0.05, 0.0, 0.0])
+    moved = fscore(shifted, sphere.mesh, threshold=0.005, n_samples=20000)
+    assert moved["fscore"] < 0.5
+    assert 0.0 <= moved["precision"] <= 1.0 and 0.0 <= moved["recall"] <= 1.0

@@ -1,0 +1,137 @@
+"""Tests for pipeline.pose_eval: Umeyama alignment, pose comparison, reference loading."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from pipeline.pose_eval import compare_poses, load_reference, umeyama
+from rtrf.cameras import OPENGL_TO_OPENCV, Cameras
+
+DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
+
+
+def _orbit(n: int = 8, seed: int = 0) -> Cameras:
+    """n cameras on a noisy circle, each looking at the origin (OpenCV axes)."""
+    rng = np.random.default_rng(seed)
+    c2w = np.tile(np.eye(4), (n, 1, 1))
+    for i in range(n):
+        a = 2 * np.pi * i / n
+        centre = np.array([3 * np.cos(a), 3 * np.sin(a), 0.5]) + 0.1 * rng.normal(size=3)
+        z = -centre / np.linalg.norm(centre)
+        x = np.cross(z, [0.0, 0.0, 1.0])
+        x /= np.linalg.norm(x)
+        y = np.cross(z, x)
+        c2w[i, :3, :3] = np.stack([x, y, z], 1)
+        c2w[i, :3, 3] = centre
+    return Cameras(c2w, 500.0, 500.0, 320.0, 240.0, 640, 480)
+
+
+def _similarity(seed: int = 1) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    t = np.eye(4)
+    t[:3, :3] = 2.7 * Rotation.random(random_state=seed).as_matrix()
+    t[:3, 3] = rng.normal(size=3) * 5
+    return t
+
+
+def test_umeyama_recovers_similarity():
+    rng = np.random.default_rng(0)
+    src = rng.normal(size=(20, 3))
+    rot = Rotation.random(random_state=3).as_matrix()
+    s, t = 0.37, np.array([1.0, -2.0, 3.5])
+    dst = s * src @ rot.T + t
+    s_hat, rot_hat, t_hat = umeyama(src, dst)
+    assert abs(s_hat - s) < 1e-9
+    assert np.abs(rot_hat - rot).max() < 1e-9
+    assert np.abs(t_hat - t).max() < 1e-9
+    assert np.linalg.det(rot_hat) == pytest.approx(1.0)
+
+
+def test_umeyama_rejects_too_few_points():
+    with pytest.raises(ValueError):
+        umeyama(np.zeros((2, 3)), np.zeros((2, 3)))
+
+
+def test_compare_poses_similarity_gives_zero_error():
+    cams = _orbit()
+    names = [f"img{i:02d}.jpg" for i in range(len(cams))]
+    moved = cams.transformed(_similarity())
+    # reference names are stems, the other set keeps extensions: matched by stem
+    err = compare_poses(names, cams, [n[:-4] for n in names], moved)
+    assert err.n_shared == len(cams) and err.n_reference == len(cams)
+    assert err.rotation_max_deg < 1e-5
+    assert err.position_median_frac < 1e-9
+
+
+def test_compare_poses_perturbed_camera():
+    cams = _orbit()
+    names = [f"img{i:02d}" for i in range(len(cams))]
+    ref = cams.transformed(_similarity())
+    perturbed = Cameras(cams.c2w.copy(), cams.fx, cams.fy, cams.cx, cams.cy, cams.width, cams.height)
+    # rotate camera 3 by 7 degrees about its own centre: alignment (on centres) is unchanged
+    perturbed.c2w[3, :3, :3] = Rotation.from_rotvec(np.radians(7.0) * np.array([0.6, 0.0, 0.8])).as_matrix() \
+        @ perturbed.c2w[3, :3, :3]
+    err = compare_poses(names, perturbed, names, ref)
+    assert err.rotation_max_deg == pytest.approx(7.0, abs=1e-6)
+    assert err.rotation_median_deg < 1e-5
+    assert err.position_median_frac < 1e-9
+
+
+def test_compare_poses_subset_and_position_error():
+    cams = _orbit(10)
+    names = [f"v{i}" for i in range(10)]
+    ref = cams.transformed(_similarity())
+    err = compare_poses(names[:6], cams.subset(np.arange(6)), names, ref)
+    assert err.n_shared == 6 and err.n_reference == 10
+    assert err.position_median_frac < 1e-9
+    # centres jittered by 1 % of the extent: the median position error is of that order
+    rng = np.random.default_rng(5)
+    jittered = Cameras(cams.c2w.copy(), cams.fx, cams.fy, cams.cx, cams.cy, cams.width, cams.height)
+    extent = np.max(np.linalg.norm(cams.centers[:, None] - cams.centers[None], axis=-1))
+    step = rng.normal(size=(10, 3))
+    jittered.c2w[:, :3, 3] += 0.01 * extent * step / np.linalg.norm(step, axis=1, keepdims=True)
+    err = compare_poses(names, jittered, names, ref)
+    assert 0.002 < err.position_median_frac < 0.012
+    with pytest.raises(ValueError):
+        compare_poses(names[:2], cams.subset([0, 1]), names, ref)
+
+
+def test_load_reference_transforms_json(tmp_path):
+    cams = _orbit(3)
+    (tmp_path / "images").mkdir()
+    for i in (0, 1):
+        (tmp_path / "images" / f"{i:04d}.jpg").write_bytes(b"")   # only existence is checked
+    frames = [{"file_path": f"images/{i:04d}.jpg", "transform_matrix": (cams.c2w[i] @ OPENGL_TO_OPENCV).tolist()}
+              for i in range(3)]   # frame 2's file is missing
+    (tmp_path / "transforms.json").write_text(json.dumps(
+        {"fl_x": 500.0, "fl_y": 501.0, "cx": 320.0, "cy": 240.0, "w": 640, "h": 480, "frames": frames}))
+    names, ref = load_reference(tmp_path / "transforms.json")
+    assert names == ["0000", "0001"]
+    assert np.allclose(ref.c2w, cams.c2w[:2])
+    assert ref.fy[0] == 501.0 and ref.width[0] == 640
+    names_dir, _ = load_reference(tmp_path)   # a folder holding transforms.json works too
+    assert names_dir == names
+
+
+@pytest.mark.skipif(not (DATA / "lund_door" / "colmap_ground_truth").is_dir(),
+                    reason=f"shared test data not found at {DATA} (a fresh clone has no ../shared)")
+def test_load_reference_colmap_model():
+    names, cams = load_reference(DATA / "lund_door" / "colmap_ground_truth")
+    assert names == [f"DSC_{i:04d}" for i in range(1, 13)]
+    assert cams.fx[0] == pytest.approx(2435.38) and cams.width[0] == 1296
+    rot = cams.c2w[:, :3, :3]
+    assert np.abs(np.swapaxes(rot, 1, 2) @ rot - np.eye(3)).max() < 1e-6
+    # cameras face the door: viewing directions roughly agree
+    assert (cams.forward @ cams.forward.mean(0)).min() > 0.5
+
+
+@pytest.mark.skipif(not (DATA / "instant_ngp_fox" / "transforms.json").is_file(),
+                    reason=f"shared test data not found at {DATA} (a fresh clone has no ../shared)")
+def test_load_reference_fox_skips_missing_frames():
+    names, cams = load_reference(DATA / "instant_ngp_fox" / "transforms.json")
+    assert len(names) == 50 and len(cams) == 50
+    assert "0005" not in names
