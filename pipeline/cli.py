@@ -75,12 +75,14 @@ def run_pipeline(source: Path, out: Path, cfg, targets: list[str], force: set[st
     plan = Plan(cfg, source.resolve(), kind)
     stages = build_stages(plan)
     names = {s.name for s in stages}
-    targets = [t for t in targets if t in names] or ["report"]
+    if "poses" in targets and "poses" not in names:
+        echo("poses: the input carries its own poses, so structure from motion is not needed (ingest reads them)")
+        targets = [plan.image_stage if t == "poses" else t for t in targets]
     out.mkdir(parents=True, exist_ok=True)
-    (out / "config.yaml").write_text(yaml.safe_dump(asdict(cfg), sort_keys=False))
     echo(f"input: {source} ({'photos: structure from motion will run' if kind == 'photos' else kind + ' dataset: poses given, no structure from motion'})")
     engine = Engine(stages, out, plan, plan.source, echo)
-    results = engine.run(targets, force & names)
+    results = engine.run(targets, force & names, on_locked=lambda: (out / "config.yaml").write_text(
+        yaml.safe_dump(asdict(cfg), sort_keys=False)))
     return results
 
 
@@ -121,6 +123,11 @@ def cmd_demo(args) -> int:
         make_capture(capture, n_views=args.photos)
     args.input = str(capture / "images")
     args.out = str(out / "run")
+    if args.views is None:
+        args.views = 10
+    if args.preset is None and args.config is None:
+        args.preset = "demo"
+
     return cmd_run(args)
 
 
@@ -158,7 +165,7 @@ def parser() -> argparse.ArgumentParser:
         sp.add_argument("--view-strategy", choices=["spread", "even", "indices", "random"], default=None,
                         help="how to choose the training views (default spread: farthest-point over positions and directions)")
         sp.add_argument("--view-indices", default=None, help="comma-separated indices into the training candidates (implies --view-strategy indices)")
-        sp.add_argument("--preset", default=None, help="a preset from configs/ (default, fast, paper, ...); default: default")
+        sp.add_argument("--preset", default=None, help="a preset from configs/ (default, fast, paper, demo, ...); default: default (demo: demo)")
         sp.add_argument("--config", default=None, help="a YAML config file instead of a preset")
         sp.add_argument("--set", action="append", metavar="KEY=VALUE", help="override any config key, e.g. train.iters=2000 (repeatable)")
         sp.add_argument("--outputs", default=None, help=f"comma-separated stages to produce (and what they need); default: all ({','.join(STAGE_NAMES)})")

@@ -30,7 +30,7 @@ class IngestConfig:
 @dataclass
 class PosesConfig:
     camera_model: str = "SIMPLE_RADIAL"
-    max_image_size: int = 1600    # SIFT extraction resize (pixels)
+    max_image_size: int = 1000    # SIFT extraction resize (pixels); lund_door: 76 s and 0.013 deg at 1000, 179 s at 1600
     max_num_features: int = 8192
     matcher: str = "exhaustive"   # or "sequential" for ordered video frames
     min_registered_fraction: float = 0.8
@@ -134,6 +134,11 @@ def _coerce(value, tp, key: str):
             return int(value)
         raise PipelineError(f"config key '{key}' needs an integer, got {value!r}", "give a whole number")
     if tp is float:
+        if isinstance(value, str):  # YAML 1.1 reads 1e-3 (no dot) as text
+            try:
+                return float(value)
+            except ValueError:
+                pass
         if isinstance(value, (int, float)) and not isinstance(value, bool):
             return float(value)
         raise PipelineError(f"config key '{key}' needs a number, got {value!r}", "give a number such as 0.5")
@@ -190,6 +195,8 @@ def read_yaml(path: Path) -> dict:
         data = yaml.safe_load(Path(path).read_text())
     except yaml.YAMLError as e:
         raise PipelineError(f"{path}: not valid YAML ({str(e).splitlines()[0]})", "fix the file's syntax") from None
+    except UnicodeDecodeError:
+        raise PipelineError(f"{path}: not a text file, so not a YAML config", "pass a .yaml file") from None
     except OSError as e:
         raise PipelineError(f"{path}: cannot be read ({e.strerror})", "check the path") from None
     if data is None:
@@ -204,13 +211,19 @@ def parse_set(item: str) -> tuple[str, object]:
     if "=" not in item:
         raise PipelineError(f"--set '{item}' is not key=value", "write it as --set train.iters=2000")
     key, raw = item.split("=", 1)
-    try:
-        value = yaml.safe_load(raw) if raw.strip() else ""
-    except yaml.YAMLError:
-        value = raw
+    key = key.strip()
+
+    def read(text: str):
+        try:
+            return yaml.safe_load(text) if text.strip() else ""
+        except yaml.YAMLError:
+            raise PipelineError(f"--set {key}: cannot read the value '{text}'",
+                                "write lists as a,b,c or [a, b, c]") from None
+
+    value = read(raw)
     if isinstance(value, str) and "," in value:
-        value = [yaml.safe_load(v) for v in value.split(",")]
-    return key.strip(), value
+        value = [read(v) for v in value.split(",")]
+    return key, value
 
 
 def nest(key: str, value) -> dict:

@@ -1,7 +1,8 @@
 """A DAG of cached stages.
 
-A stage's cache key hashes (name, version, effective parameters, the digests of its inputs'
-entries, the versions of libraries that change its result). Entries live in OUT/cache/<stage>/<key>;
+A stage's cache key hashes (name, version, effective parameters, its inputs' keys, the versions
+of libraries that change its result, and for the first stage the content of the input files), so
+a key identifies its output; the manifest's checksums catch an entry changed or cut short. Entries live in OUT/cache/<stage>/<key>;
 OUT/<stage> links to the entry the last run used. Each run prints, per stage, `ran` (and why) or
 `reused`. A lock keeps two runs from writing one output folder at once.
 """
@@ -191,9 +192,13 @@ class Engine:
             shutil.rmtree(link)
         link.symlink_to(os.path.relpath(entry, self.out))
 
-    def run(self, targets: list[str], force: set[str] = frozenset()) -> list[StageResult]:
+    def run(self, targets: list[str], force: set[str] = frozenset(),
+            on_locked: Callable[[], None] | None = None) -> list[StageResult]:
+        """Run what `targets` need; `on_locked` runs first, once the output folder is locked."""
         self.cache_root.mkdir(parents=True, exist_ok=True)
         with OutputLock(self.out):
+            if on_locked is not None:
+                on_locked()
             cache.clean_tmp(self.cache_root)
             state = self.state()
             results, digests, entries = [], {}, {}
@@ -215,7 +220,9 @@ class Engine:
                     manifest = self._execute(stage, material, key, entry, entries)
                     action = "ran"
                 seconds = time.time() - t0 if action == "ran" else manifest.get("seconds", 0.0)
-                digests[name] = manifest["digest"]
+                # Downstream keys chain this stage's key (what its output is a function of), not its
+                # bytes: a rebuilt entry whose timing numbers differ does not re-run its dependents.
+                digests[name] = key
                 entries[name] = entry
                 self._link(name, entry)
                 res = StageResult(name, action, reason, key, entry, round(time.time() - t0, 3),

@@ -404,6 +404,7 @@ def run_sfm(image_dir: Path, names: list[str], work_dir: Path, undistorted_dir: 
                             "take more photos around the object, each overlapping its neighbours")
     sizes = _read_sizes(image_dir, names)
     single_camera = len(set(sizes.values())) == 1
+    order = {n: k for k, n in enumerate(names)}
     needed = max(MIN_IMAGES, math.ceil(options.min_registered_fraction * len(names) - 1e-9))
     work_dir.mkdir(parents=True, exist_ok=True)
     timings: dict[str, float] = {}
@@ -463,7 +464,7 @@ def run_sfm(image_dir: Path, names: list[str], work_dir: Path, undistorted_dir: 
                 _, stats, rec = candidates[0]
                 why = _check(stats, needed, options)
                 models[rung] = rec
-                groups[rung] = [sorted((r.image(i).name for i in r.reg_image_ids()), key=names.index)
+                groups[rung] = [sorted((r.image(i).name for i in r.reg_image_ids()), key=order.__getitem__)
                                 for _, _, r in candidates]
             else:
                 stats = {"registered": 0, "n_points": 0, "mean_reprojection_error": math.inf,

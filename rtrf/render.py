@@ -22,13 +22,19 @@ def ray_aabb(origins: torch.Tensor, dirs: torch.Tensor, aabb: torch.Tensor,
 
     origins, dirs: (R, 3); aabb: (2, 3). Returns t_near (R,), t_far (R,) (clamped to start at
     `near`, so rays starting inside the box begin at `near`) and hit (R,) bool (t_far > t_near).
-    Rays parallel to a face are handled by the sign-preserving reciprocal (no NaN).
+    Rays parallel to a face hit when their origin lies in that face's slab (closed), never NaN.
     """
     tiny = 1e-12
-    safe = torch.where(dirs.abs() < tiny, torch.full_like(dirs, tiny) * torch.where(dirs < 0, -1.0, 1.0), dirs)
-    inv = 1.0 / safe
+    big = 1e30
+    parallel = dirs.abs() < tiny
+    inv = 1.0 / torch.where(parallel, torch.ones_like(dirs), dirs)
     t0 = (aabb[0] - origins) * inv
     t1 = (aabb[1] - origins) * inv
+    # An axis the ray is parallel to constrains nothing if the origin lies in its (closed) slab,
+    # and excludes the ray otherwise.
+    inside = (origins >= aabb[0]) & (origins <= aabb[1])
+    t0 = torch.where(parallel, torch.where(inside, -big, big), t0)
+    t1 = torch.where(parallel, torch.full_like(t1, big), t1)
     t_near = torch.minimum(t0, t1).amax(-1).clamp(min=near)
     t_far = torch.maximum(t0, t1).amin(-1)
     hit = t_far > t_near
@@ -102,7 +108,7 @@ def scatter_dense(values: torch.Tensor, samples: Samples, n_rays: int) -> torch.
 
 @dataclass
 class RenderOutput:
-    """Per-ray results: rgb (R, 3), depth (R,) expected distance (far where empty), acc (R,) opacity,
+    """Per-ray results: rgb (R, 3), depth (R,) expected distance (0 where empty; divide by acc for the surface distance), acc (R,) opacity,
     n_samples: valid samples evaluated by the network."""
 
     rgb: torch.Tensor

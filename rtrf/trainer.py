@@ -19,27 +19,29 @@ from .model import SceneModel
 from .schedule import EventSchedule, decayed_lr
 
 CHECKPOINT_FORMAT = "rtrf-train-checkpoint-v1"
+MIN_OCCUPIED_FRACTION = 1e-3
+"""An occupancy update that would leave fewer cells than this fraction occupied is not applied."""
 
 
 @dataclass
 class TrainConfig:
     """Optimisation schedule. Every point in time is a fraction of training progress (0..1)."""
 
-    iters: int = 3000                   # steps when no time budget is set
+    iters: int = 1000                   # steps when no time budget is set
     time_budget_s: float = 0.0          # > 0: progress = elapsed / budget and the run ends with it
-    batch_rays: int = 4096
+    batch_rays: int = 2048
     lr_grid: float = 0.02               # planes and lines
     lr_net: float = 1e-3                # MLPs and background
     lr_final_factor: float = 0.1        # exponential decay to this over a run
     lr_reset_on_upsample: bool = True   # the decay restarts at each grid upsample
-    voxels_init: int = 48 ** 3          # grid size at the start
-    voxels_final: int = 128 ** 3        # ... and after the last upsample
+    voxels_init: int = 32 ** 3          # grid size at the start
+    voxels_final: int = 96 ** 3         # ... and after the last upsample
     upsample_at: list[float] = field(default_factory=lambda: [0.12, 0.17, 0.23, 0.3, 0.37, 0.43, 0.5])
-    occupancy_at: list[float] = field(default_factory=lambda: [0.067, 0.133])
-    occupancy_resolution: int = 128     # cells along the longest box side
-    occupancy_threshold: float = 1e-4   # alpha of one sample step below which a cell is empty
+    occupancy_at: list[float] = field(default_factory=lambda: [0.05, 0.1, 0.2, 0.3, 0.45])
+    occupancy_resolution: int = 64      # cells along the longest box side
+    occupancy_threshold: float = 1e-3   # alpha of one sample step below which a cell is empty
     step_ratio: float = 0.5             # sample spacing / grid cell size
-    max_samples: int = 1024             # cap on samples across the box diagonal
+    max_samples: int = 160              # cap on samples across the box diagonal (sets the finest step)
     tv_weight: float = 9e-4             # quadratic smoothness on planes and lines
     l1_weight: float = 8e-5             # L1 on planes and lines ...
     l1_weight_late: float = 4e-5        # ... after the first occupancy update
@@ -138,8 +140,14 @@ class Trainer:
     def _apply_events(self, progress: float) -> list[str]:
         events = []
         for k in self.occupancy_updates.due(progress):
+            previous = self.model.occupancy.occupied.clone()
             frac = self.model.occupancy.update(self.model.field.density, self.model.step,
                                                self.cfg.occupancy_threshold, generator=self.generator)
+            if frac < MIN_OCCUPIED_FRACTION:
+                # A field that has not grown any density yet would leave nothing to sample.
+                self.model.occupancy.occupied = previous
+                events.append(f"occupancy update {k + 1} skipped: only {frac:.2%} of cells above the threshold")
+                continue
             self.l1_weight = self.cfg.l1_weight_late
             events.append(f"occupancy update {k + 1}: {frac:.1%} of cells occupied")
         for k in self.upsamples.due(progress):
@@ -209,11 +217,13 @@ class Trainer:
             t0 = time.perf_counter()
             p = self.progress()
             events = self._apply_events(p)
+            if events:
+                self._snapshot()  # a restore must not undo an upsample or occupancy update
             self._set_lr(p)
             loss, mse, n_samples = self._loss(p)
             self.optimizer.zero_grad(set_to_none=True)
             ok = math.isfinite(float(loss.detach()))
-            if ok:
+            if ok and loss.requires_grad:  # a batch whose rays all miss has nothing to learn
                 loss.backward()
                 ok = self._finite_grads()
             if ok:
@@ -283,7 +293,8 @@ class Trainer:
             data = torch.load(path, map_location="cpu", weights_only=True)
         except Exception:  # truncated or foreign file: start over rather than crash
             return False
-        if data.get("format") != CHECKPOINT_FORMAT:
+        required = {"model_args", "model", "optimizer", "state", "generator", "torch_rng"}
+        if not isinstance(data, dict) or data.get("format") != CHECKPOINT_FORMAT or not required <= set(data):
             return False
         args = data["model_args"]
         self.model.set_resolution(args["resolution"])

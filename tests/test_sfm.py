@@ -45,7 +45,7 @@ def test_kermit_registers_and_passes_checks(kermit):
     assert kept["min_fraction_in_front"] > 0.5 and kept["fraction_looking_at_centroid"] == 1.0
     assert result.mean_reprojection_error < 2.0
     assert len(result.warnings) == 0
-    # any step of the log names the step
+    # one log line per step
     assert any("features" in line for line in lines) and any("attempt" in line for line in lines)
     assert {"total", "undistort"} <= set(result.timings)
 

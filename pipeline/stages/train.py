@@ -64,6 +64,9 @@ def run_train(frame_entry: Path, views_entry: Path, image_entry: Path, out: Path
     trainer = Trainer(model, train_cfg, RayBank.from_images(train_cams, images), eval_set, ckpt, append, device)
     if trainer.load_checkpoint(ckpt):
         log(f"resumed from checkpoint at step {trainer.step}")
+        if log_path.exists():  # drop what the killed run logged after its last checkpoint
+            kept = [line for line in log_path.read_text().splitlines() if json.loads(line)["step"] <= trainer.step]
+            log_path.write_text("".join(line + "\n" for line in kept))
         append({"step": trainer.step, "wall_s": round(trainer.elapsed, 3), "event": f"resumed at step {trainer.step}"})
     else:
         log_path.unlink(missing_ok=True)

@@ -1,0 +1,294 @@
+"""Typed configuration: defaults, presets, `--set` overrides and the errors for bad keys and values."""
+from __future__ import annotations
+
+import dataclasses
+
+import pytest
+import yaml
+
+from pipeline.config import CONFIG_DIR, Config, available_presets, load_config, parse_set
+from pipeline.errors import PipelineError
+
+
+def _get(cfg, dotted: str):
+    obj = cfg
+    for part in dotted.split("."):
+        obj = getattr(obj, part)
+    return obj
+
+
+def _flatten(data: dict, prefix: str = "") -> dict:
+    out = {}
+    for k, v in data.items():
+        if isinstance(v, dict):
+            out.update(_flatten(v, f"{prefix}{k}."))
+        else:
+            out[f"{prefix}{k}"] = v
+    return out
+
+
+def test_defaults_are_the_dataclass_defaults_plus_default_yaml():
+    """With no preset, the config equals the dataclass defaults with configs/default.yaml applied
+    on top, and every value keeps its declared type."""
+    cfg = load_config()
+    assert isinstance(cfg, Config)
+    base = Config()
+    overridden = _flatten(yaml.safe_load((CONFIG_DIR / "default.yaml").read_text()))
+    for key, value in _flatten(cfg.to_dict()).items():
+        expected = overridden.get(key, _get(base, key))
+        assert value == expected, key
+    assert isinstance(cfg.train.iters, int) and cfg.train.iters == 1500
+    assert isinstance(cfg.train.lr_grid, float)
+    assert cfg.views.count == 10 and cfg.views.strategy == "spread"
+
+
+def test_preset_list_matches_the_configs_folder():
+    """The presets named by available_presets() are exactly configs/*.yaml, and include the three
+    the project promises (default, fast, paper)."""
+    names = available_presets()
+    assert names == sorted(p.stem for p in CONFIG_DIR.glob("*.yaml"))
+    assert {"default", "fast", "paper"} <= set(names)
+
+
+@pytest.mark.parametrize("preset", sorted(p.stem for p in CONFIG_DIR.glob("*.yaml")))
+def test_each_preset_loads_with_every_yaml_value_applied(preset):
+    """Each preset loads, and every key its YAML file sets has that value in the loaded config
+    (ints stay ints, numbers become floats where the field is a float)."""
+    cfg = load_config(preset)
+    data = yaml.safe_load((CONFIG_DIR / f"{preset}.yaml").read_text()) or {}
+    for key, value in _flatten(data).items():
+        got = _get(cfg, key)
+        if isinstance(got, float):
+            assert got == pytest.approx(float(value)), key
+        else:
+            assert got == value, key
+
+
+def test_fast_preset_differs_from_default():
+    """The fast preset really is smaller than the default (fewer steps, smaller model)."""
+    fast, default = load_config("fast"), load_config("default")
+    assert fast.train.iters < default.train.iters
+    assert fast.model.channels < default.model.channels
+    assert fast.train.max_side < default.train.max_side
+
+
+def test_set_override_changes_the_value_and_nothing_else():
+    """`train.iters=2000` sets train.iters to the integer 2000 and leaves every other key as the
+    preset had it."""
+    assert parse_set("train.iters=2000") == ("train.iters", 2000)
+    base = load_config("fast")
+    cfg = load_config("fast", overrides=[parse_set("train.iters=2000")])
+    assert cfg.train.iters == 2000 and isinstance(cfg.train.iters, int)
+    a, b = _flatten(base.to_dict()), _flatten(cfg.to_dict())
+    assert {k for k in a if a[k] != b[k]} == {"train.iters"}
+
+
+@pytest.mark.parametrize("item, key, expected", [
+    ("mesh.resolution=32", "mesh.resolution", 32),
+    ("train.lr_grid=0.01", "train.lr_grid", 0.01),
+    ("train.lr_grid=1", "train.lr_grid", 1.0),          # an int where a float is declared
+    ("train.iters=300.0", "train.iters", 300),          # a whole float where an int is declared
+    ("video.depth=false", "video.depth", False),
+    ("train.device=cpu", "train.device", "cpu"),
+    ("views.indices=3,1,4", "views.indices", [3, 1, 4]),
+    ("views.indices=[2, 7]", "views.indices", [2, 7]),
+    ("views.indices=5", "views.indices", [5]),           # a single number becomes a one-item list
+    ("train.upsample_at=[]", "train.upsample_at", []),
+    ("seed=7", "seed", 7),
+])
+def test_set_values_are_read_as_yaml_and_coerced(item, key, expected):
+    """A `--set` value is read as YAML and coerced to the field's declared type."""
+    cfg = load_config(overrides=[parse_set(item)])
+    got = _get(cfg, key)
+    assert got == expected and type(got) is type(expected)
+
+
+def test_later_overrides_win():
+    """Of two overrides of one key, the last one given is the one in effect."""
+    cfg = load_config(overrides=[parse_set("train.iters=10"), parse_set("train.iters=20")])
+    assert cfg.train.iters == 20
+
+
+def test_unknown_key_names_it_and_suggests_the_close_one():
+    """`train.itres` stops with a PipelineError naming the full key and suggesting `iters`."""
+    with pytest.raises(PipelineError) as e:
+        load_config(overrides=[parse_set("train.itres=2000")])
+    assert "train.itres" in e.value.message
+    assert "iters" in e.value.hint
+    assert "iters" in str(e.value)
+
+
+def test_wrong_type_names_the_key_and_the_value():
+    """`train.iters=abc` stops with a PipelineError naming the key, what it needs and what it got."""
+    with pytest.raises(PipelineError) as e:
+        load_config(overrides=[parse_set("train.iters=abc")])
+    assert "train.iters" in e.value.message
+    assert "integer" in e.value.message and "abc" in e.value.message
+
+
+@pytest.mark.parametrize("item, key", [
+    ("train.iters=12.5", "train.iters"),
+    ("train.iters=true", "train.iters"),
+    ("video.depth=3", "video.depth"),
+    ("train.lr_grid=fast", "train.lr_grid"),
+    ("views.indices=1,2,x", "views.indices[2]"),
+    ("poses.camera_model=7", "poses.camera_model"),
+])
+def test_other_wrong_types_name_the_key(item, key):
+    """Non-whole floats for ints, bools given as numbers, text for numbers, a bad list item: each
+    names the offending key (with the list position for list items)."""
+    with pytest.raises(PipelineError) as e:
+        load_config(overrides=[parse_set(item)])
+    assert f"'{key}'" in e.value.message
+
+
+@pytest.mark.parametrize("item, key", [("train.iters=0", "train.iters"), ("video.fps=-1", "video.fps"),
+                                       ("mesh.resolution=4", "mesh.resolution"),
+                                       ("views.strategy=best", "views.strategy"),
+                                       ("train.device=tpu", "train.device")])
+def test_out_of_range_values_name_the_key(item, key):
+    """Values of the right type but outside what the stages accept (non-positive counts, too small
+    a mesh grid, an unknown choice) are refused with the key named."""
+    with pytest.raises(PipelineError) as e:
+        load_config(overrides=[parse_set(item)])
+    assert key in e.value.message
+
+
+def test_set_without_equals_is_refused():
+    """`--set train.iters` (no value) is refused with the item quoted and the right form shown."""
+    with pytest.raises(PipelineError) as e:
+        parse_set("train.iters")
+    assert "train.iters" in e.value.message and "key=value" in e.value.message
+
+
+def test_unknown_top_level_section_names_it_and_suggests():
+    """An unknown section (`trian.iters`) names the section and suggests `train`."""
+    with pytest.raises(PipelineError) as e:
+        load_config(overrides=[parse_set("trian.iters=5")])
+    assert "'trian'" in e.value.message
+    assert "train" in e.value.hint
+
+
+def test_unknown_nested_section_names_the_full_key():
+    """A key one level below a real section that does not exist (`train.schedule.warmup`) names
+    the full path up to the unknown part."""
+    with pytest.raises(PipelineError) as e:
+        load_config(overrides=[parse_set("train.schedule.warmup=5")])
+    assert "train.schedule" in e.value.message
+
+
+def test_nesting_below_a_value_names_the_key():
+    """`train.iters.x=3` treats a plain value as a section: refused, naming train.iters."""
+    with pytest.raises(PipelineError) as e:
+        load_config(overrides=[parse_set("train.iters.x=3")])
+    assert "train.iters" in e.value.message
+
+
+def test_section_given_a_scalar_names_the_section(tmp_path):
+    """A config file with `train: 5` says the section `train` must be a mapping, naming it."""
+    path = tmp_path / "c.yaml"
+    path.write_text("train: 5\n")
+    with pytest.raises(PipelineError) as e:
+        load_config(config_file=path)
+    assert "'train'" in e.value.message and "mapping" in e.value.message
+
+
+def test_config_file_applies_values_and_unknown_nested_key_in_file(tmp_path):
+    """A config file's values are applied over the dataclass defaults; an unknown key in one of its
+    sections names `section.key` and suggests the close one."""
+    good = tmp_path / "good.yaml"
+    good.write_text("train:\n  iters: 77\nmesh:\n  resolution: 40\n")
+    cfg = load_config(config_file=good)
+    assert cfg.train.iters == 77 and cfg.mesh.resolution == 40
+    assert cfg.model.channels == Config().model.channels  # default.yaml is not applied under --config
+
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("mesh:\n  resolutoin: 40\n")
+    with pytest.raises(PipelineError) as e:
+        load_config(config_file=bad)
+    assert "mesh.resolutoin" in e.value.message and "resolution" in e.value.hint
+
+
+def test_config_file_that_is_not_yaml_names_the_file(tmp_path):
+    """A config file with broken YAML syntax is refused with the file's path in the message."""
+    path = tmp_path / "broken.yaml"
+    path.write_text("train: [1, 2\n  iters: {\n")
+    with pytest.raises(PipelineError) as e:
+        load_config(config_file=path)
+    assert str(path) in e.value.message and "YAML" in e.value.message
+
+
+def test_config_file_that_is_plain_text_names_the_file(tmp_path):
+    """A text file that parses as a YAML scalar (not a mapping) is refused naming the file."""
+    path = tmp_path / "notes.txt"
+    path.write_text("these are not settings\n")
+    with pytest.raises(PipelineError) as e:
+        load_config(config_file=path)
+    assert str(path) in e.value.message
+
+
+def test_missing_config_file_names_the_file(tmp_path):
+    """A --config path that does not exist is refused naming the path."""
+    path = tmp_path / "nope.yaml"
+    with pytest.raises(PipelineError) as e:
+        load_config(config_file=path)
+    assert str(path) in e.value.message
+
+
+def test_empty_config_file_gives_dataclass_defaults(tmp_path):
+    """An empty config file is an empty mapping: the dataclass defaults."""
+    path = tmp_path / "empty.yaml"
+    path.write_text("")
+    assert load_config(config_file=path) == Config()
+
+
+def test_binary_config_file_names_the_file(tmp_path):
+    """A binary file passed as the config (a photo, a checkpoint) is refused with a PipelineError
+    naming the file, not an uncaught UnicodeDecodeError."""
+    path = tmp_path / "photo.yaml"
+    path.write_bytes(bytes(range(256)) * 4)
+    with pytest.raises(PipelineError) as e:
+        load_config(config_file=path)
+    assert str(path) in e.value.message
+
+
+def test_unknown_preset_names_it_and_lists_the_valid_ones():
+    """An unknown preset names the preset, suggests the close one and lists every valid preset."""
+    with pytest.raises(PipelineError) as e:
+        load_config("fsat")
+    assert "'fsat'" in e.value.message
+    assert "fast" in e.value.hint
+    for name in available_presets():
+        assert name in e.value.hint
+
+
+def test_preset_and_config_together_are_refused(tmp_path):
+    """--preset and --config are exclusive: both given is an error naming both options."""
+    path = tmp_path / "c.yaml"
+    path.write_text("seed: 1\n")
+    with pytest.raises(PipelineError) as e:
+        load_config("fast", path)
+    assert "--preset" in e.value.message and "--config" in e.value.message
+
+
+def test_config_round_trips_through_yaml(tmp_path):
+    """The effective config written as YAML (what `run` stores in OUT/config.yaml) loads back as
+    the same config with --config."""
+    cfg = load_config("fast", overrides=[parse_set("train.iters=123"), parse_set("views.indices=1,2")])
+    path = tmp_path / "effective.yaml"
+    path.write_text(yaml.safe_dump(dataclasses.asdict(cfg), sort_keys=False))
+    assert load_config(config_file=path) == cfg
+
+
+def test_set_accepts_exponent_notation_for_floats():
+    """`--set train.lr_grid=1e-3` (how learning rates are usually written) sets 0.001."""
+    cfg = load_config(overrides=[parse_set("train.lr_grid=1e-3")])
+    assert cfg.train.lr_grid == pytest.approx(1e-3)
+
+
+def test_malformed_list_value_is_a_pipeline_error():
+    """A typo in a list value (`views.indices=[1,2`, no closing bracket) is a PipelineError naming
+    the key, not an uncaught YAML parser error."""
+    with pytest.raises(PipelineError) as e:
+        load_config(overrides=[parse_set("views.indices=[1,2")])
+    assert "views.indices" in e.value.message

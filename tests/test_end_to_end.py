@@ -1,0 +1,331 @@
+"""End to end through `pipeline.cli.main`, small enough for CI on 2 CPU cores.
+
+One session run on a 16-view Blender-layout capture (no structure from motion) feeds most checks;
+the reruns work on copies of its output folder so the checks do not depend on their order. A
+second, tiny run is interrupted during training and resumed; a photos-layout run goes through
+structure from motion.
+"""
+from __future__ import annotations
+
+import json
+import math
+import re
+import shutil
+from pathlib import Path
+
+import pytest
+
+from pipeline.video import probe_video
+
+ALL_POSED = ["ingest", "frame", "views", "train", "evaluate", "mesh", "video", "report"]
+SECTIONS = ["capture", "cameras", "error-against-time", "held-out-views", "mesh", "videos", "stages", "left-out"]
+
+
+def main_argv(cap: Path, out: Path) -> list[str]:
+    # batch_rays and video.max_side only keep the run short on 2 shared CPU cores (about half the
+    # time of the fast preset's 1024 rays and 96-pixel video); every stage still runs for real.
+    return ["run", str(cap), "--out", str(out), "--preset", "fast", "--views", "6", "--set", "train.iters=60",
+            "--set", "mesh.resolution=32", "--set", "video.frames=8", "--set", "train.batch_rays=256",
+            "--set", "video.max_side=48"]
+
+
+# Tiny training for the runs whose point is not the field itself: no grid upsampling or occupancy
+# updates (each costs seconds on a CPU), few rays with few samples, learning rates high enough that
+# the density forms a surface within 20 steps, a coarse mesh, a two-frame low-resolution video.
+TINY = ["--set", "train.batch_rays=256", "--set", "train.max_samples=24", "--set", "train.upsample_at=[]",
+        "--set", "train.occupancy_at=[]", "--set", "train.voxels_init=13824", "--set", "train.voxels_final=13824",
+        "--set", "train.lr_grid=0.1", "--set", "train.lr_net=0.01", "--set", "train.eval_views=1",
+        "--set", "train.max_side=48", "--set", "mesh.resolution=16", "--set", "video.frames=2",
+        "--set", "video.max_side=32", "--set", "video.depth=false"]
+
+
+@pytest.fixture(scope="session")
+def e2e(blender_capture, tmp_path_factory, helpers):
+    """The main run: Blender capture, fast preset, 6 views, 60 steps."""
+    out = tmp_path_factory.mktemp("e2e") / "out"
+    res = helpers.run_main(main_argv(blender_capture, out))
+    return {"out": out, "res": res, "cap": blender_capture}
+
+
+def copy_out(src: Path, dst: Path) -> Path:
+    """A copy of an output folder (cache entries, links, state): reruns there leave `src` alone."""
+    shutil.copytree(src, dst, symlinks=True)
+    return dst
+
+
+def test_run_exits_zero_and_runs_every_stage(e2e, helpers):
+    """The first run exits 0 and runs each stage of a posed dataset once, with no structure from motion."""
+    res = e2e["res"]
+    assert res.code == 0, res.err[-3000:]
+    acts = helpers.stage_actions(res.out)
+    assert list(acts) == ALL_POSED
+    assert all(a == ("ran", "no cache entry") for a in acts.values())
+    assert "no structure from motion" in res.out
+    train = json.loads((e2e["out"] / "train" / "train.json").read_text())
+    assert train["steps"] == 60
+
+
+def test_metrics_per_heldout_view(e2e):
+    """metrics.json: a finite mean PSNR (and SSIM in [0, 1]); one entry per held-out view (the
+    capture's 4-view test split); each view's render is saved as renders/r_<n>.png under the
+    source image's stem."""
+    out = e2e["out"]
+    m = json.loads((out / "evaluate" / "metrics.json").read_text())
+    views = json.loads((out / "views" / "views.json").read_text())
+    test_split = json.loads((e2e["cap"] / "transforms_test.json").read_text())["frames"]
+    assert math.isfinite(m["mean"]["psnr"]) and 0 <= m["mean"]["ssim"] <= 1
+    assert m["n_views"] == len(m["views"]) == len(views["heldout"]) == len(test_split) == 4
+    assert [v["name"] for v in m["views"]] == views["heldout"]
+    stems = sorted(Path(f["file_path"]).name for f in test_split)
+    assert sorted(Path(v["file"]).stem for v in m["views"]) == stems
+    for v in m["views"]:
+        assert re.fullmatch(r"renders/r_\d+\.png", v["file"])
+        assert (out / "evaluate" / v["file"]).is_file()
+        assert math.isfinite(v["psnr"])
+    assert m["mean"]["psnr"] == pytest.approx(sum(v["psnr"] for v in m["views"]) / 4)
+    assert not set(views["train"]) & set(views["heldout"])
+
+
+def test_mesh_has_vertex_colours(e2e):
+    """mesh.ply loads with trimesh, has faces, and carries per-vertex colours (not the loader's
+    default grey)."""
+    import numpy as np
+    import trimesh
+
+    mesh = trimesh.load(e2e["out"] / "mesh" / "mesh.ply", process=False)
+    assert len(mesh.vertices) > 0 and len(mesh.faces) > 0
+    assert mesh.visual.kind == "vertex"
+    colors = np.asarray(mesh.visual.vertex_colors)
+    assert colors.shape == (len(mesh.vertices), 4)
+    assert not (colors[:, :3] == 102).all()
+    assert (e2e["out"] / "mesh" / "mesh.glb").is_file()
+
+
+def test_video_exists_with_the_requested_frames(e2e):
+    """turntable.mp4 exists, is H.264 yuv420p and has the 8 frames asked for at the preset's fps."""
+    info = probe_video(e2e["out"] / "video" / "turntable.mp4")
+    assert info["codec"] == "h264" and info["pix_fmt"] == "yuv420p"
+    assert info["frames"] == 8 and info["fps"] == pytest.approx(24)
+
+
+def test_report_is_complete_and_self_contained(e2e):
+    """report.html holds every section id and loads no external resource."""
+    page = (e2e["out"] / "report" / "report.html").read_text()
+    for s in SECTIONS:
+        assert f'<section id="{s}">' in page, s
+    assert not re.search(r"""(src|href)\s*=\s*["']?\s*(https?:)?//""", page)
+    assert "url(http" not in page and "<script src" not in page and "<link" not in page
+    assert page.count('src="data:video/mp4;base64,') == 2  # both videos embedded
+
+
+def test_effective_config_written(e2e):
+    """OUT/config.yaml holds the effective configuration, --set overrides included."""
+    import yaml
+
+    cfg = yaml.safe_load((e2e["out"] / "config.yaml").read_text())
+    assert cfg["train"]["iters"] == 60 and cfg["mesh"]["resolution"] == 32 and cfg["video"]["frames"] == 8
+    assert cfg["views"]["count"] == 6
+
+
+def test_second_identical_run_reuses_every_stage(e2e, capsys, helpers):
+    """Running the same command again reuses every stage (printed `reused`, nothing `running`) and
+    the summary shows no stage as ran."""
+    from pipeline.cli import main
+
+    assert e2e["res"].code == 0
+    code = main(main_argv(e2e["cap"], e2e["out"]))
+    out = capsys.readouterr().out
+    assert code == 0
+    acts = helpers.stage_actions(out)
+    assert list(acts) == ALL_POSED and all(a[0] == "reused" for a in acts.values())
+    assert "running:" not in out
+    summary = out.split("summary:")[1]
+    assert len(re.findall(r"^\s+\w+\s+reused\s", summary, re.M)) == len(ALL_POSED)
+
+
+def test_status_after_the_run(e2e, tmp_path, capsys):
+    """`status OUT` lists every stage of the run as done (poses: missing, a posed dataset has none);
+    after a file of the video entry is deleted, video shows as stale with the missing file named."""
+    from pipeline.cli import main
+
+    def status(out):
+        assert main(["status", str(out)]) == 0
+        rows = [line.split(None, 2) for line in capsys.readouterr().out.splitlines()[1:] if line.strip()]
+        return {r[0]: r[1:] for r in rows}
+
+    rows = status(e2e["out"])
+    assert all(rows[s][0] == "done" for s in ALL_POSED)
+    assert rows["poses"] == ["missing"]
+    out = copy_out(e2e["out"], tmp_path / "out")
+    (out / "video" / "turntable.mp4").unlink()
+    rows = status(out)
+    assert rows["video"][0] == "stale" and "file turntable.mp4 missing" in rows["video"][1]
+    assert all(rows[s][0] == "done" for s in ALL_POSED if s != "video")
+
+
+def test_video_param_change_reruns_only_video_and_report(e2e, tmp_path, capsys, helpers):
+    """`--set video.fps=12` re-runs video (the reason names video's fps, 24 -> 12) and report (its
+    input changed) and reuses every other stage; the new video plays at 12 fps."""
+    from pipeline.cli import main
+
+    out = copy_out(e2e["out"], tmp_path / "out")
+    code = main(main_argv(e2e["cap"], out) + ["--set", "video.fps=12"])
+    text = capsys.readouterr().out
+    assert code == 0
+    acts = helpers.stage_actions(text)
+    assert {k for k, v in acts.items() if v[0] == "ran"} == {"video", "report"}
+    assert {k for k, v in acts.items() if v[0] == "reused"} == set(ALL_POSED) - {"video", "report"}
+    assert "params.fps: 24 -> 12" in acts["video"][1]
+    assert "inputs.video" in acts["report"][1]
+    assert probe_video(out / "video" / "turntable.mp4")["fps"] == pytest.approx(12)
+
+
+def test_deleted_file_in_cache_entry_reruns_that_stage(e2e, tmp_path, capsys, helpers):
+    """Deleting a file inside the mesh stage's cache entry re-runs mesh (reason names the file) and
+    nothing upstream or beside it; report, downstream, is reused exactly when the rebuilt mesh
+    files are byte-identical to the old ones (its input digest is then unchanged)."""
+    from pipeline.cli import main
+
+    out = copy_out(e2e["out"], tmp_path / "out")
+    old_files = json.loads((out / "mesh" / "manifest.json").read_text())["files"]
+    (out / "mesh" / "mesh.json").unlink()
+    code = main(main_argv(e2e["cap"], out))
+    acts = helpers.stage_actions(capsys.readouterr().out)
+    assert code == 0
+    assert acts["mesh"] == ("ran", "cache entry invalid: file mesh.json missing")
+    assert all(acts[s][0] == "reused" for s in ALL_POSED if s not in ("mesh", "report"))
+    new_files = json.loads((out / "mesh" / "manifest.json").read_text())["files"]
+    assert acts["report"][0] == ("reused" if new_files == old_files else "ran")
+    assert (out / "mesh" / "mesh.json").is_file()
+
+
+def test_rebuilt_identical_mesh_reuses_report(e2e, tmp_path, capsys, helpers):
+    """After a file of the mesh entry is deleted and the mesh rebuilt from the same trained field,
+    the mesh files are the same, so report (downstream) is reused."""
+    from pipeline.cli import main
+
+    out = copy_out(e2e["out"], tmp_path / "out")
+    (out / "mesh" / "mesh.ply").unlink()
+    assert main(main_argv(e2e["cap"], out)) == 0
+    acts = helpers.stage_actions(capsys.readouterr().out)
+    assert acts["mesh"][0] == "ran"
+    assert acts["report"][0] == "reused"
+
+
+def test_outputs_mesh_on_a_fresh_folder_runs_no_video(blender_capture, tmp_path, helpers):
+    """`--outputs mesh` on a fresh output folder runs exactly what the mesh needs (ingest, frame,
+    views, train, mesh): no video, evaluate or report stage runs and none has a cache entry."""
+    out = tmp_path / "out"
+    res = helpers.run_main(["run", str(blender_capture), "--out", str(out), "--preset", "fast", "--views", "4",
+                            "--outputs", "mesh", "--set", "train.iters=20"] + TINY)
+    assert res.code == 0, res.err[-3000:]
+    assert list(helpers.stage_actions(res.out)) == ["ingest", "frame", "views", "train", "mesh"]
+    assert (out / "mesh" / "mesh.ply").is_file()
+    for s in ("video", "evaluate", "report"):
+        assert not (out / s).exists() and not (out / "cache" / s).exists()
+
+
+ITERS, CHECKPOINT_EVERY, KILL_AT = 30, 10, 15
+RESUME_AT = KILL_AT - KILL_AT % CHECKPOINT_EVERY  # the last checkpoint before the kill
+
+
+@pytest.fixture(scope="session")
+def resumed(blender_capture, tmp_path_factory, helpers):
+    """A training run (30 steps, checkpoint every 10) killed after step 15 by a KeyboardInterrupt
+    raised inside the Trainer (as Ctrl-C would), then the same command run again."""
+    import pipeline.stages.train as train_mod
+
+    out = tmp_path_factory.mktemp("resume") / "out"
+    argv = ["run", str(blender_capture), "--out", str(out), "--preset", "fast", "--views", "4", "--outputs", "train",
+            "--set", f"train.iters={ITERS}", "--set", f"train.checkpoint_every={CHECKPOINT_EVERY}",
+            "--set", "train.log_every=5"] + TINY
+
+    class KilledTrainer(train_mod.Trainer):
+        def _loss(self, progress):
+            if self.step == KILL_AT:
+                raise KeyboardInterrupt
+            return super()._loss(progress)
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(train_mod, "Trainer", KilledTrainer)
+        first = helpers.run_main(argv)
+    after_kill = {"work": sorted(p.name for p in (out / "cache" / ".work").glob("train-*/*")),
+                  "train_entries": sorted((out / "cache" / "train").glob("*/manifest.json")),
+                  "tmp": sorted((out / "cache" / ".tmp").glob("*")) if (out / "cache" / ".tmp").exists() else []}
+    second = helpers.run_main(argv)
+    return {"out": out, "first": first, "second": second, "after_kill": after_kill}
+
+
+def test_kill_during_training_leaves_a_checkpoint_and_no_entry(resumed):
+    """The interrupted run exits 130 with the "interrupted" message; train has no cache entry and
+    nothing in cache/.tmp, but its work folder holds the checkpoint (and the log so far)."""
+    first, ak = resumed["first"], resumed["after_kill"]
+    assert first.code == 130
+    assert "interrupted" in first.err
+    assert ak["train_entries"] == [] and ak["tmp"] == []
+    assert "checkpoint.pt" in ak["work"] and "train_log.jsonl" in ak["work"]
+
+
+def test_rerun_resumes_from_the_checkpoint(resumed, helpers):
+    """The second run resumes: its training log has the event "resumed at step K" with K = 10 (the
+    last checkpoint before the kill after step 15, so 0 < K < iters); the killed run's records up to
+    K are kept, those after it continue from K, and training ends at exactly train.iters = 30 steps."""
+    second, out = resumed["second"], resumed["out"]
+    assert second.code == 0, second.err[-3000:]
+    assert helpers.stage_actions(second.out)["train"][0] == "ran"
+    records = [json.loads(line) for line in (out / "train" / "train_log.jsonl").read_text().splitlines()]
+    resumed_at = [int(m.group(1)) for r in records if "event" in r
+                  for m in [re.fullmatch(r"resumed at step (\d+)", r["event"])] if m]
+    assert resumed_at == [RESUME_AT] and 0 < RESUME_AT < ITERS
+    k = next(i for i, r in enumerate(records) if r.get("event") == f"resumed at step {RESUME_AT}")
+    before = [r["step"] for r in records[:k] if "loss" in r]
+    after = [r["step"] for r in records[k + 1:] if "loss" in r]
+    assert before == list(range(5, RESUME_AT + 1, 5))  # the killed run's log up to its checkpoint is kept
+    assert after == list(range(RESUME_AT + 5, ITERS + 1, 5))  # ... and continues from the checkpoint
+    assert records[k]["step"] == RESUME_AT
+    assert json.loads((out / "train" / "train.json").read_text())["steps"] == ITERS
+    assert f"resumed from checkpoint at step {RESUME_AT}" in second.out
+    assert not list((out / "cache" / ".work").glob("train-*"))  # the work folder goes once committed
+
+
+def test_resumed_log_has_each_step_once_and_time_increasing(resumed):
+    """After a resume the training log (what the report plots as error against time) holds each
+    step at most once, in increasing order, with non-decreasing wall time."""
+    out = resumed["out"]
+    records = [json.loads(line) for line in (out / "train" / "train_log.jsonl").read_text().splitlines()]
+    steps = [r["step"] for r in records if "loss" in r]
+    walls = [r["wall_s"] for r in records if "loss" in r]
+    assert steps == sorted(set(steps))
+    assert walls == sorted(walls)
+
+
+@pytest.fixture(scope="session")
+def photos_run(tmp_path_factory, helpers):
+    """A 12-photo capture (160x120, photos layout: structure from motion runs), fast preset, 6 views."""
+    from examples.procedural import make_capture
+
+    root = tmp_path_factory.mktemp("photos")
+    cap = make_capture(root / "capture", n_views=12, width=160, height=120)
+    out = root / "out"
+    res = helpers.run_main(["run", str(cap / "images"), "--out", str(out), "--preset", "fast", "--views", "6",
+                            "--set", "train.iters=20"] + TINY)
+    return {"out": out, "res": res}
+
+
+def test_photos_end_to_end_with_sfm(photos_run, helpers):
+    """Photos: structure from motion registers at least 11 of the 12 photos (in well under 60 s),
+    and the run completes through the report, with 6 training and the rest held out."""
+    res, out = photos_run["res"], photos_run["out"]
+    assert res.code == 0, res.err[-3000:]
+    acts = helpers.stage_actions(res.out)
+    assert list(acts) == ["ingest", "poses", "frame", "views", "train", "evaluate", "mesh", "video", "report"]
+    poses = json.loads((out / "poses" / "poses.json").read_text())
+    assert poses["total"] == 12 and poses["registered"] >= 11
+    state = json.loads((out / "state.json").read_text())
+    assert state["poses"]["seconds"] < 60, f"structure from motion took {state['poses']['seconds']} s"
+    views = json.loads((out / "views" / "views.json").read_text())
+    assert len(views["train"]) == 6 and len(views["heldout"]) == poses["registered"] - 6
+    metrics = json.loads((out / "evaluate" / "metrics.json").read_text())
+    assert metrics["n_views"] == len(views["heldout"]) and math.isfinite(metrics["mean"]["psnr"])
+    page = (out / "report" / "report.html").read_text()
+    assert f"registered <b>{poses['registered']} of 12</b>" in page

@@ -1,0 +1,410 @@
+"""Pin the RTRF method of method.md: the channel-wise curriculum's worked numbers, the factorised
+(VM / HexPlane) encoding, the field's architecture, its parameter count and its initialisation."""
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+import torch.nn.functional as F
+
+from rtrf.curriculum import ChannelCurriculum
+from rtrf.encoding import HEXPLANE_COMPONENTS, VM_COMPONENTS, FactorisedGrid
+from rtrf.field import FieldConfig, RTRFField
+from rtrf.sh import positional_encoding, sh_basis
+
+AABB = torch.tensor([[-1.5, -1.5, -1.5], [1.5, 1.5, 1.5]])
+
+
+@pytest.fixture(autouse=True)
+def _one_thread():
+    # The test machine's 2 cores are shared; one intra-op thread is many times faster for these
+    # tiny tensors than two contending ones.
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
+# ---------------------------------------------------------------------------------------------
+# channel-wise curriculum (lego: start 0.1, end 0.5, C = 48, 30k iterations)
+# ---------------------------------------------------------------------------------------------
+LEGO = ChannelCurriculum(0.1, 0.5, 48)
+ITERS = 30_000
+
+
+def test_curriculum_channel_k_fully_on_first_at_3000_plus_250_k_plus_1():
+    """Channel k's weight is exactly 1 at iteration 3000 + 250 (k + 1) and below 1 one step before."""
+    for k in range(48):
+        it = 3000 + 250 * (k + 1)
+        at = LEGO.weights(it / ITERS)
+        before = LEGO.weights((it - 1) / ITERS)
+        assert at[k].item() == 1.0, (k, it)
+        assert before[k].item() < 1.0, (k, it)
+        if k + 1 < 48:
+            assert at[k + 1].item() < 1.0  # the next channel is still fading in
+    # nothing is on at or before the start (iteration 3000), the first channel starts right after it
+    assert LEGO.weights(3000 / ITERS).max().item() == 0.0
+    assert LEGO.weights(3001 / ITERS)[0].item() > 0.0
+
+
+def test_curriculum_worked_numbers_at_p_0_2_and_0_5():
+    w = LEGO.weights(0.2)
+    assert int((w[:48] == 1).sum()) == 12
+    assert bool((w[12:48] == 0).all())          # alpha = 12 exactly: channel 12 has not started
+    assert LEGO.active_channels(0.2) == 12
+    w = LEGO.weights(0.5)
+    assert bool((w == 1).all()) and w.numel() == 3 * 48
+
+
+def test_curriculum_matches_float64_formula():
+    for p in (0.11, 0.2345, 0.333, 0.49):
+        alpha = (p - 0.1) / (0.5 - 0.1) * 48
+        ref = [(1 - math.cos(math.pi * min(max(alpha - k, 0.0), 1.0))) / 2 for k in range(48)]
+        w = LEGO.weights(p)
+        assert w.dtype == torch.float32
+        assert torch.allclose(w[:48].double(), torch.tensor(ref, dtype=torch.float64), atol=1e-7)
+
+
+def test_curriculum_identity_cases():
+    assert LEGO.weights(None) is None                      # evaluation
+    assert ChannelCurriculum(0.3, 0.3, 48).weights(0.3) is None  # start == end: curriculum off
+    assert ChannelCurriculum(0.0, 0.0, 48).weights(0.7) is None
+    assert LEGO.weights(-0.01) is None
+    assert LEGO.weights(1.0) is None
+    assert LEGO.weights(1.5) is None
+    assert LEGO.active_channels(None) == 48
+    assert LEGO.weights(0.0) is not None                    # inside [0, 1): not the identity
+
+
+def test_curriculum_weights_repeat_per_component():
+    w = LEGO.weights(0.3)
+    assert w.shape == (3 * 48,)
+    assert torch.equal(w[:48], w[48:96]) and torch.equal(w[:48], w[96:])
+    assert bool((w[1:48] <= w[:47]).all())  # channels come on in order
+    assert ChannelCurriculum(0.1, 0.5, 8, components=2).weights(0.3).shape == (16,)
+
+
+# ---------------------------------------------------------------------------------------------
+# FactorisedGrid
+# ---------------------------------------------------------------------------------------------
+def _vertices(n: int) -> torch.Tensor:
+    return torch.linspace(-1, 1, n, dtype=torch.float64)
+
+
+def _lerp(vals: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
+    """Manual linear interpolation (align_corners=True): vals (C, n) at x (N,) in [-1, 1] -> (N, C)."""
+    n = vals.shape[1]
+    if n == 1:
+        return vals[:, 0].expand(x.shape[0], -1)
+    u = (x + 1) / 2 * (n - 1)
+    i0 = u.floor().long().clamp(0, n - 2)
+    t = (u - i0)[:, None]
+    return (1 - t) * vals[:, i0].t() + t * vals[:, i0 + 1].t()
+
+
+def _bilinear(plane: torch.Tensor, xa: torch.Tensor, xb: torch.Tensor) -> torch.Tensor:
+    """Manual bilinear lookup of a plane stored (1, C, H = res_b, W = res_a) at (xa, xb) -> (N, C)."""
+    p = plane[0]
+    _, h, w = p.shape
+    u = (xa + 1) / 2 * (w - 1)
+    v = (xb + 1) / 2 * (h - 1)
+    i0 = u.floor().long().clamp(0, max(w - 2, 0))
+    j0 = v.floor().long().clamp(0, max(h - 2, 0))
+    tu, tv = (u - i0)[:, None], (v - j0)[:, None]
+    i1, j1 = (i0 + 1).clamp(max=w - 1), (j0 + 1).clamp(max=h - 1)
+    g = lambda j, i: p[:, j, i].t()  # noqa: E731
+    return ((1 - tu) * (1 - tv) * g(j0, i0) + tu * (1 - tv) * g(j0, i1)
+            + (1 - tu) * tv * g(j1, i0) + tu * tv * g(j1, i1))
+
+
+def _manual_factor(factor: torch.Tensor, coords: torch.Tensor, axes) -> torch.Tensor:
+    if len(axes) == 2:
+        return _bilinear(factor, coords[:, axes[0]], coords[:, axes[1]])
+    return _lerp(factor[0, :, :, 0], coords[:, axes[0]])
+
+
+def _manual_features(grid: FactorisedGrid, coords: torch.Tensor) -> torch.Tensor:
+    feats = []
+    for i, (a, b) in enumerate(grid.components):
+        fa = _manual_factor(grid.factors[2 * i].detach().double(), coords, a)
+        fb = _manual_factor(grid.factors[2 * i + 1].detach().double(), coords, b)
+        feats.append(fa * fb)
+    return torch.cat(feats, -1)
+
+
+def test_grid_output_shapes_concat_and_sum():
+    torch.manual_seed(0)
+    x = torch.rand(17, 3) * 2 - 1
+    cat = FactorisedGrid(VM_COMPONENTS, 5, [6, 7, 8])
+    assert cat.out_dim == 15 and cat(x).shape == (17, 15)
+    summed = FactorisedGrid(VM_COMPONENTS, 5, [6, 7, 8], combine="sum")
+    summed.load_state_dict(cat.state_dict())
+    assert summed.out_dim == 5 and summed(x).shape == (17, 5)
+    c = cat(x)
+    assert torch.allclose(summed(x), c[:, :5] + c[:, 5:10] + c[:, 10:], atol=1e-6)
+    # storage: plane over (a, b) is (1, C, res_b, res_a), line over (c,) is (1, C, res_c, 1)
+    assert [tuple(f.shape) for f in cat.factors] == [(1, 5, 7, 6), (1, 5, 8, 1), (1, 5, 8, 6),
+                                                     (1, 5, 7, 1), (1, 5, 8, 7), (1, 5, 6, 1)]
+    with pytest.raises(ValueError):
+        FactorisedGrid(VM_COMPONENTS, 5, [6, 7, 8], combine="mean")
+
+
+def test_grid_vm_component_is_plane_times_line_manual_bilinear():
+    torch.manual_seed(1)
+    grid = FactorisedGrid(VM_COMPONENTS, 3, [4, 5, 6])
+    x = torch.tensor([[0.1, -0.3, 0.77], [-0.99, 0.5, -0.2], [0.0, 0.0, 0.0], [1.0, -1.0, 0.33],
+                      [0.61, 0.92, -0.48]])
+    got = grid(x).double()
+    assert torch.allclose(got, _manual_features(grid, x.double()), atol=1e-6)
+
+
+def test_grid_vm_reproduces_bilinear_times_linear_functions():
+    """Convention-level check: a plane holding g(x_a, x_b) (bilinear) and a line holding h(x_c)
+    (linear) give exactly g * h at any point, so each pair really is plane(x_a, x_b) * line(x_c)."""
+    res = [3, 4, 5]
+    grid = FactorisedGrid(VM_COMPONENTS, 2, res).double()
+    g = lambda a, b, c: (1 + c) + 0.5 * a - 0.3 * b + 0.2 * a * b  # noqa: E731  (c = channel)
+    h = lambda x, c: 0.4 + (c + 1) * x                              # noqa: E731
+    with torch.no_grad():
+        for i, ((a, b), (lc,)) in enumerate(VM_COMPONENTS):
+            va, vb, vc = _vertices(res[a]), _vertices(res[b]), _vertices(res[lc])
+            for c in range(2):
+                grid.factors[2 * i][0, c] = g(va[None, :], vb[:, None], c)   # (H = res_b, W = res_a)
+                grid.factors[2 * i + 1][0, c, :, 0] = h(vc, c)
+    torch.manual_seed(2)
+    x = torch.rand(50, 3, dtype=torch.float64) * 2 - 1
+    out = grid(x)
+    for i, ((a, b), (lc,)) in enumerate(VM_COMPONENTS):
+        for c in range(2):
+            ref = g(x[:, a], x[:, b], c) * h(x[:, lc], c)
+            assert torch.allclose(out[:, 2 * i + c], ref, atol=1e-12), (i, c)
+
+
+def _away_from_vertices(n: int, res: list[int], seed: int, margin: float = 1e-3) -> torch.Tensor:
+    gen = torch.Generator().manual_seed(seed)
+    pts = []
+    while len(pts) < n:
+        p = torch.rand(len(res), generator=gen, dtype=torch.float64) * 1.9 - 0.95
+        ok = all(((p[d] - _vertices(r)).abs().min() > margin) for d, r in enumerate(res))
+        if ok:
+            pts.append(p)
+    return torch.stack(pts)
+
+
+def test_grid_gradcheck_wrt_factors_and_coordinates():
+    torch.manual_seed(3)
+    res = [3, 4, 5]
+    grid = FactorisedGrid(VM_COMPONENTS, 2, res).double()
+    coords = _away_from_vertices(6, res, seed=4)
+    names = [n for n, _ in grid.named_parameters()]
+    params = tuple(p.detach().clone().requires_grad_(True) for _, p in grid.named_parameters())
+
+    def by_factors(*ps):
+        return torch.func.functional_call(grid, dict(zip(names, ps)), (coords,))
+
+    assert torch.autograd.gradcheck(by_factors, params, eps=1e-6, atol=1e-6)
+    x = coords.clone().requires_grad_(True)
+    assert torch.autograd.gradcheck(lambda c: grid(c), (x,), eps=1e-6, atol=1e-6)
+
+
+def test_grid_gradcheck_sum_and_hexplane():
+    torch.manual_seed(5)
+    res = [3, 4, 3, 5]
+    grid = FactorisedGrid(HEXPLANE_COMPONENTS, 2, res, combine="sum").double()
+    x = _away_from_vertices(5, res, seed=6).requires_grad_(True)
+    assert torch.autograd.gradcheck(lambda c: grid(c), (x,), eps=1e-6, atol=1e-6)
+
+
+def test_grid_upsample_nested_preserves_the_function_everywhere():
+    """3 -> 5, 4 -> 7, 5 -> 9 vertices: each old cell splits in two, the piecewise-bilinear
+    function (and so every plane * line product) is unchanged, at grid points and between them."""
+    torch.manual_seed(7)
+    grid = FactorisedGrid(VM_COMPONENTS, 4, [3, 4, 5])
+    pts = torch.cartesian_prod(*[_vertices(n).float() for n in (3, 4, 5)])  # old grid points
+    x = torch.cat([pts, torch.rand(200, 3) * 2 - 1])
+    before = grid(x)
+    grid.upsample([5, 7, 9])
+    assert grid.resolution == [5, 7, 9]
+    assert tuple(grid.factors[0].shape) == (1, 4, 7, 5) and tuple(grid.factors[1].shape) == (1, 4, 9, 1)
+    assert all(isinstance(p, torch.nn.Parameter) for p in grid.factors)
+    assert torch.allclose(grid(x), before, atol=1e-6)
+
+
+def test_grid_upsample_values_at_new_grid_points():
+    """Non-nested 3 x 4 x 5 -> 4 x 6 x 7: the new vertices hold the old interpolated values."""
+    torch.manual_seed(8)
+    grid = FactorisedGrid(VM_COMPONENTS, 4, [3, 4, 5])
+    new = [4, 6, 7]
+    x = torch.cartesian_prod(*[_vertices(n).float() for n in new])
+    before = grid(x)
+    grid.upsample(new)
+    assert torch.allclose(grid(x), before, atol=1e-6)
+
+
+def test_grid_smoothness_manual_formula_and_width_one_guard():
+    torch.manual_seed(9)
+    grid = FactorisedGrid(VM_COMPONENTS, 3, [3, 4, 5])
+    manual = 0.0
+    for f in grid.factors:
+        f = f.detach().double()
+        if f.shape[2] > 1:
+            manual += ((f[:, :, 1:] - f[:, :, :-1]) ** 2).mean().item()
+        if f.shape[3] > 1:
+            manual += ((f[:, :, :, 1:] - f[:, :, :, :-1]) ** 2).mean().item()
+    assert grid.smoothness().item() == pytest.approx(manual, rel=1e-5)
+    # a ramp along W (x_a) only: mean squared difference 1 along W, 0 along H, lines constant
+    with torch.no_grad():
+        for k, f in enumerate(grid.factors):
+            if k % 2 == 0:
+                f.copy_(torch.arange(f.shape[3], dtype=f.dtype).expand_as(f))
+            else:
+                f.fill_(0.5)
+    assert grid.smoothness().item() == pytest.approx(3.0)
+    # width-1 lines and 1x1 planes: no 0/0
+    tiny = FactorisedGrid(VM_COMPONENTS, 3, [1, 1, 1])
+    s = tiny.smoothness()
+    assert math.isfinite(s.item()) and s.item() == 0.0
+
+
+def test_grid_hexplane_4d_is_plane_times_plane():
+    torch.manual_seed(10)
+    res = [3, 4, 5, 6]
+    grid = FactorisedGrid(HEXPLANE_COMPONENTS, 2, res)
+    assert [tuple(f.shape) for f in grid.factors][:2] == [(1, 2, 4, 3), (1, 2, 6, 5)]
+    x = torch.rand(20, 4) * 2 - 1
+    out = grid(x)
+    assert out.shape == (20, 6)
+    assert torch.allclose(out.double(), _manual_features(grid, x.double()), atol=1e-6)
+    grid.upsample([5, 7, 9, 11])
+    assert torch.allclose(grid(x), out, atol=1e-6)  # nested refinement keeps the function
+    assert math.isfinite(grid.smoothness().item())
+
+
+# ---------------------------------------------------------------------------------------------
+# RTRFField
+# ---------------------------------------------------------------------------------------------
+def _small_field(seed=0, **kw) -> RTRFField:
+    torch.manual_seed(seed)
+    cfg = FieldConfig(**{"channels": 4, "mlp_width": 16, "color_width": 16, **kw})
+    return RTRFField(cfg, AABB, [6, 7, 8])
+
+
+def test_field_shapes_and_ranges():
+    field = _small_field()
+    torch.manual_seed(1)
+    xyz = torch.rand(33, 3) * 3 - 1.5
+    for progress in (None, 0.0, 0.3, 0.99):
+        sigma, feats = field.query(xyz, progress)
+        assert sigma.shape == (33,) and bool((sigma >= 0).all()) and sigma.dtype == torch.float32
+        assert feats.shape == (33, field.config.feature_dim)
+    d = F.normalize(torch.randn(33, 3), dim=-1)
+    rgb = field.color(feats, d)
+    assert rgb.shape == (33, 3) and bool(((rgb >= 0) & (rgb <= 1)).all())
+    assert torch.equal(field.density(xyz), field.query(xyz, None)[0])
+
+
+def test_field_forward_is_the_method_md_architecture():
+    """u = [f * w, xn]; h = ReLU(L2(ReLU(L1 u))); o = L4(ReLU(L3 [u, h])); sigma = softplus(o0 - 10) * 25;
+    rgb = sigmoid(C2 ReLU(C1 [SH3(d), o1:28, d, PE2(d)]))."""
+    field = _small_field(seed=3)
+    torch.manual_seed(4)
+    xyz = torch.rand(9, 3) * 3 - 1.5
+    d = F.normalize(torch.randn(9, 3), dim=-1)
+    p = 0.3
+    xn = 2 * (xyz - AABB[0]) / (AABB[1] - AABB[0]) - 1
+    f = field.grid(xn) * field.curriculum.weights(p)
+    u = torch.cat([f, xn], -1)
+    h = F.relu(field.l2(F.relu(field.l1(u))))
+    o = field.l4(F.relu(field.l3(torch.cat([u, h], -1))))
+    sigma_ref = F.softplus(o[:, 0] - 10) * 25
+    sigma, feats = field.query(xyz, p)
+    assert torch.allclose(sigma, sigma_ref, rtol=1e-5, atol=1e-7)
+    assert torch.allclose(feats, o[:, 1:], atol=1e-6)
+    view = torch.cat([sh_basis(d, 3), feats, d, positional_encoding(d, 2)], -1)
+    assert view.shape[1] == 16 + 27 + 3 + 12 == field.c1.in_features
+    rgb_ref = torch.sigmoid(field.c2(F.relu(field.c1(view))))
+    assert torch.allclose(field.color(feats, d), rgb_ref, atol=1e-6)
+
+
+# Parameter count of the lego reference configuration, derived by hand from method.md:
+#   VM grid, C = 48 at 48^3: 3 planes 48 x 48 x 48 = 331,776, 3 lines 48 x 48 = 6,912  -> 338,688
+#   mixing MLP, u = 3C + 3 = 147 inputs, width 256, 1 + 27 outputs:
+#     L1 147*256 + 256 = 37,888;  L2 256*256 + 256 = 65,792;
+#     L3 (147 + 256)*256 + 256 = 103,424;  L4 256*28 + 28 = 7,196                     -> 214,300
+#   colour MLP, input SH3 16 + 27 + d 3 + PE2(d) 12 = 58, one hidden layer of 256:
+#     C1 58*256 + 256 = 15,104;  C2 256*3 + 3 = 771                                     -> 15,875
+#   total 338,688 + 214,300 + 15,875 = 568,863.
+# The reference (SynergyNeRF) reports 612,895 = 568,863 + 44,032, and 44,032 = 172 * 256: its lego
+# config sets `app_fea_pe: 2`, so its colour MLP (General_MLP) also takes a 2-frequency positional
+# encoding of its 43 feature inputs (SH 16 + 27): 2 * 2 * 43 = 172 more inputs to C1 (230 instead of
+# 58). method.md's colour-head formula leaves that encoding out; the grid part is identical, which
+# the 199^3 figure confirms: 6,005,407 - 44,032 = 5,961,375 is ours at 199^3.
+LEGO_PARAMS_48 = 568_863
+REFERENCE_EXTRA_FEATURE_PE = 2 * 2 * (16 + 27) * 256
+
+
+def _n_params(module) -> int:
+    return sum(p.numel() for p in module.parameters())
+
+
+def test_field_parameter_count_lego_reference_configuration():
+    cfg = FieldConfig(channels=48, mlp_width=256, color_width=256)
+    field = RTRFField(cfg, AABB, [48, 48, 48])
+    assert _n_params(field) == LEGO_PARAMS_48
+    assert _n_params(field) + REFERENCE_EXTRA_FEATURE_PE == 612_895  # the reference's figure
+    assert _n_params(field.grid) == 338_688
+    field.grid.upsample([199, 199, 199])
+    assert _n_params(field) + REFERENCE_EXTRA_FEATURE_PE == 6_005_407
+
+
+def test_field_coord_mlp_has_no_grid():
+    field = _small_field(use_planes=False)
+    assert field.grid is None
+    assert not any("grid" in n for n, _ in field.named_parameters())
+    assert field.l1.in_features == 3 and field.l3.in_features == 3 + 16
+    sigma, feats = field.query(torch.zeros(4, 3), 0.3)
+    assert sigma.shape == (4,) and feats.shape == (4, 27)
+    with pytest.raises(ValueError):
+        _small_field(use_planes=False, use_coords=False)
+
+
+def test_field_before_curriculum_start_skips_the_planes():
+    field = _small_field(seed=5)
+    torch.manual_seed(6)
+    xyz = torch.rand(21, 3) * 3 - 1.5
+    zeroed = _small_field(seed=5)
+    with torch.no_grad():
+        for f in zeroed.grid.factors:
+            f.zero_()
+
+    def boom(*a, **k):
+        raise AssertionError("the plane branch ran before the curriculum start")
+
+    field.grid.forward = boom
+    for p in (0.0, 0.05, 0.1):  # progress <= start: every weight is 0
+        s, f = field.query(xyz, p)
+        s0, f0 = zeroed.query(xyz, None)
+        assert torch.equal(s, s0) and torch.equal(f, f0)
+    del field.grid.forward
+    # after the start the planes do contribute
+    assert not torch.equal(field.query(xyz, 0.3)[1], zeroed.query(xyz, 0.3)[1])
+
+
+def test_field_init_xavier_uniform_relu_gain_zero_biases_and_plane_std():
+    torch.manual_seed(11)
+    field = RTRFField(FieldConfig(channels=48, mlp_width=256, color_width=256), AABB, [48, 48, 48])
+    gain = math.sqrt(2.0)
+    layers = [field.l1, field.l2, field.l3, field.l4, field.c1, field.c2]
+    for layer in layers:
+        assert torch.count_nonzero(layer.bias) == 0
+        fan_out, fan_in = layer.weight.shape
+        bound = gain * math.sqrt(6.0 / (fan_in + fan_out))
+        w = layer.weight.detach()
+        assert w.abs().max().item() <= bound + 1e-6
+        assert w.abs().max().item() > 0.95 * bound                  # fills the whole interval
+        assert w.std().item() == pytest.approx(bound / math.sqrt(3), rel=0.1)
+        assert abs(w.mean().item()) < 0.05 * bound
+    planes = torch.cat([f.detach().flatten() for f in field.grid.factors])
+    assert planes.std().item() == pytest.approx(0.1, rel=0.02)
+    assert abs(planes.mean().item()) < 0.005

@@ -1,0 +1,227 @@
+"""The training loop: exact resume, time budgets, checkpoint robustness, the model file and the log."""
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+import pytest
+import torch
+
+from rtrf.cameras import Cameras
+from rtrf.field import FieldConfig
+from rtrf.model import SceneModel, load_model, save_model
+from rtrf.trainer import CHECKPOINT_FORMAT, RayBank, TrainConfig, Trainer
+
+BOX = torch.tensor([[-1.0, -1.0, -1.0], [1.0, 1.0, 1.0]])
+
+
+@pytest.fixture(autouse=True)
+def _one_thread():
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
+def _look_at(center, target=(0.0, 0.0, 0.0), up=(0.0, 0.0, 1.0)) -> np.ndarray:
+    """Camera-to-world, OpenCV axes (x right, y down, z forward)."""
+    c = np.asarray(center, float)
+    z = np.asarray(target, float) - c
+    z /= np.linalg.norm(z)
+    x = np.cross(z, up)
+    x /= np.linalg.norm(x)
+    y = np.cross(z, x)
+    m = np.eye(4)
+    m[:3, 0], m[:3, 1], m[:3, 2], m[:3, 3] = x, y, z, c
+    return m
+
+
+def _cameras(n=2, size=16) -> Cameras:
+    c2w = [_look_at((3 * np.cos(a), 3 * np.sin(a), 1.0)) for a in np.linspace(0, np.pi / 2, n)]
+    return Cameras(np.stack(c2w), size * 1.2, size * 1.2, size / 2, size / 2, size, size)
+
+
+def _gradient_images(n=2, size=16) -> list[np.ndarray]:
+    u = np.linspace(0, 1, size)
+    img = np.stack(np.broadcast_arrays(u[None, :], u[:, None], np.full((size, size), 0.5)), -1)
+    return [img.astype(np.float32) for _ in range(n)]
+
+
+@pytest.fixture(scope="module")
+def bank() -> RayBank:
+    """Rays through every pixel of a 16x16 coloured gradient seen from 2 cameras (512 rays)."""
+    return RayBank.from_images(_cameras(), _gradient_images())
+
+
+def _model(seed=0, **kw) -> SceneModel:
+    torch.manual_seed(seed)
+    cfg = FieldConfig(**{"channels": 4, "mlp_width": 16, "color_width": 16, **kw})
+    return SceneModel(cfg, BOX, [8, 8, 8], "white", [8, 8, 8], 0.5, 64)
+
+
+def _cfg(**kw) -> TrainConfig:
+    """Tiny run with the default schedule shape: 2 occupancy updates and 7 upsamples (8^3 -> 12^3)."""
+    base = dict(iters=40, batch_rays=64, voxels_init=8 ** 3, voxels_final=12 ** 3, log_every=1,
+                eval_every=10 ** 9, checkpoint_every=20, seed=3)
+    base.update(kw)
+    return TrainConfig(**base)
+
+
+class _Stop(Exception):
+    pass
+
+
+def _losses(logs, after=0):
+    return {r["step"]: r["loss"] for r in logs if "loss" in r and r["step"] > after}
+
+
+def test_exact_resume_matches_uninterrupted_run(bank, tmp_path):
+    """40 steps in one go vs 20 steps, save_checkpoint, a fresh Trainer (and a differently seeded
+    model), load_checkpoint, 20 more: the final parameters, occupancy grid, resolution and the
+    logged losses after step 20 are the same. The uninterrupted run's own step-20 checkpoint resumes
+    to the same result too."""
+    logs_a = []
+    model_a = _model()
+    ta = Trainer(model_a, _cfg(), bank, checkpoint_path=tmp_path / "auto.pt", log_fn=logs_a.append)
+    ta.train()
+    assert ta.step == 40 and (tmp_path / "auto.pt").exists()
+
+    # interrupted run: stop right after step 20, as a kill would
+    def stop_at_20(tr, rec):
+        if tr.step == 20:
+            raise _Stop
+
+    tb = Trainer(_model(), _cfg(), bank)
+    with pytest.raises(_Stop):
+        tb.train(progress_bar=stop_at_20)
+    assert tb.step == 20
+    tb.save_checkpoint(tmp_path / "manual.pt")
+
+    for ckpt in ("manual.pt", "auto.pt"):
+        logs_c = []
+        model_c = _model(seed=123)
+        tc = Trainer(model_c, _cfg(), bank, log_fn=logs_c.append)
+        assert tc.load_checkpoint(tmp_path / ckpt)
+        assert tc.step == 20 and tc.progress() == 0.5
+        tc.train()
+        assert tc.step == 40
+        assert model_c.resolution == model_a.resolution == [12, 12, 12]
+        sa, sc = model_a.state_dict(), model_c.state_dict()
+        assert sa.keys() == sc.keys()
+        for k in sa:
+            if sa[k].is_floating_point():
+                assert torch.allclose(sa[k], sc[k], atol=1e-6), (ckpt, k)
+            else:
+                assert torch.equal(sa[k], sc[k]), (ckpt, k)
+        la, lc = _losses(logs_a, after=20), _losses(logs_c)
+        assert sorted(lc) == list(range(21, 41))
+        assert [lc[s] for s in sorted(lc)] == pytest.approx([la[s] for s in sorted(lc)], rel=1e-6, abs=1e-9)
+
+
+def test_time_budget_finishes_on_time_with_events_in_order(bank):
+    """time_budget_s = 2: progress reaches 1 at the first step that ends past 2 s of loop time (the
+    step before it ended inside the budget), every occupancy update and upsample fires once, in
+    schedule order, and none fires before its point on the progress axis."""
+    # warm the process up (first-call costs of the kernels) so the budget is spent on training
+    Trainer(_model(), _cfg(iters=2, occupancy_at=[], upsample_at=[]), bank).train()
+    logs = []
+    cfg = _cfg(time_budget_s=2.0, iters=10 ** 9, checkpoint_every=10 ** 9, log_every=1)
+    tr = Trainer(_model(), cfg, bank, log_fn=logs.append)
+    t0 = time.perf_counter()
+    tr.train()
+    wall = time.perf_counter() - t0
+    assert tr.progress() == 1.0 and tr.done()
+    steps = [r for r in logs if "loss" in r]
+    assert steps[-1]["progress"] == 1.0 and steps[-1]["step"] == tr.step
+    assert steps[-2]["wall_s"] <= 2.0 < tr.elapsed  # it stopped at the first step past the budget
+    assert tr.elapsed < 3.0 and wall < 8.0          # "roughly 2 s" (loose for a shared machine)
+    assert [r["progress"] for r in steps] == sorted(r["progress"] for r in steps)
+    events = [r for r in logs if "event" in r]
+    occ = [r for r in events if r["event"].startswith("occupancy update")]
+    ups = [r for r in events if r["event"].startswith("grid upsampled")]
+    assert [r["event"].split(":")[0] for r in occ] == ["occupancy update 1", "occupancy update 2"]
+    assert len(ups) == len(cfg.upsample_at) and len(events) == len(occ) + len(ups)
+    res = [int(r["event"].split("[")[1].split(",")[0]) for r in ups]
+    assert res == sorted(res) and res[-1] == 12 and tr.model.resolution == [12, 12, 12]
+    for r, point in list(zip(occ, cfg.occupancy_at)) + list(zip(ups, cfg.upsample_at)):
+        assert r["wall_s"] / cfg.time_budget_s >= point
+    assert [r["step"] for r in events] == sorted(r["step"] for r in events)
+    order = [r["event"].split(":")[0].split(" to ")[0] for r in events]
+    first_up = order.index("grid upsampled")
+    assert order.index("occupancy update 2") < first_up + 2  # 0.133 comes between 0.12 and 0.17
+
+
+def test_truncated_checkpoint_starts_over(bank, tmp_path):
+    """A truncated checkpoint, a file of garbage bytes, a missing file and a model file (wrong format)
+    make load_checkpoint return False, and the trainer is left untouched (step 0, same parameters)."""
+    tr = Trainer(_model(), _cfg(iters=4, occupancy_at=[], upsample_at=[]), bank)
+    tr.train()
+    path = tmp_path / "checkpoint.pt"
+    tr.save_checkpoint(path)
+    data = path.read_bytes()
+    (tmp_path / "truncated.pt").write_bytes(data[: len(data) // 2])
+    (tmp_path / "cut_tail.pt").write_bytes(data[:-100])
+    (tmp_path / "garbage.pt").write_bytes(b"not a checkpoint\x00" * 50)
+    (tmp_path / "empty.pt").write_bytes(b"")
+    save_model(tmp_path / "model.pt", tr.model)
+
+    fresh = Trainer(_model(seed=9), _cfg(iters=4), bank)
+    before = {k: v.clone() for k, v in fresh.model.state_dict().items()}
+    for name in ("truncated.pt", "cut_tail.pt", "garbage.pt", "empty.pt", "missing.pt", "model.pt"):
+        assert fresh.load_checkpoint(tmp_path / name) is False, name
+        assert fresh.step == 0 and fresh.model.resolution == [8, 8, 8]
+        for k, v in fresh.model.state_dict().items():
+            assert torch.equal(v, before[k]), (name, k)
+    assert fresh.load_checkpoint(path) is True and fresh.step == 4
+
+
+def test_foreign_torch_file_is_not_a_checkpoint(bank, tmp_path):
+    """A readable torch file that is not a dict (a saved tensor) is refused with False, not a crash."""
+    torch.save(torch.zeros(3), tmp_path / "tensor.pt")
+    tr = Trainer(_model(), _cfg(), bank)
+    assert tr.load_checkpoint(tmp_path / "tensor.pt") is False
+
+
+def test_save_model_load_model_round_trip_and_weights_only(bank, tmp_path):
+    """After training (upsampled grid, updated occupancy) save_model / load_model rebuilds a model
+    that renders bit-identical images; both the model file and the training checkpoint load with
+    torch.load(weights_only=True); load_model refuses a training checkpoint."""
+    tr = Trainer(_model(), _cfg(iters=12), bank)
+    model = tr.train()
+    assert model.resolution != [8, 8, 8]
+    save_model(tmp_path / "model.pt", model, extra={"psnr": 12.5, "views": [0, 1]})
+    loaded, extra = load_model(tmp_path / "model.pt")
+    assert extra == {"psnr": 12.5, "views": [0, 1]}
+    assert loaded.resolution == model.resolution and loaded.step == model.step
+    assert torch.equal(loaded.occupancy.occupied, model.occupancy.occupied)
+    cams = _cameras()
+    for i in range(len(cams)):
+        a, b = model.render_camera(cams, i), loaded.render_camera(cams, i)
+        for key in ("rgb", "depth", "acc"):
+            assert np.array_equal(a[key], b[key]), key
+    data = torch.load(tmp_path / "model.pt", weights_only=True)
+    assert data["format"] == "rtrf-model-v1"
+    tr.save_checkpoint(tmp_path / "ckpt.pt")
+    ckpt = torch.load(tmp_path / "ckpt.pt", weights_only=True)
+    assert ckpt["format"] == CHECKPOINT_FORMAT and ckpt["state"]["step"] == 12
+    assert not (tmp_path / "ckpt.tmp").exists()  # written atomically via a temporary file
+    with pytest.raises(ValueError):
+        load_model(tmp_path / "ckpt.pt")
+
+
+def test_log_records_are_complete_and_finite(bank):
+    """Each log record (issue 4, item 7) carries step, wall seconds, loss, training PSNR, rays/s,
+    samples per ray and skipped steps, all finite; the held-out PSNR appears at eval steps."""
+    logs = []
+    eval_set = (_cameras().resized(0.5), [img[::2, ::2] for img in _gradient_images()])
+    tr = Trainer(_model(), _cfg(iters=10, log_every=5, eval_every=5), bank, eval_set=eval_set,
+                 log_fn=logs.append)
+    tr.train()
+    recs = [r for r in logs if "loss" in r]
+    assert [r["step"] for r in recs] == [5, 10]
+    for r in recs:
+        for key in ("step", "wall_s", "loss", "psnr", "rays_per_s", "samples_per_ray", "skipped",
+                    "heldout_psnr"):
+            assert key in r and r[key] is not None and math.isfinite(r[key]), key
+        assert r["samples_per_ray"] > 0 and r["rays_per_s"] > 0 and r["skipped"] == 0
