@@ -66,11 +66,12 @@ class SceneModel(nn.Module):
                            progress, jitter, generator, max_samples=self.max_samples)
 
     @torch.no_grad()
-    def render_camera(self, cameras: Cameras, i: int, chunk: int = 8192) -> dict[str, np.ndarray]:
+    def render_camera(self, cameras: Cameras, i: int, chunk: int = 16384) -> dict[str, np.ndarray]:
         """Render camera i: rgb (H, W, 3), depth (H, W) (world units along the ray), acc (H, W)."""
         device = self.aabb.device
         o, d = cameras.rays(i, device)
-        out = render_chunked(self.field, self.background, o, d, self.step, self.occupancy, chunk)
+        out = render_chunked(self.field, self.background, o, d, self.step, self.occupancy, chunk,
+                             max_samples=self.max_samples)
         h, w = int(cameras.height[i]), int(cameras.width[i])
         return {"rgb": out.rgb.reshape(h, w, 3).clamp(0, 1).cpu().numpy(),
                 "depth": out.depth.reshape(h, w).cpu().numpy(),

@@ -6,6 +6,7 @@ float32 and telescoping, so the weights of a ray sum to at most 1 by constructio
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import torch
@@ -149,11 +150,61 @@ def render_rays(field, background, origins: torch.Tensor, dirs: torch.Tensor, st
 
 
 @torch.no_grad()
+def render_marching(field, background, origins: torch.Tensor, dirs: torch.Tensor, step: float,
+                    occupancy: OccupancyGrid | None = None, block: int = 16, stop_transmittance: float = 1e-3,
+                    color_threshold: float = 1e-4, max_samples: int = 1024, near: float = 0.0) -> RenderOutput:
+    """Evaluation rendering with early ray termination (no gradients).
+
+    Marches `block` sample slots at a time and drops a ray once its transmittance falls below
+    `stop_transmittance`: the samples behind an opaque surface are never evaluated. Up to that
+    truncation (at most `stop_transmittance` of the ray's colour), the result equals `render_rays`.
+    """
+    r = origins.shape[0]
+    device = origins.device
+    t_near, t_far, hit = ray_aabb(origins, dirs, field.aabb, near)
+    span = float((t_far - t_near).max()) if bool(hit.any()) else 0.0
+    n = int(min(max_samples, max(1, math.ceil(span / step))))
+    trans = torch.ones(r, device=device)
+    rgb = torch.zeros(r, 3, device=device)
+    depth = torch.zeros(r, device=device)
+    n_evaluated = 0
+    for s0 in range(0, n, block):
+        alive = (hit & (trans > stop_transmittance)).nonzero(as_tuple=True)[0]
+        if alive.numel() == 0:
+            break
+        slots = torch.arange(s0, min(s0 + block, n), device=device, dtype=origins.dtype) + 0.5
+        t = t_near[alive, None] + slots * step                                   # (A, B)
+        valid = t < t_far[alive, None]
+        pts = origins[alive, None] + dirs[alive, None] * t[..., None]            # (A, B, 3)
+        if occupancy is not None:
+            valid &= occupancy.query(pts.reshape(-1, 3)).reshape(valid.shape)
+        if not bool(valid.any()):
+            continue
+        a_idx, b_idx = valid.nonzero(as_tuple=True)
+        sigma_s, feats = field.query(pts[a_idx, b_idx], None)
+        n_evaluated += int(a_idx.numel())
+        sigma = torch.zeros(valid.shape, device=device)
+        sigma[a_idx, b_idx] = sigma_s.float()
+        w = composite_weights(sigma, torch.full_like(sigma, step)) * trans[alive, None]   # (A, B)
+        ws = w[a_idx, b_idx]
+        use = ws > color_threshold
+        if bool(use.any()):
+            c = field.color(feats[use], dirs[alive[a_idx[use]]]).float()
+            rgb.index_add_(0, alive[a_idx[use]], ws[use, None] * c)
+        depth.index_add_(0, alive, (w * t).sum(-1))
+        trans[alive] = (trans[alive] - w.sum(-1)).clamp(min=0.0)
+    acc = 1 - trans
+    rgb = rgb + trans[:, None] * background(dirs)
+    return RenderOutput(rgb, depth, acc, n_evaluated)
+
+
+@torch.no_grad()
 def render_chunked(field, background, origins: torch.Tensor, dirs: torch.Tensor, step: float,
-                   occupancy: OccupancyGrid | None = None, chunk: int = 8192, near: float = 0.0) -> RenderOutput:
-    """Evaluation rendering of many rays in memory-bounded chunks (no gradients)."""
-    outs = [render_rays(field, background, origins[i:i + chunk], dirs[i:i + chunk], step,
-                        occupancy, None, near=near) for i in range(0, origins.shape[0], chunk)]
+                   occupancy: OccupancyGrid | None = None, chunk: int = 16384, near: float = 0.0,
+                   max_samples: int = 1024) -> RenderOutput:
+    """Evaluation rendering of many rays in memory-bounded chunks (early termination, no gradients)."""
+    outs = [render_marching(field, background, origins[i:i + chunk], dirs[i:i + chunk], step, occupancy,
+                            max_samples=max_samples, near=near) for i in range(0, origins.shape[0], chunk)]
     return RenderOutput(torch.cat([o.rgb for o in outs]), torch.cat([o.depth for o in outs]),
                         torch.cat([o.acc for o in outs]), sum(o.n_samples for o in outs))
 

@@ -72,3 +72,15 @@ def blender_capture(tmp_path_factory) -> Path:
 
     return make_capture(tmp_path_factory.mktemp("blender") / "capture", n_views=16, width=100, height=75,
                         layout="blender")
+
+
+@pytest.fixture
+def one_torch_thread():
+    """One intra-op torch thread: the test machine's 2 cores are shared, and for the tiny tensors
+    of the unit tests one thread is many times faster than two contending ones."""
+    import torch
+
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)

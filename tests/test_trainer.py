@@ -16,12 +16,7 @@ from rtrf.trainer import CHECKPOINT_FORMAT, RayBank, TrainConfig, Trainer
 BOX = torch.tensor([[-1.0, -1.0, -1.0], [1.0, 1.0, 1.0]])
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def _look_at(center, target=(0.0, 0.0, 0.0), up=(0.0, 0.0, 1.0)) -> np.ndarray:
@@ -61,7 +56,7 @@ def _model(seed=0, **kw) -> SceneModel:
 
 
 def _cfg(**kw) -> TrainConfig:
-    """Tiny run with the default schedule shape: 2 occupancy updates and 7 upsamples (8^3 -> 12^3)."""
+    """Tiny run (8^3 -> 12^3 grid) with the default schedule points unless a test sets its own."""
     base = dict(iters=40, batch_rays=64, voxels_init=8 ** 3, voxels_final=12 ** 3, log_every=1,
                 eval_every=10 ** 9, checkpoint_every=20, seed=3)
     base.update(kw)
@@ -126,7 +121,8 @@ def test_time_budget_finishes_on_time_with_events_in_order(bank):
     # warm the process up (first-call costs of the kernels) so the budget is spent on training
     Trainer(_model(), _cfg(iters=2, occupancy_at=[], upsample_at=[]), bank).train()
     logs = []
-    cfg = _cfg(time_budget_s=2.0, iters=10 ** 9, checkpoint_every=10 ** 9, log_every=1)
+    cfg = _cfg(time_budget_s=2.0, iters=10 ** 9, checkpoint_every=10 ** 9, log_every=1,
+               occupancy_at=[0.067, 0.133], upsample_at=[0.12, 0.17, 0.23, 0.3, 0.37, 0.43, 0.5])
     tr = Trainer(_model(), cfg, bank, log_fn=logs.append)
     t0 = time.perf_counter()
     tr.train()
@@ -140,14 +136,15 @@ def test_time_budget_finishes_on_time_with_events_in_order(bank):
     events = [r for r in logs if "event" in r]
     occ = [r for r in events if r["event"].startswith("occupancy update")]
     ups = [r for r in events if r["event"].startswith("grid upsampled")]
-    assert [r["event"].split(":")[0] for r in occ] == ["occupancy update 1", "occupancy update 2"]
+    assert [r["event"].split(":")[0].removesuffix(" skipped") for r in occ] == [
+        f"occupancy update {k + 1}" for k in range(len(cfg.occupancy_at))]
     assert len(ups) == len(cfg.upsample_at) and len(events) == len(occ) + len(ups)
     res = [int(r["event"].split("[")[1].split(",")[0]) for r in ups]
     assert res == sorted(res) and res[-1] == 12 and tr.model.resolution == [12, 12, 12]
     for r, point in list(zip(occ, cfg.occupancy_at)) + list(zip(ups, cfg.upsample_at)):
         assert r["wall_s"] / cfg.time_budget_s >= point
     assert [r["step"] for r in events] == sorted(r["step"] for r in events)
-    order = [r["event"].split(":")[0].split(" to ")[0] for r in events]
+    order = [r["event"].split(":")[0].split(" to ")[0].removesuffix(" skipped") for r in events]
     first_up = order.index("grid upsampled")
     assert order.index("occupancy update 2") < first_up + 2  # 0.133 comes between 0.12 and 0.17
 

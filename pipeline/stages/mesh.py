@@ -24,8 +24,14 @@ def run_mesh(train_entry: Path, frame_entry: Path, out: Path, params: dict, log)
     voxel = float(((aabb[1] - aabb[0]) / (res - 1)).max())
 
     def density(p: torch.Tensor) -> torch.Tensor:
+        # Cells the training marked empty (a dilated grid, so surfaces keep their neighbours)
+        # hold no density worth evaluating the network for.
         with torch.no_grad():
-            return model.field.density(p)
+            sigma = torch.zeros(p.shape[0], device=p.device)
+            occupied = model.occupancy.query(p)
+            if bool(occupied.any()):
+                sigma[occupied] = model.field.density(p[occupied])
+            return sigma
 
     def render_fn(o, d, near, far):
         return render_segment(model.field, o, d, near, far)

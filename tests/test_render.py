@@ -1,0 +1,34 @@
+"""Evaluation rendering with early ray termination agrees with the training renderer."""
+import pytest
+import torch
+
+from rtrf.field import FieldConfig
+from rtrf.model import SceneModel
+from rtrf.render import render_chunked, render_rays
+
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
+
+
+def _model(shift: float) -> SceneModel:
+    torch.manual_seed(0)
+    cfg = FieldConfig(channels=4, mlp_width=16, color_width=16, density_shift=shift)
+    return SceneModel(cfg, torch.tensor([[-1.0] * 3, [1.0] * 3]), [32, 32, 32], "learned", [8, 8, 8], max_samples=256)
+
+
+@pytest.mark.parametrize("shift", [-10.0, 0.0, 4.0])
+def test_marching_matches_dense_rendering(shift):
+    """Foggy, medium and opaque fields: colour and opacity of the marching renderer equal the dense
+    renderer's up to the early-termination truncation (transmittance 1e-3), and opaque fields
+    evaluate fewer samples."""
+    model = _model(shift)
+    g = torch.Generator().manual_seed(1)
+    o = torch.randn(300, 3, generator=g) * 0.2 + torch.tensor([0.0, 0.0, 3.0])
+    d = torch.nn.functional.normalize(torch.randn(300, 3, generator=g) * 0.3 + torch.tensor([0.0, 0.0, -1.0]), dim=-1)
+    with torch.no_grad():
+        dense = render_rays(model.field, model.background, o, d, model.step, model.occupancy, max_samples=256)
+    march = render_chunked(model.field, model.background, o, d, model.step, model.occupancy, chunk=128, max_samples=256)
+    assert torch.allclose(march.rgb, dense.rgb, atol=2e-3)
+    assert torch.allclose(march.acc, dense.acc, atol=2e-3)
+    assert march.n_samples <= dense.n_samples
+    if shift > 0:
+        assert march.n_samples < 0.7 * dense.n_samples
