@@ -9,6 +9,9 @@ import uuid
 from pathlib import Path
 
 MANIFEST = "manifest.json"
+TIMINGS = "timings.json"
+"""Run times a stage records: checksummed like every file, but left out of the content digest, so
+a deterministic stage rebuilt at another speed does not re-run what depends on it."""
 
 
 def file_digest(path: Path, chunk: int = 1 << 20) -> str:
@@ -39,7 +42,8 @@ def write_manifest(entry: Path, meta: dict) -> dict:
     files = {rel.as_posix(): {"sha256": file_digest(entry / rel), "bytes": (entry / rel).stat().st_size}
              for rel in tree_files(entry)}
     manifest = dict(meta, files=files)
-    manifest["digest"] = json_digest({"files": files, "key": meta.get("key")})
+    content = {k: v["sha256"] for k, v in files.items() if Path(k).name != TIMINGS}
+    manifest["digest"] = json_digest({"files": content, "key": meta.get("key")})
     tmp = entry / (MANIFEST + ".tmp")
     tmp.write_text(json.dumps(manifest, indent=1, default=str))
     tmp.replace(entry / MANIFEST)

@@ -1,8 +1,8 @@
 """A DAG of cached stages.
 
-A stage's cache key hashes (name, version, effective parameters, its inputs' keys, the versions
-of libraries that change its result, and for the first stage the content of the input files), so
-a key identifies its output; the manifest's checksums catch an entry changed or cut short. Entries live in OUT/cache/<stage>/<key>;
+A stage's cache key hashes (name, version, effective parameters, the content digests of its
+inputs' entries, the versions of libraries that change its result, and for the first stage the
+content of the input files); the manifest's checksums catch an entry changed or cut short. Entries live in OUT/cache/<stage>/<key>;
 OUT/<stage> links to the entry the last run used. Each run prints, per stage, `ran` (and why) or
 `reused`. A lock keeps two runs from writing one output folder at once.
 """
@@ -220,9 +220,9 @@ class Engine:
                     manifest = self._execute(stage, material, key, entry, entries)
                     action = "ran"
                 seconds = time.time() - t0 if action == "ran" else manifest.get("seconds", 0.0)
-                # Downstream keys chain this stage's key (what its output is a function of), not its
-                # bytes: a rebuilt entry whose timing numbers differ does not re-run its dependents.
-                digests[name] = key
+                # Downstream keys chain this entry's content digest: a rebuilt entry re-runs its
+                # dependents exactly when its outputs changed (run times in timings.json excluded).
+                digests[name] = manifest["digest"]
                 entries[name] = entry
                 self._link(name, entry)
                 res = StageResult(name, action, reason, key, entry, round(time.time() - t0, 3),

@@ -356,3 +356,20 @@ def test_leftover_tmp_and_trash_are_cleaned(fake, tmp_path):
     assert actions(results) == dict.fromkeys("abcd", "reused")
     assert tmp_contents(tmp_path) == []
     assert not trash.exists()
+
+
+def test_timings_file_is_checksummed_but_not_content(tmp_path):
+    """Two entries that differ only in timings.json have the same content digest (a rebuilt
+    deterministic stage does not re-run its dependents), yet an edited timings.json is still
+    detected as a changed entry; any other file changes the digest."""
+    entries = []
+    for k, (seconds, body) in enumerate([(1.0, "a"), (2.0, "a"), (1.0, "b")]):
+        e = tmp_path / f"e{k}"
+        e.mkdir()
+        (e / "out.txt").write_text(body)
+        (e / cache.TIMINGS).write_text(f'{{"seconds": {seconds}}}')
+        entries.append(cache.write_manifest(e, {"key": "k"})["digest"])
+    assert entries[0] == entries[1] != entries[2]
+    (tmp_path / "e0" / cache.TIMINGS).write_text('{"seconds": 9.0}')
+    manifest, problem = cache.verify(tmp_path / "e0")
+    assert manifest is None and "timings.json changed" in problem

@@ -183,7 +183,7 @@ def test_video_param_change_reruns_only_video_and_report(e2e, tmp_path, capsys, 
 def test_deleted_file_in_cache_entry_reruns_that_stage(e2e, tmp_path, capsys, helpers):
     """Deleting a file inside the mesh stage's cache entry re-runs mesh (reason names the file) and
     nothing upstream or beside it; report, downstream, is reused exactly when the rebuilt mesh
-    files are byte-identical to the old ones (its input digest is then unchanged)."""
+    files are byte-identical to the old ones, run times aside (its input digest is then unchanged)."""
     from pipeline.cli import main
 
     out = copy_out(e2e["out"], tmp_path / "out")
@@ -195,7 +195,10 @@ def test_deleted_file_in_cache_entry_reruns_that_stage(e2e, tmp_path, capsys, he
     assert acts["mesh"] == ("ran", "cache entry invalid: file mesh.json missing")
     assert all(acts[s][0] == "reused" for s in ALL_POSED if s not in ("mesh", "report"))
     new_files = json.loads((out / "mesh" / "manifest.json").read_text())["files"]
-    assert acts["report"][0] == ("reused" if new_files == old_files else "ran")
+    def content(files):  # run times (timings.json) are not part of an entry's content digest
+        return {k: v for k, v in files.items() if k != "timings.json"}
+
+    assert acts["report"][0] == ("reused" if content(new_files) == content(old_files) else "ran")
     assert (out / "mesh" / "mesh.json").is_file()
 
 

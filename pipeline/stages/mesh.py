@@ -10,6 +10,7 @@ import torch
 from rtrf.mesh import EmptyFieldError, FullFieldError, extract_mesh, inward_ray_color_fn, save_mesh
 from rtrf.render import render_segment
 
+from ..cache import TIMINGS
 from ..errors import PipelineError
 from .common import load_trained, pick_device
 from .frame import load_scene
@@ -47,6 +48,7 @@ def run_mesh(train_entry: Path, frame_entry: Path, out: Path, params: dict, log)
     transform = np.linalg.inv(t) if params["frame"] == "capture" else np.eye(4)
     save_mesh(result.mesh, out / "mesh.ply", out / "mesh.glb", transform=transform)
     stats = dict(result.stats, frame=params["frame"])
+    (out / TIMINGS).write_text(json.dumps({"extract_s": stats.pop("seconds", None)}))
     (out / "mesh.json").write_text(json.dumps(stats, indent=1, default=float))
     log(f"{stats['vertices']:,} vertices, {stats['faces']:,} faces, {stats['components_dropped']} floater(s) "
         f"dropped, {params['frame']} frame")

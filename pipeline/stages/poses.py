@@ -9,6 +9,7 @@ import numpy as np
 
 from rtrf.cameras import save_cameras_json
 
+from ..cache import TIMINGS
 from ..sfm import SfmOptions, run_sfm
 
 
@@ -24,10 +25,13 @@ def run_poses(ingest_entry: Path, out: Path, work: Path, options: SfmOptions, lo
                       {"format": "photos", "background": "none", "split": [""] * len(frame_names)})
     np.save(out / "points.npy", result.points.astype(np.float64))
     np.save(out / "point_colors.npy", result.point_colors.astype(np.uint8))
+    attempts = [{k: v for k, v in a.items() if k != "seconds"} for a in result.attempts]
+    timings = {"steps": result.timings, "attempts": {a["name"]: a.get("seconds") for a in result.attempts}}
+    (out / TIMINGS).write_text(json.dumps(timings, indent=1, default=float))
     report = {"registered": len(result.names), "total": len(names), "rung": result.rung,
               "unregistered": {by_file[k]: v for k, v in result.unregistered.items()},
-              "mean_reprojection_error_px": result.mean_reprojection_error, "attempts": result.attempts,
-              "timings_s": result.timings, "warnings": result.warnings, "options": asdict(options),
+              "mean_reprojection_error_px": result.mean_reprojection_error, "attempts": attempts,
+              "warnings": result.warnings, "options": asdict(options),
               "points": int(len(result.points))}
     (out / "poses.json").write_text(json.dumps(report, indent=1, default=float))
     for w in result.warnings:

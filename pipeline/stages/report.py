@@ -87,6 +87,7 @@ def run_report(inputs: dict[str, Path], out: Path, params: dict, log) -> dict:
         cap.append(_table([[r["file"], r["reason"]] for r in ingest["rejected"]], ["file", "reason"]))
     if "poses" in inputs:
         poses = read_json(inputs["poses"] / "poses.json")
+        attempt_s = read_json(inputs["poses"] / "timings.json")["attempts"]
         cap.append(f"<p>Structure from motion registered <b>{poses['registered']} of {poses['total']}</b> photos "
                    f"({poses['rung']} mapping, mean reprojection error {poses['mean_reprojection_error_px']:.2f} px, "
                    f"{poses['points']} sparse points).</p>")
@@ -94,7 +95,7 @@ def run_report(inputs: dict[str, Path], out: Path, params: dict, log) -> dict:
             cap.append(_table([[k, v] for k, v in poses["unregistered"].items()], ["photo", "why not registered"]))
         cap.append(_table([[a.get("name"), a.get("registered"), _fmt(a.get("mean_reprojection_error")),
                             _fmt(a.get("mean_track_length")), "yes" if a.get("passed") else "; ".join(a.get("why_not", [])),
-                            _fmt(a.get("seconds"), 1)] for a in poses["attempts"]],
+                            _fmt(attempt_s.get(a.get("name")), 1)] for a in poses["attempts"]],
                           ["attempt", "registered", "reproj. px", "track length", "passed checks", "s"]))
         for w in poses.get("warnings", []):
             cap.append(f"<p class=warn>{html.escape(w)}</p>")
