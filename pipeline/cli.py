@@ -152,6 +152,59 @@ def cmd_status(args) -> int:
     return 0
 
 
+def _posed_cameras(path: Path):
+    """(names, cameras, image files or None) of an output folder, a cameras.json, a COLMAP model or a
+    transforms.json. An output folder gives the capture-frame cameras of its poses (or ingest) stage."""
+    from rtrf.cameras import load_cameras_json
+
+    from .pose_eval import load_reference
+    path = Path(path)
+    if not path.exists():
+        raise PipelineError(f"{path}: does not exist", "pass an output folder, a cameras.json, a COLMAP model or a transforms.json")
+    for cand in (path / "poses" / "cameras.json", path / "ingest" / "cameras.json", path):
+        if cand.is_file() and cand.name == "cameras.json":
+            names, cams, data = load_cameras_json(cand)
+            files = [cand.parent / f["file"] for f in data["frames"]] if all("file" in f for f in data["frames"]) else None
+            return names, cams, files
+    try:
+        names, cams = load_reference(path)
+    except (FileNotFoundError, ValueError, RuntimeError) as e:
+        raise PipelineError(f"{path}: cannot read poses ({e})",
+                            "pass an output folder, a cameras.json, a COLMAP model or a transforms.json") from None
+    return names, cams, None
+
+
+def cmd_eval_poses(args) -> int:
+    from .pose_eval import compare_poses
+    names_a, cams_a, _ = _posed_cameras(Path(args.model))
+    names_b, cams_b, _ = _posed_cameras(Path(args.reference))
+    try:
+        err = compare_poses(names_a, cams_a, names_b, cams_b)
+    except ValueError as e:
+        raise PipelineError(f"cannot compare {args.model} with {args.reference}: {e}",
+                            "the two must share at least 3 images (matched by file stem)") from None
+    print(f"shared images: {err.n_shared} of {err.n_reference} reference images")
+    print(f"rotation error: median {err.rotation_median_deg:.3f} deg, max {err.rotation_max_deg:.3f} deg")
+    print(f"position error: median {100 * err.position_median_frac:.3f} % of the camera extent")
+    if args.json:
+        Path(args.json).write_text(json.dumps(asdict(err), indent=1))
+    return 0
+
+
+def cmd_export_poses(args) -> int:
+    from .formats import PosedDataset, export_colmap, export_nerfstudio
+    out = Path(args.out)
+    names, cams, files = _posed_cameras(out)
+    if files is None:
+        raise PipelineError(f"{out}: no cameras.json with image files", "pass the output folder of a run")
+    dataset = PosedDataset("export", names, files, cams, [""] * len(names))
+    dest = Path(args.dest) if args.dest else out / f"export-{args.format}"
+    dest.mkdir(parents=True, exist_ok=True)
+    path = (export_nerfstudio if args.format == "nerfstudio" else export_colmap)(dataset, dest)
+    print(f"wrote {len(names)} cameras in the capture frame to {path}")
+    return 0
+
+
 def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="rtrf-pipeline", description="Photos -> poses -> sparse-view radiance field -> mesh, videos, report.",
                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
@@ -190,6 +243,19 @@ def parser() -> argparse.ArgumentParser:
                        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     s.add_argument("out", help="an output folder of an earlier run")
     s.set_defaults(func=cmd_status)
+    e = sub.add_parser("eval-poses", help="pose error of a model against a reference after similarity alignment",
+                       formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    e.add_argument("model", help="an output folder, a cameras.json, a COLMAP model folder or a transforms.json")
+    e.add_argument("reference", help="the ground truth, in any of the same forms")
+    e.add_argument("--json", default=None, help="also write the errors to this JSON file")
+    e.set_defaults(func=cmd_eval_poses)
+
+    x = sub.add_parser("export-poses", help="write a run's posed capture as nerfstudio transforms.json or a COLMAP text model",
+                       formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    x.add_argument("out", help="an output folder of an earlier run")
+    x.add_argument("--format", choices=["nerfstudio", "colmap"], default="nerfstudio", help="what to write")
+    x.add_argument("--dest", default=None, help="destination folder (default: OUT/export-FORMAT)")
+    x.set_defaults(func=cmd_export_poses)
     return p
 
 
