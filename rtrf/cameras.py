@@ -60,8 +60,9 @@ class Cameras:
         return Cameras(self.c2w[index], self.fx[index], self.fy[index], self.cx[index],
                        self.cy[index], self.width[index], self.height[index])
 
-    def resized(self, scale: float) -> "Cameras":
-        """Cameras for images resized by `scale` (new size = round(old size * scale))."""
+    def resized(self, scale: "float | np.ndarray") -> "Cameras":
+        """Cameras for images resized by `scale`, one value or (N,) per camera
+        (new size = round(old size * scale))."""
         w = np.maximum(1, np.round(self.width * scale)).astype(np.int64)
         h = np.maximum(1, np.round(self.height * scale)).astype(np.int64)
         sx, sy = w / self.width, h / self.height

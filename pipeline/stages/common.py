@@ -54,15 +54,8 @@ def read_image(path: Path, size: tuple[int, int], background: str) -> np.ndarray
 
 def views_at(cams: Cameras, index: list[int], max_side: int) -> Cameras:
     """Cameras `index` resized so that each image's longest side is at most `max_side`."""
-    parts = []
-    for i in index:
-        c = cams.subset([i])
-        s = min(1.0, max_side / max(int(c.width[0]), int(c.height[0])))
-        parts.append(c.resized(s) if s < 1 else c)
-    return Cameras(np.concatenate([p.c2w for p in parts]), np.concatenate([p.fx for p in parts]),
-                   np.concatenate([p.fy for p in parts]), np.concatenate([p.cx for p in parts]),
-                   np.concatenate([p.cy for p in parts]), np.concatenate([p.width for p in parts]),
-                   np.concatenate([p.height for p in parts]))
+    sub = cams.subset(index)
+    return sub.resized(np.minimum(1.0, max_side / np.maximum(sub.width, sub.height)))
 
 
 def load_views(scene: dict, cams: Cameras, image_entry: Path, index: list[int], max_side: int,

@@ -114,12 +114,7 @@ def ingest_posed(source: Path, fmt: str, out: Path, max_side: int, min_images: i
             shutil.copyfile(f, dst)
         scales[i] = scale
         files.append(f"images/{dst.name}")
-    if (scales < 1).any():
-        c = cams
-        sx = np.round(c.width * scales) / c.width
-        sy = np.round(c.height * scales) / c.height
-        cams = type(c)(c.c2w, c.fx * sx, c.fy * sy, c.cx * sx, c.cy * sy,
-                       np.round(c.width * scales), np.round(c.height * scales))
+    cams = cams.resized(scales)
     extra = {"format": ds.format, "split": ds.split, "background": ds.background,
              "aabb": None if ds.aabb is None else ds.aabb.tolist(), "near_far": ds.near_far,
              "times": None if ds.times is None else ds.times.tolist(),
