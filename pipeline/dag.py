@@ -219,15 +219,13 @@ class Engine:
                     self.echo(f"[{name}] running: {reason}")
                     manifest = self._execute(stage, material, key, entry, entries)
                     action = "ran"
-                seconds = time.time() - t0 if action == "ran" else manifest.get("seconds", 0.0)
                 # Downstream keys chain this entry's content digest: a rebuilt entry re-runs its
                 # dependents exactly when its outputs changed (run times in timings.json excluded).
                 digests[name] = manifest["digest"]
                 entries[name] = entry
                 self._link(name, entry)
-                res = StageResult(name, action, reason, key, entry, round(time.time() - t0, 3),
-                                  manifest.get("summary", {}))
-                results.append(res)
+                seconds = round(time.time() - t0, 3)
+                results.append(StageResult(name, action, reason, key, entry, seconds, manifest.get("summary", {})))
                 state[name] = {"key": key, "material": material, "entry": str(entry.relative_to(self.out)),
                                "action": action, "reason": reason, "seconds": manifest.get("seconds"),
                                "finished": time.strftime("%Y-%m-%d %H:%M:%S")}

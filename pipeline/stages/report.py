@@ -7,9 +7,10 @@ import io
 import json
 from pathlib import Path
 
+import imageio.v3 as iio
 import numpy as np
 
-from .common import read_json
+from .common import read_image, read_json
 
 
 def _img_tag(data: bytes, mime: str = "image/png", alt: str = "", width: int | None = None) -> str:
@@ -120,7 +121,6 @@ def run_report(inputs: dict[str, Path], out: Path, params: dict, log) -> dict:
 
     metrics = read_json(inputs["evaluate"] / "metrics.json")
     rows, thumbs = [], []
-    from .common import read_image
     scene = read_json(inputs["frame"] / "scene.json")
     name_to_index = {n: i for i, n in enumerate(scene["names"])}
     pick = set(np.linspace(0, len(metrics["views"]) - 1, min(params["thumbnails"], len(metrics["views"]))).astype(int).tolist()) if metrics["views"] else set()
@@ -128,7 +128,6 @@ def run_report(inputs: dict[str, Path], out: Path, params: dict, log) -> dict:
         rows.append([v["name"], _fmt(v["psnr"]), _fmt(v["ssim"], 3)])
         render = inputs["evaluate"] / v["file"]
         if k in pick and render.exists():
-            import imageio.v3 as iio
             r = iio.imread(render)
             gt = read_image(inputs[scene_image_stage(inputs)] / scene["files"][name_to_index[v["name"]]],
                             (r.shape[1], r.shape[0]), metrics["background"])
