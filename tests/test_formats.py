@@ -12,6 +12,7 @@ import pytest
 from pipeline.errors import PipelineError
 from pipeline.formats import (FORMATS, PosedDataset, detect_format, export_colmap, export_nerfstudio, load_posed,
                               sparse_points)
+from rtrf.camera_paths import look_at
 from rtrf.cameras import OPENGL_TO_OPENCV, Cameras
 
 DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
@@ -21,18 +22,6 @@ rng = np.random.default_rng(0)
 
 # -- ground truth ------------------------------------------------------------------------------
 
-def look_at_c2w(centre, target=(0.0, 0.0, 0.0), up=(0.0, 0.0, 1.0)) -> np.ndarray:
-    """OpenCV c2w (x right, y down, z forward) at `centre` looking at `target`."""
-    centre = np.asarray(centre, float)
-    z = np.asarray(target, float) - centre
-    z /= np.linalg.norm(z)
-    x = np.cross(z, up)
-    x /= np.linalg.norm(x)
-    y = np.cross(z, x)
-    m = np.eye(4)
-    m[:3, 0], m[:3, 1], m[:3, 2], m[:3, 3] = x, y, z, centre
-    return m
-
 
 def random_c2ws(n: int, radius: float = 4.0) -> np.ndarray:
     out = []
@@ -41,7 +30,7 @@ def random_c2ws(n: int, radius: float = 4.0) -> np.ndarray:
         d[2] = abs(d[2]) + 0.2
         d /= np.linalg.norm(d)
         target = rng.normal(scale=0.1, size=3)
-        m = look_at_c2w(d * radius, target)
+        m = look_at(d * radius, target, (0.0, 0.0, 1.0))
         # roll the camera about its axis by a random angle so the rotation is generic
         a = rng.uniform(-0.5, 0.5)
         roll = np.eye(4)

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 import torch
 
+from rtrf.camera_paths import look_at
 from rtrf.cameras import Cameras
 from rtrf.field import FieldConfig
 from rtrf.model import SceneModel, load_model, save_model
@@ -19,21 +20,9 @@ BOX = torch.tensor([[-1.0, -1.0, -1.0], [1.0, 1.0, 1.0]])
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
-def _look_at(center, target=(0.0, 0.0, 0.0), up=(0.0, 0.0, 1.0)) -> np.ndarray:
-    """Camera-to-world, OpenCV axes (x right, y down, z forward)."""
-    c = np.asarray(center, float)
-    z = np.asarray(target, float) - c
-    z /= np.linalg.norm(z)
-    x = np.cross(z, up)
-    x /= np.linalg.norm(x)
-    y = np.cross(z, x)
-    m = np.eye(4)
-    m[:3, 0], m[:3, 1], m[:3, 2], m[:3, 3] = x, y, z, c
-    return m
-
 
 def _cameras(n=2, size=16) -> Cameras:
-    c2w = [_look_at((3 * np.cos(a), 3 * np.sin(a), 1.0)) for a in np.linspace(0, np.pi / 2, n)]
+    c2w = [look_at((3 * np.cos(a), 3 * np.sin(a), 1.0), (0.0, 0.0, 0.0), (0.0, 0.0, 1.0)) for a in np.linspace(0, np.pi / 2, n)]
     return Cameras(np.stack(c2w), size * 1.2, size * 1.2, size / 2, size / 2, size, size)
 
 
