@@ -16,6 +16,9 @@ train:
   upsample_at: [0.11667, 0.16667, 0.23333, 0.3, 0.36667, 0.43333, 0.5]
   occupancy_at: [0.06667, 0.13333]
   occupancy_resolution: 200
+  occupancy_threshold: 0.0001
+  step_ratio: 0.5
+  max_samples: 1024        # no cap in practice: 0.5 voxel at 200^3 is about 692 samples per diagonal
   tv_weight: 0.0009
   l1_weight: 0.00008
   l1_weight_late: 0.00004

@@ -292,3 +292,14 @@ def test_malformed_list_value_is_a_pipeline_error():
     with pytest.raises(PipelineError) as e:
         load_config(overrides=[parse_set("views.indices=[1,2")])
     assert "views.indices" in e.value.message
+
+
+def test_paper_preset_keeps_the_reference_sampling_and_occupancy():
+    """The paper preset states the reference's own sampling and occupancy values, so it does not
+    inherit the CPU-tuned defaults: alpha threshold 1e-4, half-voxel steps and no binding sample
+    cap (the reference reaches about 692 samples per diagonal at 200^3), two occupancy updates."""
+    cfg = load_config("paper")
+    assert cfg.train.occupancy_threshold == pytest.approx(1e-4)
+    assert cfg.train.step_ratio == 0.5 and cfg.train.max_samples >= 692
+    assert cfg.train.occupancy_at == pytest.approx([0.06667, 0.13333])
+    assert cfg.train.voxels_final == 200 ** 3 and cfg.model.channels == 48 and cfg.model.mlp_width == 256
