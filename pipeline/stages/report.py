@@ -10,6 +10,7 @@ from pathlib import Path
 import imageio.v3 as iio
 import numpy as np
 
+from ..cache import TIMINGS
 from .common import read_image, read_json
 
 
@@ -88,7 +89,7 @@ def run_report(inputs: dict[str, Path], out: Path, params: dict, log) -> dict:
         cap.append(_table([[r["file"], r["reason"]] for r in ingest["rejected"]], ["file", "reason"]))
     if "poses" in inputs:
         poses = read_json(inputs["poses"] / "poses.json")
-        attempt_s = read_json(inputs["poses"] / "timings.json")["attempts"]
+        attempt_s = read_json(inputs["poses"] / TIMINGS)["attempts"]
         cap.append(f"<p>Structure from motion registered <b>{poses['registered']} of {poses['total']}</b> photos "
                    f"({poses['rung']} mapping, mean reprojection error {poses['mean_reprojection_error_px']:.2f} px, "
                    f"{poses['points']} sparse points).</p>")
