@@ -11,11 +11,11 @@ from rtrf.cameras import load_cameras_json
 
 @pytest.fixture(scope="module")
 def photos_run(tmp_path_factory):
-    """Structure from motion on a 20-photo procedural orbit (240x180), with its ground truth."""
+    """Structure from motion on a 20-photo procedural orbit (320x240), with its ground truth."""
     from examples.procedural import make_capture
 
     root = tmp_path_factory.mktemp("poses")
-    cap = make_capture(root / "capture", n_views=20, width=240, height=180)
+    cap = make_capture(root / "capture", n_views=20, width=320, height=240)
     out = root / "out"
     assert main(["run", str(cap / "images"), "--out", str(out), "--outputs", "poses"]) == 0
     return cap, out
