@@ -35,13 +35,27 @@ def _check_out(out: Path) -> None:
 
 
 def input_kind(source: Path) -> str:
+    """"video" for a video file, a posed-dataset format name, or "photos" for any other folder."""
     from .formats import detect_format
+    from .frames import VIDEO_EXTENSIONS, is_video_file
     if not source.exists():
-        raise PipelineError(f"INPUT {source}: does not exist", "pass a folder of photos or a posed dataset")
+        raise PipelineError(f"INPUT {source}: does not exist", "pass a folder of photos, a video file or a posed dataset")
     if source.is_file():
-        raise PipelineError(f"INPUT {source}: is a file", "pass the folder that holds the photos")
+        if is_video_file(source):
+            return "video"
+        raise PipelineError(f"INPUT {source}: is a file, and not a video",
+                            f"pass the folder that holds the photos, or a video file ({', '.join(VIDEO_EXTENSIONS)})")
     fmt = detect_format(source)
     return fmt or "photos"
+
+
+def _describe_input(kind: str, cfg) -> str:
+    if kind == "photos":
+        return "photos: structure from motion will run"
+    if kind == "video":
+        return (f"video: the sharpest frame of every {1 / cfg.ingest.video_fps:.3g} s is kept "
+                f"(ingest.video_fps = {cfg.ingest.video_fps:g}), then structure from motion runs")
+    return kind + " dataset: poses given, no structure from motion"
 
 
 def build_config(args):
@@ -79,7 +93,7 @@ def run_pipeline(source: Path, out: Path, cfg, targets: list[str], force: set[st
         echo("poses: the input carries its own poses, so structure from motion is not needed (ingest reads them)")
         targets = [plan.image_stage if t == "poses" else t for t in targets]
     out.mkdir(parents=True, exist_ok=True)
-    echo(f"input: {source} ({'photos: structure from motion will run' if kind == 'photos' else kind + ' dataset: poses given, no structure from motion'})")
+    echo(f"input: {source} ({_describe_input(kind, cfg)})")
     engine = Engine(stages, out, plan, plan.source, echo)
     results = engine.run(targets, force & names, on_locked=lambda: (out / "config.yaml").write_text(
         yaml.safe_dump(asdict(cfg), sort_keys=False)))
@@ -212,8 +226,10 @@ def parser() -> argparse.ArgumentParser:
 
     def run_options(sp, with_input: bool = True) -> None:
         if with_input:
-            sp.add_argument("input", help="a folder of photos (structure from motion runs) or a posed dataset "
-                            "(Blender/NeRF-synthetic, nerfstudio/instant-ngp transforms.json, COLMAP, LLFF, NSVF)")
+            sp.add_argument("input", help="a folder of photos or a video file (.mp4 .mov .avi .mkv .m4v .webm; the "
+                            "sharpest frame of every 1/ingest.video_fps s is kept), both run structure from motion, "
+                            "or a posed dataset (Blender/NeRF-synthetic, nerfstudio/instant-ngp transforms.json, "
+                            "COLMAP, LLFF, NSVF)")
         sp.add_argument("--views", type=int, default=None, help="training views (default: views.count of the preset, 10)")
         sp.add_argument("--view-strategy", choices=["spread", "even", "indices", "random"], default=None,
                         help="how to choose the training views (default spread: farthest-point over positions and directions)")
@@ -227,7 +243,7 @@ def parser() -> argparse.ArgumentParser:
         sp.add_argument("--time-budget", type=float, default=None, metavar="MINUTES",
                         help="train for this wall-clock budget; schedules follow it (default: a fixed step count)")
 
-    r = sub.add_parser("run", help="run the pipeline on photos or a posed dataset", formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    r = sub.add_parser("run", help="run the pipeline on photos, a video or a posed dataset", formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     run_options(r)
     r.add_argument("--out", default=DEFAULT_OUT, help="output folder (cache, stage links, state)")
     r.set_defaults(func=cmd_run)

@@ -25,6 +25,7 @@ CONFIG_DIR = Path(__file__).resolve().parent.parent / "configs"
 class IngestConfig:
     max_side: int = 1600          # photos are downscaled so their longest side is at most this (pixels)
     min_images: int = 3           # fewer usable images than this is an error
+    video_fps: float = 2.0        # video input: frames kept per second of video (the sharpest of each 1/video_fps s)
 
 
 @dataclass
@@ -32,7 +33,7 @@ class PosesConfig:
     camera_model: str = "SIMPLE_RADIAL"
     max_image_size: int = 1000    # SIFT extraction resize (pixels); lund_door: 76 s and 0.013 deg at 1000, 179 s at 1600
     max_num_features: int = 8192
-    matcher: str = "exhaustive"   # or "sequential" for ordered video frames
+    matcher: str = "auto"         # auto (exhaustive for photos, sequential for video) | exhaustive | sequential
     min_registered_fraction: float = 0.8
     max_mean_reprojection_px: float = 2.0
 
@@ -171,17 +172,21 @@ def _check(cfg: Config) -> None:
                "train.background": (cfg.train.background, ("auto", "white", "black", "learned")),
                "train.device": (cfg.train.device, ("auto", "cpu", "cuda")),
                "mesh.frame": (cfg.mesh.frame, ("capture", "normalized")),
-               "poses.matcher": (cfg.poses.matcher, ("exhaustive", "sequential"))}
+               "poses.matcher": (cfg.poses.matcher, ("auto", "exhaustive", "sequential"))}
     for key, (value, options) in choices.items():
         if value not in options:
             raise PipelineError(f"config key '{key}' is '{value}'", f"use one of: {', '.join(options)}")
     positive = {"train.iters": cfg.train.iters, "train.batch_rays": cfg.train.batch_rays,
                 "train.max_side": cfg.train.max_side, "mesh.resolution": cfg.mesh.resolution,
                 "video.frames": cfg.video.frames, "video.fps": cfg.video.fps, "evaluate.every": cfg.evaluate.every,
-                "model.channels": cfg.model.channels, "model.mlp_width": cfg.model.mlp_width}
+                "model.channels": cfg.model.channels, "model.mlp_width": cfg.model.mlp_width,
+                "ingest.video_fps": cfg.ingest.video_fps}
     for key, value in positive.items():
-        if value <= 0:
+        if not value > 0:  # also refuses NaN
             raise PipelineError(f"config key '{key}' must be positive, got {value}", "give a value above 0")
+    if cfg.ingest.video_fps == float("inf"):
+        raise PipelineError("config key 'ingest.video_fps' is infinite",
+                            "give frames per second of video to keep, e.g. 2 (to keep every frame, give the video's own rate)")
     if cfg.mesh.resolution < 8:
         raise PipelineError(f"config key 'mesh.resolution' is {cfg.mesh.resolution}", "use at least 8 (default 256)")
 

@@ -113,6 +113,29 @@ def compare_poses(names_a: list[str], cams_a: Cameras, names_b: list[str], cams_
                       position_median_frac=float(np.median(pos_err)))
 
 
+def camera_disagreement_deg(names_a: list[str], cams_a: Cameras, names_b: list[str],
+                            cams_b: Cameras) -> dict[str, float]:
+    """Per-camera rotation disagreement of two models of the same images, degrees, keyed by stem.
+
+    Frame-free: for each shared camera i, the median over the other shared cameras j of the angle
+    between the relative rotations R_i^T R_j of model a and of model b (R: camera-to-world). One
+    camera placed wrongly in one model gets a large value; the others stay near zero, because only
+    one of their pairings is affected. No alignment is fitted, so an outlier cannot spoil it.
+    """
+    index_a = _index_by_stem(list(names_a), "cameras a")
+    index_b = _index_by_stem(list(names_b), "cameras b")
+    shared = [stem for stem in index_a if stem in index_b]
+    if len(shared) < 2:
+        return {}
+    ra = cams_a.c2w[[index_a[s] for s in shared], :3, :3]
+    rb = cams_b.c2w[[index_b[s] for s in shared], :3, :3]
+    rel_a = np.swapaxes(ra, -1, -2)[:, None] @ ra[None]   # (S, S, 3, 3): R_i^T R_j
+    rel_b = np.swapaxes(rb, -1, -2)[:, None] @ rb[None]
+    angles = rotation_angle_deg(rel_a, rel_b)
+    np.fill_diagonal(angles, np.nan)
+    return {s: float(np.nanmedian(angles[k])) for k, s in enumerate(shared)}
+
+
 def cameras_from_reconstruction(rec, names: list[str] | None = None) -> tuple[list[str], Cameras]:
     """Registered images of a pycolmap.Reconstruction as (image names, Cameras).
 

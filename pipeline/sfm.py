@@ -1,19 +1,25 @@
 """Structure from motion with pycolmap (4.2.x): photos -> undistorted pinhole cameras + sparse points.
 
-A ladder of attempts, stopped at the first one that registers enough images and passes
-self-checks that catch a wrong model without ground truth:
+A ladder of attempts:
 
-1. ``incremental``: default SIFT features, default matching, default incremental mapper.
+1. ``incremental``: default SIFT features, default matching, default incremental mapper. When it
+   registers enough images and passes its self-checks it is kept: COLMAP's defaults are reliable
+   when the photos overlap well.
 2. ``sparse``: the sparse-set preset (COLMAP FAQ): SIFT with affine shape estimation, domain size
    pooling and peak threshold 0.004 (its own feature extraction), guided matching, relaxed two-view
    and initial-pair thresholds, registration thresholds that still refuse weak poses.
 3. ``global``: the global (GLOMAP) mapper on the sparse preset's features and matches.
+4. ``global-default``: the global mapper on the default features, a third, independent opinion.
 
-Self-checks per attempt (``_check``): enough registered images (``min_registered_fraction``, at
-least 3), mean reprojection error, mean track length, every registered camera sees most of its
-observed points in front of it, every registered camera looks toward the points' centroid. When
-several attempts produced models, the kept one is compared with the others on shared images and a
-disagreement is reported in ``SfmResult.warnings``.
+On a sparse set every one of 2-4 runs, because "registered" is not "right": on a 10-photo orbit
+the sparse preset registered 10/10 with one camera 123 degrees off, and passed every check that
+looks at one model alone. Self-checks per attempt (``_check``): enough registered images
+(``min_registered_fraction``, at least 3), mean reprojection error, mean track length, enough
+sparse points per image, every
+registered camera sees most of its observed points in front of it, every registered camera looks
+toward the points' centroid. Among the attempts that pass, ``_consensus`` keeps one that another
+attempt confirms camera by camera, the one closest to all others, and reports every disagreement
+in ``SfmResult.warnings``.
 
 The kept model is undistorted to PINHOLE with ``pycolmap.undistort_images``; the undistorted images
 are written to ``undistorted_dir`` under their original file names (``undistorted_dir / name``,
@@ -32,20 +38,21 @@ from typing import Callable
 import numpy as np
 
 from pipeline.errors import PipelineError
-from pipeline.pose_eval import cameras_from_reconstruction, compare_poses
+from pipeline.pose_eval import camera_disagreement_deg, cameras_from_reconstruction
 from rtrf.cameras import Cameras
 
 MIN_IMAGES = 3
 """Fewer photos than this cannot give a checked reconstruction."""
 MIN_MEAN_TRACK_LENGTH = 2.5
 """Self-check: mean number of images observing a sparse point (a wrong model has short tracks)."""
+MIN_POINTS_PER_IMAGE = 5
+"""Self-check: a model needs at least this many sparse points per registered image (a global model
+of three far-apart photos once "passed" with one point, and undistortion then failed)."""
 MIN_FRACTION_IN_FRONT = 0.5
 """Self-check: every registered camera must have more than this fraction of its observed points in front."""
-DISAGREE_ROTATION_DEG = 5.0
-DISAGREE_POSITION_FRAC = 0.05
-"""Two attempts disagree when, on their shared images, the median rotation error after similarity
-alignment exceeds DISAGREE_ROTATION_DEG or the median position error exceeds this fraction of the
-camera extent."""
+AGREE_DEG = 5.0
+"""Two attempts agree when no shared camera's rotation disagreement (`camera_disagreement_deg`)
+exceeds this many degrees; a camera placed wrongly is typically tens of degrees off."""
 UNDISTORTED_JPEG_QUALITY = 100
 
 _CAMERA_MODELS = ("SIMPLE_PINHOLE", "PINHOLE", "SIMPLE_RADIAL", "RADIAL", "OPENCV", "FULL_OPENCV")
@@ -106,11 +113,12 @@ class SfmResult:
     point_colors: (P, 3) uint8 RGB colours of the points.
     unregistered: input name -> reason: "no features", "no matches" (no verified pair with any other
         image) or "not registered" (matched, but the mapper did not place it).
-    rung: name of the kept attempt ("incremental", "sparse" or "global").
+    rung: name of the kept attempt ("incremental", "sparse", "global" or "global-default").
     attempts: one dict per attempt run: name, registered, n_images, n_models, n_points,
         mean_reprojection_error, mean_track_length, min_fraction_in_front (worst camera),
         fraction_in_front (all observations), fraction_looking_at_centroid, passed (bool),
-        why_not (list of str, empty when passed), seconds.
+        why_not (list of str, empty when passed), seconds; for attempts compared by `_consensus`
+        also unconfirmed (camera stems that no other attempt places within AGREE_DEG).
     mean_reprojection_error: of the kept model, pixels.
     timings: seconds per step (features_*, matches_*, mapping_*, undistort, total).
     warnings: e.g. attempts that disagree.
@@ -144,16 +152,17 @@ def _extraction_options(pycolmap, options: SfmOptions, sparse: bool):
     return ext
 
 
-def _extract(pycolmap, db_path: Path, image_dir: Path, names: list[str], single_camera: bool,
-             options: SfmOptions, sparse: bool) -> None:
-    pycolmap.set_random_seed(options.seed)
+def _extract(pycolmap, db_path: Path, image_dir: Path, groups: list[list[str]], options: SfmOptions,
+             sparse: bool) -> None:
+    """SIFT features of every photo into `db_path`, one shared camera per group (`_camera_groups`)."""
     reader = pycolmap.ImageReaderOptions()
     reader.camera_model = options.camera_model
-    pycolmap.extract_features(
-        database_path=str(db_path), image_path=str(image_dir), image_names=list(names),
-        camera_mode=pycolmap.CameraMode.SINGLE if single_camera else pycolmap.CameraMode.PER_IMAGE,
-        reader_options=reader, extraction_options=_extraction_options(pycolmap, options, sparse),
-        device=pycolmap.Device.cpu)
+    for group in groups:
+        pycolmap.set_random_seed(options.seed)
+        pycolmap.extract_features(
+            database_path=str(db_path), image_path=str(image_dir), image_names=list(group),
+            camera_mode=pycolmap.CameraMode.SINGLE, reader_options=reader,
+            extraction_options=_extraction_options(pycolmap, options, sparse), device=pycolmap.Device.cpu)
 
 
 def _match(pycolmap, db_path: Path, options: SfmOptions, sparse: bool) -> None:
@@ -299,6 +308,8 @@ def _check(stats: dict, needed: int, options: SfmOptions) -> list[str]:
                    f"{options.max_mean_reprojection_px:.2f}")
     if stats["mean_track_length"] < MIN_MEAN_TRACK_LENGTH:
         why.append(f"mean track length {stats['mean_track_length']:.2f} < {MIN_MEAN_TRACK_LENGTH}")
+    if stats["n_points"] < MIN_POINTS_PER_IMAGE * stats["registered"]:
+        why.append(f"{stats['n_points']} sparse points < {MIN_POINTS_PER_IMAGE} per registered image")
     if stats["min_fraction_in_front"] <= MIN_FRACTION_IN_FRONT:
         why.append(f"a camera has only {100 * stats['min_fraction_in_front']:.0f}% of its points in front")
     if stats["fraction_looking_at_centroid"] < 1.0:
@@ -351,6 +362,17 @@ def _undistort(pycolmap, rec, image_dir: Path, names: list[str], work_dir: Path,
 # ---------------------------------------------------------------------------------------------
 
 
+_REASON_TEXT = {"no features": "no features: blank, blurred or without texture",
+                "no matches": "matched no other photo",
+                "not registered": "matched other photos but could not be placed with them"}
+"""What each `SfmResult.unregistered` reason means, as the messages spell it out."""
+
+
+def _describe(reasons: dict[str, str], label: Callable[[str], str]) -> str:
+    """'a.jpg (why), b.jpg (why)' with every reason spelled out (_REASON_TEXT)."""
+    return ", ".join(f"{label(n)} ({_REASON_TEXT.get(r, r)})" for n, r in reasons.items())
+
+
 def _unregistered_reasons(names: list[str], registered: set[str], keypoints: dict[str, int],
                           partners: dict[str, int]) -> dict[str, str]:
     reasons = {}
@@ -366,26 +388,104 @@ def _unregistered_reasons(names: list[str], registered: set[str], keypoints: dic
     return reasons
 
 
-def _read_sizes(image_dir: Path, names: list[str]) -> dict[str, tuple[int, int]]:
+def _camera_groups(image_dir: Path, names: list[str]) -> list[list[str]]:
+    """The photos grouped by the camera that took them: same pixel size and same EXIF make, model
+    and focal length (missing EXIF counts as equal). Each group gets one shared COLMAP camera; the
+    groups are in order of their first photo, each in input order."""
     from PIL import Image, UnidentifiedImageError
     missing = [n for n in names if not (image_dir / n).is_file()]
     if missing:
         raise PipelineError(f"{len(missing)} photo(s) not found in {image_dir}: {', '.join(missing[:10])}",
                             "check the image folder and the list of names")
-    sizes = {}
+    groups: dict[tuple, list[str]] = {}
     for n in names:
         try:
             with Image.open(image_dir / n) as im:
-                sizes[n] = im.size
+                exif = im.getexif()
+                focal = exif.get_ifd(0x8769).get(0x920A) if exif else None  # Exif IFD FocalLength
+                key = (im.size, exif.get(0x010F) if exif else None, exif.get(0x0110) if exif else None,
+                       None if focal is None else float(focal))
         except (UnidentifiedImageError, OSError) as e:
             raise PipelineError(f"{image_dir / n} is not a readable image ({e})",
                                 "remove it from the folder or convert it to JPEG/PNG") from e
-    return sizes
+        groups.setdefault(key, []).append(n)
+    return list(groups.values())
+
+
+def _camera_residual_ratio(rec) -> dict[str, float]:
+    """Image stem -> mean reprojection error of the points it observes (pycolmap's per-point track
+    error, pixels) divided by the median of that over the model's images."""
+    per_image = {}
+    for image_id in rec.reg_image_ids():
+        image = rec.image(image_id)
+        errors = [rec.point3D(p.point3D_id).error for p in image.points2D if p.has_point3D()]
+        per_image[Path(image.name).stem] = float(np.mean(errors)) if errors else math.inf
+    median = float(np.median(list(per_image.values()))) if per_image else 1.0
+    return {n: v / max(median, 1e-9) for n, v in per_image.items()}
+
+
+def _consensus(candidates: dict[str, object], voters: dict[str, object],
+               attempts: list[dict]) -> tuple[str, list[str]]:
+    """Choose among attempts that passed their own checks (`candidates`) by how well the attempts
+    (`voters`: every model, passed or not) agree camera by camera.
+
+    A camera of one model is confirmed when some other voter places it within AGREE_DEG
+    (`camera_disagreement_deg`: relative rotations, no alignment fitted). A model too weak to keep
+    (few points, say) still votes: a wrong model agrees with another one only by chance. A
+    candidate whose every camera is confirmed is confirmed; the kept one is the confirmed candidate
+    closest to all voters (least summed median disagreement: the medoid). Votes are per camera, so
+    a model that misplaces one camera loses to one that two others back on every camera, even when
+    no two models agree on all. With no confirmed candidate, the one with the fewest unconfirmed
+    cameras is kept, and among those the one whose unconfirmed cameras' reprojection error stands
+    out least against its own other cameras (`_camera_residual_ratio`; a misplaced camera fits its
+    points about twice as badly as the rest); the disagreement is reported. Absolute reprojection
+    error does not rank here: it is not comparable between feature sets. Records `unconfirmed`
+    (camera stems no other attempt backs) in each candidate's attempt dict.
+    """
+    voters = {**voters, **candidates}
+    cams = {k: cameras_from_reconstruction(rec) for k, rec in voters.items()}
+    by_name = {a["name"]: a for a in attempts}
+    median: dict[tuple[str, str], float] = {}
+    confirmed: dict[str, set[str]] = {k: set() for k in voters}
+    warnings = []
+    for a in voters:
+        for b in voters:
+            if a >= b:
+                continue
+            d = camera_disagreement_deg(*cams[a], *cams[b])
+            if len(d) < MIN_IMAGES:
+                continue
+            median[a, b] = median[b, a] = float(np.median(list(d.values())))
+            good = {n for n, v in d.items() if v <= AGREE_DEG}
+            confirmed[a] |= good
+            confirmed[b] |= good
+            if len(good) < len(d) and (a in candidates or b in candidates):
+                warnings.append(f"attempts {a} and {b} disagree by more than {AGREE_DEG:g} deg on "
+                                f"{', '.join(sorted(set(d) - good))} (median {median[a, b]:.2f} deg over "
+                                f"{len(d)} shared images)")
+    for k in candidates:
+        by_name[k]["unconfirmed"] = sorted({Path(n).stem for n in cams[k][0]} - confirmed[k])
+    backed = [k for k in candidates if not by_name[k]["unconfirmed"]]
+    if backed:
+        return min(backed, key=lambda k: sum(v for (x, _), v in median.items() if x == k)), warnings
+
+    def doubt(k: str) -> tuple:
+        ratio = _camera_residual_ratio(candidates[k])
+        return (len(by_name[k]["unconfirmed"]), max(ratio.get(n, math.inf) for n in by_name[k]["unconfirmed"]),
+                -by_name[k]["registered"])
+    best = min(candidates, key=doubt)
+    warnings.append(f"kept {best} (fewest unconfirmed cameras, whose reprojection error stands out least) but "
+                    f"no other attempt confirms {', '.join(by_name[best]['unconfirmed'])}: check those poses")
+    return best, warnings
 
 
 def run_sfm(image_dir: Path, names: list[str], work_dir: Path, undistorted_dir: Path,
-            options: SfmOptions, log: Callable[[str], None] = print) -> SfmResult:
+            options: SfmOptions, log: Callable[[str], None] = print,
+            labels: dict[str, str] | None = None) -> SfmResult:
     """Poses and sparse points for the photos `names` (file names inside `image_dir`).
+
+    `labels` maps a name to what messages call it (the user's own file, when `image_dir` holds
+    converted copies); names without a label are used as they are.
 
     `work_dir` is scratch (databases, sparse models; reused runs are overwritten). Undistorted
     images are written to `undistorted_dir / name` (original file names). Raises PipelineError when
@@ -397,13 +497,20 @@ def run_sfm(image_dir: Path, names: list[str], work_dir: Path, undistorted_dir: 
     t_start = time.perf_counter()
     image_dir, work_dir, undistorted_dir = Path(image_dir), Path(work_dir), Path(undistorted_dir)
     names = list(names)
+    labels = labels or {}
+
+    def label(name: str) -> str:
+        return labels.get(name, name)
+
+    def label_all(group) -> str:
+        return ", ".join(label(n) for n in group)
+
     if len(set(names)) != len(names):
         raise PipelineError("the list of photos names an image twice", "pass each photo once")
     if len(names) < MIN_IMAGES:
         raise PipelineError(f"structure from motion needs at least {MIN_IMAGES} photos of the scene, got {len(names)}",
                             "take more photos around the object, each overlapping its neighbours")
-    sizes = _read_sizes(image_dir, names)
-    single_camera = len(set(sizes.values())) == 1
+    camera_groups = _camera_groups(image_dir, names)
     order = {n: k for k, n in enumerate(names)}
     needed = max(MIN_IMAGES, math.ceil(options.min_registered_fraction * len(names) - 1e-9))
     work_dir.mkdir(parents=True, exist_ok=True)
@@ -424,12 +531,12 @@ def run_sfm(image_dir: Path, names: list[str], work_dir: Path, undistorted_dir: 
             for suffix in ("", "-wal", "-shm"):
                 Path(str(db) + suffix).unlink(missing_ok=True)
             t0 = time.perf_counter()
-            _extract(pycolmap, db, image_dir, names, single_camera, options, sparse=(kind == "sparse"))
+            _extract(pycolmap, db, image_dir, camera_groups, options, sparse=(kind == "sparse"))
             timings[f"features_{kind}"] = time.perf_counter() - t0
             keypoints, _, _ = _database_summary(pycolmap, db, 0)
             log(f"sfm: {kind} features: {len(keypoints)} images, "
                 f"median {int(np.median(list(keypoints.values()) or [0]))} keypoints "
-                f"({'one shared camera' if single_camera else 'one camera per image'}), "
+                f"({'one shared camera' if len(camera_groups) == 1 else f'{len(camera_groups)} cameras, one per photo size and EXIF camera'}), "
                 f"{timings[f'features_{kind}']:.1f} s")
             t0 = time.perf_counter()
             _match(pycolmap, db, options, sparse=(kind == "sparse"))
@@ -439,12 +546,12 @@ def run_sfm(image_dir: Path, names: list[str], work_dir: Path, undistorted_dir: 
             summaries[kind] = (keypoints, partners)
             lonely = [n for n in names if partners.get(n, 0) == 0]
             log(f"sfm: {kind} {options.matcher} matching: {n_pairs} verified pairs"
-                + (f", no verified pair for {', '.join(lonely)}" if lonely else "")
+                + (f", no verified pair for {label_all(lonely)}" if lonely else "")
                 + f", {timings[f'matches_{kind}']:.1f} s")
             return db
 
         ladder = [("incremental", "default", "incremental"), ("sparse", "sparse", "sparse"),
-                  ("global", "sparse", "global")]
+                  ("global", "sparse", "global"), ("global-default", "default", "global")]
         kept = None
         for rung, feature_set, mapper in ladder:
             db = features(feature_set)
@@ -481,15 +588,29 @@ def run_sfm(image_dir: Path, names: list[str], work_dir: Path, undistorted_dir: 
                 f"track length {stats['mean_track_length']:.2f}, "
                 f"in front {100 * stats['min_fraction_in_front']:.0f}% (worst camera), "
                 f"{'passed' if not why else 'failed: ' + '; '.join(why)}, {seconds:.1f} s")
-            if not why:
-                kept = rung
+            if not why and rung == "incremental":
+                kept = rung   # enough overlap for COLMAP's defaults: no cross-check needed
                 break
+        if kept is None and any(a["passed"] for a in attempts):
+            kept, consensus_warnings = _consensus({a["name"]: models[a["name"]] for a in attempts if a["passed"]},
+                                                  {k: v for k, v in models.items() if k != "incremental"},
+                                                  attempts)
+            warnings.extend(consensus_warnings)
+            for w in consensus_warnings:
+                log("sfm: warning: " + w)
+            log(f"sfm: kept attempt {kept}" + ("" if len(attempts) == 1 else
+                                                 " (every camera confirmed by another attempt)"
+                                                 if not next(a for a in attempts if a["name"] == kept)["unconfirmed"]
+                                                 else " (unconfirmed)"))
 
         if kept is None:
             best = max(attempts, key=lambda a: a["registered"])
             best_groups = groups.get(best["name"], [])
             reg = set(best_groups[0]) if best_groups else set()
-            reasons = _unregistered_reasons(names, reg, *summaries[dict((r, f) for r, f, _ in ladder)[best["name"]]])
+            # a photo has "no features" / "no matches" only when no feature set tried found any
+            keypoints = {n: max(s[0].get(n, 0) for s in summaries.values()) for n in names}
+            partners = {n: max(s[1].get(n, 0) for s in summaries.values()) for n in names}
+            reasons = _unregistered_reasons(names, reg, keypoints, partners)
             separate = [g for g in best_groups[1:] if g]
             in_separate = {n for g in separate for n in g}
             lonely = {n: r for n, r in reasons.items() if n not in in_separate}
@@ -497,41 +618,31 @@ def run_sfm(image_dir: Path, names: list[str], work_dir: Path, undistorted_dir: 
                 f"structure from motion failed: at best {best['registered']} of {len(names)} photos registered "
                 f"together (attempt {best['name']}; {needed} needed). Every attempt failed its checks: "
                 + "; ".join(f"{a['name']}: {', '.join(a['why_not'])}" for a in attempts) + ". "
-                + (f"Registered together: {', '.join(best_groups[0])}. " if best_groups else "")
-                + "".join(f"Did not connect to them (a separate model): {', '.join(g)}. " for g in separate)
-                + (f"Did not connect: {', '.join(f'{n} ({r})' for n, r in lonely.items())}." if lonely else "")
+                + (f"Registered together: {label_all(best_groups[0])}. " if best_groups else "")
+                + "".join(f"Did not connect to them (a separate model): {label_all(g)}. " for g in separate)
+                + (f"Did not connect: {_describe(lonely, label)}." if lonely else "")
             ).strip(),
                 "take more photos of one scene with more overlap between neighbours (about 60-80 %, small "
-                "steps around the object), remove photos of other scenes, or record a video and pass its "
-                "frames with matcher 'sequential'")
+                "steps around the object), remove photos of other scenes, or film the scene and pass the "
+                "video file as INPUT")
 
         rec = models[kept]
-        _, kept_cams = cameras_from_reconstruction(rec)
-        kept_names = sorted(rec.image(i).name for i in rec.reg_image_ids())
-        for other, other_rec in models.items():
-            if other == kept:
-                continue
-            other_names, other_cams = cameras_from_reconstruction(other_rec)
-            try:
-                err = compare_poses(other_names, other_cams, kept_names, kept_cams)
-            except ValueError:
-                continue
-            if err.rotation_median_deg > DISAGREE_ROTATION_DEG or err.position_median_frac > DISAGREE_POSITION_FRAC:
-                msg = (f"attempts {kept} and {other} disagree on {err.n_shared} shared images: median rotation "
-                       f"{err.rotation_median_deg:.1f} deg, position {100 * err.position_median_frac:.1f} % of extent")
-                warnings.append(msg)
-                log("sfm: warning: " + msg)
 
         t0 = time.perf_counter()
         reg_names, cams, points, colors = _undistort(pycolmap, rec, image_dir, names, work_dir, undistorted_dir)
         timings["undistort"] = time.perf_counter() - t0
-        log(f"sfm: undistorted {len(reg_names)} images to {undistorted_dir} "
-            f"({cams.width[0]}x{cams.height[0]} pinhole), {timings['undistort']:.1f} s")
+        sizes = sorted({(int(w), int(h)) for w, h in zip(cams.width, cams.height)}, key=lambda s: s[0] * s[1])
+        log(f"sfm: undistorted {len(reg_names)} images to {undistorted_dir} ("
+            + (f"{sizes[0][0]}x{sizes[0][1]} pinhole" if len(sizes) == 1 else
+               f"pinhole, {len(sizes)} sizes from {sizes[0][0]}x{sizes[0][1]} to {sizes[-1][0]}x{sizes[-1][1]}")
+            + f"), {timings['undistort']:.1f} s")
 
         feature_set = next(f for r, f, _ in ladder if r == kept)
         unregistered = _unregistered_reasons(names, set(reg_names), *summaries[feature_set])
         if unregistered:
-            log("sfm: unregistered: " + ", ".join(f"{n} ({r})" for n, r in unregistered.items()))
+            log(f"sfm: {len(unregistered)} of {len(names)} photos left out, they did not connect to the others: "
+                + _describe(unregistered, label) + ". If they show this scene, add photos between them and the rest; "
+                "otherwise remove them")
     finally:
         pycolmap.logging.minloglevel = old_level
     timings["total"] = time.perf_counter() - t_start

@@ -24,6 +24,8 @@ class Cameras:
     c2w: (N, 4, 4) float64 camera-to-world, OpenCV axes, world units.
     fx, fy, cx, cy: (N,) float64, pixels.
     width, height: (N,) int64, pixels.
+    near, far: (N,) float64, world units along each ray: the part of the scene a camera sees
+        (0 and inf when unknown). Renderers start rays at `near` and stop them at `far`.
     """
 
     c2w: np.ndarray
@@ -33,11 +35,13 @@ class Cameras:
     cy: np.ndarray
     width: np.ndarray
     height: np.ndarray
+    near: np.ndarray | float = 0.0
+    far: np.ndarray | float = np.inf
 
     def __post_init__(self) -> None:
         self.c2w = np.asarray(self.c2w, dtype=np.float64).reshape(-1, 4, 4)
         n = len(self.c2w)
-        for name in ("fx", "fy", "cx", "cy"):
+        for name in ("fx", "fy", "cx", "cy", "near", "far"):
             setattr(self, name, np.broadcast_to(np.asarray(getattr(self, name), np.float64), (n,)).copy())
         for name in ("width", "height"):
             setattr(self, name, np.broadcast_to(np.asarray(getattr(self, name), np.int64), (n,)).copy())
@@ -58,7 +62,7 @@ class Cameras:
     def subset(self, index) -> "Cameras":
         index = np.asarray(index)
         return Cameras(self.c2w[index], self.fx[index], self.fy[index], self.cx[index],
-                       self.cy[index], self.width[index], self.height[index])
+                       self.cy[index], self.width[index], self.height[index], self.near[index], self.far[index])
 
     def resized(self, scale: "float | np.ndarray") -> "Cameras":
         """Cameras for images resized by `scale`, one value or (N,) per camera
@@ -66,12 +70,12 @@ class Cameras:
         w = np.maximum(1, np.round(self.width * scale)).astype(np.int64)
         h = np.maximum(1, np.round(self.height * scale)).astype(np.int64)
         sx, sy = w / self.width, h / self.height
-        return Cameras(self.c2w, self.fx * sx, self.fy * sy, self.cx * sx, self.cy * sy, w, h)
+        return Cameras(self.c2w, self.fx * sx, self.fy * sy, self.cx * sx, self.cy * sy, w, h, self.near, self.far)
 
     def transformed(self, world_from_old: np.ndarray) -> "Cameras":
         """Apply a similarity transform (4x4, rotation times uniform scale plus translation).
 
-        Camera axes stay orthonormal: the scale acts on positions only.
+        Camera axes stay orthonormal: the scale acts on positions (and near/far) only.
         """
         t = np.asarray(world_from_old, np.float64)
         scale = np.cbrt(np.linalg.det(t[:3, :3]))
@@ -79,7 +83,12 @@ class Cameras:
         c2w = self.c2w.copy()
         c2w[:, :3, :3] = rot @ self.c2w[:, :3, :3]
         c2w[:, :3, 3] = self.centers @ t[:3, :3].T + t[:3, 3]
-        return Cameras(c2w, self.fx, self.fy, self.cx, self.cy, self.width, self.height)
+        return Cameras(c2w, self.fx, self.fy, self.cx, self.cy, self.width, self.height,
+                       self.near * scale, self.far * scale)
+
+    def with_bounds(self, near: np.ndarray | float, far: np.ndarray | float) -> "Cameras":
+        """The same cameras with new near/far ((N,) or one value, world units)."""
+        return Cameras(self.c2w, self.fx, self.fy, self.cx, self.cy, self.width, self.height, near, far)
 
     def rays(self, i: int, device: torch.device | str = "cpu") -> tuple[torch.Tensor, torch.Tensor]:
         """Rays through every pixel centre of camera i, row-major.
@@ -108,6 +117,8 @@ class Cameras:
             {"width": int(self.width[i]), "height": int(self.height[i]), "fx": float(self.fx[i]),
              "fy": float(self.fy[i]), "cx": float(self.cx[i]), "cy": float(self.cy[i]),
              "c2w": self.c2w[i].tolist()}
+            | ({"near": float(self.near[i])} if self.near[i] > 0 else {})
+            | ({"far": float(self.far[i])} if np.isfinite(self.far[i]) else {})
             for i in range(len(self))
         ]
 
@@ -116,7 +127,9 @@ class Cameras:
         def col(key):
             return np.array([it[key] for it in items])
         return Cameras(np.array([it["c2w"] for it in items], np.float64).reshape(-1, 4, 4),
-                       col("fx"), col("fy"), col("cx"), col("cy"), col("width"), col("height"))
+                       col("fx"), col("fy"), col("cx"), col("cy"), col("width"), col("height"),
+                       np.array([it.get("near", 0.0) for it in items]),
+                       np.array([it.get("far", np.inf) for it in items]))
 
 
 def save_cameras_json(path: Path, names: list[str], cameras: Cameras, files: list[str] | None = None,

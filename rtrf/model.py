@@ -1,6 +1,7 @@
 """A trained scene: the field, its background and its occupancy grid, saved without pickled code."""
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import numpy as np
@@ -61,9 +62,11 @@ class SceneModel(nn.Module):
             self.field.grid.upsample(resolution)
         self.resolution = list(resolution)
 
-    def render(self, origins, dirs, progress=None, jitter=False, generator=None) -> RenderOutput:
+    def render(self, origins, dirs, progress=None, jitter=False, generator=None, near=0.0,
+               far=math.inf) -> RenderOutput:
+        """Render rays (R, 3); near, far: one value or (R,), world units."""
         return render_rays(self.field, self.background, origins, dirs, self.step, self.occupancy,
-                           progress, jitter, generator, max_samples=self.max_samples)
+                           progress, jitter, generator, max_samples=self.max_samples, near=near, far=far)
 
     @torch.no_grad()
     def render_camera(self, cameras: Cameras, i: int, chunk: int = 16384) -> dict[str, np.ndarray]:
@@ -71,7 +74,7 @@ class SceneModel(nn.Module):
         device = self.aabb.device
         o, d = cameras.rays(i, device)
         out = render_chunked(self.field, self.background, o, d, self.step, self.occupancy, chunk,
-                             max_samples=self.max_samples)
+                             near=float(cameras.near[i]), far=float(cameras.far[i]), max_samples=self.max_samples)
         h, w = int(cameras.height[i]), int(cameras.width[i])
         return {"rgb": out.rgb.reshape(h, w, 3).clamp(0, 1).cpu().numpy(),
                 "depth": out.depth.reshape(h, w).cpu().numpy(),

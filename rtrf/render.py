@@ -18,11 +18,13 @@ SIGMA_MAX = 1e10
 
 
 def ray_aabb(origins: torch.Tensor, dirs: torch.Tensor, aabb: torch.Tensor,
-             near: float = 0.0) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """Slab intersection of rays with a box.
+             near: float | torch.Tensor = 0.0,
+             far: float | torch.Tensor = math.inf) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Slab intersection of rays with a box, limited to [near, far] along each ray.
 
-    origins, dirs: (R, 3); aabb: (2, 3). Returns t_near (R,), t_far (R,) (clamped to start at
-    `near`, so rays starting inside the box begin at `near`) and hit (R,) bool (t_far > t_near).
+    origins, dirs: (R, 3); aabb: (2, 3); near, far: one value or (R,), world units. Returns
+    t_near (R,), t_far (R,) (clamped to [near, far], so rays starting inside the box begin at
+    `near`) and hit (R,) bool (t_far > t_near).
     Rays parallel to a face hit when their origin lies in that face's slab (closed), never NaN.
     """
     tiny = 1e-12
@@ -36,8 +38,12 @@ def ray_aabb(origins: torch.Tensor, dirs: torch.Tensor, aabb: torch.Tensor,
     inside = (origins >= aabb[0]) & (origins <= aabb[1])
     t0 = torch.where(parallel, torch.where(inside, -big, big), t0)
     t1 = torch.where(parallel, torch.full_like(t1, big), t1)
-    t_near = torch.minimum(t0, t1).amax(-1).clamp(min=near)
+    t_near = torch.minimum(t0, t1).amax(-1)
     t_far = torch.maximum(t0, t1).amin(-1)
+    if isinstance(near, torch.Tensor):
+        t_near, t_far = torch.maximum(t_near, near), torch.minimum(t_far, far)
+    else:
+        t_near, t_far = t_near.clamp(min=near), t_far.clamp(max=far)
     hit = t_far > t_near
     return t_near, torch.where(hit, t_far, t_near), hit
 
@@ -62,13 +68,13 @@ class Samples:
 def sample_rays(origins: torch.Tensor, dirs: torch.Tensor, aabb: torch.Tensor, step: float,
                 occupancy: OccupancyGrid | None = None, jitter: bool = False,
                 generator: torch.Generator | None = None, max_samples: int = 1024,
-                near: float = 0.0) -> Samples:
+                near: float | torch.Tensor = 0.0, far: float | torch.Tensor = math.inf) -> Samples:
     """Stratified samples every `step` world units inside the box, empty cells dropped.
 
     With `jitter`, each ray gets its own uniform offset in [0, step) (per-ray stratified
     jitter; the reference shares one offset across the batch). Returns packed Samples.
     """
-    t_near, t_far, hit = ray_aabb(origins, dirs, aabb, near)
+    t_near, t_far, hit = ray_aabb(origins, dirs, aabb, near, far)
     span = (t_far - t_near).max() if hit.any() else torch.zeros(())
     n = int(min(max_samples, max(1, int(torch.ceil(span / step).item()))))
     r = origins.shape[0]
@@ -121,14 +127,15 @@ class RenderOutput:
 def render_rays(field, background, origins: torch.Tensor, dirs: torch.Tensor, step: float,
                 occupancy: OccupancyGrid | None = None, progress: float | None = None,
                 jitter: bool = False, generator: torch.Generator | None = None,
-                color_threshold: float = 1e-4, max_samples: int = 1024, near: float = 0.0) -> RenderOutput:
-    """Render R rays through `field` (RTRFField-like) over `background`.
+                color_threshold: float = 1e-4, max_samples: int = 1024, near: float | torch.Tensor = 0.0,
+                far: float | torch.Tensor = math.inf) -> RenderOutput:
+    """Render R rays through `field` (RTRFField-like) over `background`; near, far: one value or (R,).
 
     Colour is evaluated only at samples whose weight exceeds `color_threshold` (the reference's
     rule; weights are detached for the selection only).
     """
     r = origins.shape[0]
-    s = sample_rays(origins, dirs, field.aabb, step, occupancy, jitter, generator, max_samples, near)
+    s = sample_rays(origins, dirs, field.aabb, step, occupancy, jitter, generator, max_samples, near, far)
     bg = background(dirs)
     if s.ray.numel() == 0:
         zeros = origins.new_zeros(r)
@@ -152,7 +159,8 @@ def render_rays(field, background, origins: torch.Tensor, dirs: torch.Tensor, st
 @torch.no_grad()
 def render_marching(field, background, origins: torch.Tensor, dirs: torch.Tensor, step: float,
                     occupancy: OccupancyGrid | None = None, block: int = 16, stop_transmittance: float = 1e-3,
-                    color_threshold: float = 1e-4, max_samples: int = 1024, near: float = 0.0) -> RenderOutput:
+                    color_threshold: float = 1e-4, max_samples: int = 1024, near: float = 0.0,
+                    far: float = math.inf) -> RenderOutput:
     """Evaluation rendering with early ray termination (no gradients).
 
     Marches `block` sample slots at a time and drops a ray once its transmittance falls below
@@ -161,7 +169,7 @@ def render_marching(field, background, origins: torch.Tensor, dirs: torch.Tensor
     """
     r = origins.shape[0]
     device = origins.device
-    t_near, t_far, hit = ray_aabb(origins, dirs, field.aabb, near)
+    t_near, t_far, hit = ray_aabb(origins, dirs, field.aabb, near, far)
     span = float((t_far - t_near).max()) if bool(hit.any()) else 0.0
     n = int(min(max_samples, max(1, math.ceil(span / step))))
     trans = torch.ones(r, device=device)
@@ -201,10 +209,10 @@ def render_marching(field, background, origins: torch.Tensor, dirs: torch.Tensor
 @torch.no_grad()
 def render_chunked(field, background, origins: torch.Tensor, dirs: torch.Tensor, step: float,
                    occupancy: OccupancyGrid | None = None, chunk: int = 16384, near: float = 0.0,
-                   max_samples: int = 1024) -> RenderOutput:
+                   max_samples: int = 1024, far: float = math.inf) -> RenderOutput:
     """Evaluation rendering of many rays in memory-bounded chunks (early termination, no gradients)."""
     outs = [render_marching(field, background, origins[i:i + chunk], dirs[i:i + chunk], step, occupancy,
-                            max_samples=max_samples, near=near) for i in range(0, origins.shape[0], chunk)]
+                            max_samples=max_samples, near=near, far=far) for i in range(0, origins.shape[0], chunk)]
     return RenderOutput(torch.cat([o.rgb for o in outs]), torch.cat([o.depth for o in outs]),
                         torch.cat([o.acc for o in outs]), sum(o.n_samples for o in outs))
 

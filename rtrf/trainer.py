@@ -54,24 +54,31 @@ class TrainConfig:
 
 @dataclass
 class RayBank:
-    """All training rays: origins, dirs (N, 3) float32; rgb (N, 3) in [0, 1]."""
+    """All training rays: origins, dirs (N, 3) float32; rgb (N, 3) in [0, 1]; near, far (N,)
+    float32, the ray's camera's bounds (world units)."""
 
     origins: torch.Tensor
     dirs: torch.Tensor
     rgb: torch.Tensor
+    near: torch.Tensor
+    far: torch.Tensor
 
     @staticmethod
     def from_images(cameras: Cameras, images: list[np.ndarray]) -> "RayBank":
-        o, d, c = [], [], []
+        o, d, c, counts = [], [], [], []
         for i, img in enumerate(images):
             oi, di = cameras.rays(i)
             o.append(oi)
             d.append(di)
             c.append(torch.from_numpy(np.ascontiguousarray(img[..., :3], dtype=np.float32)).reshape(-1, 3))
-        return RayBank(torch.cat(o), torch.cat(d), torch.cat(c))
+            counts.append(oi.shape[0])
+        counts = torch.tensor(counts)
+        near = torch.from_numpy(cameras.near.astype(np.float32)).repeat_interleave(counts)
+        far = torch.from_numpy(cameras.far.astype(np.float32)).repeat_interleave(counts)
+        return RayBank(torch.cat(o), torch.cat(d), torch.cat(c), near, far)
 
     def to(self, device) -> "RayBank":
-        return RayBank(self.origins.to(device), self.dirs.to(device), self.rgb.to(device))
+        return RayBank(*(t.to(device) for t in (self.origins, self.dirs, self.rgb, self.near, self.far)))
 
 
 class TrainingDiverged(RuntimeError):
@@ -167,7 +174,7 @@ class Trainer:
         n = self.rays.rgb.shape[0]
         idx = torch.randint(0, n, (self.cfg.batch_rays,), generator=self.generator).to(self.device)
         out = self.model.render(self.rays.origins[idx], self.rays.dirs[idx], progress, jitter=True,
-                                generator=self.generator)
+                                generator=self.generator, near=self.rays.near[idx], far=self.rays.far[idx])
         mse = torch.mean((out.rgb - self.rays.rgb[idx]) ** 2)
         loss = mse
         grid = self.model.field.grid

@@ -58,3 +58,48 @@ def test_eval_poses_bad_input_names_the_path(tmp_path, capsys):
     """A missing model path exits 2 with a message naming it."""
     code = main(["eval-poses", str(tmp_path / "missing"), str(tmp_path)])
     assert code == 2 and str(tmp_path / "missing") in capsys.readouterr().err
+
+
+@pytest.fixture(scope="module")
+def sparse_orbit(tmp_path_factory):
+    """The sparse-set case: 10 photos 36 degrees apart (400x300), run through the frame stage."""
+    from examples.procedural import make_capture
+
+    root = tmp_path_factory.mktemp("orbit10")
+    cap = make_capture(root / "capture", n_views=10, width=400, height=300)
+    out = root / "out"
+    assert main(["run", str(cap / "images"), "--out", str(out), "--outputs", "frame"]) == 0
+    return cap, out
+
+
+def test_sparse_orbit_registers_every_photo_accurately(sparse_orbit):
+    """COLMAP's defaults fail on 36-degree steps; the ladder still registers 10/10 with a median
+    rotation error of at most 0.5 degrees, and the kept attempt is confirmed camera by camera by
+    another attempt (the sparse preset alone once put one camera 123 degrees off here)."""
+    from pipeline.pose_eval import compare_poses
+
+    cap, out = sparse_orbit
+    names, cams, _ = load_cameras_json(out / "poses" / "cameras.json")
+    true_names, true_cams, _ = load_cameras_json(cap / "ground_truth" / "cameras.json")
+    err = compare_poses(names, cams, true_names, true_cams)
+    assert err.n_shared == 10 and err.rotation_median_deg <= 0.5, err
+    report = json.loads((out / "poses" / "poses.json").read_text())
+    attempts = {a["name"]: a for a in report["attempts"]}
+    assert not attempts["incremental"]["passed"]
+    assert report["rung"] != "incremental" and attempts[report["rung"]]["unconfirmed"] == []
+
+
+def test_sparse_orbit_up_vector_within_two_degrees(sparse_orbit):
+    """The frame's up axis, mapped into the true frame by the camera-centre similarity, is within
+    2 degrees of the true up (+z)."""
+    from pipeline.pose_eval import umeyama
+
+    cap, out = sparse_orbit
+    names, cams, _ = load_cameras_json(out / "poses" / "cameras.json")
+    true_names, true_cams, _ = load_cameras_json(cap / "ground_truth" / "cameras.json")
+    scene = json.loads((out / "frame" / "scene.json").read_text())
+    t = np.array(scene["normalized_from_capture"])
+    up = t[:3, :3].T @ np.array([0.0, 0.0, 1.0])
+    _, rot, _ = umeyama(cams.centers, true_cams.centers[[true_names.index(n) for n in names]])
+    up_true = rot @ up / np.linalg.norm(up)
+    assert np.degrees(np.arccos(np.clip(up_true[2], -1, 1))) < 2.0

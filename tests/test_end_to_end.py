@@ -304,11 +304,11 @@ def test_resumed_log_has_each_step_once_and_time_increasing(resumed):
 
 @pytest.fixture(scope="session")
 def photos_run(tmp_path_factory, helpers):
-    """A 12-photo capture (160x120, photos layout: structure from motion runs), fast preset, 6 views."""
+    """A 12-photo capture (200x150, photos layout: structure from motion runs), fast preset, 6 views."""
     from examples.procedural import make_capture
 
     root = tmp_path_factory.mktemp("photos")
-    cap = make_capture(root / "capture", n_views=12, width=160, height=120)
+    cap = make_capture(root / "capture", n_views=12, width=200, height=150)
     out = root / "out"
     res = helpers.run_main(["run", str(cap / "images"), "--out", str(out), "--preset", "fast", "--views", "6",
                             "--set", "train.iters=20"] + TINY)

@@ -135,3 +135,18 @@ def test_load_reference_fox_skips_missing_frames():
     names, cams = load_reference(DATA / "instant_ngp_fox" / "transforms.json")
     assert len(names) == 50 and len(cams) == 50
     assert "0005" not in names
+
+
+def test_camera_disagreement_flags_only_the_misplaced_camera():
+    """A copy of an orbit under a similarity, with camera 3 turned 40 degrees: only camera 3's
+    disagreement is large (about 40), every other camera's median stays below 1e-6 degrees."""
+    from pipeline.pose_eval import camera_disagreement_deg
+
+    cams = _orbit(8)
+    names = [f"v{i}.jpg" for i in range(8)]
+    moved = cams.transformed(_similarity())
+    moved.c2w[3, :3, :3] = moved.c2w[3, :3, :3] @ Rotation.from_euler("y", 40, degrees=True).as_matrix()
+    d = camera_disagreement_deg(names, cams, [f"v{i}" for i in range(8)], moved)
+    assert sorted(d) == sorted(f"v{i}" for i in range(8))
+    assert d["v3"] == pytest.approx(40.0, abs=1e-6)
+    assert max(v for k, v in d.items() if k != "v3") < 1e-6

@@ -409,7 +409,7 @@ def _constant_bank(n=300, rgb=(0.8, 0.3, 0.1)) -> RayBank:
     gen = torch.Generator().manual_seed(0)
     o = torch.tensor([[0.0, 0.0, 3.0]]).repeat(n, 1)
     d = F.normalize(torch.randn(n, 3, generator=gen) * 0.2 + torch.tensor([0.0, 0.0, -1.0]), dim=-1)
-    return RayBank(o, d, torch.tensor(rgb).repeat(n, 1))
+    return RayBank(o, d, torch.tensor(rgb).repeat(n, 1), torch.zeros(n), torch.full((n,), math.inf))
 
 
 def _tiny_cfg(**kw) -> TrainConfig:

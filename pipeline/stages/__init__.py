@@ -1,8 +1,9 @@
 """The stages of `rtrf-pipeline run` and how they depend on each other.
 
 ingest -> [poses] -> frame -> views -> train -> evaluate, mesh, video -> report.
-`poses` (structure from motion) exists only for photo folders: a posed dataset's cameras come
-from ingest, so a scene with poses never runs it.
+`poses` (structure from motion) exists only for photo folders and videos (whose ingest extracts the
+sharpest frame of each window): a posed dataset's cameras come from ingest, so a scene with poses
+never runs it.
 """
 from __future__ import annotations
 
@@ -13,6 +14,18 @@ from ..dag import Stage, StageContext
 from ..sfm import SfmOptions
 
 STAGE_NAMES = ["ingest", "poses", "frame", "views", "train", "evaluate", "mesh", "video", "report"]
+SFM_KINDS = ("photos", "video")
+"""Input kinds without poses: structure from motion (the poses stage) finds them."""
+VIDEO_ONLY_INGEST_KEYS = ("video_fps",)
+"""IngestConfig keys that only a video's ingest reads (left out of the other kinds' cache keys)."""
+
+
+def resolve_matcher(matcher: str, kind: str) -> str:
+    """PosesConfig.matcher "auto" -> "sequential" for video frames (ordered in time), "exhaustive"
+    for photos; an explicit "exhaustive" or "sequential" is kept."""
+    if matcher != "auto":
+        return matcher
+    return "sequential" if kind == "video" else "exhaustive"
 
 
 @dataclass
@@ -21,17 +34,21 @@ class Plan:
 
     config: object          # pipeline.config.Config
     source: Path
-    kind: str               # "photos" or a posed-dataset format name
+    kind: str               # "photos", "video" or a posed-dataset format name
+
+    @property
+    def needs_sfm(self) -> bool:
+        return self.kind in SFM_KINDS
 
     @property
     def image_stage(self) -> str:
-        return "poses" if self.kind == "photos" else "ingest"
+        return "poses" if self.needs_sfm else "ingest"
 
 
 def build_stages(plan: Plan) -> list[Stage]:
     from .evaluate import run_evaluate
     from .frame import run_frame
-    from .ingest import ingest_photos, ingest_posed
+    from .ingest import ingest_photos, ingest_posed, ingest_video
     from .mesh import run_mesh
     from .poses import run_poses
     from .report import run_report
@@ -41,35 +58,51 @@ def build_stages(plan: Plan) -> list[Stage]:
 
     cfg = plan.config
     img = plan.image_stage
-    photos = plan.kind == "photos"
+    sfm = plan.needs_sfm   # photos or video: the poses stage runs structure from motion
 
     def ingest(ctx: StageContext) -> dict:
         p = ctx.params
-        if photos:
+        if plan.kind == "video":
+            return ingest_video(ctx.source, ctx.out, p["video_fps"], p["max_side"], p["min_images"], ctx.log)
+        if plan.kind == "photos":
             return ingest_photos(ctx.source, ctx.out, p["max_side"], p["min_images"], ctx.log)
         return ingest_posed(ctx.source, plan.kind, ctx.out, p["max_side"], p["min_images"], ctx.log)
 
     def poses(ctx: StageContext) -> dict:
         opts = SfmOptions(**{k: v for k, v in ctx.params.items() if k in SfmOptions.__dataclass_fields__})
+        if cfg.poses.matcher == "auto":
+            ctx.log(f"matcher: {opts.matcher} (poses.matcher auto: "
+                    f"{'ordered video frames' if plan.kind == 'video' else 'unordered photos'})")
         return run_poses(ctx.inputs["ingest"], ctx.out, ctx.work, opts, ctx.log)
+
+    def ingest_params(p: Plan) -> dict:
+        params = dict(asdict(p.config.ingest), kind=p.kind)
+        if p.kind != "video":
+            for k in VIDEO_ONLY_INGEST_KEYS:
+                params.pop(k)
+        return params
+
+    def poses_params(p: Plan) -> dict:
+        params = dict(asdict(p.config.poses), seed=p.config.seed)
+        params["matcher"] = resolve_matcher(params["matcher"], p.kind)
+        return params
 
     def field_params(p) -> dict:
         return {"device": p.config.train.device, "max_side": p.config.train.max_side}
 
     stages = [
-        Stage("ingest", 1, [], lambda p: dict(asdict(p.config.ingest), kind=p.kind), ingest,
-              ["pillow"], hashes_source=True),
+        Stage("ingest", 2, [], ingest_params, ingest,
+              ["pillow"] + (["opencv-contrib-python-headless"] if plan.kind == "video" else []), hashes_source=True),
     ]
-    if photos:
-        stages.append(Stage("poses", 1, ["ingest"], lambda p: dict(asdict(p.config.poses), seed=p.config.seed),
-                            poses, ["pycolmap"]))
+    if sfm:
+        stages.append(Stage("poses", 2, ["ingest"], poses_params, poses, ["pycolmap"]))
     stages += [
-        Stage("frame", 1, [img], lambda p: asdict(p.config.frame),
+        Stage("frame", 2, [img], lambda p: asdict(p.config.frame),
               lambda ctx: run_frame(ctx.inputs[img], ctx.out, ctx.params, ctx.log)),
         Stage("views", 1, ["frame", img], lambda p: dict(asdict(p.config.views), seed=p.config.seed),
               lambda ctx: run_views(ctx.inputs["frame"], ctx.inputs[img], ctx.out, ctx.params, ctx.log),
               ["opencv-contrib-python-headless"]),
-        Stage("train", 1, ["frame", "views", img],
+        Stage("train", 2, ["frame", "views", img],
               lambda p: {"model": asdict(p.config.model), "train": asdict(p.config.train), "seed": p.config.seed},
               lambda ctx: run_train(ctx.inputs["frame"], ctx.inputs["views"], ctx.inputs[img], ctx.out, ctx.work,
                                     ctx.params, ctx.log), ["torch"]),
@@ -86,7 +119,7 @@ def build_stages(plan: Plan) -> list[Stage]:
               lambda ctx: run_video(ctx.inputs["train"], ctx.inputs["frame"], ctx.out, ctx.params, ctx.log),
               ["torch", "imageio-ffmpeg"]),
     ]
-    report_deps = ["ingest"] + (["poses"] if photos else []) + ["frame", "views", "train", "evaluate", "mesh", "video"]
+    report_deps = ["ingest"] + (["poses"] if sfm else []) + ["frame", "views", "train", "evaluate", "mesh", "video"]
     stages.append(Stage("report", 1, report_deps, lambda p: asdict(p.config.report),
                         lambda ctx: run_report(ctx.inputs, ctx.out, ctx.params, ctx.log), ["matplotlib"]))
     return stages

@@ -10,25 +10,58 @@ from rtrf.cameras import Cameras, load_cameras_json
 
 from ..errors import PipelineError
 
-MIN_SPREAD = 0.05
-"""Camera x axes whose second-largest spread (eigenvalue of their scatter) is below this lie along
-one direction, so the vertical method cannot fix the up vector alone."""
+MAX_AXIS_UNCERTAINTY = 0.05
+"""The vertical method's axis is used when sqrt(least / middle eigenvalue of the camera x axes'
+scatter), about its angular error in radians (roll noise over the spread of the x axes), is below
+this (about 3 degrees). Otherwise (a straight sideways track, or a short arc of cameras without
+roll) the mean camera up is the better estimate, although it carries the cameras' mean pitch."""
+SIGN_MIN_AGREEMENT = 0.3
+"""The cameras decide the sign of up when their mean y axis has at least this component along it
+(1: every camera upright; near 0: cameras rolled every way, as on a hand-waved phone)."""
+POINTS_DECISIVE = 0.7
+"""The sparse points decide (or contradict) the sign when at least this fraction lies on one
+side of the cameras' mean centre along the up axis."""
+NEAR_FAR_PERCENTILES = (1.0, 99.0)
+NEAR_FAR_MARGIN = 0.5
+"""Per-camera near/far: those percentiles of the depths of the sparse points in front of the
+camera, widened by this fraction of the near distance (near) and of the far distance (far)."""
+MIN_BOUND_POINTS = 20
+"""A camera needs this many sparse points in front of it for its own near/far."""
 
 
-def estimate_up(cameras: Cameras) -> np.ndarray:
-    """Up vector by the "vertical" method: the direction of least variance of the camera x axes,
-    signed against the mean camera y axis (OpenCV y points down). Falls back to minus the mean
-    camera y axis when the x axes all point one way (a straight sideways track)."""
+def estimate_up(cameras: Cameras, points: np.ndarray | None = None) -> tuple[np.ndarray, list[str]]:
+    """Up vector (3,) by the "vertical" method, and notes on how its sign was chosen.
+
+    The axis is the direction of least variance of the camera x axes (hand-held and orbit cameras
+    keep x level) when the x axes spread enough to fix it (MAX_AXIS_UNCERTAINTY); otherwise minus
+    the mean camera y axis, made perpendicular to the mean x axis. Sign: against the mean camera y axis (OpenCV y points down in the image)
+    when the cameras agree on it (|mean y . up| >= SIGN_MIN_AGREEMENT); otherwise from the sparse
+    points, most of which lie below the cameras. A decisive disagreement of the two is noted.
+    """
     x = cameras.c2w[:, :3, 0]
     y_mean = cameras.c2w[:, :3, 1].mean(0)
     vals, vecs = np.linalg.eigh(x.T @ x / len(x))
-    if vals[1] >= MIN_SPREAD:
+    if vals[0] < MAX_AXIS_UNCERTAINTY ** 2 * vals[1]:
         up = vecs[:, 0]
     else:
         x_mean = x.mean(0) / np.linalg.norm(x.mean(0))
         up = -y_mean + (y_mean @ x_mean) * x_mean
     up = up / np.linalg.norm(up)
-    return -up if up @ y_mean > 0 else up
+    notes = []
+    by_cameras = -np.sign(up @ y_mean) or 1.0
+    by_points = 0.0
+    if points is not None and len(points):
+        below = float(np.mean((points - cameras.centers.mean(0)) @ up < 0))
+        by_points = 1.0 if below >= POINTS_DECISIVE else -1.0 if below <= 1 - POINTS_DECISIVE else 0.0
+    if abs(up @ y_mean) >= SIGN_MIN_AGREEMENT or not by_points:
+        sign = by_cameras
+        if by_points and by_points != by_cameras:
+            notes.append("up: the camera orientations and the sparse points disagree on its sign; "
+                         "kept the cameras' (most points lie above them)")
+    else:
+        sign = by_points
+        notes.append("up: cameras rolled too much to tell its sign; taken from the sparse points")
+    return sign * up, notes
 
 
 def nearest_to_axes(cameras: Cameras) -> tuple[np.ndarray, float]:
@@ -56,9 +89,8 @@ def rotation_to_z(up: np.ndarray) -> np.ndarray:
 
 def normalize_scene(cameras: Cameras, points: np.ndarray | None, camera_radius: float,
                     percentiles: list[float], padding: float) -> tuple[np.ndarray, np.ndarray, list[str]]:
-    """The similarity normalized_from_capture (4, 4) and the box (2, 3) in the normalised frame."""
-    notes = []
-    up = estimate_up(cameras)
+    """The similarity normalized_from_capture (4, 4), the box (2, 3) in the normalised frame, notes."""
+    up, notes = estimate_up(cameras, points)
     center, conditioning = nearest_to_axes(cameras)
     if (conditioning < 1e-3 or not np.isfinite(center).all()) and points is not None and len(points):
         center = np.median(points, 0)
@@ -83,6 +115,21 @@ def normalize_scene(cameras: Cameras, points: np.ndarray | None, camera_radius: 
     return t, box, notes
 
 
+def camera_bounds(cameras: Cameras, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per-camera near, far (N,) from the depths of the sparse points (P, 3) in front of each camera
+    (NEAR_FAR_PERCENTILES widened by NEAR_FAR_MARGIN); 0 and inf for a camera that sees fewer than
+    MIN_BOUND_POINTS of them."""
+    near = np.zeros(len(cameras))
+    far = np.full(len(cameras), np.inf)
+    for i in range(len(cameras)):
+        z = (points - cameras.centers[i]) @ cameras.forward[i]
+        z = z[z > 0]
+        if len(z) >= MIN_BOUND_POINTS:
+            lo, hi = np.percentile(z, NEAR_FAR_PERCENTILES)
+            near[i], far[i] = (1 - NEAR_FAR_MARGIN) * lo, (1 + NEAR_FAR_MARGIN) * hi
+    return near, far
+
+
 def run_frame(cameras_entry: Path, out: Path, params: dict, log) -> dict:
     names, cams, data = load_cameras_json(cameras_entry / "cameras.json")
     points_file = cameras_entry / "points.npy"
@@ -95,9 +142,20 @@ def run_frame(cameras_entry: Path, out: Path, params: dict, log) -> dict:
     else:
         t, box, notes = normalize_scene(cams, points, params["camera_radius"], params["box_percentiles"],
                                         params["box_padding"])
+    if points is None and data.get("near_far") is not None:
+        cams = cams.with_bounds(*data["near_far"])
+        notes.append(f"near/far {data['near_far']} from the dataset")
     norm = cams.transformed(t)
     if points is not None:
-        np.save(out / "points.npy", points @ t[:3, :3].T + t[:3, 3])
+        points_norm = points @ t[:3, :3].T + t[:3, 3]
+        np.save(out / "points.npy", points_norm)
+        near, far = camera_bounds(norm, points_norm)
+        norm = norm.with_bounds(near, far)
+        known = near > 0
+        if known.any():
+            notes.append(f"near/far from the sparse points for {int(known.sum())} of {len(norm)} cameras: near "
+                         f"{near[known].min():.3g}-{near[known].max():.3g}, far {far[known].min():.3g}-"
+                         f"{far[known].max():.3g} (normalised units)")
     scene = {"names": names, "files": [f["file"] for f in data["frames"]],
              "stems": data.get("stems") or [Path(f["file"]).stem for f in data["frames"]],
              "split": data.get("split") or [""] * len(names), "background": data.get("background", "none"),

@@ -1,4 +1,5 @@
-"""ingest: validate photos (or a posed dataset), apply EXIF orientation, downscale, report rejects."""
+"""ingest: validate photos (or a posed dataset, or extract frames of a video), apply EXIF orientation,
+downscale, report rejects."""
 from __future__ import annotations
 
 import hashlib
@@ -13,12 +14,14 @@ from rtrf.cameras import save_cameras_json
 
 from ..errors import PipelineError
 from ..formats import load_posed
+from ..frames import KeptFrame, extract_sharpest
 
 PHOTO_EXTENSIONS = {".jpg", ".jpeg", ".png", ".tif", ".tiff", ".bmp", ".webp"}
 
 
-def _convert(src: Path, dst_dir: Path, stem: str, max_side: int) -> dict:
-    """Open, verify, orient and downscale one photo; returns its record (raises on a bad file)."""
+def _convert(src: Path, dst_dir: Path, stem: str, max_side: int) -> tuple[dict, str]:
+    """Open, verify, orient and downscale one photo; returns its record and a digest of its oriented
+    full-size pixels, equal for two files that hold the same picture (raises on a bad file)."""
     with Image.open(src) as probe:
         probe.verify()
     with Image.open(src) as img:
@@ -28,6 +31,7 @@ def _convert(src: Path, dst_dir: Path, stem: str, max_side: int) -> dict:
         oriented = ImageOps.exif_transpose(img)
         original = oriented.size
         rgb = oriented.convert("RGB")
+        digest = hashlib.sha256(repr(rgb.size).encode() + rgb.tobytes()).hexdigest()
         scale = min(1.0, max_side / max(rgb.size))
         if scale < 1.0:
             rgb = rgb.resize((max(1, round(rgb.width * scale)), max(1, round(rgb.height * scale))),
@@ -40,7 +44,7 @@ def _convert(src: Path, dst_dir: Path, stem: str, max_side: int) -> dict:
             rgb.save(out, quality=95, exif=exif_bytes)
     return {"name": stem, "file": f"images/{out.name}", "source": src.name, "width": rgb.width,
             "height": rgb.height, "original_size": list(original), "exif_orientation": orientation,
-            "downscaled": scale < 1.0}
+            "downscaled": scale < 1.0}, digest
 
 
 def ingest_photos(source: Path, out: Path, max_side: int, min_images: int, log) -> dict:
@@ -55,17 +59,17 @@ def ingest_photos(source: Path, out: Path, max_side: int, min_images: int, log) 
         if f.suffix.lower() not in PHOTO_EXTENSIONS:
             skipped.append(f.name)
             continue
-        digest = hashlib.sha256(f.read_bytes()).hexdigest()
-        if digest in seen:
-            rejected.append({"file": f.name, "reason": f"duplicate of {seen[digest]} (kept that one)"})
-            continue
         stem = f.stem
         while stem in used_stems:
             stem += "_"
         try:
-            rec = _convert(f, images_dir, stem, max_side)
+            rec, digest = _convert(f, images_dir, stem, max_side)
         except (UnidentifiedImageError, OSError, SyntaxError, ValueError) as e:
             rejected.append({"file": f.name, "reason": f"unreadable image ({type(e).__name__}: {e})"})
+            continue
+        if digest in seen:  # the same picture twice (a copy, or the same photo re-saved in another format)
+            (out / rec["file"]).unlink()
+            rejected.append({"file": f.name, "reason": f"duplicate of {seen[digest]} (kept that one)"})
             continue
         seen[digest] = f.name
         used_stems.add(stem)
@@ -85,12 +89,77 @@ def ingest_photos(source: Path, out: Path, max_side: int, min_images: int, log) 
             "add more overlapping photos of the scene (10 or more work best)")
     sizes = {(a["width"], a["height"]) for a in accepted}
     if len(sizes) > 1:
-        log(f"note: {len(sizes)} different image sizes; each size gets its own camera")
+        log(f"note: {len(sizes)} different image sizes; structure from motion gives each size its own camera")
     summary = {"kind": "photos", "images": accepted, "rejected": rejected, "skipped_non_images": skipped,
                "max_side": max_side}
     (out / "ingest.json").write_text(json.dumps(summary, indent=1))
     log(f"{len(accepted)} photos accepted, {len(rejected)} rejected, {len(skipped)} non-image files skipped")
     return {"kind": "photos", "accepted": len(accepted), "rejected": len(rejected), "skipped": len(skipped)}
+
+
+VIDEO_JPEG_QUALITY = 95
+BLURRY_FRACTION = 0.3
+"""A kept video frame whose sharpness is below this fraction of the kept frames' median is named in the log."""
+
+
+def ingest_video(source: Path, out: Path, fps: float, max_side: int, min_images: int, log) -> dict:
+    """The sharpest frame of each 1 / `fps` seconds of the video `source` (pipeline.frames), downscaled
+    to `max_side` pixels, as out/images/frame_NNNNN.jpg (NNNNN: frame number in the video) with
+    out/ingest.json records like the photos' (plus time_s, frame_index, sharpness)."""
+    images_dir = out / "images"
+    images_dir.mkdir()
+    records: list[dict] = []
+
+    def write(frame: KeptFrame) -> None:
+        stem = f"frame_{frame.index:05d}"
+        dst = images_dir / f"{stem}.jpg"
+        Image.fromarray(frame.rgb).save(dst, quality=VIDEO_JPEG_QUALITY)
+        h, w = frame.rgb.shape[:2]
+        records.append({"name": stem, "file": f"images/{dst.name}", "source": f"{source.name}@{frame.time_s:.2f}s",
+                        "width": w, "height": h, "original_size": list(frame.original_size),
+                        "exif_orientation": 1, "downscaled": (w, h) != tuple(frame.original_size),
+                        "frame_index": frame.index, "time_s": round(frame.time_s, 6),
+                        "sharpness": round(frame.sharpness, 3)})
+
+    stats = extract_sharpest(source, fps, max_side, write)
+    rate = f"{stats.container_fps:g} fps" if stats.container_fps else "frame rate not declared"
+    log(f"video {source.name}: read {stats.frames_read} frames ({stats.size[0]}x{stats.size[1]}, {rate}, "
+        f"{stats.duration_s:.2f} s); kept {stats.frames_kept}, the sharpest of each {1 / fps:.3g} s window "
+        f"(ingest.video_fps = {fps:g})")
+    log(f"sharpness (variance of the Laplacian, grey levels^2, frames at most {max_side} px): kept frames "
+        f"{stats.sharpness_kept[0]:.1f} to {stats.sharpness_kept[1]:.1f}, all frames "
+        f"{stats.sharpness_all[0]:.1f} to {stats.sharpness_all[1]:.1f}")
+    if stats.container_fps and fps >= stats.container_fps:
+        log(f"note: ingest.video_fps = {fps:g} is not below the video's {stats.container_fps:g} fps, "
+            f"so every frame is kept and none is chosen for sharpness")
+    if stats.declared_frames and stats.frames_read < 0.9 * stats.declared_frames:
+        log(f"note: the file declares {stats.declared_frames} frames but only {stats.frames_read} could be "
+            f"decoded (a truncated or damaged file?)")
+    median = float(np.median(stats.kept_scores))
+    blurry = [r["name"] for r in records if r["sharpness"] < BLURRY_FRACTION * median]
+    if blurry:
+        log(f"note: {len(blurry)} kept frame(s) are much blurrier than the others (sharpness below "
+            f"{BLURRY_FRACTION:.0%} of the median {median:.1f}): {', '.join(blurry[:10])}")
+    if len(records) < min_images:
+        if stats.frames_kept >= stats.frames_read:
+            hint = "film a longer video (every decoded frame was already kept)"
+        else:
+            wanted = max(2 * fps, 1.5 * min_images / max(stats.duration_s, 1e-3))
+            hint = (f"raise the rate ingest.video_fps (now {fps:g}; e.g. --set ingest.video_fps={wanted:.3g}) "
+                    "or film a longer video")
+        raise PipelineError(
+            f"{source}: {len(records)} frame(s) kept from {stats.frames_read} read ({stats.duration_s:.2f} s of "
+            f"video at ingest.video_fps = {fps:g}), at least {min_images} are needed", hint)
+    video = {"file": source.name, "frames_read": stats.frames_read, "frames_kept": stats.frames_kept,
+             "video_fps": fps, "container_fps": stats.container_fps, "declared_frames": stats.declared_frames,
+             "duration_s": stats.duration_s, "size": list(stats.size),
+             "sharpness_kept": list(stats.sharpness_kept), "sharpness_all": list(stats.sharpness_all),
+             "blurry": blurry}
+    summary = {"kind": "video", "images": records, "rejected": [], "skipped_non_images": [],
+               "max_side": max_side, "video": video}
+    (out / "ingest.json").write_text(json.dumps(summary, indent=1))
+    return {"kind": "video", "accepted": len(records), "frames_read": stats.frames_read, "rejected": 0,
+            "skipped": 0}
 
 
 def ingest_posed(source: Path, fmt: str, out: Path, max_side: int, min_images: int, log) -> dict:

@@ -19,7 +19,8 @@ def run_poses(ingest_entry: Path, out: Path, work: Path, options: SfmOptions, lo
     names = list(by_file)
     images_dir = out / "images"
     images_dir.mkdir()
-    result = run_sfm(ingest_entry / "images", names, work / "sfm", images_dir, options, log)
+    sources = {Path(im["file"]).name: im.get("source", im["file"]) for im in ingest["images"]}
+    result = run_sfm(ingest_entry / "images", names, work / "sfm", images_dir, options, log, labels=sources)
     frame_names = [by_file[n] for n in result.names]
     save_cameras_json(out / "cameras.json", frame_names, result.cameras, [f"images/{n}" for n in result.names],
                       {"format": "photos", "background": "none", "split": [""] * len(frame_names)})

@@ -1,0 +1,87 @@
+"""The scene frame (pipeline/stages/frame.py): up vector and its sign, per-camera near/far, and the
+cameras' bounds through the similarity transform."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from examples.procedural import orbit_cameras
+from pipeline.stages.frame import camera_bounds, estimate_up
+from rtrf.cameras import Cameras
+from rtrf.render import ray_aabb
+
+
+def _angle_deg(a: np.ndarray, b: np.ndarray) -> float:
+    return float(np.degrees(np.arccos(np.clip(a @ b / np.linalg.norm(a) / np.linalg.norm(b), -1, 1))))
+
+
+def _roll(cams: Cameras, degrees: np.ndarray) -> Cameras:
+    """Each camera rolled about its own optical axis."""
+    c2w = cams.c2w.copy()
+    for i, a in enumerate(np.radians(degrees)):
+        r = np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]])
+        c2w[i, :3, :3] = c2w[i, :3, :3] @ r
+    return Cameras(c2w, cams.fx, cams.fy, cams.cx, cams.cy, cams.width, cams.height)
+
+
+def test_up_of_an_upright_orbit_is_z():
+    """Upright cameras on a 120 degree arc: up within 1e-6 degrees of +z, no note."""
+    up, notes = estimate_up(orbit_cameras(8, 320, 240, arc_deg=120.0))
+    assert _angle_deg(up, np.array([0, 0, 1.0])) < 1e-6 and notes == []
+
+
+def test_half_upside_down_cameras_take_the_sign_from_the_points():
+    """Every other camera upside down (rolled 180 degrees): the x axes still lie level, so the axis
+    is right, but the mean camera y says nothing about the sign; the sparse points (below the
+    cameras) decide, and a note says so."""
+    cams = orbit_cameras(12, 320, 240, jitter_seed=3)
+    rolled = _roll(cams, np.where(np.arange(12) % 2, 180.0, 0.0))
+    points = np.random.default_rng(0).uniform(-0.5, 0.5, (500, 3))   # the object, below the cameras
+    up, notes = estimate_up(rolled, points)
+    assert _angle_deg(up, np.array([0, 0, 1.0])) < 1.0
+    assert any("sparse points" in n for n in notes)
+    down, _ = estimate_up(rolled, points + [0, 0, 5.0])   # points above every camera: the other sign
+    assert _angle_deg(down, np.array([0, 0, -1.0])) < 1.0
+
+
+def test_cameras_and_points_disagreeing_is_noted():
+    """Upright cameras that look up at points above them: the cameras' sign is kept, with a note."""
+    cams = orbit_cameras(8, 320, 240, elevation_deg=-20.0)
+    points = np.random.default_rng(0).uniform(-0.5, 0.5, (500, 3)) + [0, 0, 3.0]
+    up, notes = estimate_up(cams, points)
+    assert _angle_deg(up, np.array([0, 0, 1.0])) < 1e-6
+    assert any("disagree" in n for n in notes)
+
+
+def test_camera_bounds_bracket_the_points_and_follow_the_similarity():
+    """near < every point depth < far for points in front of each camera (up to the percentiles);
+    a camera that sees no points keeps 0 / inf; scaling the world by 3 scales near and far by 3."""
+    cams = orbit_cameras(6, 320, 240, radius=4.0)
+    points = np.random.default_rng(1).uniform(-1.0, 1.0, (2000, 3))
+    near, far = camera_bounds(cams, points)
+    assert np.all(near > 0) and np.all(near < 4.0 - np.sqrt(3)) and np.all(far > 4.0 + 1.0)
+    away = cams.subset([0]).transformed(np.diag([1.0, 1.0, 1.0, 1.0]))
+    away.c2w[0, :3, 2] *= -1  # looking away from every point
+    away.c2w[0, :3, 0] *= -1
+    n0, f0 = camera_bounds(away, points)
+    assert n0[0] == 0.0 and np.isinf(f0[0])
+    t = np.diag([3.0, 3.0, 3.0, 1.0])
+    scaled = cams.with_bounds(near, far).transformed(t)
+    assert np.allclose(scaled.near, 3 * near) and np.allclose(scaled.far, 3 * far)
+    back = Cameras.from_dicts(scaled.to_dicts())
+    assert np.allclose(back.near, scaled.near) and np.allclose(back.far, scaled.far)
+    assert np.all(Cameras.from_dicts(cams.to_dicts()).far == np.inf)
+
+
+def test_extreme_per_ray_near_far_clip_the_box_interval():
+    """ray_aabb with per-ray near/far tensors: the interval is the box's cut to [near, far]; a far
+    before the box entry leaves the ray without samples (hit False, t_far == t_near)."""
+    aabb = torch.tensor([[-1.0, -1.0, -1.0], [1.0, 1.0, 1.0]])
+    o = torch.tensor([[0.0, 0.0, -5.0]]).repeat(3, 1)
+    d = torch.tensor([[0.0, 0.0, 1.0]]).repeat(3, 1)
+    near = torch.tensor([0.0, 4.5, 0.0])
+    far = torch.tensor([float("inf"), 5.5, 3.0])
+    t0, t1, hit = ray_aabb(o, d, aabb, near, far)
+    assert torch.allclose(t0[:2], torch.tensor([4.0, 4.5])) and torch.allclose(t1[:2], torch.tensor([6.0, 5.5]))
+    assert hit.tolist() == [True, True, False] and t1[2] == t0[2]
