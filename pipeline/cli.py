@@ -1,4 +1,4 @@
-"""Command line: `rtrf-pipeline run | demo | status`."""
+"""Command line: `rtrf-pipeline run | demo | status | eval-poses | export-poses | bench`."""
 from __future__ import annotations
 
 import argparse
@@ -166,6 +166,17 @@ def cmd_status(args) -> int:
     return 0
 
 
+def _is_cameras_file(path: Path) -> bool:
+    """True for a camera file this project wrote (rtrf.cameras.save_cameras_json), whatever its name."""
+    if not (path.is_file() and path.suffix == ".json"):
+        return False
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise PipelineError(f"{path}: not readable JSON ({e})", "pass a cameras.json or transforms.json") from None
+    return isinstance(data, dict) and str(data.get("convention", "")).startswith("c2w 4x4, OpenCV")
+
+
 def _posed_cameras(path: Path):
     """(names, cameras, image files or None) of an output folder, a cameras.json, a COLMAP model or a
     transforms.json. An output folder gives the capture-frame cameras of its poses (or ingest) stage."""
@@ -176,7 +187,7 @@ def _posed_cameras(path: Path):
     if not path.exists():
         raise PipelineError(f"{path}: does not exist", "pass an output folder, a cameras.json, a COLMAP model or a transforms.json")
     for cand in (path / "poses" / "cameras.json", path / "ingest" / "cameras.json", path):
-        if cand.is_file() and cand.name == "cameras.json":
+        if _is_cameras_file(cand):
             names, cams, data = load_cameras_json(cand)
             files = [cand.parent / f["file"] for f in data["frames"]] if all("file" in f for f in data["frames"]) else None
             return names, cams, files
@@ -234,7 +245,7 @@ def parser() -> argparse.ArgumentParser:
         sp.add_argument("--view-strategy", choices=["spread", "even", "indices", "random"], default=None,
                         help="how to choose the training views (default spread: farthest-point over positions and directions)")
         sp.add_argument("--view-indices", default=None, help="comma-separated indices into the training candidates (implies --view-strategy indices)")
-        sp.add_argument("--preset", default=None, help="a preset from configs/ (default, fast, paper, demo, ...); default: default (demo: demo)")
+        sp.add_argument("--preset", default=None, help="a preset from configs/ (rtrf, rtrf-paper, coord-mlp, rtrf-no-curriculum, fast, demo, ...); default: rtrf (demo: demo)")
         sp.add_argument("--config", default=None, help="a YAML config file instead of a preset")
         sp.add_argument("--set", action="append", metavar="KEY=VALUE", help="override any config key, e.g. train.iters=2000 (repeatable)")
         sp.add_argument("--outputs", default=None, help=f"comma-separated stages to produce (and what they need); default: all ({','.join(STAGE_NAMES)})")
@@ -272,6 +283,9 @@ def parser() -> argparse.ArgumentParser:
     x.add_argument("--format", choices=["nerfstudio", "colmap"], default="nerfstudio", help="what to write")
     x.add_argument("--dest", default=None, help="destination folder (default: OUT/export-FORMAT)")
     x.set_defaults(func=cmd_export_poses)
+
+    from .bench import add_parser as add_bench_parser
+    add_bench_parser(sub)
     return p
 
 

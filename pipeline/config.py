@@ -19,6 +19,8 @@ from rtrf.trainer import TrainConfig
 from .errors import PipelineError
 
 CONFIG_DIR = Path(__file__).resolve().parent.parent / "configs"
+DEFAULT_PRESET = "rtrf"
+"""The preset applied when neither --preset nor --config is given."""
 
 
 @dataclass
@@ -172,7 +174,8 @@ def _check(cfg: Config) -> None:
                "train.background": (cfg.train.background, ("auto", "white", "black", "learned")),
                "train.device": (cfg.train.device, ("auto", "cpu", "cuda")),
                "mesh.frame": (cfg.mesh.frame, ("capture", "normalized")),
-               "poses.matcher": (cfg.poses.matcher, ("auto", "exhaustive", "sequential"))}
+               "poses.matcher": (cfg.poses.matcher, ("auto", "exhaustive", "sequential")),
+               "model.kind": (cfg.model.kind, ("rtrf", "tensorf-vm"))}
     for key, (value, options) in choices.items():
         if value not in options:
             raise PipelineError(f"config key '{key}' is '{value}'", f"use one of: {', '.join(options)}")
@@ -207,7 +210,7 @@ def read_yaml(path: Path) -> dict:
     if data is None:
         return {}
     if not isinstance(data, dict):
-        raise PipelineError(f"{path}: the top level must be a mapping of sections", "see configs/default.yaml")
+        raise PipelineError(f"{path}: the top level must be a mapping of sections", "see configs/rtrf.yaml")
     return data
 
 
@@ -256,7 +259,7 @@ def load_config(preset: str | None = None, config_file: Path | None = None,
     elif config_file:
         _apply(cfg, read_yaml(Path(config_file)))
     else:
-        _apply(cfg, read_yaml(CONFIG_DIR / "default.yaml"))
+        _apply(cfg, read_yaml(CONFIG_DIR / f"{DEFAULT_PRESET}.yaml"))
     for key, value in overrides or []:
         _apply(cfg, nest(key, value))
     _check(cfg)

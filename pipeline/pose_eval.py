@@ -170,7 +170,10 @@ def _load_transforms_json(path: Path) -> tuple[list[str], Cameras]:
     data = json.loads(path.read_text())
     root = path.parent
     names, c2w, intr = [], [], []
-    for frame in data.get("frames", []):
+    for k, frame in enumerate(data.get("frames", [])):
+        if "file_path" not in frame or "transform_matrix" not in frame:
+            raise ValueError(f"{path}: frame {k} has no 'file_path' or 'transform_matrix' "
+                             "(not a transforms.json)")
         file = root / frame["file_path"]
         if not file.suffix and not file.exists():   # NeRF-synthetic style "./train/r_0"
             file = file.with_suffix(".png")

@@ -32,6 +32,9 @@ class FieldConfig:
     distance_scale: float = 25.0  # multiplies sigma: reference ray distances are scaled by 25
     sh_degree: int = 3
     view_frequencies: int = 2     # positional-encoding frequencies of the view direction
+    feature_frequencies: int = 0  # PE frequencies of [SH(d), features] also fed to the colour head (reference: 2)
+    kind: str = "rtrf"            # "rtrf" (mixing MLP) | "tensorf-vm" (TensoRF's summed density planes, no MLP)
+    density_channels: int = 16    # tensorf-vm only: channels of the separate density factors
     init_std: float = 0.1         # planes and lines ~ N(0, init_std^2)
     curriculum_start: float = 0.1 # training progress where channels start fading in
     curriculum_end: float = 0.5   # ... and where all are on; equal values switch the curriculum off
@@ -72,8 +75,7 @@ class RTRFField(nn.Module):
         self.l2 = _linear(c.mlp_width, c.mlp_width)
         self.l3 = _linear(n_in + c.mlp_width, c.mlp_width)
         self.l4 = _linear(c.mlp_width, 1 + c.feature_dim)
-        n_view = (c.sh_degree + 1) ** 2 + 3 + 6 * c.view_frequencies
-        self.c1 = _linear(n_view + c.feature_dim, c.color_width)
+        self.c1 = _linear(color_input_dim(c), c.color_width)
         self.c2 = _linear(c.color_width, 3)
 
     def normalize(self, xyz: torch.Tensor) -> torch.Tensor:
@@ -111,10 +113,85 @@ class RTRFField(nn.Module):
 
     def color(self, features: torch.Tensor, dirs: torch.Tensor) -> torch.Tensor:
         """RGB (N, 3) in [0, 1] from features (N, feature_dim) and unit view directions (N, 3)."""
-        c = self.config
-        view = [sh_basis(dirs, c.sh_degree), features.to(dirs.dtype), dirs,
-                positional_encoding(dirs, c.view_frequencies)]
-        return torch.sigmoid(self.c2(F.relu(self.c1(torch.cat(view, -1)))))
+        return torch.sigmoid(self.c2(F.relu(self.c1(color_input(self.config, features, dirs)))))
+
+
+class TensoRFField(nn.Module):
+    """The `tensorf-vm` baseline: TensoRF's own VM field in this project's modules.
+
+    Density: a separate VM grid of `density_channels`, summed over components and channels, through
+    the same softplus(x + shift) x distance scale (no MLP: TensoRF's cheap density). Appearance: a
+    VM grid of `channels` (concatenated), a linear basis (no bias) to `feature_dim` features, and the
+    same colour head as RTRF (`color_input`). No coordinate input, no curriculum. Same interface as
+    RTRFField: `grid` (both grids, for the optimiser's grid learning rate, upsampling and the
+    regularisers), `query`, `density`, `color`.
+    """
+
+    def __init__(self, config: FieldConfig, aabb: torch.Tensor, resolution: list[int]) -> None:
+        super().__init__()
+        if config.curriculum_start != config.curriculum_end:
+            raise ValueError("tensorf-vm has no curriculum: set curriculum_start == curriculum_end")
+        self.config = config
+        self.register_buffer("aabb", torch.as_tensor(aabb, dtype=torch.float32).reshape(2, 3).clone())
+        c = config
+        self.grid = GridSet({
+            "density": FactorisedGrid(VM_COMPONENTS, c.density_channels, resolution, c.init_std, combine="sum"),
+            "appearance": FactorisedGrid(VM_COMPONENTS, c.channels, resolution, c.init_std)})
+        self.curriculum = ChannelCurriculum(0.0, 0.0, c.channels, len(VM_COMPONENTS))
+        self.basis = nn.Linear(self.grid["appearance"].out_dim, c.feature_dim, bias=False)
+        self.c1 = _linear(color_input_dim(c), c.color_width)
+        self.c2 = _linear(c.color_width, 3)
+
+    normalize = RTRFField.normalize
+    density = RTRFField.density
+    color = RTRFField.color
+
+    def query(self, xyz: torch.Tensor, progress: float | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """sigma (N,) per world unit and features (N, feature_dim) at world points (N, 3)."""
+        xn = self.normalize(xyz)
+        pre = (self.grid["density"](xn).sum(-1).float() + self.config.density_shift).clamp(max=1e4)
+        sigma = F.softplus(pre) * self.config.distance_scale
+        return sigma, self.basis(self.grid["appearance"](xn))
+
+
+class GridSet(nn.ModuleDict):
+    """Several factorised grids upsampled and regularised together (TensoRF's density + appearance)."""
+
+    def upsample(self, resolution: list[int]) -> None:
+        for g in self.values():
+            g.upsample(resolution)
+
+    def smoothness(self) -> torch.Tensor:
+        return sum(g.smoothness() for g in self.values())
+
+    def l1(self) -> torch.Tensor:
+        return sum(g.l1() for g in self.values()) / len(self)
+
+
+def color_input_dim(c: FieldConfig) -> int:
+    """Width of `color_input` for a config."""
+    n_sh = (c.sh_degree + 1) ** 2
+    return n_sh + c.feature_dim + 3 + 6 * c.view_frequencies + 2 * c.feature_frequencies * (n_sh + c.feature_dim)
+
+
+def color_input(c: FieldConfig, features: torch.Tensor, dirs: torch.Tensor) -> torch.Tensor:
+    """The colour head's input (N, color_input_dim): [SH(d), features, d, PE(d)] and, with
+    feature_frequencies > 0, PE of [SH(d), features] (the reference's colour input)."""
+    sh = sh_basis(dirs, c.sh_degree)
+    parts = [sh, features.to(dirs.dtype), dirs, positional_encoding(dirs, c.view_frequencies)]
+    if c.feature_frequencies:
+        parts.append(positional_encoding(torch.cat([sh, features.to(dirs.dtype)], -1), c.feature_frequencies))
+    return torch.cat(parts, -1)
+
+
+FIELD_KINDS = {"rtrf": RTRFField, "tensorf-vm": TensoRFField}
+
+
+def make_field(config: FieldConfig, aabb: torch.Tensor, resolution: list[int]) -> nn.Module:
+    """The field class that `config.kind` names, built over `aabb` at `resolution`."""
+    if config.kind not in FIELD_KINDS:
+        raise ValueError(f"unknown field kind {config.kind!r}: use one of {', '.join(FIELD_KINDS)}")
+    return FIELD_KINDS[config.kind](config, aabb, resolution)
 
 
 class DirectionalBackground(nn.Module):

@@ -9,7 +9,7 @@ import torch
 from torch import nn
 
 from .cameras import Cameras
-from .field import ConstantBackground, DirectionalBackground, FieldConfig, RTRFField
+from .field import ConstantBackground, DirectionalBackground, FieldConfig, make_field
 from .occupancy import OccupancyGrid
 from .render import RenderOutput, render_chunked, render_rays
 
@@ -36,7 +36,7 @@ class SceneModel(nn.Module):
                  background: str, occupancy_resolution: list[int], step_ratio: float = 0.5,
                  max_samples: int = 1024) -> None:
         super().__init__()
-        self.field = RTRFField(field_config, aabb, resolution)
+        self.field = make_field(field_config, aabb, resolution)
         self.background_kind = background
         self.background = make_background(background)
         self.occupancy = OccupancyGrid(aabb, occupancy_resolution)

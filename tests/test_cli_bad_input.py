@@ -228,7 +228,7 @@ def test_unknown_preset(blender_capture, tmp_path, capsys):
     """An unknown preset names it and lists the valid presets."""
     out = tmp_path / "out"
     code = main(["run", str(blender_capture), "--out", str(out), "--preset", "turbo"])
-    assert_clean_failure(capsys, code, "'turbo'", "default", "fast", "paper")
+    assert_clean_failure(capsys, code, "'turbo'", "rtrf", "fast", "rtrf-paper")
     assert not out.exists()
 
 

@@ -103,3 +103,20 @@ def test_sparse_orbit_up_vector_within_two_degrees(sparse_orbit):
     _, rot, _ = umeyama(cams.centers, true_cams.centers[[true_names.index(n) for n in names]])
     up_true = rot @ up / np.linalg.norm(up)
     assert np.degrees(np.arccos(np.clip(up_true[2], -1, 1))) < 2.0
+
+
+def test_eval_poses_reads_a_renamed_cameras_file_and_refuses_other_json(photos_run, tmp_path, capsys):
+    """The project's camera file is recognised by its content, not its name; a JSON that is neither a
+    camera file nor a transforms.json exits 2 with a message naming it (no traceback)."""
+    import shutil
+
+    cap, out = photos_run
+    renamed = tmp_path / "truth.json"
+    shutil.copyfile(cap / "ground_truth" / "cameras.json", renamed)
+    assert main(["eval-poses", str(out), str(renamed)]) == 0
+    other = tmp_path / "other.json"
+    other.write_text(json.dumps({"frames": [{"name": "view_000"}]}))
+    capsys.readouterr()
+    assert main(["eval-poses", str(out), str(other)]) == 2
+    err = capsys.readouterr().err
+    assert str(other) in err and "file_path" in err and "Traceback" not in err

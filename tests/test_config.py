@@ -28,12 +28,12 @@ def _flatten(data: dict, prefix: str = "") -> dict:
 
 
 def test_defaults_are_the_dataclass_defaults_plus_default_yaml():
-    """With no preset, the config equals the dataclass defaults with configs/default.yaml applied
+    """With no preset, the config equals the dataclass defaults with configs/rtrf.yaml applied
     on top, and every value keeps its declared type."""
     cfg = load_config()
     assert isinstance(cfg, Config)
     base = Config()
-    overridden = _flatten(yaml.safe_load((CONFIG_DIR / "default.yaml").read_text()))
+    overridden = _flatten(yaml.safe_load((CONFIG_DIR / "rtrf.yaml").read_text()))
     for key, value in _flatten(cfg.to_dict()).items():
         expected = overridden.get(key, _get(base, key))
         assert value == expected, key
@@ -44,10 +44,10 @@ def test_defaults_are_the_dataclass_defaults_plus_default_yaml():
 
 def test_preset_list_matches_the_configs_folder():
     """The presets named by available_presets() are exactly configs/*.yaml, and include the three
-    the project promises (default, fast, paper)."""
+    the project promises (the method, its baselines, fast)."""
     names = available_presets()
     assert names == sorted(p.stem for p in CONFIG_DIR.glob("*.yaml"))
-    assert {"default", "fast", "paper"} <= set(names)
+    assert {"rtrf", "rtrf-paper", "coord-mlp", "rtrf-no-curriculum", "fast"} <= set(names)
 
 
 @pytest.mark.parametrize("preset", sorted(p.stem for p in CONFIG_DIR.glob("*.yaml")))
@@ -66,7 +66,7 @@ def test_each_preset_loads_with_every_yaml_value_applied(preset):
 
 def test_fast_preset_differs_from_default():
     """The fast preset really is smaller than the default (fewer steps, smaller model)."""
-    fast, default = load_config("fast"), load_config("default")
+    fast, default = load_config("fast"), load_config("rtrf")
     assert fast.train.iters < default.train.iters
     assert fast.model.channels < default.model.channels
     assert fast.train.max_side < default.train.max_side
@@ -200,7 +200,7 @@ def test_config_file_applies_values_and_unknown_nested_key_in_file(tmp_path):
     good.write_text("train:\n  iters: 77\nmesh:\n  resolution: 40\n")
     cfg = load_config(config_file=good)
     assert cfg.train.iters == 77 and cfg.mesh.resolution == 40
-    assert cfg.model.channels == Config().model.channels  # default.yaml is not applied under --config
+    assert cfg.model.channels == Config().model.channels  # rtrf.yaml is not applied under --config
 
     bad = tmp_path / "bad.yaml"
     bad.write_text("mesh:\n  resolutoin: 40\n")
@@ -298,7 +298,7 @@ def test_paper_preset_keeps_the_reference_sampling_and_occupancy():
     """The paper preset states the reference's own sampling and occupancy values, so it does not
     inherit the CPU-tuned defaults: alpha threshold 1e-4, half-voxel steps and no binding sample
     cap (the reference reaches about 692 samples per diagonal at 200^3), two occupancy updates."""
-    cfg = load_config("paper")
+    cfg = load_config("rtrf-paper")
     assert cfg.train.occupancy_threshold == pytest.approx(1e-4)
     assert cfg.train.step_ratio == 0.5 and cfg.train.max_samples >= 692
     assert cfg.train.occupancy_at == pytest.approx([0.06667, 0.13333])

@@ -333,8 +333,7 @@ def test_field_forward_is_the_method_md_architecture():
 # encoding of its 43 feature inputs (SH 16 + 27): 2 * 2 * 43 = 172 more inputs to C1 (230 instead of
 # 58). method.md's colour-head formula leaves that encoding out; the grid part is identical, which
 # the 199^3 figure confirms: 6,005,407 - 44,032 = 5,961,375 is ours at 199^3.
-LEGO_PARAMS_48 = 568_863
-REFERENCE_EXTRA_FEATURE_PE = 2 * 2 * (16 + 27) * 256
+LEGO_PARAMS_48 = 612_895   # the reference's own count at 48^3 (method.md)
 
 
 def _n_params(module) -> int:
@@ -342,13 +341,12 @@ def _n_params(module) -> int:
 
 
 def test_field_parameter_count_lego_reference_configuration():
-    cfg = FieldConfig(channels=48, mlp_width=256, color_width=256)
+    cfg = FieldConfig(channels=48, mlp_width=256, color_width=256, feature_frequencies=2)
     field = RTRFField(cfg, AABB, [48, 48, 48])
     assert _n_params(field) == LEGO_PARAMS_48
-    assert _n_params(field) + REFERENCE_EXTRA_FEATURE_PE == 612_895  # the reference's figure
     assert _n_params(field.grid) == 338_688
     field.grid.upsample([199, 199, 199])
-    assert _n_params(field) + REFERENCE_EXTRA_FEATURE_PE == 6_005_407
+    assert _n_params(field) == 6_005_407  # and at 199^3 (method.md)
 
 
 def test_field_coord_mlp_has_no_grid():
@@ -401,3 +399,87 @@ def test_field_init_xavier_uniform_relu_gain_zero_biases_and_plane_std():
     planes = torch.cat([f.detach().flatten() for f in field.grid.factors])
     assert planes.std().item() == pytest.approx(0.1, rel=0.02)
     assert abs(planes.mean().item()) < 0.005
+
+
+# ---------------------------------------------------------------------------------------------
+# the tensorf-vm baseline and the presets built from the same modules
+# ---------------------------------------------------------------------------------------------
+def _tensorf(**kw):
+    from rtrf.field import make_field
+    cfg = FieldConfig(**{"kind": "tensorf-vm", "channels": 6, "density_channels": 4, "color_width": 16,
+                         "curriculum_start": 0.0, "curriculum_end": 0.0, **kw})
+    torch.manual_seed(0)
+    return make_field(cfg, AABB, [5, 6, 7])
+
+
+def test_tensorf_density_is_the_summed_density_planes_through_the_shifted_softplus():
+    """tensorf-vm's sigma equals softplus(sum over components and channels of plane x line + shift)
+    x distance scale, computed here from the factors by hand in float64; features come from the
+    appearance planes through the bias-free basis; gradients reach both grids."""
+    field = _tensorf()
+    xyz = (torch.rand(64, 3, dtype=torch.float64) * 3 - 1.5).float()
+    sigma, feats = field.query(xyz)
+    xn = field.normalize(xyz)
+    dens = field.grid["density"]
+    total = torch.zeros(64, dtype=torch.float64)
+    for i, comp in enumerate(dens.components):
+        a = dens._sample(dens.factors[2 * i].double(), xn.double(), comp[0])
+        b = dens._sample(dens.factors[2 * i + 1].double(), xn.double(), comp[1])
+        total += (a * b).sum(-1)
+    ref = F.softplus(total - 10.0) * 25.0
+    assert torch.allclose(sigma.double(), ref, rtol=1e-5, atol=1e-9)
+    assert feats.shape == (64, 27) and field.basis.bias is None
+    (sigma.sum() + field.color(feats, F.normalize(torch.randn(64, 3), dim=-1)).sum()).backward()
+    for name in ("density", "appearance"):
+        assert all(f.grad is not None and torch.isfinite(f.grad).all() for f in field.grid[name].factors)
+
+
+def test_tensorf_parameter_count_and_upsampling_of_both_grids():
+    """Parameters: density VM (C_d per factor) + appearance VM (C_a) + basis + colour head; upsampling
+    resizes both grids; no mixing MLP exists."""
+    field = _tensorf()
+    res = [5, 6, 7]
+    planes = res[0] * res[1] + res[0] * res[2] + res[1] * res[2]
+    lines = res[2] + res[1] + res[0]
+    grid_params = (4 + 6) * (planes + lines)
+    head = field.c1.weight.numel() + field.c1.bias.numel() + field.c2.weight.numel() + field.c2.bias.numel()
+    assert _n_params(field) == grid_params + 3 * 6 * 27 + head
+    assert not hasattr(field, "l1")
+    field.grid.upsample([9, 9, 9])
+    assert all(g.resolution == [9, 9, 9] for g in field.grid.values())
+    assert torch.isfinite(field.grid.smoothness()) and torch.isfinite(field.grid.l1())
+
+
+def test_tensorf_refuses_a_curriculum_and_unknown_kinds_are_refused():
+    from rtrf.field import make_field
+    with pytest.raises(ValueError, match="curriculum"):
+        _tensorf(curriculum_start=0.1, curriculum_end=0.5)
+    with pytest.raises(ValueError, match="unknown field kind"):
+        make_field(FieldConfig(kind="nerf"), AABB, [4, 4, 4])
+
+
+@pytest.mark.parametrize("preset", ["rtrf", "rtrf-paper", "tensorf-vm", "coord-mlp", "rtrf-no-curriculum"])
+def test_every_method_preset_builds_trains_a_step_and_round_trips(preset, tmp_path):
+    """Each preset of the method and its baselines is a configuration of the same modules: it
+    builds a SceneModel, one optimiser step on random rays is finite, and save/load gives the
+    same rendering; rtrf-paper has the reference's 612,895 parameters at 48^3."""
+    from pipeline.config import load_config
+    from rtrf.model import SceneModel, load_model, save_model
+
+    cfg = load_config(preset).model
+    res = [48, 48, 48] if preset == "rtrf-paper" else [8, 8, 8]
+    model = SceneModel(cfg, AABB, res, "white", [8, 8, 8], max_samples=32)
+    if preset == "rtrf-paper":
+        assert _n_params(model.field) == 612_895
+    if preset == "coord-mlp":
+        assert model.field.grid is None
+    o = torch.tensor([[0.0, 0.0, 4.0]]).repeat(16, 1)
+    d = F.normalize(torch.randn(16, 3) * 0.1 + torch.tensor([0.0, 0.0, -1.0]), dim=-1)
+    out = model.render(o, d, 0.6)
+    out.rgb.sum().backward()
+    assert torch.isfinite(out.rgb).all()
+    assert all(p.grad is None or torch.isfinite(p.grad).all() for p in model.parameters())
+    save_model(tmp_path / "m.pt", model)
+    again, _ = load_model(tmp_path / "m.pt")
+    with torch.no_grad():
+        assert torch.allclose(again.render(o, d).rgb, model.render(o, d).rgb, atol=1e-6)

@@ -1,7 +1,7 @@
 # The default preset ("rtrf"): the RTRF method (coordinate MLP on raw xyz + concatenated VM planes
 # + channel-wise curriculum) engineered for time-to-quality on a CPU. The values are the defaults
 # of the typed config (pipeline/config.py, rtrf/field.py, rtrf/trainer.py); the deviations from
-# the reference (configs/paper.yaml) and their measured effect are in BENCHMARKS.md:
+# the reference (configs/rtrf-paper.yaml) and their measured effect are in BENCHMARKS.md:
 # 16 channels instead of 48, 64-wide MLPs instead of 256, 2048-ray batches, 1000 steps,
 # 32^3 -> 96^3 grid, sampling capped at 160 samples across the box diagonal, five occupancy
 # updates at alpha 1e-3 on a 64^3 grid instead of two at 1e-4.

@@ -6,6 +6,7 @@ model:
   color_width: 256
   curriculum_start: 0.1
   curriculum_end: 0.5
+  feature_frequencies: 2   # the reference's colour head also sees PE_2 of [SH(d), features]
 train:
   iters: 30000
   batch_rays: 4096

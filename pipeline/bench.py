@@ -1,0 +1,581 @@
+"""`rtrf-pipeline bench`: held-out error against run time for several presets on one scene.
+
+Every preset trains on the same views for the same wall-clock budget (`--time-budget`, so each
+run ends with a finished model), then the evaluate stage scores it on every held-out view. Each
+preset runs as its own process (`python -m pipeline.cli run ...`), so its peak resident memory is
+its own (read from the kernel when the process ends, `os.wait4`), and a crash in one preset does not
+stop the others. All presets share one pipeline output folder, OUT/run: what they have in common
+(ingest, structure from motion, frame, views) is computed once and reused from its cache; train and
+evaluate are always re-run (`--force train,evaluate`), so every figure is measured by this bench.
+Every preset takes the first preset's ingest, poses, frame and views settings, seed, and held-out
+measurement settings (SHARED_SECTIONS, PINNED_KEYS; its own model and training settings stay), so
+all use the same images, poses and views, and structure from motion runs once. For photos and video
+the shared stages run first in a process of their own ("prepare"), so that structure from motion is
+neither timed nor counted in the first preset's peak memory.
+
+Outputs in OUT (default `./<SCENE name>_bench`):
+
+- bench.json: the machine, the common settings and one record per preset (curve, final evaluation,
+  rays/s, samples per ray, parameters, peak memory, per-stage seconds); non-finite numbers are
+  written as null with a line in "notes".
+- bench.csv: one row per preset and training-log point (kind "log") plus one row per preset for the
+  final evaluation (kind "final"); columns CSV_COLUMNS, empty cells where a value was not measured.
+- bench.png: held-out PSNR against training wall time, every preset on one figure; the curve is
+  the training log's small held-out subset, the star at its end the full evaluation.
+- presets/<preset>/: the preset's run.log (everything its process printed) and copies of its
+  train.json, train_log.jsonl, metrics.json, views.json, state.json and config.yaml.
+- run/: the shared pipeline output folder (cache; its stage links point at the last preset's entries).
+"""
+from __future__ import annotations
+
+import argparse
+import csv
+import dataclasses
+import datetime
+import json
+import math
+import os
+import platform
+import shlex
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+from types import SimpleNamespace
+
+from .errors import PipelineError
+
+FORMAT = "rtrf-bench-v1"
+DEFAULT_PRESETS = "rtrf,rtrf-paper,coord-mlp"
+DEFAULT_EVAL_EVERY = 50
+CSV_COLUMNS = ["preset", "kind", "seconds", "step", "heldout_psnr", "heldout_ssim", "train_psnr",
+               "rays_per_s", "samples_per_ray"]
+SHARED_SECTIONS = ("ingest", "poses", "frame", "views")
+"""Config sections every preset takes from the first one (after --set and the view options): the same
+images, poses, scene frame and training views for all, and one structure from motion to share."""
+PINNED_KEYS = ("seed", "train.eval_views", "train.eval_max_side", "evaluate.every")
+"""... and these keys, so that every preset is measured on the same held-out views."""
+PACKAGE_ROOT = Path(__file__).resolve().parent.parent
+CURVE_WHAT = ("held-out PSNR during training, from train_log.jsonl: mean over train.eval_views held-out "
+              "views rendered at train.eval_max_side pixels (longest side), every train.eval_every steps "
+              "and at the last step")
+FINAL_WHAT = ("evaluate stage (evaluate/metrics.json): mean PSNR and SSIM over every evaluate.every-th "
+              "held-out view at the training resolution (train.max_side)")
+SECONDS_WHAT = ("training wall time on the trainer's clock, the one the budget runs on: every step, "
+                "grid upsample and occupancy update, and the log's held-out renders; not loading, "
+                "checkpoint writes or the evaluate stage")
+
+
+# -- command line -----------------------------------------------------------------------------------
+def add_parser(sub) -> argparse.ArgumentParser:
+    b = sub.add_parser("bench", help="train several presets for one wall-clock budget each on the same views; "
+                       "held-out error against time, speed, memory (bench.json, bench.csv, bench.png)",
+                       description="Writes OUT/bench.json, bench.csv and bench.png; see pipeline/bench.py and the README.")
+    b.add_argument("input", help="the scene: a posed dataset, a folder of photos or a video file (as for `run`)")
+    b.add_argument("--presets", default=DEFAULT_PRESETS, help=f"comma-separated presets from configs/, in the order they run (default: {DEFAULT_PRESETS})")
+    b.add_argument("--budget", type=float, required=True, metavar="MINUTES",
+                   help="wall-clock training budget of every preset (train.time_budget_s); schedules follow it")
+    b.add_argument("--views", type=int, default=None, help="training views (default: views.count of the first preset, 10; every preset gets the first one's views)")
+    b.add_argument("--view-strategy", choices=["spread", "even", "indices", "random"], default=None,
+                   help="how to choose the training views (default spread)")
+    b.add_argument("--view-indices", default=None, help="comma-separated indices into the training candidates (implies --view-strategy indices)")
+    b.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a config key for every preset (repeatable)")
+    b.add_argument("--seed", type=int, default=None, help="random seed (default: 0)")
+    b.add_argument("--eval-every", type=int, default=DEFAULT_EVAL_EVERY, metavar="STEPS",
+                   help="steps between the curve's held-out points (train.eval_every of every preset; "
+                   "train.log_every is lowered to divide it where needed; default: %(default)s)")
+    b.add_argument("--out", default=None, help="output folder (default: ./<SCENE name>_bench)")
+    b.set_defaults(func=cmd_bench)
+    return b
+
+
+def _presets(text: str) -> list[str]:
+    names = [s.strip() for s in (text or "").split(",") if s.strip()]
+    if not names:
+        raise PipelineError("--presets is empty", "list presets, e.g. --presets rtrf,coord-mlp")
+    dup = sorted({n for n in names if names.count(n) > 1})
+    if dup:
+        raise PipelineError(f"--presets lists '{dup[0]}' twice", "give each preset once")
+    return names
+
+
+def _config_args(args, preset: str, sets: list[str]) -> SimpleNamespace:
+    return SimpleNamespace(preset=preset, config=None, set=sets, views=args.views, view_strategy=args.view_strategy,
+                           view_indices=args.view_indices, seed=args.seed, time_budget=args.budget)
+
+
+def _get(cfg, key: str):
+    obj = cfg
+    for part in key.split("."):
+        obj = getattr(obj, part)
+    return obj
+
+
+def _fmt(value) -> str:
+    """A config value as `--set` reads it back (YAML)."""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, (list, tuple)):
+        return json.dumps(list(value))
+    return str(value)
+
+
+def pins(first, eval_every: int) -> dict:
+    """Key -> value every preset gets: the first preset's shared sections and measurement keys."""
+    out = {k: _get(first, k) for k in PINNED_KEYS}
+    for section in SHARED_SECTIONS:
+        for f in dataclasses.fields(getattr(first, section)):
+            out[f"{section}.{f.name}"] = getattr(getattr(first, section), f.name)
+    out["train.eval_every"] = eval_every
+    return out
+
+
+def plan_presets(args) -> tuple[list[dict], dict]:
+    """Each preset's effective config and the --set items its run gets (the user's, then the pinned
+    keys where the preset differs), all validated before anything runs; and the pins."""
+    from .cli import build_config
+    names = _presets(args.presets)
+    user_sets = list(args.set or [])
+    if args.eval_every is None or args.eval_every < 1:
+        raise PipelineError(f"--eval-every {args.eval_every}: must be a whole number of steps, at least 1", "e.g. --eval-every 50")
+    pinned = pins(build_config(_config_args(args, names[0], user_sets)), args.eval_every)
+    plans = []
+    for name in names:
+        own = build_config(_config_args(args, name, user_sets))
+        extra = [f"{k}={_fmt(v)}" for k, v in pinned.items() if _get(own, k) != v]
+        cfg = build_config(_config_args(args, name, user_sets + extra))
+        if cfg.train.eval_every % cfg.train.log_every:
+            extra.append(f"train.log_every={math.gcd(cfg.train.log_every, cfg.train.eval_every)}")
+            cfg = build_config(_config_args(args, name, user_sets + extra))
+        wrong = [k for k, v in pinned.items() if _get(cfg, k) != v]
+        if wrong:  # a value that does not survive the round trip through --set
+            raise PipelineError(f"preset {name}: cannot set {wrong[0]} to {pinned[wrong[0]]!r} like the first preset",
+                                f"pass --set {wrong[0]}=VALUE")
+        plans.append({"name": name, "config": cfg, "sets": user_sets + extra, "bench_sets": extra})
+    return plans, pinned
+
+
+def _child_argv(args, source: Path, run_dir: Path, plan: dict, outputs: str, force: str | None) -> list[str]:
+    argv = ["run", str(source), "--out", str(run_dir), "--preset", plan["name"], "--outputs", outputs,
+            "--time-budget", repr(float(args.budget))]
+    if force:
+        argv += ["--force", force]
+    if args.views is not None:
+        argv += ["--views", str(args.views)]
+    if args.view_strategy:
+        argv += ["--view-strategy", args.view_strategy]
+    if args.view_indices:
+        argv += ["--view-indices", args.view_indices]
+    if args.seed is not None:
+        argv += ["--seed", str(args.seed)]
+    for s in plan["sets"]:
+        argv += ["--set", s]
+    return argv
+
+
+# -- one process per preset -------------------------------------------------------------------------
+def run_child(argv: list[str], log_path: Path, label: str) -> dict:
+    """Run `python -m pipeline.cli ARGV`, its output into log_path (stage lines echoed); returns
+    returncode, wall seconds, peak resident set size (MB) and the error line when it failed."""
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    env["PYTHONPATH"] = os.pathsep.join([str(PACKAGE_ROOT)] + ([env["PYTHONPATH"]] if env.get("PYTHONPATH") else []))
+    cmd = [sys.executable, "-m", "pipeline.cli", *argv]
+    t0 = time.time()
+    peak_mb = None
+    tail: list[str] = []
+    with open(log_path, "w") as log:
+        log.write("$ " + shlex.join(cmd) + "\n")
+        log.flush()
+        proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=env, text=True,
+                                errors="replace", bufsize=1)
+        try:
+            for line in proc.stdout:
+                log.write(line)
+                shown = line.rstrip("\n").split("\r")[-1].rstrip()
+                if shown:
+                    tail = (tail + [shown])[-40:]
+                if shown.startswith("[") or shown.startswith("error:"):
+                    print(f"  {label}: {shown}", flush=True)
+            proc.stdout.close()
+            if hasattr(os, "wait4"):
+                _, status, usage = os.wait4(proc.pid, 0)
+                proc.returncode = os.waitstatus_to_exitcode(status)
+                # ru_maxrss: kilobytes on Linux, bytes on macOS
+                peak_mb = usage.ru_maxrss / (1024 * 1024 if sys.platform == "darwin" else 1024)
+            else:
+                proc.wait()
+        except BaseException:
+            if proc.returncode is None:
+                proc.terminate()
+                proc.wait()
+            raise
+    error = None
+    if proc.returncode != 0:
+        errors = [t for t in tail if t.startswith("error:")]
+        error = errors[-1] if errors else (tail[-1] if tail else f"exit status {proc.returncode}")
+    return {"command": shlex.join(["rtrf-pipeline", *argv]), "returncode": proc.returncode,
+            "process_seconds": round(time.time() - t0, 2),
+            "peak_rss_mb": round(peak_mb, 1) if peak_mb is not None else None, "error": error}
+
+
+# -- what a finished run left -----------------------------------------------------------------------
+def _read_json(path: Path):
+    try:
+        return json.loads(Path(path).read_text())
+    except (OSError, ValueError):
+        return None
+
+
+def _log_records(path: Path) -> list[dict]:
+    out = []
+    try:
+        lines = Path(path).read_text().splitlines()
+    except OSError:
+        return out
+    for line in lines:
+        try:
+            out.append(json.loads(line))
+        except ValueError:
+            continue
+    return out
+
+
+def _final_parameters(model_path: Path) -> int | None:
+    """Parameter count of the trained model (after the grid upsamples; train.json counts them at the start)."""
+    try:
+        from rtrf.model import load_model
+        model, _ = load_model(model_path, "cpu")
+    except Exception:  # a missing or foreign file: reported as not measured
+        return None
+    return int(sum(p.numel() for p in model.parameters()))
+
+
+def collect(run_dir: Path, dest: Path, cfg, stage_names: list[str], child: dict) -> dict:
+    """A preset's record from the run folder right after its run (before the next preset relinks it)."""
+    dest.mkdir(parents=True, exist_ok=True)
+    copies = {"train/train.json": "train.json", "train/train_log.jsonl": "train_log.jsonl",
+              "evaluate/metrics.json": "metrics.json", "views/views.json": "views.json",
+              "state.json": "state.json", "config.yaml": "config.yaml"}
+    for src, name in copies.items():
+        if (run_dir / src).is_file():
+            shutil.copyfile(run_dir / src, dest / name)
+    train = _read_json(dest / "train.json") or {}
+    metrics = _read_json(dest / "metrics.json") or {}
+    views = _read_json(dest / "views.json") or {}
+    state = _read_json(dest / "state.json") or {}
+    records = _log_records(dest / "train_log.jsonl")
+    steps = [r for r in records if "loss" in r]
+    points = [{"seconds": r.get("wall_s"), "step": r.get("step"), "progress": r.get("progress"),
+               "heldout_psnr": r.get("heldout_psnr"), "train_psnr": r.get("psnr"),
+               "rays_per_s": r.get("rays_per_s"), "samples_per_ray": r.get("samples_per_ray")} for r in steps]
+    events = [{"seconds": r.get("wall_s"), "step": r.get("step"), "event": r["event"]} for r in records if "event" in r]
+    notes = []
+    if any(str(e["event"]).startswith("resumed") for e in events):
+        notes.append("training resumed from the checkpoint of an interrupted run: peak memory and process "
+                     "time cover the resumed part only")
+    mean = metrics.get("mean") or {}
+    threads = cfg.train.threads
+    return {
+        "train_seconds": train.get("train_seconds"),
+        "steps": train.get("steps"),
+        "rays_per_s": train.get("rays_per_s"),
+        "samples_per_ray": train.get("samples_per_ray"),
+        "parameters": {"initial": train.get("parameters"), "final": _final_parameters(run_dir / "train" / "model.pt")},
+        "peak_rss_mb": child["peak_rss_mb"],
+        "device": train.get("device"),
+        "torch_threads": threads if threads > 0 else _default_threads(),
+        "image_size": train.get("image_size"),
+        "final_train_psnr": train.get("final_train_psnr"),
+        "curve": {"what": CURVE_WHAT, "n_views": cfg.train.eval_views, "max_side": cfg.train.eval_max_side,
+                  "eval_every": cfg.train.eval_every, "points": points},
+        "final": {"what": FINAL_WHAT, "psnr": mean.get("psnr"), "ssim": mean.get("ssim"),
+                  "n_views": metrics.get("n_views"), "image_size": metrics.get("image_size"),
+                  "heldout_source": metrics.get("heldout_source")},
+        "events": events,
+        "views": {"train": views.get("train"), "heldout": views.get("heldout")},
+        "stages": {n: {"seconds": state[n].get("seconds"), "action": state[n].get("action")}
+                   for n in stage_names if n in state},
+        "notes": notes,
+    }
+
+
+# -- machine --------------------------------------------------------------------------------------
+def _default_threads() -> int:
+    import torch
+    return torch.get_num_threads()
+
+
+def _cpu_model() -> str:
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.lower().startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine() or "unknown"
+
+
+def _memory_gb() -> float | None:
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemTotal:"):
+                    return round(int(line.split()[1]) / 1024 ** 2, 1)
+    except (OSError, ValueError, IndexError):
+        pass
+    return None
+
+
+def _git_commit() -> str | None:
+    try:
+        head = subprocess.run(["git", "-C", str(PACKAGE_ROOT), "rev-parse", "HEAD"], capture_output=True,
+                              text=True, timeout=10)
+        if head.returncode != 0:
+            return None
+        dirty = subprocess.run(["git", "-C", str(PACKAGE_ROOT), "status", "--porcelain", "--untracked-files=no"],
+                               capture_output=True, text=True, timeout=10)
+        return head.stdout.strip() + (" (uncommitted changes)" if dirty.stdout.strip() else "")
+    except (OSError, subprocess.SubprocessError):
+        return None
+
+
+def _load() -> list[float] | None:
+    try:
+        return [round(x, 2) for x in os.getloadavg()]
+    except (OSError, AttributeError):
+        return None
+
+
+def machine_info() -> dict:
+    import torch
+    cuda = torch.cuda.is_available()
+    usable = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else None
+    return {"cpu": _cpu_model(), "cpu_cores": os.cpu_count(), "cpu_cores_usable": usable,
+            "memory_gb": _memory_gb(), "torch_threads_default": torch.get_num_threads(),
+            "torch": torch.__version__, "cuda": torch.version.cuda if cuda else None,
+            "gpu": torch.cuda.get_device_name(0) if cuda else None, "python": platform.python_version(),
+            "platform": platform.platform(), "git_commit": _git_commit(),
+            "date": datetime.datetime.now().astimezone().isoformat(timespec="seconds"),
+            "load_average_start": _load()}
+
+
+# -- outputs --------------------------------------------------------------------------------------
+def finite(obj, notes: list[str], where: str = ""):
+    """obj with every NaN or infinite float replaced by None, each replacement noted."""
+    if isinstance(obj, float) and not math.isfinite(obj):
+        notes.append(f"{where or 'value'}: {obj} written as null")
+        return None
+    if isinstance(obj, dict):
+        return {k: finite(v, notes, f"{where}.{k}" if where else str(k)) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [finite(v, notes, f"{where}[{i}]") for i, v in enumerate(obj)]
+    return obj
+
+
+def csv_rows(results: list[dict]) -> list[dict]:
+    rows = []
+    for r in results:
+        if r["status"] != "ok":
+            continue
+        last = 0.0
+        for p in r["curve"]["points"]:
+            rows.append({"preset": r["preset"], "kind": "log", "seconds": p["seconds"], "step": p["step"],
+                         "heldout_psnr": p["heldout_psnr"], "heldout_ssim": None, "train_psnr": p["train_psnr"],
+                         "rays_per_s": p["rays_per_s"], "samples_per_ray": p["samples_per_ray"]})
+            last = max(last, p["seconds"] or 0.0)
+        seconds = r["train_seconds"]
+        rows.append({"preset": r["preset"], "kind": "final", "seconds": max(seconds, last) if seconds is not None else None,
+                     "step": r["steps"], "heldout_psnr": r["final"]["psnr"], "heldout_ssim": r["final"]["ssim"],
+                     "train_psnr": r["final_train_psnr"], "rays_per_s": r["rays_per_s"],
+                     "samples_per_ray": r["samples_per_ray"]})
+    return rows
+
+
+def write_csv(path: Path, rows: list[dict]) -> None:
+    with open(path, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=CSV_COLUMNS)
+        w.writeheader()
+        for row in rows:
+            w.writerow({k: ("" if row.get(k) is None else row[k]) for k in CSV_COLUMNS})
+
+
+def write_plot(path: Path, bench: dict) -> None:
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+    from matplotlib.lines import Line2D
+
+    fig = Figure(figsize=(11, 5), dpi=110)
+    FigureCanvasAgg(fig)
+    ax = fig.add_subplot(1, 1, 1)
+    colors = [f"C{i}" for i in range(10)]
+    curve_desc = final_desc = None
+    for i, r in enumerate(bench["results"]):
+        if r["status"] != "ok":
+            continue
+        c = colors[i % len(colors)]
+        pts = [(p["seconds"], p["heldout_psnr"]) for p in r["curve"]["points"]
+               if p["seconds"] is not None and p["heldout_psnr"] is not None]
+        final = r["final"]["psnr"]
+        label = r["preset"] + (f" (final {final:.2f} dB)" if final is not None else " (final: not measured)")
+        if pts:
+            ax.plot(*zip(*pts), "-o", color=c, ms=4, label=label)
+            label = None
+        if final is not None and r["train_seconds"] is not None:
+            ax.plot([r["train_seconds"]], [final], "*", color=c, ms=15, mec="black", mew=0.6, label=label)
+        curve_desc = f"{r['curve']['n_views']} held-out views at ≤{r['curve']['max_side']} px, during training"
+        sizes = {tuple(q["final"]["image_size"] or ()) for q in bench["results"] if q["status"] == "ok"}
+        size = "%dx%d px" % next(iter(sizes)) if len(sizes) == 1 and all(sizes) else "the training resolution"
+        final_desc = f"final evaluation: {r['final']['n_views']} held-out views at {size}"
+    ax.axvline(bench["budget_s"], color="grey", ls="--", lw=1)
+    ax.set_xlabel("training wall time (s)")
+    ax.set_ylabel("held-out PSNR (dB)")
+    m = bench["machine"]
+    threads = sorted({r["torch_threads"] for r in bench["results"] if r["status"] == "ok"}) or [m["torch_threads_default"]]
+    hw = m["gpu"] or f"{m['cpu']}, torch threads {'/'.join(map(str, threads))}"
+    ax.set_title(f"{Path(bench['scene']).name}: {bench['budget_minutes']:g} min per preset; {hw}\n"
+                 f"torch {m['torch']}, {m['date']}", fontsize=9)
+    handles, labels = ax.get_legend_handles_labels()
+    if curve_desc:
+        handles += [Line2D([], [], color="black", marker="o", ms=4, label=curve_desc),
+                    Line2D([], [], color="black", marker="*", ms=12, ls="", label=final_desc),
+                    Line2D([], [], color="grey", ls="--", label="budget")]
+        ax.legend(handles=handles, fontsize=8, loc="upper left", bbox_to_anchor=(1.02, 1.0), borderaxespad=0)
+    else:
+        ax.text(0.5, 0.5, "no preset finished", transform=ax.transAxes, ha="center")
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path)
+
+
+def _comparability(results: list[dict], plans: list[dict]) -> list[str]:
+    notes = []
+    ok = [r for r in results if r["status"] == "ok"]
+    if len({json.dumps(r["views"]["train"]) for r in ok}) > 1:
+        notes.append("the presets trained on different views: " +
+                     "; ".join(f"{r['preset']}: {r['views']['train']}" for r in ok))
+    sides = {p["name"]: p["config"].train.max_side for p in plans}
+    if len(set(sides.values())) > 1:
+        notes.append("the presets train, and are finally evaluated, at different resolutions (train.max_side "
+                     + ", ".join(f"{k} {v}" for k, v in sides.items())
+                     + "); pass --set train.max_side=N to compare at one resolution")
+    devices = {r["device"] for r in ok}
+    if len(devices) > 1:
+        notes.append(f"the presets ran on different devices: {sorted(map(str, devices))}")
+    return notes
+
+
+def _summary_table(results: list[dict]) -> str:
+    head = f"  {'preset':20s} {'steps':>6s} {'train s':>8s} {'PSNR dB':>8s} {'SSIM':>6s} {'rays/s':>8s} " \
+           f"{'smp/ray':>7s} {'params':>11s} {'peak MB':>8s}"
+    lines = [head]
+
+    def f(v, fmt):
+        return format(v, fmt) if isinstance(v, (int, float)) else "-"
+
+    for r in results:
+        if r["status"] != "ok":
+            lines.append(f"  {r['preset']:20s} failed: {r['error']}")
+            continue
+        lines.append(f"  {r['preset']:20s} {f(r['steps'], '6d')} {f(r['train_seconds'], '8.1f')} "
+                     f"{f(r['final']['psnr'], '8.2f')} {f(r['final']['ssim'], '6.3f')} {f(r['rays_per_s'], '8.0f')} "
+                     f"{f(r['samples_per_ray'], '7.1f')} {f(r['parameters']['final'], '11,d')} {f(r['peak_rss_mb'], '8.0f')}")
+    return "\n".join(lines)
+
+
+# -- the command ----------------------------------------------------------------------------------
+def default_out(source: Path) -> Path:
+    src = source.resolve()
+    return Path(f"{src.stem if src.is_file() else src.name}_bench")
+
+
+def cmd_bench(args) -> int:
+    from .cli import _check_out, input_kind
+    from .stages import SFM_KINDS, STAGE_NAMES
+
+    if not (math.isfinite(args.budget) and args.budget > 0):
+        raise PipelineError(f"--budget {args.budget}: must be a positive number of minutes", "e.g. --budget 5")
+    source = Path(args.input)
+    kind = input_kind(source)
+    plans, pinned = plan_presets(args)
+    out = Path(args.out) if args.out else default_out(source)
+    _check_out(out)
+    if source.is_dir() and out.resolve().is_relative_to(source.resolve()):
+        raise PipelineError(f"--out {out}: inside the input folder {source}",
+                            "write the bench outside the scene (its files are hashed as the input)")
+    sfm = kind in SFM_KINDS
+    stage_names = [n for n in STAGE_NAMES[: STAGE_NAMES.index("evaluate") + 1] if sfm or n != "poses"]
+    out.mkdir(parents=True, exist_ok=True)
+    run_dir = out / "run"
+    source_arg = source.resolve()
+    machine = machine_info()
+    names = [p["name"] for p in plans]
+    print(f"bench: {', '.join(names)} on {source} ({kind}), {args.budget:g} min of training each; "
+          f"{machine['cpu']}, {machine['torch_threads_default']} torch threads"
+          + (f", GPU {machine['gpu']}" if machine["gpu"] else ""), flush=True)
+
+    prepare = None
+    if sfm:
+        print(f"prepare: the shared stages (ingest, poses, frame, views) with {names[0]}'s settings", flush=True)
+        prepare = run_child(_child_argv(args, source_arg, run_dir, plans[0], "views", None), out / "prepare.log", "prepare")
+        if prepare["returncode"] != 0:
+            raise PipelineError(f"prepare failed: {prepare['error']}", f"see {out / 'prepare.log'}")
+
+    results = []
+    for k, plan in enumerate(plans):
+        name = plan["name"]
+        print(f"preset {k + 1}/{len(plans)}: {name}", flush=True)
+        dest = out / "presets" / name
+        dest.mkdir(parents=True, exist_ok=True)
+        child = run_child(_child_argv(args, source_arg, run_dir, plan, "evaluate", "train,evaluate"),
+                          dest / "run.log", name)
+        record = {"preset": name, "status": "ok" if child["returncode"] == 0 else "failed", **child,
+                  "bench_sets": plan["bench_sets"],
+                  "log": str((dest / "run.log").relative_to(out))}
+        if child["returncode"] == 0:
+            record.update(collect(run_dir, dest, plan["config"], stage_names, child))
+            fin = record["final"]
+            print(f"  {name}: {record['steps']} steps in {record['train_seconds']} s, held-out PSNR "
+                  f"{fin['psnr'] if fin['psnr'] is None else round(fin['psnr'], 2)} dB, peak {record['peak_rss_mb']} MB",
+                  flush=True)
+        else:
+            print(f"  {name}: failed ({child['error']}); see {dest / 'run.log'}", flush=True)
+        results.append(record)
+
+    notes = _comparability(results, plans)
+    machine["load_average_end"] = _load()
+    bench = {
+        "format": FORMAT, "scene": str(source_arg), "input_kind": kind,
+        "budget_minutes": float(args.budget), "budget_s": float(args.budget) * 60, "presets": names,
+        "machine": machine,
+        "common": {"views": args.views, "view_strategy": args.view_strategy, "view_indices": args.view_indices,
+                   "seed": args.seed, "sets": list(args.set or []), "eval_every": args.eval_every,
+                   "pinned": pinned},
+        "definitions": {"seconds": SECONDS_WHAT, "curve": CURVE_WHAT, "final": FINAL_WHAT,
+                        "rays_per_s": "training rays per second of step time, mean over the log's windows (train.json)",
+                        "samples_per_ray": "samples evaluated per training ray, mean over the log's windows",
+                        "parameters": "initial: at the start of training; final: the trained model (after grid upsamples)",
+                        "peak_rss_mb": "peak resident set size of the preset's process (python, torch, data and "
+                                       "every stage it ran), MB; GPU memory is not included",
+                        "stages": "seconds each stage took when its cache entry was built; action ran or reused",
+                        "csv": "bench.csv columns " + ", ".join(CSV_COLUMNS) + ": kind log = a training-log point "
+                               "(heldout_psnr only where the log measured it), kind final = the final evaluation"},
+        "prepare": prepare, "results": results, "notes": notes,
+    }
+    nan_notes: list[str] = []
+    bench = finite(bench, nan_notes)
+    bench["notes"] += nan_notes
+    (out / "bench.json").write_text(json.dumps(bench, indent=1, allow_nan=False))
+    write_csv(out / "bench.csv", csv_rows(bench["results"]))
+    write_plot(out / "bench.png", bench)
+    print("\n" + _summary_table(bench["results"]))
+    for line in bench["notes"]:
+        print(f"  note: {line}")
+    for f in ("bench.json", "bench.csv", "bench.png"):
+        print(f"  output: {out / f}")
+    failed = [r["preset"] for r in results if r["status"] != "ok"]
+    if failed:
+        print(f"error: preset(s) failed: {', '.join(failed)}", file=sys.stderr)
+        return 1
+    return 0
