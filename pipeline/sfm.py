@@ -11,15 +11,14 @@ A ladder of attempts:
 3. ``global``: the global (GLOMAP) mapper on the sparse preset's features and matches.
 4. ``global-default``: the global mapper on the default features, a third, independent opinion.
 
-On a sparse set every one of 2-4 runs, because "registered" is not "right": on a 10-photo orbit
-the sparse preset registered 10/10 with one camera 123 degrees off, and passed every check that
+When the defaults fail, all of 2-4 run, because "registered" is not "right": on a 10-photo orbit
+the sparse preset registered 10/10 with one camera 123 degrees off and passed every check that
 looks at one model alone. Self-checks per attempt (``_check``): enough registered images
 (``min_registered_fraction``, at least 3), mean reprojection error, mean track length, enough
-sparse points per image, every
-registered camera sees most of its observed points in front of it, every registered camera looks
-toward the points' centroid. Among the attempts that pass, ``_consensus`` keeps one that another
-attempt confirms camera by camera, the one closest to all others, and reports every disagreement
-in ``SfmResult.warnings``.
+sparse points per image, every registered camera sees most of its observed points in front of it,
+every registered camera looks toward the points' centroid. Among the attempts that pass,
+``_consensus`` keeps one that the other attempts confirm camera by camera, the one closest to all
+others, and reports every disagreement in ``SfmResult.warnings``.
 
 The kept model is undistorted to PINHOLE with ``pycolmap.undistort_images``; the undistorted images
 are written to ``undistorted_dir`` under their original file names (``undistorted_dir / name``,
@@ -592,16 +591,16 @@ def run_sfm(image_dir: Path, names: list[str], work_dir: Path, undistorted_dir: 
                 kept = rung   # enough overlap for COLMAP's defaults: no cross-check needed
                 break
         if kept is None and any(a["passed"] for a in attempts):
+            # the default attempt failed (typically 2-3 images registered): it is no witness
             kept, consensus_warnings = _consensus({a["name"]: models[a["name"]] for a in attempts if a["passed"]},
                                                   {k: v for k, v in models.items() if k != "incremental"},
                                                   attempts)
             warnings.extend(consensus_warnings)
             for w in consensus_warnings:
                 log("sfm: warning: " + w)
-            log(f"sfm: kept attempt {kept}" + ("" if len(attempts) == 1 else
-                                                 " (every camera confirmed by another attempt)"
-                                                 if not next(a for a in attempts if a["name"] == kept)["unconfirmed"]
-                                                 else " (unconfirmed)"))
+            unconfirmed = next(a for a in attempts if a["name"] == kept)["unconfirmed"]
+            log(f"sfm: kept attempt {kept} (" + (f"unconfirmed: {', '.join(unconfirmed)}" if unconfirmed
+                                                  else "every camera confirmed by another attempt") + ")")
 
         if kept is None:
             best = max(attempts, key=lambda a: a["registered"])
