@@ -9,16 +9,20 @@ from pipeline.pose_eval import load_reference
 from rtrf.cameras import load_cameras_json
 
 
+def _orbit_run(root, n_views: int, width: int, height: int, outputs: str):
+    """A procedural orbit of n_views photos run up to `outputs`: (capture folder, output folder)."""
+    from examples.procedural import make_capture
+
+    cap = make_capture(root / "capture", n_views=n_views, width=width, height=height)
+    out = root / "out"
+    assert main(["run", str(cap / "images"), "--out", str(out), "--outputs", outputs]) == 0
+    return cap, out
+
+
 @pytest.fixture(scope="module")
 def photos_run(tmp_path_factory):
     """Structure from motion on a 20-photo procedural orbit (320x240), with its ground truth."""
-    from examples.procedural import make_capture
-
-    root = tmp_path_factory.mktemp("poses")
-    cap = make_capture(root / "capture", n_views=20, width=320, height=240)
-    out = root / "out"
-    assert main(["run", str(cap / "images"), "--out", str(out), "--outputs", "poses"]) == 0
-    return cap, out
+    return _orbit_run(tmp_path_factory.mktemp("poses"), 20, 320, 240, "poses")
 
 
 def test_eval_poses_against_ground_truth(photos_run, tmp_path):
@@ -63,13 +67,7 @@ def test_eval_poses_bad_input_names_the_path(tmp_path, capsys):
 @pytest.fixture(scope="module")
 def sparse_orbit(tmp_path_factory):
     """The sparse-set case: 10 photos 36 degrees apart (400x300), run through the frame stage."""
-    from examples.procedural import make_capture
-
-    root = tmp_path_factory.mktemp("orbit10")
-    cap = make_capture(root / "capture", n_views=10, width=400, height=300)
-    out = root / "out"
-    assert main(["run", str(cap / "images"), "--out", str(out), "--outputs", "frame"]) == 0
-    return cap, out
+    return _orbit_run(tmp_path_factory.mktemp("orbit10"), 10, 400, 300, "frame")
 
 
 def test_sparse_orbit_registers_every_photo_accurately(sparse_orbit):
