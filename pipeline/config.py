@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import dataclasses
 import difflib
+import math
 import typing
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -185,11 +186,9 @@ def _check(cfg: Config) -> None:
                 "model.channels": cfg.model.channels, "model.mlp_width": cfg.model.mlp_width,
                 "ingest.video_fps": cfg.ingest.video_fps}
     for key, value in positive.items():
-        if not value > 0:  # also refuses NaN
-            raise PipelineError(f"config key '{key}' must be positive, got {value}", "give a value above 0")
-    if cfg.ingest.video_fps == float("inf"):
-        raise PipelineError("config key 'ingest.video_fps' is infinite",
-                            "give frames per second of video to keep, e.g. 2 (to keep every frame, give the video's own rate)")
+        if not 0 < value < math.inf:  # also refuses NaN
+            raise PipelineError(f"config key '{key}' must be a positive finite number, got {value}",
+                                "give a finite value above 0")
     if cfg.mesh.resolution < 8:
         raise PipelineError(f"config key 'mesh.resolution' is {cfg.mesh.resolution}", "use at least 8 (default 256)")
 

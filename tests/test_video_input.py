@@ -156,7 +156,7 @@ def test_matcher_auto_and_cache_keys_follow_the_input_kind():
     assert "video_fps" not in params("photos")[0] and params("video")[0]["video_fps"] == 2.0
 
 
-@pytest.mark.parametrize("value", [0, -1, ".nan"])
+@pytest.mark.parametrize("value", [0, -1, ".nan", ".inf"])
 def test_video_fps_must_be_positive(value):
     from pipeline.config import load_config, parse_set
 
