@@ -12,7 +12,6 @@ from tqdm import tqdm
 from rtrf.metrics import image_metrics, mean_metrics
 
 from ..cache import TIMINGS
-
 from .common import load_trained, load_views, pick_device, read_json
 from .frame import load_scene
 

@@ -34,9 +34,10 @@ def estimate_up(cameras: Cameras, points: np.ndarray | None = None) -> tuple[np.
 
     The axis is the direction of least variance of the camera x axes (hand-held and orbit cameras
     keep x level) when the x axes spread enough to fix it (MAX_AXIS_UNCERTAINTY); otherwise minus
-    the mean camera y axis, made perpendicular to the mean x axis. Sign: against the mean camera y axis (OpenCV y points down in the image)
-    when the cameras agree on it (|mean y . up| >= SIGN_MIN_AGREEMENT); otherwise from the sparse
-    points, most of which lie below the cameras. A decisive disagreement of the two is noted.
+    the mean camera y axis, made perpendicular to the mean x axis. Sign: against the mean camera y
+    axis (OpenCV y points down in the image) when the cameras agree on it (|mean y . up| >=
+    SIGN_MIN_AGREEMENT); otherwise from the sparse points, most of which lie below the cameras. A
+    decisive disagreement of the two is noted.
     """
     x = cameras.c2w[:, :3, 0]
     y_mean = cameras.c2w[:, :3, 1].mean(0)
