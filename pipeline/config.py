@@ -76,6 +76,7 @@ class MeshConfig:
     resolution: int = 256                 # marching-cubes grid vertices per axis
     level_alpha: float = 0.005            # iso-level on alpha = 1 - exp(-sigma * cell diagonal)
     min_component_fraction: float = 0.02  # drop connected components with fewer faces than this fraction
+    max_faces: int = 0                    # 0 = keep every face; else quadric decimation to at most this many faces
     frame: str = "capture"                # capture (the input's own frame) | normalized
 
 
@@ -191,6 +192,9 @@ def _check(cfg: Config) -> None:
                                 "give a finite value above 0")
     if cfg.mesh.resolution < 8:
         raise PipelineError(f"config key 'mesh.resolution' is {cfg.mesh.resolution}", "use at least 8 (default 256)")
+    if cfg.mesh.max_faces < 0 or 0 < cfg.mesh.max_faces < 4:
+        raise PipelineError(f"config key 'mesh.max_faces' is {cfg.mesh.max_faces}",
+                            "use 0 (keep every face, the default) or a face budget of at least 4")
 
 
 def available_presets() -> list[str]:

@@ -65,7 +65,10 @@ class MeshResult:
     stats: {"vertices", "faces", "components_kept", "components_dropped", "faces_dropped",
         "volume" (world units^3), "watertight", "bounds" ([[min xyz], [max xyz]]), "level" (alpha),
         "step" (world units), "alpha_min", "alpha_max", "resolution" ([Rx, Ry, Rz]), "decimated",
-        "seconds"}.
+        "decimation", "seconds"}; "decimated" says whether faces were removed to meet `max_faces`,
+        "decimation" is None when no budget was given, else {"max_faces", "faces_before" (after
+        floater removal), "faces_after", "smoothed" (the Taubin fallback ran, see
+        `decimate_mesh`), "within_budget"}.
     """
 
     mesh: trimesh.Trimesh
@@ -176,9 +179,40 @@ def _check_decimation(max_faces: int | None) -> None:
             "or leave max_faces unset")
 
 
-def _decimate(mesh: trimesh.Trimesh, max_faces: int) -> trimesh.Trimesh:
-    simple = mesh.simplify_quadric_decimation(face_count=int(max_faces))
-    return trimesh.Trimesh(np.asarray(simple.vertices), np.asarray(simple.faces), process=False)
+TAUBIN_ITERATIONS = 3
+"""Taubin smoothing passes of `decimate_mesh`'s fallback (each moves a vertex a fraction of a voxel)."""
+
+
+def _quadric(mesh: trimesh.Trimesh, max_faces: int) -> trimesh.Trimesh:
+    # What trimesh's Trimesh.simplify_quadric_decimation(face_count=...) calls, called directly so
+    # that its signature (which changed within trimesh 4) does not matter.
+    from fast_simplification import simplify
+
+    vertices, faces = simplify(np.ascontiguousarray(mesh.vertices, np.float64),
+                               np.ascontiguousarray(mesh.faces, np.int64), target_count=int(max_faces))
+    return trimesh.Trimesh(np.asarray(vertices, np.float64), np.asarray(faces, np.int64), process=False)
+
+
+def decimate_mesh(mesh: trimesh.Trimesh, max_faces: int) -> tuple[trimesh.Trimesh, bool]:
+    """Quadric edge-collapse decimation (fast-simplification, trimesh's backend) to at most `max_faces`.
+
+    Returns (a new mesh without colours, built with process=False, smoothed): a mesh with at most
+    `max_faces` faces is returned as it is. The collapse refuses edges whose removal would turn a
+    neighbouring face by more than about 80 degrees, so on a voxel staircase (marching cubes on a
+    near-binary density, where neighbouring faces meet at right angles) it stalls well above the
+    budget; then a copy is smoothed with `TAUBIN_ITERATIONS` Taubin passes (volume-preserving,
+    a fraction of a voxel) and decimated again (smoothed = True). The result can still exceed
+    `max_faces` on a mesh neither route can reduce; the caller checks.
+    """
+    if len(mesh.faces) <= int(max_faces):
+        return mesh, False
+    simple = _quadric(mesh, max_faces)
+    if len(simple.faces) <= int(max_faces):
+        return simple, False
+    smooth = trimesh.Trimesh(np.asarray(mesh.vertices, np.float64).copy(), np.asarray(mesh.faces), process=False)
+    trimesh.smoothing.filter_taubin(smooth, iterations=TAUBIN_ITERATIONS)
+    retry = _quadric(smooth, max_faces)
+    return (retry, True) if len(retry.faces) < len(simple.faces) else (simple, False)
 
 
 def _drop_floaters(mesh: trimesh.Trimesh, min_component_fraction: float) -> tuple[trimesh.Trimesh, int, int, int]:
@@ -231,8 +265,10 @@ def extract_mesh(density_fn: DensityFn, color_fn: ColorFn | None, aabb, resoluti
         ||(max - min) / (R - 1)||. Pass the renderer's step size to match its opacities.
     min_component_fraction: connected components with fewer than this fraction of all faces are
         dropped as floaters (the largest component is always kept); 0 keeps everything.
-    max_faces: decimate to at most this many faces (needs fast-simplification; raises
-        `DecimationUnavailableError` up front when it is missing); None keeps every face.
+    max_faces: decimate to at most this many faces (`decimate_mesh`, after floater removal and
+        before colouring, so the colours are those of the decimated vertices; needs
+        fast-simplification, raises `DecimationUnavailableError` up front when it is missing);
+        None or 0 keeps every face.
     chunk: points per density_fn / color_fn call; device: where the points are made.
 
     Marching cubes runs on the alpha grid with gradient_direction="ascent", so faces wind outward
@@ -243,6 +279,8 @@ def extract_mesh(density_fn: DensityFn, color_fn: ColorFn | None, aabb, resoluti
     from skimage.measure import marching_cubes
 
     t0 = time.perf_counter()
+    if max_faces is not None and int(max_faces) == 0:
+        max_faces = None
     _check_decimation(max_faces)
     box = _aabb_numpy(aabb)
     res = _resolution3(resolution)
@@ -277,10 +315,12 @@ def extract_mesh(density_fn: DensityFn, color_fn: ColorFn | None, aabb, resoluti
     mesh = trimesh.Trimesh(verts, faces.astype(np.int64), process=False)
     mesh, kept, dropped, faces_dropped = _drop_floaters(mesh, min_component_fraction)
 
-    decimated = False
-    if max_faces is not None and len(mesh.faces) > int(max_faces):
-        mesh = _decimate(mesh, int(max_faces))
-        decimated = True
+    decimation = None
+    if max_faces is not None:
+        before = len(mesh.faces)
+        mesh, smoothed = decimate_mesh(mesh, int(max_faces))
+        decimation = {"max_faces": int(max_faces), "faces_before": int(before), "faces_after": int(len(mesh.faces)),
+                      "smoothed": smoothed, "within_budget": bool(len(mesh.faces) <= int(max_faces))}
 
     normals = np.asarray(mesh.vertex_normals, np.float64)
     colors = _vertex_colors(color_fn, np.asarray(mesh.vertices), normals, chunk, device)
@@ -300,7 +340,8 @@ def extract_mesh(density_fn: DensityFn, color_fn: ColorFn | None, aabb, resoluti
         "alpha_min": a_min,
         "alpha_max": a_max,
         "resolution": list(res),
-        "decimated": decimated,
+        "decimated": bool(decimation is not None and decimation["faces_after"] < decimation["faces_before"]),
+        "decimation": decimation,
         "seconds": time.perf_counter() - t0,
     }
     return MeshResult(mesh, stats)

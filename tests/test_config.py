@@ -144,11 +144,12 @@ def test_other_wrong_types_name_the_key(item, key):
 
 @pytest.mark.parametrize("item, key", [("train.iters=0", "train.iters"), ("video.fps=-1", "video.fps"),
                                        ("mesh.resolution=4", "mesh.resolution"),
+                                       ("mesh.max_faces=-1", "mesh.max_faces"), ("mesh.max_faces=3", "mesh.max_faces"),
                                        ("views.strategy=best", "views.strategy"),
                                        ("train.device=tpu", "train.device")])
 def test_out_of_range_values_name_the_key(item, key):
     """Values of the right type but outside what the stages accept (non-positive counts, too small
-    a mesh grid, an unknown choice) are refused with the key named."""
+    a mesh grid or face budget, an unknown choice) are refused with the key named."""
     with pytest.raises(PipelineError) as e:
         load_config(overrides=[parse_set(item)])
     assert key in e.value.message

@@ -1,4 +1,5 @@
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -106,13 +107,155 @@ def test_empty_and_full_fields_raise_clear_errors():
     assert issubclass(EmptyFieldError, ValueError) and issubclass(FullFieldError, ValueError)
 
 
-def test_max_faces():
+def smooth_sphere_density(res: int):
+    """A smooth density whose alpha (cell-diagonal step at `res`) crosses 0.005 at radius R_SPHERE."""
+    step = float(np.linalg.norm(grid_spacing(BOX, res)))
+    sigma_at_level = -math.log(1 - 0.005) / step
+    return lambda p: sigma_at_level * torch.exp(-(p.norm(dim=-1) - R_SPHERE) / 0.05)
+
+
+needs_decimation = pytest.mark.skipif(not decimation_available(), reason="fast-simplification is not installed")
+
+
+@needs_decimation
+def test_max_faces_decimates_a_sphere_within_budget_and_recolours():
+    """Decimating a smooth sphere's marching-cubes mesh to 2000 faces: at most 2000 faces, still
+    closed with outward winding and the sphere's volume, every vertex within a voxel of the true
+    sphere and the surface within a voxel of the full mesh's, colours those of the colour function at the decimated vertices, and the stats record
+    the face counts before and after."""
+    res, budget = 64, 2000
+    voxel = float(grid_spacing(BOX, res).max())
+    full = extract_mesh(smooth_sphere_density(res), position_color, BOX, resolution=res)
+    out = extract_mesh(smooth_sphere_density(res), position_color, BOX, resolution=res, max_faces=budget)
+    mesh, stats = out.mesh, out.stats
+    assert len(full.mesh.faces) > 4 * budget
+    assert 0.5 * budget <= len(mesh.faces) <= budget
+    assert stats["faces"] == len(mesh.faces) and stats["vertices"] == len(mesh.vertices)
+    assert stats["decimated"] and stats["decimation"] == {
+        "max_faces": budget, "faces_before": len(full.mesh.faces), "faces_after": len(mesh.faces),
+        "smoothed": False, "within_budget": True}
+    assert full.stats["decimation"] is None and not full.stats["decimated"]
+    assert mesh.is_watertight and stats["watertight"]
+    assert mesh.volume > 0 and mesh.volume == pytest.approx(full.mesh.volume, rel=0.02)
+    assert mesh.volume == pytest.approx(4 / 3 * math.pi * R_SPHERE ** 3, rel=0.03)
+    assert np.abs(np.linalg.norm(mesh.vertices, axis=1) - R_SPHERE).max() <= voxel
+    assert fscore(mesh, full.mesh, threshold=voxel, n_samples=20000)["fscore"] > 0.98
+    assert np.mean(np.sum(mesh.vertex_normals * mesh.vertices, axis=1) > 0) > 0.99
+    colors = mesh.visual.vertex_colors
+    assert colors.shape == (len(mesh.vertices), 4) and np.all(colors[:, 3] == 255)
+    expected = np.round(np.clip(position_color(torch.from_numpy(mesh.vertices).float(), None).numpy(), 0, 1) * 255)
+    assert np.abs(colors[:, :3].astype(int) - expected).max() <= 1
+
+
+@needs_decimation
+def test_max_faces_on_a_voxel_staircase_goes_through_smoothing():
+    """A binary density's marching-cubes mesh is a voxel staircase that quadric collapse alone
+    cannot take down to the budget; the Taubin fallback does, and stays on the sphere."""
+    res, budget = 32, 500
+    voxel = float(grid_spacing(BOX, res).max())
+    out = extract_mesh(sphere_density, position_color, BOX, resolution=res, max_faces=budget)
+    assert len(out.mesh.faces) <= budget and out.stats["decimated"]
+    assert out.stats["decimation"]["smoothed"] and out.stats["decimation"]["within_budget"]
+    assert out.mesh.is_watertight and out.mesh.volume > 0
+    assert np.abs(np.linalg.norm(out.mesh.vertices, axis=1) - R_SPHERE).max() <= 1.5 * voxel
+    expected = np.round(position_color(torch.from_numpy(out.mesh.vertices).float(), None).numpy().clip(0, 1) * 255)
+    assert np.abs(out.mesh.visual.vertex_colors[:, :3].astype(int) - expected).max() <= 1
+
+
+def test_max_faces_zero_or_above_the_count_leaves_the_mesh_untouched():
+    """max_faces=0 means no decimation (the mesh equals the one without a budget); a budget above
+    the face count keeps every face and says so."""
+    base = extract_mesh(sphere_density, position_color, BOX, resolution=24)
+    zero = extract_mesh(sphere_density, position_color, BOX, resolution=24, max_faces=0)
+    assert np.array_equal(zero.mesh.vertices, base.mesh.vertices) and np.array_equal(zero.mesh.faces, base.mesh.faces)
+    assert np.array_equal(zero.mesh.visual.vertex_colors, base.mesh.visual.vertex_colors)
+    assert zero.stats["decimation"] is None and not zero.stats["decimated"]
     if decimation_available():
-        out = extract_mesh(sphere_density, None, BOX, resolution=32, max_faces=500)
-        assert len(out.mesh.faces) <= 500 and out.stats["decimated"]
-    else:
-        with pytest.raises(DecimationUnavailableError, match="fast-simplification"):
-            extract_mesh(sphere_density, None, BOX, resolution=32, max_faces=500)
+        big = extract_mesh(sphere_density, position_color, BOX, resolution=24, max_faces=10 ** 6)
+        assert np.array_equal(big.mesh.faces, base.mesh.faces) and not big.stats["decimated"]
+        n = len(base.mesh.faces)
+        assert big.stats["decimation"] == {"max_faces": 10 ** 6, "faces_before": n, "faces_after": n,
+                                           "smoothed": False, "within_budget": True}
+    with pytest.raises(ValueError, match="at least 4"):
+        extract_mesh(sphere_density, None, BOX, resolution=24, max_faces=3)
+
+
+def test_max_faces_without_the_backend_fails_up_front(monkeypatch):
+    """Without fast-simplification a budget fails before the field is sampled, naming the package."""
+    import rtrf.mesh
+
+    monkeypatch.setattr(rtrf.mesh, "decimation_available", lambda: False)
+    calls = []
+
+    def density(p):
+        calls.append(len(p))
+        return sphere_density(p)
+
+    with pytest.raises(DecimationUnavailableError, match="fast-simplification"):
+        extract_mesh(density, None, BOX, resolution=24, max_faces=500)
+    assert calls == []
+    extract_mesh(density, None, BOX, resolution=24, max_faces=0)  # no budget, no backend needed
+
+
+def _stage_params(*overrides):
+    from pipeline.config import load_config, parse_set
+    from pipeline.stages import Plan, build_stages
+
+    plan = Plan(load_config(overrides=[parse_set(o) for o in overrides]), Path("x"), "blender")
+    return {s.name: (s.version, s.params(plan), s.libraries) for s in build_stages(plan)}
+
+
+def test_mesh_max_faces_changes_only_the_mesh_stage_key():
+    """mesh.max_faces reaches the mesh stage's parameters (so its cache key) and no other stage's;
+    the decimator's version joins the mesh key only when a budget is set. (Report, downstream,
+    re-runs because the mesh entry's content changes.)"""
+    base = _stage_params()
+    budget = _stage_params("mesh.max_faces=20000")
+    assert base["mesh"][1]["max_faces"] == 0 and budget["mesh"][1]["max_faces"] == 20000
+    assert {k for k in base if base[k] != budget[k]} == {"mesh"}
+    assert "fast-simplification" in budget["mesh"][2] and "fast-simplification" not in base["mesh"][2]
+
+
+def test_mesh_stage_passes_the_budget_and_reports_a_missing_backend(monkeypatch, tmp_path):
+    """run_mesh hands mesh.max_faces to extract_mesh (0 as None), writes the decimation into
+    mesh.json, and turns a missing decimator into a PipelineError with the fix."""
+    import json
+
+    import pipeline.stages.mesh as stage
+    from pipeline.errors import PipelineError
+
+    class Model:
+        aabb = BOX
+        field = None
+
+    monkeypatch.setattr(stage, "load_scene", lambda entry: ({"normalized_from_capture": np.eye(4).tolist()}, None))
+    monkeypatch.setattr(stage, "load_trained", lambda entry, device: (Model(), None))
+    seen = {}
+
+    def fake_extract(density, color_fn, aabb, res, level, min_component_fraction, max_faces, device):
+        seen["max_faces"] = max_faces
+        if max_faces is None:
+            return extract_mesh(sphere_density, None, BOX, resolution=16)
+        if not decimation_available():
+            raise DecimationUnavailableError("max_faces needs fast-simplification")
+        return extract_mesh(sphere_density, None, BOX, resolution=16, max_faces=max_faces)
+
+    monkeypatch.setattr(stage, "extract_mesh", fake_extract)
+    params = {"device": "cpu", "resolution": 16, "level_alpha": 0.005, "min_component_fraction": 0.02,
+              "frame": "normalized", "max_faces": 0}
+    logs = []
+    stage.run_mesh(tmp_path, tmp_path, tmp_path, params, logs.append)
+    assert seen["max_faces"] is None
+    assert json.loads((tmp_path / "mesh.json").read_text())["decimation"] is None
+    if decimation_available():
+        stage.run_mesh(tmp_path, tmp_path, tmp_path, dict(params, max_faces=100), logs.append)
+        dec = json.loads((tmp_path / "mesh.json").read_text())["decimation"]
+        assert seen["max_faces"] == 100 and dec["max_faces"] == 100 and dec["faces_after"] <= 100
+        assert any(line.startswith("decimation to at most 100 faces") for line in logs)
+    monkeypatch.setattr(stage, "extract_mesh", lambda *a, **k: (_ for _ in ()).throw(
+        DecimationUnavailableError("max_faces needs fast-simplification")))
+    with pytest.raises(PipelineError, match="fast-simplification"):
+        stage.run_mesh(tmp_path, tmp_path, tmp_path, dict(params, max_faces=100), logs.append)
 
 
 def test_inward_ray_colors_builds_rays_in_chunks():

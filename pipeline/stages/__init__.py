@@ -110,9 +110,11 @@ def build_stages(plan: Plan) -> list[Stage]:
               lambda p: dict(asdict(p.config.evaluate), **field_params(p)),
               lambda ctx: run_evaluate(ctx.inputs["train"], ctx.inputs["frame"], ctx.inputs["views"], ctx.inputs[img],
                                        ctx.out, ctx.params, ctx.log), ["torch", "scikit-image"]),
-        Stage("mesh", 1, ["train", "frame"], lambda p: dict(asdict(p.config.mesh), device=p.config.train.device),
+        # version 2: mesh.json records the decimation (mesh.max_faces); the decimator's version is
+        # part of the key only when it runs.
+        Stage("mesh", 2, ["train", "frame"], lambda p: dict(asdict(p.config.mesh), device=p.config.train.device),
               lambda ctx: run_mesh(ctx.inputs["train"], ctx.inputs["frame"], ctx.out, ctx.params, ctx.log),
-              ["torch", "scikit-image", "trimesh"]),
+              ["torch", "scikit-image", "trimesh"] + (["fast-simplification"] if cfg.mesh.max_faces else [])),
         Stage("video", 1, ["train", "frame"],
               lambda p: dict(asdict(p.config.video), device=p.config.train.device,
                              max_side=p.config.video.max_side or p.config.train.max_side),

@@ -7,7 +7,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from rtrf.mesh import EmptyFieldError, FullFieldError, extract_mesh, inward_ray_color_fn, save_mesh
+from rtrf.mesh import (DecimationUnavailableError, EmptyFieldError, FullFieldError, extract_mesh,
+                       inward_ray_color_fn, save_mesh)
 from rtrf.render import render_segment
 
 from ..cache import TIMINGS
@@ -39,17 +40,29 @@ def run_mesh(train_entry: Path, frame_entry: Path, out: Path, params: dict, log)
 
     color_fn = inward_ray_color_fn(render_fn, offset=2 * voxel, length=4 * voxel)
     try:
+        # Decimation (mesh.max_faces) runs inside extract_mesh after floater removal and before the
+        # colours, so each kept vertex is coloured where it ended up.
         result = extract_mesh(density, color_fn, aabb.cpu(), res, params["level_alpha"],
-                              min_component_fraction=params["min_component_fraction"], device=device)
+                              min_component_fraction=params["min_component_fraction"],
+                              max_faces=params["max_faces"] or None, device=device)
     except (EmptyFieldError, FullFieldError) as e:
         raise PipelineError(f"mesh: {e}", "the field has no surface at this level: try another "
                             "--set mesh.level_alpha, or train longer") from None
+    except DecimationUnavailableError as e:
+        raise PipelineError(f"mesh: {e}", "pip install fast-simplification, or --set mesh.max_faces=0") from None
     t = np.asarray(scene["normalized_from_capture"], np.float64)
     transform = np.linalg.inv(t) if params["frame"] == "capture" else np.eye(4)
     save_mesh(result.mesh, out / "mesh.ply", out / "mesh.glb", transform=transform)
     stats = dict(result.stats, frame=params["frame"])
     (out / TIMINGS).write_text(json.dumps({"extract_s": stats.pop("seconds", None)}))
     (out / "mesh.json").write_text(json.dumps(stats, indent=1, default=float))
+    dec = stats.get("decimation")
+    if dec:
+        log(f"decimation to at most {dec['max_faces']:,} faces: {dec['faces_before']:,} -> {dec['faces_after']:,}"
+            + (" (after Taubin smoothing)" if dec["smoothed"] else ""))
+        if not dec["within_budget"]:
+            log(f"warning: the mesh could not be decimated to {dec['max_faces']:,} faces; "
+                f"it keeps {dec['faces_after']:,}")
     log(f"{stats['vertices']:,} vertices, {stats['faces']:,} faces, {stats['components_dropped']} floater(s) "
         f"dropped, {params['frame']} frame")
     return {"vertices": stats["vertices"], "faces": stats["faces"], "watertight": stats["watertight"]}

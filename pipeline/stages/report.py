@@ -143,7 +143,12 @@ def run_report(inputs: dict[str, Path], out: Path, params: dict, log) -> dict:
 
     if "mesh" in inputs:
         m = read_json(inputs["mesh"] / "mesh.json")
-        sections.append(("Mesh", f"<p>{m['vertices']:,} vertices, {m['faces']:,} faces, watertight: {m['watertight']}, "
+        dec = m.get("decimation")
+        dec_text = "" if not dec else (
+            f" (budget {dec['max_faces']:,}: "
+            + (f"decimated from {dec['faces_before']:,}" if dec["faces_after"] < dec["faces_before"] else "not decimated")
+            + ("" if dec["within_budget"] else ", budget not reached") + ")")
+        sections.append(("Mesh", f"<p>{m['vertices']:,} vertices, {m['faces']:,} faces{dec_text}, watertight: {m['watertight']}, "
                          f"{m['components_dropped']} floater component(s) dropped, level alpha {m['level']}, "
                          f"resolution {m['resolution']}, {m['frame']} frame. Files: mesh.ply, mesh.glb.</p>"
                          + _img_tag(mesh_preview(inputs["mesh"] / "mesh.ply"), alt="mesh preview")))
