@@ -24,6 +24,7 @@ Layouts: a layout is a small writer (`LAYOUTS`, `register_layout`) on top of the
 the ground truth (cameras, mesh) and a README common to all layouts.
 
     python -m examples.procedural OUT --views 30 --layout photos
+    python -m examples.procedural OUT --views 24 --width 160 --height 90 --layout nsvf   # Tanks and Temples layout
 """
 from __future__ import annotations
 
@@ -655,9 +656,11 @@ def true_mesh(scale: float = 1.0, max_edge: float = 0.05) -> trimesh.Trimesh:
 # ------------------------------------------------------------------------------------------
 # layouts
 # ------------------------------------------------------------------------------------------
-LayoutWriter = Callable[[Path, Cameras, list[str], Iterable[RenderedView]], list[str]]
-"""A layout writes the rendered views (consumed once, in camera order) and its own metadata
-under out_dir, and returns each view's image file relative to out_dir."""
+LayoutWriter = Callable[..., list[str]]
+"""A layout writer(out_dir, cameras, names, views, *, scale, **options) writes the rendered views
+(consumed once, in camera order) and its own metadata under out_dir, and returns each view's image
+file relative to out_dir. scale: the capture's `scale` (lengths in scene units times it); options:
+layout-specific keywords from `make_capture` (a writer ignores those it does not use)."""
 
 LAYOUTS: dict[str, LayoutWriter] = {}
 
@@ -676,7 +679,8 @@ def to_uint8(x: np.ndarray) -> np.ndarray:
 
 
 @register_layout("photos")
-def _write_photos(out_dir: Path, cameras: Cameras, names: list[str], views: Iterable[RenderedView]) -> list[str]:
+def _write_photos(out_dir: Path, cameras: Cameras, names: list[str], views: Iterable[RenderedView],
+                  **_: object) -> list[str]:
     """images/<name>.jpg, JPEG quality 95, like a user's photo folder."""
     (out_dir / "images").mkdir(parents=True, exist_ok=True)
     files = []
@@ -697,7 +701,8 @@ def blender_split(n_views: int) -> dict[str, list[int]]:
 
 
 @register_layout("blender")
-def _write_blender(out_dir: Path, cameras: Cameras, names: list[str], views: Iterable[RenderedView]) -> list[str]:
+def _write_blender(out_dir: Path, cameras: Cameras, names: list[str], views: Iterable[RenderedView],
+                   **_: object) -> list[str]:
     """NeRF-synthetic layout: transforms_{train,val,test}.json and {split}/r_<k>.png (RGBA,
     alpha = coverage, transparent background), c2w in OpenGL axes."""
     split_of = {}
@@ -725,16 +730,116 @@ def _write_blender(out_dir: Path, cameras: Cameras, names: list[str], views: Ite
     return files
 
 
+NSVF_PREFIX = {"train": "0_", "val": "1_", "test": "2_"}
+"""NSVF / Tanks and Temples split prefixes of the rgb/ and pose/ file names."""
+
+
+def write_nsvf(out_dir: Path, cameras: Cameras, stems: Sequence[str], images: Iterable[np.ndarray] | None = None,
+               aabb: np.ndarray | None = None, trajectory: np.ndarray | None = None,
+               voxel_size: float | None = None) -> list[str]:
+    """Write a posed capture in the NSVF layout, as TensoRF's nsvf.py / tankstemple.py and NSVF read it.
+
+    intrinsics.txt   K as a 4x4 matrix (fx 0 cx 0 / 0 fy cy 0 / 0 0 1 0 / 0 0 0 1), pixels of the
+                     images as stored; every camera must share it (the layout has one K).
+    pose/<stem>.txt  each camera's 4x4 camera-to-world, OpenCV axes (the layout's own convention:
+                     TensoRF and NSVF use it unchanged).
+    rgb/<stem>.png   images[i] (uint8, or float in [0, 1]; RGB or RGBA) when `images` is given.
+    bbox.txt         "xmin ymin zmin xmax ymax zmax voxel_size" when `aabb` (2, 3) is given
+                     (voxel size default: the box's longest side / 64).
+    test_traj.txt    trajectory (M, 4, 4) camera-to-world, OpenCV axes, 4 rows of 4 numbers per
+                     pose, when given (the intrinsics of intrinsics.txt apply).
+
+    stems: file stems, one per camera; prefix them 0_ / 1_ / 2_ (NSVF_PREFIX) for the train / val
+    / test split. TensoRF pairs rgb/ and pose/ by sorted name, so every image gets a pose file of
+    the same stem. Returns each image file relative to out_dir (rgb/<stem>.png).
+
+    Readers differ in two places: TensoRF's tankstemple.py scales K by its image size / 1920x1080
+    (the Tanks and Temples photo size), so for TensoRF itself write 1920x1080 images (K is then
+    the same for every reader); and TensoRF renders its own circle, not test_traj.txt, which
+    NSVF's renderer and this project's loader read (reshape(-1, 4, 4)).
+    """
+    out_dir = Path(out_dir)
+    k = np.array([cameras.fx, cameras.fy, cameras.cx, cameras.cy])
+    if len(cameras) == 0 or not np.allclose(k, k[:, :1], rtol=0, atol=1e-9):
+        raise ValueError("the NSVF layout has one intrinsic matrix: every camera must share fx, fy, cx, cy")
+    if len(stems) != len(cameras) or len(set(stems)) != len(stems):
+        raise ValueError(f"need {len(cameras)} unique stems, got {len(stems)} ({len(set(stems))} unique)")
+    (out_dir / "pose").mkdir(parents=True, exist_ok=True)
+    mat = np.eye(4)
+    mat[0, 0], mat[1, 1], mat[0, 2], mat[1, 2] = cameras.fx[0], cameras.fy[0], cameras.cx[0], cameras.cy[0]
+    np.savetxt(out_dir / "intrinsics.txt", mat, fmt="%.10g")
+    for stem, c2w in zip(stems, cameras.c2w):
+        np.savetxt(out_dir / "pose" / f"{stem}.txt", c2w, fmt="%.17g")
+    files = [f"rgb/{stem}.png" for stem in stems]
+    if images is not None:
+        (out_dir / "rgb").mkdir(parents=True, exist_ok=True)
+        n = 0
+        for rel, img in zip(files, images):
+            arr = np.asarray(img)
+            Image.fromarray(arr if arr.dtype == np.uint8 else to_uint8(arr)).save(out_dir / rel)
+            n += 1
+        if n != len(files):
+            raise ValueError(f"{n} images for {len(files)} cameras")
+    if aabb is not None:
+        box = np.asarray(aabb, np.float64).reshape(2, 3)
+        voxel = float(np.max(box[1] - box[0]) / 64) if voxel_size is None else float(voxel_size)
+        (out_dir / "bbox.txt").write_text(" ".join(f"{v:.10g}" for v in [*box.ravel(), voxel]) + "\n")
+    if trajectory is not None:
+        traj = np.asarray(trajectory, np.float64).reshape(-1, 4, 4)
+        np.savetxt(out_dir / "test_traj.txt", traj.reshape(-1, 4), fmt="%.17g")
+    return files
+
+
+def nsvf_trajectory(n_poses: int, scale: float = 1.0) -> np.ndarray:
+    """(n_poses, 4, 4) OpenCV camera-to-world: the render path the NSVF layout ships (test_traj.txt).
+
+    A loop about the z axis looking at LOOK_AT * scale, unlike the capture orbit: closer (3.3
+    instead of 4 scene units), starting 20 degrees further round, its elevation swinging between 15
+    and 45 degrees twice per turn, like the smooth hand-made paths of Tanks and Temples.
+    """
+    from rtrf.camera_paths import look_at
+
+    target = LOOK_AT * scale
+    out = np.empty((n_poses, 4, 4))
+    for k in range(n_poses):
+        a = math.radians(20.0) + 2 * math.pi * k / n_poses
+        e = math.radians(30.0 + 15.0 * math.sin(2 * a))
+        eye = target + 3.3 * scale * np.array([math.cos(e) * math.cos(a), math.cos(e) * math.sin(a), math.sin(e)])
+        out[k] = look_at(eye, target, (0.0, 0.0, 1.0))
+    return out
+
+
+NSVF_BOX_PADDING = 0.05
+"""bbox.txt of the nsvf layout: SCENE_BOUNDS padded by this (scene units) on every side, times scale."""
+
+
+@register_layout("nsvf")
+def _write_nsvf(out_dir: Path, cameras: Cameras, names: list[str], views: Iterable[RenderedView], *,
+                scale: float = 1.0, trajectory_poses: int = 60, **_: object) -> list[str]:
+    """NSVF / Tanks and Temples layout (see `write_nsvf`): rgb/<p><k>.png, RGB masked to white (the
+    sky replaced by white, edges by coverage, like the masked Tanks and Temples photos), with the
+    split prefix p of `blender_split` (0_ train, 1_ val, 2_ test) and k the view number;
+    pose/<p><k>.txt; intrinsics.txt; bbox.txt (SCENE_BOUNDS padded by NSVF_BOX_PADDING, times
+    scale); test_traj.txt with `trajectory_poses` poses of `nsvf_trajectory` (0: no file)."""
+    split_of = {i: s for s, members in blender_split(len(cameras)).items() for i in members}
+    stems = [f"{NSVF_PREFIX[split_of[i]]}{i:04d}" for i in range(len(cameras))]
+    masked = (v.fg * v.alpha[..., None] + (1.0 - v.alpha[..., None]) for v in views)
+    box = (SCENE_BOUNDS + np.array([[-1.0], [1.0]]) * NSVF_BOX_PADDING) * scale
+    traj = nsvf_trajectory(trajectory_poses, scale) if trajectory_poses > 0 else None
+    return write_nsvf(out_dir, cameras, stems, masked, aabb=box, trajectory=traj)
+
+
 # ------------------------------------------------------------------------------------------
 # capture
 # ------------------------------------------------------------------------------------------
 def make_capture(out_dir: Path, n_views: int = 30, width: int = 400, height: int = 300, scale: float = 1.0,
                  elevation_deg: float = 25.0, arc_deg: float = 360.0, seed: int = 0,
-                 layout: str = "photos") -> Path:
+                 layout: str = "photos", trajectory_poses: int = 60) -> Path:
     """Render an orbit capture of the scene into out_dir with its ground truth.
 
     Writes the layout's images and metadata (LAYOUTS[layout]; "photos": images/view_000.jpg
-    ...; "blender": NeRF-synthetic transforms_*.json and RGBA PNGs), then
+    ...; "blender": NeRF-synthetic transforms_*.json and RGBA PNGs; "nsvf": the NSVF / Tanks and
+    Temples layout with `trajectory_poses` poses in test_traj.txt), then
     ground_truth/cameras.json (rtrf.cameras format, names view_000 ..., each frame's "file"
     the image written, extra keys scale, up, scene, layout, seed), ground_truth/mesh.ply
     (true_mesh, binary PLY, vertex colours) and README.txt. Lengths in scene units times
@@ -749,7 +854,8 @@ def make_capture(out_dir: Path, n_views: int = 30, width: int = 400, height: int
     cameras = orbit_cameras(n_views, width, height, elevation_deg=elevation_deg, arc_deg=arc_deg,
                             scale=scale, jitter_seed=seed)
     names = [f"view_{i:03d}" for i in range(n_views)]
-    files = LAYOUTS[layout](out_dir, cameras, names, render_views(cameras, scale))
+    files = LAYOUTS[layout](out_dir, cameras, names, render_views(cameras, scale), scale=scale,
+                            trajectory_poses=trajectory_poses)
     gt = out_dir / "ground_truth"
     gt.mkdir(exist_ok=True)
     save_cameras_json(gt / "cameras.json", names, cameras, files,
@@ -763,7 +869,8 @@ def make_capture(out_dir: Path, n_views: int = 30, width: int = 400, height: int
         f"over {arc_deg:g} degrees of azimuth, of a textured ground slab with a sphere, two boxes and a "
         f"cylinder standing on it (z up, inside a radius of {SCENE_RADIUS * scale:g} world units, scale "
         f"{scale:g}, seed {seed}). Colours are a view-independent solid texture, the background a sky "
-        f"gradient; pixels are 2x2 supersampled. ground_truth/cameras.json holds the exact cameras "
+        f"gradient{' (masked to white in this layout)' if layout == 'nsvf' else ''}; pixels are 2x2 "
+        f"supersampled. ground_truth/cameras.json holds the exact cameras "
         f"(camera-to-world 4x4 with OpenCV axes, pinhole intrinsics in pixels, focal length 1.2 times the "
         f"larger image side, as COLMAP assumes without EXIF) and ground_truth/mesh.ply the exact scene "
         f"surface with vertex colours, both in the same world units.\n")
@@ -781,8 +888,10 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--arc", type=float, default=360.0, help="degrees of azimuth covered")
     ap.add_argument("--seed", type=int, default=0, help="0: exact orbit; other: jittered poses")
     ap.add_argument("--layout", default="photos", choices=sorted(LAYOUTS))
+    ap.add_argument("--trajectory-poses", type=int, default=60, help="nsvf layout: poses in test_traj.txt (0: none)")
     a = ap.parse_args(argv)
-    out = make_capture(a.out, a.views, a.width, a.height, a.scale, a.elevation, a.arc, a.seed, a.layout)
+    out = make_capture(a.out, a.views, a.width, a.height, a.scale, a.elevation, a.arc, a.seed, a.layout,
+                       a.trajectory_poses)
     print(out)
 
 

@@ -115,7 +115,7 @@ def _print_summary(out: Path, results) -> None:
     for r in results:
         print(f"  {r.name:9s} {r.action:6s} {r.seconds:8.1f} s  {r.reason if r.action == 'ran' else ''}")
     for name, files in (("evaluate", ["metrics.json"]), ("mesh", ["mesh.ply", "mesh.glb"]),
-                        ("video", ["turntable.mp4", "turntable_depth.mp4"]), ("report", ["report.html"])):
+                        ("video", ["turntable.mp4", "turntable_depth.mp4", "flythrough.mp4", "trajectory.mp4"]), ("report", ["report.html"])):
         for f in files:
             p = out / name / f
             if p.exists():

@@ -86,7 +86,10 @@ class VideoConfig:
     fps: int = 24
     max_side: int = 0                     # 0 = the training resolution
     crf: int = 18
-    depth: bool = True                    # also write the colour-mapped depth video
+    depth: bool = True                    # also write the colour-mapped depth video (of the turntable)
+    paths: list[str] = field(default_factory=lambda: ["turntable", "flythrough", "trajectory"])
+    # turntable: orbit about the up axis | flythrough: through the training cameras |
+    # trajectory: the dataset's own render path (NSVF test_traj.txt), only where it ships one
 
 
 @dataclass

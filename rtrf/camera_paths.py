@@ -201,3 +201,264 @@ def push_outside_box(cameras: Cameras, aabb, margin: float = 0.0) -> tuple[Camer
         moved += 1
     return Cameras(c2w, cameras.fx, cameras.fy, cameras.cx, cameras.cy, cameras.width,
                    cameras.height), moved
+
+
+# -- fly-through: a tour of given cameras --------------------------------------------------
+
+def _qmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Hamilton product of quaternions (w, x, y, z)."""
+    w1, x1, y1, z1 = a
+    w2, x2, y2, z2 = b
+    return np.array([w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2, w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
+                     w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2, w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2])
+
+
+def _qconj(q: np.ndarray) -> np.ndarray:
+    return np.array([q[0], -q[1], -q[2], -q[3]])
+
+
+def _qlog(q: np.ndarray) -> np.ndarray:
+    """Logarithm of a unit quaternion: the pure quaternion (0, axis * half angle)."""
+    v = q[1:]
+    n = np.linalg.norm(v)
+    if n < 1e-12:
+        return np.zeros(4)
+    return np.concatenate([[0.0], v / n * np.arctan2(n, np.clip(q[0], -1.0, 1.0))])
+
+
+def _qexp(p: np.ndarray) -> np.ndarray:
+    """Exponential of a pure quaternion (0, v): (cos |v|, sin |v| v / |v|)."""
+    v = p[1:]
+    n = np.linalg.norm(v)
+    if n < 1e-12:
+        return np.array([1.0, *v])
+    return np.concatenate([[np.cos(n)], np.sin(n) * v / n])
+
+
+def _near(q: np.ndarray, ref: np.ndarray) -> np.ndarray:
+    """q or -q, whichever lies in ref's hemisphere (the same rotation, the shorter arc from ref)."""
+    return q if q @ ref >= 0 else -q
+
+
+def _squad_control(q_prev: np.ndarray, q: np.ndarray, q_next: np.ndarray) -> np.ndarray:
+    """Shoemake's inner control quaternion at key q between its neighbours."""
+    qi = _qconj(q)
+    a = _qlog(_qmul(qi, _near(q_next, q)))
+    b = _qlog(_qmul(qi, _near(q_prev, q)))
+    s = _qmul(q, _qexp(-(a + b) / 4.0))
+    return s / np.linalg.norm(s)
+
+
+def _squad(q0, q1, s0, s1, t: float) -> np.ndarray:
+    """Spherical quadrangle interpolation: q0 at t = 0, q1 at t = 1, C1 across keys."""
+    return _slerp(_slerp(q0, q1, t), _slerp(s0, s1, t), 2.0 * t * (1.0 - t))
+
+
+def _point_nearest_axes(cameras: Cameras) -> np.ndarray | None:
+    """Least-squares point nearest every optical axis, None when the axes are close to parallel."""
+    a = np.zeros((3, 3))
+    b = np.zeros(3)
+    for o, d in zip(cameras.centers, cameras.forward):
+        p = np.eye(3) - np.outer(d, d)
+        a += p
+        b += p @ o
+    if len(cameras) < 2 or np.linalg.eigvalsh(a)[0] / len(cameras) < 1e-3:
+        return None
+    return np.linalg.solve(a, b)
+
+
+def _azimuths(centers: np.ndarray, center: np.ndarray, up: np.ndarray) -> np.ndarray:
+    """Angle (radians, [0, 2 pi)) of each centre about the `up` axis through `center`."""
+    e1, e2 = _perpendicular_basis(up)
+    rel = centers - center
+    return np.mod(np.arctan2(rel @ e2, rel @ e1), 2 * np.pi)
+
+
+def _path_length(p: np.ndarray, order: list[int]) -> float:
+    return float(np.linalg.norm(np.diff(p[order], axis=0), axis=1).sum())
+
+
+def _nearest_tour(p: np.ndarray) -> list[int]:
+    """An open tour through points p (K, 3): greedy nearest neighbour from the point farthest from
+    the centroid, then 2-opt (segment reversals) until no reversal shortens it."""
+    k = len(p)
+    start = int(np.argmax(np.linalg.norm(p - p.mean(0), axis=1)))
+    order, left = [start], set(range(k)) - {start}
+    while left:
+        last = p[order[-1]]
+        nxt = min(left, key=lambda j: (float(np.linalg.norm(p[j] - last)), j))
+        order.append(nxt)
+        left.remove(nxt)
+    d = np.linalg.norm(p[:, None] - p[None], axis=-1)
+    improved = True
+    while improved:
+        improved = False
+        for i in range(1, k - 1):
+            for j in range(i + 1, k):
+                # reverse order[i..j]: edges (i-1, i) and (j, j+1) become (i-1, j) and (i, j+1)
+                before = d[order[i - 1], order[i]] + (d[order[j], order[j + 1]] if j + 1 < k else 0.0)
+                after = d[order[i - 1], order[j]] + (d[order[i], order[j + 1]] if j + 1 < k else 0.0)
+                if after < before - 1e-12:
+                    order[i:j + 1] = order[i:j + 1][::-1]
+                    improved = True
+    return order
+
+
+def tour_order(cameras: Cameras, up=(0.0, 0.0, 1.0), center=None, order: str = "auto") -> tuple[list[int], bool]:
+    """The order in which `flythrough` visits `cameras`, and whether the tour closes into a loop.
+
+    order: "angle" sorts the cameras by azimuth about the `up` axis through `center`
+    (counter-clockwise seen from above, like `turntable`); the tour is a loop when the cameras
+    surround the centre (the largest azimuth gap is under 2.5 times the median gap), otherwise it
+    starts after the largest gap and ends before it. "nearest": an open nearest-neighbour tour
+    improved by 2-opt (for captures that do not surround anything: forward-facing, walk-throughs).
+    "given": the input order, open. "auto": "angle" when the cameras cover at least 90 degrees of
+    azimuth about the centre, else "nearest" (also when `center` is not given and the optical axes
+    are close to parallel). center: (3,) world point; default the point nearest every optical axis
+    (the centroid of the camera centres when the axes are close to parallel).
+    """
+    k = len(cameras)
+    if order not in ("auto", "angle", "nearest", "given"):
+        raise ValueError(f"order must be 'auto', 'angle', 'nearest' or 'given', got {order!r}")
+    if k <= 2 or order == "given":
+        return list(range(k)), False
+    u = _unit(up, "up")
+    if center is None:
+        center = _point_nearest_axes(cameras)
+        if center is None:  # optical axes close to parallel: nothing the cameras surround
+            if order == "auto":
+                return _nearest_tour(cameras.centers), False
+            center = cameras.centers.mean(0)
+    center = np.asarray(center, np.float64).reshape(3)
+    az = _azimuths(cameras.centers, center, u)
+    idx = np.lexsort((np.linalg.norm(cameras.centers - center, axis=1), az))  # by azimuth, then distance
+    gaps = np.diff(np.append(az[idx], az[idx[0]] + 2 * np.pi))  # gaps[i]: from idx[i] to idx[i+1]
+    widest = int(np.argmax(gaps))
+    if order == "auto":
+        order = "angle" if 2 * np.pi - gaps[widest] >= np.pi / 2 else "nearest"
+    if order == "nearest":
+        return _nearest_tour(cameras.centers), False
+    closed = bool(gaps[widest] < 2.5 * np.median(gaps))
+    ring = [int(i) for i in idx]
+    if not closed:
+        ring = ring[widest + 1:] + ring[:widest + 1]
+    return ring, closed
+
+
+def _allocate(weights: np.ndarray, total: int) -> np.ndarray:
+    """Split `total` frames over segments in proportion to `weights`, at least one each."""
+    s = len(weights)
+    w = np.asarray(weights, np.float64)
+    w = np.ones(s) if not (w.sum() > 0 and np.isfinite(w).all()) else w
+    ideal = w / w.sum() * total
+    counts = np.maximum(1, np.floor(ideal)).astype(int)
+    while counts.sum() < total:
+        counts[int(np.argmax(ideal - counts))] += 1
+    while counts.sum() > total:
+        over = np.where(counts > 1, counts - ideal, -np.inf)
+        counts[int(np.argmax(over))] -= 1
+    return counts
+
+
+def flythrough(cameras: Cameras, n_frames: int, up=(0.0, 0.0, 1.0), center=None, order: str = "auto",
+               closed: bool | None = None, reference: int = 0, aabb=None, margin: float = 0.0) -> Cameras:
+    """A smooth camera path through every camera of `cameras`, about n_frames poses long.
+
+    The cameras are visited in the order of `tour_order(cameras, up, center, order)` (a loop when
+    they surround the centre; `closed` overrides whether the tour returns to its start). Every
+    camera is a frame of the path exactly (a knot); between knots:
+
+    - positions follow a cubic Hermite spline whose tangent at each knot is the mean of the unit
+      chords to its neighbours (a Catmull-Rom spline with chord-length scaling: no overshoot on
+      uneven spacing, coincident cameras stay put), scaled by the segment's chord length;
+    - rotations follow squad (Shoemake's spherical quadrangle between the key quaternions, with
+      slerp's shorter arc), whose tangent is continuous across knots (no kink in the turning,
+      unlike slerp; the rate follows each segment's frame count);
+    - each segment gets frames in proportion to its length plus its rotation angle times the
+      cameras' mean distance from the centre (at least one), so the speed is even.
+
+    A closed path has n_frames frames and does not repeat its first frame (the video loops); an
+    open one has n_frames frames and ends on its last camera. n_frames is raised to the number of
+    segments (plus one when open) when smaller, so that every camera is a frame.
+    Intrinsics (fx, fy, cx, cy, width, height) are those of cameras[reference]; near/far unknown.
+    aabb: (2, 3) box: frames whose centre lies inside it (padded by `margin`) are moved back along
+    their viewing axis out of it (`push_outside_box`), which can move knots off their camera.
+    Poses: camera-to-world, OpenCV axes, like `turntable`.
+    """
+    if n_frames < 1:
+        raise ValueError(f"n_frames must be >= 1, got {n_frames}")
+    k = len(cameras)
+    if k == 0:
+        raise ValueError("flythrough needs at least one camera")
+    if not -k <= reference < k:
+        raise ValueError(f"reference {reference} is not one of the {k} cameras")
+    ref = cameras.subset([reference])
+    if k == 1:
+        c2w = np.repeat(cameras.c2w[:1], n_frames, axis=0)
+    else:
+        ring, auto_closed = tour_order(cameras, up, center, order)
+        closed = auto_closed if closed is None else bool(closed)
+        closed = closed and k > 2
+        p = cameras.centers[ring]
+        quats = [_quat_from_matrix(cameras.c2w[i, :3, :3]) for i in ring]
+        for i in range(1, k):  # consecutive keys in one hemisphere: the short arc between them
+            quats[i] = _near(quats[i], quats[i - 1])
+        segs = k if closed else k - 1
+
+        def nxt(i: int) -> int:
+            return (i + 1) % k
+
+        chord = np.array([np.linalg.norm(p[nxt(i)] - p[i]) for i in range(segs)])
+        angle = np.array([2 * np.arccos(min(1.0, abs(float(quats[i] @ quats[nxt(i)])))) for i in range(segs)])
+        if center is None:
+            center_pt = _point_nearest_axes(cameras)
+            center_pt = cameras.centers.mean(0) if center_pt is None else center_pt
+        else:
+            center_pt = np.asarray(center, np.float64).reshape(3)
+        radius = float(np.linalg.norm(cameras.centers - center_pt, axis=1).mean())
+        if not radius > 0:
+            radius = 1.0
+        counts = _allocate(chord + radius * angle, max(n_frames - (0 if closed else 1), segs))
+
+        # knot tangent directions: mean of the unit chords in and out (one-sided at open ends)
+        def unit_chord(i: int) -> np.ndarray:
+            n = chord[i]
+            return (p[nxt(i)] - p[i]) / n if n > 1e-12 else np.zeros(3)
+
+        tangent = np.zeros((k, 3))
+        for j in range(k):
+            parts = []
+            if closed or j > 0:
+                parts.append(unit_chord((j - 1) % k))
+            if closed or j < k - 1:
+                parts.append(unit_chord(j))
+            v = np.sum(parts, axis=0)
+            n = np.linalg.norm(v)
+            tangent[j] = v / n if n > 1e-12 else 0.0
+        ctrl = []
+        for j in range(k):
+            if not closed and j in (0, k - 1):
+                ctrl.append(quats[j])
+            else:
+                ctrl.append(_squad_control(quats[(j - 1) % k], quats[j], quats[nxt(j)]))
+
+        frames = []
+        for i in range(segs):
+            j = nxt(i)
+            q0, q1 = quats[i], _near(quats[j], quats[i])
+            s0, s1 = _near(ctrl[i], q0), _near(ctrl[j], q1)
+            m0, m1 = chord[i] * tangent[i], chord[i] * tangent[j]
+            for step in range(counts[i]):
+                t = step / counts[i]
+                h00, h10, h01, h11 = 2 * t**3 - 3 * t**2 + 1, t**3 - 2 * t**2 + t, -2 * t**3 + 3 * t**2, t**3 - t**2
+                m = np.eye(4)
+                m[:3, :3] = _matrix_from_quat(_squad(q0, q1, s0, s1, t))
+                m[:3, 3] = h00 * p[i] + h10 * m0 + h01 * p[j] + h11 * m1
+                frames.append(m)
+        if not closed:
+            frames.append(cameras.c2w[ring[-1]].copy())
+        c2w = np.array(frames)
+    path = Cameras(c2w, ref.fx[0], ref.fy[0], ref.cx[0], ref.cy[0], ref.width[0], ref.height[0])
+    if aabb is not None:
+        path, _ = push_outside_box(path, aabb, margin)
+    return path

@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from rtrf.camera_paths import interpolate, look_at, push_outside_box, turntable
+from rtrf.camera_paths import flythrough, interpolate, look_at, push_outside_box, tour_order, turntable
 from rtrf.cameras import Cameras
 
 
@@ -90,3 +90,139 @@ def test_push_outside_box():
         assert not (np.all(c > lo) and np.all(c < hi))
     again, n2 = push_outside_box(out, aabb, margin=0.1)
     assert n2 == 0 and np.allclose(again.c2w, out.c2w)
+
+
+# -- fly-through ---------------------------------------------------------------------------
+
+def _jittered_orbit(n, seed=0, arc_deg=360.0, radius=3.0):
+    """n cameras looking at (0, 0, 0.2) from a jittered orbit (azimuth, elevation, distance), shuffled."""
+    rng = np.random.default_rng(seed)
+    step = arc_deg / n if arc_deg >= 360 else arc_deg / (n - 1)
+    az = np.radians(np.arange(n) * step + rng.uniform(-0.2, 0.2, n) * step)
+    el = np.radians(25.0 + rng.uniform(-5, 5, n))
+    dist = radius * rng.uniform(0.9, 1.1, n)
+    target = np.array([0.0, 0.0, 0.2])
+    eyes = target + dist[:, None] * np.stack([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)], 1)
+    c2w = np.stack([look_at(e, target, [0, 0, 1]) for e in eyes])
+    perm = rng.permutation(n)
+    return Cameras(c2w[perm], 50.0 + perm, 51.0, 32.0, 24.0, 64, 48), perm
+
+
+def _knot_frames(path, keys, tol=1e-6):
+    """For each key camera, the index of the path frame equal to it (to tol), asserting one exists."""
+    out = []
+    for i in range(len(keys)):
+        err = np.abs(path.c2w - keys.c2w[i]).max(axis=(1, 2))
+        assert err.min() < tol, (i, err.min())
+        out.append(int(np.argmin(err)))
+    return out
+
+
+def _angle_steps(c2w):
+    r = np.einsum("nji,njk->nik", c2w[:-1, :3, :3], c2w[1:, :3, :3])
+    return np.degrees(np.arccos(np.clip((np.trace(r, axis1=1, axis2=2) - 1) / 2, -1, 1)))
+
+
+def test_flythrough_orbit_loop_through_every_camera():
+    keys, perm = _jittered_orbit(9)
+    path = flythrough(keys, 90, up=(0, 0, 1), reference=2)
+    assert len(path) == 90
+    _check_rotations(path.c2w)
+    knots = _knot_frames(path, keys)
+    # a loop in azimuth order (counter-clockwise from above): knots in the order of the orbit
+    by_orbit = np.array(knots)[np.argsort(perm)]
+    assert np.all(np.diff(np.append(by_orbit, by_orbit[0] + 90) - by_orbit[0]) > 0)
+    order, closed = tour_order(keys)
+    assert closed and sorted(order) == list(range(9))
+    # intrinsics of the reference camera (keys.fx differ per camera)
+    assert np.all(path.fx == keys.fx[2]) and np.all(path.width == 64) and np.all(path.height == 48)
+    # smooth: steps (wrap-around included) even in length and in rotation, no jump
+    loop = np.concatenate([path.c2w, path.c2w[:1]])
+    steps = np.linalg.norm(np.diff(loop[:, :3, 3], axis=0), axis=1)
+    assert steps.max() < 1.6 * steps.mean()
+    assert steps.max() < 2 * np.pi * 3.3 / 90 * 1.6  # about the orbit's circumference per frame
+    ang = _angle_steps(loop)
+    assert ang.max() < 1.6 * ang.mean() and ang.max() < 8.0
+    # squad: the rotation speed does not jump at a knot (compare the steps either side)
+    for k in knots:
+        before, after = ang[(k - 1) % 90], ang[k % 90]
+        assert abs(before - after) < 0.5 * max(before, after) + 1e-9
+    # positions stay near the orbit: no overshoot of the spline
+    d = np.linalg.norm(path.centers - [0, 0, 0.2], axis=1)
+    assert d.min() > 0.85 * 3.0 and d.max() < 1.15 * 3.0
+
+
+def test_flythrough_open_arc_starts_and_ends_on_the_arc_ends():
+    keys, perm = _jittered_orbit(6, seed=3, arc_deg=120.0)
+    order, closed = tour_order(keys)
+    assert not closed
+    assert [int(perm[i]) for i in order] == list(range(6))  # along the arc, not across the gap
+    path = flythrough(keys, 31)
+    assert len(path) == 31
+    assert np.allclose(path.c2w[0], keys.c2w[order[0]], atol=1e-6)
+    assert np.allclose(path.c2w[-1], keys.c2w[order[-1]], atol=1e-6)
+    _knot_frames(path, keys)
+    _check_rotations(path.c2w)
+    steps = np.linalg.norm(np.diff(path.centers, axis=0), axis=1)
+    assert steps.max() < 2.0 * steps.mean()
+    # fewer frames than cameras: raised so that every camera is still a frame
+    short = flythrough(keys, 2)
+    assert len(short) == 6
+    _knot_frames(short, keys)
+
+
+def test_flythrough_forward_facing_nearest_tour():
+    """Cameras on a line looking the same way (no orbit to sort by angle): a nearest-neighbour tour
+    from one end to the other, with no jump back and forth."""
+    xs = np.array([0.0, 0.4, 0.8, 1.2, 1.6, 2.0])
+    c2w = [look_at([x, -5.0, 0.1 * x], [x, 0.0, 0.0], [0, 0, 1]) for x in xs]
+    shuffled = [3, 0, 5, 1, 4, 2]
+    keys = Cameras(np.stack([c2w[i] for i in shuffled]), 40.0, 40.0, 32.0, 24.0, 64, 48)
+    order, closed = tour_order(keys)
+    assert not closed
+    visited = [shuffled[i] for i in order]
+    assert visited in (list(range(6)), list(range(5, -1, -1)))
+    path = flythrough(keys, 26)
+    _knot_frames(path, keys)
+    x = path.centers[:, 0]
+    assert np.all(np.diff(x) > 0) or np.all(np.diff(x) < 0)  # monotone: never turns back
+    steps = np.linalg.norm(np.diff(path.centers, axis=0), axis=1)
+    assert steps.max() < 1.5 * steps.mean()
+
+
+def test_flythrough_pushes_cameras_out_of_the_box():
+    """Two cameras either side of the box, visited in the given order: the straight segment between
+    them crosses the box; with `aabb` every frame inside it is moved back out along its view axis."""
+    a = look_at([-3.0, 0.0, 0.0], [0, 0, 0], [0, 0, 1])
+    b = look_at([3.0, 0.5, 0.0], [0, 0.5, 0], [0, 0, 1])
+    keys = Cameras(np.stack([a, b]), 40.0, 40.0, 32.0, 24.0, 64, 48)
+    aabb = np.array([[-1.0, -1.0, -1.0], [1.0, 1.0, 1.0]])
+
+    def inside(cams):
+        return np.all((cams.centers > aabb[0]) & (cams.centers < aabb[1]), axis=1)
+
+    free = flythrough(keys, 21, order="given")
+    assert inside(free).any()
+    pushed = flythrough(keys, 21, order="given", aabb=aabb)
+    assert not inside(pushed).any()
+    np.testing.assert_allclose(pushed.c2w[:, :3, :3], free.c2w[:, :3, :3])  # rotations kept
+    assert np.allclose(pushed.c2w[~inside(free)], free.c2w[~inside(free)])  # the rest untouched
+    assert np.allclose(pushed.c2w[0], a) and np.allclose(pushed.c2w[-1], b)
+
+
+def test_flythrough_single_and_coincident_cameras():
+    key = turntable([0, 0, 0], [0, 0, 1], 2.0, 10.0, 1, 64, 48, 40.0)
+    path = flythrough(key, 5)
+    assert len(path) == 5 and np.allclose(path.c2w, key.c2w[0])
+    # two cameras at one place looking different ways: the path turns on the spot
+    turned = look_at([0, -2, 0], [1, 0, 0], [0, 0, 1])
+    keys = Cameras(np.stack([key.c2w[0], turned]), 40.0, 40.0, 32.0, 24.0, 64, 48)
+    keys.c2w[1, :3, 3] = keys.c2w[0, :3, 3]
+    path = flythrough(keys, 9, order="given")
+    assert np.allclose(path.centers, keys.centers[0])
+    _check_rotations(path.c2w)
+    _knot_frames(path, keys)
+    with pytest.raises(ValueError):
+        flythrough(keys, 0)
+    with pytest.raises(ValueError):
+        flythrough(keys, 5, order="zigzag")

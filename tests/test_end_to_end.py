@@ -102,10 +102,15 @@ def test_mesh_has_vertex_colours(e2e):
 
 
 def test_video_exists_with_the_requested_frames(e2e):
-    """turntable.mp4 exists, is H.264 yuv420p and has the 8 frames asked for at the preset's fps."""
-    info = probe_video(e2e["out"] / "video" / "turntable.mp4")
-    assert info["codec"] == "h264" and info["pix_fmt"] == "yuv420p"
-    assert info["frames"] == 8 and info["fps"] == pytest.approx(24)
+    """turntable.mp4 and flythrough.mp4 exist, are H.264 yuv420p and have the 8 frames asked for at
+    the preset's fps; the Blender capture ships no render path, so there is no trajectory.mp4 and the
+    log says so."""
+    for name in ("turntable.mp4", "flythrough.mp4"):
+        info = probe_video(e2e["out"] / "video" / name)
+        assert info["codec"] == "h264" and info["pix_fmt"] == "yuv420p"
+        assert info["frames"] == 8 and info["fps"] == pytest.approx(24)
+    assert not (e2e["out"] / "video" / "trajectory.mp4").exists()
+    assert "no trajectory.mp4" in e2e["res"].out
 
 
 def test_report_is_complete_and_self_contained(e2e):
@@ -115,7 +120,8 @@ def test_report_is_complete_and_self_contained(e2e):
         assert f'<section id="{s}">' in page, s
     assert not re.search(r"""(src|href)\s*=\s*["']?\s*(https?:)?//""", page)
     assert "url(http" not in page and "<script src" not in page and "<link" not in page
-    assert page.count('src="data:video/mp4;base64,') == 2  # both videos embedded
+    # every video embedded: turntable, its depth and the fly-through (a Blender capture has no trajectory)
+    assert page.count('src="data:video/mp4;base64,') == 3
 
 
 def test_effective_config_written(e2e):

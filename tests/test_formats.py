@@ -254,19 +254,22 @@ def test_llff_synthetic(tmp_path):
 
 
 def test_nsvf_synthetic(tmp_path):
+    from examples.procedural import write_nsvf  # the writer behind the procedural capture's nsvf layout
+
     c2w = random_c2ws(5)
     gt = Cameras(c2w, 19.0, 19.5, 7.7, 6.2, W, H)
-    (tmp_path / "intrinsics.txt").write_text("19.0 0.0 7.7 0.0\n0.0 19.5 6.2 0.0\n0.0 0.0 1.0 0.0\n0.0 0.0 0.0 1.0\n")
     stems = ["0_0000", "0_0001", "0_0002", "1_0000", "2_0000"]
-    (tmp_path / "pose").mkdir()
-    for i, s in enumerate(stems):
-        write_png(tmp_path / "rgb" / f"{s}.png")
-        np.savetxt(tmp_path / "pose" / f"{s}.txt", c2w[i])
-    write_png(tmp_path / "rgb" / "0_0099.png")  # no pose file
-    (tmp_path / "bbox.txt").write_text("-0.5 -0.6 -0.7 0.5 0.6 0.7 0.01\n")
     traj = random_c2ws(3)
-    np.savetxt(tmp_path / "test_traj.txt", traj.reshape(3, 16))
+    images = (rng.integers(0, 255, size=(H, W, 3), dtype=np.uint8) for _ in stems)
+    write_nsvf(tmp_path, gt, stems, images, aabb=[[-0.5, -0.6, -0.7], [0.5, 0.6, 0.7]], trajectory=traj,
+               voxel_size=0.01)
+    assert np.loadtxt(tmp_path / "intrinsics.txt").tolist() == [[19.0, 0, 7.7, 0], [0, 19.5, 6.2, 0], [0, 0, 1, 0],
+                                                                  [0, 0, 0, 1]]
+    assert (tmp_path / "bbox.txt").read_text().split() == ["-0.5", "-0.6", "-0.7", "0.5", "0.6", "0.7", "0.01"]
+    write_png(tmp_path / "rgb" / "0_0099.png")  # no pose file
     assert detect_format(tmp_path) == "nsvf"
+    np.testing.assert_allclose(load_posed(tmp_path).trajectory.c2w, traj, atol=1e-12)  # 4 rows of 4 per pose
+    np.savetxt(tmp_path / "test_traj.txt", traj.reshape(3, 16))  # NSVF's other form: one row of 16 per pose
     ds = load_posed(tmp_path)
     assert ds.format == "nsvf"
     assert_cameras_match(ds.cameras, gt)

@@ -53,10 +53,12 @@ def build_stages(plan: Plan) -> list[Stage]:
     from .poses import run_poses
     from .report import run_report
     from .train import run_train
+    from .video import check_paths as check_video_paths
     from .video import run_video
     from .views import run_views
 
     cfg = plan.config
+    check_video_paths(cfg.video.paths)  # before any stage runs, not after training
     img = plan.image_stage
     sfm = plan.needs_sfm   # photos or video: the poses stage runs structure from motion
 
@@ -91,7 +93,7 @@ def build_stages(plan: Plan) -> list[Stage]:
         return {"device": p.config.train.device, "max_side": p.config.train.max_side}
 
     stages = [
-        Stage("ingest", 2, [], ingest_params, ingest,
+        Stage("ingest", 3, [], ingest_params, ingest,
               ["pillow"] + (["opencv-contrib-python-headless"] if plan.kind == "video" else []), hashes_source=True),
     ]
     if sfm:
@@ -115,10 +117,12 @@ def build_stages(plan: Plan) -> list[Stage]:
         Stage("mesh", 2, ["train", "frame"], lambda p: dict(asdict(p.config.mesh), device=p.config.train.device),
               lambda ctx: run_mesh(ctx.inputs["train"], ctx.inputs["frame"], ctx.out, ctx.params, ctx.log),
               ["torch", "scikit-image", "trimesh"] + (["fast-simplification"] if cfg.mesh.max_faces else [])),
-        Stage("video", 1, ["train", "frame"],
+        # views: the training cameras the fly-through visits; ingest: a posed dataset's render path
+        Stage("video", 2, ["train", "frame", "views", "ingest"],
               lambda p: dict(asdict(p.config.video), device=p.config.train.device,
                              max_side=p.config.video.max_side or p.config.train.max_side),
-              lambda ctx: run_video(ctx.inputs["train"], ctx.inputs["frame"], ctx.out, ctx.params, ctx.log),
+              lambda ctx: run_video(ctx.inputs["train"], ctx.inputs["frame"], ctx.inputs["views"], ctx.inputs["ingest"],
+                                    ctx.out, ctx.params, ctx.log),
               ["torch", "imageio-ffmpeg"]),
     ]
     report_deps = ["ingest"] + (["poses"] if sfm else []) + ["frame", "views", "train", "evaluate", "mesh", "video"]

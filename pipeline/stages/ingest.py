@@ -17,6 +17,9 @@ from ..formats import load_posed
 from ..frames import KeptFrame, extract_sharpest
 
 PHOTO_EXTENSIONS = {".jpg", ".jpeg", ".png", ".tif", ".tiff", ".bmp", ".webp"}
+TRAJECTORY_FILE = "trajectory.json"
+"""A posed dataset's own render path (NSVF test_traj.txt), in the dataset's frame, cameras at the
+ingest scale (rtrf.cameras format); written only where the dataset ships one."""
 
 
 def _convert(src: Path, dst_dir: Path, stem: str, max_side: int) -> tuple[dict, str]:
@@ -189,6 +192,11 @@ def ingest_posed(source: Path, fmt: str, out: Path, max_side: int, min_images: i
              "times": None if ds.times is None else ds.times.tolist(),
              "stems": ds.stems, "skipped": ds.skipped, "notes": ds.notes}
     save_cameras_json(out / "cameras.json", ds.names, cams, files, extra)
+    if ds.trajectory is not None:  # the dataset's own render path (NSVF test_traj.txt), same frame and scaling
+        traj = ds.trajectory
+        traj = traj.resized(np.minimum(1.0, max_side / np.maximum(traj.width, traj.height)))
+        save_cameras_json(out / TRAJECTORY_FILE, [f"traj_{i:04d}" for i in range(len(traj))], traj,
+                          extra={"format": ds.format, "source": "the dataset's render path"})
     for line in ds.skipped[:5] + ds.notes[:5]:
         log(line)
     summary = {"kind": "posed", "format": ds.format, "images": [{"name": n, "file": f} for n, f in zip(ds.names, files)],

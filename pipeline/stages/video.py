@@ -1,4 +1,17 @@
-"""video: a turntable about the scene's up axis (RGB and colour-mapped depth), H.264 MP4."""
+"""video: camera paths rendered to H.264 MP4 (yuv420p, even size, +faststart), `video.paths` of:
+
+- turntable: an orbit about the scene's up axis at the capture's mean elevation and distance
+  (`turntable.mp4`, and its colour-mapped depth `turntable_depth.mp4` with `video.depth`);
+- flythrough: a smooth path through the training cameras (`rtrf.camera_paths.flythrough`, in
+  the order of a tour about the up axis), intrinsics of the first training view (`flythrough.mp4`);
+- trajectory: the dataset's own render path where it ships one (NSVF / Tanks and Temples
+  `test_traj.txt`, read by the loader and kept by ingest as `trajectory.json`), moved into the scene
+  frame with the frame stage's similarity, every pose rendered (`trajectory.mp4`); the log says so
+  when the dataset has none.
+
+Turntable and fly-through frames inside the scene box are moved out along their view axis (logged);
+the dataset's trajectory is rendered as given.
+"""
 from __future__ import annotations
 
 import json
@@ -7,18 +20,46 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from rtrf.camera_paths import push_outside_box, turntable
+from rtrf.camera_paths import flythrough, push_outside_box, turntable
+from rtrf.cameras import Cameras, load_cameras_json
 
+from ..errors import PipelineError
 from ..video import colorize_depth, probe_video, write_video
 from .common import load_trained, pick_device, views_at
 from .frame import load_scene, nearest_to_axes
+from .ingest import TRAJECTORY_FILE
+
+PATHS = ("turntable", "flythrough", "trajectory")
+"""The camera paths `video.paths` may list; each writes `<path>.mp4`."""
+
+
+def check_paths(paths: list[str]) -> None:
+    """PipelineError unless `paths` is a non-empty list of names from PATHS."""
+    bad = [p for p in paths if p not in PATHS]
+    if bad:
+        raise PipelineError(f"config key 'video.paths' has unknown path(s) {bad}", f"use some of: {', '.join(PATHS)}")
+    if not paths:
+        raise PipelineError("config key 'video.paths' is empty",
+                            f"list at least one of {', '.join(PATHS)}, or leave video out of --outputs")
+
+
+def even_size(cams: Cameras) -> Cameras:
+    """The same cameras with width and height rounded down to even (the last column / row dropped)."""
+    return Cameras(cams.c2w, cams.fx, cams.fy, cams.cx, cams.cy, cams.width // 2 * 2, cams.height // 2 * 2,
+                   cams.near, cams.far)
+
+
+def look_center(cams: Cameras, aabb: np.ndarray) -> np.ndarray:
+    """The point the cameras look at (nearest their optical axes), or the box centre when ill-defined."""
+    center, cond = nearest_to_axes(cams)
+    if cond < 1e-3 or not np.isfinite(center).all():
+        center = aabb.mean(0)
+    return center
 
 
 def orbit_for(cams, aabb: np.ndarray, frames: int, max_side: int):
     """Turntable at the capture's mean elevation and distance around the point the cameras look at."""
-    center, cond = nearest_to_axes(cams)
-    if cond < 1e-3 or not np.isfinite(center).all():
-        center = aabb.mean(0)
+    center = look_center(cams, aabb)
     rel = cams.centers - center
     dist = float(np.linalg.norm(rel, axis=1).mean())
     elevation = float(np.degrees(np.arcsin(np.clip(rel[:, 2] / np.linalg.norm(rel, axis=1), -1, 1))).mean())
@@ -29,29 +70,85 @@ def orbit_for(cams, aabb: np.ndarray, frames: int, max_side: int):
     return path, {"center": center.tolist(), "radius": dist, "elevation_deg": elevation, "size": [w, h]}
 
 
-def run_video(train_entry: Path, frame_entry: Path, out: Path, params: dict, log) -> dict:
+def flythrough_for(cams: Cameras, train_index: list[int], aabb: np.ndarray, frames: int, max_side: int):
+    """Fly-through of the training views at video resolution (intrinsics of the first one)."""
+    keys = views_at(cams, train_index, max_side)
+    center = look_center(cams.subset(train_index), aabb)
+    path = even_size(flythrough(keys, frames, up=(0.0, 0.0, 1.0), center=center, reference=0))
+    return path, {"keys": len(train_index), "size": [int(path.width[0]), int(path.height[0])]}
+
+
+def trajectory_for(scene: dict, ingest_entry: Path, max_side: int):
+    """The dataset's render path in the scene frame at video resolution, or None when it has none."""
+    f = ingest_entry / TRAJECTORY_FILE
+    if not f.is_file():
+        return None, {}
+    _, traj, _ = load_cameras_json(f)
+    traj = traj.transformed(np.asarray(scene["normalized_from_capture"], np.float64))
+    traj = even_size(traj.resized(np.minimum(1.0, max_side / np.maximum(traj.width, traj.height))))
+    return traj, {"poses": len(traj), "size": [int(traj.width[0]), int(traj.height[0])],
+                  "source": f"{scene.get('format', 'dataset')} render path"}
+
+
+def _render(model, path: Cameras, desc: str, depth: bool):
+    rgb, depths = [], []
+    for i in tqdm(range(len(path)), desc=desc, unit="frame", dynamic_ncols=True):
+        r = model.render_camera(path, i)
+        rgb.append(r["rgb"])
+        if depth:
+            depths.append(np.where(r["acc"] > 0.5, r["depth"] / np.maximum(r["acc"], 1e-6), np.inf))
+    return rgb, depths
+
+
+def run_video(train_entry: Path, frame_entry: Path, views_entry: Path, ingest_entry: Path, out: Path,
+              params: dict, log) -> dict:
+    check_paths(params["paths"])
     device = pick_device(params["device"])
     scene, cams = load_scene(frame_entry)
+    views = json.loads((views_entry / "views.json").read_text())
     model, _ = load_trained(train_entry, device)
     aabb = np.asarray(scene["aabb"])
-    path, info = orbit_for(cams, aabb, params["frames"], params["max_side"])
-    path, moved = push_outside_box(path, aabb, margin=0.0)
-    if moved:
-        log(f"{moved} turntable camera(s) were inside the scene box and were moved out along their view axis")
-    rgb_frames, depth_frames = [], []
-    for i in tqdm(range(len(path)), desc="video", unit="frame", dynamic_ncols=True):
-        r = model.render_camera(path, i)
-        rgb_frames.append(r["rgb"])
-        depth_frames.append(np.where(r["acc"] > 0.5, r["depth"] / np.maximum(r["acc"], 1e-6), np.inf))
-    write_video(out / "turntable.mp4", rgb_frames, fps=params["fps"], crf=params["crf"])
-    videos = {"turntable.mp4": probe_video(out / "turntable.mp4")}
-    if params["depth"]:
-        finite = np.concatenate([d[np.isfinite(d)] for d in depth_frames]) if depth_frames else np.array([])
-        near, far = (np.percentile(finite, 1), np.percentile(finite, 99)) if finite.size else (0.0, 1.0)
-        write_video(out / "turntable_depth.mp4", (colorize_depth(d, near, far) for d in depth_frames),
-                    fps=params["fps"], crf=params["crf"])
-        videos["turntable_depth.mp4"] = probe_video(out / "turntable_depth.mp4")
-    summary = {"path": info, "moved_cameras": moved, "videos": videos}
+    fps, crf = params["fps"], params["crf"]
+    videos, summary = {}, {"paths": {}}
+
+    def encode(name: str, frames) -> None:
+        write_video(out / name, frames, fps=fps, crf=crf)
+        videos[name] = probe_video(out / name)
+
+    for kind in dict.fromkeys(params["paths"]):  # listed order, duplicates once
+        if kind == "turntable":
+            path, info = orbit_for(cams, aabb, params["frames"], params["max_side"])
+        elif kind == "flythrough":
+            path, info = flythrough_for(cams, views["train_index"], aabb, params["frames"], params["max_side"])
+        else:
+            path, info = trajectory_for(scene, ingest_entry, params["max_side"])
+            if path is None:
+                log("trajectory: the dataset ships no render path (NSVF test_traj.txt), so no trajectory.mp4")
+                summary["paths"]["trajectory"] = {"absent": True}
+                continue
+        moved = 0
+        if kind != "trajectory":
+            path, moved = push_outside_box(path, aabb, margin=0.0)
+            if moved:
+                log(f"{moved} {kind} camera(s) were inside the scene box and were moved out along their view axis")
+        else:
+            lo, hi = aabb
+            inside = int(np.sum(np.all((path.centers > lo) & (path.centers < hi), axis=1)))
+            if inside:
+                log(f"trajectory: {inside} of {len(path)} poses lie inside the scene box (rendered as given)")
+        depth = kind == "turntable" and params["depth"]
+        rgb, depths = _render(model, path, kind, depth)
+        encode(f"{kind}.mp4", rgb)
+        if depth:
+            finite = np.concatenate([d[np.isfinite(d)] for d in depths]) if depths else np.array([])
+            near, far = (np.percentile(finite, 1), np.percentile(finite, 99)) if finite.size else (0.0, 1.0)
+            encode(f"{kind}_depth.mp4", (colorize_depth(d, near, far) for d in depths))
+        summary["paths"][kind] = dict(info, frames=len(path), moved_cameras=moved)
+        log(f"{kind}: {len(path)} frames at {path.width[0]}x{path.height[0]}")
+    if "turntable" in summary["paths"]:  # the keys video.json had before video.paths
+        summary["path"] = summary["paths"]["turntable"]
+        summary["moved_cameras"] = summary["paths"]["turntable"]["moved_cameras"]
+    summary["videos"] = videos
     (out / "video.json").write_text(json.dumps(summary, indent=1, default=float))
-    log(f"{len(path)} frames at {info['size'][0]}x{info['size'][1]}: " + ", ".join(videos))
-    return {"frames": len(path), "videos": list(videos)}
+    log("videos: " + ", ".join(videos))
+    return {"frames": {k: v["frames"] for k, v in summary["paths"].items() if "frames" in v}, "videos": list(videos)}
