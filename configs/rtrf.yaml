@@ -2,13 +2,17 @@
 # + channel-wise curriculum) engineered for time-to-quality on a CPU. The values are the defaults
 # of the typed config (pipeline/config.py, rtrf/field.py, rtrf/trainer.py); the deviations from
 # the reference (configs/rtrf-paper.yaml) and their measured effect are in BENCHMARKS.md:
-# 16 channels instead of 48, 64-wide MLPs instead of 256, 2048-ray batches, 1000 steps,
-# 32^3 -> 96^3 grid, sampling capped at 160 samples across the box diagonal, five occupancy
-# updates at alpha 1e-3 on a 64^3 grid instead of two at 1e-4.
+# 16 channels instead of 48, 64-wide MLPs instead of 256, the plane features' sum added to the
+# density (TensoRF's VM density beside the MLP's), 2048-ray batches, 5000 steps, 32^3 -> 128^3 grid,
+# sampling capped at 160 samples across the box diagonal, five occupancy updates at alpha 1e-3 on a
+# 64^3 grid instead of two at 1e-4, and masked scenes trained over a random background colour per
+# ray (train.random_background, a TrainStageConfig default).
 model:
   channels: 16
   mlp_width: 64
   color_width: 64
+  plane_density: true
 train:
-  iters: 1000
+  iters: 5000
   batch_rays: 2048
+  voxels_final: 2097152   # 128^3

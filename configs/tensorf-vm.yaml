@@ -11,6 +11,3 @@ model:
   color_width: 128
   curriculum_start: 0.0
   curriculum_end: 0.0
-train:
-  iters: 1000
-  batch_rays: 2048

@@ -287,7 +287,7 @@ def collect(run_dir: Path, dest: Path, cfg, stage_names: list[str], child: dict)
         "torch_threads": threads if threads > 0 else _default_threads(),
         "image_size": train.get("image_size"),
         "final_train_psnr": train.get("final_train_psnr"),
-        "curve": {"what": CURVE_WHAT, "n_views": cfg.train.eval_views, "max_side": cfg.train.eval_max_side,
+        "curve": {"what": CURVE_WHAT, "n_views": cfg.train.eval_views, "max_side": cfg.train.eval_max_side or cfg.train.max_side,
                   "eval_every": cfg.train.eval_every, "points": points},
         "final": {"what": FINAL_WHAT, "psnr": mean.get("psnr"), "ssim": mean.get("ssim"),
                   "n_views": metrics.get("n_views"), "image_size": metrics.get("image_size"),

@@ -59,10 +59,12 @@ class ViewsConfig:
 class TrainStageConfig(TrainConfig):
     max_side: int = 400                   # training images are downscaled to this longest side (pixels)
     background: str = "auto"              # auto (white for masked data, learned for photos) | white | black | learned
+    random_background: bool = True        # masked data: train over a random colour per ray (no floaters
+                                          # faking the background); evaluation uses `background`
     device: str = "auto"                  # auto (CUDA when present) | cpu | cuda
     threads: int = 0                      # CPU threads for torch; 0 = all cores
     eval_views: int = 3                   # held-out views in the training log's PSNR ...
-    eval_max_side: int = 100              # ... rendered at this longest side
+    eval_max_side: int = 0                # ... rendered at this longest side; 0 = max_side, as the evaluate stage
 
 
 @dataclass
@@ -125,8 +127,8 @@ def _coerce(value, tp, key: str):
     origin = typing.get_origin(tp)
     if origin is list:
         (item_tp,) = typing.get_args(tp)
-        if isinstance(value, (int, float)) and not isinstance(value, bool):
-            value = [value]
+        if isinstance(value, (int, float, str)) and not isinstance(value, bool):
+            value = [value]   # a single item: --set video.paths=turntable
         if not isinstance(value, (list, tuple)):
             raise PipelineError(f"config key '{key}' needs a list, got {value!r}",
                                 f"write it as [a, b, ...] or a,b,...")
@@ -178,6 +180,7 @@ def _check(cfg: Config) -> None:
     choices = {"views.strategy": (cfg.views.strategy, ("spread", "even", "indices", "random")),
                "train.background": (cfg.train.background, ("auto", "white", "black", "learned")),
                "train.device": (cfg.train.device, ("auto", "cpu", "cuda")),
+               "train.precision": (cfg.train.precision, ("float32", "bf16")),
                "mesh.frame": (cfg.mesh.frame, ("capture", "normalized")),
                "poses.matcher": (cfg.poses.matcher, ("auto", "exhaustive", "sequential")),
                "model.kind": (cfg.model.kind, ("rtrf", "tensorf-vm"))}

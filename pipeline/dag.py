@@ -8,6 +8,7 @@ OUT/<stage> links to the entry the last run used. Each run prints, per stage, `r
 """
 from __future__ import annotations
 
+import errno
 import fcntl
 import importlib.metadata
 import json
@@ -20,6 +21,9 @@ from typing import Callable
 
 from . import cache
 from .errors import PipelineError
+
+DISK_FULL = (errno.ENOSPC, errno.EDQUOT)
+"""OSError numbers reported as a full disk (clear message instead of a traceback)."""
 
 
 @dataclass
@@ -170,7 +174,11 @@ class Engine:
 
     def _save_state(self, state: dict) -> None:
         tmp = self.out / "state.json.tmp"
-        tmp.write_text(json.dumps(state, indent=1, default=str))
+        try:
+            tmp.write_text(json.dumps(state, indent=1, default=str))
+        except BaseException:
+            tmp.unlink(missing_ok=True)   # state.json itself is only ever replaced whole
+            raise
         tmp.replace(self.out / "state.json")
 
     def _why(self, name: str, material: dict, problem: str, previous: dict | None, forced: bool) -> str:
@@ -247,8 +255,12 @@ class Engine:
                     "seconds": round(time.time() - t0, 3), "created": time.strftime("%Y-%m-%d %H:%M:%S")}
             manifest = cache.write_manifest(tmp, meta)
             cache.commit(tmp, entry)
-        except BaseException:
+        except BaseException as e:
             shutil.rmtree(tmp, ignore_errors=True)
+            if isinstance(e, OSError) and e.errno in DISK_FULL:
+                raise PipelineError(f"{stage.name}: the disk is full ({e.strerror}{f': {e.filename}' if e.filename else ''})",
+                                    f"free space where {self.out} lives and run the same command again: "
+                                    "finished stages and the previous entries are kept") from None
             raise
         shutil.rmtree(work, ignore_errors=True)
         return manifest

@@ -61,24 +61,31 @@ class FactorisedGrid(nn.Module):
 
     @staticmethod
     def _sample(factor: torch.Tensor, coords: torch.Tensor, axes: Axes) -> torch.Tensor:
-        """Bilinear lookup of factor (1, C, H, W) at coords (N, D) -> (N, C)."""
+        """Bilinear lookup of factor (1, C, H, W) at coords (N, D) -> (C, N), channels first."""
         if len(axes) == 2:
             grid = coords[:, list(axes)]
         else:
             grid = torch.stack([torch.zeros_like(coords[:, axes[0]]), coords[:, axes[0]]], -1)
         out = F.grid_sample(factor, grid.view(1, -1, 1, 2), mode="bilinear", align_corners=True)
-        return out.view(factor.shape[1], -1).t()
+        return out.view(factor.shape[1], -1)
 
     def forward(self, coords: torch.Tensor) -> torch.Tensor:
-        """coords (N, D) in [-1, 1] -> features (N, out_dim)."""
+        """coords (N, D) in [-1, 1] -> features (N, out_dim).
+
+        The products are formed channels first, where grid_sample leaves them contiguous, and the
+        result is their transpose (a column-major view): one layout change instead of one per factor.
+        """
         feats = []
         for i, comp in enumerate(self.components):
             a = self._sample(self.factors[2 * i], coords, comp[0])
             b = self._sample(self.factors[2 * i + 1], coords, comp[1])
             feats.append(a * b)
         if self.combine == "sum":
-            return torch.stack(feats, 0).sum(0)
-        return torch.cat(feats, -1)
+            total = feats[0]
+            for f in feats[1:]:
+                total = total + f
+            return total.t()
+        return torch.cat(feats, 0).t()
 
     @torch.no_grad()
     def upsample(self, resolution: list[int]) -> None:

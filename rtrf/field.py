@@ -3,7 +3,9 @@
 Static field of method.md: VM features (3 plane x line products, concatenated), weighted by the
 channel-wise curriculum, concatenated with the normalised coordinate and fed to a mixing MLP with
 a concatenation skip; density softplus(o0 + shift) (times the distance scale, so it is per world
-unit), colour from an SH + positional-encoding head on the remaining outputs.
+unit), colour from an SH + positional-encoding head on the remaining outputs. With `plane_density`
+(this project's default, not the reference's) the sum of the weighted plane features is added to o0,
+TensoRF's VM density beside the MLP's: the planes shape density directly from their first step.
 """
 from __future__ import annotations
 
@@ -34,6 +36,7 @@ class FieldConfig:
     view_frequencies: int = 2     # positional-encoding frequencies of the view direction
     feature_frequencies: int = 0  # PE frequencies of [SH(d), features] also fed to the colour head (reference: 2)
     kind: str = "rtrf"            # "rtrf" (mixing MLP) | "tensorf-vm" (TensoRF's summed density planes, no MLP)
+    plane_density: bool = True    # rtrf: also add the sum of the (weighted) plane features to o0 (reference: off)
     density_channels: int = 16    # tensorf-vm only: channels of the separate density factors
     init_std: float = 0.1         # planes and lines ~ N(0, init_std^2)
     curriculum_start: float = 0.1 # training progress where channels start fading in
@@ -85,25 +88,28 @@ class RTRFField(nn.Module):
     def query(self, xyz: torch.Tensor, progress: float | None = None) -> tuple[torch.Tensor, torch.Tensor]:
         """Density and colour features at world points.
 
+        sigma = softplus(o0 + shift [+ sum of the weighted plane features, with plane_density]) x scale.
         xyz: (N, 3) world units. progress: training progress in [0, 1) for the curriculum, None
         when evaluating. Returns sigma (N,) per world unit (>= 0) and features (N, feature_dim).
         """
         xn = self.normalize(xyz)
-        parts = []
+        f = None    # the curriculum-weighted plane features (N, 3C); None where they are all zero
         if self.grid is not None:
             w = self.curriculum.weights(progress)
-            if w is not None and not bool(w.any()):
-                # Before the curriculum starts the planes contribute zeros: skip computing them.
-                parts.append(xn.new_zeros(xn.shape[0], self.grid.out_dim))
-            else:
+            if w is None or bool(w.any()):  # before the curriculum starts the planes are skipped
                 f = self.grid(xn)
-                parts.append(f if w is None else f * w.to(f.device, f.dtype))
+                f = f if w is None else f * w.to(f.device, f.dtype)
+            elif not self.config.use_coords:  # planes-only MLP before the curriculum: a zero input
+                f = xn.new_zeros(xn.shape[0], self.grid.out_dim)
+        blocks = [(f, self.grid.out_dim)] if self.grid is not None else []   # the MLP input u = [f, xn]
         if self.config.use_coords:
-            parts.append(xn)
-        u = torch.cat(parts, -1) if len(parts) > 1 else parts[0]
-        h = F.relu(self.l2(F.relu(self.l1(u))))
-        o = self.l4(F.relu(self.l3(torch.cat([u, h], -1))))
-        pre = (o[:, 0].float() + self.config.density_shift).clamp(max=1e4)
+            blocks.append((xn, 3))
+        h = F.relu(self.l2(F.relu(linear_over_blocks(self.l1, blocks))))
+        o = self.l4(F.relu(linear_over_blocks(self.l3, blocks + [(h, self.config.mlp_width)])))
+        pre = o[:, 0].float() + self.config.density_shift
+        if self.config.plane_density and f is not None:
+            pre = pre + f.sum(-1).float()
+        pre = pre.clamp(max=1e4)
         sigma = F.softplus(pre) * self.config.distance_scale
         return sigma, o[:, 1:]
 
@@ -113,7 +119,7 @@ class RTRFField(nn.Module):
 
     def color(self, features: torch.Tensor, dirs: torch.Tensor) -> torch.Tensor:
         """RGB (N, 3) in [0, 1] from features (N, feature_dim) and unit view directions (N, 3)."""
-        return torch.sigmoid(self.c2(F.relu(self.c1(color_input(self.config, features, dirs)))))
+        return torch.sigmoid(self.c2(F.relu(linear_over_blocks(self.c1, color_blocks(self.config, features, dirs)))))
 
 
 class TensoRFField(nn.Module):
@@ -122,7 +128,7 @@ class TensoRFField(nn.Module):
     Density: a separate VM grid of `density_channels`, summed over components and channels, through
     the same softplus(x + shift) x distance scale (no MLP: TensoRF's cheap density). Appearance: a
     VM grid of `channels` (concatenated), a linear basis (no bias) to `feature_dim` features, and the
-    same colour head as RTRF (`color_input`). No coordinate input, no curriculum. Same interface as
+    same colour head as RTRF (`color_blocks`). No coordinate input, no curriculum. Same interface as
     RTRFField: `grid` (both grids, for the optimiser's grid learning rate, upsampling and the
     regularisers), `query`, `density`, `color`.
     """
@@ -169,19 +175,40 @@ class GridSet(nn.ModuleDict):
 
 
 def color_input_dim(c: FieldConfig) -> int:
-    """Width of `color_input` for a config."""
+    """Width of the colour head's input (`color_blocks`) for a config."""
     n_sh = (c.sh_degree + 1) ** 2
     return n_sh + c.feature_dim + 3 + 6 * c.view_frequencies + 2 * c.feature_frequencies * (n_sh + c.feature_dim)
 
 
-def color_input(c: FieldConfig, features: torch.Tensor, dirs: torch.Tensor) -> torch.Tensor:
-    """The colour head's input (N, color_input_dim): [SH(d), features, d, PE(d)] and, with
+def color_blocks(c: FieldConfig, features: torch.Tensor, dirs: torch.Tensor) -> list[tuple[torch.Tensor, int]]:
+    """The colour head's input, as (block (N, k), k) in order: [SH(d), features, d, PE(d)] and, with
     feature_frequencies > 0, PE of [SH(d), features] (the reference's colour input)."""
     sh = sh_basis(dirs, c.sh_degree)
-    parts = [sh, features.to(dirs.dtype), dirs, positional_encoding(dirs, c.view_frequencies)]
+    feats = features.to(dirs.dtype)
+    blocks = [sh, feats, dirs, positional_encoding(dirs, c.view_frequencies)]
     if c.feature_frequencies:
-        parts.append(positional_encoding(torch.cat([sh, features.to(dirs.dtype)], -1), c.feature_frequencies))
-    return torch.cat(parts, -1)
+        blocks.append(positional_encoding(torch.cat([sh, feats], -1), c.feature_frequencies))
+    return [(b, b.shape[-1]) for b in blocks]
+
+
+def linear_over_blocks(layer: nn.Linear, blocks: list[tuple[torch.Tensor | None, int]]) -> torch.Tensor:
+    """`layer` applied to the concatenation of `blocks` without forming it.
+
+    blocks: (x (N, k) or None for a block of zeros, k), in the order of the layer's input columns.
+    Each block meets its own columns of the weight, so no (N, sum k) copy is made and zero
+    blocks cost nothing; the result equals layer(torch.cat(blocks, -1)) up to rounding.
+    """
+    out, start = None, 0
+    for x, k in blocks:
+        if x is not None:
+            y = F.linear(x, layer.weight[:, start:start + k])
+            out = y if out is None else out + y
+        start += k
+    if start != layer.in_features:
+        raise ValueError(f"blocks cover {start} input columns, the layer has {layer.in_features}")
+    if out is None:
+        raise ValueError("linear_over_blocks needs at least one non-zero block")
+    return out + layer.bias
 
 
 FIELD_KINDS = {"rtrf": RTRFField, "tensorf-vm": TensoRFField}

@@ -128,15 +128,16 @@ def render_rays(field, background, origins: torch.Tensor, dirs: torch.Tensor, st
                 occupancy: OccupancyGrid | None = None, progress: float | None = None,
                 jitter: bool = False, generator: torch.Generator | None = None,
                 color_threshold: float = 1e-4, max_samples: int = 1024, near: float | torch.Tensor = 0.0,
-                far: float | torch.Tensor = math.inf) -> RenderOutput:
-    """Render R rays through `field` (RTRFField-like) over `background`; near, far: one value or (R,).
+                far: float | torch.Tensor = math.inf, background_rgb: torch.Tensor | None = None) -> RenderOutput:
+    """Render R rays through `field` (RTRFField-like) over `background`; near, far: one value or (R,);
+    background_rgb: (R, 3) colours that replace `background(dirs)`.
 
     Colour is evaluated only at samples whose weight exceeds `color_threshold` (the reference's
     rule; weights are detached for the selection only).
     """
     r = origins.shape[0]
     s = sample_rays(origins, dirs, field.aabb, step, occupancy, jitter, generator, max_samples, near, far)
-    bg = background(dirs)
+    bg = background(dirs) if background_rgb is None else background_rgb
     if s.ray.numel() == 0:
         zeros = origins.new_zeros(r)
         return RenderOutput(bg, zeros, zeros, 0)

@@ -27,7 +27,7 @@ MIN_OCCUPIED_FRACTION = 1e-3
 class TrainConfig:
     """Optimisation schedule. Every point in time is a fraction of training progress (0..1)."""
 
-    iters: int = 1000                   # steps when no time budget is set
+    iters: int = 5000                   # steps when no time budget is set
     time_budget_s: float = 0.0          # > 0: progress = elapsed / budget and the run ends with it
     batch_rays: int = 2048
     lr_grid: float = 0.02               # planes and lines
@@ -35,7 +35,7 @@ class TrainConfig:
     lr_final_factor: float = 0.1        # exponential decay to this over a run
     lr_reset_on_upsample: bool = True   # the decay restarts at each grid upsample
     voxels_init: int = 32 ** 3          # grid size at the start
-    voxels_final: int = 96 ** 3         # ... and after the last upsample
+    voxels_final: int = 128 ** 3        # ... and after the last upsample
     upsample_at: list[float] = field(default_factory=lambda: [0.12, 0.17, 0.23, 0.3, 0.37, 0.43, 0.5])
     occupancy_at: list[float] = field(default_factory=lambda: [0.05, 0.1, 0.2, 0.3, 0.45])
     occupancy_resolution: int = 64      # cells along the longest box side
@@ -46,39 +46,51 @@ class TrainConfig:
     l1_weight: float = 8e-5             # L1 on planes and lines ...
     l1_weight_late: float = 4e-5        # ... after the first occupancy update
     log_every: int = 50
-    eval_every: int = 250               # held-out PSNR on a small fixed subset
+    eval_every: int = 500               # held-out PSNR on a small fixed subset
     checkpoint_every: int = 250
     max_bad_steps: int = 20             # consecutive non-finite steps before giving up
+    precision: str = "float32"          # float32 | bf16: the network's matmuls under bfloat16 autocast
+                                        # (grid lookups, compositing and the loss stay float32)
     seed: int = 0
 
 
 @dataclass
 class RayBank:
     """All training rays: origins, dirs (N, 3) float32; rgb (N, 3) in [0, 1]; near, far (N,)
-    float32, the ray's camera's bounds (world units)."""
+    float32, the ray's camera's bounds (world units); alpha (N,) in [0, 1] or None.
+
+    With alpha (masked images given as RGBA), rgb is premultiplied by alpha and every training
+    batch composites it over a random colour per ray, which the model's render uses as its background:
+    the field cannot fake a constant background with floaters, so empty space stays empty.
+    """
 
     origins: torch.Tensor
     dirs: torch.Tensor
     rgb: torch.Tensor
     near: torch.Tensor
     far: torch.Tensor
+    alpha: torch.Tensor | None = None
 
     @staticmethod
     def from_images(cameras: Cameras, images: list[np.ndarray]) -> "RayBank":
+        """Rays of every pixel; images (H, W, 3) colour, or all (H, W, 4) premultiplied colour and alpha."""
         o, d, c, counts = [], [], [], []
         for i, img in enumerate(images):
             oi, di = cameras.rays(i)
             o.append(oi)
             d.append(di)
-            c.append(torch.from_numpy(np.ascontiguousarray(img[..., :3], dtype=np.float32)).reshape(-1, 3))
+            c.append(torch.from_numpy(np.ascontiguousarray(img, dtype=np.float32)).reshape(oi.shape[0], -1))
             counts.append(oi.shape[0])
         counts = torch.tensor(counts)
         near = torch.from_numpy(cameras.near.astype(np.float32)).repeat_interleave(counts)
         far = torch.from_numpy(cameras.far.astype(np.float32)).repeat_interleave(counts)
-        return RayBank(torch.cat(o), torch.cat(d), torch.cat(c), near, far)
+        pixels = torch.cat(c)
+        alpha = pixels[:, 3].contiguous() if pixels.shape[1] == 4 else None
+        return RayBank(torch.cat(o), torch.cat(d), pixels[:, :3].contiguous(), near, far, alpha)
 
     def to(self, device) -> "RayBank":
-        return RayBank(*(t.to(device) for t in (self.origins, self.dirs, self.rgb, self.near, self.far)))
+        return RayBank(*(t.to(device) for t in (self.origins, self.dirs, self.rgb, self.near, self.far)),
+                       None if self.alpha is None else self.alpha.to(device))
 
 
 class TrainingDiverged(RuntimeError):
@@ -113,7 +125,8 @@ class Trainer:
         self.upsamples = EventSchedule(list(config.upsample_at))
         self.occupancy_updates = EventSchedule(list(config.occupancy_at))
         self.step = 0
-        self.elapsed = 0.0
+        self.elapsed = 0.0          # training seconds (the clock of a time budget)
+        self.eval_seconds = 0.0     # seconds spent on the log's held-out PSNR, not in `elapsed`
         self.lr_since = 0.0
         self.lr_mult = 1.0
         self.skipped = 0
@@ -173,9 +186,16 @@ class Trainer:
     def _loss(self, progress: float) -> tuple[torch.Tensor, float, int]:
         n = self.rays.rgb.shape[0]
         idx = torch.randint(0, n, (self.cfg.batch_rays,), generator=self.generator).to(self.device)
-        out = self.model.render(self.rays.origins[idx], self.rays.dirs[idx], progress, jitter=True,
-                                generator=self.generator, near=self.rays.near[idx], far=self.rays.far[idx])
-        mse = torch.mean((out.rgb - self.rays.rgb[idx]) ** 2)
+        target, bg = self.rays.rgb[idx], None
+        if self.rays.alpha is not None:
+            bg = torch.rand(idx.shape[0], 3, generator=self.generator).to(self.device)
+            a = self.rays.alpha[idx, None]
+            target = target + bg * (1 - a)
+        with torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=self.cfg.precision == "bf16"):
+            out = self.model.render(self.rays.origins[idx], self.rays.dirs[idx], progress, jitter=True,
+                                    generator=self.generator, near=self.rays.near[idx], far=self.rays.far[idx],
+                                    background_rgb=bg)
+        mse = torch.mean((out.rgb - target) ** 2)
         loss = mse
         grid = self.model.field.grid
         if grid is not None and self.cfg.tv_weight > 0:
@@ -262,9 +282,11 @@ class Trainer:
                        "samples_per_ray": round(window_samples / max(window_rays, 1), 2),
                        "skipped": self.skipped, "lr_net": self.optimizer.param_groups[0]["lr"]}
                 if self.step % cfg.eval_every == 0 or last:
+                    # Off the training clock: the budget and wall_s are training time only.
                     t1 = time.perf_counter()
                     rec["heldout_psnr"] = self.heldout_psnr()
-                    self.elapsed += time.perf_counter() - t1
+                    self.eval_seconds += time.perf_counter() - t1
+                    rec["eval_s"] = round(self.eval_seconds, 3)
                 self.log_fn(rec)
                 if progress_bar is not None:
                     progress_bar(self, rec)
@@ -277,7 +299,7 @@ class Trainer:
 
     # -- checkpoints ----------------------------------------------------------------------------
     def state(self) -> dict:
-        return {"step": self.step, "elapsed": self.elapsed, "lr_since": self.lr_since,
+        return {"step": self.step, "elapsed": self.elapsed, "eval_seconds": self.eval_seconds, "lr_since": self.lr_since,
                 "lr_mult": self.lr_mult, "skipped": self.skipped, "l1_weight": self.l1_weight,
                 "upsample_next": self.upsamples.next_index, "occupancy_next": self.occupancy_updates.next_index}
 
@@ -310,6 +332,7 @@ class Trainer:
         self.model.to(self.device)
         s = data["state"]
         self.step, self.elapsed, self.lr_since = s["step"], s["elapsed"], s["lr_since"]
+        self.eval_seconds = s.get("eval_seconds", 0.0)
         self.lr_mult, self.skipped, self.l1_weight = s["lr_mult"], s["skipped"], s["l1_weight"]
         self.upsamples.next_index, self.occupancy_updates.next_index = s["upsample_next"], s["occupancy_next"]
         self.optimizer = self._make_optimizer()

@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Set up, render the embedded example capture and run the whole pipeline on it (about 10 min on 2 cores).
+# Set up, render the embedded example capture and run the whole pipeline on it (about 15 min on 2 cores).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup.sh

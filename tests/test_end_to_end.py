@@ -7,15 +7,20 @@ structure from motion.
 """
 from __future__ import annotations
 
+import errno
 import json
 import math
+import os
 import re
 import shutil
 from pathlib import Path
 
 import pytest
 
+import torch
+
 from pipeline.video import probe_video
+from rtrf.model import load_model
 
 ALL_POSED = ["ingest", "frame", "views", "train", "evaluate", "mesh", "video", "report"]
 SECTIONS = ["capture", "cameras", "error-against-time", "held-out-views", "mesh", "videos", "stages", "left-out"]
@@ -234,6 +239,59 @@ def test_outputs_mesh_on_a_fresh_folder_runs_no_video(blender_capture, tmp_path,
         assert not (out / s).exists() and not (out / "cache" / s).exists()
 
 
+def _cache_snapshot(out: Path) -> dict[str, str]:
+    """Every committed file of the cache (relative path -> sha256) and where each stage link points."""
+    import hashlib
+    snap = {str(p.relative_to(out)): hashlib.sha256(p.read_bytes()).hexdigest()
+            for p in sorted((out / "cache").rglob("*")) if p.is_file() and ".work" not in p.parts}
+    snap.update({f"link:{p.name}": os.readlink(p) for p in out.iterdir() if p.is_symlink()})
+    return snap
+
+
+FAILURES = {"ctrl-c": (KeyboardInterrupt, 130, "interrupted"),
+            "disk-full": (lambda: OSError(errno.ENOSPC, "No space left on device", "out.bin"), 2, "disk is full")}
+
+
+@pytest.mark.parametrize("failure", sorted(FAILURES))
+@pytest.mark.parametrize("stage", ["ingest", "frame", "views", "train", "evaluate", "mesh", "video", "report"])
+def test_failure_during_each_stage_keeps_the_previous_entry(e2e, tmp_path, monkeypatch, helpers, stage, failure):
+    """Ctrl-C (KeyboardInterrupt) or a full disk (ENOSPC) in the middle of a stage's writing, when the
+    stage re-runs over a good cache: the run exits non-zero with a message (130 and "interrupted", or
+    2 and "disk is full" naming the stage), the half-written file is gone, nothing in cache/.tmp, and
+    every committed cache file and stage link is exactly as before, and state.json still names the old
+    entry of every stage (the failed stage's record untouched)."""
+    import pipeline.stages as stages_mod
+
+    make_error, code, message = FAILURES[failure]
+    out = copy_out(e2e["out"], tmp_path / "out")
+    before, state_before = _cache_snapshot(out), json.loads((out / "state.json").read_text())
+    real_build = stages_mod.build_stages
+
+    def failing_build(plan):
+        built = real_build(plan)
+        for s in built:
+            if s.name == stage:
+                def run(ctx):
+                    (ctx.out / "half-written.bin").write_bytes(b"\0" * 1000)
+                    raise make_error()
+                s.run = run
+        return built
+
+    monkeypatch.setattr(stages_mod, "build_stages", failing_build)
+    res = helpers.run_main(main_argv(e2e["cap"], out) + ["--force", stage])
+    assert res.code == code, res.err[-2000:]
+    assert message in res.err
+    if failure == "disk-full":
+        assert f"{stage}: the disk is full" in res.err and "free space" in res.err
+    assert not list(out.rglob("half-written.bin"))
+    assert not list((out / "cache" / ".tmp").glob("*")) if (out / "cache" / ".tmp").exists() else True
+    assert _cache_snapshot(out) == before
+    state = json.loads((out / "state.json").read_text())   # readable, and every stage at its old entry
+    assert state[stage] == state_before[stage]
+    assert {k: (v["key"], v["entry"]) for k, v in state.items()} == \
+        {k: (v["key"], v["entry"]) for k, v in state_before.items()}
+
+
 ITERS, CHECKPOINT_EVERY, KILL_AT = 30, 10, 15
 RESUME_AT = KILL_AT - KILL_AT % CHECKPOINT_EVERY  # the last checkpoint before the kill
 
@@ -262,7 +320,7 @@ def resumed(blender_capture, tmp_path_factory, helpers):
                   "train_entries": sorted((out / "cache" / "train").glob("*/manifest.json")),
                   "tmp": sorted((out / "cache" / ".tmp").glob("*")) if (out / "cache" / ".tmp").exists() else []}
     second = helpers.run_main(argv)
-    return {"out": out, "first": first, "second": second, "after_kill": after_kill}
+    return {"out": out, "argv": argv, "first": first, "second": second, "after_kill": after_kill}
 
 
 def test_kill_during_training_leaves_a_checkpoint_and_no_entry(resumed):
@@ -295,6 +353,26 @@ def test_rerun_resumes_from_the_checkpoint(resumed, helpers):
     assert json.loads((out / "train" / "train.json").read_text())["steps"] == ITERS
     assert f"resumed from checkpoint at step {RESUME_AT}" in second.out
     assert not list((out / "cache" / ".work").glob("train-*"))  # the work folder goes once committed
+
+
+def test_resumed_run_ends_where_the_uninterrupted_run_ends(resumed, tmp_path, helpers):
+    """The same command run without the kill (same seed) ends with the same model: every parameter
+    within 1e-5 of the resumed run's, and the held-out PSNR of the log subset within 0.1 dB (issue 4's
+    resume criterion; with an exact resume the difference is rounding only)."""
+    out = tmp_path / "straight"
+    argv = [str(a) for a in resumed["argv"]]
+    argv[argv.index("--out") + 1] = str(out)
+    assert helpers.run_main(argv).code == 0
+    straight, _ = load_model(out / "train" / "model.pt")
+    again, _ = load_model(resumed["out"] / "train" / "model.pt")
+    assert straight.resolution == again.resolution
+    sa, sb = straight.state_dict(), again.state_dict()
+    assert sa.keys() == sb.keys()
+    for k in sa:
+        assert torch.allclose(sa[k].float(), sb[k].float(), atol=1e-5), k
+    pa = json.loads((out / "train" / "train.json").read_text())["final_heldout_psnr"]
+    pb = json.loads((resumed["out"] / "train" / "train.json").read_text())["final_heldout_psnr"]
+    assert pa is not None and abs(pa - pb) < 0.1
 
 
 def test_resumed_log_has_each_step_once_and_time_increasing(resumed):

@@ -10,7 +10,7 @@ import torch.nn.functional as F
 
 from rtrf.curriculum import ChannelCurriculum
 from rtrf.encoding import HEXPLANE_COMPONENTS, VM_COMPONENTS, FactorisedGrid
-from rtrf.field import FieldConfig, RTRFField
+from rtrf.field import FieldConfig, RTRFField, linear_over_blocks
 from rtrf.sh import positional_encoding, sh_basis
 
 AABB = torch.tensor([[-1.5, -1.5, -1.5], [1.5, 1.5, 1.5]])
@@ -297,10 +297,12 @@ def test_field_shapes_and_ranges():
     assert torch.equal(field.density(xyz), field.query(xyz, None)[0])
 
 
-def test_field_forward_is_the_method_md_architecture():
-    """u = [f * w, xn]; h = ReLU(L2(ReLU(L1 u))); o = L4(ReLU(L3 [u, h])); sigma = softplus(o0 - 10) * 25;
+@pytest.mark.parametrize("plane_density", [False, True], ids=["reference", "plane-density"])
+def test_field_forward_is_the_method_md_architecture(plane_density):
+    """u = [f * w, xn]; h = ReLU(L2(ReLU(L1 u))); o = L4(ReLU(L3 [u, h])); sigma = softplus(o0 - 10) * 25
+    (the reference), or softplus(o0 + sum(f * w) - 10) * 25 with plane_density (the default);
     rgb = sigmoid(C2 ReLU(C1 [SH3(d), o1:28, d, PE2(d)]))."""
-    field = _small_field(seed=3)
+    field = _small_field(seed=3, plane_density=plane_density)
     torch.manual_seed(4)
     xyz = torch.rand(9, 3) * 3 - 1.5
     d = F.normalize(torch.randn(9, 3), dim=-1)
@@ -310,7 +312,7 @@ def test_field_forward_is_the_method_md_architecture():
     u = torch.cat([f, xn], -1)
     h = F.relu(field.l2(F.relu(field.l1(u))))
     o = field.l4(F.relu(field.l3(torch.cat([u, h], -1))))
-    sigma_ref = F.softplus(o[:, 0] - 10) * 25
+    sigma_ref = F.softplus(o[:, 0] + (f.sum(-1) if plane_density else 0) - 10) * 25
     sigma, feats = field.query(xyz, p)
     assert torch.allclose(sigma, sigma_ref, rtol=1e-5, atol=1e-7)
     assert torch.allclose(feats, o[:, 1:], atol=1e-6)
@@ -318,6 +320,18 @@ def test_field_forward_is_the_method_md_architecture():
     assert view.shape[1] == 16 + 27 + 3 + 12 == field.c1.in_features
     rgb_ref = torch.sigmoid(field.c2(F.relu(field.c1(view))))
     assert torch.allclose(field.color(feats, d), rgb_ref, atol=1e-6)
+
+
+def test_linear_over_blocks_is_the_layer_on_the_concatenation():
+    """Blocks meet their own weight columns: equal to layer(cat) (a zero block given as None, a
+    column-major block as the grid returns it), and blocks that do not cover the inputs are refused."""
+    torch.manual_seed(0)
+    layer = torch.nn.Linear(9, 5)
+    a, b = torch.randn(11, 3), torch.randn(4, 11).t()
+    ref = layer(torch.cat([a, torch.zeros(11, 2), b], -1))
+    assert torch.allclose(linear_over_blocks(layer, [(a, 3), (None, 2), (b, 4)]), ref, atol=1e-6)
+    with pytest.raises(ValueError, match="cover"):
+        linear_over_blocks(layer, [(a, 3), (b, 4)])
 
 
 # Parameter count of the lego reference configuration, derived by hand from method.md:

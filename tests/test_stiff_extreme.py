@@ -402,6 +402,26 @@ def test_stiff_autocast_cuda_vs_float32(dtype, monkeypatch):
     _check_autocast(ref, out, seen, BF16_RGB_ATOL, BF16_ACC_ATOL, BF16_RGB_MEAN, BF16_DEPTH_ATOL)
 
 
+def test_stiff_autocast_bf16_training_matches_float32():
+    """train.precision = "bf16" (autocast of the network's matmuls): from the same start, the first
+    step's loss is within 2 % of float32's, every gradient is finite, and 30 steps fit the same constant
+    colour as float32 to within 0.01 (the loss stays in float32, so bf16 rounding does not stall it)."""
+    losses, final = {}, {}
+    for precision in ("float32", "bf16"):
+        model = _autocast_fixture()[0]
+        tr = Trainer(model, _tiny_cfg(precision=precision, occupancy_at=[]), _constant_bank())
+        loss, _, _ = tr._loss(0.6)
+        loss.backward()
+        assert all(bool(torch.isfinite(p.grad).all()) for p in model.parameters() if p.grad is not None)
+        losses[precision] = float(loss.detach())
+        model.zero_grad(set_to_none=True)
+        tr.train()
+        with torch.no_grad():
+            final[precision] = float(torch.mean((model.render(tr.rays.origins, tr.rays.dirs).rgb - tr.rays.rgb) ** 2))
+    assert losses["bf16"] == pytest.approx(losses["float32"], rel=0.02)
+    assert final["bf16"] < final["float32"] + 0.01 and math.isfinite(final["bf16"])
+
+
 # ---------------------------------------------------------------------------------------------
 # the NaN guard
 # ---------------------------------------------------------------------------------------------

@@ -211,3 +211,47 @@ def test_log_records_are_complete_and_finite(bank):
                     "heldout_psnr"):
             assert key in r and r[key] is not None and math.isfinite(r[key]), key
         assert r["samples_per_ray"] > 0 and r["rays_per_s"] > 0 and r["skipped"] == 0
+
+
+def test_rgba_bank_stores_premultiplied_colour_and_alpha():
+    """RGBA images give a bank with alpha (N,) and the colour as given (premultiplied); RGB images
+    give no alpha."""
+    imgs = [np.concatenate([img * 0.5, np.full(img.shape[:2] + (1,), 0.5, np.float32)], -1)
+            for img in _gradient_images()]
+    bank = RayBank.from_images(_cameras(), imgs)
+    assert bank.alpha is not None and bank.alpha.shape == (2 * 16 * 16,) and torch.all(bank.alpha == 0.5)
+    assert torch.allclose(bank.rgb, torch.from_numpy(np.stack(imgs)[..., :3].reshape(-1, 3)))
+    assert RayBank.from_images(_cameras(), _gradient_images()).alpha is None
+    assert bank.to("cpu").alpha is not None
+
+
+def test_random_background_teaches_a_transparent_scene_to_stay_empty():
+    """Fully transparent masked images (alpha 0): every batch is composited over a random colour per
+    ray, which the render also gets as its background. A field that starts half opaque and white
+    (which would match a white background exactly) must clear itself: after 60 steps the mean
+    opacity of the training rays is below a tenth of its start. The same start trained on the white
+    composite keeps more than half of it (nothing tells it the white is background)."""
+    clear = [np.zeros((16, 16, 4), np.float32) for _ in range(2)]
+    white = [np.ones((16, 16, 3), np.float32) for _ in range(2)]
+    acc = {}
+    for name, images in (("random", clear), ("white", white)):
+        model = _model(seed=1)
+        with torch.no_grad():
+            model.field.l4.bias[0] = 6.0         # softplus(6 - 10) * 25 = 0.45 per unit: half opaque
+            model.field.c2.bias.fill_(6.0)       # white: sigmoid(6) ~ 0.998
+        bank = RayBank.from_images(_cameras(), images)
+        with torch.no_grad():
+            start = float(model.render(bank.origins, bank.dirs).acc.mean())
+        assert start > 0.3
+        seen = []
+        render = model.render
+        model.render = lambda *a, **kw: (seen.append(kw.get("background_rgb")), render(*a, **kw))[1]
+        Trainer(model, _cfg(iters=60, occupancy_at=[], upsample_at=[], lr_net=1e-2), bank).train()
+        with torch.no_grad():
+            acc[name] = float(render(bank.origins, bank.dirs).acc.mean()) / start
+        if name == "random":
+            bgs = [b for b in seen if b is not None]
+            assert len(bgs) == 60 and bgs[0].shape == (64, 3) and float(bgs[0].std()) > 0.1
+        else:
+            assert all(b is None for b in seen)
+    assert acc["random"] < 0.1 and acc["white"] > 0.5, acc

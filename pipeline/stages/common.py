@@ -33,8 +33,10 @@ def background_for(scene: dict, choice: str) -> str:
     return scene["background"] if scene["background"] in BACKGROUND_COLORS else "learned"
 
 
-def read_image(path: Path, size: tuple[int, int], background: str) -> np.ndarray:
-    """Image as (H, W, 3) float32 in [0, 1] at size (W, H); alpha composited over the background colour."""
+def read_rgba(path: Path, size: tuple[int, int]) -> np.ndarray:
+    """Image as (H, W, 4) float32 in [0, 1] at size (W, H): colour premultiplied by alpha, and alpha
+    (1 where the file has none). Premultiplied before resizing, so edges do not pick up the colour
+    of transparent pixels."""
     img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
     if img is None:
         raise OSError(f"cannot read {path}")
@@ -42,14 +44,18 @@ def read_image(path: Path, size: tuple[int, int], background: str) -> np.ndarray
         img = np.repeat(img[..., None], 3, -1)
     scale = 255.0 if img.dtype == np.uint8 else 65535.0
     img = img.astype(np.float32) / scale
-    if (img.shape[1], img.shape[0]) != tuple(size):
-        img = cv2.resize(img, tuple(size), interpolation=cv2.INTER_AREA)
-    rgb = img[..., 2::-1] if img.shape[-1] >= 3 else img
-    if img.shape[-1] == 4:
-        alpha = img[..., 3:4]
-        bg = np.array(BACKGROUND_COLORS.get(background, (1.0, 1.0, 1.0)), np.float32)
-        rgb = rgb * alpha + bg * (1 - alpha)
-    return np.ascontiguousarray(rgb, dtype=np.float32)
+    alpha = img[..., 3:4] if img.shape[-1] == 4 else np.ones_like(img[..., :1])
+    rgba = np.concatenate([img[..., 2::-1] * alpha, alpha], -1)
+    if (rgba.shape[1], rgba.shape[0]) != tuple(size):
+        rgba = cv2.resize(rgba, tuple(size), interpolation=cv2.INTER_AREA)
+    return np.ascontiguousarray(rgba, dtype=np.float32)
+
+
+def read_image(path: Path, size: tuple[int, int], background: str) -> np.ndarray:
+    """Image as (H, W, 3) float32 in [0, 1] at size (W, H); alpha composited over the background colour."""
+    rgba = read_rgba(path, size)
+    bg = np.array(BACKGROUND_COLORS.get(background, (1.0, 1.0, 1.0)), np.float32)
+    return np.ascontiguousarray(rgba[..., :3] + bg * (1 - rgba[..., 3:]), dtype=np.float32)
 
 
 def views_at(cams: Cameras, index: list[int], max_side: int) -> Cameras:
@@ -59,11 +65,13 @@ def views_at(cams: Cameras, index: list[int], max_side: int) -> Cameras:
 
 
 def load_views(scene: dict, cams: Cameras, image_entry: Path, index: list[int], max_side: int,
-               background: str) -> tuple[Cameras, list[np.ndarray]]:
-    """Cameras and images of `index` at training resolution."""
+               background: str | None) -> tuple[Cameras, list[np.ndarray]]:
+    """Cameras and images of `index` at longest side `max_side`: (H, W, 3) composited over
+    `background`, or (H, W, 4) premultiplied colour and alpha with background None."""
     sub = views_at(cams, index, max_side)
-    images = [read_image(image_entry / scene["files"][i], (int(sub.width[k]), int(sub.height[k])), background)
-              for k, i in enumerate(index)]
+    sizes = [(int(sub.width[k]), int(sub.height[k])) for k in range(len(index))]
+    images = [read_rgba(image_entry / scene["files"][i], size) if background is None else
+              read_image(image_entry / scene["files"][i], size, background) for i, size in zip(index, sizes)]
     return sub, images
 
 

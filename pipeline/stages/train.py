@@ -42,9 +42,11 @@ def run_train(frame_entry: Path, views_entry: Path, image_entry: Path, out: Path
     scene, cams = load_scene(frame_entry)
     views = read_json(views_entry / "views.json")
     background = background_for(scene, tp["background"])
-    train_cams, images = load_views(scene, cams, image_entry, views["train_index"], tp["max_side"], background)
+    random_bg = tp["random_background"] and background != "learned"
+    train_cams, images = load_views(scene, cams, image_entry, views["train_index"], tp["max_side"],
+                                    None if random_bg else background)
     eval_index = views["heldout_index"][:: max(1, len(views["heldout_index"]) // max(1, tp["eval_views"]))][: tp["eval_views"]]
-    eval_set = load_views(scene, cams, image_entry, eval_index, tp["eval_max_side"], background) if eval_index else None
+    eval_set = load_views(scene, cams, image_entry, eval_index, tp["eval_max_side"] or tp["max_side"], background) if eval_index else None
     field_cfg = FieldConfig(**params["model"])
     train_cfg = TrainConfig(**{f.name: tp[f.name] for f in fields(TrainConfig)})
     train_cfg.seed = params["seed"]
@@ -76,6 +78,8 @@ def run_train(frame_entry: Path, views_entry: Path, image_entry: Path, out: Path
         f"{n_params:,} parameters, background {background}, device {device}")
     for line in left_out(field_cfg, background, scene):
         log(f"left out: {line}")
+    if random_bg:
+        log(f"training background: a random colour per ray (masked images; evaluation over {background})")
     total = train_cfg.iters if train_cfg.time_budget_s <= 0 else 1000
     bar = tqdm(total=total, initial=int(trainer.progress() * total), desc="train", unit="step" if
                train_cfg.time_budget_s <= 0 else "‰", dynamic_ncols=True, mininterval=1.0)
@@ -107,7 +111,8 @@ def run_train(frame_entry: Path, views_entry: Path, image_entry: Path, out: Path
                "final_train_psnr": last.get("psnr"), "final_heldout_psnr": heldout[-1]["heldout_psnr"] if heldout else None,
                "rays_per_s": float(np.mean([r["rays_per_s"] for r in steps])) if steps else None,
                "samples_per_ray": float(np.mean([r["samples_per_ray"] for r in steps])) if steps else None,
-               "skipped_steps": trainer.skipped, "background": background, "device": str(device),
+               "skipped_steps": trainer.skipped, "background": background,
+               "training_background": "random per ray" if random_bg else background, "device": str(device),
                "resolution": model.resolution, "left_out": left_out(field_cfg, background, scene),
                "image_size": [int(train_cams.width[0]), int(train_cams.height[0])]}
     (out / "train.json").write_text(json.dumps(summary, indent=1))

@@ -1,0 +1,41 @@
+"""Held-out PSNR against training time for finished runs, on one figure:
+`python benchmarks/run_curves.py OUT.png LABEL=RUN [LABEL=RUN ...]`.
+
+RUN is a `rtrf-pipeline run` output folder with train/ and evaluate/: the curve is the training
+log's held-out PSNR (train.eval_views views at train.eval_max_side, against the training clock,
+log evaluations excluded), the star the final evaluation of evaluate/metrics.json at the end of
+training. Prints each run's points as CSV lines (label, seconds, PSNR) for BENCHMARKS.md.
+"""
+import json
+import sys
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+
+
+def main(out: Path, runs: list[tuple[str, Path]]) -> None:
+    fig, ax = plt.subplots(figsize=(7, 4.2))
+    for label, run in runs:
+        records = [json.loads(line) for line in (run / "train" / "train_log.jsonl").read_text().splitlines()]
+        pts = [(r["wall_s"], r["heldout_psnr"]) for r in records if r.get("heldout_psnr") is not None]
+        metrics = json.loads((run / "evaluate" / "metrics.json").read_text())
+        train = json.loads((run / "train" / "train.json").read_text())
+        line, = ax.plot(*zip(*pts), "-o", ms=4, label=f"{label}: log subset")
+        ax.plot([train["train_seconds"]], [metrics["mean"]["psnr"]], "*", ms=14, color=line.get_color(),
+                mec="black", mew=0.6, label=f"{label}: {metrics['n_views']} test views, {metrics['mean']['psnr']:.2f} dB")
+        for s, p in pts:
+            print(f"{label},{s:.0f},{p:.2f}")
+        print(f"{label},final {train['train_seconds']:.0f},{metrics['mean']['psnr']:.2f}")
+    ax.set_xlabel("training time (s)")
+    ax.set_ylabel("held-out PSNR (dB)")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(out, dpi=110)
+
+
+if __name__ == "__main__":
+    main(Path(sys.argv[1]), [(a.split("=", 1)[0], Path(a.split("=", 1)[1])) for a in sys.argv[2:]])
