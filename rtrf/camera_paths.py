@@ -254,17 +254,27 @@ def _squad(q0, q1, s0, s1, t: float) -> np.ndarray:
     return _slerp(_slerp(q0, q1, t), _slerp(s0, s1, t), 2.0 * t * (1.0 - t))
 
 
-def _point_nearest_axes(cameras: Cameras) -> np.ndarray | None:
-    """Least-squares point nearest every optical axis, None when the axes are close to parallel."""
+def nearest_to_axes(cameras: Cameras) -> tuple[np.ndarray, float]:
+    """Least-squares point nearest all optical axes, and the smallest eigenvalue of the system
+    (per camera; near 0 means the axes are close to parallel and the point is ill-defined, NaN
+    when it cannot be solved at all)."""
     a = np.zeros((3, 3))
     b = np.zeros(3)
     for o, d in zip(cameras.centers, cameras.forward):
         p = np.eye(3) - np.outer(d, d)
         a += p
         b += p @ o
-    if len(cameras) < 2 or np.linalg.eigvalsh(a)[0] / len(cameras) < 1e-3:
-        return None
-    return np.linalg.solve(a, b)
+    try:
+        point = np.linalg.solve(a, b)
+    except np.linalg.LinAlgError:
+        point = np.full(3, np.nan)
+    return point, float(np.linalg.eigvalsh(a)[0] / max(1, len(cameras)))
+
+
+def _point_nearest_axes(cameras: Cameras) -> np.ndarray | None:
+    """`nearest_to_axes`, or None when the axes are close to parallel (or fewer than two)."""
+    point, conditioning = nearest_to_axes(cameras)
+    return None if len(cameras) < 2 or conditioning < 1e-3 else point
 
 
 def _azimuths(centers: np.ndarray, center: np.ndarray, up: np.ndarray) -> np.ndarray:

@@ -6,6 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
+from rtrf.camera_paths import nearest_to_axes
 from rtrf.cameras import Cameras, load_cameras_json
 
 from ..errors import PipelineError
@@ -63,18 +64,6 @@ def estimate_up(cameras: Cameras, points: np.ndarray | None = None) -> tuple[np.
         sign = by_points
         notes.append("up: cameras rolled too much to tell its sign; taken from the sparse points")
     return sign * up, notes
-
-
-def nearest_to_axes(cameras: Cameras) -> tuple[np.ndarray, float]:
-    """Least-squares point nearest all optical axes, and the smallest eigenvalue of the system
-    (per camera; near 0 means the axes are close to parallel and the point is ill-defined)."""
-    a = np.zeros((3, 3))
-    b = np.zeros(3)
-    for o, d in zip(cameras.centers, cameras.forward):
-        p = np.eye(3) - np.outer(d, d)
-        a += p
-        b += p @ o
-    return np.linalg.solve(a, b), float(np.linalg.eigvalsh(a)[0] / len(cameras))
 
 
 def rotation_to_z(up: np.ndarray) -> np.ndarray:

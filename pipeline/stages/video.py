@@ -20,13 +20,13 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from rtrf.camera_paths import flythrough, push_outside_box, turntable
+from rtrf.camera_paths import flythrough, nearest_to_axes, push_outside_box, turntable
 from rtrf.cameras import Cameras, load_cameras_json
 
 from ..errors import PipelineError
 from ..video import colorize_depth, probe_video, write_video
 from .common import load_trained, pick_device, views_at
-from .frame import load_scene, nearest_to_axes
+from .frame import load_scene
 from .ingest import TRAJECTORY_FILE
 
 PATHS = ("turntable", "flythrough", "trajectory")
