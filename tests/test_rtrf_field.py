@@ -439,7 +439,7 @@ def test_tensorf_density_is_the_summed_density_planes_through_the_shifted_softpl
     for i, comp in enumerate(dens.components):
         a = dens._sample(dens.factors[2 * i].double(), xn.double(), comp[0])
         b = dens._sample(dens.factors[2 * i + 1].double(), xn.double(), comp[1])
-        total += (a * b).sum(-1)
+        total += (a * b).sum(0)   # _sample gives (C, N)
     ref = F.softplus(total - 10.0) * 25.0
     assert torch.allclose(sigma.double(), ref, rtol=1e-5, atol=1e-9)
     assert feats.shape == (64, 27) and field.basis.bias is None
