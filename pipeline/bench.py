@@ -58,13 +58,13 @@ PINNED_KEYS = ("seed", "train.eval_views", "train.eval_max_side", "evaluate.ever
 """... and these keys, so that every preset is measured on the same held-out views."""
 PACKAGE_ROOT = Path(__file__).resolve().parent.parent
 CURVE_WHAT = ("held-out PSNR during training, from train_log.jsonl: mean over train.eval_views held-out "
-              "views rendered at train.eval_max_side pixels (longest side), every train.eval_every steps "
+              "views rendered at train.eval_max_side pixels (longest side; 0: train.max_side), every train.eval_every steps "
               "and at the last step")
 FINAL_WHAT = ("evaluate stage (evaluate/metrics.json): mean PSNR and SSIM over every evaluate.every-th "
               "held-out view at the training resolution (train.max_side)")
 SECONDS_WHAT = ("training wall time on the trainer's clock, the one the budget runs on: every step, "
-                "grid upsample and occupancy update, and the log's held-out renders; not loading, "
-                "checkpoint writes or the evaluate stage")
+                "grid upsample and occupancy update; not the log's held-out renders (eval_s in the log), "
+                "loading, checkpoint writes or the evaluate stage")
 
 
 # -- command line -----------------------------------------------------------------------------------
