@@ -4,7 +4,10 @@
 lund_door's ground-truth model has no gravity direction. Truth 1: the vanishing point of the
 portal's near-vertical line segments (OpenCV LSD), per image with the ground-truth camera, averaged.
 Truth 2: the dominant planes of the ground-truth sparse points (facade and doors, RANSAC), which
-a true vertical lies in. Prints the angle of the frame's up, and of the mean camera up, to each.
+a true vertical lies in. Prints the angle of the frame's up, and of the mean camera up, to each;
+also the frame's up against the vertical method applied to the true cameras (what pose error alone
+costs) and the ground-truth world's -y axis against the true cameras' mean up (the model's own
+orientation, which comes from its cameras).
 """
 import json
 import sys
@@ -21,7 +24,12 @@ DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "lund_door"
 
 
 def vanishing_up(gt_names, gt) -> tuple[np.ndarray, np.ndarray]:
-    """Mean vertical from each image's vertical vanishing point, and the per-image angles to it."""
+    """Mean vertical from each image's vertical vanishing point, and the per-image angles to it.
+
+    Segment end points are undistorted with the ground-truth camera (SIMPLE_RADIAL, k = -0.034)
+    before each segment's plane through the camera centre is formed.
+    """
+    camera = next(iter(pycolmap.Reconstruction(str(DATA / "colmap_ground_truth")).cameras.values()))
     lsd = cv2.createLineSegmentDetector()
     ups = []
     for i, stem in enumerate(gt_names):
@@ -31,10 +39,9 @@ def vanishing_up(gt_names, gt) -> tuple[np.ndarray, np.ndarray]:
         dx, dy = lines[:, 2] - lines[:, 0], lines[:, 3] - lines[:, 1]
         length = np.hypot(dx, dy)
         keep = (np.degrees(np.arctan2(np.abs(dx), np.abs(dy))) < 20) & (length > 60)
-        p1 = np.c_[lines[keep, :2], np.ones(keep.sum())]
-        p2 = np.c_[lines[keep, 2:], np.ones(keep.sum())]
-        k = np.array([[gt.fx[i], 0, gt.cx[i]], [0, gt.fy[i], gt.cy[i]], [0, 0, 1]])
-        n = np.cross(p1, p2) @ k           # each segment's plane normal through the camera centre
+        p1 = np.c_[camera.cam_from_img(lines[keep, :2].astype(np.float64)), np.ones(keep.sum())]
+        p2 = np.c_[camera.cam_from_img(lines[keep, 2:].astype(np.float64)), np.ones(keep.sum())]
+        n = np.cross(p1, p2)                # each segment's plane normal through the camera centre
         n /= np.linalg.norm(n, axis=1, keepdims=True)
         w = wt = length[keep]
         for _ in range(10):                 # the direction d with n . d = 0, reweighted
@@ -81,7 +88,14 @@ def main(out: Path) -> None:
     mean_cam /= np.linalg.norm(mean_cam)
     vp, spread = vanishing_up(gt_names, gt)
     normals = plane_normals()
+    x_axes = gt.c2w[:, :3, 0]
+    vertical_gt = np.linalg.svd(x_axes)[2][-1]          # the vertical method on the true cameras
+    vertical_gt = vertical_gt if vertical_gt @ mean_cam > 0 else -vertical_gt
     print(f"vanishing-point vertical: per-image spread median {np.median(spread):.2f}, max {spread.max():.2f} deg")
+    print(f"the ground-truth world's -y axis is {np.degrees(np.arccos(np.clip(-mean_cam[1], -1, 1))):.3f} deg "
+          "from the true cameras' mean up (the model is oriented by its cameras, not by gravity)")
+    print(f"frame up: {np.degrees(np.arccos(np.clip(up @ vertical_gt, -1, 1))):.3f} deg from the vertical "
+          "method applied to the true cameras (the pose error's share)")
     for label, u in (("frame up", up), ("mean camera up", mean_cam), ("vanishing point", vp)):
         off = ", ".join(f"{np.degrees(np.arcsin(abs(u @ n))):.2f}" for n in normals)
         print(f"{label}: {np.degrees(np.arccos(np.clip(u @ vp, -1, 1))):.2f} deg from the vanishing-point "

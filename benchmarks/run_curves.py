@@ -1,7 +1,8 @@
 """Held-out PSNR against training time for finished runs, on one figure:
 `python benchmarks/run_curves.py OUT.png LABEL=RUN [LABEL=RUN ...]`.
 
-RUN is a `rtrf-pipeline run` output folder with train/ and evaluate/: the curve is the training
+RUN is a `rtrf-pipeline run` output folder with train/ and evaluate/, or a preset folder of a
+bench (`OUT/presets/PRESET`, which holds the same files side by side): the curve is the training
 log's held-out PSNR (train.eval_views views at train.eval_max_side, against the training clock,
 log evaluations excluded), the star the final evaluation of evaluate/metrics.json at the end of
 training. Prints each run's points as CSV lines (label, seconds, PSNR) for BENCHMARKS.md.
@@ -16,13 +17,18 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
 
+def _file(run: Path, stage: str, name: str) -> Path:
+    """run/stage/name for a run folder, run/name for a bench's preset folder."""
+    return run / stage / name if (run / stage / name).is_file() else run / name
+
+
 def main(out: Path, runs: list[tuple[str, Path]]) -> None:
     fig, ax = plt.subplots(figsize=(7, 4.2))
     for label, run in runs:
-        records = [json.loads(line) for line in (run / "train" / "train_log.jsonl").read_text().splitlines()]
+        records = [json.loads(line) for line in _file(run, "train", "train_log.jsonl").read_text().splitlines()]
         pts = [(r["wall_s"], r["heldout_psnr"]) for r in records if r.get("heldout_psnr") is not None]
-        metrics = json.loads((run / "evaluate" / "metrics.json").read_text())
-        train = json.loads((run / "train" / "train.json").read_text())
+        metrics = json.loads(_file(run, "evaluate", "metrics.json").read_text())
+        train = json.loads(_file(run, "train", "train.json").read_text())
         line, = ax.plot(*zip(*pts), "-o", ms=4, label=f"{label}: log subset")
         ax.plot([train["train_seconds"]], [metrics["mean"]["psnr"]], "*", ms=14, color=line.get_color(),
                 mec="black", mew=0.6, label=f"{label}: {metrics['n_views']} test views, {metrics['mean']['psnr']:.2f} dB")

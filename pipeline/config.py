@@ -76,7 +76,8 @@ class EvaluateConfig:
 @dataclass
 class MeshConfig:
     resolution: int = 256                 # marching-cubes grid vertices per axis
-    level_alpha: float = 0.005            # iso-level on alpha = 1 - exp(-sigma * cell diagonal)
+    level_alpha: float = 0.0              # iso-level on alpha = 1 - exp(-sigma * cell diagonal); 0 = chosen
+                                          # per scene from the training views' rendered depth
     min_component_fraction: float = 0.02  # drop connected components with fewer faces than this fraction
     max_faces: int = 0                    # 0 = keep every face; else quadric decimation to at most this many faces
     frame: str = "capture"                # capture (the input's own frame) | normalized

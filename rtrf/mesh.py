@@ -14,12 +14,16 @@ Two ways to colour vertices (capture-notes, "Mesh from a density field"):
   `color_fn = lambda p, d: field.color(p, d)`; fast, but the surface sits at a low alpha level
   where colour may be washed out;
 - a short inward ray (nerfstudio's texturing idea): render a ray that starts just outside the
-  surface and points inward, `color_fn = inward_ray_color_fn(render_fn, offset, length)` (see
-  `inward_ray_colors`), which composites what a camera looking at the surface would see.
+  surface and points inward, `color_fn = lambda p, d: inward_ray_colors(render_fn, p, -d, offset,
+  length)`, which composites what a camera looking at the surface would see; the
+  ray's direction can be the normal's or, better for a field trained on few views, one a
+  training camera had (`facing_camera`).
 
 The level is set on alpha = 1 - exp(-sigma * step) rather than on sigma, so that the same level
 means the same opacity whatever the scene scale; `step` defaults to the length of one grid cell's
-diagonal (world units), and can be set to the renderer's step size instead.
+diagonal (world units), and can be set to the renderer's step size instead. A fixed level suits
+a clean field; sparse views leave thin fog that a low level meshes, so `choose_level` picks the
+level against points known to lie on the surface.
 
 Memory: the only grid-sized array is one float32 (R, R, R) grid (512 MB at 512^3), converted to
 alpha in place; points are generated and evaluated in chunks of `chunk` points.
@@ -64,6 +68,7 @@ class MeshResult:
         vertex colours (V, 4) RGBA uint8 in `mesh.visual.vertex_colors`.
     stats: {"vertices", "faces", "components_kept", "components_dropped", "faces_dropped",
         "volume" (world units^3), "watertight", "bounds" ([[min xyz], [max xyz]]), "level" (alpha),
+        "level_calibration" (`choose_level`'s result when the level was chosen, else None),
         "step" (world units), "alpha_min", "alpha_max", "resolution" ([Rx, Ry, Rz]), "decimated",
         "decimation", "seconds"}; "decimated" says whether faces were removed to meet `max_faces`,
         "decimation" is None when no budget was given, else {"max_faces", "faces_before" (after
@@ -216,17 +221,36 @@ def decimate_mesh(mesh: trimesh.Trimesh, max_faces: int) -> tuple[trimesh.Trimes
 
 
 def _drop_floaters(mesh: trimesh.Trimesh, min_component_fraction: float) -> tuple[trimesh.Trimesh, int, int, int]:
-    """(mesh of kept components, kept, dropped, faces dropped)."""
-    parts = mesh.split(only_watertight=False)
-    if len(parts) <= 1:
-        return mesh, max(1, len(parts)), 0, 0
-    counts = np.array([len(p.faces) for p in parts])
-    total = counts.sum()
-    keep = counts >= float(min_component_fraction) * total
+    """(mesh of kept components, kept, dropped, faces dropped).
+
+    Components are the connected components of the vertex graph (faces that share a vertex are
+    connected; marching cubes shares every vertex between its faces), found with scipy's
+    `connected_components` on int32 arrays: memory linear in the face count, where trimesh's
+    `split` builds face adjacency and one submesh per component.
+    """
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    faces = np.asarray(mesh.faces)
+    n_vertices = len(mesh.vertices)
+    if len(faces) == 0:
+        return mesh, 1, 0, 0
+    rows = np.concatenate([faces[:, 0], faces[:, 1]]).astype(np.int32)
+    cols = np.concatenate([faces[:, 1], faces[:, 2]]).astype(np.int32)
+    graph = coo_matrix((np.ones(len(rows), bool), (rows, cols)), shape=(n_vertices, n_vertices))
+    _, labels = connected_components(graph, directed=False)
+    face_label = labels[faces[:, 0]]
+    del graph, rows, cols, labels
+    ids, face_label, counts = np.unique(face_label, return_inverse=True, return_counts=True)
+    if len(ids) <= 1:
+        return mesh, 1, 0, 0
+    keep = counts >= float(min_component_fraction) * counts.sum()
     keep[int(np.argmax(counts))] = True
-    kept = [p for p, k in zip(parts, keep) if k]
-    out = kept[0] if len(kept) == 1 else trimesh.util.concatenate(kept)
-    out = trimesh.Trimesh(np.asarray(out.vertices), np.asarray(out.faces), process=False)
+    kept_faces = faces[keep[face_label]]
+    used = np.zeros(n_vertices, bool)
+    used[kept_faces.ravel()] = True
+    remap = np.cumsum(used) - 1
+    out = trimesh.Trimesh(np.asarray(mesh.vertices)[used], remap[kept_faces], process=False)
     return out, int(keep.sum()), int((~keep).sum()), int(counts[~keep].sum())
 
 
@@ -250,17 +274,78 @@ def _vertex_colors(color_fn: ColorFn | None, vertices: np.ndarray, normals: np.n
     return rgba
 
 
+LEVEL_CANDIDATES = (0.002, 0.005, 0.01, 0.02, 0.05, 0.1, 0.2, 0.35, 0.5, 0.7)
+"""Alpha levels (opacity of one grid step) that `choose_level` tries, TensoRF's 0.005 among them."""
+
+FALLBACK_LEVEL = 0.005
+"""The level `extract_mesh` takes when it is asked to choose one but has no surface points (TensoRF's)."""
+
+CALIBRATION_RESOLUTION = 128
+"""`choose_level` meshes every k-th grid vertex, k = max(1, R // 128), so a try costs a 128^3 grid at most."""
+
+
+def choose_level(alpha: np.ndarray, origin, spacing, surface_points: np.ndarray,
+                 min_component_fraction: float = 0.02, candidates=LEVEL_CANDIDATES,
+                 n_samples: int = 50000, seed: int = 0) -> dict:
+    """The alpha level whose surface best agrees with points known to lie on the surface.
+
+    alpha: (Rx, Ry, Rz) grid of alpha (the opacity of one grid step); origin (3,): the world
+        position of vertex [0, 0, 0]; spacing (3,): world units between vertices.
+    surface_points: (M, 3) world points on the surface, e.g. where the training views' rendered
+        depth puts it (`pipeline.stages.mesh.depth_points`).
+    Every candidate strictly between the grid's smallest and largest alpha is meshed on every k-th
+    vertex (`CALIBRATION_RESOLUTION`), its floaters dropped as `extract_mesh` drops them, and
+    scored by the F-score between `n_samples` points on it and `surface_points` at a tolerance of
+    two coarse cell diagonals (precision: its points near a surface point; recall: surface points
+    near it). A level too low keeps the fog that sparse views leave in free space (precision
+    falls), a level too high opens holes (recall falls).
+    Returns {"level": the best candidate, or None when no candidate lies inside the grid's range,
+    "fscore", "tolerance" (world units), "stride" (k), "points" (M), "tried": [{"level",
+    "precision", "recall", "fscore", "faces"}]}.
+    """
+    from scipy.spatial import cKDTree
+    from skimage.measure import marching_cubes
+
+    points = np.asarray(surface_points, np.float64).reshape(-1, 3)
+    k = max(1, max(alpha.shape) // CALIBRATION_RESOLUTION)
+    coarse = alpha[::k, ::k, ::k]
+    coarse_spacing = np.asarray(spacing, np.float64) * k
+    tolerance = 2.0 * float(np.linalg.norm(coarse_spacing))
+    lo, hi = float(coarse.min()), float(coarse.max())
+    tree = cKDTree(points)
+    tried = []
+    for level in candidates:
+        if not lo < level < hi:
+            continue
+        verts, faces, _, _ = marching_cubes(coarse, level=float(level), spacing=tuple(coarse_spacing),
+                                            gradient_direction="ascent")
+        mesh = trimesh.Trimesh(verts.astype(np.float64) + np.asarray(origin, np.float64), faces, process=False)
+        mesh = _drop_floaters(mesh, min_component_fraction)[0]
+        samples, _ = trimesh.sample.sample_surface(mesh, int(n_samples), seed=seed)
+        precision = float(np.mean(tree.query(samples)[0] <= tolerance))
+        recall = float(np.mean(cKDTree(samples).query(points)[0] <= tolerance))
+        f = 0.0 if precision + recall == 0 else 2 * precision * recall / (precision + recall)
+        tried.append({"level": float(level), "precision": precision, "recall": recall, "fscore": f,
+                      "faces": int(len(mesh.faces))})
+    best = max(tried, key=lambda t: t["fscore"]) if tried else None
+    return {"level": best["level"] if best else None, "fscore": best["fscore"] if best else None,
+            "tolerance": tolerance, "stride": k, "points": int(len(points)), "tried": tried}
+
+
 def extract_mesh(density_fn: DensityFn, color_fn: ColorFn | None, aabb, resolution: int | tuple = 256,
-                 level_alpha: float = 0.005, step: float | None = None,
+                 level_alpha: float | None = 0.005, step: float | None = None,
                  min_component_fraction: float = 0.02, max_faces: int | None = None,
-                 chunk: int = 2 ** 18, device: torch.device | str = "cpu") -> MeshResult:
+                 chunk: int = 2 ** 18, device: torch.device | str = "cpu",
+                 surface_points: np.ndarray | None = None) -> MeshResult:
     """Mesh the surface alpha = `level_alpha` of a density field inside `aabb`.
 
     density_fn: (M, 3) float32 world points -> (M,) sigma per world unit (see module doc).
     color_fn: (points (M, 3), dirs (M, 3) = -outward normal) -> rgb (M, 3) in 0..1, or None for
         a uniform grey (`DEFAULT_GREY`).
     aabb: (2, 3) [[min xyz], [max xyz]] world units; resolution: R or (Rx, Ry, Rz) grid vertices.
-    level_alpha: iso level on alpha = 1 - exp(-sigma * step) (TensoRF uses 0.005).
+    level_alpha: iso level on alpha = 1 - exp(-sigma * step) (TensoRF uses 0.005); None: chosen
+        by `choose_level` against `surface_points` ((M, 3) world points on the surface), or
+        `FALLBACK_LEVEL` when there are none.
     step: world units; None means the length of one grid cell's diagonal,
         ||(max - min) / (R - 1)||. Pass the renderer's step size to match its opacities.
     min_component_fraction: connected components with fewer than this fraction of all faces are
@@ -289,12 +374,17 @@ def extract_mesh(density_fn: DensityFn, color_fn: ColorFn | None, aabb, resoluti
         step = float(np.linalg.norm(spacing))
     if not step > 0:
         raise ValueError(f"step must be positive, got {step}")
-    if not 0.0 < level_alpha < 1.0:
+    if level_alpha is not None and not 0.0 < level_alpha < 1.0:
         raise ValueError(f"level_alpha must lie strictly between 0 and 1, got {level_alpha}")
 
     grid = density_grid(density_fn, box, res, chunk=chunk, device=device)
     alpha = density_to_alpha_(grid, step)
     a_min, a_max = float(alpha.min()), float(alpha.max())
+    calibration = None
+    if level_alpha is None:
+        if surface_points is not None and len(surface_points):
+            calibration = choose_level(alpha, box[0], spacing, surface_points, min_component_fraction)
+        level_alpha = calibration["level"] if calibration and calibration["level"] is not None else FALLBACK_LEVEL
     where = f"in the box {box.tolist()} at resolution {list(res)} (step {step:.4g})"
     if a_max <= level_alpha:
         raise EmptyFieldError(
@@ -336,6 +426,7 @@ def extract_mesh(density_fn: DensityFn, color_fn: ColorFn | None, aabb, resoluti
         "watertight": bool(mesh.is_watertight),
         "bounds": np.asarray(mesh.bounds).tolist(),
         "level": float(level_alpha),
+        "level_calibration": calibration,
         "step": float(step),
         "alpha_min": a_min,
         "alpha_max": a_max,
@@ -351,15 +442,19 @@ def extract_mesh(density_fn: DensityFn, color_fn: ColorFn | None, aabb, resoluti
 
 @torch.no_grad()
 def inward_ray_colors(render_fn: RenderFn, vertices, normals, offset: float, length: float,
-                      chunk: int = 2 ** 16, device: torch.device | str = "cpu") -> np.ndarray:
+                      chunk: int = 2 ** 13, device: torch.device | str = "cpu") -> np.ndarray:
     """Colour surface points by rendering a short ray that looks at each one from outside.
 
-    vertices: (M, 3) world points; normals: (M, 3) outward normals (normalised here), tensors or
+    vertices: (M, 3) world points; normals: (M, 3) directions out of the surface toward the
+    viewer (the outward normals, or `facing_camera`'s directions; normalised here), tensors or
     arrays. Ray k starts at vertices[k] + offset * n_k and points along -n_k; it is rendered over
     t in [0, length] (world units; `length` is the whole ray, so it crosses the surface when
     length > offset; e.g. offset = 2 voxels, length = 4 voxels).
     render_fn(origins (m, 3) float32, dirs (m, 3) float32 unit, near: float, far: float)
-        -> rgb (m, 3) in 0..1, called with at most `chunk` rays at a time on `device`.
+        -> rgb (m, 3) in 0..1, called with at most `chunk` rays at a time on `device`. Each ray
+        costs the field as many points as render_fn samples along it (32 for
+        `rtrf.render.render_segment`), so the default 2^13 rays bound a call to about 2^18 points,
+        the same as `extract_mesh`'s density chunk.
     Returns (M, 3) float32 numpy array.
     """
     v = torch.as_tensor(_to_numpy(vertices), dtype=torch.float32).reshape(-1, 3)
@@ -379,12 +474,18 @@ def inward_ray_colors(render_fn: RenderFn, vertices, normals, offset: float, len
     return out
 
 
-def inward_ray_color_fn(render_fn: RenderFn, offset: float, length: float, chunk: int = 2 ** 16,
-                        device: torch.device | str = "cpu") -> ColorFn:
-    """A `color_fn` for `extract_mesh` that uses `inward_ray_colors` (dirs = -normal)."""
-    def color_fn(points: torch.Tensor, dirs: torch.Tensor) -> np.ndarray:
-        return inward_ray_colors(render_fn, points, -dirs, offset, length, chunk=chunk, device=device)
-    return color_fn
+def facing_camera(points: torch.Tensor, normals: torch.Tensor, centres: torch.Tensor) -> torch.Tensor:
+    """(M, 3) unit directions from each point toward the camera that sees it most frontally.
+
+    points, normals: (M, 3) world points and their outward normals; centres: (K, 3) camera
+    centres. For each point, the camera whose direction from the point makes the smallest angle
+    with its normal (occlusion is not checked). Colouring along such a direction asks the field
+    for a view it was trained on, where the normal itself (straight down onto a floor seen from
+    a 25-degree orbit, say) may be a direction no photo had.
+    """
+    to_cam = torch.nn.functional.normalize(centres[None, :, :] - points[:, None, :], dim=-1)   # (M, K, 3)
+    best = (to_cam * normals[:, None, :]).sum(-1).argmax(dim=1)                                # (M,)
+    return to_cam[torch.arange(len(points), device=points.device), best]
 
 
 # -- output ----------------------------------------------------------------------------------

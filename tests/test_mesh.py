@@ -6,9 +6,9 @@ import pytest
 import torch
 import trimesh
 
-from rtrf.mesh import (DecimationUnavailableError, EmptyFieldError, FullFieldError, MeshResult,
-                       decimation_available, density_grid, extract_mesh, fscore, grid_spacing,
-                       inward_ray_color_fn, inward_ray_colors, save_mesh)
+from rtrf.mesh import (FALLBACK_LEVEL, DecimationUnavailableError, EmptyFieldError, FullFieldError, MeshResult,
+                       choose_level, decimation_available, density_grid, extract_mesh, fscore, grid_spacing,
+                       facing_camera, inward_ray_colors, save_mesh)
 
 R_SPHERE = 0.5
 BOX = torch.tensor([[-0.55, -0.55, -0.55], [0.55, 0.55, 0.55]])
@@ -97,6 +97,69 @@ def test_floater_removed():
     assert np.linalg.norm(out.mesh.vertices, axis=1).max() < 0.6
     kept_all = extract_mesh(f, None, box, resolution=48, min_component_fraction=0.0)
     assert kept_all.stats["components_kept"] == 2
+
+
+def test_floater_removal_matches_trimesh_split():
+    """The vertex-graph components agree with trimesh's face-adjacency split: same components
+    kept, same faces, the kept mesh's vertices exactly those its faces use."""
+    from rtrf.mesh import _drop_floaters
+
+    parts = [trimesh.creation.icosphere(subdivisions=s, radius=0.1).apply_translation([i, 0, 0])
+             for i, s in enumerate([3, 1, 2, 0, 1])]
+    mesh = trimesh.util.concatenate(parts)
+    mesh = trimesh.Trimesh(mesh.vertices, mesh.faces, process=False)
+    fraction = 0.05
+    out, kept, dropped, faces_dropped = _drop_floaters(mesh, fraction)
+    sizes = sorted(len(p.faces) for p in mesh.split(only_watertight=False))
+    expect = [n for n in sizes if n >= fraction * sum(sizes)]
+    assert (kept, dropped) == (len(expect), len(sizes) - len(expect))
+    assert faces_dropped == sum(sizes) - sum(expect) and len(out.faces) == sum(expect)
+    assert sorted(len(p.faces) for p in out.split(only_watertight=False)) == expect
+    assert len(out.vertices) == len(np.unique(out.faces))
+    assert out.volume == pytest.approx(sum(p.volume for p in parts if len(p.faces) in expect))
+
+
+def foggy_sphere(p: torch.Tensor) -> torch.Tensor:
+    """A solid sphere of radius 0.5 inside a shell of thin fog (sigma 1) out to radius 0.9."""
+    r = p.norm(dim=-1)
+    return torch.where(r < R_SPHERE, 1e3, torch.where(r < 0.9, 1.0, 0.0))
+
+
+def test_level_chosen_from_surface_points_skips_the_fog():
+    """With level_alpha None the level comes from points on the true surface: the mesh is the
+    sphere (every vertex within two cells of radius 0.5), where the fixed 0.005 meshes the fog's
+    outer boundary at radius 0.9; the calibration is recorded with every level it tried."""
+    box = torch.tensor([[-1.0] * 3, [1.0] * 3])
+    g = torch.Generator().manual_seed(0)
+    points = torch.nn.functional.normalize(torch.randn(4000, 3, generator=g), dim=-1) * R_SPHERE
+    cell = 2.0 / 47
+    fixed = extract_mesh(foggy_sphere, None, box, resolution=48)
+    assert np.abs(np.linalg.norm(fixed.mesh.vertices, axis=1) - 0.9).max() < 2 * cell
+    chosen = extract_mesh(foggy_sphere, None, box, resolution=48, level_alpha=None, surface_points=points.numpy())
+    assert np.abs(np.linalg.norm(chosen.mesh.vertices, axis=1) - R_SPHERE).max() < 2 * cell
+    cal = chosen.stats["level_calibration"]
+    fog_alpha = 1 - math.exp(-1.0 * chosen.stats["step"])
+    assert cal["level"] == chosen.stats["level"] > fog_alpha and cal["fscore"] > 0.95
+    assert all(t["level"] > fog_alpha or t["fscore"] < 0.5 for t in cal["tried"])
+    assert len(cal["tried"]) >= 5 and cal["points"] == 4000 and cal["stride"] == 1
+    assert fixed.stats["level_calibration"] is None
+
+
+def test_level_falls_back_without_surface_points():
+    out = extract_mesh(sphere_density, None, BOX, resolution=16, level_alpha=None, surface_points=np.zeros((0, 3)))
+    assert out.stats["level"] == FALLBACK_LEVEL and out.stats["level_calibration"] is None
+
+
+def test_choose_level_meshes_a_coarse_grid_on_fine_ones():
+    """On a 300^3 grid the tries run on every 2nd vertex (150^3: 300 // CALIBRATION_RESOLUTION),
+    and a cube whose faces carry the points scores near 1."""
+    alpha = np.zeros((300, 300, 300), np.float32)
+    alpha[100:200, 100:200, 100:200] = 0.9
+    pts = np.random.default_rng(0).uniform(100, 199, (2000, 3))
+    rng = np.random.default_rng(1)
+    pts[np.arange(2000), rng.integers(0, 3, 2000)] = rng.choice([99.5, 199.5], 2000)  # on a face of the cube
+    cal = choose_level(alpha, np.zeros(3), np.ones(3), pts)
+    assert cal["stride"] == 2 and cal["level"] is not None and cal["fscore"] > 0.9
 
 
 def test_empty_and_full_fields_raise_clear_errors():
@@ -228,11 +291,16 @@ def test_mesh_stage_passes_the_budget_and_reports_a_missing_backend(monkeypatch,
         aabb = BOX
         field = None
 
-    monkeypatch.setattr(stage, "load_scene", lambda entry: ({"normalized_from_capture": np.eye(4).tolist()}, None))
+    class Cams:
+        centers = np.zeros((1, 3))
+
+    (tmp_path / "views.json").write_text(json.dumps({"train_index": [0]}))
+    monkeypatch.setattr(stage, "load_scene", lambda entry: ({"normalized_from_capture": np.eye(4).tolist()}, Cams()))
     monkeypatch.setattr(stage, "load_trained", lambda entry, device: (Model(), None))
     seen = {}
 
-    def fake_extract(density, color_fn, aabb, res, level, min_component_fraction, max_faces, device):
+    def fake_extract(density, color_fn, aabb, res, level, min_component_fraction, max_faces, device,
+                     surface_points):
         seen["max_faces"] = max_faces
         if max_faces is None:
             return extract_mesh(sphere_density, None, BOX, resolution=16)
@@ -244,18 +312,18 @@ def test_mesh_stage_passes_the_budget_and_reports_a_missing_backend(monkeypatch,
     params = {"device": "cpu", "resolution": 16, "level_alpha": 0.005, "min_component_fraction": 0.02,
               "frame": "normalized", "max_faces": 0}
     logs = []
-    stage.run_mesh(tmp_path, tmp_path, tmp_path, params, logs.append)
+    stage.run_mesh(tmp_path, tmp_path, tmp_path, tmp_path, params, logs.append)
     assert seen["max_faces"] is None
     assert json.loads((tmp_path / "mesh.json").read_text())["decimation"] is None
     if decimation_available():
-        stage.run_mesh(tmp_path, tmp_path, tmp_path, dict(params, max_faces=100), logs.append)
+        stage.run_mesh(tmp_path, tmp_path, tmp_path, tmp_path, dict(params, max_faces=100), logs.append)
         dec = json.loads((tmp_path / "mesh.json").read_text())["decimation"]
         assert seen["max_faces"] == 100 and dec["max_faces"] == 100 and dec["faces_after"] <= 100
         assert any(line.startswith("decimation to at most 100 faces") for line in logs)
     monkeypatch.setattr(stage, "extract_mesh", lambda *a, **k: (_ for _ in ()).throw(
         DecimationUnavailableError("max_faces needs fast-simplification")))
     with pytest.raises(PipelineError, match="fast-simplification"):
-        stage.run_mesh(tmp_path, tmp_path, tmp_path, dict(params, max_faces=100), logs.append)
+        stage.run_mesh(tmp_path, tmp_path, tmp_path, tmp_path, dict(params, max_faces=100), logs.append)
 
 
 def test_inward_ray_colors_builds_rays_in_chunks():
@@ -284,10 +352,22 @@ def test_inward_ray_colors_builds_rays_in_chunks():
         seen.append((origins.norm(dim=-1).min().item(), (dirs * origins).sum(-1).max().item()))
         return torch.full((len(origins), 3), 0.5)
 
-    out = extract_mesh(sphere_density, inward_ray_color_fn(render_colour, 0.05, 0.1), BOX, resolution=24)
+    out = extract_mesh(sphere_density, lambda p, d: inward_ray_colors(render_colour, p, -d, 0.05, 0.1), BOX,
+                       resolution=24)
     assert min(s[0] for s in seen) > R_SPHERE
     assert max(s[1] for s in seen) < 0
     assert np.all(out.mesh.visual.vertex_colors[:, :3] == 128)
+
+
+def test_facing_camera_picks_the_most_frontal_view():
+    """A floor point (normal +z) is coloured from the camera above it, a wall point (normal +x)
+    from the one in front of it; the directions are unit vectors toward those cameras."""
+    centres = torch.tensor([[0.0, 0.0, 5.0], [5.0, 0.0, 1.0], [-4.0, 3.0, 0.5]])
+    points = torch.tensor([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 0.0]])
+    normals = torch.tensor([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [-0.6, 0.8, 0.0]])
+    d = facing_camera(points, normals, centres)
+    expect = torch.nn.functional.normalize(centres[[0, 1, 2]] - points, dim=-1)
+    assert torch.allclose(d, expect, atol=1e-6)
 
 
 def test_ply_round_trip_and_glb(sphere, tmp_path):

@@ -112,10 +112,11 @@ def build_stages(plan: Plan) -> list[Stage]:
               lambda p: dict(asdict(p.config.evaluate), **field_params(p)),
               lambda ctx: run_evaluate(ctx.inputs["train"], ctx.inputs["frame"], ctx.inputs["views"], ctx.inputs[img],
                                        ctx.out, ctx.params, ctx.log), ["torch", "scikit-image"]),
-        # version 2: mesh.json records the decimation (mesh.max_faces); the decimator's version is
-        # part of the key only when it runs.
-        Stage("mesh", 2, ["train", "frame"], lambda p: dict(asdict(p.config.mesh), device=p.config.train.device),
-              lambda ctx: run_mesh(ctx.inputs["train"], ctx.inputs["frame"], ctx.out, ctx.params, ctx.log),
+        # version 3: the level chosen from the training views' depth (views: which views those are);
+        # the decimator's version is part of the key only when it runs.
+        Stage("mesh", 3, ["train", "frame", "views"], lambda p: dict(asdict(p.config.mesh), device=p.config.train.device),
+              lambda ctx: run_mesh(ctx.inputs["train"], ctx.inputs["frame"], ctx.inputs["views"], ctx.out,
+                                   ctx.params, ctx.log),
               ["torch", "scikit-image", "trimesh"] + (["fast-simplification"] if cfg.mesh.max_faces else [])),
         # views: the training cameras the fly-through visits; ingest: a posed dataset's render path
         Stage("video", 2, ["train", "frame", "views", "ingest"],

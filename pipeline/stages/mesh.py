@@ -1,4 +1,10 @@
-"""mesh: marching cubes on the field's density, vertex colours from short inward rays, PLY + GLB."""
+"""mesh: marching cubes on the field's density, vertex colours from short inward rays, PLY + GLB.
+
+With `mesh.level_alpha` 0 (the default) the iso-level is chosen per scene: the training views are
+rendered at `CALIBRATION_MAX_SIDE` pixels, every pixel with opacity above `SURFACE_MIN_OPACITY`
+gives a surface point at its rendered depth, and `rtrf.mesh.choose_level` keeps the level whose
+surface agrees best with those points.
+"""
 from __future__ import annotations
 
 import json
@@ -7,19 +13,50 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from rtrf.cameras import Cameras
 from rtrf.mesh import (DecimationUnavailableError, EmptyFieldError, FullFieldError, extract_mesh,
-                       inward_ray_color_fn, save_mesh)
+                       facing_camera, inward_ray_colors, save_mesh)
+from rtrf.model import SceneModel
 from rtrf.render import render_segment
 
 from ..cache import TIMINGS
 from ..errors import PipelineError
-from .common import load_trained, pick_device
+from .common import load_trained, pick_device, read_json, views_at
 from .frame import load_scene
 
+CALIBRATION_MAX_SIDE = 100
+"""Longest side (pixels) at which the training views are rendered for the surface points."""
 
-def run_mesh(train_entry: Path, frame_entry: Path, out: Path, params: dict, log) -> dict:
+SURFACE_MIN_OPACITY = 0.5
+"""A pixel gives a surface point only where its ray's opacity exceeds this (not the background)."""
+
+LOW_AGREEMENT = 0.5
+"""Below this F-score between the chosen level's surface and the depth points, the stage warns."""
+
+
+def depth_points(model: SceneModel, cams: Cameras, index: list[int], max_side: int = CALIBRATION_MAX_SIDE,
+                 min_opacity: float = SURFACE_MIN_OPACITY) -> np.ndarray:
+    """(M, 3) world points where views `index` of `cams`, rendered at `max_side`, see the surface.
+
+    Each pixel whose opacity exceeds `min_opacity` gives origin + direction * depth / opacity
+    (its expected termination distance; world units of the model's frame).
+    """
+    sub = views_at(cams, index, max_side)
+    device = model.aabb.device
+    points = []
+    for k in range(len(index)):
+        r = model.render_camera(sub, k)
+        o, d = sub.rays(k, device)
+        acc = torch.from_numpy(r["acc"].reshape(-1)).to(device)
+        depth = torch.from_numpy(r["depth"].reshape(-1)).to(device)
+        keep = acc > min_opacity
+        points.append((o[keep] + d[keep] * (depth[keep] / acc[keep])[:, None]).cpu().numpy())
+    return np.concatenate(points) if points else np.zeros((0, 3))
+
+
+def run_mesh(train_entry: Path, frame_entry: Path, views_entry: Path, out: Path, params: dict, log) -> dict:
     device = pick_device(params["device"])
-    scene, _ = load_scene(frame_entry)
+    scene, cams = load_scene(frame_entry)
     model, _ = load_trained(train_entry, device)
     aabb = model.aabb
     res = params["resolution"]
@@ -38,13 +75,22 @@ def run_mesh(train_entry: Path, frame_entry: Path, out: Path, params: dict, log)
     def render_fn(o, d, near, far):
         return render_segment(model.field, o, d, near, far)
 
-    color_fn = inward_ray_color_fn(render_fn, offset=2 * voxel, length=4 * voxel)
+    train_index = read_json(views_entry / "views.json")["train_index"]
+    centres = torch.as_tensor(cams.centers[train_index], dtype=torch.float32, device=device)
+
+    def color_fn(p: torch.Tensor, inward: torch.Tensor) -> np.ndarray:
+        # a short ray through each vertex from the training camera that faces it best
+        toward = facing_camera(p, -inward, centres)
+        return inward_ray_colors(render_fn, p, toward, offset=2 * voxel, length=4 * voxel, device=device)
+
+    level = params["level_alpha"] or None
+    points = depth_points(model, cams, train_index) if level is None else None
     try:
         # Decimation (mesh.max_faces) runs inside extract_mesh after floater removal and before the
         # colours, so each kept vertex is coloured where it ended up.
-        result = extract_mesh(density, color_fn, aabb.cpu(), res, params["level_alpha"],
+        result = extract_mesh(density, color_fn, aabb.cpu(), res, level,
                               min_component_fraction=params["min_component_fraction"],
-                              max_faces=params["max_faces"] or None, device=device)
+                              max_faces=params["max_faces"] or None, device=device, surface_points=points)
     except (EmptyFieldError, FullFieldError) as e:
         raise PipelineError(f"mesh: {e}", "the field has no surface at this level: try another "
                             "--set mesh.level_alpha, or train longer") from None
@@ -56,6 +102,17 @@ def run_mesh(train_entry: Path, frame_entry: Path, out: Path, params: dict, log)
     stats = dict(result.stats, frame=params["frame"])
     (out / TIMINGS).write_text(json.dumps({"extract_s": stats.pop("seconds", None)}))
     (out / "mesh.json").write_text(json.dumps(stats, indent=1, default=float))
+    cal = stats.get("level_calibration")
+    if cal and cal["level"] is not None:
+        tried = ", ".join(f"{t['level']:g}: {t['fscore']:.2f}" for t in cal["tried"])
+        log(f"level: alpha {stats['level']:g} per cell diagonal, chosen by agreement with {cal['points']:,} points "
+            f"of the training views' rendered depth (F-score at {cal['tolerance']:.3g} on a grid of every "
+            f"{cal['stride']} vertices; {tried})")
+        if cal["fscore"] < LOW_AGREEMENT:
+            log(f"warning: at its best level the mesh agrees with the rendered depth only to F-score "
+                f"{cal['fscore']:.2f}; the field may be foggy or the views may not see a closed surface")
+    elif level is None:
+        log(f"level: alpha {stats['level']:g} (no surface point in the training views to choose it from)")
     dec = stats.get("decimation")
     if dec:
         log(f"decimation to at most {dec['max_faces']:,} faces: {dec['faces_before']:,} -> {dec['faces_after']:,}"

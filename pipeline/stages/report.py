@@ -148,8 +148,12 @@ def run_report(inputs: dict[str, Path], out: Path, params: dict, log) -> dict:
             f" (budget {dec['max_faces']:,}: "
             + (f"decimated from {dec['faces_before']:,}" if dec["faces_after"] < dec["faces_before"] else "not decimated")
             + ("" if dec["within_budget"] else ", budget not reached") + ")")
+        cal = m.get("level_calibration")
+        level_text = f"level alpha {m['level']:g}" + (
+            f" (chosen by agreement with the training views' rendered depth, F-score {cal['fscore']:.2f})"
+            if cal and cal.get("level") is not None else "")
         sections.append(("Mesh", f"<p>{m['vertices']:,} vertices, {m['faces']:,} faces{dec_text}, watertight: {m['watertight']}, "
-                         f"{m['components_dropped']} floater component(s) dropped, level alpha {m['level']}, "
+                         f"{m['components_dropped']} floater component(s) dropped, {level_text}, "
                          f"resolution {m['resolution']}, {m['frame']} frame. Files: mesh.ply, mesh.glb.</p>"
                          + _img_tag(mesh_preview(inputs["mesh"] / "mesh.ply"), alt="mesh preview")))
     if "video" in inputs:
