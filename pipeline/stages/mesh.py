@@ -105,9 +105,9 @@ def run_mesh(train_entry: Path, frame_entry: Path, views_entry: Path, out: Path,
     cal = stats.get("level_calibration")
     if cal and cal["level"] is not None:
         tried = ", ".join(f"{t['level']:g}: {t['fscore']:.2f}" for t in cal["tried"])
+        grid = "the grid" if cal["stride"] == 1 else f"every {cal['stride']}th grid vertex"
         log(f"level: alpha {stats['level']:g} per cell diagonal, chosen by agreement with {cal['points']:,} points "
-            f"of the training views' rendered depth (F-score at {cal['tolerance']:.3g} on a grid of every "
-            f"{cal['stride']} vertices; {tried})")
+            f"of the training views' rendered depth (F-score at {cal['tolerance']:.3g} on {grid}; {tried})")
         if cal["fscore"] < LOW_AGREEMENT:
             log(f"warning: at its best level the mesh agrees with the rendered depth only to F-score "
                 f"{cal['fscore']:.2f}; the field may be foggy or the views may not see a closed surface")
