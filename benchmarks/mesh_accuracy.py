@@ -39,15 +39,22 @@ def visible(points: np.ndarray, cams, index: list[int], tolerance: float) -> np.
     return seen
 
 
-def main(run: Path, cap: Path) -> dict:
+def to_true_frame(run: Path, cap: Path):
+    """(map: capture-frame points (N, 3) -> the true frame, by the Umeyama similarity of the camera
+    centres; the true mesh; its box diagonal; the true cameras and their names)."""
     names, cams, _ = load_cameras_json(run / "poses" / "cameras.json")
     true_names, true_cams, _ = load_cameras_json(cap / "ground_truth" / "cameras.json")
     s, rot, t = umeyama(cams.centers, true_cams.centers[[true_names.index(n) for n in names]])
-    mesh = trimesh.load(run / "mesh" / "mesh.ply", process=False)
-    v = s * mesh.vertices @ rot.T + t
-    pred = trimesh.Trimesh(v, mesh.faces, process=False)
     truth = trimesh.load(cap / "ground_truth" / "mesh.ply", process=False)
     diag = float(np.linalg.norm(truth.bounds[1] - truth.bounds[0]))
+    return (lambda x: s * x @ rot.T + t), truth, diag, true_cams, true_names
+
+
+def main(run: Path, cap: Path) -> dict:
+    to_true, truth, diag, true_cams, true_names = to_true_frame(run, cap)
+    mesh = trimesh.load(run / "mesh" / "mesh.ply", process=False)
+    v = to_true(mesh.vertices)
+    pred = trimesh.Trimesh(v, mesh.faces, process=False)
     f = fscore(pred, truth, 0.01 * diag, n_samples=N_SAMPLES)
     train = json.loads((run / "views" / "views.json").read_text())["train"]
     g, _ = trimesh.sample.sample_surface(truth, N_SAMPLES, seed=0)

@@ -13,37 +13,24 @@ import torch
 import trimesh
 from skimage.measure import marching_cubes
 
-from pipeline.pose_eval import umeyama
+from benchmarks.mesh_accuracy import to_true_frame
 from pipeline.stages.common import load_trained
-from rtrf.cameras import load_cameras_json
+from pipeline.stages.mesh import occupied_density
 from rtrf.mesh import _drop_floaters, density_grid, density_to_alpha_, fscore, grid_spacing
 
 
 def main(run: Path, cap: Path, res: int, levels: list[float]) -> None:
     model, _ = load_trained(run / "train", torch.device("cpu"))
     capture_from_normalized = np.linalg.inv(json.loads((run / "frame" / "scene.json").read_text())["normalized_from_capture"])
-    names, cams, _ = load_cameras_json(run / "poses" / "cameras.json")
-    true_names, true_cams, _ = load_cameras_json(cap / "ground_truth" / "cameras.json")
-    s, rot, t = umeyama(cams.centers, true_cams.centers[[true_names.index(n) for n in names]])
-    truth = trimesh.load(cap / "ground_truth" / "mesh.ply", process=False)
-    diag = float(np.linalg.norm(truth.bounds[1] - truth.bounds[0]))
+    to_true, truth, diag, _, _ = to_true_frame(run, cap)
     box = model.aabb.cpu().numpy()
-
-    def density(p: torch.Tensor) -> torch.Tensor:
-        with torch.no_grad():
-            sigma = torch.zeros(p.shape[0])
-            occupied = model.occupancy.query(p)
-            if bool(occupied.any()):
-                sigma[occupied] = model.field.density(p[occupied])
-            return sigma
-
     spacing = grid_spacing(box, res)
-    alpha = density_to_alpha_(density_grid(density, box, res), float(np.linalg.norm(spacing)))
+    alpha = density_to_alpha_(density_grid(occupied_density(model), box, res), float(np.linalg.norm(spacing)))
     for level in levels:
         verts, faces, _, _ = marching_cubes(alpha, level=level, spacing=tuple(spacing), gradient_direction="ascent")
         mesh, *_ = _drop_floaters(trimesh.Trimesh(verts + box[0], faces, process=False), 0.02)
         v = mesh.vertices @ capture_from_normalized[:3, :3].T + capture_from_normalized[:3, 3]
-        f = fscore(trimesh.Trimesh(s * v @ rot.T + t, mesh.faces, process=False), truth, 0.01 * diag)
+        f = fscore(trimesh.Trimesh(to_true(v), mesh.faces, process=False), truth, 0.01 * diag)
         print(f"alpha {level:g}: {len(mesh.faces):,} faces, precision {f['precision']:.3f}, "
               f"recall {f['recall']:.3f}, F-score {f['fscore']:.3f}")
 

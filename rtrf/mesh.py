@@ -322,10 +322,7 @@ def choose_level(alpha: np.ndarray, origin, spacing, surface_points: np.ndarray,
         mesh = trimesh.Trimesh(verts.astype(np.float64) + np.asarray(origin, np.float64), faces, process=False)
         mesh = _drop_floaters(mesh, min_component_fraction)[0]
         samples, _ = trimesh.sample.sample_surface(mesh, int(n_samples), seed=seed)
-        precision = float(np.mean(tree.query(samples)[0] <= tolerance))
-        recall = float(np.mean(cKDTree(samples).query(points)[0] <= tolerance))
-        f = 0.0 if precision + recall == 0 else 2 * precision * recall / (precision + recall)
-        tried.append({"level": float(level), "precision": precision, "recall": recall, "fscore": f,
+        tried.append({"level": float(level), **point_fscore(samples, points, tolerance, tree),
                       "faces": int(len(mesh.faces))})
     best = max(tried, key=lambda t: t["fscore"]) if tried else None
     return {"level": best["level"] if best else None, "fscore": best["fscore"] if best else None,
@@ -483,9 +480,10 @@ def facing_camera(points: torch.Tensor, normals: torch.Tensor, centres: torch.Te
     for a view it was trained on, where the normal itself (straight down onto a floor seen from
     a 25-degree orbit, say) may be a direction no photo had.
     """
-    to_cam = torch.nn.functional.normalize(centres[None, :, :] - points[:, None, :], dim=-1)   # (M, K, 3)
-    best = (to_cam * normals[:, None, :]).sum(-1).argmax(dim=1)                                # (M,)
-    return to_cam[torch.arange(len(points), device=points.device), best]
+    facing = normals @ centres.T - (normals * points).sum(-1, keepdim=True)     # (M, K): (c - p) . n
+    distance = torch.cdist(points, centres).clamp_min(1e-12)                   # (M, K): |c - p|
+    best = (facing / distance).argmax(dim=1)                                   # (M,)
+    return torch.nn.functional.normalize(centres[best] - points, dim=-1)
 
 
 # -- output ----------------------------------------------------------------------------------
@@ -546,16 +544,22 @@ def fscore(pred: trimesh.Trimesh, gt: trimesh.Trimesh, threshold: float, n_sampl
     are 0). Both surfaces are sampled with the same `seed`, so a mesh against itself scores 1.
     Returns {"precision", "recall", "fscore", "threshold", "n_samples"}.
     """
-    from scipy.spatial import cKDTree
-
     if len(pred.faces) == 0 or len(gt.faces) == 0:
         raise ValueError("fscore needs two meshes with faces")
     p, _ = trimesh.sample.sample_surface(pred, int(n_samples), seed=seed)
     g, _ = trimesh.sample.sample_surface(gt, int(n_samples), seed=seed)
-    d_pg, _ = cKDTree(g).query(p, k=1)
-    d_gp, _ = cKDTree(p).query(g, k=1)
-    precision = float(np.mean(d_pg <= threshold))
-    recall = float(np.mean(d_gp <= threshold))
+    return dict(point_fscore(p, g, threshold), threshold=float(threshold), n_samples=int(n_samples))
+
+
+def point_fscore(pred: np.ndarray, truth: np.ndarray, threshold: float,
+                 truth_tree=None) -> dict[str, float]:
+    """Precision (pred points within `threshold` of a truth point), recall (truth points within
+    `threshold` of a pred point) and their harmonic mean, of two (N, 3) point sets in world units.
+    truth_tree: a cKDTree of `truth` to reuse. Returns {"precision", "recall", "fscore"}."""
+    from scipy.spatial import cKDTree
+
+    tree = cKDTree(truth) if truth_tree is None else truth_tree
+    precision = float(np.mean(tree.query(pred)[0] <= threshold))
+    recall = float(np.mean(cKDTree(pred).query(truth)[0] <= threshold))
     f = 0.0 if precision + recall == 0 else 2 * precision * recall / (precision + recall)
-    return {"precision": precision, "recall": recall, "fscore": float(f),
-            "threshold": float(threshold), "n_samples": int(n_samples)}
+    return {"precision": precision, "recall": recall, "fscore": float(f)}

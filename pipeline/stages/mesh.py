@@ -42,16 +42,28 @@ def depth_points(model: SceneModel, cams: Cameras, index: list[int], max_side: i
     (its expected termination distance; world units of the model's frame).
     """
     sub = views_at(cams, index, max_side)
-    device = model.aabb.device
     points = []
     for k in range(len(index)):
         r = model.render_camera(sub, k)
-        o, d = sub.rays(k, device)
-        acc = torch.from_numpy(r["acc"].reshape(-1)).to(device)
-        depth = torch.from_numpy(r["depth"].reshape(-1)).to(device)
+        o, d = (t.numpy() for t in sub.rays(k))
+        acc, depth = r["acc"].reshape(-1), r["depth"].reshape(-1)
         keep = acc > min_opacity
-        points.append((o[keep] + d[keep] * (depth[keep] / acc[keep])[:, None]).cpu().numpy())
+        points.append(o[keep] + d[keep] * (depth[keep] / acc[keep])[:, None])
     return np.concatenate(points) if points else np.zeros((0, 3))
+
+
+def occupied_density(model: SceneModel):
+    """The `density_fn` of `rtrf.mesh.extract_mesh` for a trained model: its field's sigma, and 0 in
+    the cells the training marked empty (a dilated grid, so surfaces keep their neighbours), which
+    hold no density worth evaluating the network for."""
+    @torch.no_grad()
+    def density(p: torch.Tensor) -> torch.Tensor:
+        sigma = torch.zeros(p.shape[0], device=p.device)
+        occupied = model.occupancy.query(p)
+        if bool(occupied.any()):
+            sigma[occupied] = model.field.density(p[occupied])
+        return sigma
+    return density
 
 
 def run_mesh(train_entry: Path, frame_entry: Path, views_entry: Path, out: Path, params: dict, log) -> dict:
@@ -61,16 +73,6 @@ def run_mesh(train_entry: Path, frame_entry: Path, views_entry: Path, out: Path,
     aabb = model.aabb
     res = params["resolution"]
     voxel = float(((aabb[1] - aabb[0]) / (res - 1)).max())
-
-    def density(p: torch.Tensor) -> torch.Tensor:
-        # Cells the training marked empty (a dilated grid, so surfaces keep their neighbours)
-        # hold no density worth evaluating the network for.
-        with torch.no_grad():
-            sigma = torch.zeros(p.shape[0], device=p.device)
-            occupied = model.occupancy.query(p)
-            if bool(occupied.any()):
-                sigma[occupied] = model.field.density(p[occupied])
-            return sigma
 
     def render_fn(o, d, near, far):
         return render_segment(model.field, o, d, near, far)
@@ -88,7 +90,7 @@ def run_mesh(train_entry: Path, frame_entry: Path, views_entry: Path, out: Path,
     try:
         # Decimation (mesh.max_faces) runs inside extract_mesh after floater removal and before the
         # colours, so each kept vertex is coloured where it ended up.
-        result = extract_mesh(density, color_fn, aabb.cpu(), res, level,
+        result = extract_mesh(occupied_density(model), color_fn, aabb.cpu(), res, level,
                               min_component_fraction=params["min_component_fraction"],
                               max_faces=params["max_faces"] or None, device=device, surface_points=points)
     except (EmptyFieldError, FullFieldError) as e:
