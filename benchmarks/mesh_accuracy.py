@@ -1,17 +1,26 @@
 """A run's mesh against the procedural capture's true surface:
 `python benchmarks/mesh_accuracy.py RUN CAPTURE` (RUN: a run's output folder, CAPTURE: the folder
 `make_capture` wrote, with ground_truth/). The mesh (capture frame) is mapped onto the true frame by
-the Umeyama similarity of the camera centres. Prints the F-score at 1 % of the true box diagonal
-against the whole true surface and against its part that a training camera sees (the slab's
-underside and sides, and the faces turned away from the 25-degree orbit, are in no photo; the
-precision is the same for both), and the mean absolute vertex-colour error (0..1) against the true
-texture over vertices inside the true bounds."""
+the Umeyama similarity of the camera centres. Prints:
+
+- the F-score at 1 % of the true box diagonal against the whole true surface and against its part
+  that a training camera sees (the slab's underside and sides, and the faces turned away from the
+  25-degree orbit, are in no photo; the precision is the same for both);
+- the share of the mesh's area by distance to the truth (fractions of the diagonal);
+- the mean absolute vertex-colour error (0..1) over vertices inside the true bounds, against the
+  true texture at the vertex and at the nearest true surface point;
+- `photo_bound`: the same errors for colours taken straight from the training photos (bilinear, at
+  the photos' full size, weighted by cos^2 / distance^2, visibility from the true geometry) at the
+  vertices seen in one: what colouring this geometry from the photos could give at best, against the
+  field's colours on the same vertices.
+"""
 import json
 import sys
 from pathlib import Path
 
 import numpy as np
 import trimesh
+from PIL import Image
 from scipy.spatial import cKDTree
 
 from examples.procedural import cast_rays, texture_rgb
@@ -20,23 +29,60 @@ from rtrf.cameras import load_cameras_json
 from rtrf.mesh import fscore
 
 N_SAMPLES = 100000
+N_NEAREST = 2_000_000     # true surface samples for the nearest true point of a vertex
+DISTANCE_BINS = [0, 0.0025, 0.005, 0.01, 0.02, 0.05, np.inf]   # fractions of the box diagonal
+
+
+def project(points: np.ndarray, cams, i: int, tolerance: float):
+    """Points (N, 3) in camera i: (u, v) pixel coordinates (N,) each, and (N,) bool where the point is
+    in front, inside the image and the first surface hit from the camera (within `tolerance`)."""
+    c = cams.centers[i]
+    d = points - c
+    dist = np.linalg.norm(d, axis=1)
+    hit, _ = cast_rays(c, d / dist[:, None])
+    w2c = np.linalg.inv(cams.c2w[i])
+    pc = points @ w2c[:3, :3].T + w2c[:3, 3]
+    z = np.maximum(pc[:, 2], 1e-9)
+    u, v = cams.fx[i] * pc[:, 0] / z + cams.cx[i], cams.fy[i] * pc[:, 1] / z + cams.cy[i]
+    in_view = (pc[:, 2] > 0) & (u >= 0) & (u < cams.width[i]) & (v >= 0) & (v < cams.height[i])
+    return u, v, in_view & (np.abs(hit - dist) < tolerance)
 
 
 def visible(points: np.ndarray, cams, index: list[int], tolerance: float) -> np.ndarray:
     """(N,) bool: the true surface point is in view of, and unoccluded from, one of cameras `index`."""
     seen = np.zeros(len(points), bool)
     for i in index:
-        c = cams.centers[i]
-        d = points - c
-        dist = np.linalg.norm(d, axis=1)
-        hit, _ = cast_rays(c, d / dist[:, None])
-        w2c = np.linalg.inv(cams.c2w[i])
-        pc = points @ w2c[:3, :3].T + w2c[:3, 3]
-        z = np.maximum(pc[:, 2], 1e-9)
-        u, v = cams.fx[i] * pc[:, 0] / z + cams.cx[i], cams.fy[i] * pc[:, 1] / z + cams.cy[i]
-        in_view = (pc[:, 2] > 0) & (u >= 0) & (u < cams.width[i]) & (v >= 0) & (v < cams.height[i])
-        seen |= in_view & (np.abs(hit - dist) < tolerance)
+        seen |= project(points, cams, i, tolerance)[2]
     return seen
+
+
+def bilinear(image: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """(H, W, 3) image at pixel coordinates u, v (N,) (pixel centres at k + 0.5) -> (N, 3)."""
+    h, w = image.shape[:2]
+    x, y = np.clip(u - 0.5, 0, w - 1), np.clip(v - 0.5, 0, h - 1)
+    x0, y0 = np.minimum(x.astype(int), w - 2), np.minimum(y.astype(int), h - 2)
+    fx, fy = (x - x0)[:, None], (y - y0)[:, None]
+    return (image[y0, x0] * (1 - fx) * (1 - fy) + image[y0, x0 + 1] * fx * (1 - fy)
+            + image[y0 + 1, x0] * (1 - fx) * fy + image[y0 + 1, x0 + 1] * fx * fy)
+
+
+def photo_colors(points: np.ndarray, normals: np.ndarray, cams, index: list[int], images: list[Path],
+                 tolerance: float) -> tuple[np.ndarray, np.ndarray]:
+    """Colours (N, 3) of points from the photos `images` of cameras `index` (weights cos^2 / distance^2
+    of the view to the normal), and (N,) bool where one photo sees the point."""
+    acc, wsum = np.zeros((len(points), 3)), np.zeros(len(points))
+    for i, path in zip(index, images):
+        image = np.asarray(Image.open(path).convert("RGB"), np.float64) / 255.0
+        u, v, ok = project(points, cams, i, tolerance)
+        sx, sy = image.shape[1] / cams.width[i], image.shape[0] / cams.height[i]
+        d = points - cams.centers[i]
+        dist2 = (d ** 2).sum(1)
+        cos = np.clip(-(normals * d).sum(1) / np.sqrt(dist2), 0.0, 1.0)
+        w = np.where(ok, cos ** 2 / dist2, 0.0)
+        acc += w[:, None] * bilinear(image, u * sx, v * sy)
+        wsum += w
+    seen = wsum > 0
+    return acc / np.maximum(wsum, 1e-300)[:, None], seen
 
 
 def to_true_frame(run: Path, cap: Path):
@@ -57,16 +103,37 @@ def main(run: Path, cap: Path) -> dict:
     pred = trimesh.Trimesh(v, mesh.faces, process=False)
     f = fscore(pred, truth, 0.01 * diag, n_samples=N_SAMPLES)
     train = json.loads((run / "views" / "views.json").read_text())["train"]
+    train_index = [true_names.index(n) for n in train]
     g, _ = trimesh.sample.sample_surface(truth, N_SAMPLES, seed=0)
-    seen = visible(g, true_cams, [true_names.index(n) for n in train], 1e-3 * diag)
+    seen = visible(g, true_cams, train_index, 1e-3 * diag)
     p, _ = trimesh.sample.sample_surface(pred, N_SAMPLES, seed=0)
     recall_seen = float(np.mean(cKDTree(p).query(g[seen])[0] <= 0.01 * diag))
     prec = f["precision"]
     f_seen = 0.0 if prec + recall_seen == 0 else 2 * prec * recall_seen / (prec + recall_seen)
-    colours = np.asarray(mesh.visual.vertex_colors)[:, :3] / 255.0
+
+    dense, _ = trimesh.sample.sample_surface(truth, N_NEAREST, seed=1)
+    tree = cKDTree(dense)
+    face_dist = tree.query(pred.triangles_center)[0] / diag
+    area = np.histogram(face_dist, bins=DISTANCE_BINS, weights=pred.area_faces)[0] / pred.area
+
     inside = np.all((v >= truth.bounds[0] - 0.01 * diag) & (v <= truth.bounds[1] + 0.01 * diag), 1)
+    vi = v[inside]
+    at_vertex, at_nearest = texture_rgb(vi), texture_rgb(dense[tree.query(vi)[1]])
+    field = np.asarray(mesh.visual.vertex_colors)[inside, :3] / 255.0
+    images = [next((cap / "images").glob(n + ".*")) for n in train]
+    photo, photo_seen = photo_colors(vi, pred.vertex_normals[inside], true_cams, train_index, images, 0.01 * diag)
+
+    def err(c, truth_c, sel=slice(None)):
+        return float(np.abs(c[sel] - truth_c[sel]).mean())
+
     return {"fscore": f, "seen": {"fraction_of_truth": float(seen.mean()), "recall": recall_seen, "fscore": f_seen},
-            "diag": diag, "mean_abs_color_error": float(np.abs(colours[inside] - texture_rgb(v[inside])).mean()),
+            "diag": diag, "area_by_distance": dict(zip([f"<{b:g}" for b in DISTANCE_BINS[1:]], area.tolist())),
+            "mean_abs_color_error": err(field, at_vertex), "color_error_at_nearest_true_point": err(field, at_nearest),
+            "photo_bound": {"vertices_seen": float(photo_seen.mean()),
+                            "photo_at_vertex": err(photo, at_vertex, photo_seen),
+                            "photo_at_nearest": err(photo, at_nearest, photo_seen),
+                            "field_at_vertex": err(field, at_vertex, photo_seen),
+                            "field_at_nearest": err(field, at_nearest, photo_seen)},
             "vertices": len(v), "inside_fraction": float(inside.mean())}
 
 

@@ -10,6 +10,7 @@ model:
   plane_density: false     # the reference's density comes from the mixing MLP only
 train:
   iters: 30000
+  depth_weight: 0.0        # the reference has no depth loss on the sparse points
   batch_rays: 4096
   lr_grid: 0.02
   lr_net: 0.001

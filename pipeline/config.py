@@ -192,11 +192,15 @@ def _check(cfg: Config) -> None:
                 "train.max_side": cfg.train.max_side, "mesh.resolution": cfg.mesh.resolution,
                 "video.frames": cfg.video.frames, "video.fps": cfg.video.fps, "evaluate.every": cfg.evaluate.every,
                 "model.channels": cfg.model.channels, "model.mlp_width": cfg.model.mlp_width,
-                "ingest.video_fps": cfg.ingest.video_fps}
+                "ingest.video_fps": cfg.ingest.video_fps, "train.depth_rays": cfg.train.depth_rays,
+                "train.depth_sigma": cfg.train.depth_sigma}
     for key, value in positive.items():
         if not 0 < value < math.inf:  # also refuses NaN
             raise PipelineError(f"config key '{key}' must be a positive finite number, got {value}",
                                 "give a finite value above 0")
+    if not 0 <= cfg.train.depth_weight < math.inf:
+        raise PipelineError(f"config key 'train.depth_weight' is {cfg.train.depth_weight}",
+                            "use 0 (no depth loss) or a positive weight (default 0.001)")
     if cfg.mesh.resolution < 8:
         raise PipelineError(f"config key 'mesh.resolution' is {cfg.mesh.resolution}", "use at least 8 (default 256)")
     if cfg.mesh.max_faces < 0 or 0 < cfg.mesh.max_faces < 4:

@@ -110,6 +110,8 @@ class SfmResult:
         axes; sizes are those of the undistorted images `undistorted_dir / name`.
     points: (P, 3) float64 sparse points in the cameras' world frame.
     point_colors: (P, 3) uint8 RGB colours of the points.
+    observations: (K, 2) int64, one row per observation of a point in an image: (index into `names`,
+        row of `points`); COLMAP's tracks, so a point is listed only in the images it was matched in.
     unregistered: input name -> reason: "no features", "no matches" (no verified pair with any other
         image) or "not registered" (matched, but the mapper did not place it).
     rung: name of the kept attempt ("incremental", "sparse", "global" or "global-default").
@@ -127,6 +129,7 @@ class SfmResult:
     cameras: Cameras
     points: np.ndarray
     point_colors: np.ndarray
+    observations: np.ndarray
     unregistered: dict[str, str]
     rung: str
     attempts: list[dict]
@@ -326,7 +329,7 @@ def _score(stats: dict, why: list[str]) -> tuple:
 
 
 def _undistort(pycolmap, rec, image_dir: Path, names: list[str], work_dir: Path,
-               undistorted_dir: Path) -> tuple[list[str], Cameras, np.ndarray, np.ndarray]:
+               undistorted_dir: Path) -> tuple[list[str], Cameras, np.ndarray, np.ndarray, np.ndarray]:
     model_dir = work_dir / "kept_model"
     out = work_dir / "undistorted"
     for d in (model_dir, out):
@@ -355,7 +358,11 @@ def _undistort(pycolmap, rec, image_dir: Path, names: list[str], work_dir: Path,
     ids = list(und.point3D_ids())
     points = np.array([und.point3D(i).xyz for i in ids], np.float64).reshape(-1, 3)
     colors = np.array([und.point3D(i).color for i in ids], np.uint8).reshape(-1, 3)
-    return kept, cams, points, colors
+    row = {pid: k for k, pid in enumerate(ids)}
+    by_name = {und.image(i).name: und.image(i) for i in und.reg_image_ids()}
+    observations = np.array([(k, row[p.point3D_id]) for k, name in enumerate(kept)
+                             for p in by_name[name].points2D if p.has_point3D()], np.int64).reshape(-1, 2)
+    return kept, cams, points, colors, observations
 
 
 # ---------------------------------------------------------------------------------------------
@@ -628,7 +635,8 @@ def run_sfm(image_dir: Path, names: list[str], work_dir: Path, undistorted_dir: 
         rec = models[kept]
 
         t0 = time.perf_counter()
-        reg_names, cams, points, colors = _undistort(pycolmap, rec, image_dir, names, work_dir, undistorted_dir)
+        reg_names, cams, points, colors, observations = _undistort(pycolmap, rec, image_dir, names, work_dir,
+                                                                   undistorted_dir)
         timings["undistort"] = time.perf_counter() - t0
         sizes = sorted({(int(w), int(h)) for w, h in zip(cams.width, cams.height)}, key=lambda s: s[0] * s[1])
         log(f"sfm: undistorted {len(reg_names)} images to {undistorted_dir} ("
@@ -646,7 +654,7 @@ def run_sfm(image_dir: Path, names: list[str], work_dir: Path, undistorted_dir: 
         pycolmap.logging.minloglevel = old_level
     timings["total"] = time.perf_counter() - t_start
     kept_attempt = next(a for a in attempts if a["name"] == kept)
-    return SfmResult(names=reg_names, cameras=cams, points=points, point_colors=colors,
+    return SfmResult(names=reg_names, cameras=cams, points=points, point_colors=colors, observations=observations,
                      unregistered=unregistered, rung=kept, attempts=attempts,
                      mean_reprojection_error=float(kept_attempt["mean_reprojection_error"]),
                      timings=timings, warnings=warnings)

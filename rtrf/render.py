@@ -157,6 +157,25 @@ def render_rays(field, background, origins: torch.Tensor, dirs: torch.Tensor, st
     return RenderOutput(rgb, depth, acc, int(s.ray.numel()))
 
 
+def ray_weights(field, origins: torch.Tensor, dirs: torch.Tensor, step: float,
+                occupancy: OccupancyGrid | None = None, progress: float | None = None, jitter: bool = False,
+                generator: torch.Generator | None = None, max_samples: int = 1024,
+                near: float | torch.Tensor = 0.0, far: float | torch.Tensor = math.inf
+                ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """The termination weights of R rays, sampled as `render_rays` samples them, without colour.
+
+    Returns weights, t, delta (R, S): the volume-rendering weight of each sample slot, its distance
+    along the ray and its segment length (world units; 0 at slots that hold no sample)."""
+    r = origins.shape[0]
+    s = sample_rays(origins, dirs, field.aabb, step, occupancy, jitter, generator, max_samples, near, far)
+    if s.ray.numel() == 0:
+        zeros = origins.new_zeros(r, 1)
+        return zeros, zeros, zeros
+    sigma, _ = field.query(s.xyz, progress)
+    delta = scatter_dense(s.delta, s, r)
+    return composite_weights(scatter_dense(sigma, s, r), delta), scatter_dense(s.t, s, r), delta
+
+
 @torch.no_grad()
 def render_marching(field, background, origins: torch.Tensor, dirs: torch.Tensor, step: float,
                     occupancy: OccupancyGrid | None = None, block: int = 16, stop_transmittance: float = 1e-3,

@@ -16,6 +16,7 @@ from .cameras import Cameras
 from .encoding import log_spaced_resolutions, resolution_for_voxels
 from .field import FieldConfig
 from .model import SceneModel
+from .render import ray_weights
 from .schedule import EventSchedule, decayed_lr
 
 CHECKPOINT_FORMAT = "rtrf-train-checkpoint-v1"
@@ -49,6 +50,11 @@ class TrainConfig:
     eval_every: int = 500               # held-out PSNR on a small fixed subset
     checkpoint_every: int = 250
     max_bad_steps: int = 20             # consecutive non-finite steps before giving up
+    depth_weight: float = 1e-3          # weight of the depth loss on rays through the sparse points of
+                                        # structure from motion (photos only; 0 = off). BENCHMARKS.md:
+                                        # 1e-2 fills the demo's sky with fog, 1e-3 does not
+    depth_rays: int = 256               # such rays per step
+    depth_sigma: float = 0.01           # std of the loss's Gaussian about each point, fraction of the box diagonal
     precision: str = "float32"          # float32 | bf16: the network's matmuls under bfloat16 autocast
                                         # (grid lookups, compositing and the loss stay float32)
     seed: int = 0
@@ -93,6 +99,60 @@ class RayBank:
                        None if self.alpha is None else self.alpha.to(device))
 
 
+@dataclass
+class DepthBank:
+    """Rays through the sparse points of structure from motion: origins, dirs (M, 3) float32 (unit
+    dirs), depth (M,) float32, the point's distance along its ray, and near, far (M,) float32, the
+    ray's camera's bounds (world units). Each ray starts at a training camera that observed the point."""
+
+    origins: torch.Tensor
+    dirs: torch.Tensor
+    depth: torch.Tensor
+    near: torch.Tensor
+    far: torch.Tensor
+
+    @staticmethod
+    def from_points(cameras: Cameras, points: np.ndarray, observations: np.ndarray,
+                    aabb: np.ndarray) -> "DepthBank | None":
+        """cameras: the training cameras; points (P, 3) world units; observations (K, 2): (index into
+        `cameras`, row of `points`). Points outside the box (2, 3) and behind their camera's near
+        bound are left out; None when no observation remains."""
+        if len(observations) == 0:
+            return None
+        cam, row = observations[:, 0], observations[:, 1]
+        p = points[row]
+        o = cameras.centers[cam]
+        d = p - o
+        depth = np.linalg.norm(d, axis=1)
+        near, far = np.asarray(cameras.near, np.float64)[cam], np.asarray(cameras.far, np.float64)[cam]
+        keep = np.all((p > aabb[0]) & (p < aabb[1]), axis=1) & (depth > np.maximum(near, 1e-6))
+        if not keep.any():
+            return None
+        t = (lambda x: torch.from_numpy(np.ascontiguousarray(x[keep], dtype=np.float32)))
+        return DepthBank(t(o), t(d / depth[:, None]), t(depth), t(near), t(np.maximum(far, depth * 1.01)))
+
+    def to(self, device) -> "DepthBank":
+        return DepthBank(*(x.to(device) for x in (self.origins, self.dirs, self.depth, self.near, self.far)))
+
+
+DEPTH_EPS = 1e-5
+"""Added to the weights inside the depth loss's log (DS-NeRF's value)."""
+
+
+def depth_loss(weights: torch.Tensor, t: torch.Tensor, delta: torch.Tensor, depth: torch.Tensor,
+               sigma: float) -> torch.Tensor:
+    """DS-NeRF's depth loss: the cross-entropy of each ray's termination weights against a Gaussian
+    of std `sigma` (world units) about the distance `depth` (R,) of its sparse point.
+
+    weights, t, delta: (R, S) from `ray_weights`. Returns the mean over rays of
+    sum_i -log(w_i + eps) g(t_i) delta_i with g the normalised Gaussian: about -log of the weight
+    the ray puts within sigma of its point, >= 0; it falls as the ray's opacity gathers at the
+    point, so fog in front of the point and a surface behind it both cost.
+    """
+    g = torch.exp(-0.5 * ((t - depth[:, None]) / sigma) ** 2) / (sigma * math.sqrt(2 * math.pi))
+    return (-torch.log(weights + DEPTH_EPS) * g * delta).sum(-1).mean()
+
+
 class TrainingDiverged(RuntimeError):
     """Raised after `max_bad_steps` consecutive non-finite steps."""
 
@@ -105,16 +165,20 @@ class Trainer:
     """Trains a SceneModel; every `checkpoint_every` steps it writes a checkpoint it can resume from.
 
     eval_set: a few (cameras, images) at low resolution for the held-out PSNR in the log.
+    depth: rays through the sparse points for the depth loss (`TrainConfig.depth_weight`), or None.
     log_fn: receives each log record (a dict) — the caller appends it as a JSON line.
     """
 
     def __init__(self, model: SceneModel, config: TrainConfig, rays: RayBank,
                  eval_set: tuple[Cameras, list[np.ndarray]] | None = None,
                  checkpoint_path: Path | None = None, log_fn: Callable[[dict], None] | None = None,
-                 device: torch.device | str = "cpu") -> None:
+                 device: torch.device | str = "cpu", depth: DepthBank | None = None) -> None:
         self.model = model.to(device)
         self.cfg = config
         self.rays = rays.to(device)
+        self.depth = depth.to(device) if depth is not None and config.depth_weight > 0 else None
+        diagonal = float(torch.linalg.norm(model.aabb[1] - model.aabb[0]))
+        self.depth_sigma = config.depth_sigma * diagonal
         self.eval_set = eval_set
         self.checkpoint_path = checkpoint_path
         self.log_fn = log_fn or (lambda rec: None)
@@ -202,7 +266,18 @@ class Trainer:
             loss = loss + self.cfg.tv_weight * grid.smoothness()
         if grid is not None and self.l1_weight > 0:
             loss = loss + self.l1_weight * grid.l1()
+        if self.depth is not None:
+            loss = loss + self.cfg.depth_weight * self._depth_term(progress)
         return loss, float(mse.detach()), out.n_samples
+
+    def _depth_term(self, progress: float) -> torch.Tensor:
+        b = self.depth
+        j = torch.randint(0, b.depth.shape[0], (self.cfg.depth_rays,), generator=self.generator).to(self.device)
+        m = self.model
+        with torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=self.cfg.precision == "bf16"):
+            w, t, delta = ray_weights(m.field, b.origins[j], b.dirs[j], m.step, m.occupancy, progress, True,
+                                      self.generator, m.max_samples, b.near[j], b.far[j])
+        return depth_loss(w, t, delta, b.depth[j], self.depth_sigma)
 
     def _finite_grads(self) -> bool:
         grads = [p.grad for p in self.model.parameters() if p.grad is not None]

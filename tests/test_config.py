@@ -146,7 +146,9 @@ def test_other_wrong_types_name_the_key(item, key):
                                        ("mesh.resolution=4", "mesh.resolution"),
                                        ("mesh.max_faces=-1", "mesh.max_faces"), ("mesh.max_faces=3", "mesh.max_faces"),
                                        ("views.strategy=best", "views.strategy"),
-                                       ("train.device=tpu", "train.device")])
+                                       ("train.device=tpu", "train.device"),
+                                       ("train.depth_weight=-1", "train.depth_weight"),
+                                       ("train.depth_sigma=0", "train.depth_sigma")])
 def test_out_of_range_values_name_the_key(item, key):
     """Values of the right type but outside what the stages accept (non-positive counts, too small
     a mesh grid or face budget, an unknown choice) are refused with the key named."""

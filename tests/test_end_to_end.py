@@ -15,6 +15,7 @@ import re
 import shutil
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 import torch
@@ -68,6 +69,7 @@ def test_run_exits_zero_and_runs_every_stage(e2e, helpers):
     assert "no structure from motion" in res.out
     train = json.loads((e2e["out"] / "train" / "train.json").read_text())
     assert train["steps"] == 60
+    assert "depth loss: none, the input has no sparse points of structure from motion in the box" in train["left_out"]
 
 
 def test_metrics_per_heldout_view(e2e):
@@ -94,7 +96,6 @@ def test_metrics_per_heldout_view(e2e):
 def test_mesh_has_vertex_colours(e2e):
     """mesh.ply loads with trimesh, has faces, and carries per-vertex colours (not the loader's
     default grey)."""
-    import numpy as np
     import trimesh
 
     mesh = trimesh.load(e2e["out"] / "mesh" / "mesh.ply", process=False)
@@ -416,3 +417,10 @@ def test_photos_end_to_end_with_sfm(photos_run, helpers):
     assert metrics["n_views"] == len(views["heldout"]) and math.isfinite(metrics["mean"]["psnr"])
     page = (out / "report" / "report.html").read_text()
     assert f"registered <b>{poses['registered']} of 12</b>" in page
+    # the tracks of structure from motion reach the depth loss: (camera, point) pairs that index the
+    # registered cameras and the sparse points, a few per point
+    obs, points = np.load(out / "frame" / "observations.npy"), np.load(out / "frame" / "points.npy")
+    assert obs.shape[1] == 2 and len(obs) >= 2 * len(points) > 0
+    assert obs[:, 0].max() < poses["registered"] and obs[:, 1].max() < len(points)
+    assert "depth loss:" in res.out and "rays through the sparse points" in res.out
+    assert not any(x.startswith("depth loss") for x in json.loads((out / "train" / "train.json").read_text())["left_out"])

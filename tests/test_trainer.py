@@ -12,7 +12,7 @@ from rtrf.camera_paths import look_at
 from rtrf.cameras import Cameras
 from rtrf.field import FieldConfig
 from rtrf.model import SceneModel, load_model, save_model
-from rtrf.trainer import CHECKPOINT_FORMAT, RayBank, TrainConfig, Trainer
+from rtrf.trainer import CHECKPOINT_FORMAT, DepthBank, RayBank, TrainConfig, Trainer, depth_loss
 
 BOX = torch.tensor([[-1.0, -1.0, -1.0], [1.0, 1.0, 1.0]])
 
@@ -255,3 +255,69 @@ def test_random_background_teaches_a_transparent_scene_to_stay_empty():
         else:
             assert all(b is None for b in seen)
     assert acc["random"] < 0.1 and acc["white"] > 0.5, acc
+
+
+def _weights_at(t: torch.Tensor, mass: dict[float, float]) -> torch.Tensor:
+    """(1, S) weights with `mass[d]` on the slot nearest each distance d."""
+    w = torch.zeros(1, t.shape[1])
+    for d, m in mass.items():
+        w[0, int(torch.argmin((t[0] - d).abs()))] += m
+    return w
+
+
+def test_depth_loss_is_lowest_with_the_opacity_at_the_point():
+    """A ray of 100 slots 0.02 apart whose point is at 1.0 (sigma 0.03): all its opacity at the point
+    costs least; the same opacity on fog in front, on a surface behind, or a ray that sees nothing
+    cost more; zero weights stay finite; the loss matches its formula on one slot."""
+    t = (torch.arange(100) * 0.02 + 0.01)[None]
+    delta = torch.full_like(t, 0.02)
+    depth = torch.tensor([1.0])
+    loss = {name: float(depth_loss(_weights_at(t, m), t, delta, depth, 0.03)) for name, m in {
+        "at the point": {1.0: 0.95}, "fog in front": {0.3: 0.3, 0.6: 0.3, 1.0: 0.35},
+        "surface behind": {1.3: 0.95}, "nothing": {}}.items()}
+    assert loss["at the point"] < min(loss["fog in front"], loss["surface behind"], loss["nothing"]), loss
+    assert all(math.isfinite(v) and v >= 0 for v in loss.values())
+    one = torch.zeros(1, 100)
+    one[0, 49] = 0.5                                       # t = 0.99
+    g = torch.exp(-0.5 * ((t - 1.0) / 0.03) ** 2) / (0.03 * math.sqrt(2 * math.pi))
+    expected = float((-torch.log(one + 1e-5) * g * delta).sum())
+    assert float(depth_loss(one, t, delta, depth, 0.03)) == pytest.approx(expected, rel=1e-6)
+
+
+def test_depth_bank_rays_end_at_their_points_and_skip_points_outside():
+    """Each kept observation gives a unit ray from its camera whose depth reaches the point; points
+    outside the box or nearer than the camera's near bound are left out; no observation: None."""
+    cams = _cameras().with_bounds(np.array([0.5, 0.5]), np.array([6.0, 6.0]))
+    points = np.array([[0.2, 0.1, 0.0], [0.0, -0.5, 0.3], [5.0, 0.0, 0.0]])       # the last: outside
+    obs = np.array([[0, 0], [1, 0], [1, 1], [0, 2]])
+    b = DepthBank.from_points(cams, points, obs, BOX.numpy())
+    assert len(b.depth) == 3
+    np.testing.assert_allclose(torch.linalg.norm(b.dirs, dim=1).numpy(), 1.0, atol=1e-6)
+    ends = (b.origins + b.dirs * b.depth[:, None]).numpy()
+    np.testing.assert_allclose(ends, points[[0, 0, 1]], atol=1e-5)
+    assert bool((b.far > b.depth).all()) and bool((b.near < b.depth).all())
+    near = cams.with_bounds(np.array([5.0, 5.0]), np.array([9.0, 9.0]))
+    assert DepthBank.from_points(near, points, obs, BOX.numpy()) is None
+    assert DepthBank.from_points(cams, points, np.zeros((0, 2), np.int64), BOX.numpy()) is None
+
+
+def test_depth_loss_pulls_the_surface_to_the_sparse_points():
+    """Grey images from 2 cameras and sparse points on the plane x = 0.3 seen from them: with the depth
+    loss, the rays through the points end (median) within 0.12 units of them after 200 steps, and
+    less than half as far as the same start trained without it (grey is explained by fog anywhere)."""
+    cams = _cameras().with_bounds(np.array([1.0, 1.0]), np.array([6.0, 6.0]))
+    grey = [np.full((16, 16, 3), 0.5, np.float32) for _ in range(2)]
+    bank = RayBank.from_images(cams, grey)
+    yz = np.stack(np.meshgrid(np.linspace(-0.6, 0.6, 7), np.linspace(-0.6, 0.6, 7)), -1).reshape(-1, 2)
+    points = np.column_stack([np.full(len(yz), 0.3), yz])
+    obs = np.array([(c, p) for c in range(2) for p in range(len(points))])
+    depth = DepthBank.from_points(cams, points, obs, BOX.numpy())
+    err = {}
+    for weight in (0.0, 0.5):
+        model = _model(seed=2)
+        Trainer(model, _cfg(iters=200, occupancy_at=[], upsample_at=[], lr_net=1e-2, depth_weight=weight,
+                            depth_rays=64), bank, depth=depth).train()
+        with torch.no_grad():
+            out = model.render(depth.origins, depth.dirs, near=depth.near, far=depth.far)
+        err[weight] = float((out.depth / out.acc.clamp(min=1e-6) - depth.depth).abs().median())
+    assert err[0.5] < min(0.12, 0.5 * err[0.0]), err

@@ -97,9 +97,11 @@ def build_stages(plan: Plan) -> list[Stage]:
               ["pillow"] + (["opencv-contrib-python-headless"] if plan.kind == "video" else []), hashes_source=True),
     ]
     if sfm:
-        stages.append(Stage("poses", 2, ["ingest"], poses_params, poses, ["pycolmap"]))
+        # version 3: observations.npy (which photo saw which sparse point)
+        stages.append(Stage("poses", 3, ["ingest"], poses_params, poses, ["pycolmap"]))
     stages += [
-        Stage("frame", 2, [img], lambda p: asdict(p.config.frame),
+        # version 3: passes observations.npy on
+        Stage("frame", 3, [img], lambda p: asdict(p.config.frame),
               lambda ctx: run_frame(ctx.inputs[img], ctx.out, ctx.params, ctx.log)),
         Stage("views", 1, ["frame", img], lambda p: dict(asdict(p.config.views), seed=p.config.seed),
               lambda ctx: run_views(ctx.inputs["frame"], ctx.inputs[img], ctx.out, ctx.params, ctx.log),

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import json
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -139,6 +140,8 @@ def run_frame(cameras_entry: Path, out: Path, params: dict, log) -> dict:
     if points is not None:
         points_norm = points @ t[:3, :3].T + t[:3, 3]
         np.save(out / "points.npy", points_norm)
+        if (cameras_entry / "observations.npy").exists():  # which camera saw which point (the depth loss)
+            shutil.copyfile(cameras_entry / "observations.npy", out / "observations.npy")
         near, far = camera_bounds(norm, points_norm)
         norm = norm.with_bounds(near, far)
         known = near > 0

@@ -26,6 +26,7 @@ def run_poses(ingest_entry: Path, out: Path, work: Path, options: SfmOptions, lo
                       {"format": "photos", "background": "none", "split": [""] * len(frame_names)})
     np.save(out / "points.npy", result.points.astype(np.float64))
     np.save(out / "point_colors.npy", result.point_colors.astype(np.uint8))
+    np.save(out / "observations.npy", result.observations)
     attempts = [{k: v for k, v in a.items() if k != "seconds"} for a in result.attempts]
     timings = {"steps": result.timings, "attempts": {a["name"]: a.get("seconds") for a in result.attempts}}
     (out / TIMINGS).write_text(json.dumps(timings, indent=1, default=float))

@@ -13,16 +13,21 @@ from tqdm import tqdm
 from rtrf.encoding import resolution_for_voxels
 from rtrf.field import FieldConfig
 from rtrf.model import SceneModel, save_model
-from rtrf.trainer import RayBank, TrainConfig, Trainer, TrainingDiverged
+from rtrf.trainer import DepthBank, RayBank, TrainConfig, Trainer, TrainingDiverged
 
 from ..errors import PipelineError
 from .common import background_for, load_views, pick_device, read_json, set_threads
 from .frame import load_scene
 
 
-def left_out(field_cfg: FieldConfig, background: str, scene: dict) -> list[str]:
+def left_out(field_cfg: FieldConfig, background: str, scene: dict, train_cfg: TrainConfig,
+             depth: DepthBank | None) -> list[str]:
     """What this scene's model does without, and why."""
     out = []
+    if train_cfg.depth_weight <= 0:
+        out.append("depth loss: off (train.depth_weight is 0)")
+    elif depth is None:
+        out.append("depth loss: none, the input has no sparse points of structure from motion in the box")
     if field_cfg.curriculum_start == field_cfg.curriculum_end:
         out.append("channel curriculum: off in this configuration (start == end)")
     if background != "learned":
@@ -32,6 +37,18 @@ def left_out(field_cfg: FieldConfig, background: str, scene: dict) -> list[str]:
     if not field_cfg.use_planes:
         out.append("plane features: off (coordinate MLP only)")
     return out
+
+
+def sparse_depth(frame_entry: Path, train_cams, train_index: list[int], aabb: np.ndarray) -> DepthBank | None:
+    """Rays of the training views through the sparse points they observed (frame's points.npy and
+    observations.npy, written for photos), or None for an input without them."""
+    points, observations = frame_entry / "points.npy", frame_entry / "observations.npy"
+    if not (points.exists() and observations.exists()):
+        return None
+    obs = np.load(observations)
+    position = {int(i): k for k, i in enumerate(train_index)}
+    obs = np.array([(position[int(c)], p) for c, p in obs if int(c) in position], np.int64).reshape(-1, 2)
+    return DepthBank.from_points(train_cams, np.load(points), obs, aabb)
 
 
 def run_train(frame_entry: Path, views_entry: Path, image_entry: Path, out: Path, work: Path,
@@ -63,7 +80,9 @@ def run_train(frame_entry: Path, views_entry: Path, image_entry: Path, out: Path
         with open(log_path, "a") as f:
             f.write(json.dumps(rec) + "\n")
 
-    trainer = Trainer(model, train_cfg, RayBank.from_images(train_cams, images), eval_set, ckpt, append, device)
+    depth = sparse_depth(frame_entry, train_cams, views["train_index"], np.asarray(scene["aabb"]))
+    trainer = Trainer(model, train_cfg, RayBank.from_images(train_cams, images), eval_set, ckpt, append, device,
+                      depth)
     if trainer.load_checkpoint(ckpt):
         log(f"resumed from checkpoint at step {trainer.step}")
         if log_path.exists():  # drop what the killed run logged after its last checkpoint
@@ -76,8 +95,11 @@ def run_train(frame_entry: Path, views_entry: Path, image_entry: Path, out: Path
     budget = f"{train_cfg.time_budget_s:.0f} s budget" if train_cfg.time_budget_s > 0 else f"{train_cfg.iters} steps"
     log(f"{len(images)} views at {int(train_cams.width[0])}x{int(train_cams.height[0])}, {budget}, "
         f"{n_params:,} parameters, background {background}, device {device}")
-    for line in left_out(field_cfg, background, scene):
+    for line in left_out(field_cfg, background, scene, train_cfg, depth):
         log(f"left out: {line}")
+    if trainer.depth is not None:
+        log(f"depth loss: {len(depth.depth):,} rays through the sparse points the training views observed, "
+            f"weight {train_cfg.depth_weight:g}")
     if random_bg:
         log(f"training background: a random colour per ray (masked images; evaluation over {background})")
     total = train_cfg.iters if train_cfg.time_budget_s <= 0 else 1000
@@ -113,7 +135,7 @@ def run_train(frame_entry: Path, views_entry: Path, image_entry: Path, out: Path
                "samples_per_ray": float(np.mean([r["samples_per_ray"] for r in steps])) if steps else None,
                "skipped_steps": trainer.skipped, "background": background,
                "training_background": "random per ray" if random_bg else background, "device": str(device),
-               "resolution": model.resolution, "left_out": left_out(field_cfg, background, scene),
+               "resolution": model.resolution, "left_out": left_out(field_cfg, background, scene, train_cfg, depth),
                "image_size": [int(train_cams.width[0]), int(train_cams.height[0])]}
     (out / "train.json").write_text(json.dumps(summary, indent=1))
     log(f"{trainer.step} steps in {trainer.elapsed:.0f} s, train PSNR {summary['final_train_psnr'] or float('nan'):.2f} dB"
