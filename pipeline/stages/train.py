@@ -46,9 +46,10 @@ def sparse_depth(frame_entry: Path, train_cams, train_index: list[int], aabb: np
     if not (points.exists() and observations.exists()):
         return None
     obs = np.load(observations)
-    position = {int(i): k for k, i in enumerate(train_index)}
-    obs = np.array([(position[int(c)], p) for c, p in obs if int(c) in position], np.int64).reshape(-1, 2)
-    return DepthBank.from_points(train_cams, np.load(points), obs, aabb)
+    position = np.full(max(max(train_index, default=0), int(obs[:, 0].max(initial=0))) + 1, -1)  # scene index -> view
+    position[train_index] = np.arange(len(train_index))
+    k = position[obs[:, 0]]
+    return DepthBank.from_points(train_cams, np.load(points), np.column_stack([k, obs[:, 1]])[k >= 0], aabb)
 
 
 def run_train(frame_entry: Path, views_entry: Path, image_entry: Path, out: Path, work: Path,
