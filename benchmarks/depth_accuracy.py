@@ -13,7 +13,7 @@ import torch
 import trimesh
 from scipy.spatial import cKDTree
 
-from benchmarks.mesh_accuracy import to_true_frame
+from benchmarks.mesh_accuracy import normalized_to_capture, to_true_frame
 from pipeline.stages.common import load_trained, read_json
 from pipeline.stages.frame import load_scene
 from pipeline.stages.mesh import depth_points
@@ -21,15 +21,15 @@ from pipeline.stages.mesh import depth_points
 
 def main(run: Path, cap: Path) -> dict:
     to_true, truth, diag, _, _ = to_true_frame(run, cap)
-    scene, cams = load_scene(run / "frame")
+    _, cams = load_scene(run / "frame")
     model, _ = load_trained(run / "train", torch.device("cpu"))
     views = read_json(run / "views" / "views.json")
     tree = cKDTree(trimesh.sample.sample_surface(truth, 1_000_000, seed=0)[0])
-    inv = np.linalg.inv(np.asarray(scene["normalized_from_capture"]))
+    to_capture = normalized_to_capture(run)
     out = {}
     for name, index in (("train", views["train_index"]), ("heldout", views["heldout_index"][::4])):
         p = depth_points(model, cams, index)
-        d = tree.query(to_true(p @ inv[:3, :3].T + inv[:3, 3]))[0] / diag
+        d = tree.query(to_true(to_capture(p)))[0] / diag
         out[name] = {"opaque_pixels": len(p), "median": float(np.median(d)), "mean": float(d.mean()),
                      "within_1_percent": float((d < 0.01).mean())}
     return out

@@ -96,6 +96,12 @@ def to_true_frame(run: Path, cap: Path):
     return (lambda x: s * x @ rot.T + t), truth, diag, true_cams, true_names
 
 
+def normalized_to_capture(run: Path):
+    """Map: points (N, 3) in the run's normalised frame (its model's) -> the capture frame."""
+    m = np.linalg.inv(np.asarray(json.loads((run / "frame" / "scene.json").read_text())["normalized_from_capture"]))
+    return lambda x: x @ m[:3, :3].T + m[:3, 3]
+
+
 def main(run: Path, cap: Path) -> dict:
     to_true, truth, diag, true_cams, true_names = to_true_frame(run, cap)
     mesh = trimesh.load(run / "mesh" / "mesh.ply", process=False)

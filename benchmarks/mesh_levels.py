@@ -4,33 +4,29 @@
 should be near the best of these. Alpha is the opacity of one grid step (the cell diagonal), as in
 `mesh.level_alpha`; the meshes are not coloured.
 """
-import json
 import sys
 from pathlib import Path
 
 import numpy as np
 import torch
 import trimesh
-from skimage.measure import marching_cubes
 
-from benchmarks.mesh_accuracy import to_true_frame
+from benchmarks.mesh_accuracy import normalized_to_capture, to_true_frame
 from pipeline.stages.common import load_trained
 from pipeline.stages.mesh import occupied_density
-from rtrf.mesh import _drop_floaters, density_grid, density_to_alpha_, fscore, grid_spacing
+from rtrf.mesh import density_grid, density_to_alpha_, fscore, grid_spacing, level_surface
 
 
 def main(run: Path, cap: Path, res: int, levels: list[float]) -> None:
     model, _ = load_trained(run / "train", torch.device("cpu"))
-    capture_from_normalized = np.linalg.inv(json.loads((run / "frame" / "scene.json").read_text())["normalized_from_capture"])
+    to_capture = normalized_to_capture(run)
     to_true, truth, diag, _, _ = to_true_frame(run, cap)
     box = model.aabb.cpu().numpy()
     spacing = grid_spacing(box, res)
     alpha = density_to_alpha_(density_grid(occupied_density(model), box, res), float(np.linalg.norm(spacing)))
     for level in levels:
-        verts, faces, _, _ = marching_cubes(alpha, level=level, spacing=tuple(spacing), gradient_direction="ascent")
-        mesh, *_ = _drop_floaters(trimesh.Trimesh(verts + box[0], faces, process=False), 0.02)
-        v = mesh.vertices @ capture_from_normalized[:3, :3].T + capture_from_normalized[:3, 3]
-        f = fscore(trimesh.Trimesh(to_true(v), mesh.faces, process=False), truth, 0.01 * diag)
+        mesh = level_surface(alpha, level, box[0], spacing)
+        f = fscore(trimesh.Trimesh(to_true(to_capture(mesh.vertices)), mesh.faces, process=False), truth, 0.01 * diag)
         print(f"alpha {level:g}: {len(mesh.faces):,} faces, precision {f['precision']:.3f}, "
               f"recall {f['recall']:.3f}, F-score {f['fscore']:.3f}")
 

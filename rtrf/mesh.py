@@ -284,6 +284,19 @@ CALIBRATION_RESOLUTION = 128
 """`choose_level` meshes every k-th grid vertex, k = max(1, R // 128), so a try costs a 128^3 grid at most."""
 
 
+def level_surface(alpha: np.ndarray, level: float, origin, spacing,
+                  min_component_fraction: float = 0.02) -> trimesh.Trimesh:
+    """The floater-free surface alpha = `level` of a grid, uncoloured: marching cubes (outward
+    winding) on alpha (Rx, Ry, Rz), vertex [0, 0, 0] at world point `origin` (3,), `spacing` (3,)
+    world units between vertices, then `_drop_floaters` as `extract_mesh` drops them."""
+    from skimage.measure import marching_cubes
+
+    verts, faces, _, _ = marching_cubes(alpha, level=float(level), spacing=tuple(float(x) for x in spacing),
+                                        gradient_direction="ascent")
+    mesh = trimesh.Trimesh(verts.astype(np.float64) + np.asarray(origin, np.float64), faces, process=False)
+    return _drop_floaters(mesh, min_component_fraction)[0]
+
+
 def choose_level(alpha: np.ndarray, origin, spacing, surface_points: np.ndarray,
                  min_component_fraction: float = 0.02, candidates=LEVEL_CANDIDATES,
                  n_samples: int = 50000, seed: int = 0) -> dict:
@@ -304,7 +317,6 @@ def choose_level(alpha: np.ndarray, origin, spacing, surface_points: np.ndarray,
     "precision", "recall", "fscore", "faces"}]}.
     """
     from scipy.spatial import cKDTree
-    from skimage.measure import marching_cubes
 
     points = np.asarray(surface_points, np.float64).reshape(-1, 3)
     k = max(1, max(alpha.shape) // CALIBRATION_RESOLUTION)
@@ -317,10 +329,7 @@ def choose_level(alpha: np.ndarray, origin, spacing, surface_points: np.ndarray,
     for level in candidates:
         if not lo < level < hi:
             continue
-        verts, faces, _, _ = marching_cubes(coarse, level=float(level), spacing=tuple(coarse_spacing),
-                                            gradient_direction="ascent")
-        mesh = trimesh.Trimesh(verts.astype(np.float64) + np.asarray(origin, np.float64), faces, process=False)
-        mesh = _drop_floaters(mesh, min_component_fraction)[0]
+        mesh = level_surface(coarse, level, origin, coarse_spacing, min_component_fraction)
         samples, _ = trimesh.sample.sample_surface(mesh, int(n_samples), seed=seed)
         tried.append({"level": float(level), **point_fscore(samples, points, tolerance, tree),
                       "faces": int(len(mesh.faces))})

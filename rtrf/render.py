@@ -124,6 +124,20 @@ class RenderOutput:
     n_samples: int
 
 
+def _weighed_samples(field, origins: torch.Tensor, dirs: torch.Tensor, step: float,
+                     occupancy: OccupancyGrid | None, progress: float | None, jitter: bool,
+                     generator: torch.Generator | None, max_samples: int, near, far
+                     ) -> tuple[Samples, torch.Tensor, torch.Tensor] | None:
+    """`sample_rays`, the field at the samples and their volume-rendering weights: (packed Samples,
+    features (M, feature_dim), weights (R, S)), or None when no ray has a sample."""
+    s = sample_rays(origins, dirs, field.aabb, step, occupancy, jitter, generator, max_samples, near, far)
+    if s.ray.numel() == 0:
+        return None
+    r = origins.shape[0]
+    sigma, feats = field.query(s.xyz, progress)
+    return s, feats, composite_weights(scatter_dense(sigma, s, r), scatter_dense(s.delta, s, r))
+
+
 def render_rays(field, background, origins: torch.Tensor, dirs: torch.Tensor, step: float,
                 occupancy: OccupancyGrid | None = None, progress: float | None = None,
                 jitter: bool = False, generator: torch.Generator | None = None,
@@ -136,13 +150,13 @@ def render_rays(field, background, origins: torch.Tensor, dirs: torch.Tensor, st
     rule; weights are detached for the selection only).
     """
     r = origins.shape[0]
-    s = sample_rays(origins, dirs, field.aabb, step, occupancy, jitter, generator, max_samples, near, far)
+    marched = _weighed_samples(field, origins, dirs, step, occupancy, progress, jitter, generator, max_samples,
+                               near, far)
     bg = background(dirs) if background_rgb is None else background_rgb
-    if s.ray.numel() == 0:
+    if marched is None:
         zeros = origins.new_zeros(r)
         return RenderOutput(bg, zeros, zeros, 0)
-    sigma, feats = field.query(s.xyz, progress)
-    weights = composite_weights(scatter_dense(sigma, s, r), scatter_dense(s.delta, s, r))
+    s, feats, weights = marched
     w = weights[s.ray, s.slot]
     use = w.detach() > color_threshold
     rgb_s = torch.zeros(s.ray.shape[0], 3, device=origins.device, dtype=torch.float32)
@@ -167,13 +181,13 @@ def ray_weights(field, origins: torch.Tensor, dirs: torch.Tensor, step: float,
     Returns weights, t, delta (R, S): the volume-rendering weight of each sample slot, its distance
     along the ray and its segment length (world units; 0 at slots that hold no sample)."""
     r = origins.shape[0]
-    s = sample_rays(origins, dirs, field.aabb, step, occupancy, jitter, generator, max_samples, near, far)
-    if s.ray.numel() == 0:
+    marched = _weighed_samples(field, origins, dirs, step, occupancy, progress, jitter, generator, max_samples,
+                               near, far)
+    if marched is None:
         zeros = origins.new_zeros(r, 1)
         return zeros, zeros, zeros
-    sigma, _ = field.query(s.xyz, progress)
-    delta = scatter_dense(s.delta, s, r)
-    return composite_weights(scatter_dense(sigma, s, r), delta), scatter_dense(s.t, s, r), delta
+    s, _, weights = marched
+    return weights, scatter_dense(s.t, s, r), scatter_dense(s.delta, s, r)
 
 
 @torch.no_grad()

@@ -255,7 +255,7 @@ class Trainer:
             bg = torch.rand(idx.shape[0], 3, generator=self.generator).to(self.device)
             a = self.rays.alpha[idx, None]
             target = target + bg * (1 - a)
-        with torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=self.cfg.precision == "bf16"):
+        with self._autocast():
             out = self.model.render(self.rays.origins[idx], self.rays.dirs[idx], progress, jitter=True,
                                     generator=self.generator, near=self.rays.near[idx], far=self.rays.far[idx],
                                     background_rgb=bg)
@@ -270,11 +270,15 @@ class Trainer:
             loss = loss + self.cfg.depth_weight * self._depth_term(progress)
         return loss, float(mse.detach()), out.n_samples
 
+    def _autocast(self):
+        """bfloat16 autocast around the network with `precision` bf16, a no-op with float32."""
+        return torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=self.cfg.precision == "bf16")
+
     def _depth_term(self, progress: float) -> torch.Tensor:
         b = self.depth
         j = torch.randint(0, b.depth.shape[0], (self.cfg.depth_rays,), generator=self.generator).to(self.device)
         m = self.model
-        with torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=self.cfg.precision == "bf16"):
+        with self._autocast():
             w, t, delta = ray_weights(m.field, b.origins[j], b.dirs[j], m.step, m.occupancy, progress, True,
                                       self.generator, m.max_samples, b.near[j], b.far[j])
         return depth_loss(w, t, delta, b.depth[j], self.depth_sigma)
