@@ -79,6 +79,8 @@ class MeshConfig:
     level_alpha: float = 0.0              # iso-level on alpha = 1 - exp(-sigma * cell diagonal); 0 = chosen
                                           # per scene from the training views' rendered depth
     min_component_fraction: float = 0.02  # drop connected components with fewer faces than this fraction
+    fill_radius: float = 0.015            # fill the inside of closed surfaces (no inner walls of hollow shells),
+                                          # closing gaps up to 2x this fraction of the box diagonal; 0 = off
     max_faces: int = 0                    # 0 = keep every face; else quadric decimation to at most this many faces
     frame: str = "capture"                # capture (the input's own frame) | normalized
 
@@ -201,6 +203,9 @@ def _check(cfg: Config) -> None:
     if not 0 <= cfg.train.depth_weight < math.inf:
         raise PipelineError(f"config key 'train.depth_weight' is {cfg.train.depth_weight}",
                             "use 0 (no depth loss) or a positive weight (default 0.001)")
+    if not 0 <= cfg.mesh.fill_radius < 0.5:
+        raise PipelineError(f"config key 'mesh.fill_radius' is {cfg.mesh.fill_radius}",
+                            "use 0 (no fill) or a fraction of the box diagonal below 0.5 (default 0.015)")
     if cfg.mesh.resolution < 8:
         raise PipelineError(f"config key 'mesh.resolution' is {cfg.mesh.resolution}", "use at least 8 (default 256)")
     if cfg.mesh.max_faces < 0 or 0 < cfg.mesh.max_faces < 4:

@@ -25,8 +25,16 @@ diagonal (world units), and can be set to the renderer's step size instead. A fi
 a clean field; sparse views leave thin fog that a low level meshes, so `choose_level` picks the
 level against points known to lie on the surface.
 
-Memory: the only grid-sized array is one float32 (R, R, R) grid (512 MB at 512^3), converted to
-alpha in place; points are generated and evaluated in chunks of `chunk` points.
+A radiance field only needs an opaque shell where the views see a surface: inside an object the
+density it learns is low, and marching cubes then meshes the shell's inner wall too (the inside of
+every solid object, a second surface a few cells behind the first). `interior` finds the voxels
+enclosed by the solid, after closing the small gaps through which such a hollow leaks to the
+outside, and `extract_mesh` fills them, so that the mesh is the outer surface only.
+
+Memory: the grid-sized arrays are one float32 (R, R, R) grid (512 MB at 512^3), converted to
+alpha in place, and, for the interior fill, a few boolean grids and one int32 label grid
+(R^3 bytes each, 4 R^3 for the labels); points are generated and evaluated in chunks of `chunk`
+points.
 """
 from __future__ import annotations
 
@@ -284,13 +292,71 @@ CALIBRATION_RESOLUTION = 128
 """`choose_level` meshes every k-th grid vertex, k = max(1, R // 128), so a try costs a 128^3 grid at most."""
 
 
-def level_surface(alpha: np.ndarray, level: float, origin, spacing,
-                  min_component_fraction: float = 0.02) -> trimesh.Trimesh:
-    """The floater-free surface alpha = `level` of a grid, uncoloured: marching cubes (outward
-    winding) on alpha (Rx, Ry, Rz), vertex [0, 0, 0] at world point `origin` (3,), `spacing` (3,)
-    world units between vertices, then `_drop_floaters` as `extract_mesh` drops them."""
+def interior(solid: np.ndarray, radius: int, free: np.ndarray | None = None) -> np.ndarray:
+    """The voxels that `solid` encloses: bool (Rx, Ry, Rz), true where a voxel is not solid and
+    cannot be reached through free space from the grid's border or from a `free` voxel.
+
+    solid: bool (Rx, Ry, Rz). radius: voxels; before the search every gap in the solid up to
+    2 x radius voxels wide is closed (the solid dilated by a 6-connected ball of `radius`), and the
+    space reached is then grown back by `radius` through free space only, so a hollow that leaks
+    through a small hole counts as enclosed while open space keeps its shape up to the solid.
+    free: (K, 3) int voxel indices known to be empty space (the cameras' positions): space
+    connected to them is never enclosed, so a capture taken inside a room keeps its room.
+    Space beyond the grid counts as open, so a solid that fills the grid's border still has an
+    outside.
+    """
+    from scipy import ndimage
+
+    ball = ndimage.generate_binary_structure(3, 1)
+    pad = radius + 1                   # space beyond the grid is open: the closing cannot seal against its border
+    solid = np.pad(solid, pad)
+    closed = ndimage.binary_dilation(solid, ball, iterations=radius) if radius > 0 else solid
+    labels, n = ndimage.label(~closed)
+    del closed
+    reached = np.zeros(n + 1, bool)
+    for face in (labels[0], labels[-1], labels[:, 0], labels[:, -1], labels[:, :, 0], labels[:, :, -1]):
+        reached[face.ravel()] = True
+    if free is not None and len(free):
+        f = np.asarray(free, np.int64) + pad
+        reached[labels[f[:, 0], f[:, 1], f[:, 2]]] = True
+    reached[0] = False   # label 0: the (closed) solid
+    outside = reached[labels]
+    del labels
+    if radius > 0:
+        outside = ndimage.binary_dilation(outside, ball, iterations=radius, mask=~solid)
+    crop = slice(pad, -pad)
+    return (~solid & ~outside)[crop, crop, crop]
+
+
+def fill_interior_(alpha: np.ndarray, level: float, origin, spacing, fill_radius: float,
+                   free_points: np.ndarray | None = None) -> int:
+    """Fill the inside of the surface alpha = `level` in place: alpha (Rx, Ry, Rz), vertex [0, 0, 0]
+    at world point `origin` (3,), `spacing` (3,) world units between vertices, set to 1 where
+    `interior` holds for alpha > level, with gaps closed up to 2 x `fill_radius` (world units; at
+    least one voxel) and the world points `free_points` (K, 3) kept open. Returns the voxels filled."""
+    radius = max(1, int(round(fill_radius / float(np.max(spacing))))) if fill_radius > 0 else 0
+    free = None
+    if free_points is not None:
+        ijk = np.rint((np.asarray(free_points, np.float64).reshape(-1, 3) - np.asarray(origin, np.float64))
+                      / np.asarray(spacing, np.float64)).astype(np.int64)
+        free = ijk[np.all((ijk >= 0) & (ijk < np.asarray(alpha.shape)), axis=1)]
+    inner = interior(alpha > level, radius, free)
+    alpha[inner] = 1.0
+    return int(inner.sum())
+
+
+def level_surface(alpha: np.ndarray, level: float, origin, spacing, min_component_fraction: float = 0.02,
+                  fill_radius: float | None = None, free_points: np.ndarray | None = None) -> trimesh.Trimesh:
+    """The floater-free surface alpha = `level` of a grid, uncoloured, as `extract_mesh` makes it:
+    the interior filled (`fill_interior_` with `fill_radius` world units and `free_points`; None:
+    no fill) on a copy, marching cubes (outward winding) on alpha (Rx, Ry, Rz), vertex [0, 0, 0]
+    at world point `origin` (3,), `spacing` (3,) world units between vertices, then
+    `_drop_floaters`."""
     from skimage.measure import marching_cubes
 
+    if fill_radius is not None:
+        alpha = alpha.copy()
+        fill_interior_(alpha, level, origin, spacing, fill_radius, free_points)
     verts, faces, _, _ = marching_cubes(alpha, level=float(level), spacing=tuple(float(x) for x in spacing),
                                         gradient_direction="ascent")
     mesh = trimesh.Trimesh(verts.astype(np.float64) + np.asarray(origin, np.float64), faces, process=False)
@@ -299,15 +365,21 @@ def level_surface(alpha: np.ndarray, level: float, origin, spacing,
 
 def choose_level(alpha: np.ndarray, origin, spacing, surface_points: np.ndarray,
                  min_component_fraction: float = 0.02, candidates=LEVEL_CANDIDATES,
-                 n_samples: int = 50000, seed: int = 0) -> dict:
+                 n_samples: int = 50000, seed: int = 0, fill_radius: float | None = None,
+                 free_points: np.ndarray | None = None, checkable: Callable | None = None) -> dict:
     """The alpha level whose surface best agrees with points known to lie on the surface.
 
     alpha: (Rx, Ry, Rz) grid of alpha (the opacity of one grid step); origin (3,): the world
         position of vertex [0, 0, 0]; spacing (3,): world units between vertices.
     surface_points: (M, 3) world points on the surface, e.g. where the training views' rendered
-        depth puts it (`pipeline.stages.mesh.depth_points`).
+        depth puts it (`pipeline.stages.mesh.rendered_surface`).
+    checkable: (points (N, 3), tolerance) -> (N,) bool, the surface points that the views behind
+        `surface_points` can check (in view, not behind what they see); precision counts only those,
+        so a surface no view sees (under the scene, inside an object) is not taken for fog. None:
+        every point counts.
     Every candidate strictly between the grid's smallest and largest alpha is meshed on every k-th
-    vertex (`CALIBRATION_RESOLUTION`), its floaters dropped as `extract_mesh` drops them, and
+    vertex (`CALIBRATION_RESOLUTION`), its interior filled (`fill_radius`, `free_points`) and its
+    floaters dropped as `extract_mesh` fills and drops them, and
     scored by the F-score between `n_samples` points on it and `surface_points` at a tolerance of
     two coarse cell diagonals (precision: its points near a surface point; recall: surface points
     near it). A level too low keeps the fog that sparse views leave in free space (precision
@@ -329,9 +401,10 @@ def choose_level(alpha: np.ndarray, origin, spacing, surface_points: np.ndarray,
     for level in candidates:
         if not lo < level < hi:
             continue
-        mesh = level_surface(coarse, level, origin, coarse_spacing, min_component_fraction)
+        mesh = level_surface(coarse, level, origin, coarse_spacing, min_component_fraction, fill_radius, free_points)
         samples, _ = trimesh.sample.sample_surface(mesh, int(n_samples), seed=seed)
-        tried.append({"level": float(level), **point_fscore(samples, points, tolerance, tree),
+        checked = None if checkable is None else checkable(samples, tolerance)
+        tried.append({"level": float(level), **point_fscore(samples, points, tolerance, tree, checked),
                       "faces": int(len(mesh.faces))})
     best = max(tried, key=lambda t: t["fscore"]) if tried else None
     return {"level": best["level"] if best else None, "fscore": best["fscore"] if best else None,
@@ -342,7 +415,8 @@ def extract_mesh(density_fn: DensityFn, color_fn: ColorFn | None, aabb, resoluti
                  level_alpha: float | None = 0.005, step: float | None = None,
                  min_component_fraction: float = 0.02, max_faces: int | None = None,
                  chunk: int = 2 ** 18, device: torch.device | str = "cpu",
-                 surface_points: np.ndarray | None = None) -> MeshResult:
+                 surface_points: np.ndarray | None = None, fill_radius: float | None = None,
+                 free_points: np.ndarray | None = None, checkable: Callable | None = None) -> MeshResult:
     """Mesh the surface alpha = `level_alpha` of a density field inside `aabb`.
 
     density_fn: (M, 3) float32 world points -> (M,) sigma per world unit (see module doc).
@@ -350,7 +424,8 @@ def extract_mesh(density_fn: DensityFn, color_fn: ColorFn | None, aabb, resoluti
         a uniform grey (`DEFAULT_GREY`).
     aabb: (2, 3) [[min xyz], [max xyz]] world units; resolution: R or (Rx, Ry, Rz) grid vertices.
     level_alpha: iso level on alpha = 1 - exp(-sigma * step) (TensoRF uses 0.005); None: chosen
-        by `choose_level` against `surface_points` ((M, 3) world points on the surface), or
+        by `choose_level` against `surface_points` ((M, 3) world points on the surface, which
+        `checkable` can check, see there), or
         `FALLBACK_LEVEL` when there are none.
     step: world units; None means the length of one grid cell's diagonal,
         ||(max - min) / (R - 1)||. Pass the renderer's step size to match its opacities.
@@ -361,6 +436,9 @@ def extract_mesh(density_fn: DensityFn, color_fn: ColorFn | None, aabb, resoluti
         fast-simplification, raises `DecimationUnavailableError` up front when it is missing);
         None or 0 keeps every face.
     chunk: points per density_fn / color_fn call; device: where the points are made.
+    fill_radius: world units; the inside of the surface is filled (`fill_interior_`, gaps up to
+        2 x fill_radius closed first) so that only the outer surface is meshed; None: no fill.
+    free_points: (K, 3) world points in empty space (the cameras) that the fill keeps open.
 
     Marching cubes runs on the alpha grid with gradient_direction="ascent", so faces wind outward
     (positive volume). A surface that reaches the box's faces is left open there (not
@@ -389,7 +467,8 @@ def extract_mesh(density_fn: DensityFn, color_fn: ColorFn | None, aabb, resoluti
     calibration = None
     if level_alpha is None:
         if surface_points is not None and len(surface_points):
-            calibration = choose_level(alpha, box[0], spacing, surface_points, min_component_fraction)
+            calibration = choose_level(alpha, box[0], spacing, surface_points, min_component_fraction,
+                                       fill_radius=fill_radius, free_points=free_points, checkable=checkable)
         level_alpha = calibration["level"] if calibration and calibration["level"] is not None else FALLBACK_LEVEL
     where = f"in the box {box.tolist()} at resolution {list(res)} (step {step:.4g})"
     if a_max <= level_alpha:
@@ -400,6 +479,8 @@ def extract_mesh(density_fn: DensityFn, color_fn: ColorFn | None, aabb, resoluti
         raise FullFieldError(
             f"no surface: the smallest alpha {where} is {a_min:.4g}, not below the level "
             f"{level_alpha:.4g}; the whole box is occupied (enlarge the box, or raise level_alpha)")
+    filled = None if fill_radius is None else fill_interior_(alpha, level_alpha, box[0], spacing, fill_radius,
+                                                             free_points)
 
     verts, faces, _, _ = marching_cubes(alpha, level=float(level_alpha),
                                         spacing=tuple(float(s) for s in spacing),
@@ -433,6 +514,7 @@ def extract_mesh(density_fn: DensityFn, color_fn: ColorFn | None, aabb, resoluti
         "bounds": np.asarray(mesh.bounds).tolist(),
         "level": float(level_alpha),
         "level_calibration": calibration,
+        "interior_filled_voxels": filled,
         "step": float(step),
         "alpha_min": a_min,
         "alpha_max": a_max,
@@ -561,14 +643,16 @@ def fscore(pred: trimesh.Trimesh, gt: trimesh.Trimesh, threshold: float, n_sampl
 
 
 def point_fscore(pred: np.ndarray, truth: np.ndarray, threshold: float,
-                 truth_tree=None) -> dict[str, float]:
+                 truth_tree=None, checked: np.ndarray | None = None) -> dict[str, float]:
     """Precision (pred points within `threshold` of a truth point), recall (truth points within
     `threshold` of a pred point) and their harmonic mean, of two (N, 3) point sets in world units.
-    truth_tree: a cKDTree of `truth` to reuse. Returns {"precision", "recall", "fscore"}."""
+    truth_tree: a cKDTree of `truth` to reuse. checked: (N,) bool, the pred points precision is
+    taken over (None: all; none checked: precision 1). Returns {"precision", "recall", "fscore"}."""
     from scipy.spatial import cKDTree
 
     tree = cKDTree(truth) if truth_tree is None else truth_tree
-    precision = float(np.mean(tree.query(pred)[0] <= threshold))
+    judged = pred if checked is None else pred[checked]
+    precision = float(np.mean(tree.query(judged)[0] <= threshold)) if len(judged) else 1.0
     recall = float(np.mean(cKDTree(pred).query(truth)[0] <= threshold))
     f = 0.0 if precision + recall == 0 else 2 * precision * recall / (precision + recall)
     return {"precision": precision, "recall": recall, "fscore": float(f)}

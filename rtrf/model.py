@@ -72,7 +72,8 @@ class SceneModel(nn.Module):
 
     @torch.no_grad()
     def render_camera(self, cameras: Cameras, i: int, chunk: int = 16384) -> dict[str, np.ndarray]:
-        """Render camera i: rgb (H, W, 3), depth (H, W) (world units along the ray), acc (H, W)."""
+        """Render camera i: rgb (H, W, 3), depth (H, W) (expected distance x opacity, world units
+        along the ray), median_depth (H, W) (where the opacity reaches 1/2; 0 where it does not), acc (H, W)."""
         device = self.aabb.device
         o, d = cameras.rays(i, device)
         out = render_chunked(self.field, self.background, o, d, self.step, self.occupancy, chunk,
@@ -80,6 +81,7 @@ class SceneModel(nn.Module):
         h, w = int(cameras.height[i]), int(cameras.width[i])
         return {"rgb": out.rgb.reshape(h, w, 3).clamp(0, 1).cpu().numpy(),
                 "depth": out.depth.reshape(h, w).cpu().numpy(),
+                "median_depth": out.median.reshape(h, w).cpu().numpy(),
                 "acc": out.acc.reshape(h, w).cpu().numpy()}
 
     def constructor_args(self) -> dict:

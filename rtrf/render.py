@@ -116,12 +116,14 @@ def scatter_dense(values: torch.Tensor, samples: Samples, n_rays: int) -> torch.
 @dataclass
 class RenderOutput:
     """Per-ray results: rgb (R, 3), depth (R,) expected distance (0 where empty; divide by acc for the surface distance), acc (R,) opacity,
-    n_samples: valid samples evaluated by the network."""
+    n_samples: valid samples evaluated by the network; median (R,): with evaluation rendering, the
+    distance of the sample at which the ray's opacity reaches 1/2 (0 where it never does), else None."""
 
     rgb: torch.Tensor
     depth: torch.Tensor
     acc: torch.Tensor
     n_samples: int
+    median: torch.Tensor | None = None
 
 
 def _weighed_samples(field, origins: torch.Tensor, dirs: torch.Tensor, step: float,
@@ -209,6 +211,7 @@ def render_marching(field, background, origins: torch.Tensor, dirs: torch.Tensor
     trans = torch.ones(r, device=device)
     rgb = torch.zeros(r, 3, device=device)
     depth = torch.zeros(r, device=device)
+    median = torch.zeros(r, device=device)
     n_evaluated = 0
     for s0 in range(0, n, block):
         alive = (hit & (trans > stop_transmittance)).nonzero(as_tuple=True)[0]
@@ -234,10 +237,14 @@ def render_marching(field, background, origins: torch.Tensor, dirs: torch.Tensor
             c = field.color(feats[use], dirs[alive[a_idx[use]]]).float()
             rgb.index_add_(0, alive[a_idx[use]], ws[use, None] * c)
         depth.index_add_(0, alive, (w * t).sum(-1))
+        after = trans[alive, None] - torch.cumsum(w, -1)                        # transmittance behind each sample
+        halved = after <= 0.5
+        crossing = halved.any(-1) & (trans[alive] > 0.5)
+        median[alive[crossing]] = t[crossing, halved[crossing].float().argmax(-1)]
         trans[alive] = (trans[alive] - w.sum(-1)).clamp(min=0.0)
     acc = 1 - trans
     rgb = rgb + trans[:, None] * background(dirs)
-    return RenderOutput(rgb, depth, acc, n_evaluated)
+    return RenderOutput(rgb, depth, acc, n_evaluated, median)
 
 
 @torch.no_grad()
@@ -248,7 +255,8 @@ def render_chunked(field, background, origins: torch.Tensor, dirs: torch.Tensor,
     outs = [render_marching(field, background, origins[i:i + chunk], dirs[i:i + chunk], step, occupancy,
                             max_samples=max_samples, near=near, far=far) for i in range(0, origins.shape[0], chunk)]
     return RenderOutput(torch.cat([o.rgb for o in outs]), torch.cat([o.depth for o in outs]),
-                        torch.cat([o.acc for o in outs]), sum(o.n_samples for o in outs))
+                        torch.cat([o.acc for o in outs]), sum(o.n_samples for o in outs),
+                        torch.cat([o.median for o in outs]))
 
 
 @torch.no_grad()

@@ -8,7 +8,7 @@ import trimesh
 
 from rtrf.mesh import (FALLBACK_LEVEL, DecimationUnavailableError, EmptyFieldError, FullFieldError, MeshResult,
                        choose_level, decimation_available, density_grid, extract_mesh, fscore, grid_spacing,
-                       facing_camera, inward_ray_colors, save_mesh)
+                       facing_camera, interior, inward_ray_colors, point_fscore, save_mesh)
 
 R_SPHERE = 0.5
 BOX = torch.tensor([[-0.55, -0.55, -0.55], [0.55, 0.55, 0.55]])
@@ -300,7 +300,7 @@ def test_mesh_stage_passes_the_budget_and_reports_a_missing_backend(monkeypatch,
     seen = {}
 
     def fake_extract(density, color_fn, aabb, res, level, min_component_fraction, max_faces, device,
-                     surface_points):
+                     surface_points, checkable, fill_radius, free_points):
         seen["max_faces"] = max_faces
         if max_faces is None:
             return extract_mesh(sphere_density, None, BOX, resolution=16)
@@ -310,7 +310,7 @@ def test_mesh_stage_passes_the_budget_and_reports_a_missing_backend(monkeypatch,
 
     monkeypatch.setattr(stage, "extract_mesh", fake_extract)
     params = {"device": "cpu", "resolution": 16, "level_alpha": 0.005, "min_component_fraction": 0.02,
-              "frame": "normalized", "max_faces": 0}
+              "fill_radius": 0.015, "frame": "normalized", "max_faces": 0}
     logs = []
     stage.run_mesh(tmp_path, tmp_path, tmp_path, tmp_path, params, logs.append)
     assert seen["max_faces"] is None
@@ -408,3 +408,88 @@ def test_fscore(sphere):
     moved = fscore(shifted, sphere.mesh, threshold=0.005, n_samples=20000)
     assert moved["fscore"] < 0.5
     assert 0.0 <= moved["precision"] <= 1.0 and 0.0 <= moved["recall"] <= 1.0
+
+
+def _shell(n: int = 40, r_in: float = 12.0, r_out: float = 15.0, hole: float = 0.0) -> np.ndarray:
+    """bool (n, n, n): a spherical shell of voxels about the centre, with a round hole of radius
+    `hole` voxels where it crosses the +x axis."""
+    ijk = np.stack(np.meshgrid(*[np.arange(n)] * 3, indexing="ij"), -1) - (n - 1) / 2
+    r = np.linalg.norm(ijk, axis=-1)
+    shell = (r >= r_in) & (r <= r_out)
+    return shell & ~((np.linalg.norm(ijk[..., 1:], axis=-1) <= hole) & (ijk[..., 0] > 0))
+
+
+def test_interior_fills_a_hollow_that_leaks_through_a_small_hole_only():
+    """A closed shell's hollow is enclosed; one with a 2-voxel hole leaks at radius 0 and is enclosed
+    once gaps up to 2 x 2 voxels are closed, not one with an 8-voxel opening; a free voxel (a
+    camera) inside keeps it open; a cavity in a solid that fills the whole grid is enclosed (space
+    beyond the grid is open), unless a camera is in it."""
+    centre = (20, 20, 20)
+    inner_ball = float(_shell(r_in=0, r_out=11.99).sum())
+    closed = interior(_shell(), 0)
+    assert closed[centre] and closed.sum() == inner_ball
+    holed = _shell(hole=2)
+    assert not interior(holed, 0)[centre]
+    filled = interior(holed, 2)
+    assert filled[centre] and filled.sum() >= 0.95 * closed.sum()
+    assert not filled[0, 0, 0] and not (filled & holed).any()
+    assert not interior(_shell(hole=8), 2)[centre]
+    assert not interior(holed, 2, free=np.array([centre]))[centre]
+    block = ~_shell(8, 0, 2)
+    assert (interior(block, 1) == ~block).all()
+    assert not interior(block, 1, free=np.array([(4, 4, 4)])).any()
+
+
+def test_mesh_of_a_hollow_shell_is_its_outer_surface_only():
+    """A field that is opaque only in a shell 0.4 < r < 0.5 (what a radiance field learns of a solid
+    ball) with a small hole: without the fill the mesh has the inner wall too; with it every vertex
+    lies on the outer sphere and the volume is the ball's."""
+    def shell(p):
+        r = p.norm(dim=-1)
+        hole = (p[:, 1:].norm(dim=-1) < 0.04) & (p[:, 0] > 0)
+        return torch.where((r > 0.4) & (r < R_SPHERE) & ~hole, 1e3, 0.0)
+
+    voxel = float(grid_spacing(BOX, 64).max())
+    plain = extract_mesh(shell, None, BOX, resolution=64).mesh
+    assert np.mean(np.linalg.norm(plain.vertices, axis=1) < 0.45) > 0.3       # the inner wall
+    filled = extract_mesh(shell, None, BOX, resolution=64, fill_radius=3 * voxel)
+    radius = np.linalg.norm(filled.mesh.vertices, axis=1)
+    assert np.all(np.abs(radius - R_SPHERE) <= 2 * voxel)
+    assert filled.mesh.volume == pytest.approx(4 / 3 * math.pi * R_SPHERE ** 3, rel=0.05)
+    assert filled.stats["interior_filled_voxels"] > 0
+
+
+def test_precision_counts_only_the_checked_points():
+    """point_fscore with `checked`: precision over those points only (1 when none), recall unchanged."""
+    truth = np.zeros((1, 3))
+    pred = np.array([[0.0, 0.0, 0.05], [5.0, 0.0, 0.0]])
+    assert point_fscore(pred, truth, 0.1)["precision"] == 0.5
+    only_near = point_fscore(pred, truth, 0.1, checked=np.array([True, False]))
+    assert only_near["precision"] == 1.0 and only_near["recall"] == 1.0
+    assert point_fscore(pred, truth, 0.1, checked=np.zeros(2, bool))["precision"] == 1.0
+
+
+def test_rendered_surface_checks_what_the_views_see():
+    """rendered_surface on a view of a wall at distance 2 over its left half (sky on the right):
+    the points lie on the wall; a point in front of the wall, on it, or anywhere in front of the
+    sky can be checked; one behind the wall, behind the camera or outside the image cannot."""
+    from rtrf.camera_paths import look_at
+    from rtrf.cameras import Cameras
+    from pipeline.stages.mesh import rendered_surface
+
+    cams = Cameras(look_at((0.0, 0.0, 0.0), (0.0, 0.0, 1.0), (0.0, -1.0, 0.0))[None], 20.0, 20.0, 10.0, 10.0, 20, 20)
+
+    class Model:
+        def render_camera(self, sub, k):
+            o, d = (t.numpy() for t in sub.rays(k))
+            wall = np.zeros((20, 20), bool)
+            wall[:, :10] = True
+            dist = 2.0 / d[:, 2].reshape(20, 20)          # the plane z = 2 along each ray
+            return {"acc": wall.astype(float), "median_depth": np.where(wall, dist, 0.0)}
+
+    points, checkable = rendered_surface(Model(), cams, [0], max_side=20)
+    assert len(points) == 200 and np.allclose(points[:, 2], 2.0, atol=1e-5)
+    ray_left = np.array([-0.3, 0.0, 1.0])   # through the wall half (camera x axis = world x, image u grows with x)
+    ray_right = np.array([0.3, 0.0, 1.0])
+    probes = np.array([ray_left * 1.5, ray_left * 2.0, ray_left * 2.5, ray_right * 9.0, -ray_left, [5.0, 0.0, 1.0]])
+    assert checkable(probes, 0.05).tolist() == [True, True, False, True, False, False]

@@ -32,3 +32,25 @@ def test_marching_matches_dense_rendering(shift):
     assert march.n_samples <= dense.n_samples
     if shift > 0:
         assert march.n_samples < 0.7 * dense.n_samples
+
+
+@pytest.mark.parametrize("shift", [0.0, 4.0])
+def test_median_depth_is_where_the_opacity_reaches_one_half(shift):
+    """The marching renderer's median depth is the distance of the first sample behind which the
+    dense renderer's transmittance is at most 1/2, and 0 on rays whose opacity stays below 1/2."""
+    from rtrf.render import ray_weights
+
+    model = _model(shift)
+    g = torch.Generator().manual_seed(2)
+    o = torch.randn(300, 3, generator=g) * 0.2 + torch.tensor([0.0, 0.0, 3.0])
+    d = torch.nn.functional.normalize(torch.randn(300, 3, generator=g) * 0.3 + torch.tensor([0.0, 0.0, -1.0]), dim=-1)
+    with torch.no_grad():
+        w, t, _ = ray_weights(model.field, o, d, model.step, model.occupancy, max_samples=256)
+    march = render_chunked(model.field, model.background, o, d, model.step, model.occupancy, chunk=128, max_samples=256)
+    cum = torch.cumsum(w, -1)
+    reached = cum[:, -1] >= 0.5
+    expected = torch.where(reached, t.gather(1, (cum >= 0.5).float().argmax(-1, keepdim=True))[:, 0], 0.0)
+    close = (march.median - expected).abs() <= model.step * 1.01   # a crossing at exactly 1/2 may fall either side
+    assert reached.any() and bool(close.all())
+    assert float((march.median - expected).abs().le(1e-4).float().mean()) > 0.95
+    assert bool((march.median[~reached & (march.acc < 0.49)] == 0).all())

@@ -116,7 +116,7 @@ def build_stages(plan: Plan) -> list[Stage]:
                                        ctx.out, ctx.params, ctx.log), ["torch", "scikit-image"]),
         # version 3: the level chosen from the training views' depth (views: which views those are);
         # the decimator's version is part of the key only when it runs.
-        Stage("mesh", 3, ["train", "frame", "views"], lambda p: dict(asdict(p.config.mesh), device=p.config.train.device),
+        Stage("mesh", 4, ["train", "frame", "views"], lambda p: dict(asdict(p.config.mesh), device=p.config.train.device),
               lambda ctx: run_mesh(ctx.inputs["train"], ctx.inputs["frame"], ctx.inputs["views"], ctx.out,
                                    ctx.params, ctx.log),
               ["torch", "scikit-image", "trimesh"] + (["fast-simplification"] if cfg.mesh.max_faces else [])),

@@ -2,13 +2,14 @@
 
 With `mesh.level_alpha` 0 (the default) the iso-level is chosen per scene: the training views are
 rendered at `CALIBRATION_MAX_SIDE` pixels, every pixel with opacity above `SURFACE_MIN_OPACITY`
-gives a surface point at its rendered depth, and `rtrf.mesh.choose_level` keeps the level whose
-surface agrees best with those points.
+gives a surface point at its median depth, and `rtrf.mesh.choose_level` keeps the level whose
+surface agrees best with those points where the views can check it.
 """
 from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 import torch
@@ -34,22 +35,43 @@ LOW_AGREEMENT = 0.5
 """Below this F-score between the chosen level's surface and the depth points, the stage warns."""
 
 
-def depth_points(model: SceneModel, cams: Cameras, index: list[int], max_side: int = CALIBRATION_MAX_SIDE,
-                 min_opacity: float = SURFACE_MIN_OPACITY) -> np.ndarray:
-    """(M, 3) world points where views `index` of `cams`, rendered at `max_side`, see the surface.
+def rendered_surface(model: SceneModel, cams: Cameras, index: list[int], max_side: int = CALIBRATION_MAX_SIDE,
+                     min_opacity: float = SURFACE_MIN_OPACITY) -> tuple[np.ndarray, Callable]:
+    """Where views `index` of `cams`, rendered at `max_side`, see the surface: (points, checkable).
 
-    Each pixel whose opacity exceeds `min_opacity` gives origin + direction * depth / opacity
-    (its expected termination distance; world units of the model's frame).
+    points (M, 3): each pixel whose opacity exceeds `min_opacity` gives origin + direction * its
+    median depth, where its ray's opacity reaches 1/2 (world units of the model's frame). The
+    expected depth would lie behind that wherever the density rises over several samples.
+    checkable(p (N, 3), tolerance) -> (N,) bool: true where one view can check a point, that is,
+    sees it in its image, in front of it, and not behind its rendered surface (distance at most
+    the pixel's median depth + `tolerance`; pixels without a surface see through). A surface the
+    views cannot check (under the scene, inside an object) is neither right nor wrong to them.
     """
     sub = views_at(cams, index, max_side)
-    points = []
+    points, seen_depth = [], []
     for k in range(len(index)):
         r = model.render_camera(sub, k)
         o, d = (t.numpy() for t in sub.rays(k))
-        acc, depth = r["acc"].reshape(-1), r["depth"].reshape(-1)
-        keep = acc > min_opacity
-        points.append(o[keep] + d[keep] * (depth[keep] / acc[keep])[:, None])
-    return np.concatenate(points) if points else np.zeros((0, 3))
+        acc, depth = r["acc"].reshape(-1), r["median_depth"].reshape(-1)
+        keep = (acc > min_opacity) & (depth > 0)
+        points.append(o[keep] + d[keep] * depth[keep][:, None])
+        seen_depth.append(np.where(keep, depth, np.inf).reshape(r["acc"].shape))
+
+    def checkable(p: np.ndarray, tolerance: float) -> np.ndarray:
+        ok = np.zeros(len(p), bool)
+        for k, depth in enumerate(seen_depth):
+            rel = p - sub.centers[k]
+            cam = rel @ sub.c2w[k, :3, :3]                       # camera axes (x right, y down, z forward)
+            z = np.maximum(cam[:, 2], 1e-12)
+            u = np.floor(sub.fx[k] * cam[:, 0] / z + sub.cx[k]).astype(np.int64)
+            v = np.floor(sub.fy[k] * cam[:, 1] / z + sub.cy[k]).astype(np.int64)
+            inside = (cam[:, 2] > 0) & (u >= 0) & (u < depth.shape[1]) & (v >= 0) & (v < depth.shape[0])
+            limit = np.full(len(p), -np.inf)
+            limit[inside] = depth[v[inside], u[inside]] + tolerance
+            ok |= inside & (np.linalg.norm(rel, axis=1) <= limit)
+        return ok
+
+    return (np.concatenate(points) if points else np.zeros((0, 3))), checkable
 
 
 def occupied_density(model: SceneModel):
@@ -86,13 +108,16 @@ def run_mesh(train_entry: Path, frame_entry: Path, views_entry: Path, out: Path,
         return inward_ray_colors(render_fn, p, toward, offset=2 * voxel, length=4 * voxel, device=device)
 
     level = params["level_alpha"] or None
-    points = depth_points(model, cams, train_index) if level is None else None
+    points, checkable = rendered_surface(model, cams, train_index) if level is None else (None, None)
     try:
         # Decimation (mesh.max_faces) runs inside extract_mesh after floater removal and before the
         # colours, so each kept vertex is coloured where it ended up.
+        diagonal = float(torch.linalg.norm(aabb[1] - aabb[0]))
         result = extract_mesh(occupied_density(model), color_fn, aabb.cpu(), res, level,
                               min_component_fraction=params["min_component_fraction"],
-                              max_faces=params["max_faces"] or None, device=device, surface_points=points)
+                              max_faces=params["max_faces"] or None, device=device, surface_points=points, checkable=checkable,
+                              fill_radius=params["fill_radius"] * diagonal if params["fill_radius"] > 0 else None,
+                              free_points=cams.centers)
     except (EmptyFieldError, FullFieldError) as e:
         raise PipelineError(f"mesh: {e}", "the field has no surface at this level: try another "
                             "--set mesh.level_alpha, or train longer") from None
@@ -115,6 +140,9 @@ def run_mesh(train_entry: Path, frame_entry: Path, views_entry: Path, out: Path,
                 f"{cal['fscore']:.2f}; the field may be foggy or the views may not see a closed surface")
     elif level is None:
         log(f"level: alpha {stats['level']:g} (no surface point in the training views to choose it from)")
+    if stats["interior_filled_voxels"] is not None:
+        log(f"interior: {stats['interior_filled_voxels']:,} grid vertices inside closed surfaces filled (gaps up to "
+            f"{2 * params['fill_radius']:.1%} of the box diagonal closed; the cameras' space kept open)")
     dec = stats.get("decimation")
     if dec:
         log(f"decimation to at most {dec['max_faces']:,} faces: {dec['faces_before']:,} -> {dec['faces_after']:,}"
