@@ -2,7 +2,8 @@
 `python benchmarks/mesh_levels.py RUN CAPTURE RESOLUTION ALPHA[,ALPHA...]` (RUN, CAPTURE as for
 `mesh_accuracy.py`). Checks `rtrf.mesh.choose_level` against ground truth: the level it picks
 should be near the best of these. Alpha is the opacity of one grid step (the cell diagonal), as in
-`mesh.level_alpha`; the meshes are not coloured.
+`mesh.level_alpha`; the interior is filled as the mesh stage fills it (the default
+`mesh.fill_radius`, the cameras' space kept open); the meshes are not coloured.
 """
 import sys
 from pathlib import Path
@@ -12,7 +13,9 @@ import torch
 import trimesh
 
 from benchmarks.mesh_accuracy import normalized_to_capture, to_true_frame
+from pipeline.config import MeshConfig
 from pipeline.stages.common import load_trained
+from pipeline.stages.frame import load_scene
 from pipeline.stages.mesh import occupied_density
 from rtrf.mesh import density_grid, density_to_alpha_, fscore, grid_spacing, level_surface
 
@@ -24,8 +27,10 @@ def main(run: Path, cap: Path, res: int, levels: list[float]) -> None:
     box = model.aabb.cpu().numpy()
     spacing = grid_spacing(box, res)
     alpha = density_to_alpha_(density_grid(occupied_density(model), box, res), float(np.linalg.norm(spacing)))
+    fill = MeshConfig().fill_radius * float(np.linalg.norm(box[1] - box[0]))
+    cameras = load_scene(run / "frame")[1]
     for level in levels:
-        mesh = level_surface(alpha, level, box[0], spacing)
+        mesh = level_surface(alpha, level, box[0], spacing, fill_radius=fill, free_points=cameras.centers)
         f = fscore(trimesh.Trimesh(to_true(to_capture(mesh.vertices)), mesh.faces, process=False), truth, 0.01 * diag)
         print(f"alpha {level:g}: {len(mesh.faces):,} faces, precision {f['precision']:.3f}, "
               f"recall {f['recall']:.3f}, F-score {f['fscore']:.3f}")

@@ -115,6 +115,7 @@ def build_stages(plan: Plan) -> list[Stage]:
               lambda ctx: run_evaluate(ctx.inputs["train"], ctx.inputs["frame"], ctx.inputs["views"], ctx.inputs[img],
                                        ctx.out, ctx.params, ctx.log), ["torch", "scikit-image"]),
         # version 3: the level chosen from the training views' depth (views: which views those are);
+        # version 4: the interior filled, the level chosen against the median depth where the views see;
         # the decimator's version is part of the key only when it runs.
         Stage("mesh", 4, ["train", "frame", "views"], lambda p: dict(asdict(p.config.mesh), device=p.config.train.device),
               lambda ctx: run_mesh(ctx.inputs["train"], ctx.inputs["frame"], ctx.inputs["views"], ctx.out,

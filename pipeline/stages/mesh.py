@@ -112,12 +112,11 @@ def run_mesh(train_entry: Path, frame_entry: Path, views_entry: Path, out: Path,
     try:
         # Decimation (mesh.max_faces) runs inside extract_mesh after floater removal and before the
         # colours, so each kept vertex is coloured where it ended up.
-        diagonal = float(torch.linalg.norm(aabb[1] - aabb[0]))
+        fill = params["fill_radius"] * float(torch.linalg.norm(aabb[1] - aabb[0])) or None   # world units
         result = extract_mesh(occupied_density(model), color_fn, aabb.cpu(), res, level,
                               min_component_fraction=params["min_component_fraction"],
-                              max_faces=params["max_faces"] or None, device=device, surface_points=points, checkable=checkable,
-                              fill_radius=params["fill_radius"] * diagonal if params["fill_radius"] > 0 else None,
-                              free_points=cams.centers)
+                              max_faces=params["max_faces"] or None, device=device, surface_points=points,
+                              checkable=checkable, fill_radius=fill, free_points=cams.centers)
     except (EmptyFieldError, FullFieldError) as e:
         raise PipelineError(f"mesh: {e}", "the field has no surface at this level: try another "
                             "--set mesh.level_alpha, or train longer") from None
@@ -132,7 +131,9 @@ def run_mesh(train_entry: Path, frame_entry: Path, views_entry: Path, out: Path,
     cal = stats.get("level_calibration")
     if cal and cal["level"] is not None:
         tried = ", ".join(f"{t['level']:g}: {t['fscore']:.2f}" for t in cal["tried"])
-        grid = "the grid" if cal["stride"] == 1 else f"every {cal['stride']}th grid vertex"
+        k = cal["stride"]
+        nth = f"{k}{'th' if 10 <= k % 100 <= 20 else {1: 'st', 2: 'nd', 3: 'rd'}.get(k % 10, 'th')}"
+        grid = "the grid" if k == 1 else f"every {nth} grid vertex"
         log(f"level: alpha {stats['level']:g} per cell diagonal, chosen by agreement with {cal['points']:,} points "
             f"of the training views' rendered depth (F-score at {cal['tolerance']:.3g} on {grid}; {tried})")
         if cal["fscore"] < LOW_AGREEMENT:
