@@ -111,12 +111,15 @@ def cmd_run(args) -> int:
 
 
 def _print_summary(out: Path, results) -> None:
+    """Each stage's action and time, then the outputs of this run's stages (an earlier run's
+    outputs of stages not in this one stay in the folder and are not listed)."""
     print("\nsummary:")
     for r in results:
         print(f"  {r.name:9s} {r.action:6s} {r.seconds:8.1f} s  {r.reason if r.action == 'ran' else ''}")
+    planned = {r.name for r in results}
     for name, files in (("evaluate", ["metrics.json"]), ("mesh", ["mesh.ply", "mesh.glb"]),
                         ("video", ["turntable.mp4", "turntable_depth.mp4", "flythrough.mp4", "trajectory.mp4"]), ("report", ["report.html"])):
-        for f in files:
+        for f in files if name in planned else []:
             p = out / name / f
             if p.exists():
                 print(f"  output: {p}")

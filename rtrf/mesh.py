@@ -351,12 +351,15 @@ def level_surface(alpha: np.ndarray, level: float, origin, spacing, min_componen
     the interior filled (`fill_interior_` with `fill_radius` world units and `free_points`; None:
     no fill) on a copy, marching cubes (outward winding) on alpha (Rx, Ry, Rz), vertex [0, 0, 0]
     at world point `origin` (3,), `spacing` (3,) world units between vertices, then
-    `_drop_floaters`."""
+    `_drop_floaters`. An empty mesh when the filled grid no longer crosses the level (every vertex
+    solid or enclosed)."""
     from skimage.measure import marching_cubes
 
     if fill_radius is not None:
         alpha = alpha.copy()
         fill_interior_(alpha, level, origin, spacing, fill_radius, free_points)
+        if not alpha.min() < level:
+            return trimesh.Trimesh()
     verts, faces, _, _ = marching_cubes(alpha, level=float(level), spacing=tuple(float(x) for x in spacing),
                                         gradient_direction="ascent")
     mesh = trimesh.Trimesh(verts.astype(np.float64) + np.asarray(origin, np.float64), faces, process=False)
@@ -402,6 +405,8 @@ def choose_level(alpha: np.ndarray, origin, spacing, surface_points: np.ndarray,
         if not lo < level < hi:
             continue
         mesh = level_surface(coarse, level, origin, coarse_spacing, min_component_fraction, fill_radius, free_points)
+        if len(mesh.faces) == 0:    # filled solid: no surface at this level
+            continue
         samples, _ = trimesh.sample.sample_surface(mesh, int(n_samples), seed=seed)
         checked = None if checkable is None else checkable(samples, tolerance)
         tried.append({"level": float(level), **point_fscore(samples, points, tolerance, tree, checked),
@@ -481,6 +486,11 @@ def extract_mesh(density_fn: DensityFn, color_fn: ColorFn | None, aabb, resoluti
             f"{level_alpha:.4g}; the whole box is occupied (enlarge the box, or raise level_alpha)")
     filled = None if fill_radius is None else fill_interior_(alpha, level_alpha, box[0], spacing, fill_radius,
                                                              free_points)
+    if filled is not None and not alpha.min() < level_alpha:
+        raise FullFieldError(
+            f"no surface: at the level {level_alpha:.4g} every grid vertex {where} is solid or enclosed by "
+            f"solid once the interior is filled; the whole box is occupied (enlarge the box, raise "
+            f"level_alpha, or fill less)")
 
     verts, faces, _, _ = marching_cubes(alpha, level=float(level_alpha),
                                         spacing=tuple(float(s) for s in spacing),

@@ -240,6 +240,21 @@ def test_outputs_mesh_on_a_fresh_folder_runs_no_video(blender_capture, tmp_path,
         assert not (out / s).exists() and not (out / "cache" / s).exists()
 
 
+def test_outputs_video_after_a_full_run_lists_no_mesh(e2e, tmp_path, capsys, helpers):
+    """`--outputs video` in the folder of a full run reuses what the videos need, runs no mesh,
+    evaluate or report stage, and its summary lists the videos only, not the earlier run's mesh."""
+    from pipeline.cli import main
+
+    out = copy_out(e2e["out"], tmp_path / "out")
+    assert main(main_argv(e2e["cap"], out) + ["--outputs", "video"]) == 0
+    printed = capsys.readouterr().out
+    acts = helpers.stage_actions(printed)
+    assert "video" in acts and not {"mesh", "evaluate", "report"} & set(acts)
+    listed = re.findall(r"^\s+output: (\S+)$", printed.split("summary:")[1], re.M)
+    assert listed and all("/video/" in f for f in listed)
+    assert (out / "mesh" / "mesh.ply").is_file()                  # the earlier run's mesh stays
+
+
 def _cache_snapshot(out: Path) -> dict[str, str]:
     """Every committed file of the cache (relative path -> sha256) and where each stage link points."""
     import hashlib

@@ -493,3 +493,20 @@ def test_rendered_surface_checks_what_the_views_see():
     ray_right = np.array([0.3, 0.0, 1.0])
     probes = np.array([ray_left * 1.5, ray_left * 2.0, ray_left * 2.5, ray_right * 9.0, -ray_left, [5.0, 0.0, 1.0]])
     assert checkable(probes, 0.05).tolist() == [True, True, False, True, False, False]
+
+
+def test_a_box_full_but_for_an_enclosed_pocket_has_no_surface_once_filled():
+    """Stiff case: density everywhere but in a closed pocket at the centre. Without the fill the
+    pocket's wall is meshed; with it the filled grid crosses no level: `extract_mesh` raises
+    FullFieldError (not scikit-image's ValueError) and `level_surface` gives an empty mesh."""
+    from rtrf.mesh import density_to_alpha_, level_surface
+
+    def pocket(p):
+        return torch.where(p.norm(dim=-1) < 0.2, 0.0, 1e3)
+
+    assert len(extract_mesh(pocket, None, BOX, resolution=24, level_alpha=0.5).mesh.faces) > 0
+    with pytest.raises(FullFieldError, match="enclosed"):
+        extract_mesh(pocket, None, BOX, resolution=24, level_alpha=0.5, fill_radius=0.05)
+    spacing = grid_spacing(BOX, 24)
+    alpha = density_to_alpha_(density_grid(pocket, BOX, 24), float(np.linalg.norm(spacing)))
+    assert len(level_surface(alpha, 0.5, BOX[0].numpy(), spacing, fill_radius=0.05).faces) == 0
