@@ -119,7 +119,9 @@ def _print_summary(out: Path, results) -> None:
     planned = {r.name for r in results}
     for name, files in (("evaluate", ["metrics.json"]), ("mesh", ["mesh.ply", "mesh.glb"]),
                         ("video", ["turntable.mp4", "turntable_depth.mp4", "flythrough.mp4", "trajectory.mp4"]), ("report", ["report.html"])):
-        for f in files if name in planned else []:
+        if name not in planned:
+            continue
+        for f in files:
             p = out / name / f
             if p.exists():
                 print(f"  output: {p}")
