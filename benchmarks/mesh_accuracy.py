@@ -40,11 +40,8 @@ def project(points: np.ndarray, cams, i: int, tolerance: float):
     d = points - c
     dist = np.linalg.norm(d, axis=1)
     hit, _ = cast_rays(c, d / dist[:, None])
-    w2c = np.linalg.inv(cams.c2w[i])
-    pc = points @ w2c[:3, :3].T + w2c[:3, 3]
-    z = np.maximum(pc[:, 2], 1e-9)
-    u, v = cams.fx[i] * pc[:, 0] / z + cams.cx[i], cams.fy[i] * pc[:, 1] / z + cams.cy[i]
-    in_view = (pc[:, 2] > 0) & (u >= 0) & (u < cams.width[i]) & (v >= 0) & (v < cams.height[i])
+    u, v, z = cams.project(i, points)
+    in_view = (z > 0) & (u >= 0) & (u < cams.width[i]) & (v >= 0) & (v < cams.height[i])
     return u, v, in_view & (np.abs(hit - dist) < tolerance)
 
 

@@ -111,6 +111,15 @@ class Cameras:
         origins = torch.from_numpy(self.c2w[i, :3, 3]).expand_as(dirs)
         return origins.to(device, torch.float32), dirs.to(device, torch.float32)
 
+    def project(self, i: int, points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """World points (N, 3) in camera i: pixel coordinates u, v (N,) each (pixel k spans [k, k + 1),
+        its centre at k + 0.5, where `rays` casts it) and depth z (N,) along the camera's viewing
+        axis (world units; u and v mean nothing where z <= 0, behind the camera)."""
+        cam = (np.asarray(points, np.float64) - self.centers[i]) @ self.c2w[i, :3, :3]
+        z = cam[:, 2]
+        safe = np.maximum(z, 1e-12)
+        return self.fx[i] * cam[:, 0] / safe + self.cx[i], self.fy[i] * cam[:, 1] / safe + self.cy[i], z
+
     # -- serialisation -------------------------------------------------------------------
     def to_dicts(self) -> list[dict]:
         return [

@@ -85,3 +85,20 @@ def test_extreme_per_ray_near_far_clip_the_box_interval():
     t0, t1, hit = ray_aabb(o, d, aabb, near, far)
     assert torch.allclose(t0[:2], torch.tensor([4.0, 4.5])) and torch.allclose(t1[:2], torch.tensor([6.0, 5.5]))
     assert hit.tolist() == [True, True, False] and t1[2] == t0[2]
+
+
+def test_project_puts_points_on_the_pixels_their_rays_came_from():
+    """Cameras.project inverts Cameras.rays: a point along the ray through pixel (u, v) at any
+    distance projects to that pixel's centre, at the depth of the point along the viewing axis;
+    a point behind the camera has z < 0."""
+    from rtrf.camera_paths import look_at
+
+    cams = Cameras(look_at((2.0, -1.0, 1.5), (0.0, 0.0, 0.0), (0.0, 0.0, 1.0))[None], 30.0, 25.0, 7.5, 5.0, 15, 10)
+    o, d = (t.double().numpy() for t in cams.rays(0))
+    pts = o + d * np.linspace(0.5, 4.0, len(d))[:, None]
+    u, v, z = cams.project(0, pts)
+    grid_v, grid_u = np.meshgrid(np.arange(10) + 0.5, np.arange(15) + 0.5, indexing="ij")
+    np.testing.assert_allclose(u, grid_u.ravel(), atol=1e-4)
+    np.testing.assert_allclose(v, grid_v.ravel(), atol=1e-4)
+    np.testing.assert_allclose(z, (pts - o) @ cams.forward[0], atol=1e-9)
+    assert cams.project(0, o[:1] - cams.forward[:1])[2][0] < 0

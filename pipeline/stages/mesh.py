@@ -60,15 +60,12 @@ def rendered_surface(model: SceneModel, cams: Cameras, index: list[int], max_sid
     def checkable(p: np.ndarray, tolerance: float) -> np.ndarray:
         ok = np.zeros(len(p), bool)
         for k, depth in enumerate(seen_depth):
-            rel = p - sub.centers[k]
-            cam = rel @ sub.c2w[k, :3, :3]                       # camera axes (x right, y down, z forward)
-            z = np.maximum(cam[:, 2], 1e-12)
-            u = np.floor(sub.fx[k] * cam[:, 0] / z + sub.cx[k]).astype(np.int64)
-            v = np.floor(sub.fy[k] * cam[:, 1] / z + sub.cy[k]).astype(np.int64)
-            inside = (cam[:, 2] > 0) & (u >= 0) & (u < depth.shape[1]) & (v >= 0) & (v < depth.shape[0])
+            u, v, z = sub.project(k, p)
+            u, v = np.floor(u).astype(np.int64), np.floor(v).astype(np.int64)
+            inside = (z > 0) & (u >= 0) & (u < depth.shape[1]) & (v >= 0) & (v < depth.shape[0])
             limit = np.full(len(p), -np.inf)
             limit[inside] = depth[v[inside], u[inside]] + tolerance
-            ok |= inside & (np.linalg.norm(rel, axis=1) <= limit)
+            ok |= inside & (np.linalg.norm(p - sub.centers[k], axis=1) <= limit)
         return ok
 
     return (np.concatenate(points) if points else np.zeros((0, 3))), checkable
