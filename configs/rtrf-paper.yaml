@@ -10,6 +10,7 @@ model:
   plane_density: false     # the reference's density comes from the mixing MLP only
 train:
   iters: 30000
+  time_budget_s: 0         # the reference trains every step, however long that takes
   depth_weight: 0.0        # the reference has no depth loss on the sparse points
   batch_rays: 4096
   lr_grid: 0.02

@@ -75,7 +75,7 @@ def add_parser(sub) -> argparse.ArgumentParser:
     b.add_argument("input", help="the scene: a posed dataset, a folder of photos or a video file (as for `run`)")
     b.add_argument("--presets", default=DEFAULT_PRESETS, help=f"comma-separated presets from configs/, in the order they run (default: {DEFAULT_PRESETS})")
     b.add_argument("--budget", type=float, required=True, metavar="MINUTES",
-                   help="wall-clock training budget of every preset (train.time_budget_s); schedules follow it")
+                   help="wall-clock training budget of every preset (train.time_budget_s, steps unlimited); schedules follow it")
     b.add_argument("--views", type=int, default=None, help="training views (default: views.count of the first preset, 10; every preset gets the first one's views)")
     b.add_argument("--view-strategy", choices=["spread", "even", "indices", "random"], default=None,
                    help="how to choose the training views (default spread)")

@@ -76,8 +76,8 @@ def build_config(args):
             overrides.append(("views.strategy", "indices"))
     if args.seed is not None:
         overrides.append(("seed", args.seed))
-    if args.time_budget is not None:
-        overrides.append(("train.time_budget_s", float(args.time_budget) * 60))
+    if args.time_budget is not None:  # the clock alone ends training and sets its schedule
+        overrides += [("train.time_budget_s", float(args.time_budget) * 60), ("train.iters", 0)]
     return load_config(args.preset, Path(args.config) if args.config else None, overrides)
 
 
@@ -257,7 +257,8 @@ def parser() -> argparse.ArgumentParser:
         sp.add_argument("--force", default=None, help="comma-separated stages to re-run even when cached")
         sp.add_argument("--seed", type=int, default=None, help="random seed (default 0)")
         sp.add_argument("--time-budget", type=float, default=None, metavar="MINUTES",
-                        help="train for this wall-clock budget; schedules follow it (default: a fixed step count)")
+                        help="train for this wall-clock budget, steps unlimited; schedules follow it (default: "
+                             "train.iters steps or train.time_budget_s seconds, whichever comes first)")
 
     r = sub.add_parser("run", help="run the pipeline on photos, a video or a posed dataset", formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     run_options(r)

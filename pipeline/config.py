@@ -190,7 +190,7 @@ def _check(cfg: Config) -> None:
     for key, (value, options) in choices.items():
         if value not in options:
             raise PipelineError(f"config key '{key}' is '{value}'", f"use one of: {', '.join(options)}")
-    positive = {"train.iters": cfg.train.iters, "train.batch_rays": cfg.train.batch_rays,
+    positive = {"train.batch_rays": cfg.train.batch_rays,
                 "train.max_side": cfg.train.max_side, "mesh.resolution": cfg.mesh.resolution,
                 "video.frames": cfg.video.frames, "video.fps": cfg.video.fps, "evaluate.every": cfg.evaluate.every,
                 "model.channels": cfg.model.channels, "model.mlp_width": cfg.model.mlp_width,
@@ -200,6 +200,13 @@ def _check(cfg: Config) -> None:
         if not 0 < value < math.inf:  # also refuses NaN
             raise PipelineError(f"config key '{key}' must be a positive finite number, got {value}",
                                 "give a finite value above 0")
+    limits = {"train.iters": cfg.train.iters, "train.time_budget_s": cfg.train.time_budget_s}
+    for key, value in limits.items():
+        if not 0 <= value < math.inf:
+            raise PipelineError(f"config key '{key}' is {value}", "use 0 (no such limit) or a positive finite value")
+    if not any(limits.values()):
+        raise PipelineError("config keys 'train.iters' and 'train.time_budget_s' are both 0: training would never end",
+                            "set a step limit (train.iters, default 5000) or a time budget (--time-budget MINUTES)")
     if not 0 <= cfg.train.depth_weight < math.inf:
         raise PipelineError(f"config key 'train.depth_weight' is {cfg.train.depth_weight}",
                             "use 0 (no depth loss) or a positive weight (default 0.001)")

@@ -10,6 +10,7 @@ TensoRF's VM density beside the MLP's: the planes shape density directly from th
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass
+from functools import wraps
 
 import torch
 import torch.nn.functional as F
@@ -44,6 +45,29 @@ class FieldConfig:
 
     def to_dict(self) -> dict:
         return asdict(self)
+
+
+CPU_ROW_BLOCK = 8192
+"""Points per block when a field is evaluated on the CPU: a block's (N, 64) activations (2 MB) stay
+in the cache. On 2 cores, 262,144 points in one call run 3x slower than in such blocks, and a
+training batch's forward and backward 1.9x slower (BENCHMARKS.md, "Evaluation in row blocks")."""
+
+
+def in_row_blocks(method):
+    """Decorator for a field's `method(self, x, *rest)` on points x (N, ...): on the CPU it runs over
+    blocks of CPU_ROW_BLOCK rows of x and of every tensor in rest (the same N rows) and concatenates
+    the results (a tensor or a tuple of tensors, N rows each); on other devices, one call."""
+    @wraps(method)
+    def blockwise(self, x: torch.Tensor, *rest):
+        if x.device.type != "cpu" or x.shape[0] <= CPU_ROW_BLOCK:
+            return method(self, x, *rest)
+        parts = [method(self, x[s:s + CPU_ROW_BLOCK],
+                        *(r[s:s + CPU_ROW_BLOCK] if torch.is_tensor(r) else r for r in rest))
+                 for s in range(0, x.shape[0], CPU_ROW_BLOCK)]
+        if isinstance(parts[0], tuple):
+            return tuple(torch.cat(p) for p in zip(*parts))
+        return torch.cat(parts)
+    return blockwise
 
 
 def _linear(n_in: int, n_out: int) -> nn.Linear:
@@ -85,6 +109,7 @@ class RTRFField(nn.Module):
         """World points (N, 3) -> box coordinates in [-1, 1]^3 (outside points land outside)."""
         return 2 * (xyz - self.aabb[0]) / (self.aabb[1] - self.aabb[0]) - 1
 
+    @in_row_blocks
     def query(self, xyz: torch.Tensor, progress: float | None = None) -> tuple[torch.Tensor, torch.Tensor]:
         """Density and colour features at world points.
 
@@ -117,6 +142,7 @@ class RTRFField(nn.Module):
         """sigma (N,) per world unit at world points (N, 3), as at evaluation."""
         return self.query(xyz, None)[0]
 
+    @in_row_blocks
     def color(self, features: torch.Tensor, dirs: torch.Tensor) -> torch.Tensor:
         """RGB (N, 3) in [0, 1] from features (N, feature_dim) and unit view directions (N, 3)."""
         return torch.sigmoid(self.c2(F.relu(linear_over_blocks(self.c1, color_blocks(self.config, features, dirs)))))
@@ -152,6 +178,7 @@ class TensoRFField(nn.Module):
     density = RTRFField.density
     color = RTRFField.color
 
+    @in_row_blocks
     def query(self, xyz: torch.Tensor, progress: float | None = None) -> tuple[torch.Tensor, torch.Tensor]:
         """sigma (N,) per world unit and features (N, feature_dim) at world points (N, 3)."""
         xn = self.normalize(xyz)
@@ -195,20 +222,22 @@ def linear_over_blocks(layer: nn.Linear, blocks: list[tuple[torch.Tensor | None,
     """`layer` applied to the concatenation of `blocks` without forming it.
 
     blocks: (x (N, k) or None for a block of zeros, k), in the order of the layer's input columns.
-    Each block meets its own columns of the weight, so no (N, sum k) copy is made and zero
-    blocks cost nothing; the result equals layer(torch.cat(blocks, -1)) up to rounding.
+    Each block meets its own columns of the weight, accumulated in place into one (N, out) result,
+    so no (N, sum k) copy is made and zero blocks cost nothing; the result equals
+    layer(torch.cat(blocks, -1)) up to rounding.
     """
     out, start = None, 0
     for x, k in blocks:
         if x is not None:
-            y = F.linear(x, layer.weight[:, start:start + k])
-            out = y if out is None else out + y
+            w = layer.weight[:, start:start + k]
+            # in-place ops escape autocast: the later blocks join the first's dtype (bfloat16 under it)
+            out = F.linear(x, w, layer.bias) if out is None else out.addmm_(x.to(out.dtype), w.t().to(out.dtype))
         start += k
     if start != layer.in_features:
         raise ValueError(f"blocks cover {start} input columns, the layer has {layer.in_features}")
     if out is None:
         raise ValueError("linear_over_blocks needs at least one non-zero block")
-    return out + layer.bias
+    return out
 
 
 FIELD_KINDS = {"rtrf": RTRFField, "tensorf-vm": TensoRFField}

@@ -28,8 +28,11 @@ MIN_OCCUPIED_FRACTION = 1e-3
 class TrainConfig:
     """Optimisation schedule. Every point in time is a fraction of training progress (0..1)."""
 
-    iters: int = 5000                   # steps when no time budget is set
-    time_budget_s: float = 0.0          # > 0: progress = elapsed / budget and the run ends with it
+    iters: int = 5000                   # step limit (0 = none)
+    time_budget_s: float = 480.0        # limit on the training clock, seconds (0 = none). Training ends
+                                        # at whichever limit it reaches first, and the schedule follows
+                                        # the one further along: on a GPU the steps end it, on 2 CPU
+                                        # cores a real capture's clock does (BENCHMARKS.md, "Fox end to end")
     batch_rays: int = 2048
     lr_grid: float = 0.02               # planes and lines
     lr_net: float = 1e-3                # MLPs and background
@@ -201,9 +204,15 @@ class Trainer:
 
     # -- schedule ------------------------------------------------------------------------
     def progress(self) -> float:
-        if self.cfg.time_budget_s > 0:
-            return min(1.0, self.elapsed / self.cfg.time_budget_s)
-        return min(1.0, self.step / max(1, self.cfg.iters))
+        """Training progress in [0, 1]: the larger of step / iters and elapsed / time_budget_s (of
+        the limits that are set)."""
+        by_steps = self.step / self.cfg.iters if self.cfg.iters > 0 else 0.0
+        by_clock = self.elapsed / self.cfg.time_budget_s if self.cfg.time_budget_s > 0 else 0.0
+        return min(1.0, max(by_steps, by_clock))
+
+    def stopped_by(self) -> str:
+        """Which limit ended (or ends) the run: "steps" or "time budget"."""
+        return "steps" if self.cfg.iters > 0 and self.step >= self.cfg.iters else "time budget"
 
     def done(self) -> bool:
         return self.progress() >= 1.0

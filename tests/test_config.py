@@ -142,7 +142,9 @@ def test_other_wrong_types_name_the_key(item, key):
     assert f"'{key}'" in e.value.message
 
 
-@pytest.mark.parametrize("item, key", [("train.iters=0", "train.iters"), ("video.fps=-1", "video.fps"),
+@pytest.mark.parametrize("item, key", [("train.iters=-1", "train.iters"), ("video.fps=-1", "video.fps"),
+                                       ("train.time_budget_s=-5", "train.time_budget_s"),
+                                       ("train.time_budget_s=.inf", "train.time_budget_s"),
                                        ("mesh.resolution=4", "mesh.resolution"),
                                        ("mesh.max_faces=-1", "mesh.max_faces"), ("mesh.max_faces=3", "mesh.max_faces"),
                                        ("views.strategy=best", "views.strategy"),
@@ -306,3 +308,14 @@ def test_paper_preset_keeps_the_reference_sampling_and_occupancy():
     assert cfg.train.step_ratio == 0.5 and cfg.train.max_samples >= 692
     assert cfg.train.occupancy_at == pytest.approx([0.06667, 0.13333])
     assert cfg.train.voxels_final == 200 ** 3 and cfg.model.channels == 48 and cfg.model.mlp_width == 256
+
+
+def test_training_needs_a_limit():
+    """train.iters = 0 (no step limit) is fine with a time budget, and refused without one: the
+    message names both keys and how to set either."""
+    cfg = load_config(overrides=[parse_set("train.iters=0")])
+    assert cfg.train.iters == 0 and cfg.train.time_budget_s == 480
+    with pytest.raises(PipelineError) as e:
+        load_config(overrides=[parse_set("train.iters=0"), parse_set("train.time_budget_s=0")])
+    assert "train.iters" in e.value.message and "train.time_budget_s" in e.value.message
+    assert "--time-budget" in e.value.hint

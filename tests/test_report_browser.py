@@ -85,7 +85,8 @@ def build_report(root: Path) -> tuple[Path, dict]:
         {"train": train, "heldout": held, "strategy": "spread", "heldout_source": "the test split"}))
     _png(inputs["views"] / "cameras_top.png", _pattern(60, 60, 100))
     (inputs["train"] / "train.json").write_text(json.dumps(
-        {"steps": 40, "train_seconds": 12.0, "device": "cpu", "parameters": 12345, "rays_per_s": 2000.0,
+        {"steps": 40, "train_seconds": 12.0, "stopped_by": "time budget", "step_limit": 5000, "time_budget_s": 12.0,
+         "device": "cpu", "parameters": 12345, "rays_per_s": 2000.0,
          "samples_per_ray": 20.5, "skipped_steps": 0, "left_out": ["time axes: none, the scene is static"]}))
     log = [{"step": s, "wall_s": 0.3 * s, "psnr": 10 + 0.2 * s} for s in range(1, 41)]
     log += [{"step": 20, "wall_s": 6.0, "heldout_psnr": 12.0}, {"step": 40, "wall_s": 12.0, "heldout_psnr": 14.0},
@@ -144,6 +145,7 @@ def test_report_loads_completely_in_headless_chromium(chromium, report, tmp_path
     assert res.screenshot_size[0] == checker.WIDTH and res.screenshot_size[1] >= res.height > 1000
     assert res.screenshot_colours > 100 and res.blank_regions == []
     assert "decimated from 4,000" in path.read_text()
+    assert "ended by the 12 s budget (at step 40 of 5000)" in path.read_text()
 
 
 def test_the_browser_check_catches_missing_and_outside_resources(chromium, report, tmp_path):

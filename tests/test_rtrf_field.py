@@ -10,6 +10,7 @@ import torch.nn.functional as F
 
 from rtrf.curriculum import ChannelCurriculum
 from rtrf.encoding import HEXPLANE_COMPONENTS, VM_COMPONENTS, FactorisedGrid
+import rtrf.field
 from rtrf.field import FieldConfig, RTRFField, linear_over_blocks
 from rtrf.sh import positional_encoding, sh_basis
 
@@ -332,6 +333,43 @@ def test_linear_over_blocks_is_the_layer_on_the_concatenation():
     assert torch.allclose(linear_over_blocks(layer, [(a, 3), (None, 2), (b, 4)]), ref, atol=1e-6)
     with pytest.raises(ValueError, match="cover"):
         linear_over_blocks(layer, [(a, 3), (b, 4)])
+    # the gradients through the in-place accumulation are those through the concatenation
+    w = [torch.randn(11, 3, requires_grad=True), torch.randn(11, 4, requires_grad=True)]
+    linear_over_blocks(layer, [(w[0], 3), (None, 2), (w[1], 4)]).square().sum().backward()
+    g = [x.grad.clone() for x in w]
+    for x in w:
+        x.grad = None
+    layer(torch.cat([w[0], torch.zeros(11, 2), w[1]], -1)).square().sum().backward()
+    assert all(torch.allclose(x.grad, gx, atol=1e-5) for x, gx in zip(w, g))
+
+
+@pytest.mark.parametrize("kind", ["rtrf", "tensorf-vm"])
+def test_row_blocks_change_nothing_but_speed(monkeypatch, kind):
+    """On the CPU, query and color run over blocks of CPU_ROW_BLOCK points: with blocks of 7 points
+    (50 points: 7 full blocks and a part), sigma, features, colours and every parameter's gradient
+    equal one call over all 50."""
+    torch.manual_seed(0)
+    extra = {"curriculum_start": 0.0, "curriculum_end": 0.0} if kind == "tensorf-vm" else {}
+    field = rtrf.field.make_field(FieldConfig(channels=4, mlp_width=16, color_width=16, kind=kind, **extra),
+                                  AABB, [8, 8, 8])
+    xyz, d = torch.rand(50, 3) * 2 - 1, F.normalize(torch.randn(50, 3), dim=-1)
+
+    def run():
+        field.zero_grad()
+        sigma, feats = field.query(xyz, 0.7)
+        rgb = field.color(feats, d)
+        (sigma.sum() + rgb.square().sum()).backward()
+        return [sigma, feats, rgb] + [p.grad.clone() for p in field.parameters() if p.grad is not None]
+
+    whole = run()
+    rows, inner = [], rtrf.field.linear_over_blocks
+    monkeypatch.setattr(rtrf.field, "linear_over_blocks",
+                        lambda layer, bl: rows.append(next(x for x, _ in bl if x is not None).shape[0]) or inner(layer, bl))
+    monkeypatch.setattr(rtrf.field, "CPU_ROW_BLOCK", 7)
+    blocks = run()
+    assert max(rows) == 7 and 1 in rows           # the colour head saw blocks: 7 x 7 points and 1
+    assert len(whole) == len(blocks) > 3
+    assert all(torch.allclose(a, b, atol=1e-5) for a, b in zip(whole, blocks))
 
 
 # Parameter count of the lego reference configuration, derived by hand from method.md:

@@ -45,8 +45,9 @@ def _model(seed=0, **kw) -> SceneModel:
 
 
 def _cfg(**kw) -> TrainConfig:
-    """Tiny run (8^3 -> 12^3 grid) with the default schedule points unless a test sets its own."""
-    base = dict(iters=40, batch_rays=64, voxels_init=8 ** 3, voxels_final=12 ** 3, log_every=1,
+    """Tiny run (8^3 -> 12^3 grid) with the default schedule points unless a test sets its own; the
+    steps alone set the schedule (no time budget) unless a test sets one."""
+    base = dict(iters=40, time_budget_s=0.0, batch_rays=64, voxels_init=8 ** 3, voxels_final=12 ** 3, log_every=1,
                 eval_every=10 ** 9, checkpoint_every=20, seed=3)
     base.update(kw)
     return TrainConfig(**base)
@@ -101,6 +102,23 @@ def test_exact_resume_matches_uninterrupted_run(bank, tmp_path):
         la, lc = _losses(logs_a, after=20), _losses(logs_c)
         assert sorted(lc) == list(range(21, 41))
         assert [lc[s] for s in sorted(lc)] == pytest.approx([la[s] for s in sorted(lc)], rel=1e-6, abs=1e-9)
+
+
+def test_the_limit_reached_first_ends_training(bank):
+    """With both limits set, progress is the larger of step / iters and elapsed / budget: a step
+    limit far inside the budget ends the run at exactly that step, a budget far inside the step
+    limit ends it on the clock, and `stopped_by` names which."""
+    tr = Trainer(_model(), _cfg(iters=15, time_budget_s=1e6), bank)
+    tr.train()
+    assert tr.step == 15 and tr.progress() == 1.0 and tr.stopped_by() == "steps"
+    tr = Trainer(_model(), _cfg(iters=10 ** 9, time_budget_s=0.5, checkpoint_every=10 ** 9), bank)
+    tr.train()
+    assert tr.elapsed >= 0.5 and tr.step < 10 ** 9 and tr.stopped_by() == "time budget"
+    tr = Trainer(_model(), _cfg(iters=100, time_budget_s=10.0), bank)
+    tr.step, tr.elapsed = 10, 5.0
+    assert tr.progress() == pytest.approx(0.5)      # the clock is further along
+    tr.elapsed = 0.5
+    assert tr.progress() == pytest.approx(0.1)      # the steps are
 
 
 def test_time_budget_finishes_on_time_with_events_in_order(bank):

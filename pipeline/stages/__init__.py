@@ -106,7 +106,8 @@ def build_stages(plan: Plan) -> list[Stage]:
         Stage("views", 1, ["frame", img], lambda p: dict(asdict(p.config.views), seed=p.config.seed),
               lambda ctx: run_views(ctx.inputs["frame"], ctx.inputs[img], ctx.out, ctx.params, ctx.log),
               ["opencv-contrib-python-headless"]),
-        Stage("train", 2, ["frame", "views", img],
+        # version 3: train.json says which limit (steps or time budget) ended the run
+        Stage("train", 3, ["frame", "views", img],
               lambda p: {"model": asdict(p.config.model), "train": asdict(p.config.train), "seed": p.config.seed},
               lambda ctx: run_train(ctx.inputs["frame"], ctx.inputs["views"], ctx.inputs[img], ctx.out, ctx.work,
                                     ctx.params, ctx.log), ["torch"]),
@@ -130,6 +131,7 @@ def build_stages(plan: Plan) -> list[Stage]:
               ["torch", "imageio-ffmpeg"]),
     ]
     report_deps = ["ingest"] + (["poses"] if sfm else []) + ["frame", "views", "train", "evaluate", "mesh", "video"]
-    stages.append(Stage("report", 1, report_deps, lambda p: asdict(p.config.report),
+    # version 2: says which limit ended training
+    stages.append(Stage("report", 2, report_deps, lambda p: asdict(p.config.report),
                         lambda ctx: run_report(ctx.inputs, ctx.out, ctx.params, ctx.log), ["matplotlib"]))
     return stages

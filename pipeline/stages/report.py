@@ -12,6 +12,7 @@ import numpy as np
 
 from ..cache import TIMINGS
 from .common import read_image, read_json
+from .train import limit_text
 
 
 def _img_tag(data: bytes, mime: str = "image/png", alt: str = "", width: int | None = None) -> str:
@@ -115,7 +116,8 @@ def run_report(inputs: dict[str, Path], out: Path, params: dict, log) -> dict:
     events = [r for r in log_records if "event" in r]
     sections.append(("Error against time",
                      _img_tag(error_time_plot(log_records), alt="PSNR against training time")
-                     + f"<p>{train['steps']} steps in {train['train_seconds']:.0f} s on {train['device']}, "
+                     + f"<p>{train['steps']} steps in {train['train_seconds']:.0f} s on {train['device']} "
+                       f"(ended by the {html.escape(limit_text(train))}), "
                        f"{train['parameters']:,} parameters, {_fmt(train['rays_per_s'], 0)} rays/s, "
                        f"{_fmt(train['samples_per_ray'], 1)} samples per ray, {train['skipped_steps']} skipped steps.</p>"
                      + _table([[r["step"], r["wall_s"], r["event"]] for r in events], ["step", "s", "event"])))

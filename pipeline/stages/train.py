@@ -93,7 +93,10 @@ def run_train(frame_entry: Path, views_entry: Path, image_entry: Path, out: Path
     else:
         log_path.unlink(missing_ok=True)
     n_params = sum(p.numel() for p in model.parameters())
-    budget = f"{train_cfg.time_budget_s:.0f} s budget" if train_cfg.time_budget_s > 0 else f"{train_cfg.iters} steps"
+    budget = " or ".join([f"{train_cfg.iters} steps"] * (train_cfg.iters > 0)
+                         + [f"{train_cfg.time_budget_s:.0f} s of training"] * (train_cfg.time_budget_s > 0))
+    if train_cfg.iters > 0 and train_cfg.time_budget_s > 0:
+        budget += ", whichever comes first"
     log(f"{len(images)} views at {int(train_cams.width[0])}x{int(train_cams.height[0])}, {budget}, "
         f"{n_params:,} parameters, background {background}, device {device}")
     for line in left_out(field_cfg, background, scene, train_cfg, depth):
@@ -103,9 +106,10 @@ def run_train(frame_entry: Path, views_entry: Path, image_entry: Path, out: Path
             f"weight {train_cfg.depth_weight:g}")
     if random_bg:
         log(f"training background: a random colour per ray (masked images; evaluation over {background})")
-    total = train_cfg.iters if train_cfg.time_budget_s <= 0 else 1000
-    bar = tqdm(total=total, initial=int(trainer.progress() * total), desc="train", unit="step" if
-               train_cfg.time_budget_s <= 0 else "‰", dynamic_ncols=True, mininterval=1.0)
+    by_steps = train_cfg.time_budget_s <= 0   # the bar counts steps, else thousandths of the schedule
+    total = train_cfg.iters if by_steps else 1000
+    bar = tqdm(total=total, initial=int(trainer.progress() * total), desc="train", unit="step" if by_steps else "‰",
+               dynamic_ncols=True, mininterval=1.0)
 
     def progress(tr: Trainer, rec: dict) -> None:
         bar.n = int(tr.progress() * total)
@@ -129,7 +133,8 @@ def run_train(frame_entry: Path, views_entry: Path, image_entry: Path, out: Path
     steps = [r for r in records if "loss" in r]
     last = steps[-1] if steps else {}
     heldout = [r for r in steps if r.get("heldout_psnr") is not None]
-    summary = {"steps": trainer.step, "train_seconds": round(trainer.elapsed, 2),
+    summary = {"steps": trainer.step, "train_seconds": round(trainer.elapsed, 2), "stopped_by": trainer.stopped_by(),
+               "step_limit": train_cfg.iters, "time_budget_s": train_cfg.time_budget_s,
                "stage_seconds_this_run": round(time.time() - t0, 2), "parameters": n_params,
                "final_train_psnr": last.get("psnr"), "final_heldout_psnr": heldout[-1]["heldout_psnr"] if heldout else None,
                "rays_per_s": float(np.mean([r["rays_per_s"] for r in steps])) if steps else None,
@@ -139,6 +144,14 @@ def run_train(frame_entry: Path, views_entry: Path, image_entry: Path, out: Path
                "resolution": model.resolution, "left_out": left_out(field_cfg, background, scene, train_cfg, depth),
                "image_size": [int(train_cams.width[0]), int(train_cams.height[0])]}
     (out / "train.json").write_text(json.dumps(summary, indent=1))
-    log(f"{trainer.step} steps in {trainer.elapsed:.0f} s, train PSNR {summary['final_train_psnr'] or float('nan'):.2f} dB"
+    log(f"{trainer.step} steps in {trainer.elapsed:.0f} s (ended by the {limit_text(summary)}), train PSNR {summary['final_train_psnr'] or float('nan'):.2f} dB"
         + (f", held-out PSNR {summary['final_heldout_psnr']:.2f} dB (log subset)" if heldout else ""))
     return {k: summary[k] for k in ("steps", "train_seconds", "final_train_psnr", "final_heldout_psnr", "parameters")}
+
+
+def limit_text(train: dict) -> str:
+    """The limit that ended a training run, from its train.json: "5000-step limit" or "480 s budget"."""
+    if train["stopped_by"] == "steps":
+        return f"{train['step_limit']}-step limit"
+    return f"{train['time_budget_s']:.0f} s budget" + (f" (at step {train['steps']} of {train['step_limit']})"
+                                                       if train["step_limit"] else "")
