@@ -89,7 +89,9 @@ class MeshConfig:
 class VideoConfig:
     frames: int = 72
     fps: int = 24
-    max_side: int = 0                     # 0 = the training resolution
+    max_side: int = 320                   # longest side of the frames, pixels; 0 = the training resolution.
+                                          # 320: a real capture's three videos in about 9 minutes on 2 CPU
+                                          # cores (at 400, its training resolution, 14: BENCHMARKS.md)
     crf: int = 18
     depth: bool = True                    # also write the colour-mapped depth video (of the turntable)
     paths: list[str] = field(default_factory=lambda: ["turntable", "flythrough", "trajectory"])

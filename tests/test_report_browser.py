@@ -145,7 +145,7 @@ def test_report_loads_completely_in_headless_chromium(chromium, report, tmp_path
     assert res.screenshot_size[0] == checker.WIDTH and res.screenshot_size[1] >= res.height > 1000
     assert res.screenshot_colours > 100 and res.blank_regions == []
     assert "decimated from 4,000" in path.read_text()
-    assert "ended by the 12 s budget (at step 40 of 5000)" in path.read_text()
+    assert "ended by the 12 s budget, at step 40 of 5000" in path.read_text()
 
 
 def test_the_browser_check_catches_missing_and_outside_resources(chromium, report, tmp_path):
