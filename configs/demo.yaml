@@ -9,6 +9,5 @@ train:
   eval_every: 250        # four points on the report's error-against-time curve
 video:
   frames: 60
-  max_side: 0            # the training resolution (200)
 mesh:
   resolution: 160

@@ -3,8 +3,8 @@
 # of the typed config (pipeline/config.py, rtrf/field.py, rtrf/trainer.py); the deviations from
 # the reference (configs/rtrf-paper.yaml) and their measured effect are in BENCHMARKS.md:
 # 16 channels instead of 48, 64-wide MLPs instead of 256, the plane features' sum added to the
-# density (TensoRF's VM density beside the MLP's), 2048-ray batches, 5000 steps or 600 s of training
-# (whichever comes first: a fast machine does the steps, 2 CPU cores on a real capture stop at the clock), 32^3 -> 128^3 grid,
+# density (TensoRF's VM density beside the MLP's), 2048-ray batches, 5000 steps or 18 minutes of training
+# (whichever comes first: on 2 CPU cores lego's 8 views do the steps, a real capture stops at the clock), 32^3 -> 128^3 grid,
 # sampling capped at 160 samples across the box diagonal, five occupancy updates at alpha 1e-3 on a
 # 64^3 grid instead of two at 1e-4, and masked scenes trained over a random background colour per
 # ray (train.random_background, a TrainStageConfig default).
@@ -15,6 +15,6 @@ model:
   plane_density: true
 train:
   iters: 5000
-  time_budget_s: 600
+  time_budget_s: 1080
   batch_rays: 2048
   voxels_final: 2097152   # 128^3

@@ -89,9 +89,9 @@ class MeshConfig:
 class VideoConfig:
     frames: int = 72
     fps: int = 24
-    max_side: int = 320                   # longest side of the frames, pixels; 0 = the training resolution.
-                                          # 320: a real capture's three videos in about 9 minutes on 2 CPU
-                                          # cores (at 400, its training resolution, 14: BENCHMARKS.md)
+    max_side: int = 200                   # longest side of the frames, pixels; 0 = the training resolution.
+                                          # A real capture's three videos take 7 minutes at 320 and 13 at
+                                          # 400 on 2 CPU cores (BENCHMARKS.md, "Fox end to end")
     crf: int = 18
     depth: bool = True                    # also write the colour-mapped depth video (of the turntable)
     paths: list[str] = field(default_factory=lambda: ["turntable", "flythrough", "trajectory"])

@@ -29,10 +29,11 @@ class TrainConfig:
     """Optimisation schedule. Every point in time is a fraction of training progress (0..1)."""
 
     iters: int = 5000                   # step limit (0 = none)
-    time_budget_s: float = 600.0        # limit on the training clock, seconds (0 = none). Training ends
+    time_budget_s: float = 1080.0       # limit on the training clock, seconds (0 = none). Training ends
                                         # at whichever limit it reaches first, and the schedule follows
-                                        # the one further along: on a fast machine the steps end it, on 2 CPU
-                                        # cores a real capture's clock does (BENCHMARKS.md, "Fox end to end")
+                                        # the one further along. On 2 CPU cores lego's 8 views do their
+                                        # 5000 steps in 17-18 minutes, a real capture stops at the clock
+                                        # (BENCHMARKS.md, "Fox end to end" and "Lego, 8 views")
     batch_rays: int = 2048
     lr_grid: float = 0.02               # planes and lines
     lr_net: float = 1e-3                # MLPs and background

@@ -314,7 +314,7 @@ def test_training_needs_a_limit():
     """train.iters = 0 (no step limit) is fine with a time budget, and refused without one: the
     message names both keys and how to set either."""
     cfg = load_config(overrides=[parse_set("train.iters=0")])
-    assert cfg.train.iters == 0 and cfg.train.time_budget_s == 600
+    assert cfg.train.iters == 0 and cfg.train.time_budget_s == 1080
     with pytest.raises(PipelineError) as e:
         load_config(overrides=[parse_set("train.iters=0"), parse_set("train.time_budget_s=0")])
     assert "train.iters" in e.value.message and "train.time_budget_s" in e.value.message

@@ -150,7 +150,7 @@ def run_train(frame_entry: Path, views_entry: Path, image_entry: Path, out: Path
 
 
 def limit_text(train: dict) -> str:
-    """The limit that ended a training run, from its train.json: "5000-step limit" or "600 s budget, at step 975 of 5000"."""
+    """The limit that ended a training run, from its train.json: "5000-step limit" or "1080 s budget, at step 1900 of 5000"."""
     if train["stopped_by"] == "steps":
         return f"{train['step_limit']}-step limit"
     return f"{train['time_budget_s']:.0f} s budget" + (f", at step {train['steps']} of {train['step_limit']}"
