@@ -49,8 +49,8 @@ class FieldConfig:
 
 CPU_ROW_BLOCK = 8192
 """Points per block when a field is evaluated on the CPU: a block's (N, 64) activations (2 MB) stay
-in the cache. On 2 cores, 262,144 points in one call run 3x slower than in such blocks, and a
-training batch's forward and backward 1.9x slower (BENCHMARKS.md, "Evaluation in row blocks")."""
+in the cache. On 2 cores, 262,144 points in one call run 3x slower than in such blocks, and whole
+frames render 2.1-2.5x faster with them (BENCHMARKS.md, "Evaluation in row blocks")."""
 
 
 def in_row_blocks(method):
