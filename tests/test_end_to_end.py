@@ -68,7 +68,10 @@ def test_run_exits_zero_and_runs_every_stage(e2e, helpers):
     assert all(a == ("ran", "no cache entry") for a in acts.values())
     assert "no structure from motion" in res.out
     train = json.loads((e2e["out"] / "train" / "train.json").read_text())
-    assert train["steps"] == 60
+    assert train["steps"] == 60 and train["stopped_by"] == "steps"
+    # both limits are announced, and the one that ended training is named
+    assert "60 steps or 1080 s of training, whichever comes first" in res.out
+    assert "60 steps in" in res.out and "(ended by the 60-step limit)" in res.out
     assert "depth loss: none, the input has no sparse points of structure from motion in the box" in train["left_out"]
 
 

@@ -93,10 +93,9 @@ def run_train(frame_entry: Path, views_entry: Path, image_entry: Path, out: Path
     else:
         log_path.unlink(missing_ok=True)
     n_params = sum(p.numel() for p in model.parameters())
-    budget = " or ".join([f"{train_cfg.iters} steps"] * (train_cfg.iters > 0)
-                         + [f"{train_cfg.time_budget_s:.0f} s of training"] * (train_cfg.time_budget_s > 0))
-    if train_cfg.iters > 0 and train_cfg.time_budget_s > 0:
-        budget += ", whichever comes first"
+    limits = ([f"{train_cfg.iters} steps"] if train_cfg.iters > 0 else []) + (
+        [f"{train_cfg.time_budget_s:.0f} s of training"] if train_cfg.time_budget_s > 0 else [])
+    budget = " or ".join(limits) + (", whichever comes first" if len(limits) == 2 else "")
     log(f"{len(images)} views at {int(train_cams.width[0])}x{int(train_cams.height[0])}, {budget}, "
         f"{n_params:,} parameters, background {background}, device {device}")
     for line in left_out(field_cfg, background, scene, train_cfg, depth):
