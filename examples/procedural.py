@@ -357,14 +357,17 @@ def _orbit_azimuths(n_views: int, arc_deg: float) -> np.ndarray:
     return np.linspace(0.0, arc_deg, n_views)
 
 
-def orbit_cameras(n_views: int, width: int, height: int, radius: float = 4.0, elevation_deg: float = 25.0,
-                  arc_deg: float = 360.0, scale: float = 1.0, focal_px: float | None = None, *,
-                  jitter_seed: int = 0) -> Cameras:
-    """Cameras on a circle about the z axis, looking at LOOK_AT * scale.
+def orbit_cameras(n_views: int, width: int, height: int, radius: float = 4.0,
+                  elevation_deg: float | Sequence[float] = 25.0, arc_deg: float = 360.0, scale: float = 1.0,
+                  focal_px: float | None = None, *, jitter_seed: int = 0) -> Cameras:
+    """Cameras on a circle about the z axis (or on several), looking at LOOK_AT * scale.
 
     Camera k sits at azimuth a_k (degrees, from +x towards +y; `arc_deg` / n_views apart for a
     full circle, spread from 0 to `arc_deg` inclusive for a partial arc) and `elevation_deg`
-    above the look-at point, at distance `radius * scale` from it. OpenCV axes: +z towards the
+    above the look-at point (negative: below it), at distance `radius * scale` from it. A
+    sequence of R elevations gives R rings, one after the other in camera order, each with its
+    share of the views (the first rings take one more where n_views is not a multiple of R) and
+    its azimuths turned by r / R of its step, so the rings interleave. OpenCV axes: +z towards the
     look-at point, x horizontal, y pointing down in the image. Intrinsics in pixels:
     fx = fy = focal_px (default 1.2 * max(width, height), COLMAP's prior without EXIF),
     cx = width / 2, cy = height / 2.
@@ -373,12 +376,16 @@ def orbit_cameras(n_views: int, width: int, height: int, radius: float = 4.0, el
     (azimuth by up to a quarter step, elevation by up to 3 degrees, distance by up to 5 %),
     like a hand-held capture. The scene never depends on it.
     """
-    az = _orbit_azimuths(n_views, arc_deg)
-    el = np.full(n_views, float(elevation_deg))
+    rings = np.atleast_1d(np.asarray(elevation_deg, np.float64))
+    sizes = [len(part) for part in np.array_split(np.arange(n_views), len(rings))]
+    turn = [r / len(rings) * arc_deg / m if arc_deg >= 360.0 and m else 0.0 for r, m in enumerate(sizes)]
+    az = np.concatenate([_orbit_azimuths(m, arc_deg) + t for m, t in zip(sizes, turn)])
+    el = np.repeat(rings, sizes)
     dist = np.full(n_views, float(radius))
     if jitter_seed:
         rng = np.random.default_rng(jitter_seed)
-        step = arc_deg / max(n_views, 1) if arc_deg >= 360 else arc_deg / max(n_views - 1, 1)
+        m = max(sizes)
+        step = arc_deg / max(m, 1) if arc_deg >= 360 else arc_deg / max(m - 1, 1)
         az = az + rng.uniform(-0.25, 0.25, n_views) * step
         el = el + rng.uniform(-3.0, 3.0, n_views)
         dist = dist * rng.uniform(0.95, 1.05, n_views)
@@ -832,8 +839,16 @@ def _write_nsvf(out_dir: Path, cameras: Cameras, names: list[str], views: Iterab
 # ------------------------------------------------------------------------------------------
 # capture
 # ------------------------------------------------------------------------------------------
+def _rings_text(elevation_deg: float | Sequence[float]) -> str:
+    """'an orbit 25 degrees above the scene', or 'orbits 25 and -20 degrees above the scene'."""
+    rings = [f"{e:g}" for e in np.atleast_1d(elevation_deg)]
+    if len(rings) == 1:
+        return f"an orbit {rings[0]} degrees above the scene"
+    return f"orbits {', '.join(rings[:-1])} and {rings[-1]} degrees above the scene (negative: below)"
+
+
 def make_capture(out_dir: Path, n_views: int = 30, width: int = 400, height: int = 300, scale: float = 1.0,
-                 elevation_deg: float = 25.0, arc_deg: float = 360.0, seed: int = 0,
+                 elevation_deg: float | Sequence[float] = 25.0, arc_deg: float = 360.0, seed: int = 0,
                  layout: str = "photos", trajectory_poses: int = 60) -> Path:
     """Render an orbit capture of the scene into out_dir with its ground truth.
 
@@ -865,7 +880,7 @@ def make_capture(out_dir: Path, n_views: int = 30, width: int = 400, height: int
     true_mesh(scale).export(gt / "mesh.ply")
     (out_dir / "README.txt").write_text(
         f"Procedural test capture '{SCENE_NAME}' rendered by examples/procedural.py (layout '{layout}'): "
-        f"{n_views} views of {width}x{height} pixels on an orbit {elevation_deg:g} degrees above the scene, "
+        f"{n_views} views of {width}x{height} pixels on {_rings_text(elevation_deg)}, "
         f"over {arc_deg:g} degrees of azimuth, of a textured ground slab with a sphere, two boxes and a "
         f"cylinder standing on it (z up, inside a radius of {SCENE_RADIUS * scale:g} world units, scale "
         f"{scale:g}, seed {seed}). Colours are a view-independent solid texture, the background a sky "
@@ -884,7 +899,8 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--width", type=int, default=400)
     ap.add_argument("--height", type=int, default=300)
     ap.add_argument("--scale", type=float, default=1.0)
-    ap.add_argument("--elevation", type=float, default=25.0, help="degrees")
+    ap.add_argument("--elevation", type=float, nargs="+", default=[25.0],
+                    help="degrees above the look-at point, one per ring of views (negative: below)")
     ap.add_argument("--arc", type=float, default=360.0, help="degrees of azimuth covered")
     ap.add_argument("--seed", type=int, default=0, help="0: exact orbit; other: jittered poses")
     ap.add_argument("--layout", default="photos", choices=sorted(LAYOUTS))

@@ -83,6 +83,8 @@ class MeshConfig:
                                           # closing gaps up to 2x this fraction of the box diagonal; 0 = off
     max_faces: int = 0                    # 0 = keep every face; else quadric decimation to at most this many faces
     frame: str = "capture"                # capture (the input's own frame) | normalized
+    colors: str = "photos"                # photos: read from the training photos that see a vertex, the
+                                          # field's colour where none does | field: the field's everywhere
 
 
 @dataclass
@@ -187,6 +189,7 @@ def _check(cfg: Config) -> None:
                "train.device": (cfg.train.device, ("auto", "cpu", "cuda")),
                "train.precision": (cfg.train.precision, ("float32", "bf16")),
                "mesh.frame": (cfg.mesh.frame, ("capture", "normalized")),
+               "mesh.colors": (cfg.mesh.colors, ("photos", "field")),
                "poses.matcher": (cfg.poses.matcher, ("auto", "exhaustive", "sequential")),
                "model.kind": (cfg.model.kind, ("rtrf", "tensorf-vm"))}
     for key, (value, options) in choices.items():

@@ -40,7 +40,7 @@ from __future__ import annotations
 
 import os
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -263,8 +263,11 @@ def _drop_floaters(mesh: trimesh.Trimesh, min_component_fraction: float) -> tupl
 
 
 @torch.no_grad()
-def _vertex_colors(color_fn: ColorFn | None, vertices: np.ndarray, normals: np.ndarray,
-                   chunk: int, device) -> np.ndarray:
+def vertex_colors(color_fn: ColorFn | None, vertices: np.ndarray, normals: np.ndarray,
+                  chunk: int = 2 ** 18, device: torch.device | str = "cpu") -> np.ndarray:
+    """(V, 4) RGBA uint8 colours of vertices (V, 3) with outward normals (V, 3): color_fn called
+    with at most `chunk` of them at a time and dirs = -normals (see the module doc), or
+    `DEFAULT_GREY` everywhere when color_fn is None."""
     n = len(vertices)
     rgba = np.empty((n, 4), np.uint8)
     if color_fn is None:
@@ -510,7 +513,7 @@ def extract_mesh(density_fn: DensityFn, color_fn: ColorFn | None, aabb, resoluti
                       "smoothed": smoothed, "within_budget": bool(len(mesh.faces) <= int(max_faces))}
 
     normals = np.asarray(mesh.vertex_normals, np.float64)
-    colors = _vertex_colors(color_fn, np.asarray(mesh.vertices), normals, chunk, device)
+    colors = vertex_colors(color_fn, np.asarray(mesh.vertices), normals, chunk, device)
     mesh = trimesh.Trimesh(np.asarray(mesh.vertices), np.asarray(mesh.faces),
                            vertex_colors=colors, process=False)
     stats = {
@@ -585,6 +588,60 @@ def facing_camera(points: torch.Tensor, normals: torch.Tensor, centres: torch.Te
     distance = torch.cdist(points, centres).clamp_min(1e-12)                   # (M, K): |c - p|
     best = (facing / distance).argmax(dim=1)                                   # (M,)
     return torch.nn.functional.normalize(centres[best] - points, dim=-1)
+
+
+# -- colours from the photos -----------------------------------------------------------------
+
+def bilinear(image: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """(H, W, C) image at pixel coordinates u, v (N,) each (pixel k spans [k, k + 1), its centre at
+    k + 0.5; outside the image the nearest edge pixel) -> (N, C) float64."""
+    h, w = image.shape[:2]
+    x, y = np.clip(u - 0.5, 0, w - 1), np.clip(v - 0.5, 0, h - 1)
+    x0, y0 = np.minimum(x.astype(np.int64), max(w - 2, 0)), np.minimum(y.astype(np.int64), max(h - 2, 0))
+    x1, y1 = np.minimum(x0 + 1, w - 1), np.minimum(y0 + 1, h - 1)
+    fx, fy = (x - x0)[:, None], (y - y0)[:, None]
+    img = np.asarray(image, np.float64)
+    return (img[y0, x0] * (1 - fx) * (1 - fy) + img[y0, x1] * fx * (1 - fy)
+            + img[y1, x0] * (1 - fx) * fy + img[y1, x1] * fx * fy)
+
+
+def photo_colors(points: np.ndarray, normals: np.ndarray, cameras, images: Iterable[np.ndarray],
+                 visible: Callable[[int, np.ndarray], np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """Colours of surface points read from the photos that see them (projective texturing).
+
+    points, normals: (M, 3) world points and their outward normals; cameras: `rtrf.cameras.Cameras`,
+    K views at their images' sizes; images: K images in camera order, each (H_k, W_k, 4) float32,
+    colour premultiplied by alpha and alpha, in 0..1 (alpha 1 for an ordinary photo), read one at a
+    time; visible(k, points) -> (M,) bool: photo k's view of the point is not blocked.
+    Each photo that sees a point from its front (cos = n . (c_k - p) / |c_k - p| > 0, the point
+    inside the image) gives its bilinear colour, weighted by (f_k cos / |c_k - p|)^2, the number of
+    its pixels per unit of surface area there, so the closest and most frontal views dominate, and
+    by the pixel's alpha. The photos hold the colour at their full resolution, which a field trained
+    on fewer pixels, or from few views, blurs.
+    Returns rgb (M, 3) float32 in 0..1 (0 where no photo sees the point) and seen (M,) bool.
+    """
+    p = np.asarray(points, np.float64).reshape(-1, 3)
+    n = np.asarray(normals, np.float64).reshape(-1, 3)
+    n = n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
+    color, weight = np.zeros((len(p), 3)), np.zeros(len(p))
+    for k, image in enumerate(images):
+        u, v, z = cameras.project(k, p)
+        h, w = image.shape[:2]
+        d = cameras.centers[k] - p
+        dist = np.maximum(np.linalg.norm(d, axis=1), 1e-12)
+        cos = (n * d).sum(1) / dist
+        ok = (z > 0) & (cos > 0) & (u >= 0) & (u < w) & (v >= 0) & (v < h)
+        ok[ok] = visible(k, p[ok])
+        if not ok.any():
+            continue
+        rgba = bilinear(image, u[ok], v[ok])
+        wk = (float(cameras.fx[k]) * cos[ok] / dist[ok]) ** 2
+        color[ok] += wk[:, None] * rgba[:, :3]
+        weight[ok] += wk * rgba[:, 3]
+    seen = weight > 0
+    rgb = np.zeros((len(p), 3), np.float32)
+    rgb[seen] = np.clip(color[seen] / weight[seen, None], 0.0, 1.0)
+    return rgb, seen
 
 
 # -- output ----------------------------------------------------------------------------------

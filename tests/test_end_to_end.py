@@ -108,6 +108,30 @@ def test_mesh_has_vertex_colours(e2e):
     assert colors.shape == (len(mesh.vertices), 4)
     assert not (colors[:, :3] == 102).all()
     assert (e2e["out"] / "mesh" / "mesh.glb").is_file()
+    # by default the training photos colour what they see, the field the rest
+    counts = json.loads((e2e["out"] / "mesh" / "mesh.json").read_text())["colors"]
+    assert counts["from_photos"] + counts["from_field"] == len(mesh.vertices) and counts["from_photos"] > 0
+    assert re.search(r"\[mesh\] colours: [\d.]+% of the vertices from the 6 training photos that see them", e2e["res"].out)
+
+
+def test_field_colors_rerun_only_the_mesh(e2e, tmp_path, capsys, helpers):
+    """`--set mesh.colors=field` re-runs mesh (and report, downstream) and nothing else, on the same
+    geometry: every vertex coloured by the field, and the colours differ from the photos'."""
+    import trimesh
+    from pipeline.cli import main
+
+    out = copy_out(e2e["out"], tmp_path / "out")
+    code = main(main_argv(e2e["cap"], out) + ["--set", "mesh.colors=field"])
+    acts = helpers.stage_actions(capsys.readouterr().out)
+    assert code == 0
+    assert {k for k, v in acts.items() if v[0] == "ran"} == {"mesh", "report"}
+    assert "params.colors: photos -> field" in acts["mesh"][1]
+    before = trimesh.load(e2e["out"] / "mesh" / "mesh.ply", process=False)
+    after = trimesh.load(out / "mesh" / "mesh.ply", process=False)
+    np.testing.assert_array_equal(after.vertices, before.vertices)
+    assert not np.array_equal(after.visual.vertex_colors, before.visual.vertex_colors)
+    counts = json.loads((out / "mesh" / "mesh.json").read_text())["colors"]
+    assert counts == {"from_photos": 0, "from_field": len(after.vertices)}
 
 
 def test_video_exists_with_the_requested_frames(e2e):

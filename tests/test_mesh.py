@@ -8,7 +8,7 @@ import trimesh
 
 from rtrf.mesh import (FALLBACK_LEVEL, DecimationUnavailableError, EmptyFieldError, FullFieldError, MeshResult,
                        choose_level, decimation_available, density_grid, extract_mesh, fscore, grid_spacing,
-                       facing_camera, interior, inward_ray_colors, point_fscore, save_mesh)
+                       facing_camera, interior, inward_ray_colors, photo_colors, point_fscore, save_mesh)
 
 R_SPHERE = 0.5
 BOX = torch.tensor([[-0.55, -0.55, -0.55], [0.55, 0.55, 0.55]])
@@ -309,21 +309,22 @@ def test_mesh_stage_passes_the_budget_and_reports_a_missing_backend(monkeypatch,
         return extract_mesh(sphere_density, None, BOX, resolution=16, max_faces=max_faces)
 
     monkeypatch.setattr(stage, "extract_mesh", fake_extract)
+    monkeypatch.setattr(stage, "color_vertices", lambda mesh, *a: {"from_photos": 0, "from_field": len(mesh.vertices)})
     params = {"device": "cpu", "resolution": 16, "level_alpha": 0.005, "min_component_fraction": 0.02,
-              "fill_radius": 0.015, "frame": "normalized", "max_faces": 0}
+              "fill_radius": 0.015, "frame": "normalized", "max_faces": 0, "colors": "field"}
     logs = []
-    stage.run_mesh(tmp_path, tmp_path, tmp_path, tmp_path, params, logs.append)
+    stage.run_mesh(tmp_path, tmp_path, tmp_path, tmp_path, tmp_path, params, logs.append)
     assert seen["max_faces"] is None
     assert json.loads((tmp_path / "mesh.json").read_text())["decimation"] is None
     if decimation_available():
-        stage.run_mesh(tmp_path, tmp_path, tmp_path, tmp_path, dict(params, max_faces=100), logs.append)
+        stage.run_mesh(tmp_path, tmp_path, tmp_path, tmp_path, tmp_path, dict(params, max_faces=100), logs.append)
         dec = json.loads((tmp_path / "mesh.json").read_text())["decimation"]
         assert seen["max_faces"] == 100 and dec["max_faces"] == 100 and dec["faces_after"] <= 100
         assert any(line.startswith("decimation to at most 100 faces") for line in logs)
     monkeypatch.setattr(stage, "extract_mesh", lambda *a, **k: (_ for _ in ()).throw(
         DecimationUnavailableError("max_faces needs fast-simplification")))
     with pytest.raises(PipelineError, match="fast-simplification"):
-        stage.run_mesh(tmp_path, tmp_path, tmp_path, tmp_path, dict(params, max_faces=100), logs.append)
+        stage.run_mesh(tmp_path, tmp_path, tmp_path, tmp_path, tmp_path, dict(params, max_faces=100), logs.append)
 
 
 def test_inward_ray_colors_builds_rays_in_chunks():
@@ -469,13 +470,13 @@ def test_precision_counts_only_the_checked_points():
     assert point_fscore(pred, truth, 0.1, checked=np.zeros(2, bool))["precision"] == 1.0
 
 
-def test_rendered_surface_checks_what_the_views_see():
-    """rendered_surface on a view of a wall at distance 2 over its left half (sky on the right):
+def test_rendered_views_check_what_the_views_see():
+    """render_depth on a view of a wall at distance 2 over its left half (sky on the right):
     the points lie on the wall; a point in front of the wall, on it, or anywhere in front of the
     sky can be checked; one behind the wall, behind the camera or outside the image cannot."""
     from rtrf.camera_paths import look_at
     from rtrf.cameras import Cameras
-    from pipeline.stages.mesh import rendered_surface
+    from pipeline.stages.mesh import render_depth
 
     cams = Cameras(look_at((0.0, 0.0, 0.0), (0.0, 0.0, 1.0), (0.0, -1.0, 0.0))[None], 20.0, 20.0, 10.0, 10.0, 20, 20)
 
@@ -487,7 +488,8 @@ def test_rendered_surface_checks_what_the_views_see():
             dist = 2.0 / d[:, 2].reshape(20, 20)          # the plane z = 2 along each ray
             return {"acc": wall.astype(float), "median_depth": np.where(wall, dist, 0.0)}
 
-    points, checkable = rendered_surface(Model(), cams, [0], max_side=20)
+    views = render_depth(Model(), cams, [0], max_side=20)
+    points, checkable = views.points(), views.checkable
     assert len(points) == 200 and np.allclose(points[:, 2], 2.0, atol=1e-5)
     ray_left = np.array([-0.3, 0.0, 1.0])   # through the wall half (camera x axis = world x, image u grows with x)
     ray_right = np.array([0.3, 0.0, 1.0])
@@ -510,3 +512,55 @@ def test_a_box_full_but_for_an_enclosed_pocket_has_no_surface_once_filled():
     spacing = grid_spacing(BOX, 24)
     alpha = density_to_alpha_(density_grid(pocket, BOX, 24), float(np.linalg.norm(spacing)))
     assert len(level_surface(alpha, 0.5, BOX[0].numpy(), spacing, fill_radius=0.05).faces) == 0
+
+
+def _cameras(eyes, size: int = 20, focal: float = 20.0):
+    from rtrf.camera_paths import look_at
+    from rtrf.cameras import Cameras
+    c2w = np.stack([look_at(e, (0.0, 0.0, 2.0), (0.0, -1.0, 0.0)) for e in eyes])
+    return Cameras(c2w, focal, focal, size / 2, size / 2, size, size)
+
+
+def test_photo_colors_read_the_pixel_each_point_projects_to():
+    """A photo whose colour encodes the pixel (r = u / W, g = v / H): points on the plane z = 2 at
+    pixel centres get exactly their pixel's colour, and a point between four centres their mean."""
+    cams = _cameras([(0.0, 0.0, 0.0)])
+    v, u = np.mgrid[0:20, 0:20] + 0.5
+    image = np.stack([u / 20, v / 20, np.full_like(u, 0.5), np.ones_like(u)], -1).astype(np.float32)
+    o, d = (t.numpy().astype(np.float64) for t in cams.rays(0))
+    pick = [0, 21, 210, 399]
+    points = o[pick] + d[pick] * (2.0 / d[pick, 2:3])
+    between = np.array([[0.0, 0.0, 2.0]])          # the image centre: the corner of four pixels
+    normals = np.tile([0.0, 0.0, -1.0], (5, 1))     # facing the camera
+    rgb, seen = photo_colors(np.concatenate([points, between]), normals, cams, [image], lambda k, p: np.ones(len(p), bool))
+    assert seen.all()
+    np.testing.assert_allclose(rgb[:4], image.reshape(-1, 4)[pick, :3], atol=1e-6)
+    np.testing.assert_allclose(rgb[4], [0.5, 0.5, 0.5], atol=1e-6)
+
+
+def test_photo_colors_weigh_views_by_pixels_per_area_and_skip_what_they_cannot_see():
+    """Two photos of uniform colour A (frontal, distance 2, opaque) and B (from 45 degrees, distance
+    2 sqrt 2, alpha 1/2): a point on the wall takes their mean weighted by (f cos / distance)^2 and
+    by alpha, 1/4 and 1/16 x 1/2, so 8/9 A + 1/9 B. A photo does not count where its view is blocked, where the surface faces
+    away from it, or where its pixel is transparent (alpha 0); premultiplied colour is divided by
+    alpha; a point no photo sees is reported unseen."""
+    cams = _cameras([(0.0, 0.0, 0.0), (2.0, 0.0, 0.0)])
+    a, b = np.array([1.0, 0.0, 0.0]), np.array([0.0, 0.0, 1.0])
+    img_a = np.concatenate([np.broadcast_to(a, (20, 20, 3)), np.ones((20, 20, 1))], -1).astype(np.float32)
+    img_b = np.concatenate([np.broadcast_to(b * 0.5, (20, 20, 3)), np.full((20, 20, 1), 0.5)], -1).astype(np.float32)
+    p = np.array([[0.0, 0.0, 2.0]] * 4)
+    n = np.array([[0.0, 0.0, -1.0]] * 3 + [[0.0, 0.0, 1.0]])      # the last faces away from both
+    everyone = lambda k, q: np.ones(len(q), bool)
+    rgb, seen = photo_colors(p, n, cams, [img_a, img_b], everyone)
+    np.testing.assert_allclose(rgb[0], (8 * a + b) / 9, atol=1e-6)
+    assert seen.tolist() == [True, True, True, False] and rgb[3].tolist() == [0, 0, 0]
+    # photo B blocked for the first point only
+    rgb, _ = photo_colors(p[:1], n[:1], cams, [img_a, img_b], lambda k, q: np.full(len(q), k == 0))
+    np.testing.assert_allclose(rgb[0], a, atol=1e-6)
+    # photo A transparent there: B alone, its premultiplied colour divided by its alpha
+    clear = img_a.copy()
+    clear[..., 3] = 0.0
+    clear[..., :3] = 0.0
+    rgb, seen = photo_colors(p[:1], n[:1], cams, [clear, img_b], everyone)
+    assert seen[0]
+    np.testing.assert_allclose(rgb[0], b, atol=1e-6)

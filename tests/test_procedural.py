@@ -82,6 +82,17 @@ def test_rays_that_miss_get_sky_and_infinite_depth():
     assert np.abs(np.diff(rgbs[0], axis=1)).max() < 0.02
 
 
+def test_orbit_rings_split_the_views_and_interleave():
+    """Elevations (30, -20) on 7 views: a ring of 4 at 30 degrees, then one of 3 at -20 degrees, its
+    azimuths turned by half its step (60 degrees), all at the same distance."""
+    cams = P.orbit_cameras(7, 200, 150, radius=3.0, elevation_deg=[30.0, -20.0])
+    off = cams.centers - P.LOOK_AT
+    np.testing.assert_allclose(np.linalg.norm(off, axis=1), 3.0, rtol=1e-12)
+    np.testing.assert_allclose(np.degrees(np.arcsin(off[:, 2] / 3.0)), [30.0] * 4 + [-20.0] * 3, atol=1e-9)
+    az = np.degrees(np.arctan2(off[:, 1], off[:, 0])) % 360
+    np.testing.assert_allclose(az, [0, 90, 180, 270, 60, 180, 300], atol=1e-9)
+
+
 def test_orbit_cameras_geometry():
     n, radius, elev, scale = 12, 3.0, 30.0, 2.0
     cams = P.orbit_cameras(n, 200, 150, radius=radius, elevation_deg=elev, scale=scale)

@@ -118,9 +118,11 @@ def build_stages(plan: Plan) -> list[Stage]:
         # version 3: the level chosen from the training views' depth (views: which views those are);
         # version 4: the interior filled, the level chosen against the median depth where the views see;
         # the decimator's version is part of the key only when it runs.
-        Stage("mesh", 4, ["train", "frame", "views"], lambda p: dict(asdict(p.config.mesh), device=p.config.train.device),
-              lambda ctx: run_mesh(ctx.inputs["train"], ctx.inputs["frame"], ctx.inputs["views"], ctx.out,
-                                   ctx.params, ctx.log),
+        # version 5: vertex colours from the training photos (the images are an input)
+        Stage("mesh", 5, ["train", "frame", "views", img],
+              lambda p: dict(asdict(p.config.mesh), device=p.config.train.device),
+              lambda ctx: run_mesh(ctx.inputs["train"], ctx.inputs["frame"], ctx.inputs["views"], ctx.inputs[img],
+                                   ctx.out, ctx.params, ctx.log),
               ["torch", "scikit-image", "trimesh"] + (["fast-simplification"] if cfg.mesh.max_faces else [])),
         # views: the training cameras the fly-through visits; ingest: a posed dataset's render path
         Stage("video", 2, ["train", "frame", "views", "ingest"],
@@ -131,7 +133,7 @@ def build_stages(plan: Plan) -> list[Stage]:
               ["torch", "imageio-ffmpeg"]),
     ]
     report_deps = ["ingest"] + (["poses"] if sfm else []) + ["frame", "views", "train", "evaluate", "mesh", "video"]
-    # version 2: says which limit ended training
-    stages.append(Stage("report", 2, report_deps, lambda p: asdict(p.config.report),
+    # version 2: says which limit ended training; version 3: where the mesh's colours came from
+    stages.append(Stage("report", 3, report_deps, lambda p: asdict(p.config.report),
                         lambda ctx: run_report(ctx.inputs, ctx.out, ctx.params, ctx.log), ["matplotlib"]))
     return stages

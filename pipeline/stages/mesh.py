@@ -1,28 +1,38 @@
-"""mesh: marching cubes on the field's density, vertex colours from short inward rays, PLY + GLB.
+"""mesh: marching cubes on the field's density, vertex colours from the photos and the field, PLY + GLB.
 
-With `mesh.level_alpha` 0 (the default) the iso-level is chosen per scene: the training views are
-rendered at `CALIBRATION_MAX_SIDE` pixels, every pixel with opacity above `SURFACE_MIN_OPACITY`
-gives a surface point at its median depth, and `rtrf.mesh.choose_level` keeps the level whose
-surface agrees best with those points where the views can check it.
+The training views are rendered at `CALIBRATION_MAX_SIDE` pixels first; every pixel with opacity
+above `SURFACE_MIN_OPACITY` sees the surface at its median depth. With `mesh.level_alpha` 0 (the
+default) the iso-level is chosen per scene: `rtrf.mesh.choose_level` keeps the level whose surface
+agrees best with those points where the views can check it.
+
+Vertex colours (`mesh.colors`): "photos" (the default) reads each vertex from the training photos
+that see it (visibility from that rendered depth), at their full resolution, and takes the
+field's colour only for vertices no training photo sees; "field" takes the field's everywhere.
+The field's colour of a vertex is a short ray through it from the training camera that faces it
+best (`rtrf.mesh.inward_ray_colors`). The photos keep detail a field trained on a few, downscaled
+views blurs: on the demo, 0.094 mean error against the true texture where the photos see, the
+field 0.113 (BENCHMARKS.md, "Mesh").
 """
 from __future__ import annotations
 
 import json
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable
+from typing import Iterable
 
 import numpy as np
 import torch
+import trimesh
 
 from rtrf.cameras import Cameras
-from rtrf.mesh import (DecimationUnavailableError, EmptyFieldError, FullFieldError, extract_mesh,
-                       facing_camera, inward_ray_colors, save_mesh)
+from rtrf.mesh import (ColorFn, DecimationUnavailableError, EmptyFieldError, FullFieldError, extract_mesh,
+                       facing_camera, inward_ray_colors, photo_colors, save_mesh, vertex_colors)
 from rtrf.model import SceneModel
 from rtrf.render import render_segment
 
 from ..cache import TIMINGS
 from ..errors import PipelineError
-from .common import load_trained, pick_device, read_json, views_at
+from .common import load_trained, pick_device, read_json, read_rgba, views_at
 from .frame import load_scene
 
 CALIBRATION_MAX_SIDE = 100
@@ -31,44 +41,88 @@ CALIBRATION_MAX_SIDE = 100
 SURFACE_MIN_OPACITY = 0.5
 """A pixel gives a surface point only where its ray's opacity exceeds this (not the background)."""
 
+PHOTO_DEPTH_TOLERANCE = 2.0
+"""A photo sees a vertex up to this many grid cells behind the surface its rendered depth shows
+(1 to 4 change the demo's colour error by 0.001)."""
+
 LOW_AGREEMENT = 0.5
 """Below this F-score between the chosen level's surface and the depth points, the stage warns."""
 
 
-def rendered_surface(model: SceneModel, cams: Cameras, index: list[int], max_side: int = CALIBRATION_MAX_SIDE,
-                     min_opacity: float = SURFACE_MIN_OPACITY) -> tuple[np.ndarray, Callable]:
-    """Where views `index` of `cams`, rendered at `max_side`, see the surface: (points, checkable).
+@dataclass
+class RenderedViews:
+    """Training views rendered small, and where each sees the surface.
 
-    points (M, 3): each pixel whose opacity exceeds `min_opacity` gives origin + direction * its
-    median depth, where its ray's opacity reaches 1/2 (world units of the model's frame). The
-    expected depth would lie behind that wherever the density rises over several samples.
-    checkable(p (N, 3), tolerance) -> (N,) bool: true where one view can check a point, that is,
-    sees it in its image, in front of it, and not behind its rendered surface (distance at most
-    the pixel's median depth + `tolerance`; pixels without a surface see through). A surface the
-    views cannot check (under the scene, inside an object) is neither right nor wrong to them.
+    cameras: the K views at the render size; depth: K (h, w) median depths (world units along each
+    pixel's ray, where its opacity reaches 1/2), inf where the pixel's opacity stays below
+    `SURFACE_MIN_OPACITY` (it sees no surface, the background).
     """
-    sub = views_at(cams, index, max_side)
-    points, seen_depth = [], []
-    for k in range(len(index)):
-        r = model.render_camera(sub, k)
-        o, d = (t.numpy() for t in sub.rays(k))
-        acc, depth = r["acc"].reshape(-1), r["median_depth"].reshape(-1)
-        keep = (acc > min_opacity) & (depth > 0)
-        points.append(o[keep] + d[keep] * depth[keep][:, None])
-        seen_depth.append(np.where(keep, depth, np.inf).reshape(r["acc"].shape))
 
-    def checkable(p: np.ndarray, tolerance: float) -> np.ndarray:
+    cameras: Cameras
+    depth: list[np.ndarray]
+
+    def points(self) -> np.ndarray:
+        """(M, 3): origin + direction * median depth of every pixel that sees a surface, model frame.
+        (The expected depth would lie behind that wherever the density rises over several samples.)"""
+        pts = []
+        for k, depth in enumerate(self.depth):
+            o, d = (t.numpy() for t in self.cameras.rays(k))
+            keep = np.isfinite(depth.reshape(-1))
+            pts.append(o[keep] + d[keep] * depth.reshape(-1)[keep][:, None])
+        return np.concatenate(pts) if pts else np.zeros((0, 3))
+
+    def sees(self, k: int, p: np.ndarray, tolerance: float) -> np.ndarray:
+        """(N,) bool: view k has points p (N, 3) in its image, in front of it, and not behind its
+        rendered surface (distance at most the pixel's median depth + `tolerance`, world units;
+        pixels without a surface see through)."""
+        u, v, z = self.cameras.project(k, p)
+        depth = self.depth[k]
+        u, v = np.floor(u).astype(np.int64), np.floor(v).astype(np.int64)
+        inside = (z > 0) & (u >= 0) & (u < depth.shape[1]) & (v >= 0) & (v < depth.shape[0])
+        limit = np.full(len(p), -np.inf)
+        limit[inside] = depth[v[inside], u[inside]] + tolerance
+        return inside & (np.linalg.norm(p - self.cameras.centers[k], axis=1) <= limit)
+
+    def checkable(self, p: np.ndarray, tolerance: float) -> np.ndarray:
+        """(N,) bool: one view sees p (`sees`). A surface no view can see (under the scene, inside an
+        object) is neither right nor wrong to them (`rtrf.mesh.choose_level`'s `checkable`)."""
         ok = np.zeros(len(p), bool)
-        for k, depth in enumerate(seen_depth):
-            u, v, z = sub.project(k, p)
-            u, v = np.floor(u).astype(np.int64), np.floor(v).astype(np.int64)
-            inside = (z > 0) & (u >= 0) & (u < depth.shape[1]) & (v >= 0) & (v < depth.shape[0])
-            limit = np.full(len(p), -np.inf)
-            limit[inside] = depth[v[inside], u[inside]] + tolerance
-            ok |= inside & (np.linalg.norm(p - sub.centers[k], axis=1) <= limit)
+        for k in range(len(self.depth)):
+            ok |= self.sees(k, p, tolerance)
         return ok
 
-    return (np.concatenate(points) if points else np.zeros((0, 3))), checkable
+
+def render_depth(model: SceneModel, cams: Cameras, index: list[int], max_side: int = CALIBRATION_MAX_SIDE,
+                 min_opacity: float = SURFACE_MIN_OPACITY) -> RenderedViews:
+    """Views `index` of `cams` rendered at longest side `max_side`: their median depth where the
+    opacity exceeds `min_opacity`."""
+    sub = views_at(cams, index, max_side)
+    depth = []
+    for k in range(len(index)):
+        r = model.render_camera(sub, k)
+        keep = (r["acc"] > min_opacity) & (r["median_depth"] > 0)
+        depth.append(np.where(keep, r["median_depth"], np.inf))
+    return RenderedViews(sub, depth)
+
+
+def color_vertices(mesh: trimesh.Trimesh, field_color: ColorFn, device: torch.device,
+                   photos: tuple[Cameras, Iterable[np.ndarray], RenderedViews] | None, tolerance: float) -> dict:
+    """Colour the mesh's vertices (model frame) in place: where `photos` (the training cameras at
+    their images' size, those images as `rtrf.mesh.photo_colors` takes them, and the same views
+    rendered) has a photo that sees a vertex (visibility: the rendered depth + `tolerance`, world
+    units), from the photos; elsewhere, or everywhere when `photos` is None, from `field_color` (a
+    `rtrf.mesh.extract_mesh` color_fn). Returns {"from_photos", "from_field"}: vertex counts."""
+    verts, normals = np.asarray(mesh.vertices), np.asarray(mesh.vertex_normals)
+    rgba = np.full((len(verts), 4), 255, np.uint8)
+    seen = np.zeros(len(verts), bool)
+    if photos is not None:
+        cameras, images, views = photos
+        rgb, seen = photo_colors(verts, normals, cameras, images, lambda k, p: views.sees(k, p, tolerance))
+        rgba[seen, :3] = np.round(rgb[seen] * 255.0).astype(np.uint8)
+    if not seen.all():
+        rgba[~seen] = vertex_colors(field_color, verts[~seen], normals[~seen], device=device)
+    mesh.visual.vertex_colors = rgba
+    return {"from_photos": int(seen.sum()), "from_field": int((~seen).sum())}
 
 
 def occupied_density(model: SceneModel):
@@ -85,7 +139,8 @@ def occupied_density(model: SceneModel):
     return density
 
 
-def run_mesh(train_entry: Path, frame_entry: Path, views_entry: Path, out: Path, params: dict, log) -> dict:
+def run_mesh(train_entry: Path, frame_entry: Path, views_entry: Path, image_entry: Path, out: Path, params: dict,
+             log) -> dict:
     device = pick_device(params["device"])
     scene, cams = load_scene(frame_entry)
     model, _ = load_trained(train_entry, device)
@@ -99,30 +154,39 @@ def run_mesh(train_entry: Path, frame_entry: Path, views_entry: Path, out: Path,
     train_index = read_json(views_entry / "views.json")["train_index"]
     centres = torch.as_tensor(cams.centers[train_index], dtype=torch.float32, device=device)
 
-    def color_fn(p: torch.Tensor, inward: torch.Tensor) -> np.ndarray:
+    def field_color(p: torch.Tensor, inward: torch.Tensor) -> np.ndarray:
         # a short ray through each vertex from the training camera that faces it best
         toward = facing_camera(p, -inward, centres)
         return inward_ray_colors(render_fn, p, toward, offset=2 * voxel, length=4 * voxel, device=device)
 
     level = params["level_alpha"] or None
-    points, checkable = rendered_surface(model, cams, train_index) if level is None else (None, None)
+    rendered = render_depth(model, cams, train_index) if level is None or params["colors"] == "photos" else None
     try:
-        # Decimation (mesh.max_faces) runs inside extract_mesh after floater removal and before the
-        # colours, so each kept vertex is coloured where it ended up.
+        # Decimation (mesh.max_faces) runs inside extract_mesh after floater removal; the colours
+        # come after it, so each kept vertex is coloured where it ended up.
         fill = params["fill_radius"] * float(torch.linalg.norm(aabb[1] - aabb[0])) or None   # world units
-        result = extract_mesh(occupied_density(model), color_fn, aabb.cpu(), res, level,
+        result = extract_mesh(occupied_density(model), None, aabb.cpu(), res, level,
                               min_component_fraction=params["min_component_fraction"],
-                              max_faces=params["max_faces"] or None, device=device, surface_points=points,
-                              checkable=checkable, fill_radius=fill, free_points=cams.centers)
+                              max_faces=params["max_faces"] or None, device=device,
+                              surface_points=rendered.points() if level is None else None,
+                              checkable=rendered.checkable if level is None else None, fill_radius=fill,
+                              free_points=cams.centers)
     except (EmptyFieldError, FullFieldError) as e:
         raise PipelineError(f"mesh: {e}", "the field has no surface at this level: try another "
                             "--set mesh.level_alpha, or train longer") from None
     except DecimationUnavailableError as e:
         raise PipelineError(f"mesh: {e}", "pip install fast-simplification, or --set mesh.max_faces=0") from None
+    photos = None
+    if params["colors"] == "photos":
+        full = cams.subset(train_index)
+        images = (read_rgba(image_entry / scene["files"][i], (int(full.width[k]), int(full.height[k])))
+                  for k, i in enumerate(train_index))
+        photos = (full, images, rendered)
+    colored = color_vertices(result.mesh, field_color, device, photos, PHOTO_DEPTH_TOLERANCE * voxel)
     t = np.asarray(scene["normalized_from_capture"], np.float64)
     transform = np.linalg.inv(t) if params["frame"] == "capture" else np.eye(4)
     save_mesh(result.mesh, out / "mesh.ply", out / "mesh.glb", transform=transform)
-    stats = dict(result.stats, frame=params["frame"])
+    stats = dict(result.stats, frame=params["frame"], colors=colored)
     (out / TIMINGS).write_text(json.dumps({"extract_s": stats.pop("seconds", None)}))
     (out / "mesh.json").write_text(json.dumps(stats, indent=1, default=float))
     cal = stats.get("level_calibration")
@@ -148,6 +212,10 @@ def run_mesh(train_entry: Path, frame_entry: Path, views_entry: Path, out: Path,
         if not dec["within_budget"]:
             log(f"warning: the mesh could not be decimated to {dec['max_faces']:,} faces; "
                 f"it keeps {dec['faces_after']:,}")
+    n = stats["vertices"]
+    log(f"colours: {colored['from_photos'] / n:.1%} of the vertices from the {len(train_index)} training photos "
+        f"that see them, {colored['from_field'] / n:.1%} from the field"
+        + (" (seen by no training photo)" if photos is not None else ""))
     log(f"{stats['vertices']:,} vertices, {stats['faces']:,} faces, {stats['components_dropped']} floater(s) "
         f"dropped, {params['frame']} frame")
     return {"vertices": stats["vertices"], "faces": stats["faces"], "watertight": stats["watertight"]}

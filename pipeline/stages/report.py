@@ -154,9 +154,12 @@ def run_report(inputs: dict[str, Path], out: Path, params: dict, log) -> dict:
         level_text = f"level alpha {m['level']:g}" + (
             f" (chosen by agreement with the training views' rendered depth, F-score {cal['fscore']:.2f})"
             if cal and cal.get("level") is not None else "")
+        col = m["colors"]
+        color_text = (f"vertex colours: {col['from_photos'] / m['vertices']:.1%} from the training photos, "
+                      f"{col['from_field'] / m['vertices']:.1%} from the field")
         sections.append(("Mesh", f"<p>{m['vertices']:,} vertices, {m['faces']:,} faces{dec_text}, watertight: {m['watertight']}, "
                          f"{m['components_dropped']} floater component(s) dropped, {level_text}, "
-                         f"resolution {m['resolution']}, {m['frame']} frame. Files: mesh.ply, mesh.glb.</p>"
+                         f"resolution {m['resolution']}, {m['frame']} frame, {color_text}. Files: mesh.ply, mesh.glb.</p>"
                          + _img_tag(mesh_preview(inputs["mesh"] / "mesh.ply"), alt="mesh preview")))
     if "video" in inputs:
         vids = []
