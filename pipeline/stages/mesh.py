@@ -16,6 +16,7 @@ field 0.113 (BENCHMARKS.md, "Mesh").
 from __future__ import annotations
 
 import json
+import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterable
@@ -47,6 +48,11 @@ PHOTO_DEPTH_TOLERANCE = 2.0
 
 LOW_AGREEMENT = 0.5
 """Below this F-score between the chosen level's surface and the depth points, the stage warns."""
+
+LOW_PHOTO_COVERAGE = 0.5
+"""Below this fraction of vertices that a training photo sees, the stage warns: most of the mesh
+is surface no photo shows, fog or the inside of the scene (the fox capture: 25 %; the demo, whose
+slab's underside is in no photo: 64 %)."""
 
 
 @dataclass
@@ -182,12 +188,14 @@ def run_mesh(train_entry: Path, frame_entry: Path, views_entry: Path, image_entr
         images = (read_rgba(image_entry / scene["files"][i], (int(full.width[k]), int(full.height[k])))
                   for k, i in enumerate(train_index))
         photos = (full, images, rendered)
+    t0 = time.perf_counter()
     colored = color_vertices(result.mesh, field_color, device, photos, PHOTO_DEPTH_TOLERANCE * voxel)
+    color_s = time.perf_counter() - t0
     t = np.asarray(scene["normalized_from_capture"], np.float64)
     transform = np.linalg.inv(t) if params["frame"] == "capture" else np.eye(4)
     save_mesh(result.mesh, out / "mesh.ply", out / "mesh.glb", transform=transform)
     stats = dict(result.stats, frame=params["frame"], colors=colored)
-    (out / TIMINGS).write_text(json.dumps({"extract_s": stats.pop("seconds", None)}))
+    (out / TIMINGS).write_text(json.dumps({"extract_s": stats.pop("seconds", None), "colors_s": color_s}))
     (out / "mesh.json").write_text(json.dumps(stats, indent=1, default=float))
     cal = stats.get("level_calibration")
     if cal and cal["level"] is not None:
@@ -216,6 +224,9 @@ def run_mesh(train_entry: Path, frame_entry: Path, views_entry: Path, image_entr
     log(f"colours: {colored['from_photos'] / n:.1%} of the vertices from the {len(train_index)} training photos "
         f"that see them, {colored['from_field'] / n:.1%} from the field"
         + (" (seen by no training photo)" if photos is not None else ""))
+    if photos is not None and colored["from_photos"] < LOW_PHOTO_COVERAGE * n:
+        log(f"warning: only {colored['from_photos'] / n:.0%} of the mesh's vertices lie where a training photo sees "
+            f"a surface; the rest is fog or hidden surface the field made up (more views, or a longer training, help)")
     log(f"{stats['vertices']:,} vertices, {stats['faces']:,} faces, {stats['components_dropped']} floater(s) "
         f"dropped, {params['frame']} frame")
     return {"vertices": stats["vertices"], "faces": stats["faces"], "watertight": stats["watertight"]}
