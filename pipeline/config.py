@@ -215,6 +215,9 @@ def _check(cfg: Config) -> None:
     if not 0 <= cfg.train.depth_weight < math.inf:
         raise PipelineError(f"config key 'train.depth_weight' is {cfg.train.depth_weight}",
                             "use 0 (no depth loss) or a positive weight (default 0.001)")
+    if not 0 <= cfg.train.distortion_weight < math.inf:
+        raise PipelineError(f"config key 'train.distortion_weight' is {cfg.train.distortion_weight}",
+                            "use 0 (no distortion loss, the default) or a positive weight (0.01 tried)")
     if not 0 <= cfg.mesh.fill_radius < 0.5:
         raise PipelineError(f"config key 'mesh.fill_radius' is {cfg.mesh.fill_radius}",
                             "use 0 (no fill) or a fraction of the box diagonal below 0.5 (default 0.015)")

@@ -63,12 +63,13 @@ class SceneModel(nn.Module):
         self.resolution = list(resolution)
 
     def render(self, origins, dirs, progress=None, jitter=False, generator=None, near=0.0,
-               far=math.inf, background_rgb=None) -> RenderOutput:
+               far=math.inf, background_rgb=None, distortion=False) -> RenderOutput:
         """Render rays (R, 3); near, far: one value or (R,), world units; background_rgb: (R, 3)
-        colours behind the rays instead of the background model's (training on masked data)."""
+        colours behind the rays instead of the background model's (training on masked data);
+        distortion: also each ray's distortion loss (`rtrf.render.render_rays`)."""
         return render_rays(self.field, self.background, origins, dirs, self.step, self.occupancy,
                            progress, jitter, generator, max_samples=self.max_samples, near=near, far=far,
-                           background_rgb=background_rgb)
+                           background_rgb=background_rgb, distortion=distortion)
 
     @torch.no_grad()
     def render_camera(self, cameras: Cameras, i: int, chunk: int = 16384) -> dict[str, np.ndarray]:

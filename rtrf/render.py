@@ -117,13 +117,15 @@ def scatter_dense(values: torch.Tensor, samples: Samples, n_rays: int) -> torch.
 class RenderOutput:
     """Per-ray results: rgb (R, 3), depth (R,) expected distance (0 where empty; divide by acc for the surface distance), acc (R,) opacity,
     n_samples: valid samples evaluated by the network; median (R,): with evaluation rendering, the
-    distance of the sample at which the ray's opacity reaches 1/2 (0 where it never does), else None."""
+    distance of the sample at which the ray's opacity reaches 1/2 (0 where it never does), else None;
+    distortion (R,): `distortion_loss` of each ray when `render_rays` is asked for it, else None."""
 
     rgb: torch.Tensor
     depth: torch.Tensor
     acc: torch.Tensor
     n_samples: int
     median: torch.Tensor | None = None
+    distortion: torch.Tensor | None = None
 
 
 def _weighed_samples(field, origins: torch.Tensor, dirs: torch.Tensor, step: float,
@@ -140,13 +142,29 @@ def _weighed_samples(field, origins: torch.Tensor, dirs: torch.Tensor, step: flo
     return s, feats, composite_weights(scatter_dense(sigma, s, r), scatter_dense(s.delta, s, r))
 
 
+def distortion_loss(weights: torch.Tensor, t: torch.Tensor, delta: torch.Tensor) -> torch.Tensor:
+    """Mip-NeRF 360's distortion loss of R rays: (R,) sum_ij w_i w_j |t_i - t_j| + 1/3 sum_i w_i^2 delta_i.
+
+    weights, t, delta: (R, S) volume-rendering weights, sample distances and segment lengths, the
+    slots of each ray in increasing t (slots without a sample hold weight 0). Small when a ray's
+    weight gathers in one short interval, large when it spreads along the ray as fog does; in the
+    units of t. The double sum in O(S): sum_i w_i (t_i W_i - T_i) twice, W_i and T_i the sums of
+    w_j and w_j t_j over the slots before i.
+    """
+    w_before = torch.cumsum(weights, -1) - weights
+    wt_before = torch.cumsum(weights * t, -1) - weights * t
+    return 2 * (weights * (t * w_before - wt_before)).sum(-1) + (weights ** 2 * delta).sum(-1) / 3
+
+
 def render_rays(field, background, origins: torch.Tensor, dirs: torch.Tensor, step: float,
                 occupancy: OccupancyGrid | None = None, progress: float | None = None,
                 jitter: bool = False, generator: torch.Generator | None = None,
                 color_threshold: float = 1e-4, max_samples: int = 1024, near: float | torch.Tensor = 0.0,
-                far: float | torch.Tensor = math.inf, background_rgb: torch.Tensor | None = None) -> RenderOutput:
+                far: float | torch.Tensor = math.inf, background_rgb: torch.Tensor | None = None,
+                distortion: bool = False) -> RenderOutput:
     """Render R rays through `field` (RTRFField-like) over `background`; near, far: one value or (R,);
-    background_rgb: (R, 3) colours that replace `background(dirs)`.
+    background_rgb: (R, 3) colours that replace `background(dirs)`; distortion: also each ray's
+    `distortion_loss` (world units).
 
     Colour is evaluated only at samples whose weight exceeds `color_threshold` (the reference's
     rule; weights are detached for the selection only).
@@ -157,7 +175,7 @@ def render_rays(field, background, origins: torch.Tensor, dirs: torch.Tensor, st
     bg = background(dirs) if background_rgb is None else background_rgb
     if marched is None:
         zeros = origins.new_zeros(r)
-        return RenderOutput(bg, zeros, zeros, 0)
+        return RenderOutput(bg, zeros, zeros, 0, distortion=zeros if distortion else None)
     s, feats, weights = marched
     w = weights[s.ray, s.slot]
     use = w.detach() > color_threshold
@@ -170,7 +188,8 @@ def render_rays(field, background, origins: torch.Tensor, dirs: torch.Tensor, st
     t_dense = scatter_dense(s.t, s, r)
     depth = (weights * t_dense).sum(-1)
     rgb = rgb + (1 - acc)[:, None] * bg
-    return RenderOutput(rgb, depth, acc, int(s.ray.numel()))
+    dist = distortion_loss(weights, t_dense, scatter_dense(s.delta, s, r)) if distortion else None
+    return RenderOutput(rgb, depth, acc, int(s.ray.numel()), distortion=dist)
 
 
 def ray_weights(field, origins: torch.Tensor, dirs: torch.Tensor, step: float,

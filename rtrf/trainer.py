@@ -59,6 +59,9 @@ class TrainConfig:
                                         # 1e-2 fills the demo's sky with fog, 1e-3 does not
     depth_rays: int = 256               # such rays per step
     depth_sigma: float = 0.01           # std of the loss's Gaussian about each point, fraction of the box diagonal
+    distortion_weight: float = 0.0      # mip-NeRF 360's distortion loss on the colour rays, distances
+                                        # in box diagonals (0 = off). 0.01 on the fox: +0.11 dB, SSIM
+                                        # +0.017 at the default budget; the demo unchanged (BENCHMARKS.md)
     precision: str = "float32"          # float32 | bf16: the network's matmuls under bfloat16 autocast
                                         # (grid lookups, compositing and the loss stay float32)
     seed: int = 0
@@ -181,8 +184,8 @@ class Trainer:
         self.cfg = config
         self.rays = rays.to(device)
         self.depth = depth.to(device) if depth is not None and config.depth_weight > 0 else None
-        diagonal = float(torch.linalg.norm(model.aabb[1] - model.aabb[0]))
-        self.depth_sigma = config.depth_sigma * diagonal
+        self.diagonal = float(torch.linalg.norm(model.aabb[1] - model.aabb[0]))   # world units
+        self.depth_sigma = config.depth_sigma * self.diagonal
         self.eval_set = eval_set
         self.checkpoint_path = checkpoint_path
         self.log_fn = log_fn or (lambda rec: None)
@@ -268,7 +271,7 @@ class Trainer:
         with self._autocast():
             out = self.model.render(self.rays.origins[idx], self.rays.dirs[idx], progress, jitter=True,
                                     generator=self.generator, near=self.rays.near[idx], far=self.rays.far[idx],
-                                    background_rgb=bg)
+                                    background_rgb=bg, distortion=self.cfg.distortion_weight > 0)
         mse = torch.mean((out.rgb - target) ** 2)
         loss = mse
         grid = self.model.field.grid
@@ -278,6 +281,8 @@ class Trainer:
             loss = loss + self.l1_weight * grid.l1()
         if self.depth is not None:
             loss = loss + self.cfg.depth_weight * self._depth_term(progress)
+        if out.distortion is not None:
+            loss = loss + self.cfg.distortion_weight * out.distortion.mean() / self.diagonal
         return loss, float(mse.detach()), out.n_samples
 
     def _autocast(self):

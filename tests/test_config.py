@@ -150,6 +150,8 @@ def test_other_wrong_types_name_the_key(item, key):
                                        ("views.strategy=best", "views.strategy"),
                                        ("train.device=tpu", "train.device"),
                                        ("train.depth_weight=-1", "train.depth_weight"),
+                                       ("train.distortion_weight=-0.01", "train.distortion_weight"),
+                                       ("mesh.colors=texture", "mesh.colors"),
                                        ("train.depth_sigma=0", "train.depth_sigma")])
 def test_out_of_range_values_name_the_key(item, key):
     """Values of the right type but outside what the stages accept (non-positive counts, too small

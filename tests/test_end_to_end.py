@@ -122,8 +122,10 @@ def test_field_colors_rerun_only_the_mesh(e2e, tmp_path, capsys, helpers):
 
     out = copy_out(e2e["out"], tmp_path / "out")
     code = main(main_argv(e2e["cap"], out) + ["--set", "mesh.colors=field"])
-    acts = helpers.stage_actions(capsys.readouterr().out)
+    text = capsys.readouterr().out
+    acts = helpers.stage_actions(text)
     assert code == 0
+    assert "[mesh] colours: from the field for every vertex (mesh.colors=field)" in text
     assert {k for k, v in acts.items() if v[0] == "ran"} == {"mesh", "report"}
     assert "params.colors: photos -> field" in acts["mesh"][1]
     before = trimesh.load(e2e["out"] / "mesh" / "mesh.ply", process=False)

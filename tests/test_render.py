@@ -54,3 +54,35 @@ def test_median_depth_is_where_the_opacity_reaches_one_half(shift):
     assert reached.any() and bool(close.all())
     assert float((march.median - expected).abs().le(1e-4).float().mean()) > 0.95
     assert bool((march.median[~reached & (march.acc < 0.49)] == 0).all())
+
+
+def test_distortion_loss_is_the_double_sum_and_lowest_for_a_surface():
+    """distortion_loss equals its O(S^2) definition on random sorted rays (empty slots, weight 0,
+    anywhere), is lowest when the opacity gathers in one slot, and grows as the same opacity spreads
+    along the ray (fog); `render_rays` gives it per ray only when asked, with a gradient."""
+    from rtrf.render import distortion_loss
+
+    g = torch.Generator().manual_seed(0)
+    w = torch.rand(6, 9, generator=g) * (torch.rand(6, 9, generator=g) > 0.3)
+    t = torch.sort(torch.rand(6, 9, generator=g) * 4, -1)[0]
+    delta = torch.rand(6, 9, generator=g) * 0.1
+    pairs = (w[:, :, None] * w[:, None, :] * (t[:, :, None] - t[:, None, :]).abs()).sum((1, 2))
+    torch.testing.assert_close(distortion_loss(w, t, delta), pairs + (w ** 2 * delta).sum(-1) / 3)
+
+    t = (torch.arange(100) * 0.02 + 0.01)[None]
+    delta = torch.full_like(t, 0.02)
+    surface, fog_near, fog_wide = torch.zeros(1, 100), torch.zeros(1, 100), torch.zeros(1, 100)
+    surface[0, 50] = 0.9
+    fog_near[0, 45:55] = 0.09
+    fog_wide[0, ::10] = 0.09
+    losses = [float(distortion_loss(x, t, delta)) for x in (surface, fog_near, fog_wide)]
+    assert losses[0] < losses[1] < losses[2]
+
+    model = _model(0.0)
+    o = torch.tensor([[0.0, 0.0, 3.0]] * 4)
+    d = torch.nn.functional.normalize(torch.tensor([[0.1, 0.0, -1.0], [0.0, 0.1, -1.0], [0.0, 0.0, -1.0], [-0.1, 0.0, -1.0]]), dim=-1)
+    assert render_rays(model.field, model.background, o, d, model.step, model.occupancy).distortion is None
+    out = render_rays(model.field, model.background, o, d, model.step, model.occupancy, distortion=True)
+    assert out.distortion.shape == (4,) and bool((out.distortion > 0).all())
+    out.distortion.sum().backward()
+    assert any(p.grad is not None and bool(p.grad.abs().sum() > 0) for p in model.field.parameters())

@@ -339,3 +339,26 @@ def test_depth_loss_pulls_the_surface_to_the_sparse_points():
             out = model.render(depth.origins, depth.dirs, near=depth.near, far=depth.far)
         err[weight] = float((out.depth / out.acc.clamp(min=1e-6) - depth.depth).abs().median())
     assert err[0.5] < min(0.12, 0.5 * err[0.0]), err
+
+
+def test_distortion_loss_gathers_each_rays_weight():
+    """Grey images from 2 cameras (fog anywhere explains grey): after 300 steps with the distortion
+    loss (weight 1), the training rays' mean distortion is below half of what the same start reaches
+    without it, and the colour fits about as well (mean squared error within 1.2 times)."""
+    from rtrf.render import render_rays
+
+    cams = _cameras().with_bounds(np.array([1.0, 1.0]), np.array([6.0, 6.0]))
+    grey = [np.full((16, 16, 3), 0.5, np.float32) for _ in range(2)]
+    bank = RayBank.from_images(cams, grey)
+    dist, mse = {}, {}
+    for weight in (0.0, 1.0):
+        model = _model(seed=2)
+        Trainer(model, _cfg(iters=300, occupancy_at=[], upsample_at=[], lr_net=1e-2, distortion_weight=weight),
+                bank).train()
+        with torch.no_grad():
+            out = render_rays(model.field, model.background, bank.origins, bank.dirs, model.step, model.occupancy,
+                              near=bank.near, far=bank.far, distortion=True)
+        dist[weight] = float(out.distortion.mean())
+        mse[weight] = float(((out.rgb - bank.rgb) ** 2).mean())
+    assert dist[1.0] < 0.5 * dist[0.0], dist
+    assert mse[1.0] < 1.2 * mse[0.0], mse

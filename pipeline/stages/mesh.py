@@ -11,7 +11,7 @@ field's colour only for vertices no training photo sees; "field" takes the field
 The field's colour of a vertex is a short ray through it from the training camera that faces it
 best (`rtrf.mesh.inward_ray_colors`). The photos keep detail a field trained on a few, downscaled
 views blurs: on the demo, 0.094 mean error against the true texture where the photos see, the
-field 0.113 (BENCHMARKS.md, "Mesh").
+field 0.112 (BENCHMARKS.md, "Mesh").
 """
 from __future__ import annotations
 
@@ -221,9 +221,11 @@ def run_mesh(train_entry: Path, frame_entry: Path, views_entry: Path, image_entr
             log(f"warning: the mesh could not be decimated to {dec['max_faces']:,} faces; "
                 f"it keeps {dec['faces_after']:,}")
     n = stats["vertices"]
-    log(f"colours: {colored['from_photos'] / n:.1%} of the vertices from the {len(train_index)} training photos "
-        f"that see them, {colored['from_field'] / n:.1%} from the field"
-        + (" (seen by no training photo)" if photos is not None else ""))
+    if photos is None:
+        log("colours: from the field for every vertex (mesh.colors=field)")
+    else:
+        log(f"colours: {colored['from_photos'] / n:.1%} of the vertices from the {len(train_index)} training photos "
+            f"that see them, {colored['from_field'] / n:.1%} (seen by no training photo) from the field")
     if photos is not None and colored["from_photos"] < LOW_PHOTO_COVERAGE * n:
         log(f"warning: only {colored['from_photos'] / n:.0%} of the mesh's vertices lie where a training photo sees "
             f"a surface; the rest is fog or hidden surface the field made up (more views, or a longer training, help)")
