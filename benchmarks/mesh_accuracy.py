@@ -26,7 +26,7 @@ from scipy.spatial import cKDTree
 from examples.procedural import cast_rays, texture_rgb
 from pipeline.pose_eval import umeyama
 from rtrf.cameras import load_cameras_json
-from rtrf.mesh import fscore
+from rtrf.mesh import bilinear, fscore
 
 N_SAMPLES = 100000
 N_NEAREST = 2_000_000     # true surface samples for the nearest true point of a vertex
@@ -51,16 +51,6 @@ def visible(points: np.ndarray, cams, index: list[int], tolerance: float) -> np.
     for i in index:
         seen |= project(points, cams, i, tolerance)[2]
     return seen
-
-
-def bilinear(image: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """(H, W, 3) image at pixel coordinates u, v (N,) (pixel centres at k + 0.5) -> (N, 3)."""
-    h, w = image.shape[:2]
-    x, y = np.clip(u - 0.5, 0, w - 1), np.clip(v - 0.5, 0, h - 1)
-    x0, y0 = np.minimum(x.astype(int), w - 2), np.minimum(y.astype(int), h - 2)
-    fx, fy = (x - x0)[:, None], (y - y0)[:, None]
-    return (image[y0, x0] * (1 - fx) * (1 - fy) + image[y0, x0 + 1] * fx * (1 - fy)
-            + image[y0 + 1, x0] * (1 - fx) * fy + image[y0 + 1, x0 + 1] * fx * fy)
 
 
 def photo_colors(points: np.ndarray, normals: np.ndarray, cams, index: list[int], images: list[Path],

@@ -8,7 +8,7 @@ The field is given as two callables that take and return torch tensors on `devic
   numpy array). `extract_mesh` calls it with the mesh vertices and `dirs = -normal`, the inward
   direction, i.e. the direction of a view ray that looks at the vertex from straight outside.
 
-Two ways to colour vertices (capture-notes, "Mesh from a density field"):
+Ways to colour vertices (capture-notes, "Mesh from a density field"):
 
 - the simple one: query the field's colour at the vertex with the view direction `dirs`,
   `color_fn = lambda p, d: field.color(p, d)`; fast, but the surface sits at a low alpha level
@@ -17,7 +17,10 @@ Two ways to colour vertices (capture-notes, "Mesh from a density field"):
   surface and points inward, `color_fn = lambda p, d: inward_ray_colors(render_fn, p, -d, offset,
   length)`, which composites what a camera looking at the surface would see; the
   ray's direction can be the normal's or, better for a field trained on few views, one a
-  training camera had (`facing_camera`).
+  training camera had (`facing_camera`);
+- or, outside the field, from the photos themselves (`photo_colors`, projective texturing): at
+  their full resolution, for the points a photo sees; the pipeline's mesh stage does this and
+  keeps the field's colour for the points no photo sees.
 
 The level is set on alpha = 1 - exp(-sigma * step) rather than on sigma, so that the same level
 means the same opacity whatever the scene scale; `step` defaults to the length of one grid cell's
@@ -600,9 +603,13 @@ def bilinear(image: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
     x0, y0 = np.minimum(x.astype(np.int64), max(w - 2, 0)), np.minimum(y.astype(np.int64), max(h - 2, 0))
     x1, y1 = np.minimum(x0 + 1, w - 1), np.minimum(y0 + 1, h - 1)
     fx, fy = (x - x0)[:, None], (y - y0)[:, None]
-    img = np.asarray(image, np.float64)
-    return (img[y0, x0] * (1 - fx) * (1 - fy) + img[y0, x1] * fx * (1 - fy)
-            + img[y1, x0] * (1 - fx) * fy + img[y1, x1] * fx * fy)
+    img = np.asarray(image)
+
+    def at(yy: np.ndarray, xx: np.ndarray) -> np.ndarray:   # gather first, then widen to float64
+        return img[yy, xx].astype(np.float64)
+
+    return (at(y0, x0) * (1 - fx) * (1 - fy) + at(y0, x1) * fx * (1 - fy)
+            + at(y1, x0) * (1 - fx) * fy + at(y1, x1) * fx * fy)
 
 
 def photo_colors(points: np.ndarray, normals: np.ndarray, cameras, images: Iterable[np.ndarray],
