@@ -32,7 +32,7 @@ class TrainConfig:
     time_budget_s: float = 1080.0       # limit on the training clock, seconds (0 = none). Training ends
                                         # at whichever limit it reaches first, and the schedule follows
                                         # the one further along. On 2 CPU cores lego's 8 views do their
-                                        # 5000 steps in 17-18 minutes, a real capture stops at the clock
+                                        # 5000 steps in 12.5-18 minutes, a real capture stops at the clock
                                         # (BENCHMARKS.md, "Fox end to end" and "Lego, 8 views")
     batch_rays: int = 2048
     lr_grid: float = 0.02               # planes and lines
@@ -60,8 +60,8 @@ class TrainConfig:
     depth_rays: int = 256               # such rays per step
     depth_sigma: float = 0.01           # std of the loss's Gaussian about each point, fraction of the box diagonal
     distortion_weight: float = 0.0      # mip-NeRF 360's distortion loss on the colour rays, distances
-                                        # in box diagonals (0 = off). 0.01 on the fox: +0.11 dB, SSIM
-                                        # +0.017 at the default budget; the demo unchanged (BENCHMARKS.md)
+                                        # in box diagonals (0 = off). 0.01: fox +0.11 dB, lego +0.29 dB;
+                                        # the demo's PSNR unchanged, its mesh F-score lower (BENCHMARKS.md)
     precision: str = "float32"          # float32 | bf16: the network's matmuls under bfloat16 autocast
                                         # (grid lookups, compositing and the loss stay float32)
     seed: int = 0
