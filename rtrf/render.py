@@ -131,15 +131,17 @@ class RenderOutput:
 def _weighed_samples(field, origins: torch.Tensor, dirs: torch.Tensor, step: float,
                      occupancy: OccupancyGrid | None, progress: float | None, jitter: bool,
                      generator: torch.Generator | None, max_samples: int, near, far
-                     ) -> tuple[Samples, torch.Tensor, torch.Tensor] | None:
+                     ) -> tuple[Samples, torch.Tensor, torch.Tensor, torch.Tensor] | None:
     """`sample_rays`, the field at the samples and their volume-rendering weights: (packed Samples,
-    features (M, feature_dim), weights (R, S)), or None when no ray has a sample."""
+    features (M, feature_dim), weights (R, S), segment lengths delta (R, S), 0 at empty slots), or
+    None when no ray has a sample."""
     s = sample_rays(origins, dirs, field.aabb, step, occupancy, jitter, generator, max_samples, near, far)
     if s.ray.numel() == 0:
         return None
     r = origins.shape[0]
     sigma, feats = field.query(s.xyz, progress)
-    return s, feats, composite_weights(scatter_dense(sigma, s, r), scatter_dense(s.delta, s, r))
+    delta = scatter_dense(s.delta, s, r)
+    return s, feats, composite_weights(scatter_dense(sigma, s, r), delta), delta
 
 
 def distortion_loss(weights: torch.Tensor, t: torch.Tensor, delta: torch.Tensor) -> torch.Tensor:
@@ -176,7 +178,7 @@ def render_rays(field, background, origins: torch.Tensor, dirs: torch.Tensor, st
     if marched is None:
         zeros = origins.new_zeros(r)
         return RenderOutput(bg, zeros, zeros, 0, distortion=zeros if distortion else None)
-    s, feats, weights = marched
+    s, feats, weights, delta = marched
     w = weights[s.ray, s.slot]
     use = w.detach() > color_threshold
     rgb_s = torch.zeros(s.ray.shape[0], 3, device=origins.device, dtype=torch.float32)
@@ -188,7 +190,7 @@ def render_rays(field, background, origins: torch.Tensor, dirs: torch.Tensor, st
     t_dense = scatter_dense(s.t, s, r)
     depth = (weights * t_dense).sum(-1)
     rgb = rgb + (1 - acc)[:, None] * bg
-    dist = distortion_loss(weights, t_dense, scatter_dense(s.delta, s, r)) if distortion else None
+    dist = distortion_loss(weights, t_dense, delta) if distortion else None
     return RenderOutput(rgb, depth, acc, int(s.ray.numel()), distortion=dist)
 
 
@@ -207,8 +209,8 @@ def ray_weights(field, origins: torch.Tensor, dirs: torch.Tensor, step: float,
     if marched is None:
         zeros = origins.new_zeros(r, 1)
         return zeros, zeros, zeros
-    s, _, weights = marched
-    return weights, scatter_dense(s.t, s, r), scatter_dense(s.delta, s, r)
+    s, _, weights, delta = marched
+    return weights, scatter_dense(s.t, s, r), delta
 
 
 @torch.no_grad()
