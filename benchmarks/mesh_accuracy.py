@@ -26,7 +26,7 @@ from scipy.spatial import cKDTree
 from examples.procedural import cast_rays, texture_rgb
 from pipeline.pose_eval import umeyama
 from rtrf.cameras import load_cameras_json
-from rtrf.mesh import bilinear, fscore
+from rtrf.mesh import fscore, photo_colors as mesh_photo_colors
 
 N_SAMPLES = 100000
 N_NEAREST = 2_000_000     # true surface samples for the nearest true point of a vertex
@@ -55,21 +55,14 @@ def visible(points: np.ndarray, cams, index: list[int], tolerance: float) -> np.
 
 def photo_colors(points: np.ndarray, normals: np.ndarray, cams, index: list[int], images: list[Path],
                  tolerance: float) -> tuple[np.ndarray, np.ndarray]:
-    """Colours (N, 3) of points from the photos `images` of cameras `index` (weights cos^2 / distance^2
-    of the view to the normal), and (N,) bool where one photo sees the point."""
-    acc, wsum = np.zeros((len(points), 3)), np.zeros(len(points))
-    for i, path in zip(index, images):
-        image = np.asarray(Image.open(path).convert("RGB"), np.float64) / 255.0
-        u, v, ok = project(points, cams, i, tolerance)
-        sx, sy = image.shape[1] / cams.width[i], image.shape[0] / cams.height[i]
-        d = points - cams.centers[i]
-        dist2 = (d ** 2).sum(1)
-        cos = np.clip(-(normals * d).sum(1) / np.sqrt(dist2), 0.0, 1.0)
-        w = np.where(ok, cos ** 2 / dist2, 0.0)
-        acc += w[:, None] * bilinear(image, u * sx, v * sy)
-        wsum += w
-    seen = wsum > 0
-    return acc / np.maximum(wsum, 1e-300)[:, None], seen
+    """`rtrf.mesh.photo_colors` of points from the photos `images` of cameras `index`, with the true
+    visibility (`project`) instead of a rendered depth: colours (N, 3) and (N,) bool where one photo
+    sees the point."""
+    rgb = [np.asarray(Image.open(path).convert("RGB"), np.float32) / 255.0 for path in images]
+    sub = cams.subset(index)
+    sub = sub.resized(np.array([im.shape[1] for im in rgb]) / sub.width)     # cameras at the photos' size
+    rgba = (np.concatenate([im, np.ones_like(im[..., :1])], -1) for im in rgb)
+    return mesh_photo_colors(points, normals, sub, rgba, lambda k, p: project(p, sub, k, tolerance)[2])
 
 
 def to_true_frame(run: Path, cap: Path):
