@@ -9,10 +9,11 @@ the Umeyama similarity of the camera centres. Prints:
 - the share of the mesh's area by distance to the truth (fractions of the diagonal);
 - the mean absolute vertex-colour error (0..1) over vertices inside the true bounds, against the
   true texture at the vertex and at the nearest true surface point;
-- `photo_bound`: the same errors for colours taken straight from the training photos (bilinear, at
-  the photos' full size, weighted by cos^2 / distance^2, visibility from the true geometry) at the
-  vertices seen in one: what colouring this geometry from the photos could give at best, against the
-  field's colours on the same vertices.
+- `photo_bound`: the same errors for colours taken straight from the training photos as the mesh
+  stage takes them (`rtrf.mesh.photo_colors`), but with the true cameras and the visibility of the
+  true geometry, at the vertices seen in one: what colouring this geometry from the photos could
+  give at best, against the mesh's colours on the same vertices ("field_*": the mesh's own, from
+  the photos or the field as the run chose).
 """
 import json
 import sys
