@@ -82,6 +82,8 @@ class MeshConfig:
     fill_radius: float = 0.015            # fill the inside of closed surfaces (no inner walls of hollow shells),
                                           # closing gaps up to 2x this fraction of the box diagonal; 0 = off
     max_faces: int = 0                    # 0 = keep every face; else quadric decimation to at most this many faces
+    refine: float = 0.006                 # move each vertex two or more training photos see along its normal,
+                                          # up to this fraction of the box diagonal, to where they agree best; 0 = off
     frame: str = "capture"                # capture (the input's own frame) | normalized
     colors: str = "photos"                # photos: read from the training photos that see a vertex, the
                                           # field's colour where none does | field: the field's everywhere
@@ -221,6 +223,9 @@ def _check(cfg: Config) -> None:
     if not 0 <= cfg.mesh.fill_radius < 0.5:
         raise PipelineError(f"config key 'mesh.fill_radius' is {cfg.mesh.fill_radius}",
                             "use 0 (no fill) or a fraction of the box diagonal below 0.5 (default 0.015)")
+    if not 0 <= cfg.mesh.refine < 0.1:
+        raise PipelineError(f"config key 'mesh.refine' is {cfg.mesh.refine}",
+                            "use a fraction of the box diagonal in [0, 0.1) (default 0.006; 0 = no refinement)")
     if cfg.mesh.resolution < 8:
         raise PipelineError(f"config key 'mesh.resolution' is {cfg.mesh.resolution}", "use at least 8 (default 256)")
     if cfg.mesh.max_faces < 0 or 0 < cfg.mesh.max_faces < 4:

@@ -612,6 +612,26 @@ def bilinear(image: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
             + at(y1, x0) * (1 - fx) * fy + at(y1, x1) * fx * fy)
 
 
+def _photo_weights(points: np.ndarray, normals: np.ndarray, cameras, k: int,
+                   visible: Callable[[int, np.ndarray], np.ndarray]) -> np.ndarray:
+    """(N,) weight of photo k (camera k at its image's size) for points (N, 3) with unit normals:
+    (f_k cos / |c_k - p|)^2, the photo's pixels per unit of surface area there, where it sees the
+    point from its front (cos = n . (c_k - p) / |c_k - p| > 0), inside the image and unblocked
+    (`visible`); 0 elsewhere."""
+    u, v, z = cameras.project(k, points)
+    d = cameras.centers[k] - points
+    dist = np.maximum(np.linalg.norm(d, axis=1), 1e-12)
+    cos = (normals * d).sum(1) / dist
+    ok = (z > 0) & (cos > 0) & (u >= 0) & (u < cameras.width[k]) & (v >= 0) & (v < cameras.height[k])
+    ok[ok] = visible(k, points[ok])
+    return np.where(ok, (float(cameras.fx[k]) * cos / dist) ** 2, 0.0)
+
+
+def _unit_rows(x: np.ndarray) -> np.ndarray:
+    x = np.asarray(x, np.float64).reshape(-1, 3)
+    return x / np.maximum(np.linalg.norm(x, axis=1, keepdims=True), 1e-12)
+
+
 def photo_colors(points: np.ndarray, normals: np.ndarray, cameras, images: Iterable[np.ndarray],
                  visible: Callable[[int, np.ndarray], np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
     """Colours of surface points read from the photos that see them (projective texturing).
@@ -620,35 +640,152 @@ def photo_colors(points: np.ndarray, normals: np.ndarray, cameras, images: Itera
     K views at their images' sizes; images: K images in camera order, each (H_k, W_k, 4) float32,
     colour premultiplied by alpha and alpha, in 0..1 (alpha 1 for an ordinary photo), read one at a
     time; visible(k, points) -> (M,) bool: photo k's view of the point is not blocked.
-    Each photo that sees a point from its front (cos = n . (c_k - p) / |c_k - p| > 0, the point
-    inside the image) gives its bilinear colour, weighted by (f_k cos / |c_k - p|)^2, the number of
-    its pixels per unit of surface area there, so the closest and most frontal views dominate, and
-    by the pixel's alpha. The photos hold the colour at their full resolution, which a field trained
-    on fewer pixels, or from few views, blurs.
+    Each photo that sees a point from its front (the point inside the image) gives its bilinear
+    colour, weighted by `_photo_weights`, (f_k cos / |c_k - p|)^2, the number of its pixels per unit
+    of surface area there, so the closest and most frontal views dominate, and by the pixel's
+    alpha. The photos hold the colour at their full resolution, which a field trained on fewer
+    pixels, or from few views, blurs.
     Returns rgb (M, 3) float32 in 0..1 (0 where no photo sees the point) and seen (M,) bool.
     """
-    p = np.asarray(points, np.float64).reshape(-1, 3)
-    n = np.asarray(normals, np.float64).reshape(-1, 3)
-    n = n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
+    p, n = np.asarray(points, np.float64).reshape(-1, 3), _unit_rows(normals)
     color, weight = np.zeros((len(p), 3)), np.zeros(len(p))
     for k, image in enumerate(images):
-        u, v, z = cameras.project(k, p)
-        h, w = image.shape[:2]
-        d = cameras.centers[k] - p
-        dist = np.maximum(np.linalg.norm(d, axis=1), 1e-12)
-        cos = (n * d).sum(1) / dist
-        ok = (z > 0) & (cos > 0) & (u >= 0) & (u < w) & (v >= 0) & (v < h)
-        ok[ok] = visible(k, p[ok])
+        wk = _photo_weights(p, n, cameras, k, visible)
+        ok = wk > 0
         if not ok.any():
             continue
-        rgba = bilinear(image, u[ok], v[ok])
-        wk = (float(cameras.fx[k]) * cos[ok] / dist[ok]) ** 2
-        color[ok] += wk[:, None] * rgba[:, :3]
-        weight[ok] += wk * rgba[:, 3]
+        u, v, _ = cameras.project(k, p[ok])
+        rgba = bilinear(image, u, v)
+        color[ok] += wk[ok, None] * rgba[:, :3]
+        weight[ok] += wk[ok] * rgba[:, 3]
     seen = weight > 0
     rgb = np.zeros((len(p), 3), np.float32)
     rgb[seen] = np.clip(color[seen] / weight[seen, None], 0.0, 1.0)
     return rgb, seen
+
+
+# -- vertices moved to where the photos agree ------------------------------------------------
+
+REFINE_STEPS = 41
+"""Offsets `photo_offsets` tries along each normal, evenly spaced over [-max_offset, max_offset]."""
+
+REFINE_MIN_DIP = 0.5
+"""`photo_offsets` moves a point only where the photos' disagreement at the best offset is below
+this fraction of its mean over all the offsets tried: a clear minimum. On a surface without texture
+the disagreement is flat and the point stays."""
+
+REFINE_MIN_CONTRAST = (1.0 / 255.0) ** 2
+"""...and only where that mean exceeds the variance of one 8-bit level (colour in 0..1, summed over
+rgb): below it the photos cannot tell the offsets apart."""
+
+
+def photo_offsets(points: np.ndarray, normals: np.ndarray, cameras, images: Iterable[np.ndarray],
+                  visible: Callable[[int, np.ndarray], np.ndarray], max_offset: float,
+                  steps: int = REFINE_STEPS, min_dip: float = REFINE_MIN_DIP) -> tuple[np.ndarray, np.ndarray]:
+    """How far along its normal each surface point lies from where its photos agree best
+    (multi-view photo-consistency, searched along one line per point).
+
+    points, normals: (M, 3) world points and their outward normals; cameras, images, visible: as in
+    `photo_colors` (each image read once); max_offset: world units, the farthest a point may move.
+    The photos that see a point (`_photo_weights`, at the point itself) are read at `steps` points
+    p + t n, t evenly over [-max_offset, max_offset]; at each t their disagreement is the weighted
+    variance of their colours (weights `_photo_weights` times the pixel's alpha, summed over rgb).
+    Where the surface truly lies the photos show the same texture point and agree; off it, each
+    shows a different point. The best t is refined by a parabola through its neighbours.
+    A point gets an offset only where at least two photos see it, the best t lies strictly inside
+    the range, and the disagreement there is below `min_dip` times its mean over the range, a mean
+    above `REFINE_MIN_CONTRAST`.
+    Returns offsets (M,) float64 world units (0 where the point stays) and moved (M,) bool.
+    """
+    p, n = np.asarray(points, np.float64).reshape(-1, 3), _unit_rows(normals)
+    if not max_offset > 0 or steps < 3:
+        raise ValueError(f"max_offset must be positive and steps at least 3, got {max_offset}, {steps}")
+    weights = np.stack([_photo_weights(p, n, cameras, k, visible) for k in range(len(cameras))]) \
+        if len(cameras) else np.zeros((0, len(p)))
+    cand = np.flatnonzero((weights > 0).sum(0) >= 2)
+    offsets, moved = np.zeros(len(p)), np.zeros(len(p), bool)
+    if not len(cand):
+        for _ in images:   # read them all, as a caller that streams them expects
+            pass
+        return offsets, moved
+    t = np.linspace(-max_offset, max_offset, steps)
+    s1 = np.zeros((steps, len(cand), 3))   # sums of w * colour, w * |colour|^2, w
+    s2 = np.zeros((steps, len(cand)))
+    sw = np.zeros((steps, len(cand)))
+    pc, nc = p[cand], n[cand]
+    for k, image in enumerate(images):
+        sel = np.flatnonzero(weights[k, cand] > 0)
+        if not len(sel):
+            continue
+        wk = weights[k, cand[sel]]
+        for i, ti in enumerate(t):
+            u, v, _ = cameras.project(k, pc[sel] + ti * nc[sel])
+            rgba = bilinear(image, u, v)
+            a = np.maximum(rgba[:, 3], 1e-6)
+            rgb = rgba[:, :3] / a[:, None]               # premultiplied -> colour
+            w = wk * rgba[:, 3]
+            s1[i, sel] += w[:, None] * rgb
+            s2[i, sel] += w * (rgb * rgb).sum(1)
+            sw[i, sel] += w
+    with np.errstate(invalid="ignore", divide="ignore"):
+        mean = s1 / sw[..., None]
+        cost = np.where(sw > 0, s2 / sw - (mean * mean).sum(-1), np.inf)
+    # inf where every photo reads a transparent pixel (beyond an alpha photo's silhouette)
+    best = np.argmin(cost, 0)
+    cols = np.arange(len(cand))
+    lowest = cost[best, cols]
+    finite = np.isfinite(cost)
+    average = np.where(finite, cost, 0.0).sum(0) / np.maximum(finite.sum(0), 1)
+    inside = (best > 0) & (best < steps - 1)
+    ok = np.isfinite(lowest) & inside & (lowest < min_dip * average) & (average > REFINE_MIN_CONTRAST)
+    b = np.clip(best, 1, steps - 2)
+    c0, c1, c2 = cost[b - 1, cols], cost[b, cols], cost[b + 1, cols]
+    with np.errstate(invalid="ignore"):
+        curvature = c0 - 2 * c1 + c2
+        good = np.isfinite(curvature) & (curvature > 0)
+        shift = np.where(good, 0.5 * (c0 - c2) / np.where(good, curvature, 1.0), 0.0)
+    offsets[cand[ok]] = t[b[ok]] + np.clip(shift[ok], -0.5, 0.5) * (t[1] - t[0])
+    moved[cand[ok]] = True
+    return offsets, moved
+
+
+def _ring_median(mesh: trimesh.Trimesh, offsets: np.ndarray, valid: np.ndarray) -> np.ndarray:
+    """offsets (V,) along the vertex normals, replaced where `valid` by the median of the vertex's own
+    and of what its valid one-ring neighbours (edges of the mesh) say: a neighbour moved to q puts
+    the surface at (q - p) . n along this vertex's normal n. Elsewhere unchanged."""
+    p, n = np.asarray(mesh.vertices), np.asarray(mesh.vertex_normals)
+    q = p + offsets[:, None] * n
+    e = np.asarray(mesh.edges_unique)
+    src, dst = np.concatenate([e[:, 0], e[:, 1]]), np.concatenate([e[:, 1], e[:, 0]])
+    keep = valid[src] & valid[dst]
+    order = np.argsort(src[keep], kind="stable")
+    src, dst = src[keep][order], dst[keep][order]
+    counts = np.bincount(src, minlength=len(offsets))
+    table = np.full((len(offsets), int(counts.max(initial=0)) + 1), np.nan)
+    table[:, 0] = offsets
+    table[src, np.arange(len(src)) - (np.cumsum(counts) - counts)[src] + 1] = ((q[dst] - p[src]) * n[src]).sum(1)
+    out = np.asarray(offsets, np.float64).copy()
+    out[valid] = np.nanmedian(table[valid], axis=1)
+    return out
+
+
+def refine_vertices(mesh: trimesh.Trimesh, cameras, images: Iterable[np.ndarray],
+                    visible: Callable[[int, np.ndarray], np.ndarray], max_offset: float) -> dict:
+    """Move the mesh's vertices (in place) along their normals to where the photos agree best.
+
+    A field trained on a few views puts its surface a few grid cells from the truth; the photos,
+    at their full resolution, fix it to a fraction of a pixel where their texture allows.
+    `photo_offsets` gives each vertex its offset (cameras, images, visible as there; max_offset
+    world units); a median with what each moved vertex's moved one-ring neighbours say
+    (`_ring_median`) removes the odd wrong minimum. Vertices no two photos see, or without a clear minimum, stay. The faces do not
+    change. Returns {"moved": vertices moved, "median_offset": the median |offset| of those,
+    world units}.
+    """
+    verts, normals = np.asarray(mesh.vertices), np.asarray(mesh.vertex_normals)
+    offsets, moved = photo_offsets(verts, normals, cameras, images, visible, max_offset)
+    offsets = _ring_median(mesh, offsets, moved) if moved.any() else offsets
+    mesh.vertices = verts + offsets[:, None] * normals
+    return {"moved": int(moved.sum()), "median_offset": float(np.median(np.abs(offsets[moved]))) if moved.any() else 0.0}
 
 
 # -- output ----------------------------------------------------------------------------------

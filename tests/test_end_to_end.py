@@ -112,6 +112,10 @@ def test_mesh_has_vertex_colours(e2e):
     counts = json.loads((e2e["out"] / "mesh" / "mesh.json").read_text())["colors"]
     assert counts["from_photos"] + counts["from_field"] == len(mesh.vertices) and counts["from_photos"] > 0
     assert re.search(r"\[mesh\] colours: [\d.]+% of the vertices from the 6 training photos that see them", e2e["res"].out)
+    # and move the vertices they see to where they agree
+    refined = json.loads((e2e["out"] / "mesh" / "mesh.json").read_text())["refined"]
+    assert 0 < refined["moved"] <= counts["from_photos"] and 0 < refined["median_offset"] <= refined["max_offset"]
+    assert re.search(r"\[mesh\] refinement: [\d.]+% of the vertices moved along their normals", e2e["res"].out)
 
 
 def test_field_colors_rerun_only_the_mesh(e2e, tmp_path, capsys, helpers):
@@ -134,6 +138,28 @@ def test_field_colors_rerun_only_the_mesh(e2e, tmp_path, capsys, helpers):
     assert not np.array_equal(after.visual.vertex_colors, before.visual.vertex_colors)
     counts = json.loads((out / "mesh" / "mesh.json").read_text())["colors"]
     assert counts == {"from_photos": 0, "from_field": len(after.vertices)}
+
+
+def test_refine_off_reruns_only_the_mesh_and_leaves_the_marching_cubes_vertices(e2e, tmp_path, capsys, helpers):
+    """`--set mesh.refine=0` re-runs mesh (and report) only; the faces are the same, the vertices the
+    refinement moved are back where marching cubes put them, the others did not move, and neither
+    the log nor mesh.json mentions a refinement."""
+    import trimesh
+    from pipeline.cli import main
+
+    out = copy_out(e2e["out"], tmp_path / "out")
+    code = main(main_argv(e2e["cap"], out) + ["--set", "mesh.refine=0"])
+    text = capsys.readouterr().out
+    acts = helpers.stage_actions(text)
+    assert code == 0 and {k for k, v in acts.items() if v[0] == "ran"} == {"mesh", "report"}
+    assert "[mesh] refinement" not in text
+    assert json.loads((out / "mesh" / "mesh.json").read_text())["refined"] is None
+    before = trimesh.load(e2e["out"] / "mesh" / "mesh.ply", process=False)
+    after = trimesh.load(out / "mesh" / "mesh.ply", process=False)
+    np.testing.assert_array_equal(after.faces, before.faces)
+    moved = np.linalg.norm(after.vertices - before.vertices, axis=1) > 0
+    refined = json.loads((e2e["out"] / "mesh" / "mesh.json").read_text())["refined"]
+    assert moved.sum() == refined["moved"]
 
 
 def test_video_exists_with_the_requested_frames(e2e):

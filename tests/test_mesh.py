@@ -8,7 +8,9 @@ import trimesh
 
 from rtrf.mesh import (FALLBACK_LEVEL, DecimationUnavailableError, EmptyFieldError, FullFieldError, MeshResult,
                        choose_level, decimation_available, density_grid, extract_mesh, fscore, grid_spacing,
-                       facing_camera, interior, inward_ray_colors, photo_colors, point_fscore, save_mesh)
+                       facing_camera, interior, inward_ray_colors, photo_colors, photo_offsets, point_fscore,
+                       refine_vertices, save_mesh)
+from rtrf.mesh import _ring_median
 
 R_SPHERE = 0.5
 BOX = torch.tensor([[-0.55, -0.55, -0.55], [0.55, 0.55, 0.55]])
@@ -311,7 +313,7 @@ def test_mesh_stage_passes_the_budget_and_reports_a_missing_backend(monkeypatch,
     monkeypatch.setattr(stage, "extract_mesh", fake_extract)
     monkeypatch.setattr(stage, "color_vertices", lambda mesh, *a: {"from_photos": 0, "from_field": len(mesh.vertices)})
     params = {"device": "cpu", "resolution": 16, "level_alpha": 0.005, "min_component_fraction": 0.02,
-              "fill_radius": 0.015, "frame": "normalized", "max_faces": 0, "colors": "field"}
+              "fill_radius": 0.015, "frame": "normalized", "max_faces": 0, "colors": "field", "refine": 0.0}
     logs = []
     stage.run_mesh(tmp_path, tmp_path, tmp_path, tmp_path, tmp_path, params, logs.append)
     assert seen["max_faces"] is None
@@ -564,3 +566,98 @@ def test_photo_colors_weigh_views_by_pixels_per_area_and_skip_what_they_cannot_s
     rgb, seen = photo_colors(p[:1], n[:1], cams, [clear, img_b], everyone)
     assert seen[0]
     np.testing.assert_allclose(rgb[0], b, atol=1e-6)
+
+
+def _wall_photos(cams, texture) -> list[np.ndarray]:
+    """Photos (H, W, 4), alpha 1, of the wall z = 2 coloured by texture(x, y) -> (N, 3)."""
+    photos = []
+    for k in range(len(cams)):
+        o, d = (t.numpy().astype(np.float64) for t in cams.rays(k))
+        p = o + d * ((2.0 - o[:, 2:3]) / d[:, 2:3])
+        rgb = texture(p[:, 0], p[:, 1]).reshape(int(cams.height[k]), int(cams.width[k]), 3)
+        photos.append(np.concatenate([rgb, np.ones_like(rgb[..., :1])], -1).astype(np.float32))
+    return photos
+
+
+def _stripes(x, y):
+    return np.stack([0.5 + 0.4 * np.sin(11 * x) * np.cos(9 * y), 0.5 + 0.4 * np.sin(8 * y + 2 * x),
+                     np.full_like(x, 0.5)], -1)
+
+
+def _flat(x, y):
+    return np.full(x.shape + (3,), 0.5)
+
+
+EVERYONE = staticmethod(lambda k, q: np.ones(len(q), bool)).__func__
+
+
+def test_photo_offsets_find_the_textured_wall_and_leave_what_they_cannot_judge():
+    """Three photos of a textured wall at z = 2: points 0.03 in front of it (or 0.02 behind) move
+    back onto it to within a quarter of the search step; points on a wall without texture, points
+    only one photo sees, and points whose wall lies beyond the search range stay."""
+    cams = _cameras([(-1.0, 0.0, 0.0), (0.0, 0.0, 0.0), (1.0, 0.0, 0.0)], size=96, focal=96.0)
+    photos = _wall_photos(cams, _stripes)
+    xy = np.stack(np.meshgrid(np.linspace(-0.3, 0.3, 7), np.linspace(-0.3, 0.3, 7)), -1).reshape(-1, 2)
+    depth = np.where(np.arange(len(xy)) % 2 == 0, 2.0 - 0.03, 2.0 + 0.02)
+    points = np.column_stack([xy, depth])
+    normals = np.tile([0.0, 0.0, -1.0], (len(points), 1))       # facing the cameras
+    offsets, moved = photo_offsets(points, normals, cams, iter(photos), EVERYONE, max_offset=0.1)
+    assert moved.all()
+    step = 0.2 / 40
+    np.testing.assert_allclose(points[:, 2] - offsets, 2.0, atol=0.25 * step)   # p + t n back on z = 2
+    # no texture: no clear minimum
+    offsets, moved = photo_offsets(points, normals, cams, _wall_photos(cams, _flat), EVERYONE, max_offset=0.1)
+    assert not moved.any() and not offsets.any()
+    # one photo sees them: nothing to compare
+    offsets, moved = photo_offsets(points, normals, cams, photos, lambda k, q: np.full(len(q), k == 1), max_offset=0.1)
+    assert not moved.any()
+    # the wall lies 0.03 away, beyond a search range of 0.02: the best offset is at its end
+    offsets, moved = photo_offsets(points[::2], normals[::2], cams, photos, EVERYONE, max_offset=0.02)
+    assert not moved.any()
+    with pytest.raises(ValueError, match="max_offset"):
+        photo_offsets(points, normals, cams, photos, EVERYONE, max_offset=0.0)
+
+
+def test_photo_offsets_ignore_transparent_pixels():
+    """An alpha photo transparent over the wall's left half: a point there is judged by the two
+    other photos only, exactly as if the first did not see it, and still finds the wall; a point
+    on the right half is judged by all three."""
+    cams = _cameras([(-1.0, 0.0, 0.0), (0.0, 0.0, 0.0), (1.0, 0.0, 0.0)], size=96, focal=96.0)
+    photos = _wall_photos(cams, _stripes)
+    photos[0][:, :48] = 0.0                                   # premultiplied colour and alpha 0
+    points = np.array([[-0.1, 0.05, 1.97], [0.1, -0.05, 1.97]])
+    normals = np.tile([0.0, 0.0, -1.0], (2, 1))
+    offsets, moved = photo_offsets(points, normals, cams, photos, EVERYONE, max_offset=0.1)
+    assert moved.all()
+    np.testing.assert_allclose(points[:, 2] - offsets, 2.0, atol=0.005)
+    without_first, _ = photo_offsets(points, normals, cams, photos, lambda k, q: np.full(len(q), k > 0), max_offset=0.1)
+    assert offsets[0] == pytest.approx(without_first[0], abs=1e-12)
+    assert abs(offsets[1] - without_first[1]) > 1e-6
+
+
+def test_refine_vertices_puts_a_displaced_wall_back_and_keeps_its_faces():
+    """A grid mesh of the wall pushed 0.03 towards the cameras, its centre vertex 0.06: every vertex
+    ends on the wall (the median over the neighbours takes where they put the surface, not their
+    offsets, so the centre keeps its own 0.06), the faces are unchanged, and the stats count the
+    moved vertices. Given a wrong offset at the centre, the median with its neighbours mends it."""
+    cams = _cameras([(-1.0, 0.0, 0.0), (0.0, 0.0, 0.0), (1.0, 0.0, 0.0)], size=96, focal=96.0)
+    photos = _wall_photos(cams, _stripes)
+    n = 9
+    g = np.linspace(-0.3, 0.3, n)
+    x, y = np.meshgrid(g, g)
+    verts = np.column_stack([x.ravel(), y.ravel(), np.full(n * n, 1.97)])
+    verts[40, 2] = 1.94                                       # the centre vertex
+    quads = [(i * n + j, i * n + j + 1, (i + 1) * n + j) for i in range(n - 1) for j in range(n - 1)]
+    quads += [(i * n + j + 1, (i + 1) * n + j + 1, (i + 1) * n + j) for i in range(n - 1) for j in range(n - 1)]
+    mesh = trimesh.Trimesh(verts, np.array(quads), process=False)
+    if mesh.vertex_normals[0, 2] > 0:                          # wind the faces towards the cameras
+        mesh.faces = mesh.faces[:, ::-1]
+    faces = mesh.faces.copy()
+    wrong = np.full(n * n, -0.03)                             # along the normal (0, 0, -1): to z = 2
+    wrong[40] = -0.01
+    mended = _ring_median(mesh, wrong, np.ones(n * n, bool))
+    assert mended[40] == pytest.approx(-0.06, abs=0.002) and np.delete(mended, 40) == pytest.approx(-0.03, abs=0.005)
+    stats = refine_vertices(mesh, cams, photos, EVERYONE, max_offset=0.1)
+    assert stats["moved"] == n * n and stats["median_offset"] == pytest.approx(0.03, abs=0.002)
+    np.testing.assert_allclose(mesh.vertices[:, 2], 2.0, atol=0.004)
+    np.testing.assert_array_equal(mesh.faces, faces)

@@ -118,8 +118,9 @@ def build_stages(plan: Plan) -> list[Stage]:
         # version 3: the level chosen from the training views' depth (views: which views those are);
         # version 4: the interior filled, the level chosen against the median depth where the views see;
         # the decimator's version is part of the key only when it runs.
-        # version 5: vertex colours from the training photos (the images are an input)
-        Stage("mesh", 5, ["train", "frame", "views", img],
+        # version 5: vertex colours from the training photos (the images are an input);
+        # version 6: vertices refined from the photos (mesh.refine)
+        Stage("mesh", 6, ["train", "frame", "views", img],
               lambda p: dict(asdict(p.config.mesh), device=p.config.train.device),
               lambda ctx: run_mesh(ctx.inputs["train"], ctx.inputs["frame"], ctx.inputs["views"], ctx.inputs[img],
                                    ctx.out, ctx.params, ctx.log),
@@ -133,7 +134,8 @@ def build_stages(plan: Plan) -> list[Stage]:
               ["torch", "imageio-ffmpeg"]),
     ]
     report_deps = ["ingest"] + (["poses"] if sfm else []) + ["frame", "views", "train", "evaluate", "mesh", "video"]
-    # version 2: says which limit ended training; version 3: where the mesh's colours came from
-    stages.append(Stage("report", 3, report_deps, lambda p: asdict(p.config.report),
+    # version 2: says which limit ended training; version 3: where the mesh's colours came from;
+    # version 4: how many vertices the photos moved
+    stages.append(Stage("report", 4, report_deps, lambda p: asdict(p.config.report),
                         lambda ctx: run_report(ctx.inputs, ctx.out, ctx.params, ctx.log), ["matplotlib"]))
     return stages

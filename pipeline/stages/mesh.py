@@ -1,9 +1,15 @@
-"""mesh: marching cubes on the field's density, vertex colours from the photos and the field, PLY + GLB.
+"""mesh: marching cubes on the field's density, vertices refined and coloured from the photos, PLY + GLB.
 
 The training views are rendered at `CALIBRATION_MAX_SIDE` pixels first; every pixel with opacity
 above `SURFACE_MIN_OPACITY` sees the surface at its median depth. With `mesh.level_alpha` 0 (the
 default) the iso-level is chosen per scene: `rtrf.mesh.choose_level` keeps the level whose surface
 agrees best with those points where the views can check it.
+
+Refinement (`mesh.refine`, a fraction of the box diagonal; 0 turns it off): every vertex that two
+or more training photos see moves along its normal, at most that far, to where those photos agree
+best (`rtrf.mesh.refine_vertices`). The field's surface lies a few grid cells from the truth; the
+photos, at their full resolution, put it within a fraction of one: on the demo, the median distance
+of those vertices to the true surface falls from 0.24 % to 0.09 % of the diagonal (BENCHMARKS.md).
 
 Vertex colours (`mesh.colors`): "photos" (the default) reads each vertex from the training photos
 that see it (visibility from that rendered depth), at their full resolution, and takes the
@@ -27,7 +33,7 @@ import trimesh
 
 from rtrf.cameras import Cameras
 from rtrf.mesh import (ColorFn, DecimationUnavailableError, EmptyFieldError, FullFieldError, extract_mesh,
-                       facing_camera, inward_ray_colors, photo_colors, save_mesh, vertex_colors)
+                       facing_camera, inward_ray_colors, photo_colors, refine_vertices, save_mesh, vertex_colors)
 from rtrf.model import SceneModel
 from rtrf.render import render_segment
 
@@ -166,7 +172,8 @@ def run_mesh(train_entry: Path, frame_entry: Path, views_entry: Path, image_entr
         return inward_ray_colors(render_fn, p, toward, offset=2 * voxel, length=4 * voxel, device=device)
 
     level = params["level_alpha"] or None
-    rendered = render_depth(model, cams, train_index) if level is None or params["colors"] == "photos" else None
+    use_photos = params["colors"] == "photos" or params["refine"] > 0
+    rendered = render_depth(model, cams, train_index) if level is None or use_photos else None
     try:
         # Decimation (mesh.max_faces) runs inside extract_mesh after floater removal; the colours
         # come after it, so each kept vertex is coloured where it ended up.
@@ -182,20 +189,33 @@ def run_mesh(train_entry: Path, frame_entry: Path, views_entry: Path, image_entr
                             "--set mesh.level_alpha, or train longer") from None
     except DecimationUnavailableError as e:
         raise PipelineError(f"mesh: {e}", "pip install fast-simplification, or --set mesh.max_faces=0") from None
-    photos = None
-    if params["colors"] == "photos":
+    tolerance = PHOTO_DEPTH_TOLERANCE * voxel
+    refined, refine_s, photos = None, 0.0, None
+    if use_photos:
         full = cams.subset(train_index)
-        images = (read_rgba(image_entry / scene["files"][i], (int(full.width[k]), int(full.height[k])))
-                  for k, i in enumerate(train_index))
-        photos = (full, images, rendered)
+
+        def images() -> Iterable[np.ndarray]:   # the training photos at full size, one at a time
+            return (read_rgba(image_entry / scene["files"][i], (int(full.width[k]), int(full.height[k])))
+                    for k, i in enumerate(train_index))
+
+        if params["refine"] > 0:
+            t0 = time.perf_counter()
+            reach = params["refine"] * float(torch.linalg.norm(aabb[1] - aabb[0]))   # world units
+            refined = refine_vertices(result.mesh, full, images(), lambda k, p: rendered.sees(k, p, tolerance), reach)
+            refined["max_offset"] = reach
+            refine_s = time.perf_counter() - t0
+        if params["colors"] == "photos":
+            photos = (full, images(), rendered)
     t0 = time.perf_counter()
-    colored = color_vertices(result.mesh, field_color, device, photos, PHOTO_DEPTH_TOLERANCE * voxel)
+    colored = color_vertices(result.mesh, field_color, device, photos, tolerance)
     color_s = time.perf_counter() - t0
     t = np.asarray(scene["normalized_from_capture"], np.float64)
     transform = np.linalg.inv(t) if params["frame"] == "capture" else np.eye(4)
     save_mesh(result.mesh, out / "mesh.ply", out / "mesh.glb", transform=transform)
-    stats = dict(result.stats, frame=params["frame"], colors=colored)
-    (out / TIMINGS).write_text(json.dumps({"extract_s": stats.pop("seconds", None), "colors_s": color_s}))
+    stats = dict(result.stats, frame=params["frame"], colors=colored, refined=refined,
+                 volume=float(result.mesh.volume), bounds=np.asarray(result.mesh.bounds).tolist())
+    (out / TIMINGS).write_text(json.dumps({"extract_s": stats.pop("seconds", None), "refine_s": refine_s,
+                                           "colors_s": color_s}))
     (out / "mesh.json").write_text(json.dumps(stats, indent=1, default=float))
     cal = stats.get("level_calibration")
     if cal and cal["level"] is not None:
@@ -221,6 +241,10 @@ def run_mesh(train_entry: Path, frame_entry: Path, views_entry: Path, image_entr
             log(f"warning: the mesh could not be decimated to {dec['max_faces']:,} faces; "
                 f"it keeps {dec['faces_after']:,}")
     n = stats["vertices"]
+    if refined is not None:
+        log(f"refinement: {refined['moved'] / n:.1%} of the vertices moved along their normals to where the "
+            f"training photos agree (median {refined['median_offset']:.3g}, at most {refined['max_offset']:.3g}, "
+            f"world units); the others lie where fewer than two photos see them or show no clear match")
     if photos is None:
         log("colours: from the field for every vertex (mesh.colors=field)")
     else:

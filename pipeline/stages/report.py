@@ -157,6 +157,9 @@ def run_report(inputs: dict[str, Path], out: Path, params: dict, log) -> dict:
         col = m["colors"]
         color_text = (f"vertex colours: {col['from_photos'] / m['vertices']:.1%} from the training photos, "
                       f"{col['from_field'] / m['vertices']:.1%} from the field")
+        ref = m.get("refined")
+        if ref:
+            color_text += f", {ref['moved'] / m['vertices']:.1%} of the vertices moved to where the training photos agree"
         sections.append(("Mesh", f"<p>{m['vertices']:,} vertices, {m['faces']:,} faces{dec_text}, watertight: {m['watertight']}, "
                          f"{m['components_dropped']} floater component(s) dropped, {level_text}, "
                          f"resolution {m['resolution']}, {m['frame']} frame, {color_text}. Files: mesh.ply, mesh.glb.</p>"
