@@ -709,9 +709,11 @@ def photo_offsets(points: np.ndarray, normals: np.ndarray, cameras, images: Iter
             pass
         return offsets, moved
     t = np.linspace(-max_offset, max_offset, steps)
-    s1 = np.zeros((steps, len(cand), 3))   # sums of w * colour, w * |colour|^2, w
-    s2 = np.zeros((steps, len(cand)))
-    sw = np.zeros((steps, len(cand)))
+    # sums of w * colour, w * |colour|^2 and w; float32 (their rounding, ~1e-7 of a colour, lies far
+    # below REFINE_MIN_CONTRAST) halves the memory: 41 x 20 bytes a point, 0.5 GB for 600,000
+    s1 = np.zeros((steps, len(cand), 3), np.float32)
+    s2 = np.zeros((steps, len(cand)), np.float32)
+    sw = np.zeros((steps, len(cand)), np.float32)
     pc, nc = p[cand], n[cand]
     for k, image in enumerate(images):
         sel = np.flatnonzero(weights[k, cand] > 0)
@@ -728,8 +730,8 @@ def photo_offsets(points: np.ndarray, normals: np.ndarray, cameras, images: Iter
             s2[i, sel] += w * (rgb * rgb).sum(1)
             sw[i, sel] += w
     with np.errstate(invalid="ignore", divide="ignore"):
-        mean = s1 / sw[..., None]
-        cost = np.where(sw > 0, s2 / sw - (mean * mean).sum(-1), np.inf)
+        s1 /= sw[..., None]                                         # the mean colour, in place
+        cost = np.where(sw > 0, s2 / sw - np.einsum("smc,smc->sm", s1, s1), np.inf).astype(np.float64)
     # inf where every photo reads a transparent pixel (beyond an alpha photo's silhouette)
     best = np.argmin(cost, 0)
     cols = np.arange(len(cand))
