@@ -664,6 +664,35 @@ def photo_colors(points: np.ndarray, normals: np.ndarray, cameras, images: Itera
     return rgb, seen
 
 
+def photo_agreement(points: np.ndarray, normals: np.ndarray, colors: np.ndarray, cameras,
+                    images: Iterable[np.ndarray], visible: Callable[[int, np.ndarray], np.ndarray]) -> dict:
+    """How well the colours of surface points match photos that did not make them (a check against
+    held-out views, which needs no ground truth).
+
+    points, normals: (M, 3); colors: (M, 3) in 0..1; cameras, images, visible: as in `photo_colors`.
+    Over every (point, photo) pair where the photo sees the point from its front, inside the image
+    and unblocked (`_photo_weights` > 0): the mean absolute difference between the point's colour
+    and the photo's (bilinear) over rgb, each pair weighted by the pixel's alpha (a transparent
+    pixel shows nothing to compare with).
+    Returns {"mean_abs_error": 0..1, None without a pair; "pairs": pairs of nonzero weight;
+    "photos": K}.
+    """
+    p, n = np.asarray(points, np.float64).reshape(-1, 3), _unit_rows(normals)
+    c = np.asarray(colors, np.float64).reshape(-1, 3)
+    total, weight, pairs = 0.0, 0.0, 0
+    for k, image in enumerate(images):
+        ok = _photo_weights(p, n, cameras, k, visible) > 0
+        if not ok.any():
+            continue
+        u, v, _ = cameras.project(k, p[ok])
+        rgba = bilinear(image, u, v)
+        a = rgba[:, 3]
+        total += float(np.abs(rgba[:, :3] - a[:, None] * c[ok]).mean(1).sum())   # premultiplied: alpha |photo - c|
+        weight += float(a.sum())
+        pairs += int((a > 0).sum())
+    return {"mean_abs_error": total / weight if weight > 0 else None, "pairs": pairs, "photos": len(cameras)}
+
+
 # -- vertices moved to where the photos agree ------------------------------------------------
 
 REFINE_STEPS = 41
@@ -700,13 +729,10 @@ def photo_offsets(points: np.ndarray, normals: np.ndarray, cameras, images: Iter
     p, n = np.asarray(points, np.float64).reshape(-1, 3), _unit_rows(normals)
     if not max_offset > 0 or steps < 3:
         raise ValueError(f"max_offset must be positive and steps at least 3, got {max_offset}, {steps}")
-    weights = np.stack([_photo_weights(p, n, cameras, k, visible) for k in range(len(cameras))]) \
-        if len(cameras) else np.zeros((0, len(p)))
+    weights = np.array([_photo_weights(p, n, cameras, k, visible) for k in range(len(cameras))]).reshape(-1, len(p))
     cand = np.flatnonzero((weights > 0).sum(0) >= 2)
     offsets, moved = np.zeros(len(p)), np.zeros(len(p), bool)
     if not len(cand):
-        for _ in images:   # read them all, as a caller that streams them expects
-            pass
         return offsets, moved
     t = np.linspace(-max_offset, max_offset, steps)
     # sums of w * colour, w * |colour|^2 and w; float32 (their rounding, ~1e-7 of a colour, lies far

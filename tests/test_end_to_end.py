@@ -116,6 +116,11 @@ def test_mesh_has_vertex_colours(e2e):
     refined = json.loads((e2e["out"] / "mesh" / "mesh.json").read_text())["refined"]
     assert 0 < refined["moved"] <= counts["from_photos"] and 0 < refined["median_offset"] <= refined["max_offset"]
     assert re.search(r"\[mesh\] refinement: [\d.]+% of the vertices moved along their normals", e2e["res"].out)
+    # and the finished mesh is checked against the held-out photos
+    check = json.loads((e2e["out"] / "mesh" / "mesh.json").read_text())["heldout_check"]
+    heldout = json.loads((e2e["out"] / "views" / "views.json").read_text())["heldout_index"]
+    assert check["views"] == heldout and check["pairs"] > 0 and 0 < check["mean_abs_error"] < 0.5
+    assert re.search(r"\[mesh\] check: the mesh's colours differ from 4 held-out photos by 0\.\d{3}", e2e["res"].out)
 
 
 def test_field_colors_rerun_only_the_mesh(e2e, tmp_path, capsys, helpers):

@@ -8,7 +8,7 @@ import trimesh
 
 from rtrf.mesh import (FALLBACK_LEVEL, DecimationUnavailableError, EmptyFieldError, FullFieldError, MeshResult,
                        choose_level, decimation_available, density_grid, extract_mesh, fscore, grid_spacing,
-                       facing_camera, interior, inward_ray_colors, photo_colors, photo_offsets, point_fscore,
+                       facing_camera, interior, inward_ray_colors, photo_agreement, photo_colors, photo_offsets, point_fscore,
                        refine_vertices, save_mesh)
 from rtrf.mesh import _ring_median
 
@@ -661,3 +661,23 @@ def test_refine_vertices_puts_a_displaced_wall_back_and_keeps_its_faces():
     assert stats["moved"] == n * n and stats["median_offset"] == pytest.approx(0.03, abs=0.002)
     np.testing.assert_allclose(mesh.vertices[:, 2], 2.0, atol=0.004)
     np.testing.assert_array_equal(mesh.faces, faces)
+
+
+def test_photo_agreement_measures_colours_against_photos_and_skips_what_they_do_not_show():
+    """Points on the textured wall with its true colours agree with every photo to within the
+    bilinear reading's error; colours 0.1 too bright differ by 0.1; a photo transparent everywhere
+    counts no pair; points no photo sees give no error at all."""
+    cams = _cameras([(-1.0, 0.0, 0.0), (0.0, 0.0, 0.0), (1.0, 0.0, 0.0)], size=96, focal=96.0)
+    photos = _wall_photos(cams, _stripes)
+    xy = np.stack(np.meshgrid(np.linspace(-0.3, 0.3, 7), np.linspace(-0.3, 0.3, 7)), -1).reshape(-1, 2)
+    points = np.column_stack([xy, np.full(len(xy), 2.0)])
+    normals = np.tile([0.0, 0.0, -1.0], (len(points), 1))
+    true = _stripes(points[:, 0], points[:, 1])
+    right = photo_agreement(points, normals, true, cams, photos, EVERYONE)
+    assert right["pairs"] == 3 * len(points) and right["photos"] == 3 and right["mean_abs_error"] < 0.005
+    bright = photo_agreement(points, normals, true + np.array([0.1, 0.1, 0.1]), cams, photos, EVERYONE)
+    assert bright["mean_abs_error"] == pytest.approx(0.1, abs=0.005)
+    clear = [photos[0], photos[1], np.zeros_like(photos[2])]
+    assert photo_agreement(points, normals, true, cams, clear, EVERYONE)["pairs"] == 2 * len(points)
+    away = photo_agreement(points, -normals, true, cams, photos, EVERYONE)
+    assert away == {"mean_abs_error": None, "pairs": 0, "photos": 3}

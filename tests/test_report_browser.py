@@ -109,6 +109,7 @@ def build_report(root: Path) -> tuple[Path, dict]:
          "level": 0.005, "resolution": [32, 32, 32], "frame": "capture",
          "colors": {"from_photos": len(sphere.vertices) - 42, "from_field": 42},
          "refined": {"moved": len(sphere.vertices) // 2, "median_offset": 0.01, "max_offset": 0.02},
+         "heldout_check": {"mean_abs_error": 0.0432, "pairs": 1000, "photos": 3, "views": [1, 2, 3]},
          "decimation": {"max_faces": 1000, "faces_before": 4000, "faces_after": len(sphere.faces),
                         "smoothed": False, "within_budget": True}}))
     for name, seed in (("turntable.mp4", 0), ("turntable_depth.mp4", 1)):
@@ -148,7 +149,7 @@ def test_report_loads_completely_in_headless_chromium(chromium, report, tmp_path
     assert res.screenshot_colours > 100 and res.blank_regions == []
     assert "decimated from 4,000" in path.read_text()
     assert ("vertex colours: 93.5% from the training photos, 6.5% from the field, 50.0% of the vertices moved to "
-            "where the training photos agree") in path.read_text()
+            "where the training photos agree; its colours differ from 3 held-out photos by 0.043 on average") in path.read_text()
     assert "ended by the 12 s budget, at step 40 of 5000" in path.read_text()
 
 

@@ -18,6 +18,11 @@ The field's colour of a vertex is a short ray through it from the training camer
 best (`rtrf.mesh.inward_ray_colors`). The photos keep detail a field trained on a few, downscaled
 views blurs: on the demo, 0.094 mean error against the true texture where the photos see, the
 field 0.112 (BENCHMARKS.md, "Mesh").
+
+The check: the finished mesh's colours against up to `HELDOUT_CHECK_VIEWS` held-out photos, which
+neither shaped nor coloured it (`rtrf.mesh.photo_agreement`, mean absolute difference over the
+vertices each sees), in mesh.json, the log and the report: a measure of the mesh that needs no
+ground truth. A surface in the wrong place shows another part of the texture in a new view.
 """
 from __future__ import annotations
 
@@ -33,7 +38,8 @@ import trimesh
 
 from rtrf.cameras import Cameras
 from rtrf.mesh import (ColorFn, DecimationUnavailableError, EmptyFieldError, FullFieldError, extract_mesh,
-                       facing_camera, inward_ray_colors, photo_colors, refine_vertices, save_mesh, vertex_colors)
+                       facing_camera, inward_ray_colors, photo_agreement, photo_colors, refine_vertices, save_mesh,
+                       vertex_colors)
 from rtrf.model import SceneModel
 from rtrf.render import render_segment
 
@@ -54,6 +60,10 @@ PHOTO_DEPTH_TOLERANCE = 2.0
 
 LOW_AGREEMENT = 0.5
 """Below this F-score between the chosen level's surface and the depth points, the stage warns."""
+
+HELDOUT_CHECK_VIEWS = 10
+"""The finished mesh's colours are compared with at most this many held-out photos, evenly spaced
+among them (`rtrf.mesh.photo_agreement`; their depth rendered like the training views')."""
 
 LOW_PHOTO_COVERAGE = 0.5
 """Below this fraction of vertices that a training photo sees, the stage warns: most of the mesh
@@ -137,6 +147,21 @@ def color_vertices(mesh: trimesh.Trimesh, field_color: ColorFn, device: torch.de
     return {"from_photos": int(seen.sum()), "from_field": int((~seen).sum())}
 
 
+def heldout_check(mesh: trimesh.Trimesh, model: SceneModel, cams: Cameras, heldout: list[int], read, tolerance: float) -> dict:
+    """`rtrf.mesh.photo_agreement` of the mesh's vertex colours (model frame) with up to
+    `HELDOUT_CHECK_VIEWS` of the held-out views `heldout` (indices into `cams`), evenly spaced;
+    read(i, (W, H)) -> photo i as `photo_colors` takes it; visibility from their rendered depth with
+    `tolerance` (world units). Returns its dict plus "views": the camera indices compared with."""
+    pick = [heldout[j] for j in np.unique(np.linspace(0, len(heldout) - 1, HELDOUT_CHECK_VIEWS).round().astype(int))]
+    views = render_depth(model, cams, pick)
+    full = cams.subset(pick)
+    images = (read(i, (int(full.width[k]), int(full.height[k]))) for k, i in enumerate(pick))
+    colors = np.asarray(mesh.visual.vertex_colors)[:, :3] / 255.0
+    check = photo_agreement(np.asarray(mesh.vertices), np.asarray(mesh.vertex_normals), colors, full, images,
+                            lambda k, p: views.sees(k, p, tolerance))
+    return dict(check, views=pick)
+
+
 def occupied_density(model: SceneModel):
     """The `density_fn` of `rtrf.mesh.extract_mesh` for a trained model: its field's sigma, and 0 in
     the cells the training marked empty (a dilated grid, so surfaces keep their neighbours), which
@@ -209,13 +234,18 @@ def run_mesh(train_entry: Path, frame_entry: Path, views_entry: Path, image_entr
     t0 = time.perf_counter()
     colored = color_vertices(result.mesh, field_color, device, photos, tolerance)
     color_s = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    heldout = read_json(views_entry / "views.json").get("heldout_index", [])
+    check = heldout_check(result.mesh, model, cams, heldout, lambda i, size: read_rgba(image_entry / scene["files"][i], size),
+                          tolerance) if heldout else None
+    check_s = time.perf_counter() - t0
     t = np.asarray(scene["normalized_from_capture"], np.float64)
     transform = np.linalg.inv(t) if params["frame"] == "capture" else np.eye(4)
     save_mesh(result.mesh, out / "mesh.ply", out / "mesh.glb", transform=transform)
-    stats = dict(result.stats, frame=params["frame"], colors=colored, refined=refined,
+    stats = dict(result.stats, frame=params["frame"], colors=colored, refined=refined, heldout_check=check,
                  volume=float(result.mesh.volume), bounds=np.asarray(result.mesh.bounds).tolist())
     (out / TIMINGS).write_text(json.dumps({"extract_s": stats.pop("seconds", None), "refine_s": refine_s,
-                                           "colors_s": color_s}))
+                                           "colors_s": color_s, "heldout_check_s": check_s}))
     (out / "mesh.json").write_text(json.dumps(stats, indent=1, default=float))
     cal = stats.get("level_calibration")
     if cal and cal["level"] is not None:
@@ -253,6 +283,13 @@ def run_mesh(train_entry: Path, frame_entry: Path, views_entry: Path, image_entr
     if photos is not None and colored["from_photos"] < LOW_PHOTO_COVERAGE * n:
         log(f"warning: only {colored['from_photos'] / n:.0%} of the mesh's vertices lie where a training photo sees "
             f"a surface; the rest is fog or hidden surface the field made up (more views, or a longer training, help)")
+    if check is None:
+        log("check: no held-out views to compare the mesh's colours with")
+    elif check["mean_abs_error"] is None:
+        log(f"check: none of the {check['photos']} held-out views sees the mesh")
+    else:
+        log(f"check: the mesh's colours differ from {check['photos']} held-out photos by {check['mean_abs_error']:.3f} "
+            f"on average (0..1, over {check['pairs']:,} vertex views; photos it was not coloured from)")
     log(f"{stats['vertices']:,} vertices, {stats['faces']:,} faces, {stats['components_dropped']} floater(s) "
         f"dropped, {params['frame']} frame")
     return {"vertices": stats["vertices"], "faces": stats["faces"], "watertight": stats["watertight"]}

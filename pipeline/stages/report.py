@@ -160,6 +160,10 @@ def run_report(inputs: dict[str, Path], out: Path, params: dict, log) -> dict:
         ref = m.get("refined")
         if ref:
             color_text += f", {ref['moved'] / m['vertices']:.1%} of the vertices moved to where the training photos agree"
+        check = m.get("heldout_check")
+        if check and check["mean_abs_error"] is not None:
+            color_text += (f"; its colours differ from {check['photos']} held-out photos by "
+                           f"{check['mean_abs_error']:.3f} on average (0..1)")
         sections.append(("Mesh", f"<p>{m['vertices']:,} vertices, {m['faces']:,} faces{dec_text}, watertight: {m['watertight']}, "
                          f"{m['components_dropped']} floater component(s) dropped, {level_text}, "
                          f"resolution {m['resolution']}, {m['frame']} frame, {color_text}. Files: mesh.ply, mesh.glb.</p>"
