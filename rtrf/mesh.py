@@ -22,6 +22,11 @@ Ways to colour vertices (capture-notes, "Mesh from a density field"):
   their full resolution, for the points a photo sees; the pipeline's mesh stage does this and
   keeps the field's colour for the points no photo sees.
 
+The photos also correct the geometry: `refine_vertices` moves each vertex that two or more photos
+see along its normal to where they agree best (`photo_offsets`, a search for the least variance of
+their colours), and `photo_agreement` measures a finished mesh against photos that did not make
+it, held-out views, with no ground truth.
+
 The level is set on alpha = 1 - exp(-sigma * step) rather than on sigma, so that the same level
 means the same opacity whatever the scene scale; `step` defaults to the length of one grid cell's
 diagonal (world units), and can be set to the renderer's step size instead. A fixed level suits
@@ -802,18 +807,20 @@ def refine_vertices(mesh: trimesh.Trimesh, cameras, images: Iterable[np.ndarray]
     """Move the mesh's vertices (in place) along their normals to where the photos agree best.
 
     A field trained on a few views puts its surface a few grid cells from the truth; the photos,
-    at their full resolution, fix it to a fraction of a pixel where their texture allows.
+    at their full resolution, put it within a fraction of a cell where their texture allows.
     `photo_offsets` gives each vertex its offset (cameras, images, visible as there; max_offset
     world units); a median with what each moved vertex's moved one-ring neighbours say
-    (`_ring_median`) removes the odd wrong minimum. Vertices no two photos see, or without a clear minimum, stay. The faces do not
-    change. Returns {"moved": vertices moved, "median_offset": the median |offset| of those,
-    world units}.
+    (`_ring_median`) removes the odd wrong minimum. Vertices no two photos see, or without a clear
+    minimum, stay; the faces do not change. Returns {"moved": vertices moved, "median_offset": the
+    median |offset| of those, world units}.
     """
     verts, normals = np.asarray(mesh.vertices), np.asarray(mesh.vertex_normals)
     offsets, moved = photo_offsets(verts, normals, cameras, images, visible, max_offset)
-    offsets = _ring_median(mesh, offsets, moved) if moved.any() else offsets
+    if not moved.any():
+        return {"moved": 0, "median_offset": 0.0}
+    offsets = _ring_median(mesh, offsets, moved)
     mesh.vertices = verts + offsets[:, None] * normals
-    return {"moved": int(moved.sum()), "median_offset": float(np.median(np.abs(offsets[moved]))) if moved.any() else 0.0}
+    return {"moved": int(moved.sum()), "median_offset": float(np.median(np.abs(offsets[moved])))}
 
 
 # -- output ----------------------------------------------------------------------------------

@@ -119,7 +119,7 @@ def build_stages(plan: Plan) -> list[Stage]:
         # version 4: the interior filled, the level chosen against the median depth where the views see;
         # the decimator's version is part of the key only when it runs.
         # version 5: vertex colours from the training photos (the images are an input);
-        # version 6: vertices refined from the photos (mesh.refine)
+        # version 6: vertices refined from the photos (mesh.refine), colours checked against held-out photos
         Stage("mesh", 6, ["train", "frame", "views", img],
               lambda p: dict(asdict(p.config.mesh), device=p.config.train.device),
               lambda ctx: run_mesh(ctx.inputs["train"], ctx.inputs["frame"], ctx.inputs["views"], ctx.inputs[img],
@@ -135,7 +135,7 @@ def build_stages(plan: Plan) -> list[Stage]:
     ]
     report_deps = ["ingest"] + (["poses"] if sfm else []) + ["frame", "views", "train", "evaluate", "mesh", "video"]
     # version 2: says which limit ended training; version 3: where the mesh's colours came from;
-    # version 4: how many vertices the photos moved
+    # version 4: how many vertices the photos moved, and the mesh's held-out check
     stages.append(Stage("report", 4, report_deps, lambda p: asdict(p.config.report),
                         lambda ctx: run_report(ctx.inputs, ctx.out, ctx.params, ctx.log), ["matplotlib"]))
     return stages

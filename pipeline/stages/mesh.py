@@ -16,8 +16,8 @@ that see it (visibility from that rendered depth), at their full resolution, and
 field's colour only for vertices no training photo sees; "field" takes the field's everywhere.
 The field's colour of a vertex is a short ray through it from the training camera that faces it
 best (`rtrf.mesh.inward_ray_colors`). The photos keep detail a field trained on a few, downscaled
-views blurs: on the demo, 0.094 mean error against the true texture where the photos see, the
-field 0.112 (BENCHMARKS.md, "Mesh").
+views blurs: on a demo mesh before refinement, 0.094 mean error against the true texture where
+the photos see, the field 0.112; after refinement, the photos 0.079 (BENCHMARKS.md, "Mesh").
 
 The check: the finished mesh's colours against up to `HELDOUT_CHECK_VIEWS` held-out photos, which
 neither shaped nor coloured it (`rtrf.mesh.photo_agreement`, mean absolute difference over the
@@ -147,7 +147,8 @@ def color_vertices(mesh: trimesh.Trimesh, field_color: ColorFn, device: torch.de
     return {"from_photos": int(seen.sum()), "from_field": int((~seen).sum())}
 
 
-def heldout_check(mesh: trimesh.Trimesh, model: SceneModel, cams: Cameras, heldout: list[int], read, tolerance: float) -> dict:
+def heldout_check(mesh: trimesh.Trimesh, model: SceneModel, cams: Cameras, heldout: list[int], read,
+                  tolerance: float) -> dict:
     """`rtrf.mesh.photo_agreement` of the mesh's vertex colours (model frame) with up to
     `HELDOUT_CHECK_VIEWS` of the held-out views `heldout` (indices into `cams`), evenly spaced;
     read(i, (W, H)) -> photo i as `photo_colors` takes it; visibility from their rendered depth with
@@ -215,13 +216,16 @@ def run_mesh(train_entry: Path, frame_entry: Path, views_entry: Path, image_entr
     except DecimationUnavailableError as e:
         raise PipelineError(f"mesh: {e}", "pip install fast-simplification, or --set mesh.max_faces=0") from None
     tolerance = PHOTO_DEPTH_TOLERANCE * voxel
+
+    def read(i: int, size: tuple[int, int]) -> np.ndarray:   # photo i at size (W, H), as photo_colors takes it
+        return read_rgba(image_entry / scene["files"][i], size)
+
     refined, refine_s, photos = None, 0.0, None
     if use_photos:
         full = cams.subset(train_index)
 
         def images() -> Iterable[np.ndarray]:   # the training photos at full size, one at a time
-            return (read_rgba(image_entry / scene["files"][i], (int(full.width[k]), int(full.height[k])))
-                    for k, i in enumerate(train_index))
+            return (read(i, (int(full.width[k]), int(full.height[k]))) for k, i in enumerate(train_index))
 
         if params["refine"] > 0:
             t0 = time.perf_counter()
@@ -236,8 +240,7 @@ def run_mesh(train_entry: Path, frame_entry: Path, views_entry: Path, image_entr
     color_s = time.perf_counter() - t0
     t0 = time.perf_counter()
     heldout = read_json(views_entry / "views.json").get("heldout_index", [])
-    check = heldout_check(result.mesh, model, cams, heldout, lambda i, size: read_rgba(image_entry / scene["files"][i], size),
-                          tolerance) if heldout else None
+    check = heldout_check(result.mesh, model, cams, heldout, read, tolerance) if heldout else None
     check_s = time.perf_counter() - t0
     t = np.asarray(scene["normalized_from_capture"], np.float64)
     transform = np.linalg.inv(t) if params["frame"] == "capture" else np.eye(4)
