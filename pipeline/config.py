@@ -84,6 +84,7 @@ class MeshConfig:
     max_faces: int = 0                    # 0 = keep every face; else quadric decimation to at most this many faces
     refine: float = 0.006                 # move each vertex two or more training photos see along its normal,
                                           # up to this fraction of the box diagonal, to where they agree best; 0 = off
+    smooth: int = 3                       # Taubin smoothing passes after the refinement (volume-preserving); 0 = off
     frame: str = "capture"                # capture (the input's own frame) | normalized
     colors: str = "photos"                # photos: read from the training photos that see a vertex, the
                                           # field's colour where none does | field: the field's everywhere
@@ -226,6 +227,9 @@ def _check(cfg: Config) -> None:
     if not 0 <= cfg.mesh.refine < 0.1:
         raise PipelineError(f"config key 'mesh.refine' is {cfg.mesh.refine}",
                             "use a fraction of the box diagonal in [0, 0.1) (default 0.006; 0 = no refinement)")
+    if cfg.mesh.smooth < 0:
+        raise PipelineError(f"config key 'mesh.smooth' is {cfg.mesh.smooth}",
+                            "use 0 (no smoothing) or a number of Taubin passes (default 3)")
     if cfg.mesh.resolution < 8:
         raise PipelineError(f"config key 'mesh.resolution' is {cfg.mesh.resolution}", "use at least 8 (default 256)")
     if cfg.mesh.max_faces < 0 or 0 < cfg.mesh.max_faces < 4:

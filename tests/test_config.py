@@ -153,6 +153,7 @@ def test_other_wrong_types_name_the_key(item, key):
                                        ("train.distortion_weight=-0.01", "train.distortion_weight"),
                                        ("mesh.colors=texture", "mesh.colors"),
                                        ("mesh.refine=-0.01", "mesh.refine"), ("mesh.refine=0.5", "mesh.refine"),
+                                       ("mesh.smooth=-1", "mesh.smooth"),
                                        ("train.depth_sigma=0", "train.depth_sigma")])
 def test_out_of_range_values_name_the_key(item, key):
     """Values of the right type but outside what the stages accept (non-positive counts, too small

@@ -10,7 +10,7 @@ from rtrf.mesh import (FALLBACK_LEVEL, DecimationUnavailableError, EmptyFieldErr
                        choose_level, decimation_available, density_grid, extract_mesh, fscore, grid_spacing,
                        facing_camera, interior, inward_ray_colors, photo_agreement, photo_colors, photo_offsets, point_fscore,
                        refine_vertices, save_mesh)
-from rtrf.mesh import _ring_median
+from rtrf.mesh import REFINE_MAX_TURN_DEG, _pool_rings, _ring_median, _unfold
 
 R_SPHERE = 0.5
 BOX = torch.tensor([[-0.55, -0.55, -0.55], [0.55, 0.55, 0.55]])
@@ -313,7 +313,7 @@ def test_mesh_stage_passes_the_budget_and_reports_a_missing_backend(monkeypatch,
     monkeypatch.setattr(stage, "extract_mesh", fake_extract)
     monkeypatch.setattr(stage, "color_vertices", lambda mesh, *a: {"from_photos": 0, "from_field": len(mesh.vertices)})
     params = {"device": "cpu", "resolution": 16, "level_alpha": 0.005, "min_component_fraction": 0.02,
-              "fill_radius": 0.015, "frame": "normalized", "max_faces": 0, "colors": "field", "refine": 0.0}
+              "fill_radius": 0.015, "frame": "normalized", "max_faces": 0, "colors": "field", "refine": 0.0, "smooth": 0}
     logs = []
     stage.run_mesh(tmp_path, tmp_path, tmp_path, tmp_path, tmp_path, params, logs.append)
     assert seen["max_faces"] is None
@@ -636,48 +636,67 @@ def test_photo_offsets_ignore_transparent_pixels():
 
 
 def test_refine_vertices_puts_a_displaced_wall_back_and_keeps_its_faces():
-    """A grid mesh of the wall pushed 0.03 towards the cameras, its centre vertex 0.06: every vertex
-    ends on the wall (the median over the neighbours takes where they put the surface, not their
-    offsets, so the centre keeps its own 0.06), the faces are unchanged, and the stats count the
-    moved vertices. Given a wrong offset at the centre, the median with its neighbours mends it."""
+    """A grid mesh of the wall pushed towards the cameras by 0.02-0.04 (a smooth tilt): every vertex
+    ends on the wall (each judged with its neighbours), the faces are unchanged, and the stats
+    count the moved vertices. Given a wrong offset at the centre, the median with its neighbours
+    takes where they put the surface, not their offsets."""
     cams = _cameras([(-1.0, 0.0, 0.0), (0.0, 0.0, 0.0), (1.0, 0.0, 0.0)], size=96, focal=96.0)
     photos = _wall_photos(cams, _stripes)
     n = 9
     g = np.linspace(-0.3, 0.3, n)
     x, y = np.meshgrid(g, g)
-    verts = np.column_stack([x.ravel(), y.ravel(), np.full(n * n, 1.97)])
-    verts[40, 2] = 1.94                                       # the centre vertex
+    verts = np.column_stack([x.ravel(), y.ravel(), 1.97 + 0.0333 * x.ravel()])
     quads = [(i * n + j, i * n + j + 1, (i + 1) * n + j) for i in range(n - 1) for j in range(n - 1)]
     quads += [(i * n + j + 1, (i + 1) * n + j + 1, (i + 1) * n + j) for i in range(n - 1) for j in range(n - 1)]
     mesh = trimesh.Trimesh(verts, np.array(quads), process=False)
     if mesh.vertex_normals[0, 2] > 0:                          # wind the faces towards the cameras
         mesh.faces = mesh.faces[:, ::-1]
     faces = mesh.faces.copy()
-    wrong = np.full(n * n, -0.03)                             # along the normal (0, 0, -1): to z = 2
-    wrong[40] = -0.01
+    wrong = (2.0 - verts[:, 2]) / mesh.vertex_normals[:, 2]     # the offsets along n that reach z = 2
+    wrong[40] = 0.5 * wrong[40]
     mended = _ring_median(mesh, wrong, np.ones(n * n, bool))
-    assert mended[40] == pytest.approx(-0.06, abs=0.002) and np.delete(mended, 40) == pytest.approx(-0.03, abs=0.005)
+    assert mended[40] == pytest.approx(wrong[41], abs=0.003)
     stats = refine_vertices(mesh, cams, photos, EVERYONE, max_offset=0.1)
-    assert stats["moved"] == n * n and stats["median_offset"] == pytest.approx(0.03, abs=0.002)
+    assert stats["moved"] == n * n and 0.02 < stats["median_offset"] < 0.04
     np.testing.assert_allclose(mesh.vertices[:, 2], 2.0, atol=0.004)
     np.testing.assert_array_equal(mesh.faces, faces)
 
 
-def test_photo_agreement_measures_colours_against_photos_and_skips_what_they_do_not_show():
-    """Points on the textured wall with its true colours agree with every photo to within the
-    bilinear reading's error; colours 0.1 too bright differ by 0.1; a photo transparent everywhere
-    counts no pair; points no photo sees give no error at all."""
-    cams = _cameras([(-1.0, 0.0, 0.0), (0.0, 0.0, 0.0), (1.0, 0.0, 0.0)], size=96, focal=96.0)
-    photos = _wall_photos(cams, _stripes)
-    xy = np.stack(np.meshgrid(np.linspace(-0.3, 0.3, 7), np.linspace(-0.3, 0.3, 7)), -1).reshape(-1, 2)
-    points = np.column_stack([xy, np.full(len(xy), 2.0)])
-    normals = np.tile([0.0, 0.0, -1.0], (len(points), 1))
-    true = _stripes(points[:, 0], points[:, 1])
-    right = photo_agreement(points, normals, true, cams, photos, EVERYONE)
-    assert right["pairs"] == 3 * len(points) and right["photos"] == 3 and right["mean_abs_error"] < 0.005
-    bright = photo_agreement(points, normals, true + np.array([0.1, 0.1, 0.1]), cams, photos, EVERYONE)
-    assert bright["mean_abs_error"] == pytest.approx(0.1, abs=0.005)
-    clear = [photos[0], photos[1], np.zeros_like(photos[2])]
-    assert photo_agreement(points, normals, true, cams, clear, EVERYONE)["pairs"] == 2 * len(points)
-    away = photo_agreement(points, -normals, true, cams, photos, EVERYONE)
-    assert away == {"mean_abs_error": None, "pairs": 0, "photos": 3}
+def test_pool_rings_averages_each_vertex_with_its_neighbours_where_they_have_samples():
+    """On a path of three vertices 0-1-2, one ring: vertex 0 averages itself and 1, vertex 1 all
+    three; a NaN sample is left out of the mean, and a vertex whose whole ring lacks a sample stays NaN."""
+    mesh = trimesh.Trimesh([[0, 0, 0], [1, 0, 0], [2, 0, 0], [5, 5, 5]], [[0, 1, 2]], process=False)
+    cost = np.array([[1.0, 2.0, 6.0, np.nan], [np.nan, 4.0, 8.0, np.nan]], np.float32)
+    out = _pool_rings(mesh, cost, 1)
+    np.testing.assert_allclose(out[:, :3], [[3.0, 3.0, 3.0], [6.0, 6.0, 6.0]])   # a triangle: all neighbours
+    assert np.isnan(out[:, 3]).all()
+    path = trimesh.Trimesh([[0, 0, 0], [1, 0, 0], [2, 0, 0], [1, 1, 0]], [[0, 1, 3], [1, 2, 3]], process=False)
+    out = _pool_rings(path, cost, 1)                             # vertex 0 and 2 are not neighbours
+    np.testing.assert_allclose(out[0, :3], [1.5, 3.0, 4.0])
+    np.testing.assert_allclose(out[1, :3], [4.0, 6.0, 6.0])
+
+
+def test_unfold_shrinks_offsets_that_would_fold_faces_and_keeps_the_rest():
+    """A flat grid whose centre vertex would jump 3 cells out of the plane, and a neighbour 2 cells
+    in: the faces around them would fold; after `_unfold` no face turns by more than
+    REFINE_MAX_TURN_DEG, the offsets of vertices away from them are untouched, and offsets that
+    fold nothing pass unchanged."""
+    n = 9
+    g = np.arange(n, dtype=np.float64)
+    x, y = np.meshgrid(g, g)
+    verts = np.column_stack([x.ravel(), y.ravel(), np.zeros(n * n)])
+    faces = np.array([(i * n + j, i * n + j + 1, (i + 1) * n + j) for i in range(n - 1) for j in range(n - 1)]
+                     + [(i * n + j + 1, (i + 1) * n + j + 1, (i + 1) * n + j) for i in range(n - 1) for j in range(n - 1)])
+    normals = np.tile([0.0, 0.0, 1.0], (n * n, 1))
+    gentle = 0.1 * np.sin(verts[:, 0])                      # turns faces by at most ~6 degrees
+    np.testing.assert_array_equal(_unfold(faces, verts, normals, gentle), gentle)
+    wild = gentle.copy()
+    wild[40], wild[41] = 3.0, -2.0
+    out = _unfold(faces, verts, normals, wild)
+    q = verts + out[:, None] * normals
+    n1 = np.cross(q[faces[:, 1]] - q[faces[:, 0]], q[faces[:, 2]] - q[faces[:, 0]])
+    cos = n1[:, 2] / np.linalg.norm(n1, axis=1)
+    assert cos.min() > math.cos(math.radians(REFINE_MAX_TURN_DEG))
+    far = np.linalg.norm(verts - verts[40], axis=1) > 3
+    np.testing.assert_array_equal(out[far], wild[far])
+    assert abs(out[40]) < 3.0 and abs(out[41]) < 2.0

@@ -119,7 +119,8 @@ def build_stages(plan: Plan) -> list[Stage]:
         # version 4: the interior filled, the level chosen against the median depth where the views see;
         # the decimator's version is part of the key only when it runs.
         # version 5: vertex colours from the training photos (the images are an input);
-        # version 6: vertices refined from the photos (mesh.refine), colours checked against held-out photos
+        # version 6: vertices refined from the photos (mesh.refine) and smoothed (mesh.smooth), colours
+        # checked against held-out photos
         Stage("mesh", 6, ["train", "frame", "views", img],
               lambda p: dict(asdict(p.config.mesh), device=p.config.train.device),
               lambda ctx: run_mesh(ctx.inputs["train"], ctx.inputs["frame"], ctx.inputs["views"], ctx.inputs[img],

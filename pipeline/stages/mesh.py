@@ -11,6 +11,11 @@ best (`rtrf.mesh.refine_vertices`). The field's surface lies a few grid cells fr
 photos, at their full resolution, put it within a fraction of one: on the demo, the median distance
 of those vertices to the true surface falls from 0.24 % to 0.09 % of the diagonal (BENCHMARKS.md).
 
+The refined offsets differ from vertex to vertex by a fraction of a cell; `mesh.smooth` Taubin
+passes (default 3; volume-preserving) smooth that, and marching cubes' own faceting, before the
+colours are read: the demo's mean angle between neighbouring faces falls from 15.5 degrees
+(marching cubes) to 9.3, lego's from 13.3 to 12.0.
+
 Vertex colours (`mesh.colors`): "photos" (the default) reads each vertex from the training photos
 that see it (visibility from that rendered depth), at their full resolution, and takes the
 field's colour only for vertices no training photo sees; "field" takes the field's everywhere.
@@ -235,6 +240,8 @@ def run_mesh(train_entry: Path, frame_entry: Path, views_entry: Path, image_entr
             refine_s = time.perf_counter() - t0
         if params["colors"] == "photos":
             photos = (full, images(), rendered)
+    if params["smooth"]:
+        trimesh.smoothing.filter_taubin(result.mesh, iterations=params["smooth"])   # in place
     t0 = time.perf_counter()
     colored = color_vertices(result.mesh, field_color, device, photos, tolerance)
     color_s = time.perf_counter() - t0
@@ -274,6 +281,8 @@ def run_mesh(train_entry: Path, frame_entry: Path, views_entry: Path, image_entr
             log(f"warning: the mesh could not be decimated to {dec['max_faces']:,} faces; "
                 f"it keeps {dec['faces_after']:,}")
     n = stats["vertices"]
+    if params["smooth"]:
+        log(f"smoothing: {params['smooth']} Taubin passes")
     if refined is not None:
         log(f"refinement: {refined['moved'] / n:.1%} of the vertices moved along their normals to where the "
             f"training photos agree (median {refined['median_offset']:.3g}, at most {refined['max_offset']:.3g}, "
