@@ -8,8 +8,9 @@ agrees best with those points where the views can check it.
 Refinement (`mesh.refine`, a fraction of the box diagonal; 0 turns it off): every vertex that two
 or more training photos see moves along its normal, at most that far, to where those photos agree
 best (`rtrf.mesh.refine_vertices`). The field's surface lies a few grid cells from the truth; the
-photos, at their full resolution, put it within a fraction of one: on the demo, the median distance
-of those vertices to the true surface falls from 0.24 % to 0.09 % of the diagonal (BENCHMARKS.md).
+photos, at their full resolution, put it closer: on the demo, the share of the mesh's area within
+0.25 % of the diagonal of the truth rises from 58 % to 64 %, and the difference of its colours from
+held-out photos falls from 0.047 to 0.038 (BENCHMARKS.md, "Mesh").
 
 The refined offsets differ from vertex to vertex by a fraction of a cell; `mesh.smooth` Taubin
 passes (default 3; volume-preserving) smooth that, and marching cubes' own faceting, before the
@@ -22,7 +23,7 @@ field's colour only for vertices no training photo sees; "field" takes the field
 The field's colour of a vertex is a short ray through it from the training camera that faces it
 best (`rtrf.mesh.inward_ray_colors`). The photos keep detail a field trained on a few, downscaled
 views blurs: on a demo mesh before refinement, 0.094 mean error against the true texture where
-the photos see, the field 0.112; after refinement, the photos 0.079 (BENCHMARKS.md, "Mesh").
+the photos see, the field 0.112; refined and smoothed, the photos 0.082 (BENCHMARKS.md, "Mesh").
 
 The check: the finished mesh's colours against up to `HELDOUT_CHECK_VIEWS` held-out photos, which
 neither shaped nor coloured it (`rtrf.mesh.photo_agreement`, mean absolute difference over the
