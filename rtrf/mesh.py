@@ -702,20 +702,20 @@ def photo_agreement(points: np.ndarray, normals: np.ndarray, colors: np.ndarray,
 # -- vertices moved to where the photos agree ------------------------------------------------
 
 REFINE_STEPS = 41
-"""Offsets `photo_offsets` tries along each normal, evenly spaced over [-max_offset, max_offset]."""
+"""Offsets `photo_disagreement` tries along each normal, evenly spaced over [-max_offset, max_offset]."""
 
 REFINE_MIN_DIP = 0.5
-"""`photo_offsets` moves a point only where the photos' disagreement at the best offset is below
+"""`best_offsets` moves a point only where the photos' disagreement at the best offset is below
 this fraction of its mean over all the offsets tried: a clear minimum. On a surface without texture
 the disagreement is flat and the point stays."""
-
-REFINE_POOL_RINGS = 2
-"""`refine_vertices` averages each vertex's disagreement with its neighbours' up to this many edges
-away (`_pool_rings`): about 19 vertices, a patch a few pixels wide in the photos."""
 
 REFINE_MIN_CONTRAST = (1.0 / 255.0) ** 2
 """...and only where that mean exceeds the variance of one 8-bit level (colour in 0..1, summed over
 rgb): below it the photos cannot tell the offsets apart."""
+
+REFINE_POOL_RINGS = 2
+"""`refine_vertices` averages each vertex's disagreement with its neighbours' up to this many edges
+away (`_pool_rings`): about 19 vertices, a patch a few pixels wide in the photos."""
 
 
 def photo_disagreement(points: np.ndarray, normals: np.ndarray, cameras, images: Iterable[np.ndarray],
