@@ -23,9 +23,9 @@ Ways to colour vertices (capture-notes, "Mesh from a density field"):
   keeps the field's colour for the points no photo sees.
 
 The photos also correct the geometry: `refine_vertices` moves each vertex that two or more photos
-see along its normal to where they agree best (`photo_offsets`, a search for the least variance of
-their colours), and `photo_agreement` measures a finished mesh against photos that did not make
-it, held-out views, with no ground truth.
+see along its normal to where they agree best (`photo_disagreement`, the variance of their colours
+along the normal, and `best_offsets`, its clear minimum), and `photo_agreement` measures a
+finished mesh against photos that did not make it, held-out views, with no ground truth.
 
 The level is set on alpha = 1 - exp(-sigma * step) rather than on sigma, so that the same level
 means the same opacity whatever the scene scale; `step` defaults to the length of one grid cell's
@@ -793,15 +793,6 @@ def best_offsets(t: np.ndarray, cost: np.ndarray, min_dip: float = REFINE_MIN_DI
     offsets = np.zeros(m)
     offsets[ok] = t[b[ok]] + np.clip(shift[ok], -0.5, 0.5) * (t[1] - t[0])
     return offsets, ok
-
-
-def photo_offsets(points: np.ndarray, normals: np.ndarray, cameras, images: Iterable[np.ndarray],
-                  visible: Callable[[int, np.ndarray], np.ndarray], max_offset: float,
-                  steps: int = REFINE_STEPS, min_dip: float = REFINE_MIN_DIP) -> tuple[np.ndarray, np.ndarray]:
-    """How far along its normal each surface point lies from where its photos agree best, point by
-    point: `best_offsets` of `photo_disagreement` (arguments as there). Returns offsets (M,) world
-    units (0 where the point stays) and moved (M,) bool."""
-    return best_offsets(*photo_disagreement(points, normals, cameras, images, visible, max_offset, steps), min_dip)
 
 
 def _pool_rings(mesh: trimesh.Trimesh, cost: np.ndarray, rings: int) -> np.ndarray:

@@ -8,9 +8,9 @@ import trimesh
 
 from rtrf.mesh import (FALLBACK_LEVEL, DecimationUnavailableError, EmptyFieldError, FullFieldError, MeshResult,
                        choose_level, decimation_available, density_grid, extract_mesh, fscore, grid_spacing,
-                       facing_camera, interior, inward_ray_colors, photo_agreement, photo_colors, photo_offsets, point_fscore,
+                       facing_camera, interior, inward_ray_colors, photo_agreement, photo_colors, photo_disagreement, point_fscore,
                        refine_vertices, save_mesh)
-from rtrf.mesh import REFINE_MAX_TURN_DEG, _pool_rings, _ring_median, _unfold
+from rtrf.mesh import REFINE_MAX_TURN_DEG, _pool_rings, _ring_median, _unfold, best_offsets
 
 R_SPHERE = 0.5
 BOX = torch.tensor([[-0.55, -0.55, -0.55], [0.55, 0.55, 0.55]])
@@ -589,6 +589,11 @@ def _flat(x, y):
 
 
 EVERYONE = staticmethod(lambda k, q: np.ones(len(q), bool)).__func__
+
+
+def photo_offsets(*args, **kwargs):
+    """Point by point (no mesh to pool over): `best_offsets` of `photo_disagreement`."""
+    return best_offsets(*photo_disagreement(*args, **kwargs))
 
 
 def test_photo_offsets_find_the_textured_wall_and_leave_what_they_cannot_judge():

@@ -195,7 +195,8 @@ def run_mesh(train_entry: Path, frame_entry: Path, views_entry: Path, image_entr
     def render_fn(o, d, near, far):
         return render_segment(model.field, o, d, near, far)
 
-    train_index = read_json(views_entry / "views.json")["train_index"]
+    views = read_json(views_entry / "views.json")
+    train_index = views["train_index"]
     centres = torch.as_tensor(cams.centers[train_index], dtype=torch.float32, device=device)
 
     def field_color(p: torch.Tensor, inward: torch.Tensor) -> np.ndarray:
@@ -247,7 +248,7 @@ def run_mesh(train_entry: Path, frame_entry: Path, views_entry: Path, image_entr
     colored = color_vertices(result.mesh, field_color, device, photos, tolerance)
     color_s = time.perf_counter() - t0
     t0 = time.perf_counter()
-    heldout = read_json(views_entry / "views.json").get("heldout_index", [])
+    heldout = views.get("heldout_index", [])
     check = heldout_check(result.mesh, model, cams, heldout, read, tolerance) if heldout else None
     check_s = time.perf_counter() - t0
     t = np.asarray(scene["normalized_from_capture"], np.float64)
