@@ -13,7 +13,11 @@ the Umeyama similarity of the camera centres. Prints:
   stage takes them (`rtrf.mesh.photo_colors`), but with the true cameras and the visibility of the
   true geometry, at the vertices seen in one: what colouring this geometry from the photos could
   give at best, against the mesh's colours on the same vertices ("field_*": the mesh's own, from
-  the photos or the field as the run chose).
+  the photos or the field as the run chose);
+- `floor`: what no mesh can beat on this capture: points sampled on the true surface (area-weighted)
+  coloured from the training photos with the true cameras and the true visibility; the error where
+  a photo sees the point, the share of the surface no training photo (and no photo at all) sees, and
+  the whole-surface error if each unseen point got the texture's median colour, the best constant.
 """
 import json
 import sys
@@ -64,6 +68,26 @@ def photo_colors(points: np.ndarray, normals: np.ndarray, cams, index: list[int]
     sub = sub.resized(np.array([im.shape[1] for im in rgb]) / sub.width)     # cameras at the photos' size
     rgba = (np.concatenate([im, np.ones_like(im[..., :1])], -1) for im in rgb)
     return mesh_photo_colors(points, normals, sub, rgba, lambda k, p: project(p, sub, k, tolerance)[2])
+
+
+def colour_floor(cap: Path, train: list[str], n_samples: int = N_SAMPLES) -> dict:
+    """The whole-surface vertex-colour error of a perfect mesh coloured from the training photos
+    `train` (names) of capture `cap`: see the module's `floor`."""
+    truth = trimesh.load(cap / "ground_truth" / "mesh.ply", process=False)
+    diag = float(np.linalg.norm(truth.bounds[1] - truth.bounds[0]))
+    names, cams, _ = load_cameras_json(cap / "ground_truth" / "cameras.json")
+    points, face = trimesh.sample.sample_surface(truth, n_samples, seed=2)
+    tex = texture_rgb(points)
+
+    index = [names.index(n) for n in train]
+    images = [next((cap / "images").glob(n + ".*")) for n in train]
+    c, seen = photo_colors(points, truth.face_normals[face], cams, index, images, 1e-3 * diag)
+    e = np.abs(c - tex).mean(1)
+    seen_any = visible(points, cams, list(range(len(names))), 1e-3 * diag)
+    constant = np.abs(tex - np.median(tex, 0)).mean(1)
+    return {"photo_at_seen": float(e[seen].mean()), "unseen_by_training": float(1 - seen.mean()),
+            "unseen_by_any_photo": float(1 - seen_any.mean()), "median_colour_error": float(constant.mean()),
+            "whole_surface": float(np.where(seen, e, constant).mean())}
 
 
 def to_true_frame(run: Path, cap: Path):
@@ -121,6 +145,7 @@ def main(run: Path, cap: Path) -> dict:
                             "photo_at_nearest": err(photo, at_nearest, photo_seen),
                             "field_at_vertex": err(field, at_vertex, photo_seen),
                             "field_at_nearest": err(field, at_nearest, photo_seen)},
+            "floor": colour_floor(cap, train),
             "vertices": len(v), "inside_fraction": float(inside.mean())}
 
 

@@ -80,7 +80,8 @@ class MeshConfig:
                                           # per scene from the training views' rendered depth
     min_component_fraction: float = 0.02  # drop connected components with fewer faces than this fraction
     fill_radius: float = 0.015            # fill the inside of closed surfaces (no inner walls of hollow shells),
-                                          # closing gaps up to 2x this fraction of the box diagonal; 0 = off
+                                          # closing gaps up to 2x this fraction of the box diagonal, and of
+                                          # shells with wider holes where no training view sees in; 0 = off
     max_faces: int = 0                    # 0 = keep every face; else quadric decimation to at most this many faces
     refine: float = 0.006                 # move each vertex two or more training photos see along its normal,
                                           # up to this fraction of the box diagonal, to where they agree best; 0 = off

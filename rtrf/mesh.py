@@ -340,36 +340,88 @@ def interior(solid: np.ndarray, radius: int, free: np.ndarray | None = None) -> 
     return (~solid & ~outside)[crop, crop, crop]
 
 
+def enclosed_unseen(solid: np.ndarray, seen: np.ndarray, free: np.ndarray | None = None) -> np.ndarray:
+    """bool (Rx, Ry, Rz): the voxels neither `solid` nor `seen` (bool, same shape: a view sees the
+    voxel, in front of or on the surface it shows) that cannot be reached from the grid's border
+    or from a `free` voxel ((K, 3) int indices) through such voxels: space that the solid and the
+    space the views see wall in, whatever the size of the holes in the solid. The space under a
+    scene that no view sees reaches the border and is not enclosed."""
+    from scipy import ndimage
+
+    labels, n = ndimage.label(np.pad(~solid & ~seen, 1, constant_values=True))   # beyond the grid: open
+    reached = np.zeros(n + 1, bool)
+    reached[labels[0, 0, 0]] = True
+    if free is not None and len(free):
+        f = np.asarray(free, np.int64) + 1
+        reached[labels[f[:, 0], f[:, 1], f[:, 2]]] = True
+    reached[0] = True    # label 0: solid or seen
+    return ~reached[labels[1:-1, 1:-1, 1:-1]]
+
+
+FILL_LEVEL = 0.2
+"""`fill_interior_` fills enclosed space no view sees only where its alpha exceeds this, or where
+such alpha encloses it. A field trained on a few views often leaves an object hollow: a shell of
+density, holed where the level cuts it, around a fainter inside. The space under an object that
+no view sees is empty instead, and stays open (lego: 0.05 swells its base into that space, 0.2
+does not)."""
+
+
 def fill_interior_(alpha: np.ndarray, level: float, origin, spacing, fill_radius: float,
-                   free_points: np.ndarray | None = None) -> int:
+                   free_points: np.ndarray | None = None, seen: np.ndarray | None = None) -> int:
     """Fill the inside of the surface alpha = `level` in place: alpha (Rx, Ry, Rz), vertex [0, 0, 0]
     at world point `origin` (3,), `spacing` (3,) world units between vertices, set to 1 where
     `interior` holds for alpha > level, with gaps closed up to 2 x `fill_radius` (world units; at
-    least one voxel) and the world points `free_points` (K, 3) kept open. Returns the voxels filled."""
+    least one voxel) and the world points `free_points` (K, 3) kept open. Given `seen` (bool,
+    alpha's shape: a view sees the vertex, in front of or on the surface it shows), it also
+    fills where `enclosed_unseen` holds and the alpha is above `FILL_LEVEL` or enclosed by such
+    alpha, and then whatever that and the solid enclose: the inside of an object whose shell has
+    holes too wide to close. Returns the voxels filled."""
     radius = max(1, int(round(fill_radius / float(np.max(spacing))))) if fill_radius > 0 else 0
     free = None
     if free_points is not None:
         ijk = np.rint((np.asarray(free_points, np.float64).reshape(-1, 3) - np.asarray(origin, np.float64))
                       / np.asarray(spacing, np.float64)).astype(np.int64)
         free = ijk[np.all((ijk >= 0) & (ijk < np.asarray(alpha.shape)), axis=1)]
-    inner = interior(alpha > level, radius, free)
+    solid = alpha > level
+    if seen is None:
+        inner = interior(solid, radius, free)
+    else:
+        faint = alpha > FILL_LEVEL
+        unseen = enclosed_unseen(solid, seen, free) & (faint | interior(faint, radius, free))
+        inner = interior(solid | unseen, radius, free) | unseen
     alpha[inner] = 1.0
     return int(inner.sum())
 
 
+def grid_predicate(fn: Callable, origin, spacing, shape: tuple[int, int, int], stride: int = 1,
+                   chunk: int = 2 ** 20) -> np.ndarray:
+    """bool `shape`: `fn` (world points (N, 3) -> (N,) bool) on the grid whose vertex
+    [i, j, k] lies at origin + [i, j, k] * spacing, evaluated on every `stride`-th vertex (`chunk`
+    points a call), every other vertex taking the value of its nearest evaluated one."""
+    origin, spacing = np.asarray(origin, np.float64), np.asarray(spacing, np.float64)
+    coarse = tuple(-(-n // stride) for n in shape)
+    out = np.zeros(int(np.prod(coarse)), bool)
+    for start in range(0, len(out), chunk):
+        ijk = np.stack(np.unravel_index(np.arange(start, min(start + chunk, len(out))), coarse), axis=1)
+        out[start:start + len(ijk)] = fn(origin + ijk * stride * spacing)
+    nearest = [np.minimum(np.rint(np.arange(n) / stride).astype(np.int64), m - 1) for n, m in zip(shape, coarse)]
+    return out.reshape(coarse)[np.ix_(*nearest)]
+
+
 def level_surface(alpha: np.ndarray, level: float, origin, spacing, min_component_fraction: float = 0.02,
-                  fill_radius: float | None = None, free_points: np.ndarray | None = None) -> trimesh.Trimesh:
+                  fill_radius: float | None = None, free_points: np.ndarray | None = None,
+                  seen: np.ndarray | None = None) -> trimesh.Trimesh:
     """The floater-free surface alpha = `level` of a grid, uncoloured, as `extract_mesh` makes it:
-    the interior filled (`fill_interior_` with `fill_radius` world units and `free_points`; None:
-    no fill) on a copy, marching cubes (outward winding) on alpha (Rx, Ry, Rz), vertex [0, 0, 0]
-    at world point `origin` (3,), `spacing` (3,) world units between vertices, then
+    the interior filled (`fill_interior_` with `fill_radius` world units, `free_points` and
+    `seen`; None: no fill) on a copy, marching cubes (outward winding) on alpha (Rx, Ry, Rz),
+    vertex [0, 0, 0] at world point `origin` (3,), `spacing` (3,) world units between vertices, then
     `_drop_floaters`. An empty mesh when the filled grid no longer crosses the level (every vertex
     solid or enclosed)."""
     from skimage.measure import marching_cubes
 
     if fill_radius is not None:
         alpha = alpha.copy()
-        fill_interior_(alpha, level, origin, spacing, fill_radius, free_points)
+        fill_interior_(alpha, level, origin, spacing, fill_radius, free_points, seen)
         if not alpha.min() < level:
             return trimesh.Trimesh()
     verts, faces, _, _ = marching_cubes(alpha, level=float(level), spacing=tuple(float(x) for x in spacing),
@@ -381,7 +433,8 @@ def level_surface(alpha: np.ndarray, level: float, origin, spacing, min_componen
 def choose_level(alpha: np.ndarray, origin, spacing, surface_points: np.ndarray,
                  min_component_fraction: float = 0.02, candidates=LEVEL_CANDIDATES,
                  n_samples: int = 50000, seed: int = 0, fill_radius: float | None = None,
-                 free_points: np.ndarray | None = None, checkable: Callable | None = None) -> dict:
+                 free_points: np.ndarray | None = None, checkable: Callable | None = None,
+                 seen: np.ndarray | None = None) -> dict:
     """The alpha level whose surface best agrees with points known to lie on the surface.
 
     alpha: (Rx, Ry, Rz) grid of alpha (the opacity of one grid step); origin (3,): the world
@@ -393,12 +446,12 @@ def choose_level(alpha: np.ndarray, origin, spacing, surface_points: np.ndarray,
         so a surface no view sees (under the scene, inside an object) is not taken for fog. None:
         every point counts.
     Every candidate strictly between the grid's smallest and largest alpha is meshed on every k-th
-    vertex (`CALIBRATION_RESOLUTION`), its interior filled (`fill_radius`, `free_points`) and its
-    floaters dropped as `extract_mesh` fills and drops them, and
-    scored by the F-score between `n_samples` points on it and `surface_points` at a tolerance of
-    two coarse cell diagonals (precision: its points near a surface point; recall: surface points
-    near it). A level too low keeps the fog that sparse views leave in free space (precision
-    falls), a level too high opens holes (recall falls).
+    vertex (`CALIBRATION_RESOLUTION`), its interior filled (`fill_radius`, `free_points`, and
+    `seen`, a bool grid of alpha's shape, on the same vertices) and its floaters dropped as
+    `extract_mesh` fills and drops them, and scored by the F-score between `n_samples` points on it
+    and `surface_points` at a tolerance of two coarse cell diagonals (precision: its points near a
+    surface point; recall: surface points near it). A level too low keeps the fog that sparse views
+    leave in free space (precision falls), a level too high opens holes (recall falls).
     Returns {"level": the best candidate, or None when no candidate lies inside the grid's range,
     "fscore", "tolerance" (world units), "stride" (k), "points" (M), "tried": [{"level",
     "precision", "recall", "fscore", "faces"}]}.
@@ -416,7 +469,8 @@ def choose_level(alpha: np.ndarray, origin, spacing, surface_points: np.ndarray,
     for level in candidates:
         if not lo < level < hi:
             continue
-        mesh = level_surface(coarse, level, origin, coarse_spacing, min_component_fraction, fill_radius, free_points)
+        mesh = level_surface(coarse, level, origin, coarse_spacing, min_component_fraction, fill_radius, free_points,
+                             None if seen is None else seen[::k, ::k, ::k])
         if len(mesh.faces) == 0:    # filled solid: no surface at this level
             continue
         samples, _ = trimesh.sample.sample_surface(mesh, int(n_samples), seed=seed)
@@ -433,7 +487,8 @@ def extract_mesh(density_fn: DensityFn, color_fn: ColorFn | None, aabb, resoluti
                  min_component_fraction: float = 0.02, max_faces: int | None = None,
                  chunk: int = 2 ** 18, device: torch.device | str = "cpu",
                  surface_points: np.ndarray | None = None, fill_radius: float | None = None,
-                 free_points: np.ndarray | None = None, checkable: Callable | None = None) -> MeshResult:
+                 free_points: np.ndarray | None = None, checkable: Callable | None = None,
+                 seen: Callable | None = None) -> MeshResult:
     """Mesh the surface alpha = `level_alpha` of a density field inside `aabb`.
 
     density_fn: (M, 3) float32 world points -> (M,) sigma per world unit (see module doc).
@@ -456,6 +511,10 @@ def extract_mesh(density_fn: DensityFn, color_fn: ColorFn | None, aabb, resoluti
     fill_radius: world units; the inside of the surface is filled (`fill_interior_`, gaps up to
         2 x fill_radius closed first) so that only the outer surface is meshed; None: no fill.
     free_points: (K, 3) world points in empty space (the cameras) that the fill keeps open.
+    seen: (N, 3) world points -> (N,) bool, true where a view sees the point (in its image, in
+        front of or on the surface it shows); with it the fill also closes the inside of objects
+        whose shell has holes too wide to close (`fill_interior_`). Evaluated on every k-th grid
+        vertex (k as in `choose_level`), each vertex taking its nearest.
 
     Marching cubes runs on the alpha grid with gradient_direction="ascent", so faces wind outward
     (positive volume). A surface that reaches the box's faces is left open there (not
@@ -481,11 +540,14 @@ def extract_mesh(density_fn: DensityFn, color_fn: ColorFn | None, aabb, resoluti
     grid = density_grid(density_fn, box, res, chunk=chunk, device=device)
     alpha = density_to_alpha_(grid, step)
     a_min, a_max = float(alpha.min()), float(alpha.max())
+    seen_grid = None if seen is None or fill_radius is None else grid_predicate(
+        seen, box[0], spacing, res, stride=max(1, max(res) // CALIBRATION_RESOLUTION))
     calibration = None
     if level_alpha is None:
         if surface_points is not None and len(surface_points):
             calibration = choose_level(alpha, box[0], spacing, surface_points, min_component_fraction,
-                                       fill_radius=fill_radius, free_points=free_points, checkable=checkable)
+                                       fill_radius=fill_radius, free_points=free_points, checkable=checkable,
+                                       seen=seen_grid)
         level_alpha = calibration["level"] if calibration and calibration["level"] is not None else FALLBACK_LEVEL
     where = f"in the box {box.tolist()} at resolution {list(res)} (step {step:.4g})"
     if a_max <= level_alpha:
@@ -497,7 +559,7 @@ def extract_mesh(density_fn: DensityFn, color_fn: ColorFn | None, aabb, resoluti
             f"no surface: the smallest alpha {where} is {a_min:.4g}, not below the level "
             f"{level_alpha:.4g}; the whole box is occupied (enlarge the box, or raise level_alpha)")
     filled = None if fill_radius is None else fill_interior_(alpha, level_alpha, box[0], spacing, fill_radius,
-                                                             free_points)
+                                                             free_points, seen_grid)
     if filled is not None and not alpha.min() < level_alpha:
         raise FullFieldError(
             f"no surface: at the level {level_alpha:.4g} every grid vertex {where} is solid or enclosed by "

@@ -8,7 +8,7 @@ import trimesh
 
 from rtrf.mesh import (FALLBACK_LEVEL, DecimationUnavailableError, EmptyFieldError, FullFieldError, MeshResult,
                        choose_level, decimation_available, density_grid, extract_mesh, fscore, grid_spacing,
-                       facing_camera, interior, inward_ray_colors, photo_agreement, photo_colors, photo_disagreement, point_fscore,
+                       enclosed_unseen, facing_camera, fill_interior_, grid_predicate, interior, inward_ray_colors, photo_agreement, photo_colors, photo_disagreement, point_fscore,
                        refine_vertices, save_mesh)
 from rtrf.mesh import REFINE_MAX_TURN_DEG, _pool_rings, _ring_median, _unfold, best_offsets
 
@@ -299,11 +299,11 @@ def test_mesh_stage_passes_the_budget_and_reports_a_missing_backend(monkeypatch,
     (tmp_path / "views.json").write_text(json.dumps({"train_index": [0]}))
     monkeypatch.setattr(stage, "load_scene", lambda entry: ({"normalized_from_capture": np.eye(4).tolist()}, Cams()))
     monkeypatch.setattr(stage, "load_trained", lambda entry, device: (Model(), None))
-    seen = {}
+    passed = {}
 
     def fake_extract(density, color_fn, aabb, res, level, min_component_fraction, max_faces, device,
-                     surface_points, checkable, fill_radius, free_points):
-        seen["max_faces"] = max_faces
+                     surface_points, checkable, fill_radius, free_points, seen):
+        passed["max_faces"] = max_faces
         if max_faces is None:
             return extract_mesh(sphere_density, None, BOX, resolution=16)
         if not decimation_available():
@@ -313,15 +313,15 @@ def test_mesh_stage_passes_the_budget_and_reports_a_missing_backend(monkeypatch,
     monkeypatch.setattr(stage, "extract_mesh", fake_extract)
     monkeypatch.setattr(stage, "color_vertices", lambda mesh, *a: {"from_photos": 0, "from_field": len(mesh.vertices)})
     params = {"device": "cpu", "resolution": 16, "level_alpha": 0.005, "min_component_fraction": 0.02,
-              "fill_radius": 0.015, "frame": "normalized", "max_faces": 0, "colors": "field", "refine": 0.0, "smooth": 0}
+              "fill_radius": 0.0, "frame": "normalized", "max_faces": 0, "colors": "field", "refine": 0.0, "smooth": 0}
     logs = []
     stage.run_mesh(tmp_path, tmp_path, tmp_path, tmp_path, tmp_path, params, logs.append)
-    assert seen["max_faces"] is None
+    assert passed["max_faces"] is None
     assert json.loads((tmp_path / "mesh.json").read_text())["decimation"] is None
     if decimation_available():
         stage.run_mesh(tmp_path, tmp_path, tmp_path, tmp_path, tmp_path, dict(params, max_faces=100), logs.append)
         dec = json.loads((tmp_path / "mesh.json").read_text())["decimation"]
-        assert seen["max_faces"] == 100 and dec["max_faces"] == 100 and dec["faces_after"] <= 100
+        assert passed["max_faces"] == 100 and dec["max_faces"] == 100 and dec["faces_after"] <= 100
         assert any(line.startswith("decimation to at most 100 faces") for line in logs)
     monkeypatch.setattr(stage, "extract_mesh", lambda *a, **k: (_ for _ in ()).throw(
         DecimationUnavailableError("max_faces needs fast-simplification")))
@@ -443,6 +443,71 @@ def test_interior_fills_a_hollow_that_leaks_through_a_small_hole_only():
     assert not interior(block, 1, free=np.array([(4, 4, 4)])).any()
 
 
+def _radius(n: int = 40) -> np.ndarray:
+    """(n, n, n): each voxel's distance from the grid's centre, in voxels."""
+    ijk = np.stack(np.meshgrid(*[np.arange(n)] * 3, indexing="ij"), -1) - (n - 1) / 2
+    return np.linalg.norm(ijk, axis=-1)
+
+
+def test_enclosed_unseen_space_is_the_inside_of_a_shell_whatever_its_hole():
+    """A shell with an 8-voxel hole, which no gap closing seals, seen from outside only: the hollow
+    and the hole's channel are walled in by the shell and the seen space, so enclosed; holding a
+    camera, it is not. Under a slab that the views see from above only, the unseen space reaches
+    the grid's border: not enclosed."""
+    centre = (20, 20, 20)
+    holed = _shell(hole=8)
+    outside = _radius() > 15
+    assert not interior(holed, 2)[centre]
+    inside = enclosed_unseen(holed, outside)
+    assert inside[centre] and inside[34, 20, 20]             # the centre, and the hole's channel
+    assert (inside == (~holed & ~outside)).all()
+    assert not enclosed_unseen(holed, outside, free=np.array([centre])).any()
+    slab = np.zeros((40, 40, 40), bool)
+    slab[:, :, 18:20] = True
+    above = np.zeros_like(slab)
+    above[:, :, 20:] = True
+    assert not enclosed_unseen(slab, above).any()
+
+
+def test_fill_closes_a_holed_shell_only_where_its_inside_is_faint():
+    """fill_interior_ with `seen`: a shell (alpha 1) with a hole too wide to close, seen from
+    outside, around an inside of faint alpha (above FILL_LEVEL, below the level) is filled, all
+    of it; the same shell around an empty inside (alpha 0, as under an object no view sees) is
+    left open; without `seen` neither hollow is filled."""
+    from rtrf.mesh import FILL_LEVEL
+
+    r = _radius()
+    holed, outside = _shell(hole=8), r > 15
+    for inside_alpha, filled in ((0.5 * (FILL_LEVEL + 0.5), True), (0.0, False)):
+        alpha = np.where(holed, 1.0, np.where(r < 12, inside_alpha, 0.0)).astype(np.float32)
+        plain = alpha.copy()
+        closed = fill_interior_(plain, 0.5, np.zeros(3), np.ones(3), 2.0)   # nooks at the hole's rim
+        assert plain[20, 20, 20] == inside_alpha                  # the hole is too wide to close
+        n = fill_interior_(alpha, 0.5, np.zeros(3), np.ones(3), 2.0, seen=outside)
+        assert bool(alpha[20, 20, 20] == 1.0) == filled and (n > closed) == filled
+        if filled:       # the whole inside; the hole's channel, empty, stays a dimple
+            assert (alpha[r < 12] == 1.0).all() and (alpha[34, 20, 20] == 0.0)
+
+
+def test_grid_predicate_evaluates_every_stride_th_vertex_and_copies_the_nearest():
+    """With stride 3 the predicate is called on vertices [3i, 3j, 3k] only (in chunks), which keep
+    its exact value; every other vertex takes its nearest evaluated one's."""
+    calls = []
+
+    def above(p):
+        calls.append(len(p))
+        return p[:, 0] + 0.3 * p[:, 1] > 5.0
+
+    origin, spacing = np.array([1.0, 0.0, -1.0]), np.array([0.5, 1.0, 2.0])
+    full = grid_predicate(above, origin, spacing, (13, 7, 5))
+    coarse = grid_predicate(above, origin, spacing, (13, 7, 5), stride=3, chunk=7)
+    assert full.shape == coarse.shape == (13, 7, 5) and sum(calls[1:]) == 5 * 3 * 2 and max(calls[1:]) <= 7
+    assert (coarse[::3, ::3, ::3] == full[::3, ::3, ::3]).all()
+    for i, nearest in ((1, 0), (2, 3), (4, 3), (5, 6), (10, 9), (11, 12)):
+        assert (coarse[i] == coarse[nearest]).all()
+    assert not (coarse == full).all()
+
+
 def test_mesh_of_a_hollow_shell_is_its_outer_surface_only():
     """A field that is opaque only in a shell 0.4 < r < 0.5 (what a radiance field learns of a solid
     ball) with a small hole: without the fill the mesh has the inner wall too; with it every vertex
@@ -460,6 +525,33 @@ def test_mesh_of_a_hollow_shell_is_its_outer_surface_only():
     assert np.all(np.abs(radius - R_SPHERE) <= 2 * voxel)
     assert filled.mesh.volume == pytest.approx(4 / 3 * math.pi * R_SPHERE ** 3, rel=0.05)
     assert filled.stats["interior_filled_voxels"] > 0
+
+
+def test_mesh_of_a_hollow_ball_with_a_wide_hole_is_its_outer_surface_given_what_views_see():
+    """A shell 0.4 < r < 0.5 with a hole 0.15 wide, too wide for the gap closing, around a faint
+    inside (alpha between FILL_LEVEL and the level): the fill alone leaves the inner wall; given
+    `seen` (views that see everything outside the ball), the inside is filled and every vertex
+    lies on the outer sphere."""
+    from rtrf.mesh import FILL_LEVEL, density_to_alpha_
+
+    voxel = float(grid_spacing(BOX, 64).max())
+    step = float(np.linalg.norm(grid_spacing(BOX, 64)))
+    faint = -math.log(1 - 0.5 * (FILL_LEVEL + 0.5)) / step     # sigma whose alpha per step lies between
+
+    def holed_ball(p):
+        r = p.norm(dim=-1)
+        hole = (p[:, 1:].norm(dim=-1) < 0.15) & (p[:, 0] > 0)
+        return torch.where((r > 0.4) & (r < R_SPHERE) & ~hole, 1e3, torch.where(r < R_SPHERE, faint, 0.0))
+
+    alpha = density_to_alpha_(density_grid(holed_ball, BOX, 64), step)
+    assert FILL_LEVEL < float(np.median(alpha[alpha < 0.5][alpha[alpha < 0.5] > 0])) < 0.5
+    kwargs = dict(resolution=64, level_alpha=0.5, fill_radius=3 * voxel)
+    plain = extract_mesh(holed_ball, None, BOX, **kwargs).mesh
+    assert np.mean(np.linalg.norm(plain.vertices, axis=1) < 0.45) > 0.3       # the inner wall
+    seen = lambda p: np.linalg.norm(p, axis=1) > R_SPHERE + voxel
+    filled = extract_mesh(holed_ball, None, BOX, seen=seen, **kwargs)
+    assert np.all(np.abs(np.linalg.norm(filled.mesh.vertices, axis=1) - R_SPHERE) <= 2 * voxel)
+    assert filled.mesh.volume == pytest.approx(4 / 3 * math.pi * R_SPHERE ** 3, rel=0.05)
 
 
 def test_precision_counts_only_the_checked_points():

@@ -121,7 +121,8 @@ def build_stages(plan: Plan) -> list[Stage]:
         # version 5: vertex colours from the training photos (the images are an input);
         # version 6: vertices refined from the photos (mesh.refine) and smoothed (mesh.smooth), colours
         # checked against held-out photos
-        Stage("mesh", 6, ["train", "frame", "views", img],
+        # version 7: the inside of shells with wide holes filled where no training view sees in
+        Stage("mesh", 7, ["train", "frame", "views", img],
               lambda p: dict(asdict(p.config.mesh), device=p.config.train.device),
               lambda ctx: run_mesh(ctx.inputs["train"], ctx.inputs["frame"], ctx.inputs["views"], ctx.inputs[img],
                                    ctx.out, ctx.params, ctx.log),

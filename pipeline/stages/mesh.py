@@ -5,6 +5,14 @@ above `SURFACE_MIN_OPACITY` sees the surface at its median depth. With `mesh.lev
 default) the iso-level is chosen per scene: `rtrf.mesh.choose_level` keeps the level whose surface
 agrees best with those points where the views can check it.
 
+The inside of the surface is filled before marching cubes (`mesh.fill_radius`; 0 turns it off),
+so that only the outer surface is meshed: whatever the surface encloses once gaps up to twice
+that fraction of the box diagonal are closed, and, where those views show it, the inside of a
+shell with wider holes, which a field trained on a few views often leaves (faint density that no
+view sees, walled in by the surface and the space the views see; `rtrf.mesh.fill_interior_`). On
+a capture that sees the demo scene from above and below, the mesh's F-score against the truth
+rises from 0.899 to 0.946 and its colour error falls from 0.118 to 0.105 (BENCHMARKS.md, "Mesh").
+
 Refinement (`mesh.refine`, a fraction of the box diagonal; 0 turns it off): every vertex that two
 or more training photos see moves along its normal, at most that far, to where those photos agree
 best (`rtrf.mesh.refine_vertices`). The field's surface lies a few grid cells from the truth; the
@@ -206,23 +214,24 @@ def run_mesh(train_entry: Path, frame_entry: Path, views_entry: Path, image_entr
 
     level = params["level_alpha"] or None
     use_photos = params["colors"] == "photos" or params["refine"] > 0
-    rendered = render_depth(model, cams, train_index) if level is None or use_photos else None
+    fill = params["fill_radius"] * float(torch.linalg.norm(aabb[1] - aabb[0])) or None   # world units
+    tolerance = PHOTO_DEPTH_TOLERANCE * voxel
+    rendered = render_depth(model, cams, train_index) if level is None or use_photos or fill else None
     try:
         # Decimation (mesh.max_faces) runs inside extract_mesh after floater removal; the colours
         # come after it, so each kept vertex is coloured where it ended up.
-        fill = params["fill_radius"] * float(torch.linalg.norm(aabb[1] - aabb[0])) or None   # world units
         result = extract_mesh(occupied_density(model), None, aabb.cpu(), res, level,
                               min_component_fraction=params["min_component_fraction"],
                               max_faces=params["max_faces"] or None, device=device,
                               surface_points=rendered.points() if level is None else None,
                               checkable=rendered.checkable if level is None else None, fill_radius=fill,
-                              free_points=cams.centers)
+                              free_points=cams.centers,
+                              seen=(lambda p: rendered.checkable(p, tolerance)) if fill else None)
     except (EmptyFieldError, FullFieldError) as e:
         raise PipelineError(f"mesh: {e}", "the field has no surface at this level: try another "
                             "--set mesh.level_alpha, or train longer") from None
     except DecimationUnavailableError as e:
         raise PipelineError(f"mesh: {e}", "pip install fast-simplification, or --set mesh.max_faces=0") from None
-    tolerance = PHOTO_DEPTH_TOLERANCE * voxel
 
     def read(i: int, size: tuple[int, int]) -> np.ndarray:   # photo i at size (W, H), as photo_colors takes it
         return read_rgba(image_entry / scene["files"][i], size)
@@ -273,8 +282,9 @@ def run_mesh(train_entry: Path, frame_entry: Path, views_entry: Path, image_entr
     elif level is None:
         log(f"level: alpha {stats['level']:g} (no surface point in the training views to choose it from)")
     if stats["interior_filled_voxels"] is not None:
-        log(f"interior: {stats['interior_filled_voxels']:,} grid vertices inside closed surfaces filled (gaps up to "
-            f"{2 * params['fill_radius']:.1%} of the box diagonal closed; the cameras' space kept open)")
+        log(f"interior: {stats['interior_filled_voxels']:,} grid vertices filled inside closed surfaces (gaps up to "
+            f"{2 * params['fill_radius']:.1%} of the box diagonal closed) and inside shells with wider holes, where "
+            f"the field is faint and no training view sees in; the cameras' space kept open")
     dec = stats.get("decimation")
     if dec:
         log(f"decimation to at most {dec['max_faces']:,} faces: {dec['faces_before']:,} -> {dec['faces_after']:,}"
