@@ -3,7 +3,8 @@
 `mesh_accuracy.py`). Checks `rtrf.mesh.choose_level` against ground truth: the level it picks
 should be near the best of these. Alpha is the opacity of one grid step (the cell diagonal), as in
 `mesh.level_alpha`; the interior is filled as the mesh stage fills it (the default
-`mesh.fill_radius`, the cameras' space kept open); the meshes are not coloured.
+`mesh.fill_radius`, the cameras' space kept open, what the training views see from their rendered
+depth); the meshes are not coloured.
 """
 import sys
 from pathlib import Path
@@ -16,8 +17,10 @@ from benchmarks.mesh_accuracy import normalized_to_capture, to_true_frame
 from pipeline.config import MeshConfig
 from pipeline.stages.common import load_trained
 from pipeline.stages.frame import load_scene
-from pipeline.stages.mesh import occupied_density
-from rtrf.mesh import density_grid, density_to_alpha_, fscore, grid_spacing, level_surface
+from pipeline.stages.common import read_json
+from pipeline.stages.mesh import PHOTO_DEPTH_TOLERANCE, occupied_density, render_depth
+from rtrf.mesh import (CALIBRATION_RESOLUTION, density_grid, density_to_alpha_, fscore, grid_predicate, grid_spacing,
+                       level_surface)
 
 
 def main(run: Path, cap: Path, res: int, levels: list[float]) -> None:
@@ -29,8 +32,12 @@ def main(run: Path, cap: Path, res: int, levels: list[float]) -> None:
     alpha = density_to_alpha_(density_grid(occupied_density(model), box, res), float(np.linalg.norm(spacing)))
     fill = MeshConfig().fill_radius * float(np.linalg.norm(box[1] - box[0]))
     cameras = load_scene(run / "frame")[1]
+    views = render_depth(model, cameras, read_json(run / "views" / "views.json")["train_index"])
+    tolerance = PHOTO_DEPTH_TOLERANCE * float(spacing.max())
+    seen = grid_predicate(lambda p: views.checkable(p, tolerance), box[0], spacing, alpha.shape,
+                          stride=max(1, res // CALIBRATION_RESOLUTION))
     for level in levels:
-        mesh = level_surface(alpha, level, box[0], spacing, fill_radius=fill, free_points=cameras.centers)
+        mesh = level_surface(alpha, level, box[0], spacing, fill_radius=fill, free_points=cameras.centers, seen=seen)
         f = fscore(trimesh.Trimesh(to_true(to_capture(mesh.vertices)), mesh.faces, process=False), truth, 0.01 * diag)
         print(f"alpha {level:g}: {len(mesh.faces):,} faces, precision {f['precision']:.3f}, "
               f"recall {f['recall']:.3f}, F-score {f['fscore']:.3f}")
