@@ -467,6 +467,9 @@ def test_enclosed_unseen_space_is_the_inside_of_a_shell_whatever_its_hole():
     above = np.zeros_like(slab)
     above[:, :, 20:] = True
     assert not enclosed_unseen(slab, above).any()
+    nothing = np.zeros_like(slab)                      # extreme grids: nothing to enclose
+    assert not enclosed_unseen(nothing, nothing).any() and not enclosed_unseen(~nothing, nothing).any()
+    assert not enclosed_unseen(nothing, ~nothing).any()
 
 
 def test_fill_closes_a_holed_shell_only_where_its_inside_is_faint():
