@@ -8,8 +8,8 @@ import trimesh
 
 from rtrf.mesh import (FALLBACK_LEVEL, DecimationUnavailableError, EmptyFieldError, FullFieldError, MeshResult,
                        choose_level, decimation_available, density_grid, extract_mesh, fscore, grid_spacing,
-                       enclosed_unseen, facing_camera, fill_interior_, grid_predicate, interior, inward_ray_colors, photo_agreement, photo_colors, photo_disagreement, point_fscore,
-                       refine_vertices, save_mesh)
+                       enclosed_unseen, facing_camera, fill_interior_, grid_predicate, interior, inward_ray_colors,
+                       photo_agreement, photo_colors, photo_disagreement, point_fscore, refine_vertices, save_mesh)
 from rtrf.mesh import REFINE_MAX_TURN_DEG, _pool_rings, _ring_median, _unfold, best_offsets
 
 R_SPHERE = 0.5
