@@ -70,12 +70,11 @@ def photo_colors(points: np.ndarray, normals: np.ndarray, cams, index: list[int]
     return mesh_photo_colors(points, normals, sub, rgba, lambda k, p: project(p, sub, k, tolerance)[2])
 
 
-def colour_floor(cap: Path, train: list[str], n_samples: int = N_SAMPLES) -> dict:
+def colour_floor(cap: Path, truth: trimesh.Trimesh, diag: float, cams, names: list[str], train: list[str],
+                 n_samples: int = N_SAMPLES) -> dict:
     """The whole-surface vertex-colour error of a perfect mesh coloured from the training photos
-    `train` (names) of capture `cap`: see the module's `floor`."""
-    truth = trimesh.load(cap / "ground_truth" / "mesh.ply", process=False)
-    diag = float(np.linalg.norm(truth.bounds[1] - truth.bounds[0]))
-    names, cams, _ = load_cameras_json(cap / "ground_truth" / "cameras.json")
+    `train` (names) of capture `cap`, whose true mesh, box diagonal, cameras and their names
+    `to_true_frame` gives: see the module's `floor`."""
     points, face = trimesh.sample.sample_surface(truth, n_samples, seed=2)
     tex = texture_rgb(points)
 
@@ -145,7 +144,7 @@ def main(run: Path, cap: Path) -> dict:
                             "photo_at_nearest": err(photo, at_nearest, photo_seen),
                             "field_at_vertex": err(field, at_vertex, photo_seen),
                             "field_at_nearest": err(field, at_nearest, photo_seen)},
-            "floor": colour_floor(cap, train),
+            "floor": colour_floor(cap, truth, diag, true_cams, true_names, train),
             "vertices": len(v), "inside_fraction": float(inside.mean())}
 
 

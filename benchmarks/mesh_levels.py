@@ -15,9 +15,8 @@ import trimesh
 
 from benchmarks.mesh_accuracy import normalized_to_capture, to_true_frame
 from pipeline.config import MeshConfig
-from pipeline.stages.common import load_trained
+from pipeline.stages.common import load_trained, read_json
 from pipeline.stages.frame import load_scene
-from pipeline.stages.common import read_json
 from pipeline.stages.mesh import PHOTO_DEPTH_TOLERANCE, occupied_density, render_depth
 from rtrf.mesh import (CALIBRATION_RESOLUTION, density_grid, density_to_alpha_, fscore, grid_predicate, grid_spacing,
                        level_surface)

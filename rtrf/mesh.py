@@ -304,6 +304,22 @@ CALIBRATION_RESOLUTION = 128
 """`choose_level` meshes every k-th grid vertex, k = max(1, R // 128), so a try costs a 128^3 grid at most."""
 
 
+def _reached(space: np.ndarray, free: np.ndarray | None, offset: int) -> np.ndarray:
+    """bool, `space`'s shape: the voxels of `space` (bool) connected through it (6-connected) to
+    the array's border or to a `free` voxel ((K, 3) int indices, shifted by `offset` into it)."""
+    from scipy import ndimage
+
+    labels, n = ndimage.label(space)
+    reached = np.zeros(n + 1, bool)
+    for face in (labels[0], labels[-1], labels[:, 0], labels[:, -1], labels[:, :, 0], labels[:, :, -1]):
+        reached[face.ravel()] = True
+    if free is not None and len(free):
+        f = np.asarray(free, np.int64) + offset
+        reached[labels[f[:, 0], f[:, 1], f[:, 2]]] = True
+    reached[0] = False   # label 0: not space
+    return reached[labels]
+
+
 def interior(solid: np.ndarray, radius: int, free: np.ndarray | None = None) -> np.ndarray:
     """The voxels that `solid` encloses: bool (Rx, Ry, Rz), true where a voxel is not solid and
     cannot be reached through free space from the grid's border or from a `free` voxel.
@@ -323,17 +339,8 @@ def interior(solid: np.ndarray, radius: int, free: np.ndarray | None = None) -> 
     pad = radius + 1                   # space beyond the grid is open: the closing cannot seal against its border
     solid = np.pad(solid, pad)
     closed = ndimage.binary_dilation(solid, ball, iterations=radius) if radius > 0 else solid
-    labels, n = ndimage.label(~closed)
+    outside = _reached(~closed, free, pad)
     del closed
-    reached = np.zeros(n + 1, bool)
-    for face in (labels[0], labels[-1], labels[:, 0], labels[:, -1], labels[:, :, 0], labels[:, :, -1]):
-        reached[face.ravel()] = True
-    if free is not None and len(free):
-        f = np.asarray(free, np.int64) + pad
-        reached[labels[f[:, 0], f[:, 1], f[:, 2]]] = True
-    reached[0] = False   # label 0: the (closed) solid
-    outside = reached[labels]
-    del labels
     if radius > 0:
         outside = ndimage.binary_dilation(outside, ball, iterations=radius, mask=~solid)
     crop = slice(pad, -pad)
@@ -346,16 +353,8 @@ def enclosed_unseen(solid: np.ndarray, seen: np.ndarray, free: np.ndarray | None
     or from a `free` voxel ((K, 3) int indices) through such voxels: space that the solid and the
     space the views see wall in, whatever the size of the holes in the solid. The space under a
     scene that no view sees reaches the border and is not enclosed."""
-    from scipy import ndimage
-
-    labels, n = ndimage.label(np.pad(~solid & ~seen, 1, constant_values=True))   # beyond the grid: open
-    reached = np.zeros(n + 1, bool)
-    reached[labels[0, 0, 0]] = True
-    if free is not None and len(free):
-        f = np.asarray(free, np.int64) + 1
-        reached[labels[f[:, 0], f[:, 1], f[:, 2]]] = True
-    reached[0] = True    # label 0: solid or seen
-    return ~reached[labels[1:-1, 1:-1, 1:-1]]
+    space = ~solid & ~seen
+    return space & ~_reached(space, free, 0)
 
 
 FILL_LEVEL = 0.2
