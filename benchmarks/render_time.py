@@ -12,6 +12,7 @@ import torch
 from pipeline.stages.common import views_at
 from pipeline.stages.frame import load_scene
 from rtrf.model import load_model
+from rtrf.rays import Rays
 from rtrf.render import render_rays
 
 
@@ -20,12 +21,11 @@ def main(run: Path, side: int) -> None:
     model.eval()
     _, cams = load_scene(run / "frame")
     cam = views_at(cams, [0], side)
-    o, d = cam.rays(0)
+    rays = Rays.make(*cam.rays(0))
     with torch.no_grad():
         t0 = time.perf_counter()
-        dense = torch.cat([render_rays(model.field, model.background, o[i:i + 8192], d[i:i + 8192], model.step,
-                                       model.occupancy, max_samples=model.max_samples).rgb
-                           for i in range(0, len(o), 8192)])
+        dense = torch.cat([render_rays(model.field, model.background, rays[i:i + 8192], model.sampler).rgb
+                           for i in range(0, len(rays), 8192)])
         t1 = time.perf_counter()
         marching = model.render_camera(cam, 0)["rgb"].reshape(-1, 3)
         t2 = time.perf_counter()

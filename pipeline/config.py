@@ -14,7 +14,7 @@ from pathlib import Path
 
 import yaml
 
-from rtrf.field import FieldConfig
+from rtrf.fields import FieldConfig, field_kinds
 from rtrf.trainer import TrainConfig
 
 from .errors import PipelineError
@@ -195,7 +195,7 @@ def _check(cfg: Config) -> None:
                "mesh.frame": (cfg.mesh.frame, ("capture", "normalized")),
                "mesh.colors": (cfg.mesh.colors, ("photos", "field")),
                "poses.matcher": (cfg.poses.matcher, ("auto", "exhaustive", "sequential")),
-               "model.kind": (cfg.model.kind, ("rtrf", "tensorf-vm"))}
+               "model.kind": (cfg.model.kind, field_kinds())}   # the one registry of field kinds
     for key, (value, options) in choices.items():
         if value not in options:
             raise PipelineError(f"config key '{key}' is '{value}'", f"use one of: {', '.join(options)}")

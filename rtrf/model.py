@@ -1,29 +1,21 @@
 """A trained scene: the field, its background and its occupancy grid, saved without pickled code."""
 from __future__ import annotations
 
-import math
 from pathlib import Path
 
 import numpy as np
 import torch
 from torch import nn
 
+from .background import make_background
 from .cameras import Cameras
-from .field import ConstantBackground, DirectionalBackground, FieldConfig, make_field
+from .fields import FieldConfig, make_field
 from .occupancy import OccupancyGrid
+from .rays import Rays
 from .render import RenderOutput, render_chunked, render_rays
+from .sampling import Sampler
 
-BACKGROUND_COLORS = {"white": (1.0, 1.0, 1.0), "black": (0.0, 0.0, 0.0)}
 CHECKPOINT_FORMAT = "rtrf-model-v1"
-
-
-def make_background(kind: str) -> nn.Module:
-    """"white"/"black": constant (masked data); "learned": a direction MLP (unmasked captures)."""
-    if kind in BACKGROUND_COLORS:
-        return ConstantBackground(BACKGROUND_COLORS[kind])
-    if kind == "learned":
-        return DirectionalBackground()
-    raise ValueError(f"unknown background {kind!r}: use white, black or learned")
 
 
 class SceneModel(nn.Module):
@@ -57,19 +49,24 @@ class SceneModel(nn.Module):
         diag = float(size.norm())
         return max(step, diag / self.max_samples)
 
+    @property
+    def sampler(self) -> Sampler:
+        """The evaluation sampler: slot centres every `step`, at most `max_samples`, empty cells of
+        the occupancy grid skipped (`.jittered(generator)` for training)."""
+        return Sampler(self.step, self.max_samples, self.occupancy)
+
     def set_resolution(self, resolution: list[int]) -> None:
-        if self.field.grid is not None:
-            self.field.grid.upsample(resolution)
+        self.field.upsample(resolution)
         self.resolution = list(resolution)
 
-    def render(self, origins, dirs, progress=None, jitter=False, generator=None, near=0.0,
-               far=math.inf, background_rgb=None, distortion=False) -> RenderOutput:
-        """Render rays (R, 3); near, far: one value or (R,), world units; background_rgb: (R, 3)
+    def render(self, rays: Rays, sampler: Sampler | None = None, progress: float | None = None,
+               background_rgb: torch.Tensor | None = None, distortion: bool = False) -> RenderOutput:
+        """Render R rays with gradients (`rtrf.render.render_rays`): sampler None is `self.sampler`;
+        progress: training progress for the curriculum (None: evaluation); background_rgb: (R, 3)
         colours behind the rays instead of the background model's (training on masked data);
-        distortion: also each ray's distortion loss (`rtrf.render.render_rays`)."""
-        return render_rays(self.field, self.background, origins, dirs, self.step, self.occupancy,
-                           progress, jitter, generator, max_samples=self.max_samples, near=near, far=far,
-                           background_rgb=background_rgb, distortion=distortion)
+        distortion: also each ray's distortion loss."""
+        return render_rays(self.field, self.background, rays, self.sampler if sampler is None else sampler,
+                           progress, background_rgb, distortion)
 
     @torch.no_grad()
     def render_camera(self, cameras: Cameras, i: int, chunk: int = 16384) -> dict[str, np.ndarray]:
@@ -77,8 +74,8 @@ class SceneModel(nn.Module):
         along the ray), median_depth (H, W) (where the opacity reaches 1/2; 0 where it does not), acc (H, W)."""
         device = self.aabb.device
         o, d = cameras.rays(i, device)
-        out = render_chunked(self.field, self.background, o, d, self.step, self.occupancy, chunk,
-                             near=float(cameras.near[i]), far=float(cameras.far[i]), max_samples=self.max_samples)
+        rays = Rays.make(o, d, float(cameras.near[i]), float(cameras.far[i]))
+        out = render_chunked(self.field, self.background, rays, self.sampler, chunk)
         h, w = int(cameras.height[i]), int(cameras.width[i])
         return {"rgb": out.rgb.reshape(h, w, 3).clamp(0, 1).cpu().numpy(),
                 "depth": out.depth.reshape(h, w).cpu().numpy(),

@@ -1,8 +1,9 @@
-"""Ray-box intersection, stratified sampling with empty-space skipping, and compositing.
+"""Volume rendering of Rays through a Field: compositing, training and evaluation renderers.
 
-Samples are held as a dense (R, S) layout with a validity mask; the network runs only on the
-valid (packed) samples, so skipped space costs nothing but index bookkeeping. Compositing is in
-float32 and telescoping, so the weights of a ray sum to at most 1 by construction.
+The renderers see a field only through the `rtrf.fields.Field` protocol (`query` at every sample,
+`color` where the weight counts) and take their samples from a `rtrf.sampling.Sampler`; the times
+of the rays (if any) reach the field with every sample. Compositing is in float32 and telescoping,
+so the weights of a ray sum to at most 1 by construction.
 """
 from __future__ import annotations
 
@@ -10,86 +11,18 @@ import math
 from dataclasses import dataclass
 
 import torch
+from torch import nn
 
-from .occupancy import OccupancyGrid
+from .fields import Field
+from .rays import Rays
+from .sampling import Sampler, Samples, ray_aabb
 
 SIGMA_MAX = 1e10
 """Densities are clamped to this (per world unit) before compositing; +inf becomes it."""
 
-
-def ray_aabb(origins: torch.Tensor, dirs: torch.Tensor, aabb: torch.Tensor,
-             near: float | torch.Tensor = 0.0,
-             far: float | torch.Tensor = math.inf) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """Slab intersection of rays with a box, limited to [near, far] along each ray.
-
-    origins, dirs: (R, 3); aabb: (2, 3); near, far: one value or (R,), world units. Returns
-    t_near (R,), t_far (R,) (clamped to [near, far], so rays starting inside the box begin at
-    `near`) and hit (R,) bool (t_far > t_near).
-    Rays parallel to a face hit when their origin lies in that face's slab (closed), never NaN.
-    """
-    tiny = 1e-12
-    big = 1e30
-    parallel = dirs.abs() < tiny
-    inv = 1.0 / torch.where(parallel, torch.ones_like(dirs), dirs)
-    t0 = (aabb[0] - origins) * inv
-    t1 = (aabb[1] - origins) * inv
-    # An axis the ray is parallel to constrains nothing if the origin lies in its (closed) slab,
-    # and excludes the ray otherwise.
-    inside = (origins >= aabb[0]) & (origins <= aabb[1])
-    t0 = torch.where(parallel, torch.where(inside, -big, big), t0)
-    t1 = torch.where(parallel, torch.full_like(t1, big), t1)
-    t_near = torch.minimum(t0, t1).amax(-1)
-    t_far = torch.maximum(t0, t1).amin(-1)
-    if isinstance(near, torch.Tensor):
-        t_near, t_far = torch.maximum(t_near, near), torch.minimum(t_far, far)
-    else:
-        t_near, t_far = t_near.clamp(min=near), t_far.clamp(max=far)
-    hit = t_far > t_near
-    return t_near, torch.where(hit, t_far, t_near), hit
-
-
-@dataclass
-class Samples:
-    """Packed samples along a batch of R rays.
-
-    ray: (M,) long, the ray of each valid sample; slot: (M,) long, its index along the ray;
-    xyz: (M, 3) world positions; delta: (M,) segment lengths, world units; t: (M,) distance;
-    n_slots: S, the dense width.
-    """
-
-    ray: torch.Tensor
-    slot: torch.Tensor
-    xyz: torch.Tensor
-    delta: torch.Tensor
-    t: torch.Tensor
-    n_slots: int
-
-
-def sample_rays(origins: torch.Tensor, dirs: torch.Tensor, aabb: torch.Tensor, step: float,
-                occupancy: OccupancyGrid | None = None, jitter: bool = False,
-                generator: torch.Generator | None = None, max_samples: int = 1024,
-                near: float | torch.Tensor = 0.0, far: float | torch.Tensor = math.inf) -> Samples:
-    """Stratified samples every `step` world units inside the box, empty cells dropped.
-
-    With `jitter`, each ray gets its own uniform offset in [0, step) (per-ray stratified
-    jitter; the reference shares one offset across the batch). Returns packed Samples.
-    """
-    t_near, t_far, hit = ray_aabb(origins, dirs, aabb, near, far)
-    span = (t_far - t_near).max() if hit.any() else torch.zeros(())
-    n = int(min(max_samples, max(1, int(torch.ceil(span / step).item()))))
-    r = origins.shape[0]
-    offset = (torch.rand(r, 1, generator=generator, device="cpu").to(origins.device)
-              if jitter else torch.full((r, 1), 0.5, device=origins.device))
-    t = t_near[:, None] + (torch.arange(n, device=origins.device, dtype=origins.dtype) + offset) * step
-    valid = (t < t_far[:, None]) & hit[:, None]
-    ray, slot = valid.nonzero(as_tuple=True)
-    tt = t[ray, slot]
-    xyz = origins[ray] + dirs[ray] * tt[:, None]
-    if occupancy is not None and ray.numel():
-        keep = occupancy.query(xyz)
-        ray, slot, tt, xyz = ray[keep], slot[keep], tt[keep], xyz[keep]
-    delta = torch.full_like(tt, step)
-    return Samples(ray, slot, xyz, delta, tt, n)
+COLOR_THRESHOLD = 1e-4
+"""Colour is evaluated only at samples whose weight exceeds this (the reference's rule; the weights
+are detached for the selection only)."""
 
 
 def composite_weights(sigma: torch.Tensor, delta: torch.Tensor) -> torch.Tensor:
@@ -128,18 +61,16 @@ class RenderOutput:
     distortion: torch.Tensor | None = None
 
 
-def _weighed_samples(field, origins: torch.Tensor, dirs: torch.Tensor, step: float,
-                     occupancy: OccupancyGrid | None, progress: float | None, jitter: bool,
-                     generator: torch.Generator | None, max_samples: int, near, far
+def _weighed_samples(field: Field, rays: Rays, sampler: Sampler, progress: float | None
                      ) -> tuple[Samples, torch.Tensor, torch.Tensor, torch.Tensor] | None:
-    """`sample_rays`, the field at the samples and their volume-rendering weights: (packed Samples,
+    """The sampler's samples, the field at them and their volume-rendering weights: (packed Samples,
     features (M, feature_dim), weights (R, S), segment lengths delta (R, S), 0 at empty slots), or
     None when no ray has a sample."""
-    s = sample_rays(origins, dirs, field.aabb, step, occupancy, jitter, generator, max_samples, near, far)
+    s = sampler.sample(rays, field.aabb)
     if s.ray.numel() == 0:
         return None
-    r = origins.shape[0]
-    sigma, feats = field.query(s.xyz, progress)
+    r = len(rays)
+    sigma, feats = field.query(s.xyz, s.times, progress=progress)
     delta = scatter_dense(s.delta, s, r)
     return s, feats, composite_weights(scatter_dense(sigma, s, r), delta), delta
 
@@ -158,77 +89,73 @@ def distortion_loss(weights: torch.Tensor, t: torch.Tensor, delta: torch.Tensor)
     return 2 * (weights * (t * w_before - wt_before)).sum(-1) + (weights ** 2 * delta).sum(-1) / 3
 
 
-def render_rays(field, background, origins: torch.Tensor, dirs: torch.Tensor, step: float,
-                occupancy: OccupancyGrid | None = None, progress: float | None = None,
-                jitter: bool = False, generator: torch.Generator | None = None,
-                color_threshold: float = 1e-4, max_samples: int = 1024, near: float | torch.Tensor = 0.0,
-                far: float | torch.Tensor = math.inf, background_rgb: torch.Tensor | None = None,
+def render_rays(field: Field, background: nn.Module, rays: Rays, sampler: Sampler,
+                progress: float | None = None, background_rgb: torch.Tensor | None = None,
                 distortion: bool = False) -> RenderOutput:
-    """Render R rays through `field` (RTRFField-like) over `background`; near, far: one value or (R,);
-    background_rgb: (R, 3) colours that replace `background(dirs)`; distortion: also each ray's
-    `distortion_loss` (world units).
+    """Render R rays through `field` over `background` (directions (R, 3) -> RGB (R, 3)), with
+    gradients.
 
-    Colour is evaluated only at samples whose weight exceeds `color_threshold` (the reference's
-    rule; weights are detached for the selection only).
+    progress: training progress for the field's curriculum (None: evaluation); background_rgb:
+    (R, 3) colours that replace `background(directions)`; distortion: also each ray's
+    `distortion_loss` (world units). Colour is evaluated only where the weight exceeds COLOR_THRESHOLD.
     """
-    r = origins.shape[0]
-    marched = _weighed_samples(field, origins, dirs, step, occupancy, progress, jitter, generator, max_samples,
-                               near, far)
+    r = len(rays)
+    dirs = rays.directions
+    marched = _weighed_samples(field, rays, sampler, progress)
     bg = background(dirs) if background_rgb is None else background_rgb
     if marched is None:
-        zeros = origins.new_zeros(r)
+        zeros = rays.origins.new_zeros(r)
         return RenderOutput(bg, zeros, zeros, 0, distortion=zeros if distortion else None)
     s, feats, weights, delta = marched
     w = weights[s.ray, s.slot]
-    use = w.detach() > color_threshold
-    rgb_s = torch.zeros(s.ray.shape[0], 3, device=origins.device, dtype=torch.float32)
+    use = w.detach() > COLOR_THRESHOLD
+    rgb_s = torch.zeros(s.ray.shape[0], 3, device=dirs.device, dtype=torch.float32)
     if bool(use.any()):
+        times = None if s.times is None else s.times[use]
         rgb_s = rgb_s.index_put((use.nonzero(as_tuple=True)[0],),
-                                field.color(feats[use], dirs[s.ray[use]]).float())
+                                field.color(feats[use], dirs[s.ray[use]], times).float())
     acc = weights.sum(-1)
-    rgb = torch.zeros(r, 3, device=origins.device).index_add(0, s.ray, w[:, None] * rgb_s)
-    t_dense = scatter_dense(s.t, s, r)
+    rgb = torch.zeros(r, 3, device=dirs.device).index_add(0, s.ray, w[:, None] * rgb_s)
+    t_dense = scatter_dense(s.distance, s, r)
     depth = (weights * t_dense).sum(-1)
     rgb = rgb + (1 - acc)[:, None] * bg
     dist = distortion_loss(weights, t_dense, delta) if distortion else None
     return RenderOutput(rgb, depth, acc, int(s.ray.numel()), distortion=dist)
 
 
-def ray_weights(field, origins: torch.Tensor, dirs: torch.Tensor, step: float,
-                occupancy: OccupancyGrid | None = None, progress: float | None = None, jitter: bool = False,
-                generator: torch.Generator | None = None, max_samples: int = 1024,
-                near: float | torch.Tensor = 0.0, far: float | torch.Tensor = math.inf
+def ray_weights(field: Field, rays: Rays, sampler: Sampler, progress: float | None = None
                 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """The termination weights of R rays, sampled as `render_rays` samples them, without colour.
 
     Returns weights, t, delta (R, S): the volume-rendering weight of each sample slot, its distance
     along the ray and its segment length (world units; 0 at slots that hold no sample)."""
-    r = origins.shape[0]
-    marched = _weighed_samples(field, origins, dirs, step, occupancy, progress, jitter, generator, max_samples,
-                               near, far)
+    r = len(rays)
+    marched = _weighed_samples(field, rays, sampler, progress)
     if marched is None:
-        zeros = origins.new_zeros(r, 1)
+        zeros = rays.origins.new_zeros(r, 1)
         return zeros, zeros, zeros
     s, _, weights, delta = marched
-    return weights, scatter_dense(s.t, s, r), delta
+    return weights, scatter_dense(s.distance, s, r), delta
 
 
 @torch.no_grad()
-def render_marching(field, background, origins: torch.Tensor, dirs: torch.Tensor, step: float,
-                    occupancy: OccupancyGrid | None = None, block: int = 16, stop_transmittance: float = 1e-3,
-                    color_threshold: float = 1e-4, max_samples: int = 1024, near: float = 0.0,
-                    far: float = math.inf) -> RenderOutput:
-    """Evaluation rendering with early ray termination (no gradients).
+def render_marching(field: Field, background: nn.Module, rays: Rays, sampler: Sampler, block: int = 16,
+                    stop_transmittance: float = 1e-3) -> RenderOutput:
+    """Evaluation rendering with early ray termination (no gradients, no curriculum).
 
-    Marches `block` sample slots at a time and drops a ray once its transmittance falls below
-    `stop_transmittance`: the samples behind an opaque surface are never evaluated. Up to that
-    truncation (at most `stop_transmittance` of the ray's colour), the result equals `render_rays`.
+    Marches `block` sample slots at a time (at slot centres: the sampler must not jitter) and
+    drops a ray once its transmittance falls below `stop_transmittance`: the samples behind an
+    opaque surface are never evaluated. Up to that truncation (at most `stop_transmittance` of the
+    ray's colour), the result equals `render_rays`.
     """
-    r = origins.shape[0]
+    if sampler.jitter:
+        raise ValueError("render_marching samples slot centres: give it a sampler without jitter")
+    origins, dirs, step = rays.origins, rays.directions, sampler.step
+    r = len(rays)
     device = origins.device
-    t_near, t_far, hit = ray_aabb(origins, dirs, field.aabb, near, far)
+    t_near, t_far, hit = ray_aabb(origins, dirs, field.aabb, rays.near, rays.far)
     span = float((t_far - t_near).max()) if bool(hit.any()) else 0.0
-    n = int(min(max_samples, max(1, math.ceil(span / step))))
+    n = int(min(sampler.max_samples, max(1, math.ceil(span / step))))
     trans = torch.ones(r, device=device)
     rgb = torch.zeros(r, 3, device=device)
     depth = torch.zeros(r, device=device)
@@ -242,21 +169,23 @@ def render_marching(field, background, origins: torch.Tensor, dirs: torch.Tensor
         t = t_near[alive, None] + slots * step                                   # (A, B)
         valid = t < t_far[alive, None]
         pts = origins[alive, None] + dirs[alive, None] * t[..., None]            # (A, B, 3)
-        if occupancy is not None:
-            valid &= occupancy.query(pts.reshape(-1, 3)).reshape(valid.shape)
+        if sampler.occupancy is not None:
+            valid &= sampler.occupancy.query(pts.reshape(-1, 3)).reshape(valid.shape)
         if not bool(valid.any()):
             continue
         a_idx, b_idx = valid.nonzero(as_tuple=True)
-        sigma_s, feats = field.query(pts[a_idx, b_idx], None)
+        ray_of = alive[a_idx]                                                    # (M,) the ray of each sample
+        times = None if rays.times is None else rays.times[ray_of]
+        sigma_s, feats = field.query(pts[a_idx, b_idx], times)
         n_evaluated += int(a_idx.numel())
         sigma = torch.zeros(valid.shape, device=device)
         sigma[a_idx, b_idx] = sigma_s.float()
         w = composite_weights(sigma, torch.full_like(sigma, step)) * trans[alive, None]   # (A, B)
         ws = w[a_idx, b_idx]
-        use = ws > color_threshold
+        use = ws > COLOR_THRESHOLD
         if bool(use.any()):
-            c = field.color(feats[use], dirs[alive[a_idx[use]]]).float()
-            rgb.index_add_(0, alive[a_idx[use]], ws[use, None] * c)
+            c = field.color(feats[use], dirs[ray_of[use]], None if times is None else times[use]).float()
+            rgb.index_add_(0, ray_of[use], ws[use, None] * c)
         depth.index_add_(0, alive, (w * t).sum(-1))
         after = trans[alive, None] - torch.cumsum(w, -1)                        # transmittance behind each sample
         halved = after <= 0.5
@@ -269,33 +198,33 @@ def render_marching(field, background, origins: torch.Tensor, dirs: torch.Tensor
 
 
 @torch.no_grad()
-def render_chunked(field, background, origins: torch.Tensor, dirs: torch.Tensor, step: float,
-                   occupancy: OccupancyGrid | None = None, chunk: int = 16384, near: float = 0.0,
-                   max_samples: int = 1024, far: float = math.inf) -> RenderOutput:
-    """Evaluation rendering of many rays in memory-bounded chunks (early termination, no gradients)."""
-    outs = [render_marching(field, background, origins[i:i + chunk], dirs[i:i + chunk], step, occupancy,
-                            max_samples=max_samples, near=near, far=far) for i in range(0, origins.shape[0], chunk)]
+def render_chunked(field: Field, background: nn.Module, rays: Rays, sampler: Sampler,
+                   chunk: int = 16384) -> RenderOutput:
+    """Evaluation rendering of many rays in memory-bounded chunks of `chunk` rays (`render_marching`)."""
+    outs = [render_marching(field, background, rays[i:i + chunk], sampler) for i in range(0, len(rays), chunk)]
     return RenderOutput(torch.cat([o.rgb for o in outs]), torch.cat([o.depth for o in outs]),
                         torch.cat([o.acc for o in outs]), sum(o.n_samples for o in outs),
                         torch.cat([o.median for o in outs]))
 
 
 @torch.no_grad()
-def render_segment(field, origins: torch.Tensor, dirs: torch.Tensor, near: float, far: float,
-                   n_samples: int = 32) -> torch.Tensor:
-    """Colour seen along short rays over t in [near, far], no background: rgb (R, 3) in [0, 1].
+def render_segment(field: Field, rays: Rays, n_samples: int = 32) -> torch.Tensor:
+    """Colour seen along short rays over [near, far] (finite), no background: rgb (R, 3) in [0, 1].
 
-    The composite is normalised by the ray's opacity (a ray that sees nothing returns the colour
-    at its last sample), so surface colours are not darkened by the missing background.
+    Each ray gets `n_samples` evenly spaced samples at the centres of equal segments of its
+    [near, far]. The composite is normalised by the ray's opacity (a ray that sees nothing returns
+    the colour at its last sample), so surface colours are not darkened by the missing background.
     """
-    r = origins.shape[0]
-    delta = (far - near) / n_samples
-    t = near + (torch.arange(n_samples, device=origins.device, dtype=origins.dtype) + 0.5) * delta
-    xyz = (origins[:, None] + dirs[:, None] * t[None, :, None]).reshape(-1, 3)
-    sigma, feats = field.query(xyz, None)
-    d = dirs[:, None].expand(r, n_samples, 3).reshape(-1, 3)
-    rgb = field.color(feats, d).float().reshape(r, n_samples, 3)
-    weights = composite_weights(sigma.reshape(r, n_samples), torch.full((r, n_samples), delta, device=origins.device))
+    r = len(rays)
+    delta = (rays.far - rays.near) / n_samples                                                        # (R,)
+    slots = torch.arange(n_samples, device=rays.origins.device, dtype=rays.origins.dtype) + 0.5
+    t = rays.near[:, None] + slots[None, :] * delta[:, None]                                          # (R, S)
+    xyz = (rays.origins[:, None] + rays.directions[:, None] * t[..., None]).reshape(-1, 3)
+    times = None if rays.times is None else rays.times[:, None].expand(r, n_samples).reshape(-1)
+    sigma, feats = field.query(xyz, times)
+    d = rays.directions[:, None].expand(r, n_samples, 3).reshape(-1, 3)
+    rgb = field.color(feats, d, times).float().reshape(r, n_samples, 3)
+    weights = composite_weights(sigma.reshape(r, n_samples), delta[:, None].expand(r, n_samples))
     acc = weights.sum(-1, keepdim=True)
     out = (weights[..., None] * rgb).sum(1)
     return torch.where(acc > 1e-6, out / acc.clamp(min=1e-6), rgb[:, -1])

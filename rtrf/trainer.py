@@ -14,8 +14,8 @@ import torch
 
 from .cameras import Cameras
 from .encoding import log_spaced_resolutions, resolution_for_voxels
-from .field import FieldConfig
 from .model import SceneModel
+from .rays import Rays
 from .render import ray_weights
 from .schedule import EventSchedule, decayed_lr
 
@@ -101,6 +101,10 @@ class RayBank:
         alpha = pixels[:, 3].contiguous() if pixels.shape[1] == 4 else None
         return RayBank(torch.cat(o), torch.cat(d), pixels[:, :3].contiguous(), near, far, alpha)
 
+    def batch(self, idx: torch.Tensor) -> Rays:
+        """The rays at indices idx (B,) as a Rays batch."""
+        return Rays(self.origins[idx], self.dirs[idx], self.near[idx], self.far[idx])
+
     def to(self, device) -> "RayBank":
         return RayBank(*(t.to(device) for t in (self.origins, self.dirs, self.rgb, self.near, self.far)),
                        None if self.alpha is None else self.alpha.to(device))
@@ -137,6 +141,10 @@ class DepthBank:
             return None
         t = (lambda x: torch.from_numpy(np.ascontiguousarray(x[keep], dtype=np.float32)))
         return DepthBank(t(o), t(d / depth[:, None]), t(depth), t(near), t(np.maximum(far, depth * 1.01)))
+
+    def batch(self, idx: torch.Tensor) -> Rays:
+        """The rays at indices idx (B,) as a Rays batch."""
+        return Rays(self.origins[idx], self.dirs[idx], self.near[idx], self.far[idx])
 
     def to(self, device) -> "DepthBank":
         return DepthBank(*(x.to(device) for x in (self.origins, self.dirs, self.depth, self.near, self.far)))
@@ -222,7 +230,7 @@ class Trainer:
         return self.progress() >= 1.0
 
     def _make_optimizer(self) -> torch.optim.Optimizer:
-        grid = list(self.model.field.grid.parameters()) if self.model.field.grid is not None else []
+        grid = self.model.field.grid_parameters()
         grid_ids = {id(p) for p in grid}
         net = [p for p in self.model.parameters() if id(p) not in grid_ids]
         groups = [{"params": net, "lr": self.cfg.lr_net, "base_lr": self.cfg.lr_net}]
@@ -238,7 +246,7 @@ class Trainer:
         events = []
         for k in self.occupancy_updates.due(progress):
             previous = self.model.occupancy.occupied.clone()
-            frac = self.model.occupancy.update(self.model.field.density, self.model.step,
+            frac = self.model.occupancy.update(self.model.field.occupancy_density, self.model.step,
                                                self.cfg.occupancy_threshold, generator=self.generator)
             if frac < MIN_OCCUPIED_FRACTION:
                 # A field that has not grown any density yet would leave nothing to sample.
@@ -269,16 +277,15 @@ class Trainer:
             a = self.rays.alpha[idx, None]
             target = target + bg * (1 - a)
         with self._autocast():
-            out = self.model.render(self.rays.origins[idx], self.rays.dirs[idx], progress, jitter=True,
-                                    generator=self.generator, near=self.rays.near[idx], far=self.rays.far[idx],
+            out = self.model.render(self.rays.batch(idx), self.model.sampler.jittered(self.generator), progress,
                                     background_rgb=bg, distortion=self.cfg.distortion_weight > 0)
         mse = torch.mean((out.rgb - target) ** 2)
         loss = mse
-        grid = self.model.field.grid
-        if grid is not None and self.cfg.tv_weight > 0:
-            loss = loss + self.cfg.tv_weight * grid.smoothness()
-        if grid is not None and self.l1_weight > 0:
-            loss = loss + self.l1_weight * grid.l1()
+        field = self.model.field
+        if self.cfg.tv_weight > 0 and (smoothness := field.smoothness()) is not None:
+            loss = loss + self.cfg.tv_weight * smoothness
+        if self.l1_weight > 0 and (l1 := field.l1_penalty()) is not None:
+            loss = loss + self.l1_weight * l1
         if self.depth is not None:
             loss = loss + self.cfg.depth_weight * self._depth_term(progress)
         if out.distortion is not None:
@@ -294,8 +301,7 @@ class Trainer:
         j = torch.randint(0, b.depth.shape[0], (self.cfg.depth_rays,), generator=self.generator).to(self.device)
         m = self.model
         with self._autocast():
-            w, t, delta = ray_weights(m.field, b.origins[j], b.dirs[j], m.step, m.occupancy, progress, True,
-                                      self.generator, m.max_samples, b.near[j], b.far[j])
+            w, t, delta = ray_weights(m.field, b.batch(j), m.sampler.jittered(self.generator), progress)
         return depth_loss(w, t, delta, b.depth[j], self.depth_sigma)
 
     def _finite_grads(self) -> bool:

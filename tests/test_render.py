@@ -2,9 +2,11 @@
 import pytest
 import torch
 
-from rtrf.field import FieldConfig
+from rtrf.fields import FieldConfig
 from rtrf.model import SceneModel
+from rtrf.rays import Rays
 from rtrf.render import render_chunked, render_rays
+from rtrf.sampling import Sampler
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
@@ -25,8 +27,8 @@ def test_marching_matches_dense_rendering(shift):
     o = torch.randn(300, 3, generator=g) * 0.2 + torch.tensor([0.0, 0.0, 3.0])
     d = torch.nn.functional.normalize(torch.randn(300, 3, generator=g) * 0.3 + torch.tensor([0.0, 0.0, -1.0]), dim=-1)
     with torch.no_grad():
-        dense = render_rays(model.field, model.background, o, d, model.step, model.occupancy, max_samples=256)
-    march = render_chunked(model.field, model.background, o, d, model.step, model.occupancy, chunk=128, max_samples=256)
+        dense = render_rays(model.field, model.background, Rays.make(o, d), model.sampler)
+    march = render_chunked(model.field, model.background, Rays.make(o, d), model.sampler, chunk=128)
     assert torch.allclose(march.rgb, dense.rgb, atol=2e-3)
     assert torch.allclose(march.acc, dense.acc, atol=2e-3)
     assert march.n_samples <= dense.n_samples
@@ -45,8 +47,8 @@ def test_median_depth_is_where_the_opacity_reaches_one_half(shift):
     o = torch.randn(300, 3, generator=g) * 0.2 + torch.tensor([0.0, 0.0, 3.0])
     d = torch.nn.functional.normalize(torch.randn(300, 3, generator=g) * 0.3 + torch.tensor([0.0, 0.0, -1.0]), dim=-1)
     with torch.no_grad():
-        w, t, _ = ray_weights(model.field, o, d, model.step, model.occupancy, max_samples=256)
-    march = render_chunked(model.field, model.background, o, d, model.step, model.occupancy, chunk=128, max_samples=256)
+        w, t, _ = ray_weights(model.field, Rays.make(o, d), model.sampler)
+    march = render_chunked(model.field, model.background, Rays.make(o, d), model.sampler, chunk=128)
     cum = torch.cumsum(w, -1)
     reached = cum[:, -1] >= 0.5
     expected = torch.where(reached, t.gather(1, (cum >= 0.5).float().argmax(-1, keepdim=True))[:, 0], 0.0)
@@ -81,8 +83,9 @@ def test_distortion_loss_is_the_double_sum_and_lowest_for_a_surface():
     model = _model(0.0)
     o = torch.tensor([[0.0, 0.0, 3.0]] * 4)
     d = torch.nn.functional.normalize(torch.tensor([[0.1, 0.0, -1.0], [0.0, 0.1, -1.0], [0.0, 0.0, -1.0], [-0.1, 0.0, -1.0]]), dim=-1)
-    assert render_rays(model.field, model.background, o, d, model.step, model.occupancy).distortion is None
-    out = render_rays(model.field, model.background, o, d, model.step, model.occupancy, distortion=True)
+    sampler = Sampler(model.step, occupancy=model.occupancy)
+    assert render_rays(model.field, model.background, Rays.make(o, d), sampler).distortion is None
+    out = render_rays(model.field, model.background, Rays.make(o, d), sampler, distortion=True)
     assert out.distortion.shape == (4,) and bool((out.distortion > 0).all())
     out.distortion.sum().backward()
     assert any(p.grad is not None and bool(p.grad.abs().sum() > 0) for p in model.field.parameters())

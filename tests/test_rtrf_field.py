@@ -10,8 +10,11 @@ import torch.nn.functional as F
 
 from rtrf.curriculum import ChannelCurriculum
 from rtrf.encoding import HEXPLANE_COMPONENTS, VM_COMPONENTS, FactorisedGrid
-import rtrf.field
-from rtrf.field import FieldConfig, RTRFField, linear_over_blocks
+import rtrf.fields.color
+import rtrf.fields.layers
+from rtrf.fields import FieldConfig, make_field
+from rtrf.fields.layers import linear_over_blocks
+from rtrf.fields.rtrf import RTRFField
 from rtrf.sh import positional_encoding, sh_basis
 
 AABB = torch.tensor([[-1.5, -1.5, -1.5], [1.5, 1.5, 1.5]])
@@ -289,7 +292,7 @@ def test_field_shapes_and_ranges():
     torch.manual_seed(1)
     xyz = torch.rand(33, 3) * 3 - 1.5
     for progress in (None, 0.0, 0.3, 0.99):
-        sigma, feats = field.query(xyz, progress)
+        sigma, feats = field.query(xyz, progress=progress)
         assert sigma.shape == (33,) and bool((sigma >= 0).all()) and sigma.dtype == torch.float32
         assert feats.shape == (33, field.config.feature_dim)
     d = F.normalize(torch.randn(33, 3), dim=-1)
@@ -314,7 +317,7 @@ def test_field_forward_is_the_method_md_architecture(plane_density):
     h = F.relu(field.l2(F.relu(field.l1(u))))
     o = field.l4(F.relu(field.l3(torch.cat([u, h], -1))))
     sigma_ref = F.softplus(o[:, 0] + (f.sum(-1) if plane_density else 0) - 10) * 25
-    sigma, feats = field.query(xyz, p)
+    sigma, feats = field.query(xyz, progress=p)
     assert torch.allclose(sigma, sigma_ref, rtol=1e-5, atol=1e-7)
     assert torch.allclose(feats, o[:, 1:], atol=1e-6)
     view = torch.cat([sh_basis(d, 3), feats, d, positional_encoding(d, 2)], -1)
@@ -350,22 +353,22 @@ def test_row_blocks_change_nothing_but_speed(monkeypatch, kind):
     equal one call over all 50."""
     torch.manual_seed(0)
     extra = {"curriculum_start": 0.0, "curriculum_end": 0.0} if kind == "tensorf-vm" else {}
-    field = rtrf.field.make_field(FieldConfig(channels=4, mlp_width=16, color_width=16, kind=kind, **extra),
+    field = make_field(FieldConfig(channels=4, mlp_width=16, color_width=16, kind=kind, **extra),
                                   AABB, [8, 8, 8])
     xyz, d = torch.rand(50, 3) * 2 - 1, F.normalize(torch.randn(50, 3), dim=-1)
 
     def run():
         field.zero_grad()
-        sigma, feats = field.query(xyz, 0.7)
+        sigma, feats = field.query(xyz, progress=0.7)
         rgb = field.color(feats, d)
         (sigma.sum() + rgb.square().sum()).backward()
         return [sigma, feats, rgb] + [p.grad.clone() for p in field.parameters() if p.grad is not None]
 
     whole = run()
-    rows, inner = [], rtrf.field.linear_over_blocks
-    monkeypatch.setattr(rtrf.field, "linear_over_blocks",
+    rows, inner = [], rtrf.fields.color.linear_over_blocks   # the colour head's layer, in both kinds
+    monkeypatch.setattr(rtrf.fields.color, "linear_over_blocks",
                         lambda layer, bl: rows.append(next(x for x, _ in bl if x is not None).shape[0]) or inner(layer, bl))
-    monkeypatch.setattr(rtrf.field, "CPU_ROW_BLOCK", 7)
+    monkeypatch.setattr(rtrf.fields.layers, "CPU_ROW_BLOCK", 7)
     blocks = run()
     assert max(rows) == 7 and 1 in rows           # the colour head saw blocks: 7 x 7 points and 1
     assert len(whole) == len(blocks) > 3
@@ -406,7 +409,7 @@ def test_field_coord_mlp_has_no_grid():
     assert field.grid is None
     assert not any("grid" in n for n, _ in field.named_parameters())
     assert field.l1.in_features == 3 and field.l3.in_features == 3 + 16
-    sigma, feats = field.query(torch.zeros(4, 3), 0.3)
+    sigma, feats = field.query(torch.zeros(4, 3), progress=0.3)
     assert sigma.shape == (4,) and feats.shape == (4, 27)
     with pytest.raises(ValueError):
         _small_field(use_planes=False, use_coords=False)
@@ -426,12 +429,12 @@ def test_field_before_curriculum_start_skips_the_planes():
 
     field.grid.forward = boom
     for p in (0.0, 0.05, 0.1):  # progress <= start: every weight is 0
-        s, f = field.query(xyz, p)
+        s, f = field.query(xyz, progress=p)
         s0, f0 = zeroed.query(xyz, None)
         assert torch.equal(s, s0) and torch.equal(f, f0)
     del field.grid.forward
     # after the start the planes do contribute
-    assert not torch.equal(field.query(xyz, 0.3)[1], zeroed.query(xyz, 0.3)[1])
+    assert not torch.equal(field.query(xyz, progress=0.3)[1], zeroed.query(xyz, progress=0.3)[1])
 
 
 def test_field_init_xavier_uniform_relu_gain_zero_biases_and_plane_std():
@@ -457,7 +460,6 @@ def test_field_init_xavier_uniform_relu_gain_zero_biases_and_plane_std():
 # the tensorf-vm baseline and the presets built from the same modules
 # ---------------------------------------------------------------------------------------------
 def _tensorf(**kw):
-    from rtrf.field import make_field
     cfg = FieldConfig(**{"kind": "tensorf-vm", "channels": 6, "density_channels": 4, "color_width": 16,
                          "curriculum_start": 0.0, "curriculum_end": 0.0, **kw})
     torch.manual_seed(0)
@@ -503,7 +505,6 @@ def test_tensorf_parameter_count_and_upsampling_of_both_grids():
 
 
 def test_tensorf_refuses_a_curriculum_and_unknown_kinds_are_refused():
-    from rtrf.field import make_field
     with pytest.raises(ValueError, match="curriculum"):
         _tensorf(curriculum_start=0.1, curriculum_end=0.5)
     with pytest.raises(ValueError, match="unknown field kind"):
@@ -517,6 +518,7 @@ def test_every_method_preset_builds_trains_a_step_and_round_trips(preset, tmp_pa
     same rendering; rtrf-paper has the reference's 612,895 parameters at 48^3."""
     from pipeline.config import load_config
     from rtrf.model import SceneModel, load_model, save_model
+    from rtrf.rays import Rays
 
     cfg = load_config(preset).model
     res = [48, 48, 48] if preset == "rtrf-paper" else [8, 8, 8]
@@ -527,11 +529,11 @@ def test_every_method_preset_builds_trains_a_step_and_round_trips(preset, tmp_pa
         assert model.field.grid is None
     o = torch.tensor([[0.0, 0.0, 4.0]]).repeat(16, 1)
     d = F.normalize(torch.randn(16, 3) * 0.1 + torch.tensor([0.0, 0.0, -1.0]), dim=-1)
-    out = model.render(o, d, 0.6)
+    out = model.render(Rays.make(o, d), progress=0.6)
     out.rgb.sum().backward()
     assert torch.isfinite(out.rgb).all()
     assert all(p.grad is None or torch.isfinite(p.grad).all() for p in model.parameters())
     save_model(tmp_path / "m.pt", model)
     again, _ = load_model(tmp_path / "m.pt")
     with torch.no_grad():
-        assert torch.allclose(again.render(o, d).rgb, model.render(o, d).rgb, atol=1e-6)
+        assert torch.allclose(again.render(Rays.make(o, d)).rgb, model.render(Rays.make(o, d)).rgb, atol=1e-6)

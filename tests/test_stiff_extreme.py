@@ -17,10 +17,14 @@ import torch.nn.functional as F
 
 import rtrf.render as render_mod
 from rtrf.encoding import VM_COMPONENTS, FactorisedGrid
-from rtrf.field import ConstantBackground, FieldConfig, RTRFField
+from rtrf.background import ConstantBackground
+from rtrf.fields import FieldConfig
+from rtrf.fields.rtrf import RTRFField
 from rtrf.model import SceneModel
 from rtrf.occupancy import OccupancyGrid
-from rtrf.render import SIGMA_MAX, composite_weights, ray_aabb, render_rays, sample_rays
+from rtrf.rays import Rays
+from rtrf.render import SIGMA_MAX, composite_weights, render_rays
+from rtrf.sampling import Sampler, ray_aabb
 from rtrf.schedule import decayed_lr
 from rtrf.trainer import RayBank, TrainConfig, Trainer
 
@@ -123,11 +127,11 @@ def test_extreme_render_rays_that_miss_the_box():
     m = _scene()
     o = torch.tensor([[3.0, 0.0, 0.0], [0.0, 5.0, 0.0], [0.0, 0.0, -4.0], [3.0, 3.0, 3.0]])
     d = F.normalize(torch.tensor([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, 1.0, -1.0], [1.0, 1.0, 1.0]]), dim=-1)
-    out = render_rays(m.field, m.background, o, d, m.step)
+    out = render_rays(m.field, m.background, Rays.make(o, d), Sampler(m.step))
     assert out.n_samples == 0
     _assert_background_only(out, torch.ones(3))
     black = _scene(background="black")
-    _assert_background_only(render_rays(black.field, black.background, o, d, black.step), torch.zeros(3))
+    _assert_background_only(render_rays(black.field, black.background, Rays.make(o, d), Sampler(black.step)), torch.zeros(3))
 
 
 def test_extreme_render_rays_with_zero_samples():
@@ -138,7 +142,7 @@ def test_extreme_render_rays_with_zero_samples():
     graze_d = F.normalize(torch.tensor([[1.0, -1.0, 0.0], [-1.0, 1.0, 0.0]]), dim=-1)
     t_near, t_far, hit = ray_aabb(graze_o, graze_d, BOX)
     assert bool(hit.all()) and bool(((t_far - t_near) < 0.5 * m.step).all())
-    out = render_rays(m.field, m.background, graze_o, graze_d, m.step)
+    out = render_rays(m.field, m.background, Rays.make(graze_o, graze_d), Sampler(m.step))
     assert out.n_samples == 0
     _assert_background_only(out, torch.ones(3))
     # mixed batch: the grazing rays stay background, the central ray is sampled
@@ -146,7 +150,7 @@ def test_extreme_render_rays_with_zero_samples():
     d = torch.cat([graze_d, torch.tensor([[0.0, 0.0, -1.0]])])
     with torch.no_grad():
         m.field.l4.bias[0] = 12.0  # an opaque field, so the central ray is not background
-    out = render_rays(m.field, m.background, o, d, m.step)
+    out = render_rays(m.field, m.background, Rays.make(o, d), Sampler(m.step))
     assert out.n_samples > 0
     _assert_background_only(type(out)(out.rgb[:2], out.depth[:2], out.acc[:2], 0), torch.ones(3))
     assert out.acc[2].item() > 0.5
@@ -154,16 +158,16 @@ def test_extreme_render_rays_with_zero_samples():
 
 def test_extreme_render_all_samples_culled_by_empty_occupancy():
     """An all-empty occupancy grid culls every sample of every ray (all of which cross the box):
-    background exactly, opacity 0, no NaN, and sample_rays returns an empty packed set."""
+    background exactly, opacity 0, no NaN, and the sampler returns an empty packed set."""
     m = _scene()
     m.occupancy.occupied.zero_()
     o = torch.tensor([[0.0, 0.0, 3.0]]).repeat(16, 1)
     d = F.normalize(torch.randn(16, 3, generator=torch.Generator().manual_seed(0)) * 0.1
                     + torch.tensor([0.0, 0.0, -1.0]), dim=-1)
     assert bool(ray_aabb(o, d, BOX)[2].all())
-    s = sample_rays(o, d, BOX, m.step, m.occupancy)
+    s = Sampler(m.step, occupancy=m.occupancy).sample(Rays.make(o, d), BOX)
     assert s.ray.numel() == 0 and s.xyz.shape == (0, 3)
-    out = m.render(o, d, progress=0.5, jitter=True, generator=torch.Generator().manual_seed(1))
+    out = m.render(Rays.make(o, d), m.sampler.jittered(torch.Generator().manual_seed(1)), progress=0.5)
     assert out.n_samples == 0
     _assert_background_only(out, torch.ones(3))
 
@@ -220,8 +224,8 @@ def test_extreme_softplus_field_renders_finite():
     o = torch.tensor([[0.0, 0.0, 3.0], [0.2, -0.1, 3.0]])
     d = torch.tensor([[0.0, 0.0, -1.0], [0.0, 0.0, -1.0]])
     white = ConstantBackground((1.0, 1.0, 1.0))
-    full = render_rays(_field_with_bias(1e4), white, o, d, 0.05)
-    empty = render_rays(_field_with_bias(-1e4), white, o, d, 0.05)
+    full = render_rays(_field_with_bias(1e4), white, Rays.make(o, d), Sampler(0.05))
+    empty = render_rays(_field_with_bias(-1e4), white, Rays.make(o, d), Sampler(0.05))
     assert torch.allclose(full.acc, torch.ones(2), atol=1e-6)
     assert bool(torch.isfinite(full.rgb).all()) and bool(torch.isfinite(full.depth).all())
     assert full.depth.tolist() == pytest.approx([2.0 + 0.025, 2.0 + 0.025], abs=1e-5)  # first sample
@@ -364,11 +368,11 @@ def _render_autocast(m, o, d, device_type, dtype, monkeypatch):
 
     monkeypatch.setattr(render_mod, "composite_weights", spy)
     with torch.no_grad():
-        ref = m.render(o, d)
+        ref = m.render(Rays.make(o, d))
         assert seen["weights"] == torch.float32
         seen.clear()
         with torch.autocast(device_type, dtype=dtype):
-            out = m.render(o, d)
+            out = m.render(Rays.make(o, d))
     return ref, out, seen
 
 
@@ -418,7 +422,7 @@ def test_stiff_autocast_bf16_training_matches_float32():
         model.zero_grad(set_to_none=True)
         tr.train()
         with torch.no_grad():
-            final[precision] = float(torch.mean((model.render(tr.rays.origins, tr.rays.dirs).rgb - tr.rays.rgb) ** 2))
+            final[precision] = float(torch.mean((model.render(Rays.make(tr.rays.origins, tr.rays.dirs)).rgb - tr.rays.rgb) ** 2))
     assert losses["bf16"] == pytest.approx(losses["float32"], rel=0.02)
     assert final["bf16"] < final["float32"] + 0.01 and math.isfinite(final["bf16"])
 

@@ -10,8 +10,9 @@ import torch
 
 from rtrf.camera_paths import look_at
 from rtrf.cameras import Cameras
-from rtrf.field import FieldConfig
+from rtrf.fields import FieldConfig
 from rtrf.model import SceneModel, load_model, save_model
+from rtrf.rays import Rays
 from rtrf.trainer import CHECKPOINT_FORMAT, DepthBank, RayBank, TrainConfig, Trainer, depth_loss
 
 BOX = torch.tensor([[-1.0, -1.0, -1.0], [1.0, 1.0, 1.0]])
@@ -259,14 +260,14 @@ def test_random_background_teaches_a_transparent_scene_to_stay_empty():
             model.field.c2.bias.fill_(6.0)       # white: sigmoid(6) ~ 0.998
         bank = RayBank.from_images(_cameras(), images)
         with torch.no_grad():
-            start = float(model.render(bank.origins, bank.dirs).acc.mean())
+            start = float(model.render(Rays.make(bank.origins, bank.dirs)).acc.mean())
         assert start > 0.3
         seen = []
         render = model.render
         model.render = lambda *a, **kw: (seen.append(kw.get("background_rgb")), render(*a, **kw))[1]
         Trainer(model, _cfg(iters=60, occupancy_at=[], upsample_at=[], lr_net=1e-2), bank).train()
         with torch.no_grad():
-            acc[name] = float(render(bank.origins, bank.dirs).acc.mean()) / start
+            acc[name] = float(render(Rays.make(bank.origins, bank.dirs)).acc.mean()) / start
         if name == "random":
             bgs = [b for b in seen if b is not None]
             assert len(bgs) == 60 and bgs[0].shape == (64, 3) and float(bgs[0].std()) > 0.1
@@ -336,7 +337,7 @@ def test_depth_loss_pulls_the_surface_to_the_sparse_points():
         Trainer(model, _cfg(iters=200, occupancy_at=[], upsample_at=[], lr_net=1e-2, depth_weight=weight,
                             depth_rays=64), bank, depth=depth).train()
         with torch.no_grad():
-            out = model.render(depth.origins, depth.dirs, near=depth.near, far=depth.far)
+            out = model.render(Rays.make(depth.origins, depth.dirs, depth.near, depth.far))
         err[weight] = float((out.depth / out.acc.clamp(min=1e-6) - depth.depth).abs().median())
     assert err[0.5] < min(0.12, 0.5 * err[0.0]), err
 
@@ -346,6 +347,7 @@ def test_distortion_loss_gathers_each_rays_weight():
     loss (weight 1), the training rays' mean distortion is below half of what the same start reaches
     without it, and the colour fits about as well (mean squared error within 1.2 times)."""
     from rtrf.render import render_rays
+    from rtrf.sampling import Sampler
 
     cams = _cameras().with_bounds(np.array([1.0, 1.0]), np.array([6.0, 6.0]))
     grey = [np.full((16, 16, 3), 0.5, np.float32) for _ in range(2)]
@@ -356,8 +358,8 @@ def test_distortion_loss_gathers_each_rays_weight():
         Trainer(model, _cfg(iters=300, occupancy_at=[], upsample_at=[], lr_net=1e-2, distortion_weight=weight),
                 bank).train()
         with torch.no_grad():
-            out = render_rays(model.field, model.background, bank.origins, bank.dirs, model.step, model.occupancy,
-                              near=bank.near, far=bank.far, distortion=True)
+            out = render_rays(model.field, model.background, Rays.make(bank.origins, bank.dirs, bank.near, bank.far),
+                              Sampler(model.step, occupancy=model.occupancy), distortion=True)
         dist[weight] = float(out.distortion.mean())
         mse[weight] = float(((out.rgb - bank.rgb) ** 2).mean())
     assert dist[1.0] < 0.5 * dist[0.0], dist

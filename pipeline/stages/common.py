@@ -8,8 +8,9 @@ import cv2
 import numpy as np
 import torch
 
+from rtrf.background import BACKGROUND_COLORS
 from rtrf.cameras import Cameras
-from rtrf.model import BACKGROUND_COLORS, SceneModel, load_model
+from rtrf.model import SceneModel, load_model
 
 
 def pick_device(name: str) -> torch.device:

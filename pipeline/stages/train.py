@@ -11,7 +11,7 @@ import torch
 from tqdm import tqdm
 
 from rtrf.encoding import resolution_for_voxels
-from rtrf.field import FieldConfig
+from rtrf.fields import FieldConfig
 from rtrf.model import SceneModel, save_model
 from rtrf.trainer import DepthBank, RayBank, TrainConfig, Trainer, TrainingDiverged
 
