@@ -23,7 +23,8 @@ class FieldConfig:
     sh_degree: int = 3
     view_frequencies: int = 2     # positional-encoding frequencies of the view direction
     feature_frequencies: int = 0  # PE frequencies of [SH(d), features] also fed to the colour head (reference: 2)
-    kind: str = "rtrf"            # a key of FIELD_KINDS: "rtrf" (mixing MLP) | "tensorf-vm" (TensoRF's summed density planes, no MLP)
+    kind: str = "rtrf"            # a key of FIELD_KINDS: "rtrf" (mixing MLP) | "tensorf-vm" (TensoRF's
+                                  # summed density planes, no MLP)
     plane_density: bool = True    # rtrf: also add the sum of the (weighted) plane features to o0 (reference: off)
     density_channels: int = 16    # tensorf-vm only: channels of the separate density factors
     init_std: float = 0.1         # planes and lines ~ N(0, init_std^2)
