@@ -491,7 +491,8 @@ def default_out(source: Path) -> Path:
 
 
 def cmd_bench(args) -> int:
-    from .cli import _check_out, input_kind
+    from .cli import input_kind
+    from .dag import claim_output_folder
     from .stages import SFM_KINDS, STAGE_NAMES
 
     if not (math.isfinite(args.budget) and args.budget > 0):
@@ -500,10 +501,10 @@ def cmd_bench(args) -> int:
     kind = input_kind(source)
     plans, pinned = plan_presets(args)
     out = Path(args.out) if args.out else default_out(source)
-    _check_out(out)
     if source.is_dir() and out.resolve().is_relative_to(source.resolve()):
         raise PipelineError(f"--out {out}: inside the input folder {source}",
                             "write the bench outside the scene (its files are hashed as the input)")
+    claim_output_folder(out)
     sfm = kind in SFM_KINDS
     stage_names = [n for n in STAGE_NAMES[: STAGE_NAMES.index("evaluate") + 1] if sfm or n != "poses"]
     out.mkdir(parents=True, exist_ok=True)

@@ -3,7 +3,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 from dataclasses import asdict
 from pathlib import Path
@@ -24,14 +23,6 @@ def _stage_list(text: str | None, what: str) -> list[str]:
     if bad:
         raise PipelineError(f"{what}: unknown stage '{bad[0]}'", f"stages are: {', '.join(STAGE_NAMES)}")
     return names
-
-
-def _check_out(out: Path) -> None:
-    if out.exists() and not out.is_dir():
-        raise PipelineError(f"--out {out}: exists and is a file", "pass a folder path (new or one made by an earlier run)")
-    parent = out if out.exists() else next((p for p in out.parents if p.exists()), Path("."))
-    if not os.access(parent, os.W_OK):
-        raise PipelineError(f"--out {out}: no permission to write in {parent}", "choose a folder you can write to")
 
 
 def input_kind(source: Path) -> str:
@@ -82,17 +73,16 @@ def build_config(args):
 
 
 def run_pipeline(source: Path, out: Path, cfg, targets: list[str], force: set[str], echo=print) -> list:
-    from .dag import Engine
+    from .dag import Engine, claim_output_folder
     from .stages import Plan, build_stages
-    _check_out(out)
     kind = input_kind(source)
     plan = Plan(cfg, source.resolve(), kind)
     stages = build_stages(plan)
+    claim_output_folder(out)
     names = {s.name for s in stages}
     if "poses" in targets and "poses" not in names:
         echo("poses: the input carries its own poses, so structure from motion is not needed (ingest reads them)")
         targets = [plan.image_stage if t == "poses" else t for t in targets]
-    out.mkdir(parents=True, exist_ok=True)
     echo(f"input: {source} ({_describe_input(kind, cfg)})")
     engine = Engine(stages, out, plan, plan.source, echo)
     results = engine.run(targets, force & names, on_locked=lambda: (out / "config.yaml").write_text(
@@ -134,12 +124,14 @@ def _print_summary(out: Path, results) -> None:
 
 def cmd_demo(args) -> int:
     from examples.procedural import make_capture
+    from .dag import OutputLock, claim_output_folder
     out = Path(args.out)
-    _check_out(out)
+    claim_output_folder(out)
     capture = out / "capture"
-    if not (capture / "images").exists() or len(list((capture / "images").glob("*.jpg"))) < args.photos:
-        print(f"rendering the embedded capture ({args.photos} photos) into {capture} ...")
-        make_capture(capture, n_views=args.photos)
+    with OutputLock(out):  # a second demo on the same folder stops instead of rendering over this one
+        if not (capture / "images").exists() or len(list((capture / "images").glob("*.jpg"))) < args.photos:
+            print(f"rendering the embedded capture ({args.photos} photos) into {capture} ...")
+            make_capture(capture, n_views=args.photos)
     args.input = str(capture / "images")
     args.out = str(out / "run")
     if args.views is None:

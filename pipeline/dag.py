@@ -81,6 +81,35 @@ def source_digest(path: Path) -> str:
     return cache.json_digest(items)
 
 
+OUTPUT_MARKER = ".rtrf-pipeline"
+"""The file that marks a folder as made by this tool (state.json marks the folders of older runs)."""
+
+
+def claim_output_folder(out: Path, flag: str = "--out") -> None:
+    """Make `out` this tool's output folder, or stop without touching it.
+
+    `out` may be absent, an empty folder, or a folder this tool made (its marker or its state.json);
+    anything else, such as a folder of the user's own files, is refused, because a run replaces
+    OUT/<stage> entries and must never remove what it did not write.
+    """
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise PipelineError(f"{flag} {out}: exists and is a file", "pass a folder path (new or one made by an earlier run)")
+    parent = out if out.exists() else next((p for p in out.parents if p.exists()), Path("."))
+    if not os.access(parent, os.W_OK):
+        raise PipelineError(f"{flag} {out}: no permission to write in {parent}", "choose a folder you can write to")
+    if out.is_dir() and not (out / OUTPUT_MARKER).exists() and not (out / "state.json").exists():
+        found = sorted(p.name for p in out.iterdir())
+        if found:
+            shown = ", ".join(found[:5]) + (", ..." if len(found) > 5 else "")
+            raise PipelineError(f"{flag} {out}: the folder holds files this tool did not make ({shown})",
+                                "pass a new or empty folder, or the output folder of an earlier run")
+    out.mkdir(parents=True, exist_ok=True)
+    marker = out / OUTPUT_MARKER
+    if not marker.exists():
+        marker.write_text("made by rtrf-pipeline: cache/, the stage links and state.json are its own\n")
+
+
 class OutputLock:
     """An exclusive lock on OUT/.lock; a second run stops with a clear message."""
 
@@ -192,12 +221,20 @@ class Engine:
             return f"cache entry invalid: {problem}"
         return "no cache entry"
 
+    def _check_links(self, names: list[str]) -> None:
+        """Stop before any stage runs where OUT/<name> is a file or folder and not this tool's link."""
+        for name in names:
+            link = self.out / name
+            if link.exists() and not link.is_symlink():
+                raise PipelineError(f"{link}: is a {'folder' if link.is_dir() else 'file'}, not this tool's link "
+                                    f"to the {name} stage's output, so it is left as it is",
+                                    f"move it out of {self.out} and run the same command again")
+
     def _link(self, name: str, entry: Path) -> None:
+        """Point OUT/<name> at `entry`; only a link is ever replaced (see `_check_links`)."""
         link = self.out / name
-        if link.is_symlink() or link.is_file():
+        if link.is_symlink():
             link.unlink()
-        elif link.is_dir():
-            shutil.rmtree(link)
         link.symlink_to(os.path.relpath(entry, self.out))
 
     def run(self, targets: list[str], force: set[str] = frozenset(),
@@ -208,6 +245,7 @@ class Engine:
             if on_locked is not None:
                 on_locked()
             cache.clean_tmp(self.cache_root)
+            self._check_links(self.needed(targets))
             state = self.state()
             results, digests, entries = [], {}, {}
             for name in self.needed(targets):

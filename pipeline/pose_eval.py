@@ -78,10 +78,18 @@ def _index_by_stem(names: list[str], label: str) -> dict[str, int]:
 
 
 def rotation_angle_deg(rot_a: np.ndarray, rot_b: np.ndarray) -> np.ndarray:
-    """Geodesic angle in degrees between rotations (..., 3, 3)."""
+    """Geodesic angle in degrees between rotations (..., 3, 3).
+
+    atan2(sin, cos) with sin from the skew part of R_a^T R_b and cos from its trace: accurate to a
+    few eps at every angle, where arccos of the trace alone loses half the digits near 0 (an error
+    e in the cosine becomes sqrt(2 e) in the angle: about 1e-6 degrees from rounding alone).
+    """
     rel = np.swapaxes(rot_a, -1, -2) @ rot_b
     cos = (np.trace(rel, axis1=-2, axis2=-1) - 1.0) / 2.0
-    return np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
+    skew = np.stack([rel[..., 2, 1] - rel[..., 1, 2], rel[..., 0, 2] - rel[..., 2, 0],
+                     rel[..., 1, 0] - rel[..., 0, 1]], axis=-1)
+    sin = np.linalg.norm(skew, axis=-1) / 2.0
+    return np.degrees(np.arctan2(sin, cos))
 
 
 def compare_poses(names_a: list[str], cams_a: Cameras, names_b: list[str], cams_b: Cameras) -> PoseErrors:

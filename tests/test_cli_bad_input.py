@@ -224,6 +224,42 @@ def test_out_is_an_existing_file(blender_capture, tmp_path, capsys):
     assert out.read_text() == "keep me"
 
 
+def test_out_with_the_users_files_is_refused_and_left_alone(blender_capture, tmp_path, capsys):
+    """`--out` at a folder of the user's own (here a `report/` of theirs, whose name is a stage's) is
+    refused before any stage runs, naming what it holds; every file stays as it was."""
+    out = tmp_path / "mine"
+    (out / "report").mkdir(parents=True)
+    (out / "report" / "thesis.tex").write_text("keep me")
+    code = main(["run", str(blender_capture), "--out", str(out)] + FAST)
+    assert_clean_failure(capsys, code, "--out", str(out), "did not make", "report")
+    assert sorted(p.relative_to(out).as_posix() for p in out.rglob("*")) == ["report", "report/thesis.tex"]
+    assert (out / "report" / "thesis.tex").read_text() == "keep me"
+
+
+def test_a_real_folder_at_a_stage_link_is_never_removed(blender_capture, tmp_path, capsys, helpers):
+    """In a folder this tool made, a user's folder where a stage link goes (OUT/ingest) stops the run
+    before any stage runs, with a message; the folder and its file are kept, nothing is committed."""
+    from pipeline.dag import claim_output_folder
+
+    out = tmp_path / "out"
+    claim_output_folder(out)
+    (out / "ingest").mkdir()
+    (out / "ingest" / "notes.txt").write_text("keep me")
+    code = main(["run", str(blender_capture), "--out", str(out), "--outputs", "ingest"] + FAST)
+    assert_clean_failure(capsys, code, str(out / "ingest"), "left as it is", "move it out",
+                         out=out, stage="ingest", helpers=helpers)
+    assert (out / "ingest" / "notes.txt").read_text() == "keep me"
+
+
+def test_empty_out_folder_and_a_second_run_are_accepted(blender_capture, tmp_path, capsys):
+    """An empty folder is claimed (marked as this tool's), and the same folder takes a second run."""
+    out = tmp_path / "empty"
+    out.mkdir()
+    assert main(["run", str(blender_capture), "--out", str(out), "--outputs", "ingest"] + FAST) == 0
+    assert (out / ".rtrf-pipeline").is_file() and (out / "ingest").is_symlink()
+    assert main(["run", str(blender_capture), "--out", str(out), "--outputs", "ingest"] + FAST) == 0
+
+
 def test_unknown_preset(blender_capture, tmp_path, capsys):
     """An unknown preset names it and lists the valid presets."""
     out = tmp_path / "out"
@@ -257,10 +293,10 @@ def test_status_without_a_run(tmp_path, capsys):
 
 def test_second_run_on_a_locked_folder(blender_capture, tmp_path, capsys, helpers):
     """While another run holds OUT/.lock, `run` exits 2 with "another run" and commits nothing."""
-    from pipeline.dag import OutputLock
+    from pipeline.dag import OutputLock, claim_output_folder
 
     out = tmp_path / "out"
-    out.mkdir()
+    claim_output_folder(out)
     with OutputLock(out):
         code = main(["run", str(blender_capture), "--out", str(out), "--outputs", "ingest"] + FAST)
     assert_clean_failure(capsys, code, "another run", out=out, stage="ingest", helpers=helpers)
@@ -269,10 +305,10 @@ def test_second_run_on_a_locked_folder(blender_capture, tmp_path, capsys, helper
 def test_refused_second_run_leaves_config_yaml_alone(blender_capture, tmp_path, capsys):
     """A second run refused by the lock must not change anything in the folder the first run is
     writing, including the effective configuration OUT/config.yaml."""
-    from pipeline.dag import OutputLock
+    from pipeline.dag import OutputLock, claim_output_folder
 
     out = tmp_path / "out"
-    out.mkdir()
+    claim_output_folder(out)
     (out / "config.yaml").write_text("seed: 0\n")
     with OutputLock(out):
         code = main(["run", str(blender_capture), "--out", str(out), "--outputs", "ingest", "--seed", "5"] + FAST)

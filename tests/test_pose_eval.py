@@ -148,5 +148,20 @@ def test_camera_disagreement_flags_only_the_misplaced_camera():
     moved.c2w[3, :3, :3] = moved.c2w[3, :3, :3] @ Rotation.from_euler("y", 40, degrees=True).as_matrix()
     d = camera_disagreement_deg(names, cams, [f"v{i}" for i in range(8)], moved)
     assert sorted(d) == sorted(f"v{i}" for i in range(8))
-    assert d["v3"] == pytest.approx(40.0, abs=1e-6)
-    assert max(v for k, v in d.items() if k != "v3") < 1e-6
+    # The rotations pass through about four 3x3 products (the similarity, R_i^T R_j, then the
+    # comparison), each entry carrying a few eps (2.2e-16) of rounding; the atan2 angle inherits that:
+    # ~1e-14 rad, 1e-12 degrees. 1e-9 degrees leaves a margin of a thousand on any IEEE machine.
+    assert d["v3"] == pytest.approx(40.0, abs=1e-9)
+    assert max(v for k, v in d.items() if k != "v3") < 1e-9
+
+
+def test_rotation_angle_is_accurate_near_zero_and_pi():
+    """A rotation of 1e-8 rad comes back to a relative 1e-9, where arccos of the trace alone is off
+    by 10 % or more (the cosine 1 - 5e-17 rounds to 1 or to 1 - 1.1e-16); and pi stays pi."""
+    from pipeline.pose_eval import rotation_angle_deg
+
+    eye = np.eye(3)
+    for angle in (1e-8, 1e-4, 0.5, np.pi - 1e-6, np.pi):
+        rot = Rotation.from_rotvec([0.0, angle, 0.0]).as_matrix()
+        # each entry of rot is within ~eps of the truth, so the angle is good to a few eps absolute
+        assert rotation_angle_deg(eye, rot) == pytest.approx(np.degrees(angle), rel=1e-9, abs=1e-12)
