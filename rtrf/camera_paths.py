@@ -370,6 +370,73 @@ def _allocate(weights: np.ndarray, total: int) -> np.ndarray:
     return counts
 
 
+def _knot_tangents(p: np.ndarray, chord: np.ndarray, closed: bool) -> np.ndarray:
+    """(k, 3) unit tangent directions at the knots `p` (k, 3): the mean of the unit chords in and
+    out (one-sided at the ends of an open path); zero where the chords cancel or vanish."""
+    k = len(p)
+
+    def unit_chord(i: int) -> np.ndarray:
+        n = chord[i]
+        return (p[(i + 1) % k] - p[i]) / n if n > 1e-12 else np.zeros(3)
+
+    tangent = np.zeros((k, 3))
+    for j in range(k):
+        parts = []
+        if closed or j > 0:
+            parts.append(unit_chord((j - 1) % k))
+        if closed or j < k - 1:
+            parts.append(unit_chord(j))
+        v = np.sum(parts, axis=0)
+        n = np.linalg.norm(v)
+        tangent[j] = v / n if n > 1e-12 else 0.0
+    return tangent
+
+
+def _spline_path(cameras: Cameras, ring: list[int], closed: bool, n_frames: int, center) -> np.ndarray:
+    """(F, 4, 4) camera-to-world frames of `flythrough` through cameras[ring] (k >= 2 cameras)."""
+    k = len(ring)
+    p = cameras.centers[ring]
+    quats = [_quat_from_matrix(cameras.c2w[i, :3, :3]) for i in ring]
+    for i in range(1, k):  # consecutive keys in one hemisphere: the short arc between them
+        quats[i] = _near(quats[i], quats[i - 1])
+    segs = k if closed else k - 1
+
+    def nxt(i: int) -> int:
+        return (i + 1) % k
+
+    chord = np.array([np.linalg.norm(p[nxt(i)] - p[i]) for i in range(segs)])
+    angle = np.array([2 * np.arccos(min(1.0, abs(float(quats[i] @ quats[nxt(i)])))) for i in range(segs)])
+    if center is None:
+        center_pt = _point_nearest_axes(cameras)
+        center_pt = cameras.centers.mean(0) if center_pt is None else center_pt
+    else:
+        center_pt = np.asarray(center, np.float64).reshape(3)
+    radius = float(np.linalg.norm(cameras.centers - center_pt, axis=1).mean())
+    if not radius > 0:
+        radius = 1.0
+    counts = _allocate(chord + radius * angle, max(n_frames - (0 if closed else 1), segs))
+    tangent = _knot_tangents(p, chord, closed)
+    ctrl = [quats[j] if not closed and j in (0, k - 1) else _squad_control(quats[(j - 1) % k], quats[j], quats[nxt(j)])
+            for j in range(k)]
+
+    frames = []
+    for i in range(segs):
+        j = nxt(i)
+        q0, q1 = quats[i], _near(quats[j], quats[i])
+        s0, s1 = _near(ctrl[i], q0), _near(ctrl[j], q1)
+        m0, m1 = chord[i] * tangent[i], chord[i] * tangent[j]
+        for step in range(counts[i]):
+            t = step / counts[i]
+            h00, h10, h01, h11 = 2 * t**3 - 3 * t**2 + 1, t**3 - 2 * t**2 + t, -2 * t**3 + 3 * t**2, t**3 - t**2
+            m = np.eye(4)
+            m[:3, :3] = _matrix_from_quat(_squad(q0, q1, s0, s1, t))
+            m[:3, 3] = h00 * p[i] + h10 * m0 + h01 * p[j] + h11 * m1
+            frames.append(m)
+    if not closed:
+        frames.append(cameras.c2w[ring[-1]].copy())
+    return np.array(frames)
+
+
 def flythrough(cameras: Cameras, n_frames: int, up=(0.0, 0.0, 1.0), center=None, order: str = "auto",
                closed: bool | None = None, reference: int = 0, aabb=None, margin: float = 0.0) -> Cameras:
     """A smooth camera path through every camera of `cameras`, about n_frames poses long.
@@ -407,67 +474,8 @@ def flythrough(cameras: Cameras, n_frames: int, up=(0.0, 0.0, 1.0), center=None,
         c2w = np.repeat(cameras.c2w[:1], n_frames, axis=0)
     else:
         ring, auto_closed = tour_order(cameras, up, center, order)
-        closed = auto_closed if closed is None else bool(closed)
-        closed = closed and k > 2
-        p = cameras.centers[ring]
-        quats = [_quat_from_matrix(cameras.c2w[i, :3, :3]) for i in ring]
-        for i in range(1, k):  # consecutive keys in one hemisphere: the short arc between them
-            quats[i] = _near(quats[i], quats[i - 1])
-        segs = k if closed else k - 1
-
-        def nxt(i: int) -> int:
-            return (i + 1) % k
-
-        chord = np.array([np.linalg.norm(p[nxt(i)] - p[i]) for i in range(segs)])
-        angle = np.array([2 * np.arccos(min(1.0, abs(float(quats[i] @ quats[nxt(i)])))) for i in range(segs)])
-        if center is None:
-            center_pt = _point_nearest_axes(cameras)
-            center_pt = cameras.centers.mean(0) if center_pt is None else center_pt
-        else:
-            center_pt = np.asarray(center, np.float64).reshape(3)
-        radius = float(np.linalg.norm(cameras.centers - center_pt, axis=1).mean())
-        if not radius > 0:
-            radius = 1.0
-        counts = _allocate(chord + radius * angle, max(n_frames - (0 if closed else 1), segs))
-
-        # knot tangent directions: mean of the unit chords in and out (one-sided at open ends)
-        def unit_chord(i: int) -> np.ndarray:
-            n = chord[i]
-            return (p[nxt(i)] - p[i]) / n if n > 1e-12 else np.zeros(3)
-
-        tangent = np.zeros((k, 3))
-        for j in range(k):
-            parts = []
-            if closed or j > 0:
-                parts.append(unit_chord((j - 1) % k))
-            if closed or j < k - 1:
-                parts.append(unit_chord(j))
-            v = np.sum(parts, axis=0)
-            n = np.linalg.norm(v)
-            tangent[j] = v / n if n > 1e-12 else 0.0
-        ctrl = []
-        for j in range(k):
-            if not closed and j in (0, k - 1):
-                ctrl.append(quats[j])
-            else:
-                ctrl.append(_squad_control(quats[(j - 1) % k], quats[j], quats[nxt(j)]))
-
-        frames = []
-        for i in range(segs):
-            j = nxt(i)
-            q0, q1 = quats[i], _near(quats[j], quats[i])
-            s0, s1 = _near(ctrl[i], q0), _near(ctrl[j], q1)
-            m0, m1 = chord[i] * tangent[i], chord[i] * tangent[j]
-            for step in range(counts[i]):
-                t = step / counts[i]
-                h00, h10, h01, h11 = 2 * t**3 - 3 * t**2 + 1, t**3 - 2 * t**2 + t, -2 * t**3 + 3 * t**2, t**3 - t**2
-                m = np.eye(4)
-                m[:3, :3] = _matrix_from_quat(_squad(q0, q1, s0, s1, t))
-                m[:3, 3] = h00 * p[i] + h10 * m0 + h01 * p[j] + h11 * m1
-                frames.append(m)
-        if not closed:
-            frames.append(cameras.c2w[ring[-1]].copy())
-        c2w = np.array(frames)
+        closed = (auto_closed if closed is None else bool(closed)) and k > 2
+        c2w = _spline_path(cameras, ring, closed, n_frames, center)
     path = Cameras(c2w, ref.fx[0], ref.fy[0], ref.cx[0], ref.cy[0], ref.width[0], ref.height[0])
     if aabb is not None:
         path, _ = push_outside_box(path, aabb, margin)
