@@ -6,7 +6,7 @@ own camera and its own time, as in D-NeRF: the cameras lie on the upper hemisphe
 origin, the training times are evenly spaced through [0, 1] (first and last included) and the test
 and val frames sit half way between two training times.
 
-Scene frame: z up, everything inside the box [-1.1, 1.1]^2 x [-0.45, 0.3] (so inside D-NeRF's
+Scene frame: z up, everything inside the box [-1.1, 1.1]^2 x [-0.45, 0.25] (so inside D-NeRF's
 [-1.5, 1.5]^3, and between 2 and 6 units from every camera: D-NeRF's near / far). Parts, with the
 ids `part_ids` returns (every colour view independent):
 
@@ -44,7 +44,7 @@ from examples.procedural import _Box, _Cylinder, _look_at, _safe, _Sphere, _text
 from rtrf.cameras import OPENGL_TO_OPENCV, Cameras, save_cameras_json
 
 SCENE_NAME = "dynamic-v1"
-SCENE_BOUNDS = np.array([[-1.1, -1.1, -0.45], [1.1, 1.1, 0.3]])
+SCENE_BOUNDS = np.array([[-1.1, -1.1, -0.45], [1.1, 1.1, 0.25]])
 """Tight axis-aligned bounds (min, max) of everything at every time, scene units."""
 CAMERA_RADIUS = 4.0
 """Distance of every camera from the origin, the point they look at (D-NeRF uses about 4)."""
@@ -63,8 +63,8 @@ _PILLAR = _Box((0.55, 0.55, _TOP + 0.3), (0.2, 0.2, 0.3))
 _TURNTABLE = _Cylinder((-0.55, -0.55), 0.42, _TOP, _TOP + 0.12)
 TURNTABLE_STRIPES = 24
 TURNTABLE_TURNS = 0.5
-"""Revolutions of the turntable's stripes over [0, 1] (a quarter stripe period per training frame
-of a 50-frame capture: slow enough that the motion is not ambiguous)."""
+"""Revolutions of the turntable's stripes over [0, 1] (a quarter of a stripe's width per training
+frame of a 50-frame capture: slow enough that the motion is not ambiguous)."""
 _BODY_PATH_CENTER, _BODY_PATH_RADIUS, BODY_RADIUS, BODY_TURNS = (0.55, -0.55, _TOP + 0.25), 0.3, 0.1, 6
 _BODY_TINT = 0.6 * np.array([1.0, 0.55, 0.1])
 _POPPER = _Box((0.0, 0.0, _TOP + 0.22), (0.14, 0.14, 0.22), yaw=math.radians(45.0))

@@ -75,8 +75,12 @@ def test_each_frame_has_its_own_camera_and_the_scene_fits_every_view():
     centres = cams.c2w[:, :3, 3]
     gaps = np.linalg.norm(centres[:, None] - centres[None], axis=-1) + np.eye(len(cams)) * 10
     assert gaps.min() > 0.1  # no two frames share a camera
-    elevation = np.degrees(np.arcsin(centres[:, 2] / D.CAMERA_RADIUS))
-    assert (elevation >= D.ELEVATION_DEG[0] - 1e-9).all() and (elevation <= D.ELEVATION_DEG[1] + 1e-9).all()
+    for seed in (0, 1):  # another seed: another start of the same sequence, the same band
+        c = D.capture_frames(50, 20, 5, 24, 24, seed)[0].c2w[:, :3, 3]
+        assert seed == 0 or np.abs(c - centres).max() > 0.5
+        np.testing.assert_allclose(np.linalg.norm(c, axis=1), D.CAMERA_RADIUS, rtol=1e-12)
+        elevation = np.degrees(np.arcsin(c[:, 2] / D.CAMERA_RADIUS))
+        assert (elevation >= D.ELEVATION_DEG[0] - 1e-9).all() and (elevation <= D.ELEVATION_DEG[1] + 1e-9).all()
     # D-NeRF's box and near / far hold the whole scene
     assert (np.abs(D.SCENE_BOUNDS) <= 1.5).all()
     corners = np.array(np.meshgrid(*D.SCENE_BOUNDS.T, indexing="ij")).reshape(3, -1).T
