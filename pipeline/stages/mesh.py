@@ -55,6 +55,7 @@ from rtrf.mesh import (ColorFn, DecimationUnavailableError, EmptyFieldError, Ful
                        facing_camera, inward_ray_colors, photo_agreement, photo_colors, refine_vertices, save_mesh,
                        vertex_colors)
 from rtrf.model import SceneModel
+from rtrf.rays import Rays
 from rtrf.render import render_segment
 
 from ..cache import TIMINGS
@@ -201,7 +202,7 @@ def run_mesh(train_entry: Path, frame_entry: Path, views_entry: Path, image_entr
     voxel = float(((aabb[1] - aabb[0]) / (res - 1)).max())
 
     def render_fn(o, d, near, far):
-        return render_segment(model.field, o, d, near, far)
+        return render_segment(model.field, Rays.make(o, d, near, far))
 
     views = read_json(views_entry / "views.json")
     train_index = views["train_index"]
