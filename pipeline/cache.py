@@ -50,6 +50,18 @@ def write_manifest(entry: Path, meta: dict) -> dict:
     return manifest
 
 
+def _well_formed(manifest) -> bool:
+    """The structure write_manifest gives: a mapping whose "files" maps each relative path to
+    {"sha256": str, "bytes": int} and whose "digest" is a str."""
+    if not isinstance(manifest, dict) or not isinstance(manifest.get("digest"), str):
+        return False
+    files = manifest.get("files")
+    return isinstance(files, dict) and all(
+        isinstance(info, dict) and isinstance(info.get("sha256"), str)
+        and isinstance(info.get("bytes"), int) and not isinstance(info.get("bytes"), bool)
+        for info in files.values())
+
+
 def verify(entry: Path) -> tuple[dict | None, str]:
     """(manifest, "") when the entry is complete and unmodified, else (None, what is wrong)."""
     path = entry / MANIFEST
@@ -59,9 +71,11 @@ def verify(entry: Path) -> tuple[dict | None, str]:
         return None, "entry has no manifest (partial)"
     try:
         manifest = json.loads(path.read_text())
-        files = manifest["files"]
-    except (ValueError, KeyError):
+    except (ValueError, OSError):   # OSError: unreadable file; ValueError: not JSON, or not UTF-8
         return None, "manifest unreadable"
+    if not _well_formed(manifest):
+        return None, "manifest malformed"
+    files = manifest["files"]
     present = {p.as_posix() for p in tree_files(entry)}
     for rel, info in files.items():
         f = entry / rel

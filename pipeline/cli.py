@@ -11,6 +11,7 @@ from pathlib import Path
 import yaml
 
 from .errors import PipelineError
+from .safe_write import write_text_atomic
 from .stages import STAGE_NAMES
 
 DEFAULT_OUT = "rtrf-out"
@@ -95,8 +96,8 @@ def run_pipeline(source: Path, out: Path, cfg, targets: list[str], force: set[st
     out.mkdir(parents=True, exist_ok=True)
     echo(f"input: {source} ({_describe_input(kind, cfg)})")
     engine = Engine(stages, out, plan, plan.source, echo)
-    results = engine.run(targets, force & names, on_locked=lambda: (out / "config.yaml").write_text(
-        yaml.safe_dump(asdict(cfg), sort_keys=False)))
+    results = engine.run(targets, force & names, on_locked=lambda: write_text_atomic(
+        out / "config.yaml", yaml.safe_dump(asdict(cfg), sort_keys=False)))
     return results
 
 

@@ -204,7 +204,9 @@ def _check(cfg: Config) -> None:
                 "video.frames": cfg.video.frames, "video.fps": cfg.video.fps, "evaluate.every": cfg.evaluate.every,
                 "model.channels": cfg.model.channels, "model.mlp_width": cfg.model.mlp_width,
                 "ingest.video_fps": cfg.ingest.video_fps, "train.depth_rays": cfg.train.depth_rays,
-                "train.depth_sigma": cfg.train.depth_sigma}
+                "train.depth_sigma": cfg.train.depth_sigma, "ingest.max_side": cfg.ingest.max_side,
+                "train.log_every": cfg.train.log_every, "train.eval_every": cfg.train.eval_every,
+                "train.checkpoint_every": cfg.train.checkpoint_every}
     for key, value in positive.items():
         if not 0 < value < math.inf:  # also refuses NaN
             raise PipelineError(f"config key '{key}' must be a positive finite number, got {value}",
@@ -231,6 +233,10 @@ def _check(cfg: Config) -> None:
     if cfg.mesh.smooth < 0:
         raise PipelineError(f"config key 'mesh.smooth' is {cfg.mesh.smooth}",
                             "use 0 (no smoothing) or a number of Taubin passes (default 3)")
+    box = cfg.frame.box_percentiles
+    if len(box) != 2 or not 0 <= box[0] < box[1] <= 100:
+        raise PipelineError(f"config key 'frame.box_percentiles' is {box}",
+                            "give two percentiles [low, high] with 0 <= low < high <= 100 (default [1, 99])")
     if cfg.mesh.resolution < 8:
         raise PipelineError(f"config key 'mesh.resolution' is {cfg.mesh.resolution}", "use at least 8 (default 256)")
     if cfg.mesh.max_faces < 0 or 0 < cfg.mesh.max_faces < 4:

@@ -8,7 +8,6 @@ OUT/<stage> links to the entry the last run used. Each run prints, per stage, `r
 """
 from __future__ import annotations
 
-import errno
 import fcntl
 import importlib.metadata
 import json
@@ -21,9 +20,7 @@ from typing import Callable
 
 from . import cache
 from .errors import PipelineError
-
-DISK_FULL = (errno.ENOSPC, errno.EDQUOT)
-"""OSError numbers reported as a full disk (clear message instead of a traceback)."""
+from .safe_write import DISK_FULL, disk_full_error, write_text_atomic
 
 
 @dataclass
@@ -173,13 +170,7 @@ class Engine:
         return {}
 
     def _save_state(self, state: dict) -> None:
-        tmp = self.out / "state.json.tmp"
-        try:
-            tmp.write_text(json.dumps(state, indent=1, default=str))
-        except BaseException:
-            tmp.unlink(missing_ok=True)   # state.json itself is only ever replaced whole
-            raise
-        tmp.replace(self.out / "state.json")
+        write_text_atomic(self.out / "state.json", json.dumps(state, indent=1, default=str))
 
     def _why(self, name: str, material: dict, problem: str, previous: dict | None, forced: bool) -> str:
         if forced:
@@ -258,9 +249,7 @@ class Engine:
         except BaseException as e:
             shutil.rmtree(tmp, ignore_errors=True)
             if isinstance(e, OSError) and e.errno in DISK_FULL:
-                raise PipelineError(f"{stage.name}: the disk is full ({e.strerror}{f': {e.filename}' if e.filename else ''})",
-                                    f"free space where {self.out} lives and run the same command again: "
-                                    "finished stages and the previous entries are kept") from None
+                raise disk_full_error(e, stage.name, self.out) from None
             raise
         shutil.rmtree(work, ignore_errors=True)
         return manifest

@@ -4,6 +4,7 @@ from __future__ import annotations
 import copy
 import json
 import math
+import os
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -162,6 +163,33 @@ def depth_loss(weights: torch.Tensor, t: torch.Tensor, delta: torch.Tensor, dept
 
 class TrainingDiverged(RuntimeError):
     """Raised after `max_bad_steps` consecutive non-finite steps."""
+
+
+def previous_checkpoint(path: Path) -> Path:
+    """Where `Trainer.save_checkpoint(path)` keeps the checkpoint it replaced: NAME.prev.pt."""
+    path = Path(path)
+    return path.with_name(f"{path.stem}.prev{path.suffix}")
+
+
+CHECKPOINT_KEYS = {"model_args", "model", "optimizer", "state", "generator", "torch_rng"}
+STATE_KEYS = {"step", "elapsed", "lr_since", "lr_mult", "skipped", "l1_weight", "upsample_next", "occupancy_next"}
+
+
+def read_checkpoint(path: Path) -> tuple[dict | None, str]:
+    """(the checkpoint's contents, "") when `path` holds a whole training checkpoint, else (None,
+    what is wrong; "" for a missing file)."""
+    path = Path(path)
+    if not path.exists():
+        return None, ""
+    try:
+        data = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as e:  # noqa: BLE001 - truncated or foreign file: its reason is reported, never raised
+        return None, f"unreadable ({type(e).__name__}: {str(e).splitlines()[0] if str(e) else 'no detail'})"
+    if not isinstance(data, dict) or data.get("format") != CHECKPOINT_FORMAT or not CHECKPOINT_KEYS <= set(data):
+        return None, f"not a training checkpoint ({CHECKPOINT_FORMAT})"
+    if not isinstance(data["state"], dict) or not STATE_KEYS <= set(data["state"]):
+        return None, "incomplete training state"
+    return data, ""
 
 
 def mse_to_psnr(mse: float) -> float:
@@ -398,27 +426,43 @@ class Trainer:
                 "upsample_next": self.upsamples.next_index, "occupancy_next": self.occupancy_updates.next_index}
 
     def save_checkpoint(self, path: Path) -> None:
-        """Model arguments + state_dict, optimiser, schedule position and RNG states; atomic."""
+        """Model arguments + state_dict, optimiser, schedule position and RNG states. Atomic and
+        durable: written to a temporary file, flushed to the disk, then renamed over `path`; the
+        checkpoint it replaces is kept as `previous_checkpoint(path)`, for a resume should the
+        new one be damaged (a power cut before the disk wrote it)."""
         path = Path(path)
         tmp = path.with_suffix(".tmp")
-        torch.save({"format": CHECKPOINT_FORMAT, "model_args": self.model.constructor_args(),
-                    "model": self.model.state_dict(), "optimizer": self.optimizer.state_dict(),
-                    "state": self.state(), "train_config": asdict(self.cfg),
-                    "generator": self.generator.get_state(), "torch_rng": torch.get_rng_state()}, tmp)
-        tmp.replace(path)
-
-    def load_checkpoint(self, path: Path) -> bool:
-        """Resume from `path`; False (and nothing changed) when it is missing or unreadable."""
-        path = Path(path)
-        if not path.exists():
-            return False
         try:
-            data = torch.load(path, map_location="cpu", weights_only=True)
-        except Exception:  # truncated or foreign file: start over rather than crash
-            return False
-        required = {"model_args", "model", "optimizer", "state", "generator", "torch_rng"}
-        if not isinstance(data, dict) or data.get("format") != CHECKPOINT_FORMAT or not required <= set(data):
-            return False
+            with open(tmp, "wb") as f:
+                torch.save({"format": CHECKPOINT_FORMAT, "model_args": self.model.constructor_args(),
+                            "model": self.model.state_dict(), "optimizer": self.optimizer.state_dict(),
+                            "state": self.state(), "train_config": asdict(self.cfg),
+                            "generator": self.generator.get_state(), "torch_rng": torch.get_rng_state()}, f)
+                f.flush()
+                os.fsync(f.fileno())
+        except BaseException:
+            tmp.unlink(missing_ok=True)   # a full disk leaves no half-written file behind
+            raise
+        if path.exists():
+            os.replace(path, previous_checkpoint(path))
+        os.replace(tmp, path)
+
+    def load_checkpoint(self, path: Path, report: Callable[[str], None] | None = None) -> bool:
+        """Resume from `path`, or, when that file is unusable, from `previous_checkpoint(path)`;
+        False (and nothing changed) when neither is usable. `report` gets one line per file that
+        exists but could not be used, saying why."""
+        path = Path(path)
+        for candidate in (path, previous_checkpoint(path)):
+            data, problem = read_checkpoint(candidate)
+            if data is not None:
+                self._apply_checkpoint(data)
+                return True
+            if problem and report is not None:
+                report(f"{candidate.name}: {problem}")
+        return False
+
+    def _apply_checkpoint(self, data: dict) -> None:
+        """Set the model, optimiser, schedule position and RNG states from `read_checkpoint`'s dict."""
         args = data["model_args"]
         self.model.set_resolution(args["resolution"])
         self.model.occupancy.occupied = torch.ones(args["occupancy_resolution"], dtype=torch.bool)
@@ -433,4 +477,3 @@ class Trainer:
         self.optimizer.load_state_dict(data["optimizer"])
         self.generator.set_state(data["generator"])
         torch.set_rng_state(data["torch_rng"])
-        return True

@@ -19,7 +19,7 @@ from pathlib import Path
 from pipeline.errors import PipelineError
 
 from . import blender, colmap, dnerf, llff, nerfstudio, nsvf
-from .base import PosedDataset
+from .base import PosedDataset, check_cameras
 from .colmap import sparse_points
 from .export import export_colmap, export_nerfstudio
 
@@ -62,4 +62,6 @@ def load_posed(path, format: str | None = None, **options) -> PosedDataset:
                 "(COLMAP); for plain photos run the structure-from-motion stage")
     if format not in FORMATS:
         raise PipelineError(f"unknown dataset format '{format}'", f"use one of: {', '.join(FORMATS)}")
-    return FORMATS[format].load(path, **options)
+    dataset = FORMATS[format].load(path, **options)
+    check_cameras(dataset)
+    return dataset

@@ -18,6 +18,7 @@ Conventions (every loader converts to these and nothing downstream converts agai
 from __future__ import annotations
 
 import json
+import math
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -150,6 +151,43 @@ def require(mapping: dict, key: str, where: str, context: str = ""):
     return mapping[key]
 
 
+def number(value, key: str, where, context: str = "") -> float:
+    """`value` (a format file's entry `key`) as a finite float, or a PipelineError naming the key,
+    the file and (optionally) the frame."""
+    ctx = f" in {context}" if context else ""
+    try:
+        x = float(value)
+    except (TypeError, ValueError):
+        raise PipelineError(f"{where}: '{key}'{ctx} is {value!r}, not a number",
+                            f"write '{key}' as a plain number") from None
+    if not math.isfinite(x):
+        raise PipelineError(f"{where}: '{key}'{ctx} is {x}", f"give '{key}' a finite value")
+    return x
+
+
+def field_of_view(value, key: str, where, context: str = "") -> float:
+    """An angle of view in radians, strictly between 0 and pi (a focal length must be finite and positive)."""
+    angle = number(value, key, where, context)
+    if not 0.0 < angle < math.pi:
+        ctx = f" in {context}" if context else ""
+        raise PipelineError(f"{where}: '{key}'{ctx} is {angle}, not an angle of view in (0, pi) radians",
+                            f"give '{key}' in radians (a 50 mm lens on 36 mm film: 0.691)")
+    return angle
+
+
+def check_cameras(ds: "PosedDataset") -> None:
+    """Every frame's focal lengths finite and positive and its principal point finite, else a
+    PipelineError naming the dataset and the frame (a loader's conversion may hide the key)."""
+    c = ds.cameras
+    for i, name in enumerate(ds.names):
+        fx, fy, cx, cy = (float(v[i]) for v in (c.fx, c.fy, c.cx, c.cy))
+        if not (0.0 < fx < math.inf and 0.0 < fy < math.inf and math.isfinite(cx) and math.isfinite(cy)):
+            raise PipelineError(
+                f"{ds.source}: frame {name} has focal lengths fx={fx:g}, fy={fy:g} and principal point "
+                f"cx={cx:g}, cy={cy:g}; focal lengths must be positive and all four finite",
+                "fix the intrinsics of that frame (focal lengths in pixels, e.g. fl_x / fl_y)")
+
+
 def read_json(path: Path) -> dict:
     try:
         data = json.loads(Path(path).read_text())
@@ -185,10 +223,10 @@ def read_numbers(path: Path) -> list[list[float]]:
 
 def image_info(path: Path) -> tuple[int, int, bool, int]:
     """(width, height, has_alpha, exif_orientation) from the file header, without decoding pixels."""
-    from PIL import Image
+    from pipeline.image_files import open_image
 
     try:
-        with Image.open(path) as im:
+        with open_image(path) as im:
             w, h = im.size
             alpha = im.mode in ("RGBA", "LA", "PA") or (im.mode == "P" and "transparency" in im.info)
             orient = 1

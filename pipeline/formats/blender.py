@@ -22,8 +22,8 @@ import numpy as np
 from pipeline.errors import PipelineError
 from rtrf.cameras import OPENGL_TO_OPENCV, Cameras
 
-from .base import (PosedDataset, check_rigid, exif_note, frame_names, image_info, read_json, require,
-                   resolve_image)
+from .base import (PosedDataset, check_rigid, exif_note, field_of_view, frame_names, image_info, number,
+                   read_json, require, resolve_image)
 
 SPLIT_FILES = {"train": "transforms_train.json", "val": "transforms_val.json", "test": "transforms_test.json"}
 NAME = "blender"
@@ -66,7 +66,7 @@ def load_layout(path: Path, fmt: str) -> PosedDataset:
     any_alpha = False
     for split, jpath in files_by_split.items():
         data = read_json(jpath)
-        angle = float(require(data, "camera_angle_x", jpath))
+        angle = field_of_view(require(data, "camera_angle_x", jpath), "camera_angle_x", jpath)
         frames = require(data, "frames", jpath)
         if not isinstance(frames, list):
             raise PipelineError(f"{jpath}: 'frames' must be a list", "fix the file")
@@ -79,7 +79,7 @@ def load_layout(path: Path, fmt: str) -> PosedDataset:
                 skipped.append(f"{split}: {fp}: file missing")
                 continue
             if fmt == "dnerf":
-                t = float(require(fr, "time", jpath, ctx))
+                t = number(require(fr, "time", jpath, ctx), "time", jpath, ctx)
                 if not (-1e-6 <= t <= 1 + 1e-6):
                     raise PipelineError(f"{jpath}: frame {k} ({fp}) has time {t}, expected a value in [0, 1]",
                                         "D-NeRF times are normalised to [0, 1]")

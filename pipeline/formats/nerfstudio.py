@@ -29,8 +29,8 @@ import numpy as np
 from pipeline.errors import PipelineError
 from rtrf.cameras import OPENGL_TO_OPENCV, Cameras
 
-from .base import (PosedDataset, check_rigid, exif_note, fit_intrinsics, frame_names, image_info, read_json,
-                   require, resolve_image)
+from .base import (PosedDataset, check_rigid, exif_note, field_of_view, fit_intrinsics, frame_names, image_info,
+                   number, read_json, require, resolve_image)
 
 NAME = "nerfstudio"
 DIST_KEYS = ("k1", "k2", "k3", "k4", "p1", "p2")
@@ -85,6 +85,10 @@ def load(path: Path) -> PosedDataset:
         def get(key, default=None):
             return fr.get(key, data.get(key, default))
 
+        def num(key, default=None):
+            value = get(key, default)
+            return None if value is None else number(value, key, j, ctx)
+
         c2w = check_rigid(require(fr, "transform_matrix", j, ctx), str(j), f"{k} ({fp})")
         img = resolve_image(base, fp)
         if img is None:
@@ -92,27 +96,32 @@ def load(path: Path) -> PosedDataset:
             continue
         w_img, h_img, alpha, o = image_info(img)
         any_alpha |= alpha
-        ref_w, ref_h = get("w"), get("h")
-        w = float(ref_w) if ref_w is not None else float(w_img)
-        h = float(ref_h) if ref_h is not None else float(h_img)
+        ref_w, ref_h = num("w"), num("h")
+        w = ref_w if ref_w is not None else float(w_img)
+        h = ref_h if ref_h is not None else float(h_img)
         if get("fl_x") is not None:
-            fx = float(get("fl_x"))
-            fy = float(get("fl_y", fx))
+            fx = num("fl_x")
+            fy = num("fl_y", fx)
         elif get("camera_angle_x") is not None:
-            fx = 0.5 * w / math.tan(0.5 * float(get("camera_angle_x")))
-            fy = 0.5 * h / math.tan(0.5 * float(get("camera_angle_y"))) if get("camera_angle_y") is not None else fx
+            fx = 0.5 * w / math.tan(0.5 * field_of_view(get("camera_angle_x"), "camera_angle_x", j, ctx))
+            fy = (0.5 * h / math.tan(0.5 * field_of_view(get("camera_angle_y"), "camera_angle_y", j, ctx))
+                  if get("camera_angle_y") is not None else fx)
             if get("fl_y") is not None:
-                fy = float(get("fl_y"))
+                fy = num("fl_y")
         else:
             raise PipelineError(f"{j}: missing key 'fl_x' (or 'camera_angle_x') in {ctx} and at the top level",
                                 "give the focal length in pixels as fl_x / fl_y, or the field of view as camera_angle_x")
-        cx = float(get("cx", w / 2.0))
-        cy = float(get("cy", h / 2.0))
+        for key, value in (("fl_x", fx), ("fl_y", fy), ("w", w), ("h", h)):
+            if value <= 0:
+                raise PipelineError(f"{j}: '{key}' in {ctx} is {value:g}, it must be positive",
+                                    f"give '{key}' in pixels (above 0)")
+        cx = num("cx", w / 2.0)
+        cy = num("cy", h / 2.0)
         fx, fy, cx, cy = fit_intrinsics(fx, fy, cx, cy, w, h, w_img, h_img, str(img), notes)
-        coeffs = {key: float(get(key, 0.0)) for key in DIST_KEYS}
+        coeffs = {key: num(key, 0.0) for key in DIST_KEYS}
         dists.append(coeffs)
         if "time" in fr:
-            times.append(float(fr["time"]))
+            times.append(number(fr["time"], "time", j, ctx))
         files.append(img)
         orient.append((img, o))
         c2ws.append(c2w @ OPENGL_TO_OPENCV)

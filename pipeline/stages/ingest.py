@@ -2,6 +2,7 @@
 downscale, report rejects."""
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import shutil
@@ -13,8 +14,9 @@ from PIL import Image, ImageOps, UnidentifiedImageError
 from rtrf.cameras import save_cameras_json
 
 from ..errors import PipelineError
-from ..formats import load_posed
+from ..formats import PosedDataset, load_posed
 from ..frames import KeptFrame, extract_sharpest
+from ..image_files import ImageTooLarge, open_image, reduce_decode, to_8bit
 
 PHOTO_EXTENSIONS = {".jpg", ".jpeg", ".png", ".tif", ".tiff", ".bmp", ".webp"}
 TRAJECTORY_FILE = "trajectory.json"
@@ -25,19 +27,21 @@ ingest scale (rtrf.cameras format); written only where the dataset ships one."""
 def _convert(src: Path, dst_dir: Path, stem: str, max_side: int) -> tuple[dict, str]:
     """Open, verify, orient and downscale one photo; returns its record and a digest of its oriented
     full-size pixels, equal for two files that hold the same picture (raises on a bad file)."""
-    with Image.open(src) as probe:
+    with open_image(src) as probe:
         probe.verify()
-    with Image.open(src) as img:
+    with open_image(src) as img:
+        stored = img.size
+        reduce_decode(img, max_side)   # a huge JPEG: decoded at a reduced scale (img.size shrinks)
         img.load()
         exif = img.getexif()
         orientation = int(exif.get(0x0112, 1)) if exif else 1
         oriented = ImageOps.exif_transpose(img)
-        original = oriented.size
-        rgb = oriented.convert("RGB")
+        original = stored[::-1] if orientation in (5, 6, 7, 8) else stored   # those EXIF rotations swap W, H
+        rgb = to_8bit(oriented).convert("RGB")
         digest = hashlib.sha256(repr(rgb.size).encode() + rgb.tobytes()).hexdigest()
-        scale = min(1.0, max_side / max(rgb.size))
+        scale = min(1.0, max_side / max(original))
         if scale < 1.0:
-            rgb = rgb.resize((max(1, round(rgb.width * scale)), max(1, round(rgb.height * scale))),
+            rgb = rgb.resize((max(1, round(original[0] * scale)), max(1, round(original[1] * scale))),
                              Image.Resampling.LANCZOS)
         out = dst_dir / f"{stem}.jpg"
         exif_bytes = oriented.getexif().tobytes() if exif else b""
@@ -67,6 +71,9 @@ def ingest_photos(source: Path, out: Path, max_side: int, min_images: int, log) 
             stem += "_"
         try:
             rec, digest = _convert(f, images_dir, stem, max_side)
+        except ImageTooLarge as e:
+            rejected.append({"file": f.name, "reason": f"too large to read: {e}"})
+            continue
         except (UnidentifiedImageError, OSError, SyntaxError, ValueError) as e:
             rejected.append({"file": f.name, "reason": f"unreadable image ({type(e).__name__}: {e})"})
             continue
@@ -165,11 +172,37 @@ def ingest_video(source: Path, out: Path, fps: float, max_side: int, min_images:
             "skipped": 0}
 
 
+def _readable(ds: PosedDataset, max_side: int) -> tuple[PosedDataset, list[dict]]:
+    """The dataset without the frames whose image does not decode (a loader reads only headers), and
+    a {"file", "reason"} record of each frame left out."""
+    keep, rejected = [], []
+    for i, f in enumerate(ds.files):
+        try:
+            with open_image(f) as img:
+                reduce_decode(img, max_side)
+                img.load()
+            keep.append(i)
+        except (UnidentifiedImageError, OSError, SyntaxError, ValueError) as e:  # ImageTooLarge is a ValueError
+            rejected.append({"file": str(f), "reason": f"unreadable image ({type(e).__name__}: {e})"})
+    if not rejected:
+        return ds, []
+
+    def pick(values: list) -> list:
+        return [values[i] for i in keep]
+
+    return dataclasses.replace(ds, names=pick(ds.names), files=pick(ds.files), cameras=ds.cameras.subset(keep),
+                               split=pick(ds.split), times=None if ds.times is None else ds.times[keep]), rejected
+
+
 def ingest_posed(source: Path, fmt: str, out: Path, max_side: int, min_images: int, log) -> dict:
-    ds = load_posed(source, fmt)
+    ds, rejected = _readable(load_posed(source, fmt), max_side)
+    for r in rejected:
+        log(f"rejected {r['file']}: {r['reason']}; the frame is left out")
     if len(ds) < min_images:
-        raise PipelineError(f"{source}: {len(ds)} posed images, at least {min_images} are needed",
-                            "add frames to the dataset")
+        raise PipelineError(f"{source}: {len(ds)} posed images" + (f" with a readable image ({len(rejected)} "
+                            f"unreadable, first {rejected[0]['file']})" if rejected else "")
+                            + f", at least {min_images} are needed",
+                            "replace the damaged image files" if rejected else "add frames to the dataset")
     images_dir = out / "images"
     images_dir.mkdir()
     files, cams = [], ds.cameras
@@ -180,7 +213,8 @@ def ingest_posed(source: Path, fmt: str, out: Path, max_side: int, min_images: i
         scale = min(1.0, max_side / max(w, h))
         dst = images_dir / (safe + f.suffix.lower())
         if scale < 1.0:
-            with Image.open(f) as img:
+            with open_image(f) as img:
+                reduce_decode(img, max_side)
                 img.resize((round(w * scale), round(h * scale)), Image.Resampling.LANCZOS).save(dst)
         else:
             shutil.copyfile(f, dst)
@@ -200,7 +234,8 @@ def ingest_posed(source: Path, fmt: str, out: Path, max_side: int, min_images: i
     for line in ds.skipped[:5] + ds.notes[:5]:
         log(line)
     summary = {"kind": "posed", "format": ds.format, "images": [{"name": n, "file": f} for n, f in zip(ds.names, files)],
-               "rejected": [], "skipped_entries": ds.skipped, "max_side": max_side}
+               "rejected": rejected, "skipped_entries": ds.skipped, "max_side": max_side}
     (out / "ingest.json").write_text(json.dumps(summary, indent=1))
     log(f"{ds.format} dataset: {len(ds)} posed images ({', '.join(sorted(set(ds.split) - {''})) or 'no split'})")
-    return {"kind": "posed", "format": ds.format, "accepted": len(ds), "skipped": len(ds.skipped)}
+    return {"kind": "posed", "format": ds.format, "accepted": len(ds), "skipped": len(ds.skipped),
+            "rejected": len(rejected)}

@@ -13,7 +13,7 @@ from tqdm import tqdm
 from rtrf.encoding import resolution_for_voxels
 from rtrf.field import FieldConfig
 from rtrf.model import SceneModel, save_model
-from rtrf.trainer import DepthBank, RayBank, TrainConfig, Trainer, TrainingDiverged
+from rtrf.trainer import DepthBank, RayBank, TrainConfig, Trainer, TrainingDiverged, previous_checkpoint
 
 from ..errors import PipelineError
 from .common import background_for, load_views, pick_device, read_json, set_threads
@@ -84,13 +84,15 @@ def run_train(frame_entry: Path, views_entry: Path, image_entry: Path, out: Path
     depth = sparse_depth(frame_entry, train_cams, views["train_index"], np.asarray(scene["aabb"]))
     trainer = Trainer(model, train_cfg, RayBank.from_images(train_cams, images), eval_set, ckpt, append, device,
                       depth)
-    if trainer.load_checkpoint(ckpt):
+    if trainer.load_checkpoint(ckpt, report=lambda line: log(f"checkpoint {line}: not used")):
         log(f"resumed from checkpoint at step {trainer.step}")
-        if log_path.exists():  # drop what the killed run logged after its last checkpoint
-            kept = [line for line in log_path.read_text().splitlines() if json.loads(line)["step"] <= trainer.step]
-            log_path.write_text("".join(line + "\n" for line in kept))
+        # drop what the killed run logged after its last checkpoint
+        kept = [rec for rec in read_log(log_path, log) if rec["step"] <= trainer.step]
+        log_path.write_text("".join(json.dumps(rec) + "\n" for rec in kept))
         append({"step": trainer.step, "wall_s": round(trainer.elapsed, 3), "event": f"resumed at step {trainer.step}"})
     else:
+        if ckpt.exists() or previous_checkpoint(ckpt).exists():
+            log("no usable checkpoint: training starts over from step 0")
         log_path.unlink(missing_ok=True)
     n_params = sum(p.numel() for p in model.parameters())
     limits = ([f"{train_cfg.iters} steps"] if train_cfg.iters > 0 else []) + (
@@ -127,8 +129,8 @@ def run_train(frame_entry: Path, views_entry: Path, image_entry: Path, out: Path
     finally:
         bar.close()
     save_model(out / "model.pt", model, {"step": trainer.step, "elapsed_s": trainer.elapsed})
-    records = [json.loads(line) for line in log_path.read_text().splitlines()]
-    (out / "train_log.jsonl").write_text(log_path.read_text())
+    records = read_log(log_path, log)
+    (out / "train_log.jsonl").write_text("".join(json.dumps(rec) + "\n" for rec in records))
     steps = [r for r in records if "loss" in r]
     last = steps[-1] if steps else {}
     heldout = [r for r in steps if r.get("heldout_psnr") is not None]
@@ -146,6 +148,29 @@ def run_train(frame_entry: Path, views_entry: Path, image_entry: Path, out: Path
     log(f"{trainer.step} steps in {trainer.elapsed:.0f} s (ended by the {limit_text(summary)}), train PSNR {summary['final_train_psnr'] or float('nan'):.2f} dB"
         + (f", held-out PSNR {summary['final_heldout_psnr']:.2f} dB (log subset)" if heldout else ""))
     return {k: summary[k] for k in ("steps", "train_seconds", "final_train_psnr", "final_heldout_psnr", "parameters")}
+
+
+def read_log(path: Path, log) -> list[dict]:
+    """The records of a training log (one JSON object per line, each with "step"), [] when there is
+    none. A line that does not parse (the last one cut short by a full disk or a power cut) is
+    dropped and `log` says which; a damaged log never stops a resume."""
+    if not path.exists():
+        return []
+    records, bad = [], []
+    lines = path.read_bytes().decode("utf-8", errors="replace").splitlines()
+    for k, line in enumerate(lines, 1):
+        try:
+            rec = json.loads(line)
+        except ValueError:
+            rec = None
+        if isinstance(rec, dict) and isinstance(rec.get("step"), int):
+            records.append(rec)
+        elif line.strip():
+            bad.append(k)
+    if bad:
+        where = "its last line" if bad == [len(lines)] else f"line(s) {', '.join(map(str, bad[:10]))}"
+        log(f"{path.name}: {where} of {len(lines)} cut short or damaged (a full disk or power cut?): dropped")
+    return records
 
 
 def limit_text(train: dict) -> str:
