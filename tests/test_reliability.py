@@ -235,3 +235,85 @@ def test_full_disk_writing_the_runs_own_files(blender_capture, tmp_path, helpers
     assert (out / name).read_text() == before
     assert not (out / f"{name}.tmp").is_symlink()
     assert helpers.run_main(argv).code == 0
+
+
+# -- a torn training log or checkpoint (a full disk or a power cut mid-write) ----------------------
+
+ITERS, CHECKPOINT_EVERY, KILL_AT = 30, 10, 25
+LAST, PREVIOUS = 20, 10   # the checkpoints on disk after the kill: the last one and the one before it
+
+
+@pytest.fixture
+def killed(blender_capture, tmp_path, helpers):
+    """A training run (30 steps, checkpoint every 10) interrupted after step 25 (a KeyboardInterrupt
+    raised inside the Trainer): (OUT, argv, the train work folder holding the checkpoints and log)."""
+    import pipeline.stages.train as train_mod
+    from test_end_to_end import TINY
+
+    out = tmp_path / "out"
+    argv = ["run", blender_capture, "--out", out, "--preset", "fast", "--views", "4", "--outputs", "train",
+            "--set", f"train.iters={ITERS}", "--set", f"train.checkpoint_every={CHECKPOINT_EVERY}",
+            "--set", "train.log_every=5"] + TINY
+
+    class KilledTrainer(train_mod.Trainer):
+        def _loss(self, progress):
+            if self.step == KILL_AT:
+                raise KeyboardInterrupt
+            return super()._loss(progress)
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(train_mod, "Trainer", KilledTrainer)
+        assert helpers.run_main(argv).code == 130
+    (work,) = (out / "cache" / ".work").glob("train-*")
+    assert (work / "checkpoint.pt").exists() and (work / "train_log.jsonl").exists()
+    return out, argv, work
+
+
+def resumed_steps(out: Path) -> list[int]:
+    """The steps the committed training log says it resumed at."""
+    records = [json.loads(x) for x in (out / "train" / "train_log.jsonl").read_text().splitlines()]
+    return [r["step"] for r in records if str(r.get("event", "")).startswith("resumed at step")]
+
+
+def test_torn_last_log_line_does_not_stop_the_resume(killed, helpers):
+    """The training log's last line cut in half (a record written partly): the resume drops it, says
+    so, continues from the last checkpoint and finishes; before, json.loads failed on every resume."""
+    out, argv, work = killed
+    log = work / "train_log.jsonl"
+    full = log.read_text()
+    log.write_text(full + full.splitlines()[-1][:17])   # a record cut short, no newline
+    res = helpers.run_main(argv)
+    assert res.code == 0, res.err[-3000:]
+    assert "train_log.jsonl: its last line" in res.out and "dropped" in res.out
+    assert f"resumed from checkpoint at step {LAST}" in res.out and resumed_steps(out) == [LAST]
+    assert json.loads((out / "train" / "train.json").read_text())["steps"] == ITERS
+
+
+def test_torn_checkpoint_falls_back_to_the_previous_one(killed, helpers):
+    """The last checkpoint cut short: the resume names it as unusable and resumes from the one before
+    it (step 10), then finishes; before, training silently started over from step 0."""
+    out, argv, work = killed
+    ckpt = work / "checkpoint.pt"
+    assert (work / "checkpoint.prev.pt").exists()   # kept when the step-20 checkpoint replaced it
+    data = ckpt.read_bytes()
+    ckpt.write_bytes(data[: len(data) // 2])
+    res = helpers.run_main(argv)
+    assert res.code == 0, res.err[-3000:]
+    assert "checkpoint checkpoint.pt: unreadable" in res.out and "not used" in res.out
+    assert f"resumed from checkpoint at step {PREVIOUS}" in res.out and resumed_steps(out) == [PREVIOUS]
+    assert json.loads((out / "train" / "train.json").read_text())["steps"] == ITERS
+
+
+def test_every_checkpoint_torn_starts_over_with_a_message(killed, helpers):
+    """Both checkpoints damaged: the run says neither is usable and that training starts over, and
+    finishes from step 0 (no crash, no record of the killed run kept in the log)."""
+    out, argv, work = killed
+    for name in ("checkpoint.pt", "checkpoint.prev.pt"):
+        (work / name).write_bytes(b"\x00" * 64)
+    res = helpers.run_main(argv)
+    assert res.code == 0, res.err[-3000:]
+    assert "checkpoint checkpoint.pt: unreadable" in res.out and "checkpoint checkpoint.prev.pt: unreadable" in res.out
+    assert "no usable checkpoint: training starts over from step 0" in res.out
+    assert resumed_steps(out) == []
+    records = [json.loads(x) for x in (out / "train" / "train_log.jsonl").read_text().splitlines()]
+    assert [r["step"] for r in records if "loss" in r] == list(range(5, ITERS + 1, 5))

@@ -93,7 +93,8 @@ def build_stages(plan: Plan) -> list[Stage]:
         return {"device": p.config.train.device, "max_side": p.config.train.max_side}
 
     stages = [
-        Stage("ingest", 3, [], ingest_params, ingest,
+        # version 4: 16-bit grey photos scaled to 8 bit (not clipped); a posed dataset's damaged images left out
+        Stage("ingest", 4, [], ingest_params, ingest,
               ["pillow"] + (["opencv-contrib-python-headless"] if plan.kind == "video" else []), hashes_source=True),
     ]
     if sfm:

@@ -172,55 +172,51 @@ def ingest_video(source: Path, out: Path, fps: float, max_side: int, min_images:
             "skipped": 0}
 
 
-def _readable(ds: PosedDataset, max_side: int) -> tuple[PosedDataset, list[dict]]:
-    """The dataset without the frames whose image does not decode (a loader reads only headers), and
-    a {"file", "reason"} record of each frame left out."""
-    keep, rejected = [], []
-    for i, f in enumerate(ds.files):
+def _copy_posed(ds: PosedDataset, images_dir: Path, max_side: int) -> tuple[list[int], list[str], list[float],
+                                                                            list[dict]]:
+    """Decode every image of `ds` (a loader reads only headers) and write it to `images_dir`,
+    downscaled to `max_side`: (indices of the frames written, their files relative to the entry,
+    their scales, a {"file", "reason"} record of each frame whose image does not decode)."""
+    keep, files, scales, rejected = [], [], [], []
+    cams = ds.cameras
+    for i, (name, f) in enumerate(zip(ds.names, ds.files)):
+        w, h = int(cams.width[i]), int(cams.height[i])
+        scale = min(1.0, max_side / max(w, h))
+        dst = images_dir / (name.replace("/", "__") + f.suffix.lower())
         try:
             with open_image(f) as img:
                 reduce_decode(img, max_side)
                 img.load()
-            keep.append(i)
+                if scale < 1.0:
+                    img.resize((round(w * scale), round(h * scale)), Image.Resampling.LANCZOS).save(dst)
         except (UnidentifiedImageError, OSError, SyntaxError, ValueError) as e:  # ImageTooLarge is a ValueError
             rejected.append({"file": str(f), "reason": f"unreadable image ({type(e).__name__}: {e})"})
-    if not rejected:
-        return ds, []
-
-    def pick(values: list) -> list:
-        return [values[i] for i in keep]
-
-    return dataclasses.replace(ds, names=pick(ds.names), files=pick(ds.files), cameras=ds.cameras.subset(keep),
-                               split=pick(ds.split), times=None if ds.times is None else ds.times[keep]), rejected
+            continue
+        if scale == 1.0:
+            shutil.copyfile(f, dst)
+        keep.append(i)
+        files.append(f"images/{dst.name}")
+        scales.append(scale)
+    return keep, files, scales, rejected
 
 
 def ingest_posed(source: Path, fmt: str, out: Path, max_side: int, min_images: int, log) -> dict:
-    ds, rejected = _readable(load_posed(source, fmt), max_side)
+    ds = load_posed(source, fmt)
+    images_dir = out / "images"
+    images_dir.mkdir()
+    keep, files, scales, rejected = _copy_posed(ds, images_dir, max_side)
     for r in rejected:
         log(f"rejected {r['file']}: {r['reason']}; the frame is left out")
-    if len(ds) < min_images:
-        raise PipelineError(f"{source}: {len(ds)} posed images" + (f" with a readable image ({len(rejected)} "
+    if len(keep) < min_images:
+        raise PipelineError(f"{source}: {len(keep)} posed images" + (f" with a readable image ({len(rejected)} "
                             f"unreadable, first {rejected[0]['file']})" if rejected else "")
                             + f", at least {min_images} are needed",
                             "replace the damaged image files" if rejected else "add frames to the dataset")
-    images_dir = out / "images"
-    images_dir.mkdir()
-    files, cams = [], ds.cameras
-    scales = np.ones(len(ds))
-    for i, (name, f) in enumerate(zip(ds.names, ds.files)):
-        safe = name.replace("/", "__")
-        w, h = int(cams.width[i]), int(cams.height[i])
-        scale = min(1.0, max_side / max(w, h))
-        dst = images_dir / (safe + f.suffix.lower())
-        if scale < 1.0:
-            with open_image(f) as img:
-                reduce_decode(img, max_side)
-                img.resize((round(w * scale), round(h * scale)), Image.Resampling.LANCZOS).save(dst)
-        else:
-            shutil.copyfile(f, dst)
-        scales[i] = scale
-        files.append(f"images/{dst.name}")
-    cams = cams.resized(scales)
+    if rejected:
+        ds = dataclasses.replace(ds, names=[ds.names[i] for i in keep], files=[ds.files[i] for i in keep],
+                                 cameras=ds.cameras.subset(keep), split=[ds.split[i] for i in keep],
+                                 times=None if ds.times is None else ds.times[keep])
+    cams = ds.cameras.resized(np.array(scales))
     extra = {"format": ds.format, "split": ds.split, "background": ds.background,
              "aabb": None if ds.aabb is None else ds.aabb.tolist(), "near_far": ds.near_far,
              "times": None if ds.times is None else ds.times.tolist(),
