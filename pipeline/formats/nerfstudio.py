@@ -60,6 +60,36 @@ def _norm(p: str) -> str:
     return os.path.normpath(p).replace("\\", "/")
 
 
+def _intrinsics(get, w_img: int, h_img: int, where: Path, ctx: str) -> tuple[float, ...]:
+    """(fx, fy, cx, cy, w, h) of one frame as the file gives them (`get(key, default)`: the frame's
+    own key, else the file's), for the reference size w x h (the stored image's when not given);
+    every value a finite number, focal lengths and sizes positive, else a PipelineError naming the key."""
+    def num(key, default=None):
+        value = get(key, default)
+        return None if value is None else number(value, key, where, ctx)
+
+    ref_w, ref_h = num("w"), num("h")
+    w = ref_w if ref_w is not None else float(w_img)
+    h = ref_h if ref_h is not None else float(h_img)
+    if get("fl_x") is not None:
+        fx = num("fl_x")
+        fy = num("fl_y", fx)
+    elif get("camera_angle_x") is not None:
+        fx = 0.5 * w / math.tan(0.5 * field_of_view(get("camera_angle_x"), "camera_angle_x", where, ctx))
+        fy = (0.5 * h / math.tan(0.5 * field_of_view(get("camera_angle_y"), "camera_angle_y", where, ctx))
+              if get("camera_angle_y") is not None else fx)
+        if get("fl_y") is not None:
+            fy = num("fl_y")
+    else:
+        raise PipelineError(f"{where}: missing key 'fl_x' (or 'camera_angle_x') in {ctx} and at the top level",
+                            "give the focal length in pixels as fl_x / fl_y, or the field of view as camera_angle_x")
+    for key, value in (("fl_x", fx), ("fl_y", fy), ("w", w), ("h", h)):
+        if value <= 0:
+            raise PipelineError(f"{where}: '{key}' in {ctx} is {value:g}, it must be positive",
+                                f"give '{key}' in pixels (above 0)")
+    return fx, fy, num("cx", w / 2.0), num("cy", h / 2.0), w, h
+
+
 def load(path: Path) -> PosedDataset:
     j = json_path(path)
     if j is None:
@@ -85,10 +115,6 @@ def load(path: Path) -> PosedDataset:
         def get(key, default=None):
             return fr.get(key, data.get(key, default))
 
-        def num(key, default=None):
-            value = get(key, default)
-            return None if value is None else number(value, key, j, ctx)
-
         c2w = check_rigid(require(fr, "transform_matrix", j, ctx), str(j), f"{k} ({fp})")
         img = resolve_image(base, fp)
         if img is None:
@@ -96,29 +122,9 @@ def load(path: Path) -> PosedDataset:
             continue
         w_img, h_img, alpha, o = image_info(img)
         any_alpha |= alpha
-        ref_w, ref_h = num("w"), num("h")
-        w = ref_w if ref_w is not None else float(w_img)
-        h = ref_h if ref_h is not None else float(h_img)
-        if get("fl_x") is not None:
-            fx = num("fl_x")
-            fy = num("fl_y", fx)
-        elif get("camera_angle_x") is not None:
-            fx = 0.5 * w / math.tan(0.5 * field_of_view(get("camera_angle_x"), "camera_angle_x", j, ctx))
-            fy = (0.5 * h / math.tan(0.5 * field_of_view(get("camera_angle_y"), "camera_angle_y", j, ctx))
-                  if get("camera_angle_y") is not None else fx)
-            if get("fl_y") is not None:
-                fy = num("fl_y")
-        else:
-            raise PipelineError(f"{j}: missing key 'fl_x' (or 'camera_angle_x') in {ctx} and at the top level",
-                                "give the focal length in pixels as fl_x / fl_y, or the field of view as camera_angle_x")
-        for key, value in (("fl_x", fx), ("fl_y", fy), ("w", w), ("h", h)):
-            if value <= 0:
-                raise PipelineError(f"{j}: '{key}' in {ctx} is {value:g}, it must be positive",
-                                    f"give '{key}' in pixels (above 0)")
-        cx = num("cx", w / 2.0)
-        cy = num("cy", h / 2.0)
+        fx, fy, cx, cy, w, h = _intrinsics(get, w_img, h_img, j, ctx)
         fx, fy, cx, cy = fit_intrinsics(fx, fy, cx, cy, w, h, w_img, h_img, str(img), notes)
-        coeffs = {key: num(key, 0.0) for key in DIST_KEYS}
+        coeffs = {key: number(get(key, 0.0), key, j, ctx) for key in DIST_KEYS}
         dists.append(coeffs)
         if "time" in fr:
             times.append(number(fr["time"], "time", j, ctx))
