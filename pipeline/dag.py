@@ -104,7 +104,7 @@ def claim_output_folder(out: Path, flag: str = "--out") -> None:
     out.mkdir(parents=True, exist_ok=True)
     marker = out / OUTPUT_MARKER
     if not marker.exists():
-        marker.write_text("made by rtrf-pipeline: cache/, the stage links and state.json are its own\n")
+        write_text_atomic(marker, "made by rtrf-pipeline: cache/, the stage links and state.json are its own\n")
 
 
 class OutputLock:
