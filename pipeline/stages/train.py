@@ -84,16 +84,7 @@ def run_train(frame_entry: Path, views_entry: Path, image_entry: Path, out: Path
     depth = sparse_depth(frame_entry, train_cams, views["train_index"], np.asarray(scene["aabb"]))
     trainer = Trainer(model, train_cfg, RayBank.from_images(train_cams, images), eval_set, ckpt, append, device,
                       depth)
-    if trainer.load_checkpoint(ckpt, report=lambda line: log(f"checkpoint {line}: not used")):
-        log(f"resumed from checkpoint at step {trainer.step}")
-        # drop what the killed run logged after its last checkpoint
-        kept = [rec for rec in read_log(log_path, log) if rec["step"] <= trainer.step]
-        log_path.write_text("".join(json.dumps(rec) + "\n" for rec in kept))
-        append({"step": trainer.step, "wall_s": round(trainer.elapsed, 3), "event": f"resumed at step {trainer.step}"})
-    else:
-        if ckpt.exists() or previous_checkpoint(ckpt).exists():
-            log("no usable checkpoint: training starts over from step 0")
-        log_path.unlink(missing_ok=True)
+    resume(trainer, ckpt, log_path, append, log)
     n_params = sum(p.numel() for p in model.parameters())
     limits = ([f"{train_cfg.iters} steps"] if train_cfg.iters > 0 else []) + (
         [f"{train_cfg.time_budget_s:.0f} s of training"] if train_cfg.time_budget_s > 0 else [])
@@ -107,20 +98,7 @@ def run_train(frame_entry: Path, views_entry: Path, image_entry: Path, out: Path
             f"weight {train_cfg.depth_weight:g}")
     if random_bg:
         log(f"training background: a random colour per ray (masked images; evaluation over {background})")
-    by_steps = train_cfg.time_budget_s <= 0   # the bar counts steps, else thousandths of the schedule
-    total = train_cfg.iters if by_steps else 1000
-    bar = tqdm(total=total, initial=int(trainer.progress() * total), desc="train", unit="step" if by_steps else "‰",
-               dynamic_ncols=True, mininterval=1.0)
-
-    def progress(tr: Trainer, rec: dict) -> None:
-        bar.n = int(tr.progress() * total)
-        post = {"loss": f"{rec['loss']:.4f}" if rec["loss"] else "-", "psnr": f"{rec['psnr']:.2f}" if rec["psnr"] else "-",
-                "rays/s": f"{rec['rays_per_s']:.0f}"}
-        if rec.get("heldout_psnr"):
-            post["heldout"] = f"{rec['heldout_psnr']:.2f}"
-        bar.set_postfix(post)
-        bar.refresh()
-
+    bar, progress = progress_bar(trainer)
     t0 = time.time()
     try:
         trainer.train(progress)
@@ -148,6 +126,43 @@ def run_train(frame_entry: Path, views_entry: Path, image_entry: Path, out: Path
     log(f"{trainer.step} steps in {trainer.elapsed:.0f} s (ended by the {limit_text(summary)}), train PSNR {summary['final_train_psnr'] or float('nan'):.2f} dB"
         + (f", held-out PSNR {summary['final_heldout_psnr']:.2f} dB (log subset)" if heldout else ""))
     return {k: summary[k] for k in ("steps", "train_seconds", "final_train_psnr", "final_heldout_psnr", "parameters")}
+
+
+def resume(trainer: Trainer, ckpt: Path, log_path: Path, append, log) -> None:
+    """Resume `trainer` from its checkpoint (or the one before it) and cut the log back to the
+    checkpoint's step, marking the resume; with no usable checkpoint, start over (and say why
+    when there was one)."""
+    if trainer.load_checkpoint(ckpt, report=lambda line: log(f"checkpoint {line}: not used")):
+        log(f"resumed from checkpoint at step {trainer.step}")
+        # drop what the killed run logged after its last checkpoint
+        kept = [rec for rec in read_log(log_path, log) if rec["step"] <= trainer.step]
+        log_path.write_text("".join(json.dumps(rec) + "\n" for rec in kept))
+        append({"step": trainer.step, "wall_s": round(trainer.elapsed, 3), "event": f"resumed at step {trainer.step}"})
+        return
+    if ckpt.exists() or previous_checkpoint(ckpt).exists():
+        log("no usable checkpoint: training starts over from step 0")
+    log_path.unlink(missing_ok=True)
+
+
+def progress_bar(trainer: Trainer):
+    """(a tqdm bar, the Trainer's progress_bar callback updating it): steps under a step limit,
+    thousandths of the schedule under a time budget."""
+    cfg = trainer.cfg
+    by_steps = cfg.time_budget_s <= 0
+    total = cfg.iters if by_steps else 1000
+    bar = tqdm(total=total, initial=int(trainer.progress() * total), desc="train", unit="step" if by_steps else "‰",
+               dynamic_ncols=True, mininterval=1.0)
+
+    def progress(tr: Trainer, rec: dict) -> None:
+        bar.n = int(tr.progress() * total)
+        post = {"loss": f"{rec['loss']:.4f}" if rec["loss"] else "-", "psnr": f"{rec['psnr']:.2f}" if rec["psnr"] else "-",
+                "rays/s": f"{rec['rays_per_s']:.0f}"}
+        if rec.get("heldout_psnr"):
+            post["heldout"] = f"{rec['heldout_psnr']:.2f}"
+        bar.set_postfix(post)
+        bar.refresh()
+
+    return bar, progress
 
 
 def read_log(path: Path, log) -> list[dict]:
