@@ -1,7 +1,7 @@
 """How far a run's rendered surface lies from the procedural capture's true surface:
 `python benchmarks/depth_accuracy.py RUN CAPTURE` (RUN: a run's output folder, CAPTURE: the folder
 `make_capture` wrote). Renders the training views and every 4th held-out view at 100 px
-(`pipeline.stages.mesh.render_depth`: one point per pixel with opacity above 0.5, at its median
+(`rtrf.mesh.render_depth`: one point per pixel with opacity above 0.5, at its median
 depth), maps the points onto the true frame (`mesh_accuracy.to_true_frame`) and prints, per set,
 the number of opaque pixels and their distance to the true surface (fractions of the box diagonal)."""
 import json
@@ -16,7 +16,7 @@ from scipy.spatial import cKDTree
 from benchmarks.mesh_accuracy import normalized_to_capture, to_true_frame
 from pipeline.stages.common import load_trained, read_json
 from pipeline.stages.frame import load_scene
-from pipeline.stages.mesh import render_depth
+from rtrf.mesh import render_depth
 
 
 def main(run: Path, cap: Path) -> dict:

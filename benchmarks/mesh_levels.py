@@ -17,9 +17,8 @@ from benchmarks.mesh_accuracy import normalized_to_capture, to_true_frame
 from pipeline.config import MeshConfig
 from pipeline.stages.common import load_trained, read_json
 from pipeline.stages.frame import load_scene
-from pipeline.stages.mesh import PHOTO_DEPTH_TOLERANCE, occupied_density, render_depth
-from rtrf.mesh import (CALIBRATION_RESOLUTION, density_grid, density_to_alpha_, fscore, grid_predicate, grid_spacing,
-                       level_surface)
+from rtrf.mesh import (CALIBRATION_RESOLUTION, PHOTO_DEPTH_TOLERANCE, density_grid, density_to_alpha_, fscore,
+                       grid_predicate, grid_spacing, level_surface, occupied_density, render_depth)
 
 
 def main(run: Path, cap: Path, res: int, levels: list[float]) -> None:

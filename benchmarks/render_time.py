@@ -9,8 +9,8 @@ from pathlib import Path
 
 import torch
 
-from pipeline.stages.common import views_at
 from pipeline.stages.frame import load_scene
+from rtrf.cameras import views_at
 from rtrf.model import load_model
 from rtrf.render import render_rays
 

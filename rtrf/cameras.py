@@ -141,6 +141,12 @@ class Cameras:
                        np.array([it.get("far", np.inf) for it in items]))
 
 
+def views_at(cams: Cameras, index: list[int], max_side: int) -> Cameras:
+    """Cameras `index` resized so that each image's longest side is at most `max_side` pixels."""
+    sub = cams.subset(index)
+    return sub.resized(np.minimum(1.0, max_side / np.maximum(sub.width, sub.height)))
+
+
 def save_cameras_json(path: Path, names: list[str], cameras: Cameras, files: list[str] | None = None,
                       extra: dict | None = None) -> None:
     """Write the project's camera file: {"frames": [{"name", "file", width, height, fx, fy, cx, cy, c2w}]}."""

@@ -6,11 +6,13 @@ import pytest
 import torch
 import trimesh
 
-from rtrf.mesh import (FALLBACK_LEVEL, DecimationUnavailableError, EmptyFieldError, FullFieldError, MeshResult,
-                       choose_level, decimation_available, density_grid, extract_mesh, fscore, grid_spacing,
-                       enclosed_unseen, facing_camera, fill_interior_, grid_predicate, interior, inward_ray_colors,
-                       photo_agreement, photo_colors, photo_disagreement, point_fscore, refine_vertices, save_mesh)
-from rtrf.mesh import REFINE_MAX_TURN_DEG, _pool_rings, _ring_median, _unfold, best_offsets
+from rtrf.mesh import (FALLBACK_LEVEL, DecimationUnavailableError, EmptyFieldError, FullFieldError, MeshOptions,
+                       MeshResult, ViewEvidence, choose_level, decimation_available, density_grid, extract_mesh,
+                       fscore, grid_spacing, enclosed_unseen, facing_camera, fill_interior_, grid_predicate, interior,
+                       inward_ray_colors, photo_agreement, photo_colors, photo_disagreement, point_fscore,
+                       refine_vertices, save_mesh)
+from rtrf.mesh import REFINE_MAX_TURN_DEG, best_offsets
+from rtrf.mesh.refine import _pool_rings, _ring_median, _unfold
 
 R_SPHERE = 0.5
 BOX = torch.tensor([[-0.55, -0.55, -0.55], [0.55, 0.55, 0.55]])
@@ -26,7 +28,7 @@ def position_color(p: torch.Tensor, d: torch.Tensor) -> torch.Tensor:
 
 @pytest.fixture(scope="module")
 def sphere() -> MeshResult:
-    return extract_mesh(sphere_density, position_color, BOX, resolution=128)
+    return extract_mesh(sphere_density, position_color, BOX, MeshOptions(resolution=128))
 
 
 def test_density_grid_vertices_and_chunking():
@@ -77,11 +79,11 @@ def test_level_on_alpha_uses_cell_diagonal_step():
     def f(p):
         return sigma_at_level * torch.exp(-(p.norm(dim=-1) - 0.4) / 0.05)
 
-    out = extract_mesh(f, None, box, resolution=res)
+    out = extract_mesh(f, None, box, MeshOptions(resolution=res))
     assert out.mesh.volume == pytest.approx(4 / 3 * math.pi * 0.4 ** 3, rel=0.02)
     assert np.all(out.mesh.visual.vertex_colors == [200, 200, 200, 255])
     # an explicit, 10x larger step moves the surface outwards
-    bigger = extract_mesh(f, None, box, resolution=res, step=10 * step)
+    bigger = extract_mesh(f, None, box, MeshOptions(resolution=res, step=10 * step))
     assert bigger.mesh.volume > 1.3 * out.mesh.volume
 
 
@@ -93,18 +95,18 @@ def test_floater_removed():
         inside = (p.norm(dim=-1) < R_SPHERE) | ((p - blob).norm(dim=-1) < 0.04)
         return torch.where(inside, 1e3, 0.0)
 
-    out = extract_mesh(f, None, box, resolution=48)
+    out = extract_mesh(f, None, box, MeshOptions(resolution=48))
     assert out.stats["components_kept"] == 1 and out.stats["components_dropped"] == 1
     assert out.stats["faces_dropped"] > 0
     assert np.linalg.norm(out.mesh.vertices, axis=1).max() < 0.6
-    kept_all = extract_mesh(f, None, box, resolution=48, min_component_fraction=0.0)
+    kept_all = extract_mesh(f, None, box, MeshOptions(resolution=48, min_component_fraction=0.0))
     assert kept_all.stats["components_kept"] == 2
 
 
 def test_floater_removal_matches_trimesh_split():
     """The vertex-graph components agree with trimesh's face-adjacency split: same components
     kept, same faces, the kept mesh's vertices exactly those its faces use."""
-    from rtrf.mesh import _drop_floaters
+    from rtrf.mesh.surface import _drop_floaters
 
     parts = [trimesh.creation.icosphere(subdivisions=s, radius=0.1).apply_translation([i, 0, 0])
              for i, s in enumerate([3, 1, 2, 0, 1])]
@@ -135,9 +137,10 @@ def test_level_chosen_from_surface_points_skips_the_fog():
     g = torch.Generator().manual_seed(0)
     points = torch.nn.functional.normalize(torch.randn(4000, 3, generator=g), dim=-1) * R_SPHERE
     cell = 2.0 / 47
-    fixed = extract_mesh(foggy_sphere, None, box, resolution=48)
+    fixed = extract_mesh(foggy_sphere, None, box, MeshOptions(resolution=48))
     assert np.abs(np.linalg.norm(fixed.mesh.vertices, axis=1) - 0.9).max() < 2 * cell
-    chosen = extract_mesh(foggy_sphere, None, box, resolution=48, level_alpha=None, surface_points=points.numpy())
+    chosen = extract_mesh(foggy_sphere, None, box, MeshOptions(resolution=48, level_alpha=None),
+                          ViewEvidence(surface_points=points.numpy()))
     assert np.abs(np.linalg.norm(chosen.mesh.vertices, axis=1) - R_SPHERE).max() < 2 * cell
     cal = chosen.stats["level_calibration"]
     fog_alpha = 1 - math.exp(-1.0 * chosen.stats["step"])
@@ -148,7 +151,8 @@ def test_level_chosen_from_surface_points_skips_the_fog():
 
 
 def test_level_falls_back_without_surface_points():
-    out = extract_mesh(sphere_density, None, BOX, resolution=16, level_alpha=None, surface_points=np.zeros((0, 3)))
+    out = extract_mesh(sphere_density, None, BOX, MeshOptions(resolution=16, level_alpha=None),
+                       ViewEvidence(surface_points=np.zeros((0, 3))))
     assert out.stats["level"] == FALLBACK_LEVEL and out.stats["level_calibration"] is None
 
 
@@ -166,9 +170,9 @@ def test_choose_level_meshes_a_coarse_grid_on_fine_ones():
 
 def test_empty_and_full_fields_raise_clear_errors():
     with pytest.raises(EmptyFieldError, match=r"largest alpha .* is 0.*level 0\.005"):
-        extract_mesh(lambda p: torch.zeros(len(p)), None, BOX, resolution=8)
+        extract_mesh(lambda p: torch.zeros(len(p)), None, BOX, MeshOptions(resolution=8))
     with pytest.raises(FullFieldError, match=r"smallest alpha .* is 1.*level 0\.005"):
-        extract_mesh(lambda p: torch.full((len(p),), 1e4), None, BOX, resolution=8)
+        extract_mesh(lambda p: torch.full((len(p),), 1e4), None, BOX, MeshOptions(resolution=8))
     assert issubclass(EmptyFieldError, ValueError) and issubclass(FullFieldError, ValueError)
 
 
@@ -190,8 +194,8 @@ def test_max_faces_decimates_a_sphere_within_budget_and_recolours():
     the face counts before and after."""
     res, budget = 64, 2000
     voxel = float(grid_spacing(BOX, res).max())
-    full = extract_mesh(smooth_sphere_density(res), position_color, BOX, resolution=res)
-    out = extract_mesh(smooth_sphere_density(res), position_color, BOX, resolution=res, max_faces=budget)
+    full = extract_mesh(smooth_sphere_density(res), position_color, BOX, MeshOptions(resolution=res))
+    out = extract_mesh(smooth_sphere_density(res), position_color, BOX, MeshOptions(resolution=res, max_faces=budget))
     mesh, stats = out.mesh, out.stats
     assert len(full.mesh.faces) > 4 * budget
     assert 0.5 * budget <= len(mesh.faces) <= budget
@@ -218,7 +222,7 @@ def test_max_faces_on_a_voxel_staircase_goes_through_smoothing():
     cannot take down to the budget; the Taubin fallback does, and stays on the sphere."""
     res, budget = 32, 500
     voxel = float(grid_spacing(BOX, res).max())
-    out = extract_mesh(sphere_density, position_color, BOX, resolution=res, max_faces=budget)
+    out = extract_mesh(sphere_density, position_color, BOX, MeshOptions(resolution=res, max_faces=budget))
     assert len(out.mesh.faces) <= budget and out.stats["decimated"]
     assert out.stats["decimation"]["smoothed"] and out.stats["decimation"]["within_budget"]
     assert out.mesh.is_watertight and out.mesh.volume > 0
@@ -230,26 +234,26 @@ def test_max_faces_on_a_voxel_staircase_goes_through_smoothing():
 def test_max_faces_zero_or_above_the_count_leaves_the_mesh_untouched():
     """max_faces=0 means no decimation (the mesh equals the one without a budget); a budget above
     the face count keeps every face and says so."""
-    base = extract_mesh(sphere_density, position_color, BOX, resolution=24)
-    zero = extract_mesh(sphere_density, position_color, BOX, resolution=24, max_faces=0)
+    base = extract_mesh(sphere_density, position_color, BOX, MeshOptions(resolution=24))
+    zero = extract_mesh(sphere_density, position_color, BOX, MeshOptions(resolution=24, max_faces=0))
     assert np.array_equal(zero.mesh.vertices, base.mesh.vertices) and np.array_equal(zero.mesh.faces, base.mesh.faces)
     assert np.array_equal(zero.mesh.visual.vertex_colors, base.mesh.visual.vertex_colors)
     assert zero.stats["decimation"] is None and not zero.stats["decimated"]
     if decimation_available():
-        big = extract_mesh(sphere_density, position_color, BOX, resolution=24, max_faces=10 ** 6)
+        big = extract_mesh(sphere_density, position_color, BOX, MeshOptions(resolution=24, max_faces=10 ** 6))
         assert np.array_equal(big.mesh.faces, base.mesh.faces) and not big.stats["decimated"]
         n = len(base.mesh.faces)
         assert big.stats["decimation"] == {"max_faces": 10 ** 6, "faces_before": n, "faces_after": n,
                                            "smoothed": False, "within_budget": True}
     with pytest.raises(ValueError, match="at least 4"):
-        extract_mesh(sphere_density, None, BOX, resolution=24, max_faces=3)
+        extract_mesh(sphere_density, None, BOX, MeshOptions(resolution=24, max_faces=3))
 
 
 def test_max_faces_without_the_backend_fails_up_front(monkeypatch):
     """Without fast-simplification a budget fails before the field is sampled, naming the package."""
-    import rtrf.mesh
+    import rtrf.mesh.export
 
-    monkeypatch.setattr(rtrf.mesh, "decimation_available", lambda: False)
+    monkeypatch.setattr(rtrf.mesh.export, "decimation_available", lambda: False)
     calls = []
 
     def density(p):
@@ -257,9 +261,9 @@ def test_max_faces_without_the_backend_fails_up_front(monkeypatch):
         return sphere_density(p)
 
     with pytest.raises(DecimationUnavailableError, match="fast-simplification"):
-        extract_mesh(density, None, BOX, resolution=24, max_faces=500)
+        extract_mesh(density, None, BOX, MeshOptions(resolution=24, max_faces=500))
     assert calls == []
-    extract_mesh(density, None, BOX, resolution=24, max_faces=0)  # no budget, no backend needed
+    extract_mesh(density, None, BOX, MeshOptions(resolution=24, max_faces=0))  # no budget, no backend needed
 
 
 def _stage_params(*overrides):
@@ -287,6 +291,7 @@ def test_mesh_stage_passes_the_budget_and_reports_a_missing_backend(monkeypatch,
     import json
 
     import pipeline.stages.mesh as stage
+    import rtrf.mesh.trained as trained
     from pipeline.errors import PipelineError
 
     class Model:
@@ -301,17 +306,17 @@ def test_mesh_stage_passes_the_budget_and_reports_a_missing_backend(monkeypatch,
     monkeypatch.setattr(stage, "load_trained", lambda entry, device: (Model(), None))
     passed = {}
 
-    def fake_extract(density, color_fn, aabb, res, level, min_component_fraction, max_faces, device,
-                     surface_points, checkable, fill_radius, free_points, seen):
+    def fake_extract(density, color_fn, aabb, options, views, device):
+        max_faces = options.max_faces
         passed["max_faces"] = max_faces
         if max_faces is None:
-            return extract_mesh(sphere_density, None, BOX, resolution=16)
+            return extract_mesh(sphere_density, None, BOX, MeshOptions(resolution=16))
         if not decimation_available():
             raise DecimationUnavailableError("max_faces needs fast-simplification")
-        return extract_mesh(sphere_density, None, BOX, resolution=16, max_faces=max_faces)
+        return extract_mesh(sphere_density, None, BOX, MeshOptions(resolution=16, max_faces=max_faces))
 
-    monkeypatch.setattr(stage, "extract_mesh", fake_extract)
-    monkeypatch.setattr(stage, "color_vertices", lambda mesh, *a: {"from_photos": 0, "from_field": len(mesh.vertices)})
+    monkeypatch.setattr(trained, "extract_mesh", fake_extract)
+    monkeypatch.setattr(trained, "color_vertices", lambda mesh, *a: {"from_photos": 0, "from_field": len(mesh.vertices)})
     params = {"device": "cpu", "resolution": 16, "level_alpha": 0.005, "min_component_fraction": 0.02,
               "fill_radius": 0.0, "frame": "normalized", "max_faces": 0, "colors": "field", "refine": 0.0, "smooth": 0}
     logs = []
@@ -323,7 +328,7 @@ def test_mesh_stage_passes_the_budget_and_reports_a_missing_backend(monkeypatch,
         dec = json.loads((tmp_path / "mesh.json").read_text())["decimation"]
         assert passed["max_faces"] == 100 and dec["max_faces"] == 100 and dec["faces_after"] <= 100
         assert any(line.startswith("decimation to at most 100 faces") for line in logs)
-    monkeypatch.setattr(stage, "extract_mesh", lambda *a, **k: (_ for _ in ()).throw(
+    monkeypatch.setattr(trained, "extract_mesh", lambda *a, **k: (_ for _ in ()).throw(
         DecimationUnavailableError("max_faces needs fast-simplification")))
     with pytest.raises(PipelineError, match="fast-simplification"):
         stage.run_mesh(tmp_path, tmp_path, tmp_path, tmp_path, tmp_path, dict(params, max_faces=100), logs.append)
@@ -356,7 +361,7 @@ def test_inward_ray_colors_builds_rays_in_chunks():
         return torch.full((len(origins), 3), 0.5)
 
     out = extract_mesh(sphere_density, lambda p, d: inward_ray_colors(render_colour, p, -d, 0.05, 0.1), BOX,
-                       resolution=24)
+                       MeshOptions(resolution=24))
     assert min(s[0] for s in seen) > R_SPHERE
     assert max(s[1] for s in seen) < 0
     assert np.all(out.mesh.visual.vertex_colors[:, :3] == 128)
@@ -521,9 +526,9 @@ def test_mesh_of_a_hollow_shell_is_its_outer_surface_only():
         return torch.where((r > 0.4) & (r < R_SPHERE) & ~hole, 1e3, 0.0)
 
     voxel = float(grid_spacing(BOX, 64).max())
-    plain = extract_mesh(shell, None, BOX, resolution=64).mesh
+    plain = extract_mesh(shell, None, BOX, MeshOptions(resolution=64)).mesh
     assert np.mean(np.linalg.norm(plain.vertices, axis=1) < 0.45) > 0.3       # the inner wall
-    filled = extract_mesh(shell, None, BOX, resolution=64, fill_radius=3 * voxel)
+    filled = extract_mesh(shell, None, BOX, MeshOptions(resolution=64, fill_radius=3 * voxel))
     radius = np.linalg.norm(filled.mesh.vertices, axis=1)
     assert np.all(np.abs(radius - R_SPHERE) <= 2 * voxel)
     assert filled.mesh.volume == pytest.approx(4 / 3 * math.pi * R_SPHERE ** 3, rel=0.05)
@@ -548,11 +553,11 @@ def test_mesh_of_a_hollow_ball_with_a_wide_hole_is_its_outer_surface_given_what_
 
     alpha = density_to_alpha_(density_grid(holed_ball, BOX, 64), step)
     assert FILL_LEVEL < float(np.median(alpha[alpha < 0.5][alpha[alpha < 0.5] > 0])) < 0.5
-    kwargs = dict(resolution=64, level_alpha=0.5, fill_radius=3 * voxel)
-    plain = extract_mesh(holed_ball, None, BOX, **kwargs).mesh
+    options = MeshOptions(resolution=64, level_alpha=0.5, fill_radius=3 * voxel)
+    plain = extract_mesh(holed_ball, None, BOX, options).mesh
     assert np.mean(np.linalg.norm(plain.vertices, axis=1) < 0.45) > 0.3       # the inner wall
     seen = lambda p: np.linalg.norm(p, axis=1) > R_SPHERE + voxel
-    filled = extract_mesh(holed_ball, None, BOX, seen=seen, **kwargs)
+    filled = extract_mesh(holed_ball, None, BOX, options, ViewEvidence(seen=seen))
     assert np.all(np.abs(np.linalg.norm(filled.mesh.vertices, axis=1) - R_SPHERE) <= 2 * voxel)
     assert filled.mesh.volume == pytest.approx(4 / 3 * math.pi * R_SPHERE ** 3, rel=0.05)
 
@@ -573,7 +578,7 @@ def test_rendered_views_check_what_the_views_see():
     sky can be checked; one behind the wall, behind the camera or outside the image cannot."""
     from rtrf.camera_paths import look_at
     from rtrf.cameras import Cameras
-    from pipeline.stages.mesh import render_depth
+    from rtrf.mesh import render_depth
 
     cams = Cameras(look_at((0.0, 0.0, 0.0), (0.0, 0.0, 1.0), (0.0, -1.0, 0.0))[None], 20.0, 20.0, 10.0, 10.0, 20, 20)
 
@@ -603,9 +608,9 @@ def test_a_box_full_but_for_an_enclosed_pocket_has_no_surface_once_filled():
     def pocket(p):
         return torch.where(p.norm(dim=-1) < 0.2, 0.0, 1e3)
 
-    assert len(extract_mesh(pocket, None, BOX, resolution=24, level_alpha=0.5).mesh.faces) > 0
+    assert len(extract_mesh(pocket, None, BOX, MeshOptions(resolution=24, level_alpha=0.5)).mesh.faces) > 0
     with pytest.raises(FullFieldError, match="enclosed"):
-        extract_mesh(pocket, None, BOX, resolution=24, level_alpha=0.5, fill_radius=0.05)
+        extract_mesh(pocket, None, BOX, MeshOptions(resolution=24, level_alpha=0.5, fill_radius=0.05))
     spacing = grid_spacing(BOX, 24)
     alpha = density_to_alpha_(density_grid(pocket, BOX, 24), float(np.linalg.norm(spacing)))
     assert len(level_surface(alpha, 0.5, BOX[0].numpy(), spacing, fill_radius=0.05).faces) == 0

@@ -8,7 +8,7 @@ import cv2
 import numpy as np
 import torch
 
-from rtrf.cameras import Cameras
+from rtrf.cameras import Cameras, views_at
 from rtrf.model import BACKGROUND_COLORS, SceneModel, load_model
 
 
@@ -56,12 +56,6 @@ def read_image(path: Path, size: tuple[int, int], background: str) -> np.ndarray
     rgba = read_rgba(path, size)
     bg = np.array(BACKGROUND_COLORS.get(background, (1.0, 1.0, 1.0)), np.float32)
     return np.ascontiguousarray(rgba[..., :3] + bg * (1 - rgba[..., 3:]), dtype=np.float32)
-
-
-def views_at(cams: Cameras, index: list[int], max_side: int) -> Cameras:
-    """Cameras `index` resized so that each image's longest side is at most `max_side`."""
-    sub = cams.subset(index)
-    return sub.resized(np.minimum(1.0, max_side / np.maximum(sub.width, sub.height)))
 
 
 def load_views(scene: dict, cams: Cameras, image_entry: Path, index: list[int], max_side: int,
