@@ -2,6 +2,7 @@
 downscale, report rejects."""
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import shutil
@@ -13,8 +14,9 @@ from PIL import Image, ImageOps, UnidentifiedImageError
 from rtrf.cameras import save_cameras_json
 
 from ..errors import PipelineError
-from ..formats import load_posed
+from ..formats import PosedDataset, load_posed
 from ..frames import KeptFrame, extract_sharpest
+from ..image_files import ImageTooLarge, open_image, reduce_decode, to_8bit
 
 PHOTO_EXTENSIONS = {".jpg", ".jpeg", ".png", ".tif", ".tiff", ".bmp", ".webp"}
 TRAJECTORY_FILE = "trajectory.json"
@@ -25,19 +27,21 @@ ingest scale (rtrf.cameras format); written only where the dataset ships one."""
 def _convert(src: Path, dst_dir: Path, stem: str, max_side: int) -> tuple[dict, str]:
     """Open, verify, orient and downscale one photo; returns its record and a digest of its oriented
     full-size pixels, equal for two files that hold the same picture (raises on a bad file)."""
-    with Image.open(src) as probe:
+    with open_image(src) as probe:
         probe.verify()
-    with Image.open(src) as img:
+    with open_image(src) as img:
+        stored = img.size
+        reduce_decode(img, max_side)   # a huge JPEG: decoded at a reduced scale (img.size shrinks)
         img.load()
         exif = img.getexif()
         orientation = int(exif.get(0x0112, 1)) if exif else 1
         oriented = ImageOps.exif_transpose(img)
-        original = oriented.size
-        rgb = oriented.convert("RGB")
+        original = stored[::-1] if orientation in (5, 6, 7, 8) else stored   # those EXIF rotations swap W, H
+        rgb = to_8bit(oriented).convert("RGB")
         digest = hashlib.sha256(repr(rgb.size).encode() + rgb.tobytes()).hexdigest()
-        scale = min(1.0, max_side / max(rgb.size))
+        scale = min(1.0, max_side / max(original))
         if scale < 1.0:
-            rgb = rgb.resize((max(1, round(rgb.width * scale)), max(1, round(rgb.height * scale))),
+            rgb = rgb.resize((max(1, round(original[0] * scale)), max(1, round(original[1] * scale))),
                              Image.Resampling.LANCZOS)
         out = dst_dir / f"{stem}.jpg"
         exif_bytes = oriented.getexif().tobytes() if exif else b""
@@ -67,6 +71,9 @@ def ingest_photos(source: Path, out: Path, max_side: int, min_images: int, log) 
             stem += "_"
         try:
             rec, digest = _convert(f, images_dir, stem, max_side)
+        except ImageTooLarge as e:
+            rejected.append({"file": f.name, "reason": f"too large to read: {e}"})
+            continue
         except (UnidentifiedImageError, OSError, SyntaxError, ValueError) as e:
             rejected.append({"file": f.name, "reason": f"unreadable image ({type(e).__name__}: {e})"})
             continue
@@ -165,28 +172,51 @@ def ingest_video(source: Path, out: Path, fps: float, max_side: int, min_images:
             "skipped": 0}
 
 
-def ingest_posed(source: Path, fmt: str, out: Path, max_side: int, min_images: int, log) -> dict:
-    ds = load_posed(source, fmt)
-    if len(ds) < min_images:
-        raise PipelineError(f"{source}: {len(ds)} posed images, at least {min_images} are needed",
-                            "add frames to the dataset")
-    images_dir = out / "images"
-    images_dir.mkdir()
-    files, cams = [], ds.cameras
-    scales = np.ones(len(ds))
+def _copy_posed(ds: PosedDataset, images_dir: Path, max_side: int) -> tuple[list[int], list[str], list[float],
+                                                                            list[dict]]:
+    """Decode every image of `ds` (a loader reads only headers) and write it to `images_dir`,
+    downscaled to `max_side`: (indices of the frames written, their files relative to the entry,
+    their scales, a {"file", "reason"} record of each frame whose image does not decode)."""
+    keep, files, scales, rejected = [], [], [], []
+    cams = ds.cameras
     for i, (name, f) in enumerate(zip(ds.names, ds.files)):
-        safe = name.replace("/", "__")
         w, h = int(cams.width[i]), int(cams.height[i])
         scale = min(1.0, max_side / max(w, h))
-        dst = images_dir / (safe + f.suffix.lower())
-        if scale < 1.0:
-            with Image.open(f) as img:
-                img.resize((round(w * scale), round(h * scale)), Image.Resampling.LANCZOS).save(dst)
-        else:
+        dst = images_dir / (name.replace("/", "__") + f.suffix.lower())
+        try:
+            with open_image(f) as img:
+                reduce_decode(img, max_side)
+                img.load()
+                if scale < 1.0:
+                    img.resize((round(w * scale), round(h * scale)), Image.Resampling.LANCZOS).save(dst)
+        except (UnidentifiedImageError, OSError, SyntaxError, ValueError) as e:  # ImageTooLarge is a ValueError
+            rejected.append({"file": str(f), "reason": f"unreadable image ({type(e).__name__}: {e})"})
+            continue
+        if scale == 1.0:
             shutil.copyfile(f, dst)
-        scales[i] = scale
+        keep.append(i)
         files.append(f"images/{dst.name}")
-    cams = cams.resized(scales)
+        scales.append(scale)
+    return keep, files, scales, rejected
+
+
+def ingest_posed(source: Path, fmt: str, out: Path, max_side: int, min_images: int, log) -> dict:
+    ds = load_posed(source, fmt)
+    images_dir = out / "images"
+    images_dir.mkdir()
+    keep, files, scales, rejected = _copy_posed(ds, images_dir, max_side)
+    for r in rejected:
+        log(f"rejected {r['file']}: {r['reason']}; the frame is left out")
+    if len(keep) < min_images:
+        raise PipelineError(f"{source}: {len(keep)} posed images" + (f" with a readable image ({len(rejected)} "
+                            f"unreadable, first {rejected[0]['file']})" if rejected else "")
+                            + f", at least {min_images} are needed",
+                            "replace the damaged image files" if rejected else "add frames to the dataset")
+    if rejected:
+        ds = dataclasses.replace(ds, names=[ds.names[i] for i in keep], files=[ds.files[i] for i in keep],
+                                 cameras=ds.cameras.subset(keep), split=[ds.split[i] for i in keep],
+                                 times=None if ds.times is None else ds.times[keep])
+    cams = ds.cameras.resized(np.array(scales))
     extra = {"format": ds.format, "split": ds.split, "background": ds.background,
              "aabb": None if ds.aabb is None else ds.aabb.tolist(), "near_far": ds.near_far,
              "times": None if ds.times is None else ds.times.tolist(),
@@ -200,7 +230,8 @@ def ingest_posed(source: Path, fmt: str, out: Path, max_side: int, min_images: i
     for line in ds.skipped[:5] + ds.notes[:5]:
         log(line)
     summary = {"kind": "posed", "format": ds.format, "images": [{"name": n, "file": f} for n, f in zip(ds.names, files)],
-               "rejected": [], "skipped_entries": ds.skipped, "max_side": max_side}
+               "rejected": rejected, "skipped_entries": ds.skipped, "max_side": max_side}
     (out / "ingest.json").write_text(json.dumps(summary, indent=1))
     log(f"{ds.format} dataset: {len(ds)} posed images ({', '.join(sorted(set(ds.split) - {''})) or 'no split'})")
-    return {"kind": "posed", "format": ds.format, "accepted": len(ds), "skipped": len(ds.skipped)}
+    return {"kind": "posed", "format": ds.format, "accepted": len(ds), "skipped": len(ds.skipped),
+            "rejected": len(rejected)}
