@@ -42,11 +42,23 @@ class FactorisedGrid(nn.Module):
         self.components = tuple((tuple(a), tuple(b)) for a, b in components)
         self.channels = channels
         self.combine = combine
+        self.n_axes = 1 + max(max(a) for comp in self.components for a in comp)
+        self._check_resolution(resolution)
         self.resolution = list(resolution)
         self.factors = nn.ParameterList()
         for comp in self.components:
             for axes in comp:
                 self.factors.append(nn.Parameter(init_std * torch.randn(self._shape(axes, self.resolution))))
+
+    def _check_resolution(self, resolution: list[int]) -> None:
+        if len(resolution) != self.n_axes:
+            raise ValueError(f"this grid spans {self.n_axes} axes: give {self.n_axes} resolutions, "
+                             f"got {list(resolution)}")
+
+    @property
+    def has_time(self) -> bool:
+        """True when a factor spans axis 3, the time axis of a space-time grid."""
+        return self.n_axes > 3
 
     @property
     def out_dim(self) -> int:
@@ -89,7 +101,9 @@ class FactorisedGrid(nn.Module):
 
     @torch.no_grad()
     def upsample(self, resolution: list[int]) -> None:
-        """Resample every factor to a new per-axis resolution (bilinear, align_corners=True)."""
+        """Resample every factor to a new per-axis resolution (bilinear, align_corners=True):
+        one int per axis the grid spans (3 for VM, 4 for HexPlane: x, y, z, t)."""
+        self._check_resolution(resolution)
         for i, comp in enumerate(self.components):
             for j, axes in enumerate(comp):
                 k = 2 * i + j
@@ -98,17 +112,23 @@ class FactorisedGrid(nn.Module):
                                                              mode="bilinear", align_corners=True))
         self.resolution = list(resolution)
 
-    def smoothness(self) -> torch.Tensor:
-        """Mean squared first difference over every factor axis of extent > 1 (quadratic TV).
+    def smoothness(self, axis_weights: dict[int, float] | None = None) -> torch.Tensor:
+        """Weighted sum of the mean squared first differences of every factor along each of its
+        axes of extent > 1 (quadratic TV).
 
+        axis_weights: coordinate axis -> weight of the differences along it (missing axes: 1); the
+        space-time field weights the time axis 3 by 2.5 (HexPlane's time-smoothness ratio).
+        A plane over (a, b) differs along a (its W) and b (its H), a line over (a,) along a.
         Axes of extent 1 (the width of a line, a 1x1 plane) contribute nothing: their difference
         count is zero, and the term is guarded instead of dividing 0 by 0.
         """
+        weights = axis_weights or {}
         total = self.factors[0].new_zeros(())
-        for f in self.factors:
-            for dim in (2, 3):
+        for f, axes in zip(self.factors, (axes for comp in self.components for axes in comp)):
+            # dim 2 (H) runs along the last axis of the factor, dim 3 (W) along the first of a plane
+            for dim, axis in ((2, axes[-1]), (3, axes[0])):
                 if f.shape[dim] > 1:
-                    total = total + f.diff(dim=dim).square().mean()
+                    total = total + weights.get(axis, 1.0) * f.diff(dim=dim).square().mean()
         return total
 
     def l1(self) -> torch.Tensor:

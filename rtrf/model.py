@@ -21,6 +21,8 @@ CHECKPOINT_FORMAT = "rtrf-model-v1"
 class SceneModel(nn.Module):
     """Field + background + occupancy grid over one box, with the sampling step it renders at.
 
+    resolution: grid vertices per spatial axis (3 ints; a dynamic field adds its time axis) or per
+        grid axis (`Field.grid_resolution`'s 4 for a dynamic field, as checkpoints store them).
     step_ratio: sample spacing as a fraction of the mean grid cell size (reference: 0.5).
     """
 
@@ -34,7 +36,7 @@ class SceneModel(nn.Module):
         self.occupancy = OccupancyGrid(aabb, occupancy_resolution)
         self.step_ratio = step_ratio
         self.max_samples = max_samples
-        self.resolution = list(resolution)
+        self.resolution = self.field.grid_resolution(list(resolution), 0.0) if len(resolution) == 3 else list(resolution)
 
     @property
     def aabb(self) -> torch.Tensor:
@@ -44,7 +46,7 @@ class SceneModel(nn.Module):
     def step(self) -> float:
         """Sample spacing along rays, world units: step_ratio x the mean grid cell size."""
         size = (self.aabb[1] - self.aabb[0]).cpu()
-        cells = size / (torch.tensor(self.resolution, dtype=torch.float32) - 1)
+        cells = size / (torch.tensor(self.resolution[:3], dtype=torch.float32) - 1)
         step = float(cells.mean()) * self.step_ratio
         diag = float(size.norm())
         return max(step, diag / self.max_samples)
@@ -69,12 +71,14 @@ class SceneModel(nn.Module):
                            progress, background_rgb, distortion)
 
     @torch.no_grad()
-    def render_camera(self, cameras: Cameras, i: int, chunk: int = 16384) -> dict[str, np.ndarray]:
-        """Render camera i: rgb (H, W, 3), depth (H, W) (expected distance x opacity, world units
-        along the ray), median_depth (H, W) (where the opacity reaches 1/2; 0 where it does not), acc (H, W)."""
+    def render_camera(self, cameras: Cameras, i: int, chunk: int = 16384,
+                      time: float | None = None) -> dict[str, np.ndarray]:
+        """Render camera i at `time` (field time in [-1, 1]; None for a static field): rgb (H, W, 3),
+        depth (H, W) (expected distance x opacity, world units along the ray), median_depth (H, W)
+        (where the opacity reaches 1/2; 0 where it does not), acc (H, W)."""
         device = self.aabb.device
         o, d = cameras.rays(i, device)
-        rays = Rays.make(o, d, float(cameras.near[i]), float(cameras.far[i]))
+        rays = Rays.make(o, d, float(cameras.near[i]), float(cameras.far[i]), None if time is None else float(time))
         out = render_chunked(self.field, self.background, rays, self.sampler, chunk)
         h, w = int(cameras.height[i]), int(cameras.width[i])
         return {"rgb": out.rgb.reshape(h, w, 3).clamp(0, 1).cpu().numpy(),

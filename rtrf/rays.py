@@ -60,3 +60,8 @@ class Rays:
         """The rays at `index` (a slice, an index tensor or a boolean mask over the N rays)."""
         return Rays(self.origins[index], self.directions[index], self.near[index], self.far[index],
                     None if self.times is None else self.times[index])
+
+
+def field_time(time: "float | torch.Tensor") -> "float | torch.Tensor":
+    """A capture's time in [0, 1] (D-NeRF's `time`) -> the fields' time in [-1, 1]: 2 time - 1."""
+    return 2 * time - 1

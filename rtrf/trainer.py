@@ -13,10 +13,10 @@ from typing import Callable
 import numpy as np
 import torch
 
+from .banks import DEPTH_EPS, DepthBank, RayBank, depth_loss  # noqa: F401 - re-exported
 from .cameras import Cameras
 from .encoding import log_spaced_resolutions, resolution_for_voxels
 from .model import SceneModel
-from .rays import Rays
 from .render import ray_weights
 from .schedule import EventSchedule, decayed_lr
 
@@ -68,107 +68,6 @@ class TrainConfig:
     seed: int = 0
 
 
-@dataclass
-class RayBank:
-    """All training rays: origins, dirs (N, 3) float32; rgb (N, 3) in [0, 1]; near, far (N,)
-    float32, the ray's camera's bounds (world units); alpha (N,) in [0, 1] or None.
-
-    With alpha (masked images given as RGBA), rgb is premultiplied by alpha and every training
-    batch composites it over a random colour per ray, which the model's render uses as its background:
-    the field cannot fake a constant background with floaters, so empty space stays empty.
-    """
-
-    origins: torch.Tensor
-    dirs: torch.Tensor
-    rgb: torch.Tensor
-    near: torch.Tensor
-    far: torch.Tensor
-    alpha: torch.Tensor | None = None
-
-    @staticmethod
-    def from_images(cameras: Cameras, images: list[np.ndarray]) -> "RayBank":
-        """Rays of every pixel; images (H, W, 3) colour, or all (H, W, 4) premultiplied colour and alpha."""
-        o, d, c, counts = [], [], [], []
-        for i, img in enumerate(images):
-            oi, di = cameras.rays(i)
-            o.append(oi)
-            d.append(di)
-            c.append(torch.from_numpy(np.ascontiguousarray(img, dtype=np.float32)).reshape(oi.shape[0], -1))
-            counts.append(oi.shape[0])
-        counts = torch.tensor(counts)
-        near = torch.from_numpy(cameras.near.astype(np.float32)).repeat_interleave(counts)
-        far = torch.from_numpy(cameras.far.astype(np.float32)).repeat_interleave(counts)
-        pixels = torch.cat(c)
-        alpha = pixels[:, 3].contiguous() if pixels.shape[1] == 4 else None
-        return RayBank(torch.cat(o), torch.cat(d), pixels[:, :3].contiguous(), near, far, alpha)
-
-    def batch(self, idx: torch.Tensor) -> Rays:
-        """The rays at indices idx (B,) as a Rays batch."""
-        return Rays(self.origins[idx], self.dirs[idx], self.near[idx], self.far[idx])
-
-    def to(self, device) -> "RayBank":
-        return RayBank(*(t.to(device) for t in (self.origins, self.dirs, self.rgb, self.near, self.far)),
-                       None if self.alpha is None else self.alpha.to(device))
-
-
-@dataclass
-class DepthBank:
-    """Rays through the sparse points of structure from motion: origins, dirs (M, 3) float32 (unit
-    dirs), depth (M,) float32, the point's distance along its ray, and near, far (M,) float32, the
-    ray's camera's bounds (world units). Each ray starts at a training camera that observed the point."""
-
-    origins: torch.Tensor
-    dirs: torch.Tensor
-    depth: torch.Tensor
-    near: torch.Tensor
-    far: torch.Tensor
-
-    @staticmethod
-    def from_points(cameras: Cameras, points: np.ndarray, observations: np.ndarray,
-                    aabb: np.ndarray) -> "DepthBank | None":
-        """cameras: the training cameras; points (P, 3) world units; observations (K, 2): (index into
-        `cameras`, row of `points`). Points outside the box (2, 3) and behind their camera's near
-        bound are left out; None when no observation remains."""
-        if len(observations) == 0:
-            return None
-        cam, row = observations[:, 0], observations[:, 1]
-        p = points[row]
-        o = cameras.centers[cam]
-        d = p - o
-        depth = np.linalg.norm(d, axis=1)
-        near, far = np.asarray(cameras.near, np.float64)[cam], np.asarray(cameras.far, np.float64)[cam]
-        keep = np.all((p > aabb[0]) & (p < aabb[1]), axis=1) & (depth > np.maximum(near, 1e-6))
-        if not keep.any():
-            return None
-        t = (lambda x: torch.from_numpy(np.ascontiguousarray(x[keep], dtype=np.float32)))
-        return DepthBank(t(o), t(d / depth[:, None]), t(depth), t(near), t(np.maximum(far, depth * 1.01)))
-
-    def batch(self, idx: torch.Tensor) -> Rays:
-        """The rays at indices idx (B,) as a Rays batch."""
-        return Rays(self.origins[idx], self.dirs[idx], self.near[idx], self.far[idx])
-
-    def to(self, device) -> "DepthBank":
-        return DepthBank(*(x.to(device) for x in (self.origins, self.dirs, self.depth, self.near, self.far)))
-
-
-DEPTH_EPS = 1e-5
-"""Added to the weights inside the depth loss's log (DS-NeRF's value)."""
-
-
-def depth_loss(weights: torch.Tensor, t: torch.Tensor, delta: torch.Tensor, depth: torch.Tensor,
-               sigma: float) -> torch.Tensor:
-    """DS-NeRF's depth loss: the cross-entropy of each ray's termination weights against a Gaussian
-    of std `sigma` (world units) about the distance `depth` (R,) of its sparse point.
-
-    weights, t, delta: (R, S) from `ray_weights`. Returns the mean over rays of
-    sum_i -log(w_i + eps) g(t_i) delta_i with g the normalised Gaussian: about -log of the weight
-    the ray puts within sigma of its point, >= 0; it falls as the ray's opacity gathers at the
-    point, so fog in front of the point and a surface behind it both cost.
-    """
-    g = torch.exp(-0.5 * ((t - depth[:, None]) / sigma) ** 2) / (sigma * math.sqrt(2 * math.pi))
-    return (-torch.log(weights + DEPTH_EPS) * g * delta).sum(-1).mean()
-
-
 class TrainingDiverged(RuntimeError):
     """Raised after `max_bad_steps` consecutive non-finite steps."""
 
@@ -208,6 +107,7 @@ class Trainer:
     """Trains a SceneModel; every `checkpoint_every` steps it writes a checkpoint it can resume from.
 
     eval_set: a few (cameras, images) at low resolution for the held-out PSNR in the log.
+    eval_times: (len(images),) field times in [-1, 1] each eval view renders at (dynamic), or None.
     depth: rays through the sparse points for the depth loss (`TrainConfig.depth_weight`), or None.
     log_fn: receives each log record (a dict) — the caller appends it as a JSON line.
     """
@@ -215,7 +115,16 @@ class Trainer:
     def __init__(self, model: SceneModel, config: TrainConfig, rays: RayBank,
                  eval_set: tuple[Cameras, list[np.ndarray]] | None = None,
                  checkpoint_path: Path | None = None, log_fn: Callable[[dict], None] | None = None,
-                 device: torch.device | str = "cpu", depth: DepthBank | None = None) -> None:
+                 device: torch.device | str = "cpu", depth: DepthBank | None = None,
+                 eval_times: np.ndarray | None = None) -> None:
+        dynamic = model.field.dynamic
+        if dynamic != (rays.times is not None):
+            raise ValueError(f"the {model.field.config.kind!r} field is {'dynamic' if dynamic else 'static'}: "
+                             f"its training rays {'need' if dynamic else 'must not carry'} times")
+        if dynamic and eval_set and (eval_times is None or len(eval_times) != len(eval_set[1])):
+            raise ValueError("a dynamic field's held-out views need one time each (eval_times)")
+        if dynamic and depth is not None and config.depth_weight > 0:
+            raise ValueError("the depth loss takes rays without times: it is for static photo captures")
         self.model = model.to(device)
         self.cfg = config
         self.rays = rays.to(device)
@@ -223,6 +132,7 @@ class Trainer:
         self.diagonal = float(torch.linalg.norm(model.aabb[1] - model.aabb[0]))   # world units
         self.depth_sigma = config.depth_sigma * self.diagonal
         self.eval_set = eval_set
+        self.eval_times = None if eval_times is None else [float(t) for t in eval_times]
         self.checkpoint_path = checkpoint_path
         self.log_fn = log_fn or (lambda rec: None)
         self.device = torch.device(device)
@@ -287,7 +197,8 @@ class Trainer:
             if self.model.field.grid is None:
                 continue
             size = (self.model.aabb[1] - self.model.aabb[0]).tolist()
-            res = resolution_for_voxels(self.voxel_steps[k], size)
+            spatial = resolution_for_voxels(self.voxel_steps[k], size)
+            res = self.model.field.grid_resolution(spatial, (k + 1) / len(self.voxel_steps))
             self.model.set_resolution(res)
             self.optimizer = self._make_optimizer()
             if self.cfg.lr_reset_on_upsample:
@@ -358,7 +269,7 @@ class Trainer:
         cams, images = self.eval_set
         vals = []
         for i, img in enumerate(images):
-            rgb = self.model.render_camera(cams, i)["rgb"]
+            rgb = self.model.render_camera(cams, i, time=None if self.eval_times is None else self.eval_times[i])["rgb"]
             vals.append(mse_to_psnr(float(np.mean((rgb - img[..., :3]) ** 2))))
         return float(np.mean(vals))
 

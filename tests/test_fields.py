@@ -20,9 +20,10 @@ from rtrf.sampling import Sampler
 
 BOX = torch.tensor([[-1.0, -1.0, -1.0], [1.0, 1.0, 1.0]])
 TINY = {"channels": 4, "density_channels": 3, "mlp_width": 16, "color_width": 16}
-# Each registered kind in a configuration it accepts (tensorf-vm has no curriculum), and the
-# coord-mlp baseline, which is the rtrf kind without planes.
-CONFIGS = {kind: FieldConfig(**TINY, kind=kind) for kind in FIELD_KINDS}
+# Each registered static kind in a configuration it accepts (tensorf-vm has no curriculum), and the
+# coord-mlp baseline, which is the rtrf kind without planes. (The dynamic kinds, which need times,
+# have the same protocol tests in test_dynamic_field.py.)
+CONFIGS = {kind: FieldConfig(**TINY, kind=kind) for kind, cls in FIELD_KINDS.items() if not cls.dynamic}
 CONFIGS["tensorf-vm"] = FieldConfig(**TINY, kind="tensorf-vm", curriculum_start=0.0, curriculum_end=0.0)
 CONFIGS["coord-mlp"] = FieldConfig(**TINY, kind="rtrf", use_planes=False)
 
@@ -88,7 +89,7 @@ def test_the_registry_is_what_the_config_accepts(monkeypatch):
     assert "model.kind" in str(e.value) and all(kind in e.value.hint for kind in field_kinds())
     monkeypatch.setitem(FIELD_KINDS, "test-kind", RTRFField)
     assert load_config(overrides=[("model.kind", "test-kind")]).model.kind == "test-kind"
-    with pytest.raises(ValueError, match="unknown field kind 'nerf': use one of rtrf, tensorf-vm, test-kind"):
+    with pytest.raises(ValueError, match="unknown field kind 'nerf': use one of rtrf, tensorf-vm, rtrf-dynamic, hexplane, test-kind"):
         make_field(FieldConfig(kind="nerf"), BOX, [4, 4, 4])
 
 

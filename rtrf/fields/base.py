@@ -78,20 +78,31 @@ class Field(nn.Module, metaclass=ABCMeta):
         return 2 * (x - self.aabb[0]) / (self.aabb[1] - self.aabb[0]) - 1
 
     def check_time(self, t: torch.Tensor | None) -> None:
-        """Raise a ValueError when a static field is given a time."""
+        """Raise a ValueError when a static field is given a time or a dynamic one none."""
         if t is not None and not self.dynamic:
             raise ValueError(f"the {self.config.kind!r} field is static: it takes t=None, not times "
                              f"(rays with times need a dynamic field)")
+        if t is None and self.dynamic:
+            raise ValueError(f"the {self.config.kind!r} field is dynamic: it needs times t (N,) in [-1, 1], "
+                             f"got t=None (give the rays their times)")
+
+    def grid_resolution(self, spatial: list[int], stage: float) -> list[int]:
+        """The grid's vertices per axis for `spatial` vertices per spatial axis (3 ints) at `stage`
+        of the upsample schedule (0 at the start, 1 after the last upsample): a static field's are
+        the spatial ones; a dynamic field appends its time axis."""
+        return list(spatial)
 
     # -- the grids: upsampling and regularisers --------------------------------------------------
     def upsample(self, resolution: list[int]) -> None:
-        """Resample the grids to `resolution` vertices per spatial axis (3 ints); no-op without grids."""
+        """Resample the grids to `resolution` vertices per axis (`grid_resolution`'s: 3 ints, 4 for a
+        dynamic field); no-op without grids."""
         if self.grid is not None:
             self.grid.upsample(resolution)
 
     def smoothness(self) -> torch.Tensor | None:
-        """The grids' quadratic smoothness term (a scalar tensor), or None without grids."""
-        return None if self.grid is None else self.grid.smoothness()
+        """The grids' quadratic smoothness term (a scalar tensor), or None without grids; terms
+        along the time axis (axis 3, dynamic grids only) weigh `time_smoothness_weight`."""
+        return None if self.grid is None else self.grid.smoothness({3: self.config.time_smoothness_weight})
 
     def l1_penalty(self) -> torch.Tensor | None:
         """The grids' mean absolute value (a scalar tensor), or None without grids. (Not named `l1`:

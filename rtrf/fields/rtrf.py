@@ -16,7 +16,7 @@ import torch
 import torch.nn.functional as F
 
 from ..curriculum import ChannelCurriculum
-from ..encoding import VM_COMPONENTS, FactorisedGrid
+from ..encoding import VM_COMPONENTS, Component, FactorisedGrid
 from .base import Field
 from .color import color_head, color_input_dim
 from .config import FieldConfig
@@ -29,25 +29,36 @@ class RTRFField(Field):
     Args:
         config: architecture.
         aabb: (2, 3) box in world units; points are normalised to [-1, 1]^3 inside it.
-        resolution: initial grid vertices per axis (3 ints).
+        resolution: initial grid vertices per axis (3 ints, or `grid_resolution`'s).
+
+    `components` are the grid's plane pairs; a dynamic subclass (`rtrf_dynamic.py`) swaps in
+    HexPlane's, and with `dynamic` set the MLP input gains t: u = [f, t, xn].
     """
+
+    components: tuple[Component, ...] = VM_COMPONENTS
 
     def __init__(self, config: FieldConfig, aabb: torch.Tensor, resolution: list[int]) -> None:
         if not (config.use_planes or config.use_coords):
             raise ValueError("the field needs planes, coordinates or both")
         super().__init__(config, aabb)
         c = config
-        self.grid = FactorisedGrid(VM_COMPONENTS, c.channels, resolution, c.init_std) if c.use_planes else None
+        if len(resolution) == 3:
+            resolution = self.grid_resolution(list(resolution), 0.0)
+        self.grid = FactorisedGrid(self.components, c.channels, resolution, c.init_std) if c.use_planes else None
         n_grid = self.grid.out_dim if self.grid is not None else 0
-        n_in = n_grid + (3 if c.use_coords else 0)
+        n_in = n_grid + int(self.dynamic) + (3 if c.use_coords else 0)
         self.curriculum = ChannelCurriculum(c.curriculum_start, c.curriculum_end, c.channels,
-                                            len(VM_COMPONENTS))
+                                            len(self.components))
         self.l1 = relu_linear(n_in, c.mlp_width)
         self.l2 = relu_linear(c.mlp_width, c.mlp_width)
         self.l3 = relu_linear(n_in + c.mlp_width, c.mlp_width)
         self.l4 = relu_linear(c.mlp_width, 1 + c.feature_dim)
-        self.c1 = relu_linear(color_input_dim(c), c.color_width)
+        self.c1 = relu_linear(color_input_dim(c, self.dynamic), c.color_width)
         self.c2 = relu_linear(c.color_width, 3)
+
+    def grid_coords(self, xn: torch.Tensor, t: torch.Tensor | None) -> torch.Tensor:
+        """The grid's input from box coordinates xn (N, 3) and times t (N,) or None: xn (static)."""
+        return xn
 
     @in_row_blocks
     def query(self, x: torch.Tensor, t: torch.Tensor | None = None, *,
@@ -62,11 +73,13 @@ class RTRFField(Field):
         if self.grid is not None:
             w = self.curriculum.weights(progress)
             if w is None or bool(w.any()):  # before the curriculum starts the planes are skipped
-                f = self.grid(xn)
+                f = self.grid(self.grid_coords(xn, t))
                 f = f if w is None else f * w.to(f.device, f.dtype)
             elif not self.config.use_coords:  # planes-only MLP before the curriculum: a zero input
                 f = xn.new_zeros(xn.shape[0], self.grid.out_dim)
-        blocks = [(f, self.grid.out_dim)] if self.grid is not None else []   # the MLP input u = [f, xn]
+        blocks = [(f, self.grid.out_dim)] if self.grid is not None else []   # the MLP input u = [f, t, xn]
+        if self.dynamic:
+            blocks.append((t.to(xn.dtype)[:, None], 1))
         if self.config.use_coords:
             blocks.append((xn, 3))
         h = F.relu(self.l2(F.relu(linear_over_blocks(self.l1, blocks))))
@@ -80,6 +93,7 @@ class RTRFField(Field):
 
     @in_row_blocks
     def color(self, features: torch.Tensor, d: torch.Tensor, t: torch.Tensor | None = None) -> torch.Tensor:
-        """RGB (N, 3) in [0, 1] from features (N, feature_dim) and unit view directions d (N, 3)."""
+        """RGB (N, 3) in [0, 1] from features (N, feature_dim), unit view directions d (N, 3) and
+        (dynamic) the times t (N,)."""
         self.check_time(t)
-        return color_head(self.c1, self.c2, self.config, features, d)
+        return color_head(self.c1, self.c2, self.config, features, d, t)

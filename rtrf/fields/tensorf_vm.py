@@ -12,7 +12,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from ..curriculum import ChannelCurriculum
-from ..encoding import VM_COMPONENTS, FactorisedGrid
+from ..encoding import VM_COMPONENTS, Component, FactorisedGrid
 from .base import Field
 from .color import color_head, color_input_dim
 from .config import FieldConfig
@@ -26,8 +26,8 @@ class GridSet(nn.ModuleDict):
         for g in self.values():
             g.upsample(resolution)
 
-    def smoothness(self) -> torch.Tensor:
-        return sum(g.smoothness() for g in self.values())
+    def smoothness(self, axis_weights: dict[int, float] | None = None) -> torch.Tensor:
+        return sum(g.smoothness(axis_weights) for g in self.values())
 
     def l1(self) -> torch.Tensor:
         return sum(g.l1() for g in self.values()) / len(self)
@@ -39,18 +39,25 @@ class TensoRFField(Field):
     Args:
         config: architecture (curriculum_start == curriculum_end: it has no curriculum).
         aabb: (2, 3) box in world units.
-        resolution: initial grid vertices per axis (3 ints).
+        resolution: initial grid vertices per axis (3 ints, or `grid_resolution`'s).
+
+    `components` are the grids' factor pairs; the `hexplane` subclass swaps in HexPlane's.
     """
+
+    components: tuple[Component, ...] = VM_COMPONENTS
 
     def __init__(self, config: FieldConfig, aabb: torch.Tensor, resolution: list[int]) -> None:
         if config.curriculum_start != config.curriculum_end:
             raise ValueError("tensorf-vm has no curriculum: set curriculum_start == curriculum_end")
         super().__init__(config, aabb)
         c = config
+        if len(resolution) == 3:
+            resolution = self.grid_resolution(list(resolution), 0.0)
+        comps = self.components
         self.grid = GridSet({
-            "density": FactorisedGrid(VM_COMPONENTS, c.density_channels, resolution, c.init_std, combine="sum"),
-            "appearance": FactorisedGrid(VM_COMPONENTS, c.channels, resolution, c.init_std)})
-        self.curriculum = ChannelCurriculum(0.0, 0.0, c.channels, len(VM_COMPONENTS))
+            "density": FactorisedGrid(comps, c.density_channels, resolution, c.init_std, combine="sum"),
+            "appearance": FactorisedGrid(comps, c.channels, resolution, c.init_std)})
+        self.curriculum = ChannelCurriculum(0.0, 0.0, c.channels, len(comps))
         self.basis = nn.Linear(self.grid["appearance"].out_dim, c.feature_dim, bias=False)
         self.c1 = relu_linear(color_input_dim(c), c.color_width)
         self.c2 = relu_linear(c.color_width, 3)
@@ -61,10 +68,14 @@ class TensoRFField(Field):
         """sigma (N,) per world unit and features (N, feature_dim) at world points (`Field.query`);
         `progress` changes nothing (no curriculum)."""
         self.check_time(t)
-        xn = self.normalize(x)
+        xn = self.grid_coords(self.normalize(x), t)
         pre = (self.grid["density"](xn).sum(-1).float() + self.config.density_shift).clamp(max=1e4)
         sigma = F.softplus(pre) * self.config.distance_scale
         return sigma, self.basis(self.grid["appearance"](xn))
+
+    def grid_coords(self, xn: torch.Tensor, t: torch.Tensor | None) -> torch.Tensor:
+        """The grids' input from box coordinates xn (N, 3) and times t (N,) or None: xn (static)."""
+        return xn
 
     @in_row_blocks
     def color(self, features: torch.Tensor, d: torch.Tensor, t: torch.Tensor | None = None) -> torch.Tensor:
