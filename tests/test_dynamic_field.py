@@ -306,3 +306,21 @@ def test_resume_of_a_dynamic_checkpoint_reproduces_the_model(tmp_path):
             assert torch.allclose(sa[k], sc[k], atol=1e-6), k
         else:
             assert torch.equal(sa[k], sc[k]), k
+
+
+def test_mesh_of_a_dynamic_model_reads_the_density_at_its_time():
+    """occupied_density at a time is the field's density at that time (in occupied cells); a mesh at
+    a time refuses photo colours and refinement, whose photos show other times."""
+    from rtrf.mesh.trained import ModelMeshOptions
+    from rtrf.mesh.views import occupied_density
+
+    model = _model()
+    x, _, _ = _points(20)
+    for t in (-1.0, 0.0, 0.5):
+        assert torch.equal(occupied_density(model, t)(x), model.field.density(x, torch.full((20,), t)))
+    common = dict(resolution=8, level_alpha=None, min_component_fraction=0.0, max_faces=None, fill_radius=0.0,
+                  smooth=0)
+    ModelMeshOptions(**common, refine=0.0, colors="field", time=0.0)
+    for bad in (dict(refine=0.0, colors="photos"), dict(refine=0.01, colors="field")):
+        with pytest.raises(ValueError, match="colors 'field' and refine 0"):
+            ModelMeshOptions(**common, **bad, time=0.0)

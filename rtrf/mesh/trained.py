@@ -63,7 +63,9 @@ class ModelMeshOptions:
     None to choose it (`choose_level`); min_component_fraction, max_faces (None: no budget): as in
     `MeshOptions`; fill_radius: fraction of the box diagonal (0: no fill); refine: the farthest a
     vertex moves, fraction of the box diagonal (0: no refinement); smooth: Taubin passes (0: none);
-    colors: "photos" or "field".
+    colors: "photos" or "field"; time: the field time in [-1, 1] of the mesh of a dynamic model
+    (None for a static one). The photos of a dynamic capture were taken at other times, so a mesh
+    at a time takes its colours from the field and is neither refined nor checked against them.
     """
 
     resolution: int
@@ -74,6 +76,12 @@ class ModelMeshOptions:
     refine: float
     smooth: int
     colors: str
+    time: float | None = None
+
+    def __post_init__(self) -> None:
+        if self.time is not None and (self.colors == "photos" or self.refine > 0):
+            raise ValueError("a mesh at a time (dynamic model) takes colors 'field' and refine 0: "
+                             "the photos show the scene at other times")
 
 
 @dataclass
@@ -93,10 +101,12 @@ class ModelMesh:
     timings: dict
 
 
-def _field_color(model: "SceneModel", centres: torch.Tensor, voxel: float, device: torch.device) -> ColorFn:
-    """A short ray through each vertex from the training camera (centres (K, 3)) that faces it best."""
+def _field_color(model: "SceneModel", centres: torch.Tensor, voxel: float, device: torch.device,
+                 time: float | None = None) -> ColorFn:
+    """A short ray through each vertex from the training camera (centres (K, 3)) that faces it best,
+    at field time `time` (None: static)."""
     def render_fn(o, d, near, far):
-        return render_segment(model.field, Rays.make(o, d, near, far))
+        return render_segment(model.field, Rays.make(o, d, near, far, time))
 
     def field_color(p: torch.Tensor, inward: torch.Tensor) -> np.ndarray:
         toward = facing_camera(p, -inward, centres)
@@ -116,7 +126,8 @@ def _extract(model: "SceneModel", cams: Cameras, options: ModelMeshOptions, rend
     mesh_options = MeshOptions(resolution=options.resolution, level_alpha=options.level_alpha,
                                min_component_fraction=options.min_component_fraction,
                                max_faces=options.max_faces, fill_radius=fill)
-    return extract_mesh(occupied_density(model), None, model.aabb.cpu(), mesh_options, views, device=device)
+    return extract_mesh(occupied_density(model, options.time), None, model.aabb.cpu(), mesh_options, views,
+                        device=device)
 
 
 def mesh_model(model: "SceneModel", cams: Cameras, train_index: list[int], heldout_index: list[int],
@@ -134,7 +145,8 @@ def mesh_model(model: "SceneModel", cams: Cameras, train_index: list[int], heldo
     use_photos = options.colors == "photos" or options.refine > 0
     fill = options.fill_radius * diagonal or None
     tolerance = PHOTO_DEPTH_TOLERANCE * voxel
-    rendered = render_depth(model, cams, train_index) if options.level_alpha is None or use_photos or fill else None
+    rendered = (render_depth(model, cams, train_index, time=options.time)
+                if options.level_alpha is None or use_photos or fill else None)
     result = _extract(model, cams, options, rendered, fill, tolerance, device)
 
     refined, refine_s, photos = None, 0.0, None
@@ -155,10 +167,12 @@ def mesh_model(model: "SceneModel", cams: Cameras, train_index: list[int], heldo
     if options.smooth:
         smooth(result.mesh, options.smooth)
     t0 = time.perf_counter()
-    colored = color_vertices(result.mesh, _field_color(model, centres, voxel, device), device, photos, tolerance)
+    colored = color_vertices(result.mesh, _field_color(model, centres, voxel, device, options.time), device,
+                             photos, tolerance)
     color_s = time.perf_counter() - t0
     t0 = time.perf_counter()
-    check = heldout_check(result.mesh, model, cams, heldout_index, read, tolerance) if heldout_index else None
+    checked = heldout_index if options.time is None else []   # held-out photos are of other times
+    check = heldout_check(result.mesh, model, cams, checked, read, tolerance) if checked else None
     check_s = time.perf_counter() - t0
     return ModelMesh(result, colored, refined, check,
                      {"refine_s": refine_s, "colors_s": color_s, "heldout_check_s": check_s})

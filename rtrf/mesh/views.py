@@ -68,27 +68,30 @@ class RenderedViews:
 
 
 def render_depth(model: "SceneModel", cams: Cameras, index: list[int], max_side: int = CALIBRATION_MAX_SIDE,
-                 min_opacity: float = SURFACE_MIN_OPACITY) -> RenderedViews:
-    """Views `index` of `cams` rendered at longest side `max_side`: their median depth where the
-    opacity exceeds `min_opacity`."""
+                 min_opacity: float = SURFACE_MIN_OPACITY, time: float | None = None) -> RenderedViews:
+    """Views `index` of `cams` rendered at longest side `max_side` and field time `time` (None:
+    static): their median depth where the opacity exceeds `min_opacity`."""
     sub = views_at(cams, index, max_side)
     depth = []
     for k in range(len(index)):
-        r = model.render_camera(sub, k)
+        r = model.render_camera(sub, k) if time is None else model.render_camera(sub, k, time=time)
         keep = (r["acc"] > min_opacity) & (r["median_depth"] > 0)
         depth.append(np.where(keep, r["median_depth"], np.inf))
     return RenderedViews(sub, depth)
 
 
-def occupied_density(model: "SceneModel") -> DensityFn:
-    """The `density_fn` of `rtrf.mesh.extract_mesh` for a trained model: its field's sigma, and 0 in
-    the cells the training marked empty (a dilated grid, so surfaces keep their neighbours), which
-    hold no density worth evaluating the network for."""
+def occupied_density(model: "SceneModel", time: float | None = None) -> DensityFn:
+    """The `density_fn` of `rtrf.mesh.extract_mesh` for a trained model: its field's sigma (at field
+    time `time` for a dynamic model, None for a static one), and 0 in the cells the training marked
+    empty (a dilated grid, so surfaces keep their neighbours), which hold no density worth
+    evaluating the network for."""
     @torch.no_grad()
     def density(p: torch.Tensor) -> torch.Tensor:
         sigma = torch.zeros(p.shape[0], device=p.device)
         occupied = model.occupancy.query(p)
         if bool(occupied.any()):
-            sigma[occupied] = model.field.density(p[occupied])
+            q = p[occupied]
+            t = None if time is None else q.new_full((q.shape[0],), float(time))
+            sigma[occupied] = model.field.density(q, t)
         return sigma
     return density
