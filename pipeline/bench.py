@@ -41,10 +41,13 @@ import shutil
 import subprocess
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
-from types import SimpleNamespace
 
+from . import runs
 from .errors import PipelineError
+from .handoffs import Metrics, TrainSummary, Views
+from .runs import RunOptions, build_config
 
 FORMAT = "rtrf-bench-v1"
 DEFAULT_PRESETS = "rtrf,rtrf-paper,coord-mlp"
@@ -76,12 +79,8 @@ def add_parser(sub) -> argparse.ArgumentParser:
     b.add_argument("--presets", default=DEFAULT_PRESETS, help=f"comma-separated presets from configs/, in the order they run (default: {DEFAULT_PRESETS})")
     b.add_argument("--budget", type=float, required=True, metavar="MINUTES",
                    help="wall-clock training budget of every preset (train.time_budget_s, steps unlimited); schedules follow it")
-    b.add_argument("--views", type=int, default=None, help="training views (default: views.count of the first preset, 10; every preset gets the first one's views)")
-    b.add_argument("--view-strategy", choices=["spread", "even", "indices", "random"], default=None,
-                   help="how to choose the training views (default spread)")
-    b.add_argument("--view-indices", default=None, help="comma-separated indices into the training candidates (implies --view-strategy indices)")
-    b.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a config key for every preset (repeatable)")
-    b.add_argument("--seed", type=int, default=None, help="random seed (default: 0)")
+    # the views, --set and the seed apply to every preset (every preset gets the first one's views)
+    runs.add_run_options(b, config_file=False, targets=False, time_budget=False)
     b.add_argument("--eval-every", type=int, default=DEFAULT_EVAL_EVERY, metavar="STEPS",
                    help="steps between the curve's held-out points (train.eval_every of every preset; "
                    "train.log_every is lowered to divide it where needed; default: %(default)s)")
@@ -100,9 +99,10 @@ def _presets(text: str) -> list[str]:
     return names
 
 
-def _config_args(args, preset: str, sets: list[str]) -> SimpleNamespace:
-    return SimpleNamespace(preset=preset, config=None, set=sets, views=args.views, view_strategy=args.view_strategy,
-                           view_indices=args.view_indices, seed=args.seed, time_budget=args.budget)
+def base_options(args) -> RunOptions:
+    """The run options every preset shares: the command line's view options, --set items and
+    seed, and the budget as the time budget."""
+    return replace(RunOptions.from_args(args), time_budget=args.budget)
 
 
 def _get(cfg, key: str):
@@ -132,46 +132,33 @@ def pins(first, eval_every: int) -> dict:
 
 
 def plan_presets(args) -> tuple[list[dict], dict]:
-    """Each preset's effective config and the --set items its run gets (the user's, then the pinned
-    keys where the preset differs), all validated before anything runs; and the pins."""
-    from .cli import build_config
+    """Each preset's run options and effective config (the user's --set items, then the pinned keys
+    where the preset differs), all validated before anything runs; and the pins."""
     names = _presets(args.presets)
-    user_sets = list(args.set or [])
+    base = base_options(args)
     if args.eval_every is None or args.eval_every < 1:
         raise PipelineError(f"--eval-every {args.eval_every}: must be a whole number of steps, at least 1", "e.g. --eval-every 50")
-    pinned = pins(build_config(_config_args(args, names[0], user_sets)), args.eval_every)
+    pinned = pins(build_config(replace(base, preset=names[0])), args.eval_every)
     plans = []
     for name in names:
-        own = build_config(_config_args(args, name, user_sets))
+        own = build_config(replace(base, preset=name))
         extra = [f"{k}={_fmt(v)}" for k, v in pinned.items() if _get(own, k) != v]
-        cfg = build_config(_config_args(args, name, user_sets + extra))
+        cfg = build_config(replace(base, preset=name, sets=base.sets + extra))
         if cfg.train.eval_every % cfg.train.log_every:
             extra.append(f"train.log_every={math.gcd(cfg.train.log_every, cfg.train.eval_every)}")
-            cfg = build_config(_config_args(args, name, user_sets + extra))
+            cfg = build_config(replace(base, preset=name, sets=base.sets + extra))
         wrong = [k for k, v in pinned.items() if _get(cfg, k) != v]
         if wrong:  # a value that does not survive the round trip through --set
             raise PipelineError(f"preset {name}: cannot set {wrong[0]} to {pinned[wrong[0]]!r} like the first preset",
                                 f"pass --set {wrong[0]}=VALUE")
-        plans.append({"name": name, "config": cfg, "sets": user_sets + extra, "bench_sets": extra})
+        plans.append({"name": name, "config": cfg, "options": replace(base, preset=name, sets=base.sets + extra),
+                      "bench_sets": extra})
     return plans, pinned
 
 
-def _child_argv(args, source: Path, run_dir: Path, plan: dict, outputs: str, force: str | None) -> list[str]:
-    argv = ["run", str(source), "--out", str(run_dir), "--preset", plan["name"], "--outputs", outputs,
-            "--time-budget", repr(float(args.budget))]
-    if force:
-        argv += ["--force", force]
-    if args.views is not None:
-        argv += ["--views", str(args.views)]
-    if args.view_strategy:
-        argv += ["--view-strategy", args.view_strategy]
-    if args.view_indices:
-        argv += ["--view-indices", args.view_indices]
-    if args.seed is not None:
-        argv += ["--seed", str(args.seed)]
-    for s in plan["sets"]:
-        argv += ["--set", s]
-    return argv
+def _child_argv(source: Path, run_dir: Path, plan: dict, outputs: list[str], force: list[str]) -> list[str]:
+    opts = replace(plan["options"], outputs=outputs, force=force)
+    return ["run", str(source), "--out", str(run_dir), *opts.to_argv()]
 
 
 # -- one process per preset -------------------------------------------------------------------------
@@ -227,6 +214,14 @@ def _read_json(path: Path):
         return None
 
 
+def _read(handoff, path: Path):
+    """A handoff file read as a dataclass, or None where the run did not write it (or wrote it unreadable)."""
+    try:
+        return handoff.load(path)
+    except (OSError, ValueError, TypeError):
+        return None
+
+
 def _log_records(path: Path) -> list[dict]:
     out = []
     try:
@@ -251,18 +246,23 @@ def _final_parameters(model_path: Path) -> int | None:
     return int(sum(p.numel() for p in model.parameters()))
 
 
+def _attr(handoff, name: str):
+    """A field of a handoff read by `_read`, None where the file was missing."""
+    return None if handoff is None else getattr(handoff, name)
+
+
 def collect(run_dir: Path, dest: Path, cfg, stage_names: list[str], child: dict) -> dict:
     """A preset's record from the run folder right after its run (before the next preset relinks it)."""
     dest.mkdir(parents=True, exist_ok=True)
-    copies = {"train/train.json": "train.json", "train/train_log.jsonl": "train_log.jsonl",
-              "evaluate/metrics.json": "metrics.json", "views/views.json": "views.json",
+    copies = {f"train/{TrainSummary.FILE}": TrainSummary.FILE, "train/train_log.jsonl": "train_log.jsonl",
+              f"evaluate/{Metrics.FILE}": Metrics.FILE, f"views/{Views.FILE}": Views.FILE,
               "state.json": "state.json", "config.yaml": "config.yaml"}
     for src, name in copies.items():
         if (run_dir / src).is_file():
             shutil.copyfile(run_dir / src, dest / name)
-    train = _read_json(dest / "train.json") or {}
-    metrics = _read_json(dest / "metrics.json") or {}
-    views = _read_json(dest / "views.json") or {}
+    train = _read(TrainSummary, dest / TrainSummary.FILE)
+    metrics = _read(Metrics, dest / Metrics.FILE)
+    views = _read(Views, dest / Views.FILE)
     state = _read_json(dest / "state.json") or {}
     records = _log_records(dest / "train_log.jsonl")
     steps = [r for r in records if "loss" in r]
@@ -274,26 +274,26 @@ def collect(run_dir: Path, dest: Path, cfg, stage_names: list[str], child: dict)
     if any(str(e["event"]).startswith("resumed") for e in events):
         notes.append("training resumed from the checkpoint of an interrupted run: peak memory and process "
                      "time cover the resumed part only")
-    mean = metrics.get("mean") or {}
+    mean = (metrics.mean if metrics else None) or {}
     threads = cfg.train.threads
     return {
-        "train_seconds": train.get("train_seconds"),
-        "steps": train.get("steps"),
-        "rays_per_s": train.get("rays_per_s"),
-        "samples_per_ray": train.get("samples_per_ray"),
-        "parameters": {"initial": train.get("parameters"), "final": _final_parameters(run_dir / "train" / "model.pt")},
+        "train_seconds": _attr(train, "train_seconds"),
+        "steps": _attr(train, "steps"),
+        "rays_per_s": _attr(train, "rays_per_s"),
+        "samples_per_ray": _attr(train, "samples_per_ray"),
+        "parameters": {"initial": _attr(train, "parameters"), "final": _final_parameters(run_dir / "train" / "model.pt")},
         "peak_rss_mb": child["peak_rss_mb"],
-        "device": train.get("device"),
+        "device": _attr(train, "device"),
         "torch_threads": threads if threads > 0 else _default_threads(),
-        "image_size": train.get("image_size"),
-        "final_train_psnr": train.get("final_train_psnr"),
+        "image_size": _attr(train, "image_size"),
+        "final_train_psnr": _attr(train, "final_train_psnr"),
         "curve": {"what": CURVE_WHAT, "n_views": cfg.train.eval_views, "max_side": cfg.train.eval_max_side or cfg.train.max_side,
                   "eval_every": cfg.train.eval_every, "points": points},
         "final": {"what": FINAL_WHAT, "psnr": mean.get("psnr"), "ssim": mean.get("ssim"),
-                  "n_views": metrics.get("n_views"), "image_size": metrics.get("image_size"),
-                  "heldout_source": metrics.get("heldout_source")},
+                  "n_views": _attr(metrics, "n_views"), "image_size": _attr(metrics, "image_size"),
+                  "heldout_source": _attr(metrics, "heldout_source")},
         "events": events,
-        "views": {"train": views.get("train"), "heldout": views.get("heldout")},
+        "views": {"train": _attr(views, "train"), "heldout": _attr(views, "heldout")},
         "stages": {n: {"seconds": state[n].get("seconds"), "action": state[n].get("action")}
                    for n in stage_names if n in state},
         "notes": notes,
@@ -491,16 +491,15 @@ def default_out(source: Path) -> Path:
 
 
 def cmd_bench(args) -> int:
-    from .cli import _check_out, input_kind
     from .stages import SFM_KINDS, STAGE_NAMES
 
     if not (math.isfinite(args.budget) and args.budget > 0):
         raise PipelineError(f"--budget {args.budget}: must be a positive number of minutes", "e.g. --budget 5")
     source = Path(args.input)
-    kind = input_kind(source)
+    kind = runs.input_kind(source)
     plans, pinned = plan_presets(args)
     out = Path(args.out) if args.out else default_out(source)
-    _check_out(out)
+    runs.check_out(out)
     if source.is_dir() and out.resolve().is_relative_to(source.resolve()):
         raise PipelineError(f"--out {out}: inside the input folder {source}",
                             "write the bench outside the scene (its files are hashed as the input)")
@@ -518,7 +517,7 @@ def cmd_bench(args) -> int:
     prepare = None
     if sfm:
         print(f"prepare: the shared stages (ingest, poses, frame, views) with {names[0]}'s settings", flush=True)
-        prepare = run_child(_child_argv(args, source_arg, run_dir, plans[0], "views", None), out / "prepare.log", "prepare")
+        prepare = run_child(_child_argv(source_arg, run_dir, plans[0], ["views"], []), out / "prepare.log", "prepare")
         if prepare["returncode"] != 0:
             raise PipelineError(f"prepare failed: {prepare['error']}", f"see {out / 'prepare.log'}")
 
@@ -528,7 +527,7 @@ def cmd_bench(args) -> int:
         print(f"preset {k + 1}/{len(plans)}: {name}", flush=True)
         dest = out / "presets" / name
         dest.mkdir(parents=True, exist_ok=True)
-        child = run_child(_child_argv(args, source_arg, run_dir, plan, "evaluate", "train,evaluate"),
+        child = run_child(_child_argv(source_arg, run_dir, plan, ["evaluate"], ["train", "evaluate"]),
                           dest / "run.log", name)
         record = {"preset": name, "status": "ok" if child["returncode"] == 0 else "failed", **child,
                   "bench_sets": plan["bench_sets"],

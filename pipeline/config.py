@@ -15,9 +15,10 @@ from pathlib import Path
 import yaml
 
 from rtrf.field import FieldConfig
-from rtrf.trainer import TrainConfig
+from rtrf.trainer import TrainConfig, TrainSchedule
 
 from .errors import PipelineError
+from .sfm import PosesConfig
 
 CONFIG_DIR = Path(__file__).resolve().parent.parent / "configs"
 DEFAULT_PRESET = "rtrf"
@@ -29,16 +30,6 @@ class IngestConfig:
     max_side: int = 1600          # photos are downscaled so their longest side is at most this (pixels)
     min_images: int = 3           # fewer usable images than this is an error
     video_fps: float = 2.0        # video input: frames kept per second of video (the sharpest of each 1/video_fps s)
-
-
-@dataclass
-class PosesConfig:
-    camera_model: str = "SIMPLE_RADIAL"
-    max_image_size: int = 1000    # SIFT extraction resize (pixels); lund_door: 76 s and 0.013 deg at 1000, 179 s at 1600
-    max_num_features: int = 8192
-    matcher: str = "auto"         # auto (exhaustive for photos, sequential for video) | exhaustive | sequential
-    min_registered_fraction: float = 0.8
-    max_mean_reprojection_px: float = 2.0
 
 
 @dataclass
@@ -56,7 +47,7 @@ class ViewsConfig:
 
 
 @dataclass
-class TrainStageConfig(TrainConfig):
+class TrainStageConfig(TrainSchedule):
     max_side: int = 400                   # training images are downscaled to this longest side (pixels)
     background: str = "auto"              # auto (white for masked data, learned for photos) | white | black | learned
     random_background: bool = True        # masked data: train over a random colour per ray (no floaters
@@ -65,6 +56,10 @@ class TrainStageConfig(TrainConfig):
     threads: int = 0                      # CPU threads for torch; 0 = all cores
     eval_views: int = 3                   # held-out views in the training log's PSNR ...
     eval_max_side: int = 0                # ... rendered at this longest side; 0 = max_side, as the evaluate stage
+
+    def trainer_config(self, seed: int) -> TrainConfig:
+        """What the trainer runs: this schedule and the run's seed (`Config.seed`)."""
+        return TrainConfig(**{f.name: getattr(self, f.name) for f in dataclasses.fields(TrainSchedule)}, seed=seed)
 
 
 @dataclass
@@ -129,6 +124,10 @@ class Config:
 
 
 # -- validation ----------------------------------------------------------------------------------
+RETIRED_KEYS = {"train.seed": "the run has one seed: set the top-level `seed` (or pass --seed) instead"}
+"""Keys an older configuration may still set, each with what to write instead."""
+
+
 def _suggest(key: str, options: list[str]) -> str:
     close = difflib.get_close_matches(key, options, n=1, cutoff=0.5)
     return f"did you mean '{close[0]}'?" if close else f"valid keys: {', '.join(options)}"
@@ -178,6 +177,8 @@ def _apply(obj, data: dict, prefix: str = "") -> None:
     names = [f.name for f in dataclasses.fields(obj)]
     for key, value in data.items():
         full = f"{prefix}{key}"
+        if full in RETIRED_KEYS:
+            raise PipelineError(f"config key '{full}' is no longer read", RETIRED_KEYS[full])
         if key not in names:
             raise PipelineError(f"unknown config key '{full}'", _suggest(str(key), names))
         current = getattr(obj, key)
@@ -194,11 +195,11 @@ def _check(cfg: Config) -> None:
                "train.precision": (cfg.train.precision, ("float32", "bf16")),
                "mesh.frame": (cfg.mesh.frame, ("capture", "normalized")),
                "mesh.colors": (cfg.mesh.colors, ("photos", "field")),
-               "poses.matcher": (cfg.poses.matcher, ("auto", "exhaustive", "sequential")),
                "model.kind": (cfg.model.kind, ("rtrf", "tensorf-vm"))}
     for key, (value, options) in choices.items():
         if value not in options:
             raise PipelineError(f"config key '{key}' is '{value}'", f"use one of: {', '.join(options)}")
+    cfg.poses.check()
     positive = {"train.batch_rays": cfg.train.batch_rays,
                 "train.max_side": cfg.train.max_side, "mesh.resolution": cfg.mesh.resolution,
                 "video.frames": cfg.video.frames, "video.fps": cfg.video.fps, "evaluate.every": cfg.evaluate.every,

@@ -30,7 +30,7 @@ from __future__ import annotations
 import math
 import shutil
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Callable
 
@@ -54,13 +54,14 @@ AGREE_DEG = 5.0
 exceeds this many degrees; a camera placed wrongly is typically tens of degrees off."""
 UNDISTORTED_JPEG_QUALITY = 100
 
-_CAMERA_MODELS = ("SIMPLE_PINHOLE", "PINHOLE", "SIMPLE_RADIAL", "RADIAL", "OPENCV", "FULL_OPENCV")
-_MATCHERS = ("exhaustive", "sequential")
+CAMERA_MODELS = ("SIMPLE_PINHOLE", "PINHOLE", "SIMPLE_RADIAL", "RADIAL", "OPENCV", "FULL_OPENCV")
+MATCHERS = ("auto", "exhaustive", "sequential")
 
 
 @dataclass
-class SfmOptions:
-    """Settings of `run_sfm`.
+class PosesConfig:
+    """Settings of structure from motion: the `poses` section of the pipeline's configuration and
+    what `run_sfm` reads (its random seed is the run's one seed, passed beside these).
 
     camera_model: COLMAP camera model to estimate before undistortion. SIMPLE_RADIAL (focal, principal
         point fixed at the centre, one radial term) suits small sets; richer models overfit with few
@@ -68,37 +69,46 @@ class SfmOptions:
     max_image_size: SIFT extraction works on images resized so their longer side is at most this many
         pixels (keypoints are mapped back to full resolution; outputs stay full size).
     max_num_features: most SIFT features kept per image.
-    matcher: "exhaustive" (every pair; photo sets) or "sequential" (each image against the next ones
-        in file-name order; ordered video frames).
+    matcher: "exhaustive" (every pair; photo sets), "sequential" (each image against the next ones
+        in file-name order; ordered video frames) or "auto" (`resolved`: sequential for video frames,
+        exhaustive for photos); `run_sfm` needs one of the first two.
     min_registered_fraction: an attempt passes only if at least this fraction of the input images
         (and at least 3) is registered.
     max_mean_reprojection_px: an attempt passes only if its mean reprojection error (pixels) is at most this.
-    seed: random seed for pycolmap (`set_random_seed`) and every mapper / RANSAC `random_seed`.
     """
 
     camera_model: str = "SIMPLE_RADIAL"
-    max_image_size: int = 1600
+    max_image_size: int = 1000
     max_num_features: int = 8192
-    matcher: str = "exhaustive"
+    matcher: str = "auto"
     min_registered_fraction: float = 0.8
     max_mean_reprojection_px: float = 2.0
-    seed: int = 0
 
     def __post_init__(self) -> None:
-        if self.camera_model not in _CAMERA_MODELS:
-            raise PipelineError(f"sfm camera_model {self.camera_model!r} is not supported",
-                                f"use one of {', '.join(_CAMERA_MODELS)}")
-        if self.matcher not in _MATCHERS:
-            raise PipelineError(f"sfm matcher {self.matcher!r} is not supported",
-                                "use 'exhaustive' for photos or 'sequential' for ordered video frames")
+        self.check()
+
+    def check(self) -> None:
+        """PipelineError naming the `poses.` key of a value structure from motion cannot use."""
+        if self.camera_model not in CAMERA_MODELS:
+            raise PipelineError(f"config key 'poses.camera_model' is {self.camera_model!r}",
+                                f"use one of: {', '.join(CAMERA_MODELS)}")
+        if self.matcher not in MATCHERS:
+            raise PipelineError(f"config key 'poses.matcher' is '{self.matcher}'", f"use one of: {', '.join(MATCHERS)}")
         if not 0.0 < self.min_registered_fraction <= 1.0:
-            raise PipelineError(f"sfm min_registered_fraction {self.min_registered_fraction} is not in (0, 1]",
-                                "use e.g. 0.8")
+            raise PipelineError(f"config key 'poses.min_registered_fraction' is {self.min_registered_fraction}, "
+                                "not in (0, 1]", "use e.g. 0.8")
         if self.max_image_size < 64 or self.max_num_features < 64:
-            raise PipelineError("sfm max_image_size and max_num_features must be at least 64",
-                                "use e.g. max_image_size 1600, max_num_features 8192")
-        if self.max_mean_reprojection_px <= 0:
-            raise PipelineError("sfm max_mean_reprojection_px must be positive", "use e.g. 2.0")
+            raise PipelineError("config keys 'poses.max_image_size' and 'poses.max_num_features' must be at least 64",
+                                "use e.g. max_image_size 1000, max_num_features 8192")
+        if not self.max_mean_reprojection_px > 0:
+            raise PipelineError("config key 'poses.max_mean_reprojection_px' must be positive", "use e.g. 2.0")
+
+    def resolved(self, kind: str) -> "PosesConfig":
+        """These settings with matcher "auto" made "sequential" for a video's frames (ordered in
+        time) and "exhaustive" for photos (`kind`: the input kind); an explicit matcher is kept."""
+        if self.matcher != "auto":
+            return self
+        return replace(self, matcher="sequential" if kind == "video" else "exhaustive")
 
 
 @dataclass
@@ -142,7 +152,7 @@ class SfmResult:
 # features and matches
 
 
-def _extraction_options(pycolmap, options: SfmOptions, sparse: bool):
+def _extraction_options(pycolmap, options: PosesConfig, sparse: bool):
     ext = pycolmap.FeatureExtractionOptions()
     ext.max_image_size = options.max_image_size
     ext.use_gpu = False
@@ -154,25 +164,25 @@ def _extraction_options(pycolmap, options: SfmOptions, sparse: bool):
     return ext
 
 
-def _extract(pycolmap, db_path: Path, image_dir: Path, groups: list[list[str]], options: SfmOptions,
+def _extract(pycolmap, db_path: Path, image_dir: Path, groups: list[list[str]], options: PosesConfig, seed: int,
              sparse: bool) -> None:
     """SIFT features of every photo into `db_path`, one shared camera per group (`_camera_groups`)."""
     reader = pycolmap.ImageReaderOptions()
     reader.camera_model = options.camera_model
     for group in groups:
-        pycolmap.set_random_seed(options.seed)
+        pycolmap.set_random_seed(seed)
         pycolmap.extract_features(
             database_path=str(db_path), image_path=str(image_dir), image_names=list(group),
             camera_mode=pycolmap.CameraMode.SINGLE, reader_options=reader,
             extraction_options=_extraction_options(pycolmap, options, sparse), device=pycolmap.Device.cpu)
 
 
-def _match(pycolmap, db_path: Path, options: SfmOptions, sparse: bool) -> None:
-    pycolmap.set_random_seed(options.seed)
+def _match(pycolmap, db_path: Path, options: PosesConfig, seed: int, sparse: bool) -> None:
+    pycolmap.set_random_seed(seed)
     matching = pycolmap.FeatureMatchingOptions()
     matching.use_gpu = False
     verification = pycolmap.TwoViewGeometryOptions()
-    verification.ransac.random_seed = options.seed
+    verification.ransac.random_seed = seed
     if sparse:
         matching.guided_matching = True
         verification.min_num_inliers = 10
@@ -212,11 +222,11 @@ def _database_summary(pycolmap, db_path: Path, min_inliers: int) -> tuple[dict[s
 # mapping
 
 
-def _incremental_options(pycolmap, options: SfmOptions, sparse: bool, n_images: int):
+def _incremental_options(pycolmap, seed: int, sparse: bool, n_images: int):
     opts = pycolmap.IncrementalPipelineOptions()
-    opts.random_seed = options.seed
-    opts.mapper.random_seed = options.seed
-    opts.triangulation.random_seed = options.seed
+    opts.random_seed = seed
+    opts.mapper.random_seed = seed
+    opts.triangulation.random_seed = seed
     opts.min_model_size = MIN_IMAGES
     if sparse:
         opts.min_num_matches = 10
@@ -231,33 +241,33 @@ def _incremental_options(pycolmap, options: SfmOptions, sparse: bool, n_images: 
     return opts
 
 
-def _global_options(pycolmap, options: SfmOptions):
+def _global_options(pycolmap, seed: int):
     opts = pycolmap.GlobalPipelineOptions()
-    opts.random_seed = options.seed
+    opts.random_seed = seed
     opts.min_num_matches = 10
     opts.min_model_size = MIN_IMAGES
     m = opts.mapper
-    m.random_seed = options.seed
-    m.rotation_averaging.random_seed = options.seed
-    m.global_positioning.random_seed = options.seed
-    m.retriangulation.random_seed = options.seed
+    m.random_seed = seed
+    m.rotation_averaging.random_seed = seed
+    m.global_positioning.random_seed = seed
+    m.retriangulation.random_seed = seed
     m.global_positioning.use_gpu = False
     m.bundle_adjustment.ceres.use_gpu = False
     return opts
 
 
 def _run_mapper(pycolmap, kind: str, db_path: Path, image_dir: Path, out_dir: Path, names: list[str],
-                options: SfmOptions) -> dict:
+                seed: int) -> dict:
     if out_dir.exists():
         shutil.rmtree(out_dir)
     out_dir.mkdir(parents=True)
-    pycolmap.set_random_seed(options.seed)
+    pycolmap.set_random_seed(seed)
     if kind == "global":
-        opts = _global_options(pycolmap, options)
+        opts = _global_options(pycolmap, seed)
         opts.image_names = list(names)
         models = pycolmap.global_mapping(str(db_path), str(image_dir), str(out_dir), options=opts)
     else:
-        opts = _incremental_options(pycolmap, options, sparse=(kind == "sparse"), n_images=len(names))
+        opts = _incremental_options(pycolmap, seed, sparse=(kind == "sparse"), n_images=len(names))
         opts.image_names = list(names)
         models = pycolmap.incremental_mapping(str(db_path), str(image_dir), str(out_dir), options=opts)
     return dict(models or {})
@@ -300,7 +310,7 @@ def _model_stats(rec) -> dict:
     return stats
 
 
-def _check(stats: dict, needed: int, options: SfmOptions) -> list[str]:
+def _check(stats: dict, needed: int, options: PosesConfig) -> list[str]:
     """Reasons an attempt fails its self-checks (empty list: it passes)."""
     why = []
     if stats["registered"] < needed:
@@ -486,12 +496,14 @@ def _consensus(candidates: dict[str, object], voters: dict[str, object],
 
 
 def run_sfm(image_dir: Path, names: list[str], work_dir: Path, undistorted_dir: Path,
-            options: SfmOptions, log: Callable[[str], None] = print,
-            labels: dict[str, str] | None = None) -> SfmResult:
+            options: PosesConfig, log: Callable[[str], None] = print,
+            labels: dict[str, str] | None = None, seed: int = 0) -> SfmResult:
     """Poses and sparse points for the photos `names` (file names inside `image_dir`).
 
     `labels` maps a name to what messages call it (the user's own file, when `image_dir` holds
-    converted copies); names without a label are used as they are.
+    converted copies); names without a label are used as they are. `seed`: random seed for pycolmap
+    (`set_random_seed`) and every mapper / RANSAC `random_seed`. `options.matcher` must be resolved
+    (`PosesConfig.resolved`), not "auto".
 
     `work_dir` is scratch (databases, sparse models; reused runs are overwritten). Undistorted
     images are written to `undistorted_dir / name` (original file names). Raises PipelineError when
@@ -500,6 +512,9 @@ def run_sfm(image_dir: Path, names: list[str], work_dir: Path, undistorted_dir: 
     """
     import pycolmap
 
+    if options.matcher == "auto":
+        raise PipelineError("run_sfm needs an explicit matcher, got 'auto'",
+                            "resolve it for the input with PosesConfig.resolved(kind)")
     t_start = time.perf_counter()
     image_dir, work_dir, undistorted_dir = Path(image_dir), Path(work_dir), Path(undistorted_dir)
     names = list(names)
@@ -537,7 +552,7 @@ def run_sfm(image_dir: Path, names: list[str], work_dir: Path, undistorted_dir: 
             for suffix in ("", "-wal", "-shm"):
                 Path(str(db) + suffix).unlink(missing_ok=True)
             t0 = time.perf_counter()
-            _extract(pycolmap, db, image_dir, camera_groups, options, sparse=(kind == "sparse"))
+            _extract(pycolmap, db, image_dir, camera_groups, options, seed, sparse=(kind == "sparse"))
             timings[f"features_{kind}"] = time.perf_counter() - t0
             keypoints, _, _ = _database_summary(pycolmap, db, 0)
             log(f"sfm: {kind} features: {len(keypoints)} images, "
@@ -545,7 +560,7 @@ def run_sfm(image_dir: Path, names: list[str], work_dir: Path, undistorted_dir: 
                 f"({'one shared camera' if len(camera_groups) == 1 else f'{len(camera_groups)} cameras, one per photo size and EXIF camera'}), "
                 f"{timings[f'features_{kind}']:.1f} s")
             t0 = time.perf_counter()
-            _match(pycolmap, db, options, sparse=(kind == "sparse"))
+            _match(pycolmap, db, options, seed, sparse=(kind == "sparse"))
             timings[f"matches_{kind}"] = time.perf_counter() - t0
             min_inliers = 10 if kind == "sparse" else 15
             keypoints, partners, n_pairs = _database_summary(pycolmap, db, min_inliers)
@@ -564,7 +579,7 @@ def run_sfm(image_dir: Path, names: list[str], work_dir: Path, undistorted_dir: 
             t0 = time.perf_counter()
             record = {"name": rung, "n_images": len(names)}
             try:
-                found = _run_mapper(pycolmap, mapper, db, image_dir, work_dir / f"sparse_{rung}", names, options)
+                found = _run_mapper(pycolmap, mapper, db, image_dir, work_dir / f"sparse_{rung}", names, seed)
                 error = None
             except Exception as e:  # pycolmap raises on degenerate input; treat as a failed attempt
                 found, error = {}, f"{type(e).__name__}: {e}"

@@ -25,7 +25,7 @@ MIN_OCCUPIED_FRACTION = 1e-3
 
 
 @dataclass
-class TrainConfig:
+class TrainSchedule:
     """Optimisation schedule. Every point in time is a fraction of training progress (0..1)."""
 
     iters: int = 5000                   # step limit (0 = none)
@@ -64,6 +64,12 @@ class TrainConfig:
                                         # the demo's PSNR unchanged, its mesh F-score lower (BENCHMARKS.md)
     precision: str = "float32"          # float32 | bf16: the network's matmuls under bfloat16 autocast
                                         # (grid lookups, compositing and the loss stay float32)
+
+
+@dataclass
+class TrainConfig(TrainSchedule):
+    """The schedule and the random seed of the rays drawn each step: what `Trainer` runs."""
+
     seed: int = 0
 
 

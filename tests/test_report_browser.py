@@ -68,6 +68,8 @@ def build_report(root: Path) -> tuple[Path, dict]:
     and 4 held-out views, a training log with events, renders, a coloured mesh, two H.264 videos."""
     import trimesh
 
+    from pipeline.config import ReportConfig
+    from pipeline.handoffs import Ingest, MeshSummary, Metrics, Scene, TrainSummary, Views
     from pipeline.stages.report import run_report
     from pipeline.video import write_video
     from rtrf.mesh import save_mesh
@@ -77,17 +79,19 @@ def build_report(root: Path) -> tuple[Path, dict]:
     inputs = {n: _entry(root, n, n[0]) for n in ("ingest", "frame", "views", "train", "evaluate", "mesh", "video")}
     for i, n in enumerate(names):
         _png(inputs["ingest"] / "images" / f"{n}.png", _pattern(30, 40, i))
-    (inputs["ingest"] / "ingest.json").write_text(json.dumps(
-        {"images": [f"{n}.png" for n in names], "rejected": [], "skipped_non_images": [], "format": "blender"}))
-    (inputs["frame"] / "scene.json").write_text(json.dumps(
-        {"names": names, "files": [f"images/{n}.png" for n in names]}))
-    (inputs["views"] / "views.json").write_text(json.dumps(
-        {"train": train, "heldout": held, "strategy": "spread", "heldout_source": "the test split"}))
+    Ingest("posed", [{"name": n, "file": f"images/{n}.png"} for n in names], [], 800, format="blender",
+           skipped_entries=[]).save(inputs["ingest"])
+    Scene(names=names, files=[f"images/{n}.png" for n in names], stems=names, split=["train"] * 4 + ["test"] * 4,
+          background="white", format="blender", times=None, aabb=[[-1.0] * 3, [1.0] * 3],
+          normalized_from_capture=np.eye(4).tolist(), up=[0.0, 0.0, 1.0], cameras=[], notes=[]).save(inputs["frame"])
+    Views(train=train, heldout=held, train_index=[0, 1, 2, 3], heldout_index=[4, 5, 6, 7], strategy="spread",
+          heldout_source="the test split").save(inputs["views"])
     _png(inputs["views"] / "cameras_top.png", _pattern(60, 60, 100))
-    (inputs["train"] / "train.json").write_text(json.dumps(
-        {"steps": 40, "train_seconds": 12.0, "stopped_by": "time budget", "step_limit": 5000, "time_budget_s": 12.0,
-         "device": "cpu", "parameters": 12345, "rays_per_s": 2000.0,
-         "samples_per_ray": 20.5, "skipped_steps": 0, "left_out": ["time axes: none, the scene is static"]}))
+    TrainSummary(steps=40, train_seconds=12.0, stopped_by="time budget", step_limit=5000, time_budget_s=12.0,
+                 stage_seconds_this_run=12.5, parameters=12345, final_train_psnr=18.0, final_heldout_psnr=14.0,
+                 rays_per_s=2000.0, samples_per_ray=20.5, skipped_steps=0, background="white",
+                 training_background="white", device="cpu", resolution=[20, 20, 20],
+                 left_out=["time axes: none, the scene is static"], image_size=[40, 30]).save(inputs["train"])
     log = [{"step": s, "wall_s": 0.3 * s, "psnr": 10 + 0.2 * s} for s in range(1, 41)]
     log += [{"step": 20, "wall_s": 6.0, "heldout_psnr": 12.0}, {"step": 40, "wall_s": 12.0, "heldout_psnr": 14.0},
             {"step": 20, "wall_s": 6.0, "event": "grid upsampled to [20, 20, 20]"}]
@@ -96,27 +100,27 @@ def build_report(root: Path) -> tuple[Path, dict]:
     for i, n in enumerate(held):
         _png(inputs["evaluate"] / "renders" / f"{n}.png", _pattern(30, 40, 50 + i))
         views.append({"name": n, "psnr": 14.0 + i, "ssim": 0.5, "file": f"renders/{n}.png"})
-    (inputs["evaluate"] / "metrics.json").write_text(json.dumps(
-        {"views": views, "mean": {"psnr": 15.5, "ssim": 0.5}, "n_views": 4, "lpips": "unavailable here",
-         "image_size": [40, 30], "background": "white"}))
+    Metrics(mean={"psnr": 15.5, "ssim": 0.5, "lpips": None}, lpips="unavailable here", n_views=4, every=1,
+            image_size=[40, 30], background="white", heldout_source="the test split", views=views).save(inputs["evaluate"])
     sphere = trimesh.creation.icosphere(subdivisions=3)
     colours = np.concatenate([((sphere.vertices + 1) * 127.5).astype(np.uint8),
                               np.full((len(sphere.vertices), 1), 255, np.uint8)], 1)
     save_mesh(trimesh.Trimesh(sphere.vertices, sphere.faces, vertex_colors=colours, process=False),
               inputs["mesh"] / "mesh.ply")
-    (inputs["mesh"] / "mesh.json").write_text(json.dumps(
+    MeshSummary(
         {"vertices": len(sphere.vertices), "faces": len(sphere.faces), "watertight": True, "components_dropped": 0,
-         "level": 0.005, "resolution": [32, 32, 32], "frame": "capture",
-         "colors": {"from_photos": len(sphere.vertices) - 42, "from_field": 42},
-         "refined": {"moved": len(sphere.vertices) // 2, "median_offset": 0.01, "max_offset": 0.02},
-         "heldout_check": {"mean_abs_error": 0.0432, "pairs": 1000, "photos": 3, "views": [1, 2, 3]},
+         "level": 0.005, "level_calibration": None, "resolution": [32, 32, 32],
          "decimation": {"max_faces": 1000, "faces_before": 4000, "faces_after": len(sphere.faces),
-                        "smoothed": False, "within_budget": True}}))
+                        "smoothed": False, "within_budget": True}},
+        frame="capture", colors={"from_photos": len(sphere.vertices) - 42, "from_field": 42},
+        refined={"moved": len(sphere.vertices) // 2, "median_offset": 0.01, "max_offset": 0.02},
+        heldout_check={"mean_abs_error": 0.0432, "pairs": 1000, "photos": 3, "views": [1, 2, 3]},
+        volume=4.0, bounds=[[-1.0] * 3, [1.0] * 3]).save(inputs["mesh"])
     for name, seed in (("turntable.mp4", 0), ("turntable_depth.mp4", 1)):
         write_video(inputs["video"] / name, [_pattern(32, 48, seed + k) for k in range(6)], fps=6)
     out = root / "report"
     out.mkdir()
-    summary = run_report(inputs, out, {"thumbnails": 2}, lambda msg: None)
+    summary = run_report(inputs, out, ReportConfig(thumbnails=2), lambda msg: None)
     return out / "report.html", summary
 
 

@@ -8,10 +8,12 @@ import pytest
 from PIL import Image
 
 from pipeline.errors import PipelineError
-from pipeline.sfm import SfmOptions, SfmResult, run_sfm
+from pipeline.sfm import PosesConfig, SfmResult, run_sfm
 
 DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
 KERMIT = DATA / "bundler_kermit_et" / "kermit"
+SFM_OPTIONS = PosesConfig(max_image_size=1600, matcher="exhaustive")
+"""The settings these tests are written for: SIFT on images of at most 1600 pixels, every pair matched."""
 ET = DATA / "bundler_kermit_et" / "ET"
 needs_data = pytest.mark.skipif(
     not (KERMIT.is_dir() and ET.is_dir()),
@@ -31,7 +33,7 @@ def kermit(tmp_path_factory) -> tuple[SfmResult, Path, list[str]]:
     root = tmp_path_factory.mktemp("kermit")
     names = sorted(p.name for p in KERMIT.glob("*.jpg"))
     lines: list[str] = []
-    result = run_sfm(KERMIT, names, root / "work", root / "undistorted", SfmOptions(), log=lines.append)
+    result = run_sfm(KERMIT, names, root / "work", root / "undistorted", SFM_OPTIONS, log=lines.append)
     return result, root / "undistorted", lines
 
 
@@ -73,15 +75,15 @@ def test_kermit_cameras_and_outputs(kermit):
 
 def test_fewer_than_three_photos(tmp_path):
     with pytest.raises(PipelineError, match=r"at least 3 photos.*got 2"):
-        run_sfm(tmp_path, ["a.jpg", "b.jpg"], tmp_path / "w", tmp_path / "u", SfmOptions(), log=lambda s: None)
+        run_sfm(tmp_path, ["a.jpg", "b.jpg"], tmp_path / "w", tmp_path / "u", SFM_OPTIONS, log=lambda s: None)
 
 
 def test_missing_photo_and_bad_options(tmp_path):
     with pytest.raises(PipelineError, match="not found"):
-        run_sfm(tmp_path, ["a.jpg", "b.jpg", "c.jpg"], tmp_path / "w", tmp_path / "u", SfmOptions(),
+        run_sfm(tmp_path, ["a.jpg", "b.jpg", "c.jpg"], tmp_path / "w", tmp_path / "u", SFM_OPTIONS,
                 log=lambda s: None)
     with pytest.raises(PipelineError, match="matcher"):
-        SfmOptions(matcher="vocab_tree")
+        PosesConfig(matcher="vocab_tree")
 
 
 @needs_data
@@ -93,7 +95,7 @@ def test_unrelated_photos_named_in_unregistered(tmp_path):
     Image.fromarray(rng.integers(0, 256, (480, 640, 3), dtype=np.uint8)).save(folder / "noise.png")
     Image.fromarray(np.full((480, 640, 3), 128, np.uint8)).save(folder / "blank.png")
     names += ["noise.png", "blank.png"]
-    result = run_sfm(folder, names, tmp_path / "w", tmp_path / "u", SfmOptions(), log=lambda s: None)
+    result = run_sfm(folder, names, tmp_path / "w", tmp_path / "u", SFM_OPTIONS, log=lambda s: None)
     assert len(result.names) >= 10
     assert result.unregistered["noise.png"] == "no matches"
     assert result.unregistered["blank.png"] == "no features"
@@ -105,7 +107,7 @@ def test_two_unrelated_scenes_raise(tmp_path):
     folder = tmp_path / "photos"
     names = _link(folder, sorted(KERMIT.glob("*.jpg"))[:3] + sorted(ET.glob("*.jpg"))[:3])
     with pytest.raises(PipelineError) as info:
-        run_sfm(folder, names, tmp_path / "w", tmp_path / "u", SfmOptions(max_image_size=320), log=lambda s: None)
+        run_sfm(folder, names, tmp_path / "w", tmp_path / "u", PosesConfig(max_image_size=320, matcher="exhaustive"), log=lambda s: None)
     message = info.value.message
     assert "3 of 6" in message
     assert all(n in message for n in names)   # one group registered, the other did not connect

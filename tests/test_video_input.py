@@ -15,7 +15,8 @@ import cv2
 import numpy as np
 import pytest
 
-from pipeline.cli import input_kind, main
+from pipeline.cli import main
+from pipeline.runs import input_kind
 from pipeline.errors import PipelineError
 from pipeline.frames import select_sharpest, sharpness, window_index
 

@@ -1,7 +1,6 @@
 """Helpers the field stages share: device choice, images at training resolution, the trained model."""
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import cv2
@@ -10,6 +9,8 @@ import torch
 
 from rtrf.cameras import Cameras
 from rtrf.model import BACKGROUND_COLORS, SceneModel, load_model
+
+from ..handoffs import Scene
 
 
 def pick_device(name: str) -> torch.device:
@@ -26,11 +27,11 @@ def set_threads(n: int) -> None:
         torch.set_num_threads(n)
 
 
-def background_for(scene: dict, choice: str) -> str:
+def background_for(scene: Scene, choice: str) -> str:
     """The background model: masked data composite over their colour; photos get a learned one."""
     if choice != "auto":
         return choice
-    return scene["background"] if scene["background"] in BACKGROUND_COLORS else "learned"
+    return scene.background if scene.background in BACKGROUND_COLORS else "learned"
 
 
 def read_rgba(path: Path, size: tuple[int, int]) -> np.ndarray:
@@ -64,14 +65,14 @@ def views_at(cams: Cameras, index: list[int], max_side: int) -> Cameras:
     return sub.resized(np.minimum(1.0, max_side / np.maximum(sub.width, sub.height)))
 
 
-def load_views(scene: dict, cams: Cameras, image_entry: Path, index: list[int], max_side: int,
+def load_views(scene: Scene, cams: Cameras, image_entry: Path, index: list[int], max_side: int,
                background: str | None) -> tuple[Cameras, list[np.ndarray]]:
     """Cameras and images of `index` at longest side `max_side`: (H, W, 3) composited over
     `background`, or (H, W, 4) premultiplied colour and alpha with background None."""
     sub = views_at(cams, index, max_side)
     sizes = [(int(sub.width[k]), int(sub.height[k])) for k in range(len(index))]
-    images = [read_rgba(image_entry / scene["files"][i], size) if background is None else
-              read_image(image_entry / scene["files"][i], size, background) for i, size in zip(index, sizes)]
+    images = [read_rgba(image_entry / scene.files[i], size) if background is None else
+              read_image(image_entry / scene.files[i], size, background) for i, size in zip(index, sizes)]
     return sub, images
 
 
@@ -80,6 +81,3 @@ def load_trained(train_entry: Path, device: torch.device) -> tuple[SceneModel, d
     model.eval()
     return model, extra
 
-
-def read_json(path: Path) -> dict:
-    return json.loads(Path(path).read_text())

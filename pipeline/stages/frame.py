@@ -1,16 +1,18 @@
 """frame: one similarity transform that puts the scene upright, centred and scaled, plus its box."""
 from __future__ import annotations
 
-import json
 import shutil
 from pathlib import Path
 
 import numpy as np
 
 from rtrf.camera_paths import nearest_to_axes
-from rtrf.cameras import Cameras, load_cameras_json
+from rtrf.cameras import Cameras
 
+from ..config import FrameConfig
 from ..errors import PipelineError
+from ..handoffs import CamerasFile, Scene
+from .spec import StageSpec, image_entry
 
 MAX_AXIS_UNCERTAINTY = 0.05
 """The vertical method's axis is used when sqrt(least / middle eigenvalue of the camera x axes'
@@ -121,21 +123,21 @@ def camera_bounds(cameras: Cameras, points: np.ndarray) -> tuple[np.ndarray, np.
     return near, far
 
 
-def run_frame(cameras_entry: Path, out: Path, params: dict, log) -> dict:
-    names, cams, data = load_cameras_json(cameras_entry / "cameras.json")
+def run_frame(cameras_entry: Path, out: Path, cfg: FrameConfig, log) -> dict:
+    data = CamerasFile.load(cameras_entry)
+    cams = data.cameras
     points_file = cameras_entry / "points.npy"
     points = np.load(points_file) if points_file.exists() else None
     notes: list[str] = []
-    if data.get("aabb") is not None:
+    if data.aabb is not None:
         t = np.eye(4)
-        box = np.asarray(data["aabb"], np.float64)
-        notes.append(f"{data.get('format')} dataset: its own frame and box kept")
+        box = np.asarray(data.aabb, np.float64)
+        notes.append(f"{data.format} dataset: its own frame and box kept")
     else:
-        t, box, notes = normalize_scene(cams, points, params["camera_radius"], params["box_percentiles"],
-                                        params["box_padding"])
-    if points is None and data.get("near_far") is not None:
-        cams = cams.with_bounds(*data["near_far"])
-        notes.append(f"near/far {data['near_far']} from the dataset")
+        t, box, notes = normalize_scene(cams, points, cfg.camera_radius, cfg.box_percentiles, cfg.box_padding)
+    if points is None and data.near_far is not None:
+        cams = cams.with_bounds(*data.near_far)
+        notes.append(f"near/far {data.near_far} from the dataset")
     norm = cams.transformed(t)
     if points is not None:
         points_norm = points @ t[:3, :3].T + t[:3, 3]
@@ -149,13 +151,11 @@ def run_frame(cameras_entry: Path, out: Path, params: dict, log) -> dict:
             notes.append(f"near/far from the sparse points for {int(known.sum())} of {len(norm)} cameras: near "
                          f"{near[known].min():.3g}-{near[known].max():.3g}, far {far[known].min():.3g}-"
                          f"{far[known].max():.3g} (normalised units)")
-    scene = {"names": names, "files": [f["file"] for f in data["frames"]],
-             "stems": data.get("stems") or [Path(f["file"]).stem for f in data["frames"]],
-             "split": data.get("split") or [""] * len(names), "background": data.get("background", "none"),
-             "format": data.get("format", "photos"), "times": data.get("times"),
-             "aabb": box.tolist(), "normalized_from_capture": t.tolist(), "up": [0.0, 0.0, 1.0],
-             "cameras": norm.to_dicts(), "notes": notes}
-    (out / "scene.json").write_text(json.dumps(scene, indent=1))
+    names = data.names
+    Scene(names=names, files=data.files, stems=data.stems or [Path(f).stem for f in data.files],
+          split=data.split or [""] * len(names), background=data.background or "none",
+          format=data.format or "photos", times=data.times, aabb=box.tolist(), normalized_from_capture=t.tolist(),
+          up=[0.0, 0.0, 1.0], cameras=norm.to_dicts(), notes=notes).save(out)
     for n in notes:
         log(n)
     size = box[1] - box[0]
@@ -163,6 +163,14 @@ def run_frame(cameras_entry: Path, out: Path, params: dict, log) -> dict:
     return {"box_size": size.tolist(), "scale": float(np.cbrt(np.linalg.det(t[:3, :3])))}
 
 
-def load_scene(frame_entry: Path) -> tuple[dict, Cameras]:
-    scene = json.loads((frame_entry / "scene.json").read_text())
-    return scene, Cameras.from_dicts(scene["cameras"])
+def load_scene(frame_entry: Path) -> tuple[Scene, Cameras]:
+    """The frame stage's scene.json and its cameras."""
+    scene = Scene.load(frame_entry)
+    return scene, scene.camera_set()
+
+
+SPEC = StageSpec(
+    # version 3: passes observations.npy on
+    "frame", 3, lambda plan: [plan.image_stage], lambda plan: plan.config.frame,
+    lambda ctx, cfg: run_frame(image_entry(ctx.inputs), ctx.out, cfg, ctx.log),
+    outputs=(Scene.FILE, "points.npy", "observations.npy"))

@@ -3,18 +3,19 @@ downscale, report rejects."""
 from __future__ import annotations
 
 import hashlib
-import json
 import shutil
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
 from PIL import Image, ImageOps, UnidentifiedImageError
 
-from rtrf.cameras import save_cameras_json
-
+from ..dag import StageContext
 from ..errors import PipelineError
 from ..formats import load_posed
 from ..frames import KeptFrame, extract_sharpest
+from ..handoffs import CamerasFile, Ingest
+from .spec import Plan, StageSpec
 
 PHOTO_EXTENSIONS = {".jpg", ".jpeg", ".png", ".tif", ".tiff", ".bmp", ".webp"}
 TRAJECTORY_FILE = "trajectory.json"
@@ -93,9 +94,7 @@ def ingest_photos(source: Path, out: Path, max_side: int, min_images: int, log) 
     sizes = {(a["width"], a["height"]) for a in accepted}
     if len(sizes) > 1:
         log(f"note: {len(sizes)} different image sizes; structure from motion gives each size its own camera")
-    summary = {"kind": "photos", "images": accepted, "rejected": rejected, "skipped_non_images": skipped,
-               "max_side": max_side}
-    (out / "ingest.json").write_text(json.dumps(summary, indent=1))
+    Ingest("photos", accepted, rejected, max_side, skipped_non_images=skipped).save(out)
     log(f"{len(accepted)} photos accepted, {len(rejected)} rejected, {len(skipped)} non-image files skipped")
     return {"kind": "photos", "accepted": len(accepted), "rejected": len(rejected), "skipped": len(skipped)}
 
@@ -158,9 +157,7 @@ def ingest_video(source: Path, out: Path, fps: float, max_side: int, min_images:
              "duration_s": stats.duration_s, "size": list(stats.size),
              "sharpness_kept": list(stats.sharpness_kept), "sharpness_all": list(stats.sharpness_all),
              "blurry": blurry}
-    summary = {"kind": "video", "images": records, "rejected": [], "skipped_non_images": [],
-               "max_side": max_side, "video": video}
-    (out / "ingest.json").write_text(json.dumps(summary, indent=1))
+    Ingest("video", records, [], max_side, skipped_non_images=[], video=video).save(out)
     return {"kind": "video", "accepted": len(records), "frames_read": stats.frames_read, "rejected": 0,
             "skipped": 0}
 
@@ -187,20 +184,52 @@ def ingest_posed(source: Path, fmt: str, out: Path, max_side: int, min_images: i
         scales[i] = scale
         files.append(f"images/{dst.name}")
     cams = cams.resized(scales)
-    extra = {"format": ds.format, "split": ds.split, "background": ds.background,
-             "aabb": None if ds.aabb is None else ds.aabb.tolist(), "near_far": ds.near_far,
-             "times": None if ds.times is None else ds.times.tolist(),
-             "stems": ds.stems, "skipped": ds.skipped, "notes": ds.notes}
-    save_cameras_json(out / "cameras.json", ds.names, cams, files, extra)
+    CamerasFile(ds.names, cams, files, format=ds.format, split=ds.split, background=ds.background,
+                aabb=None if ds.aabb is None else ds.aabb.tolist(), near_far=ds.near_far,
+                times=None if ds.times is None else ds.times.tolist(), stems=ds.stems, skipped=ds.skipped,
+                notes=ds.notes).save(out / CamerasFile.FILE)
     if ds.trajectory is not None:  # the dataset's own render path (NSVF test_traj.txt), same frame and scaling
         traj = ds.trajectory
         traj = traj.resized(np.minimum(1.0, max_side / np.maximum(traj.width, traj.height)))
-        save_cameras_json(out / TRAJECTORY_FILE, [f"traj_{i:04d}" for i in range(len(traj))], traj,
-                          extra={"format": ds.format, "source": "the dataset's render path"})
+        CamerasFile([f"traj_{i:04d}" for i in range(len(traj))], traj, format=ds.format,
+                    source="the dataset's render path", posed=False).save(out / TRAJECTORY_FILE)
     for line in ds.skipped[:5] + ds.notes[:5]:
         log(line)
-    summary = {"kind": "posed", "format": ds.format, "images": [{"name": n, "file": f} for n, f in zip(ds.names, files)],
-               "rejected": [], "skipped_entries": ds.skipped, "max_side": max_side}
-    (out / "ingest.json").write_text(json.dumps(summary, indent=1))
+    Ingest("posed", [{"name": n, "file": f} for n, f in zip(ds.names, files)], [], max_side, format=ds.format,
+           skipped_entries=ds.skipped).save(out)
     log(f"{ds.format} dataset: {len(ds)} posed images ({', '.join(sorted(set(ds.split) - {''})) or 'no split'})")
     return {"kind": "posed", "format": ds.format, "accepted": len(ds), "skipped": len(ds.skipped)}
+
+
+@dataclass
+class IngestStageConfig:
+    """What ingest reads: the input kind and `pipeline.config.IngestConfig` (video_fps only for a
+    video, None otherwise and left out of the cache key, so other inputs' keys do not hold it)."""
+
+    kind: str
+    max_side: int
+    min_images: int
+    video_fps: float | None = None
+
+    @classmethod
+    def of(cls, plan: Plan) -> IngestStageConfig:
+        c = plan.config.ingest
+        return cls(plan.kind, c.max_side, c.min_images, c.video_fps if plan.kind == "video" else None)
+
+    def key(self) -> dict:
+        return {k: v for k, v in asdict(self).items() if not (k == "video_fps" and v is None)}
+
+
+def run_ingest(ctx: StageContext, cfg: IngestStageConfig) -> dict:
+    if cfg.kind == "video":
+        return ingest_video(ctx.source, ctx.out, cfg.video_fps, cfg.max_side, cfg.min_images, ctx.log)
+    if cfg.kind == "photos":
+        return ingest_photos(ctx.source, ctx.out, cfg.max_side, cfg.min_images, ctx.log)
+    return ingest_posed(ctx.source, cfg.kind, ctx.out, cfg.max_side, cfg.min_images, ctx.log)
+
+
+SPEC = StageSpec(
+    "ingest", 3, lambda plan: [], IngestStageConfig.of, run_ingest,
+    outputs=("ingest.json", "images", CamerasFile.FILE, TRAJECTORY_FILE),
+    libraries=lambda plan: ["pillow"] + (["opencv-contrib-python-headless"] if plan.kind == "video" else []),
+    hashes_source=True)

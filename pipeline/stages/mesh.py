@@ -42,7 +42,7 @@ from __future__ import annotations
 
 import json
 import time
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Iterable
 
@@ -58,9 +58,12 @@ from rtrf.model import SceneModel
 from rtrf.render import render_segment
 
 from ..cache import TIMINGS
+from ..config import MeshConfig
 from ..errors import PipelineError
-from .common import load_trained, pick_device, read_json, read_rgba, views_at
+from ..handoffs import MeshSummary, Views
+from .common import load_trained, pick_device, read_rgba, views_at
 from .frame import load_scene
+from .spec import Plan, StageSpec, image_entry
 
 CALIBRATION_MAX_SIDE = 100
 """Longest side (pixels) at which the training views are rendered for the surface points."""
@@ -191,20 +194,21 @@ def occupied_density(model: SceneModel):
     return density
 
 
-def run_mesh(train_entry: Path, frame_entry: Path, views_entry: Path, image_entry: Path, out: Path, params: dict,
-             log) -> dict:
-    device = pick_device(params["device"])
+def run_mesh(train_entry: Path, frame_entry: Path, views_entry: Path, image_entry: Path, out: Path,
+             cfg: MeshStageConfig, log) -> dict:
+    settings = cfg.mesh
+    device = pick_device(cfg.device)
     scene, cams = load_scene(frame_entry)
     model, _ = load_trained(train_entry, device)
     aabb = model.aabb
-    res = params["resolution"]
+    res = settings.resolution
     voxel = float(((aabb[1] - aabb[0]) / (res - 1)).max())
 
     def render_fn(o, d, near, far):
         return render_segment(model.field, o, d, near, far)
 
-    views = read_json(views_entry / "views.json")
-    train_index = views["train_index"]
+    views = Views.load(views_entry)
+    train_index = views.train_index
     centres = torch.as_tensor(cams.centers[train_index], dtype=torch.float32, device=device)
 
     def field_color(p: torch.Tensor, inward: torch.Tensor) -> np.ndarray:
@@ -212,17 +216,17 @@ def run_mesh(train_entry: Path, frame_entry: Path, views_entry: Path, image_entr
         toward = facing_camera(p, -inward, centres)
         return inward_ray_colors(render_fn, p, toward, offset=2 * voxel, length=4 * voxel, device=device)
 
-    level = params["level_alpha"] or None
-    use_photos = params["colors"] == "photos" or params["refine"] > 0
-    fill = params["fill_radius"] * float(torch.linalg.norm(aabb[1] - aabb[0])) or None   # world units
+    level = settings.level_alpha or None
+    use_photos = settings.colors == "photos" or settings.refine > 0
+    fill = settings.fill_radius * float(torch.linalg.norm(aabb[1] - aabb[0])) or None   # world units
     tolerance = PHOTO_DEPTH_TOLERANCE * voxel
     rendered = render_depth(model, cams, train_index) if level is None or use_photos or fill else None
     try:
         # Decimation (mesh.max_faces) runs inside extract_mesh after floater removal; the colours
         # come after it, so each kept vertex is coloured where it ended up.
         result = extract_mesh(occupied_density(model), None, aabb.cpu(), res, level,
-                              min_component_fraction=params["min_component_fraction"],
-                              max_faces=params["max_faces"] or None, device=device,
+                              min_component_fraction=settings.min_component_fraction,
+                              max_faces=settings.max_faces or None, device=device,
                               surface_points=rendered.points() if level is None else None,
                               checkable=rendered.checkable if level is None else None, fill_radius=fill,
                               free_points=cams.centers,
@@ -234,7 +238,7 @@ def run_mesh(train_entry: Path, frame_entry: Path, views_entry: Path, image_entr
         raise PipelineError(f"mesh: {e}", "pip install fast-simplification, or --set mesh.max_faces=0") from None
 
     def read(i: int, size: tuple[int, int]) -> np.ndarray:   # photo i at size (W, H), as photo_colors takes it
-        return read_rgba(image_entry / scene["files"][i], size)
+        return read_rgba(image_entry / scene.files[i], size)
 
     refined, refine_s, photos = None, 0.0, None
     if use_photos:
@@ -243,31 +247,33 @@ def run_mesh(train_entry: Path, frame_entry: Path, views_entry: Path, image_entr
         def images() -> Iterable[np.ndarray]:   # the training photos at full size, one at a time
             return (read(i, (int(full.width[k]), int(full.height[k]))) for k, i in enumerate(train_index))
 
-        if params["refine"] > 0:
+        if settings.refine > 0:
             t0 = time.perf_counter()
-            reach = params["refine"] * float(torch.linalg.norm(aabb[1] - aabb[0]))   # world units
+            reach = settings.refine * float(torch.linalg.norm(aabb[1] - aabb[0]))   # world units
             refined = refine_vertices(result.mesh, full, images(), lambda k, p: rendered.sees(k, p, tolerance), reach)
             refined["max_offset"] = reach
             refine_s = time.perf_counter() - t0
-        if params["colors"] == "photos":
+        if settings.colors == "photos":
             photos = (full, images(), rendered)
-    if params["smooth"]:
-        trimesh.smoothing.filter_taubin(result.mesh, iterations=params["smooth"])   # in place
+    if settings.smooth:
+        trimesh.smoothing.filter_taubin(result.mesh, iterations=settings.smooth)   # in place
     t0 = time.perf_counter()
     colored = color_vertices(result.mesh, field_color, device, photos, tolerance)
     color_s = time.perf_counter() - t0
     t0 = time.perf_counter()
-    heldout = views.get("heldout_index", [])
+    heldout = views.heldout_index
     check = heldout_check(result.mesh, model, cams, heldout, read, tolerance) if heldout else None
     check_s = time.perf_counter() - t0
-    t = np.asarray(scene["normalized_from_capture"], np.float64)
-    transform = np.linalg.inv(t) if params["frame"] == "capture" else np.eye(4)
+    t = np.asarray(scene.normalized_from_capture, np.float64)
+    transform = np.linalg.inv(t) if settings.frame == "capture" else np.eye(4)
     save_mesh(result.mesh, out / "mesh.ply", out / "mesh.glb", transform=transform)
-    stats = dict(result.stats, frame=params["frame"], colors=colored, refined=refined, heldout_check=check,
-                 volume=float(result.mesh.volume), bounds=np.asarray(result.mesh.bounds).tolist())
-    (out / TIMINGS).write_text(json.dumps({"extract_s": stats.pop("seconds", None), "refine_s": refine_s,
+    library_stats = dict(result.stats)
+    (out / TIMINGS).write_text(json.dumps({"extract_s": library_stats.pop("seconds", None), "refine_s": refine_s,
                                            "colors_s": color_s, "heldout_check_s": check_s}))
-    (out / "mesh.json").write_text(json.dumps(stats, indent=1, default=float))
+    summary = MeshSummary(library_stats, frame=settings.frame, colors=colored, refined=refined, heldout_check=check,
+                          volume=float(result.mesh.volume), bounds=np.asarray(result.mesh.bounds).tolist())
+    summary.save(out)
+    stats = summary.to_json()
     cal = stats.get("level_calibration")
     if cal and cal["level"] is not None:
         tried = ", ".join(f"{t['level']:g}: {t['fscore']:.2f}" for t in cal["tried"])
@@ -283,7 +289,7 @@ def run_mesh(train_entry: Path, frame_entry: Path, views_entry: Path, image_entr
         log(f"level: alpha {stats['level']:g} (no surface point in the training views to choose it from)")
     if stats["interior_filled_voxels"] is not None:
         log(f"interior: {stats['interior_filled_voxels']:,} grid vertices filled inside closed surfaces (gaps up to "
-            f"{2 * params['fill_radius']:.1%} of the box diagonal closed) and inside shells with wider holes, where "
+            f"{2 * settings.fill_radius:.1%} of the box diagonal closed) and inside shells with wider holes, where "
             f"the field is faint and no training view sees in; the cameras' space kept open")
     dec = stats.get("decimation")
     if dec:
@@ -293,8 +299,8 @@ def run_mesh(train_entry: Path, frame_entry: Path, views_entry: Path, image_entr
             log(f"warning: the mesh could not be decimated to {dec['max_faces']:,} faces; "
                 f"it keeps {dec['faces_after']:,}")
     n = stats["vertices"]
-    if params["smooth"]:
-        log(f"smoothing: {params['smooth']} Taubin passes")
+    if settings.smooth:
+        log(f"smoothing: {settings.smooth} Taubin passes")
     if refined is not None:
         log(f"refinement: {refined['moved'] / n:.1%} of the vertices moved along their normals to where the "
             f"training photos agree (median {refined['median_offset']:.3g}, at most {refined['max_offset']:.3g}, "
@@ -315,5 +321,36 @@ def run_mesh(train_entry: Path, frame_entry: Path, views_entry: Path, image_entr
         log(f"check: the mesh's colours differ from {check['photos']} held-out photos by {check['mean_abs_error']:.3f} "
             f"on average (0..1, over {check['pairs']:,} vertex views; photos it was not coloured from)")
     log(f"{stats['vertices']:,} vertices, {stats['faces']:,} faces, {stats['components_dropped']} floater(s) "
-        f"dropped, {params['frame']} frame")
+        f"dropped, {settings.frame} frame")
     return {"vertices": stats["vertices"], "faces": stats["faces"], "watertight": stats["watertight"]}
+
+
+@dataclass
+class MeshStageConfig:
+    """`pipeline.config.Config.mesh` and the device the field is sampled on."""
+
+    mesh: MeshConfig
+    device: str
+
+    @classmethod
+    def of(cls, plan: Plan) -> MeshStageConfig:
+        return cls(plan.config.mesh, plan.config.train.device)
+
+    def key(self) -> dict:
+        return dict(asdict(self.mesh), device=self.device)
+
+
+SPEC = StageSpec(
+    # version 3: the level chosen from the training views' depth (views: which views those are);
+    # version 4: the interior filled, the level chosen against the median depth where the views see;
+    # the decimator's version is part of the key only when it runs.
+    # version 5: vertex colours from the training photos (the images are an input);
+    # version 6: vertices refined from the photos (mesh.refine) and smoothed (mesh.smooth), colours
+    # checked against held-out photos
+    # version 7: the inside of shells with wide holes filled where no training view sees in
+    "mesh", 7, lambda plan: ["train", "frame", "views", plan.image_stage], MeshStageConfig.of,
+    lambda ctx, cfg: run_mesh(ctx.inputs["train"], ctx.inputs["frame"], ctx.inputs["views"], image_entry(ctx.inputs),
+                              ctx.out, cfg, ctx.log),
+    outputs=("mesh.ply", "mesh.glb", MeshSummary.FILE, TIMINGS), shown=("mesh.ply", "mesh.glb"),
+    libraries=lambda plan: ["torch", "scikit-image", "trimesh"]
+    + (["fast-simplification"] if plan.config.mesh.max_faces else []))

@@ -2,43 +2,73 @@
 from __future__ import annotations
 
 import json
-from dataclasses import asdict
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
 
-from rtrf.cameras import save_cameras_json
-
 from ..cache import TIMINGS
-from ..sfm import SfmOptions, run_sfm
+from ..dag import StageContext
+from ..handoffs import CamerasFile, Ingest, Poses
+from ..sfm import PosesConfig, run_sfm
+from .spec import Plan, StageSpec
 
 
-def run_poses(ingest_entry: Path, out: Path, work: Path, options: SfmOptions, log) -> dict:
-    ingest = json.loads((ingest_entry / "ingest.json").read_text())
-    by_file = {Path(im["file"]).name: im["name"] for im in ingest["images"]}
+@dataclass
+class PosesStageConfig:
+    """What structure from motion runs with: `pipeline.config.Config.poses` with its matcher resolved
+    for the input kind, and the run's seed. from_auto (whether the matcher was "auto") only words
+    the log, so it is not in the cache key."""
+
+    options: PosesConfig
+    seed: int
+    from_auto: bool = False
+
+    @classmethod
+    def of(cls, plan: Plan) -> PosesStageConfig:
+        poses = plan.config.poses
+        return cls(poses.resolved(plan.kind), plan.config.seed, poses.matcher == "auto")
+
+    def key(self) -> dict:
+        return dict(asdict(self.options), seed=self.seed)
+
+
+def run_poses(ingest_entry: Path, out: Path, work: Path, cfg: PosesStageConfig, log) -> dict:
+    ingest = Ingest.load(ingest_entry)
+    by_file = {Path(im["file"]).name: im["name"] for im in ingest.images}
     names = list(by_file)
     images_dir = out / "images"
     images_dir.mkdir()
-    sources = {Path(im["file"]).name: im.get("source", im["file"]) for im in ingest["images"]}
-    result = run_sfm(ingest_entry / "images", names, work / "sfm", images_dir, options, log, labels=sources)
+    sources = {Path(im["file"]).name: im.get("source", im["file"]) for im in ingest.images}
+    if cfg.from_auto:
+        log(f"matcher: {cfg.options.matcher} (poses.matcher auto: "
+            f"{'ordered video frames' if ingest.kind == 'video' else 'unordered photos'})")
+    result = run_sfm(ingest_entry / "images", names, work / "sfm", images_dir, cfg.options, log, labels=sources,
+                     seed=cfg.seed)
     frame_names = [by_file[n] for n in result.names]
-    save_cameras_json(out / "cameras.json", frame_names, result.cameras, [f"images/{n}" for n in result.names],
-                      {"format": "photos", "background": "none", "split": [""] * len(frame_names)})
+    CamerasFile(frame_names, result.cameras, [f"images/{n}" for n in result.names], format="photos",
+                background="none", split=[""] * len(frame_names), posed=False).save(out)
     np.save(out / "points.npy", result.points.astype(np.float64))
     np.save(out / "point_colors.npy", result.point_colors.astype(np.uint8))
     np.save(out / "observations.npy", result.observations)
     attempts = [{k: v for k, v in a.items() if k != "seconds"} for a in result.attempts]
     timings = {"steps": result.timings, "attempts": {a["name"]: a.get("seconds") for a in result.attempts}}
     (out / TIMINGS).write_text(json.dumps(timings, indent=1, default=float))
-    report = {"registered": len(result.names), "total": len(names), "rung": result.rung,
-              "unregistered": {by_file[k]: v for k, v in result.unregistered.items()},
-              "mean_reprojection_error_px": result.mean_reprojection_error, "attempts": attempts,
-              "warnings": result.warnings, "options": asdict(options),
-              "points": int(len(result.points))}
-    (out / "poses.json").write_text(json.dumps(report, indent=1, default=float))
+    Poses(registered=len(result.names), total=len(names), rung=result.rung,
+          unregistered={by_file[k]: v for k, v in result.unregistered.items()},
+          mean_reprojection_error_px=result.mean_reprojection_error, attempts=attempts,
+          warnings=result.warnings, options=cfg.key(), points=int(len(result.points))).save(out)
     for w in result.warnings:
         log(f"warning: {w}")
     log(f"registered {len(result.names)} of {len(names)} photos ({result.rung} mapping, "
         f"reprojection error {result.mean_reprojection_error:.2f} px, {len(result.points)} points)")
     return {"registered": len(result.names), "total": len(names), "rung": result.rung,
             "mean_reprojection_error_px": result.mean_reprojection_error}
+
+
+SPEC = StageSpec(
+    # version 3: observations.npy (which photo saw which sparse point)
+    "poses", 3, lambda plan: ["ingest"], PosesStageConfig.of,
+    lambda ctx, cfg: run_poses(ctx.inputs["ingest"], ctx.out, ctx.work, cfg, ctx.log),
+    outputs=(CamerasFile.FILE, Poses.FILE, "images", "points.npy", "point_colors.npy", "observations.npy", TIMINGS),
+    libraries=lambda plan: ["pycolmap"], applies=lambda plan: plan.needs_sfm)

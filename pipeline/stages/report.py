@@ -10,9 +10,11 @@ from pathlib import Path
 import imageio.v3 as iio
 import numpy as np
 
-from ..cache import TIMINGS
-from .common import read_image, read_json
-from .train import limit_text
+from ..cache import MANIFEST, TIMINGS
+from ..config import ReportConfig
+from ..handoffs import Ingest, MeshSummary, Metrics, Poses, Scene, TrainSummary, Views
+from .common import read_image
+from .spec import StageSpec, image_entry
 
 
 def _img_tag(data: bytes, mime: str = "image/png", alt: str = "", width: int | None = None) -> str:
@@ -81,93 +83,100 @@ def _fmt(x, nd=2):
     return "-" if x is None else (f"{x:.{nd}f}" if isinstance(x, float) else str(x))
 
 
-def run_report(inputs: dict[str, Path], out: Path, params: dict, log) -> dict:
-    sections = []
-    ingest = read_json(inputs["ingest"] / "ingest.json")
-    cap = [f"<p>{len(ingest['images'])} images accepted, {len(ingest.get('rejected', []))} rejected, "
-           f"{len(ingest.get('skipped_non_images', []))} non-image files skipped.</p>"]
-    if ingest.get("rejected"):
-        cap.append(_table([[r["file"], r["reason"]] for r in ingest["rejected"]], ["file", "reason"]))
+def _capture(inputs: dict[str, Path]) -> str:
+    ingest = Ingest.load(inputs["ingest"])
+    cap = [f"<p>{len(ingest.images)} images accepted, {len(ingest.rejected)} rejected, "
+           f"{len(ingest.skipped_non_images or [])} non-image files skipped.</p>"]
+    if ingest.rejected:
+        cap.append(_table([[r["file"], r["reason"]] for r in ingest.rejected], ["file", "reason"]))
     if "poses" in inputs:
-        poses = read_json(inputs["poses"] / "poses.json")
-        attempt_s = read_json(inputs["poses"] / TIMINGS)["attempts"]
-        cap.append(f"<p>Structure from motion registered <b>{poses['registered']} of {poses['total']}</b> photos "
-                   f"({poses['rung']} mapping, mean reprojection error {poses['mean_reprojection_error_px']:.2f} px, "
-                   f"{poses['points']} sparse points).</p>")
-        if poses["unregistered"]:
-            cap.append(_table([[k, v] for k, v in poses["unregistered"].items()], ["photo", "why not registered"]))
+        poses = Poses.load(inputs["poses"])
+        attempt_s = json.loads((inputs["poses"] / TIMINGS).read_text())["attempts"]
+        cap.append(f"<p>Structure from motion registered <b>{poses.registered} of {poses.total}</b> photos "
+                   f"({poses.rung} mapping, mean reprojection error {poses.mean_reprojection_error_px:.2f} px, "
+                   f"{poses.points} sparse points).</p>")
+        if poses.unregistered:
+            cap.append(_table([[k, v] for k, v in poses.unregistered.items()], ["photo", "why not registered"]))
         cap.append(_table([[a.get("name"), a.get("registered"), _fmt(a.get("mean_reprojection_error")),
                             _fmt(a.get("mean_track_length")), "yes" if a.get("passed") else "; ".join(a.get("why_not", [])),
-                            _fmt(attempt_s.get(a.get("name")), 1)] for a in poses["attempts"]],
+                            _fmt(attempt_s.get(a.get("name")), 1)] for a in poses.attempts],
                           ["attempt", "registered", "reproj. px", "track length", "passed checks", "s"]))
-        for w in poses.get("warnings", []):
+        for w in poses.warnings:
             cap.append(f"<p class=warn>{html.escape(w)}</p>")
     else:
-        cap.append(f"<p>Posed dataset ({html.escape(ingest.get('format', ''))}): structure from motion was not needed.</p>")
-    sections.append(("Capture", "\n".join(cap)))
+        cap.append(f"<p>Posed dataset ({html.escape(ingest.format or '')}): structure from motion was not needed.</p>")
+    return "\n".join(cap)
 
-    views = read_json(inputs["views"] / "views.json")
-    sections.append(("Cameras", f"<p>{len(views['train'])} training views ({views['strategy']}), "
-                     f"{len(views['heldout'])} held out ({html.escape(views['heldout_source'])}).</p>"
+
+def _mesh_section(entry: Path) -> str:
+    m = MeshSummary.load(entry)
+    dec = m.decimation
+    dec_text = "" if not dec else (
+        f" (budget {dec['max_faces']:,}: "
+        + (f"decimated from {dec['faces_before']:,}" if dec["faces_after"] < dec["faces_before"] else "not decimated")
+        + ("" if dec["within_budget"] else ", budget not reached") + ")")
+    cal = m.level_calibration
+    level_text = f"level alpha {m.level:g}" + (
+        f" (chosen by agreement with the training views' rendered depth, F-score {cal['fscore']:.2f})"
+        if cal and cal.get("level") is not None else "")
+    col = m.colors
+    color_text = (f"vertex colours: {col['from_photos'] / m.vertices:.1%} from the training photos, "
+                  f"{col['from_field'] / m.vertices:.1%} from the field")
+    ref = m.refined
+    if ref:
+        color_text += f", {ref['moved'] / m.vertices:.1%} of the vertices moved to where the training photos agree"
+    check = m.heldout_check
+    if check and check["mean_abs_error"] is not None:
+        color_text += (f"; its colours differ from {check['photos']} held-out photos by "
+                       f"{check['mean_abs_error']:.3f} on average (0..1)")
+    return (f"<p>{m.vertices:,} vertices, {m.faces:,} faces{dec_text}, watertight: {m.watertight}, "
+            f"{m.components_dropped} floater component(s) dropped, {level_text}, "
+            f"resolution {m.resolution}, {m.frame} frame, {color_text}. Files: mesh.ply, mesh.glb.</p>"
+            + _img_tag(mesh_preview(entry / "mesh.ply"), alt="mesh preview"))
+
+
+def run_report(inputs: dict[str, Path], out: Path, params: ReportConfig, log) -> dict:
+    sections = [("Capture", _capture(inputs))]
+    views = Views.load(inputs["views"])
+    sections.append(("Cameras", f"<p>{len(views.train)} training views ({views.strategy}), "
+                     f"{len(views.heldout)} held out ({html.escape(views.heldout_source)}).</p>"
                      + _img_tag((inputs["views"] / "cameras_top.png").read_bytes(), alt="cameras from above")))
 
-    train = read_json(inputs["train"] / "train.json")
+    train = TrainSummary.load(inputs["train"])
     log_records = [json.loads(l) for l in (inputs["train"] / "train_log.jsonl").read_text().splitlines()]
     events = [r for r in log_records if "event" in r]
     sections.append(("Error against time",
                      _img_tag(error_time_plot(log_records), alt="PSNR against training time")
-                     + f"<p>{train['steps']} steps in {train['train_seconds']:.0f} s on {train['device']} "
-                       f"(ended by the {html.escape(limit_text(train))}), "
-                       f"{train['parameters']:,} parameters, {_fmt(train['rays_per_s'], 0)} rays/s, "
-                       f"{_fmt(train['samples_per_ray'], 1)} samples per ray, {train['skipped_steps']} skipped steps.</p>"
+                     + f"<p>{train.steps} steps in {train.train_seconds:.0f} s on {train.device} "
+                       f"(ended by the {html.escape(train.limit_text())}), "
+                       f"{train.parameters:,} parameters, {_fmt(train.rays_per_s, 0)} rays/s, "
+                       f"{_fmt(train.samples_per_ray, 1)} samples per ray, {train.skipped_steps} skipped steps.</p>"
                      + _table([[r["step"], r["wall_s"], r["event"]] for r in events], ["step", "s", "event"])))
 
-    metrics = read_json(inputs["evaluate"] / "metrics.json")
+    metrics = Metrics.load(inputs["evaluate"])
     rows, thumbs = [], []
-    scene = read_json(inputs["frame"] / "scene.json")
-    name_to_index = {n: i for i, n in enumerate(scene["names"])}
-    pick = set(np.linspace(0, len(metrics["views"]) - 1, min(params["thumbnails"], len(metrics["views"]))).astype(int).tolist()) if metrics["views"] else set()
-    for k, v in enumerate(metrics["views"]):
+    scene = Scene.load(inputs["frame"])
+    name_to_index = {n: i for i, n in enumerate(scene.names)}
+    n_shown = min(params.thumbnails, len(metrics.views))
+    pick = set(np.linspace(0, len(metrics.views) - 1, n_shown).astype(int).tolist()) if metrics.views else set()
+    for k, v in enumerate(metrics.views):
         rows.append([v["name"], _fmt(v["psnr"]), _fmt(v["ssim"], 3)])
         render = inputs["evaluate"] / v["file"]
         if k in pick and render.exists():
             r = iio.imread(render)
-            gt = read_image(inputs[scene_image_stage(inputs)] / scene["files"][name_to_index[v["name"]]],
-                            (r.shape[1], r.shape[0]), metrics["background"])
+            gt = read_image(image_entry(inputs) / scene.files[name_to_index[v["name"]]],
+                            (r.shape[1], r.shape[0]), metrics.background)
             both = np.concatenate([(gt * 255 + 0.5).astype(np.uint8), r[..., :3]], 1)
             thumbs.append(f"<figure>{_img_tag(iio.imwrite('<bytes>', both, extension='.png'), alt=v['name'], width=min(800, both.shape[1]))}"
                           f"<figcaption>{html.escape(v['name'])}: ground truth | render, {v['psnr']:.2f} dB</figcaption></figure>")
-    mean = metrics["mean"]
+    mean = metrics.mean
     sections.append(("Held-out views",
-                     f"<p>Mean over {metrics['n_views']} views: <b>PSNR {_fmt(mean['psnr'])} dB</b>, SSIM {_fmt(mean['ssim'], 3)}; "
-                     f"LPIPS {html.escape(metrics['lpips'])}. Image size {metrics['image_size']}, background {metrics['background']}.</p>"
+                     f"<p>Mean over {metrics.n_views} views: <b>PSNR {_fmt(mean['psnr'])} dB</b>, SSIM {_fmt(mean['ssim'], 3)}; "
+                     f"LPIPS {html.escape(metrics.lpips)}. Image size {metrics.image_size}, background {metrics.background}.</p>"
                      + "".join(thumbs) + _table(rows, ["view", "PSNR (dB)", "SSIM"])))
 
     if "mesh" in inputs:
-        m = read_json(inputs["mesh"] / "mesh.json")
-        dec = m.get("decimation")
-        dec_text = "" if not dec else (
-            f" (budget {dec['max_faces']:,}: "
-            + (f"decimated from {dec['faces_before']:,}" if dec["faces_after"] < dec["faces_before"] else "not decimated")
-            + ("" if dec["within_budget"] else ", budget not reached") + ")")
-        cal = m.get("level_calibration")
-        level_text = f"level alpha {m['level']:g}" + (
-            f" (chosen by agreement with the training views' rendered depth, F-score {cal['fscore']:.2f})"
-            if cal and cal.get("level") is not None else "")
-        col = m["colors"]
-        color_text = (f"vertex colours: {col['from_photos'] / m['vertices']:.1%} from the training photos, "
-                      f"{col['from_field'] / m['vertices']:.1%} from the field")
-        ref = m.get("refined")
-        if ref:
-            color_text += f", {ref['moved'] / m['vertices']:.1%} of the vertices moved to where the training photos agree"
-        check = m.get("heldout_check")
-        if check and check["mean_abs_error"] is not None:
-            color_text += (f"; its colours differ from {check['photos']} held-out photos by "
-                           f"{check['mean_abs_error']:.3f} on average (0..1)")
-        sections.append(("Mesh", f"<p>{m['vertices']:,} vertices, {m['faces']:,} faces{dec_text}, watertight: {m['watertight']}, "
-                         f"{m['components_dropped']} floater component(s) dropped, {level_text}, "
-                         f"resolution {m['resolution']}, {m['frame']} frame, {color_text}. Files: mesh.ply, mesh.glb.</p>"
-                         + _img_tag(mesh_preview(inputs["mesh"] / "mesh.ply"), alt="mesh preview")))
+        sections.append(("Mesh", _mesh_section(inputs["mesh"])))
     if "video" in inputs:
         vids = []
         for name in sorted(p.name for p in inputs["video"].glob("*.mp4")):
@@ -178,22 +187,27 @@ def run_report(inputs: dict[str, Path], out: Path, params: dict, log) -> dict:
 
     stage_rows = []
     for name, entry in inputs.items():
-        man = read_json(entry / "manifest.json")
+        man = json.loads((entry / MANIFEST).read_text())
         stage_rows.append([name, _fmt(man.get("seconds"), 1), man.get("created", ""), man.get("key", "")[:12]])
     sections.append(("Stages", _table(stage_rows, ["stage", "seconds (when it ran)", "created", "cache key"])))
-    sections.append(("Left out", "<ul>" + "".join(f"<li>{html.escape(x)}</li>" for x in train["left_out"]) + "</ul>"))
+    sections.append(("Left out", "<ul>" + "".join(f"<li>{html.escape(x)}</li>" for x in train.left_out) + "</ul>"))
 
     body = "\n".join(f'<section id="{t.lower().replace(" ", "-")}"><h2>{t}</h2>\n{c}\n</section>' for t, c in sections)
     page = f"""<!doctype html><html><head><meta charset="utf-8"><title>rtrf-pipeline report</title>
 <style>body{{font-family:sans-serif;max-width:1000px;margin:2em auto;color:#222}} table{{border-collapse:collapse;margin:.5em 0}}
 td,th{{border:1px solid #ccc;padding:2px 8px;font-size:13px}} figure{{display:inline-block;margin:4px}} .warn{{color:#a40}}</style>
 </head><body><h1>rtrf-pipeline report</h1>
-<p>Held-out PSNR <b>{_fmt(mean['psnr'])} dB</b> over {metrics['n_views']} views, trained {train['steps']} steps in {train['train_seconds']:.0f} s.</p>
+<p>Held-out PSNR <b>{_fmt(mean['psnr'])} dB</b> over {metrics.n_views} views, trained {train.steps} steps in {train.train_seconds:.0f} s.</p>
 {body}</body></html>"""
     (out / "report.html").write_text(page)
     log(f"report.html: {len(sections)} sections, {len(page) / 1e6:.1f} MB")
     return {"sections": [t for t, _ in sections]}
 
 
-def scene_image_stage(inputs: dict[str, Path]) -> str:
-    return "poses" if "poses" in inputs else "ingest"
+SPEC = StageSpec(
+    # version 2: says which limit ended training; version 3: where the mesh's colours came from;
+    # version 4: how many vertices the photos moved, and the mesh's held-out check
+    "report", 4,
+    lambda plan: ["ingest"] + (["poses"] if plan.needs_sfm else []) + ["frame", "views", "train", "evaluate", "mesh", "video"],
+    lambda plan: plan.config.report, lambda ctx, cfg: run_report(ctx.inputs, ctx.out, cfg, ctx.log),
+    outputs=("report.html",), shown=("report.html",), libraries=lambda plan: ["matplotlib"])

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import json
 import time
-from dataclasses import fields
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
@@ -15,12 +15,34 @@ from rtrf.field import FieldConfig
 from rtrf.model import SceneModel, save_model
 from rtrf.trainer import DepthBank, RayBank, TrainConfig, Trainer, TrainingDiverged
 
+from ..config import TrainStageConfig
 from ..errors import PipelineError
-from .common import background_for, load_views, pick_device, read_json, set_threads
+from ..handoffs import Scene, TrainSummary, Views
+from .common import background_for, load_views, pick_device, set_threads
 from .frame import load_scene
+from .spec import Plan, StageSpec, image_entry
 
 
-def left_out(field_cfg: FieldConfig, background: str, scene: dict, train_cfg: TrainConfig,
+@dataclass
+class TrainParams:
+    """What the train stage runs: the field (`Config.model`), the schedule and stage settings
+    (`Config.train`) and the run's seed, which both the trainer's rays and the field's initial
+    weights are drawn with."""
+
+    model: FieldConfig
+    train: TrainStageConfig
+    seed: int
+
+    @classmethod
+    def of(cls, plan: Plan) -> TrainParams:
+        return cls(plan.config.model, plan.config.train, plan.config.seed)
+
+    def key(self) -> dict:
+        # "train" holds the settings as the trainer runs them, its seed included
+        return {"model": asdict(self.model), "train": dict(asdict(self.train), seed=self.seed), "seed": self.seed}
+
+
+def left_out(field_cfg: FieldConfig, background: str, scene: Scene, train_cfg: TrainConfig,
              depth: DepthBank | None) -> list[str]:
     """What this scene's model does without, and why."""
     out = []
@@ -32,7 +54,7 @@ def left_out(field_cfg: FieldConfig, background: str, scene: dict, train_cfg: Tr
         out.append("channel curriculum: off in this configuration (start == end)")
     if background != "learned":
         out.append(f"background model: none, the images are masked and composited over {background}")
-    if scene.get("times") is None:
+    if scene.times is None:
         out.append("time axes: none, the scene is static")
     if not field_cfg.use_planes:
         out.append("plane features: off (coordinate MLP only)")
@@ -52,24 +74,24 @@ def sparse_depth(frame_entry: Path, train_cams, train_index: list[int], aabb: np
     return DepthBank.from_points(train_cams, np.load(points), np.column_stack([k, obs[:, 1]])[k >= 0], aabb)
 
 
-def run_train(frame_entry: Path, views_entry: Path, image_entry: Path, out: Path, work: Path,
-              params: dict, log) -> dict:
-    tp = params["train"]
-    set_threads(tp["threads"])
-    device = pick_device(tp["device"])
+def run_train(frame_entry: Path, views_entry: Path, image_dir: Path, out: Path, work: Path,
+              params: TrainParams, log) -> dict:
+    tp = params.train
+    set_threads(tp.threads)
+    device = pick_device(tp.device)
     scene, cams = load_scene(frame_entry)
-    views = read_json(views_entry / "views.json")
-    background = background_for(scene, tp["background"])
-    random_bg = tp["random_background"] and background != "learned"
-    train_cams, images = load_views(scene, cams, image_entry, views["train_index"], tp["max_side"],
+    views = Views.load(views_entry)
+    background = background_for(scene, tp.background)
+    random_bg = tp.random_background and background != "learned"
+    train_cams, images = load_views(scene, cams, image_dir, views.train_index, tp.max_side,
                                     None if random_bg else background)
-    eval_index = views["heldout_index"][:: max(1, len(views["heldout_index"]) // max(1, tp["eval_views"]))][: tp["eval_views"]]
-    eval_set = load_views(scene, cams, image_entry, eval_index, tp["eval_max_side"] or tp["max_side"], background) if eval_index else None
-    field_cfg = FieldConfig(**params["model"])
-    train_cfg = TrainConfig(**{f.name: tp[f.name] for f in fields(TrainConfig)})
-    train_cfg.seed = params["seed"]
-    torch.manual_seed(params["seed"])
-    aabb = torch.tensor(scene["aabb"], dtype=torch.float32)
+    heldout_index = views.heldout_index
+    eval_index = heldout_index[:: max(1, len(heldout_index) // max(1, tp.eval_views))][: tp.eval_views]
+    eval_set = load_views(scene, cams, image_dir, eval_index, tp.eval_max_side or tp.max_side, background) if eval_index else None
+    field_cfg = params.model
+    train_cfg = tp.trainer_config(params.seed)
+    torch.manual_seed(params.seed)
+    aabb = torch.tensor(scene.aabb, dtype=torch.float32)
     size = (aabb[1] - aabb[0]).tolist()
     occ = [max(4, round(train_cfg.occupancy_resolution * s / max(size))) for s in size]
     model = SceneModel(field_cfg, aabb, resolution_for_voxels(train_cfg.voxels_init, size), background, occ,
@@ -81,7 +103,7 @@ def run_train(frame_entry: Path, views_entry: Path, image_entry: Path, out: Path
         with open(log_path, "a") as f:
             f.write(json.dumps(rec) + "\n")
 
-    depth = sparse_depth(frame_entry, train_cams, views["train_index"], np.asarray(scene["aabb"]))
+    depth = sparse_depth(frame_entry, train_cams, views.train_index, np.asarray(scene.aabb))
     trainer = Trainer(model, train_cfg, RayBank.from_images(train_cams, images), eval_set, ckpt, append, device,
                       depth)
     if trainer.load_checkpoint(ckpt):
@@ -132,25 +154,26 @@ def run_train(frame_entry: Path, views_entry: Path, image_entry: Path, out: Path
     steps = [r for r in records if "loss" in r]
     last = steps[-1] if steps else {}
     heldout = [r for r in steps if r.get("heldout_psnr") is not None]
-    summary = {"steps": trainer.step, "train_seconds": round(trainer.elapsed, 2), "stopped_by": trainer.stopped_by(),
-               "step_limit": train_cfg.iters, "time_budget_s": train_cfg.time_budget_s,
-               "stage_seconds_this_run": round(time.time() - t0, 2), "parameters": n_params,
-               "final_train_psnr": last.get("psnr"), "final_heldout_psnr": heldout[-1]["heldout_psnr"] if heldout else None,
-               "rays_per_s": float(np.mean([r["rays_per_s"] for r in steps])) if steps else None,
-               "samples_per_ray": float(np.mean([r["samples_per_ray"] for r in steps])) if steps else None,
-               "skipped_steps": trainer.skipped, "background": background,
-               "training_background": "random per ray" if random_bg else background, "device": str(device),
-               "resolution": model.resolution, "left_out": left_out(field_cfg, background, scene, train_cfg, depth),
-               "image_size": [int(train_cams.width[0]), int(train_cams.height[0])]}
-    (out / "train.json").write_text(json.dumps(summary, indent=1))
-    log(f"{trainer.step} steps in {trainer.elapsed:.0f} s (ended by the {limit_text(summary)}), train PSNR {summary['final_train_psnr'] or float('nan'):.2f} dB"
-        + (f", held-out PSNR {summary['final_heldout_psnr']:.2f} dB (log subset)" if heldout else ""))
-    return {k: summary[k] for k in ("steps", "train_seconds", "final_train_psnr", "final_heldout_psnr", "parameters")}
+    summary = TrainSummary(
+        steps=trainer.step, train_seconds=round(trainer.elapsed, 2), stopped_by=trainer.stopped_by(),
+        step_limit=train_cfg.iters, time_budget_s=train_cfg.time_budget_s,
+        stage_seconds_this_run=round(time.time() - t0, 2), parameters=n_params,
+        final_train_psnr=last.get("psnr"), final_heldout_psnr=heldout[-1]["heldout_psnr"] if heldout else None,
+        rays_per_s=float(np.mean([r["rays_per_s"] for r in steps])) if steps else None,
+        samples_per_ray=float(np.mean([r["samples_per_ray"] for r in steps])) if steps else None,
+        skipped_steps=trainer.skipped, background=background,
+        training_background="random per ray" if random_bg else background, device=str(device),
+        resolution=model.resolution, left_out=left_out(field_cfg, background, scene, train_cfg, depth),
+        image_size=[int(train_cams.width[0]), int(train_cams.height[0])])
+    summary.save(out)
+    log(f"{trainer.step} steps in {trainer.elapsed:.0f} s (ended by the {summary.limit_text()}), train PSNR {summary.final_train_psnr or float('nan'):.2f} dB"
+        + (f", held-out PSNR {summary.final_heldout_psnr:.2f} dB (log subset)" if heldout else ""))
+    return {k: getattr(summary, k) for k in ("steps", "train_seconds", "final_train_psnr", "final_heldout_psnr", "parameters")}
 
 
-def limit_text(train: dict) -> str:
-    """The limit that ended a training run, from its train.json: "5000-step limit" or "1080 s budget, at step 1900 of 5000"."""
-    if train["stopped_by"] == "steps":
-        return f"{train['step_limit']}-step limit"
-    return f"{train['time_budget_s']:.0f} s budget" + (f", at step {train['steps']} of {train['step_limit']}"
-                                                       if train["step_limit"] else "")
+SPEC = StageSpec(
+    # version 3: train.json says which limit (steps or time budget) ended the run
+    "train", 3, lambda plan: ["frame", "views", plan.image_stage], TrainParams.of,
+    lambda ctx, cfg: run_train(ctx.inputs["frame"], ctx.inputs["views"], image_entry(ctx.inputs), ctx.out, ctx.work,
+                               cfg, ctx.log),
+    outputs=("model.pt", TrainSummary.FILE, "train_log.jsonl"), libraries=lambda plan: ["torch"])

@@ -14,20 +14,23 @@ the dataset's trajectory is rendered as given.
 """
 from __future__ import annotations
 
-import json
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import numpy as np
 from tqdm import tqdm
 
 from rtrf.camera_paths import flythrough, nearest_to_axes, push_outside_box, turntable
-from rtrf.cameras import Cameras, load_cameras_json
+from rtrf.cameras import Cameras
 
+from ..config import VideoConfig
 from ..errors import PipelineError
+from ..handoffs import CamerasFile, Scene, VideoSummary, Views
 from ..video import colorize_depth, probe_video, write_video
 from .common import load_trained, pick_device, views_at
 from .frame import load_scene
 from .ingest import TRAJECTORY_FILE
+from .spec import Plan, StageSpec
 
 PATHS = ("turntable", "flythrough", "trajectory")
 """The camera paths `video.paths` may list; each writes `<path>.mp4`."""
@@ -78,16 +81,16 @@ def flythrough_for(cams: Cameras, train_index: list[int], aabb: np.ndarray, fram
     return path, {"keys": len(train_index), "size": [int(path.width[0]), int(path.height[0])]}
 
 
-def trajectory_for(scene: dict, ingest_entry: Path, max_side: int):
+def trajectory_for(scene: Scene, ingest_entry: Path, max_side: int):
     """The dataset's render path in the scene frame at video resolution, or None when it has none."""
     f = ingest_entry / TRAJECTORY_FILE
     if not f.is_file():
         return None, {}
-    _, traj, _ = load_cameras_json(f)
-    traj = traj.transformed(np.asarray(scene["normalized_from_capture"], np.float64))
+    traj = CamerasFile.load(f).cameras
+    traj = traj.transformed(np.asarray(scene.normalized_from_capture, np.float64))
     traj = even_size(traj.resized(np.minimum(1.0, max_side / np.maximum(traj.width, traj.height))))
     return traj, {"poses": len(traj), "size": [int(traj.width[0]), int(traj.height[0])],
-                  "source": f"{scene.get('format', 'dataset')} render path"}
+                  "source": f"{scene.format} render path"}
 
 
 def _render(model, path: Cameras, desc: str, depth: bool):
@@ -100,31 +103,49 @@ def _render(model, path: Cameras, desc: str, depth: bool):
     return rgb, depths
 
 
+@dataclass
+class VideoStageConfig:
+    """`pipeline.config.Config.video` with max_side resolved (0 there: the training resolution),
+    and the device the field renders on."""
+
+    video: VideoConfig
+    device: str
+
+    @classmethod
+    def of(cls, plan: Plan) -> VideoStageConfig:
+        c = plan.config
+        return cls(replace(c.video, max_side=c.video.max_side or c.train.max_side), c.train.device)
+
+    def key(self) -> dict:
+        return dict(asdict(self.video), device=self.device)
+
+
 def run_video(train_entry: Path, frame_entry: Path, views_entry: Path, ingest_entry: Path, out: Path,
-              params: dict, log) -> dict:
-    check_paths(params["paths"])
-    device = pick_device(params["device"])
+              cfg: VideoStageConfig, log) -> dict:
+    params = cfg.video
+    check_paths(params.paths)
+    device = pick_device(cfg.device)
     scene, cams = load_scene(frame_entry)
-    views = json.loads((views_entry / "views.json").read_text())
+    views = Views.load(views_entry)
     model, _ = load_trained(train_entry, device)
-    aabb = np.asarray(scene["aabb"])
-    fps, crf = params["fps"], params["crf"]
-    videos, summary = {}, {"paths": {}}
+    aabb = np.asarray(scene.aabb)
+    fps, crf = params.fps, params.crf
+    videos, summary = {}, VideoSummary(paths={})
 
     def encode(name: str, frames) -> None:
         write_video(out / name, frames, fps=fps, crf=crf)
         videos[name] = probe_video(out / name)
 
-    for kind in dict.fromkeys(params["paths"]):  # listed order, duplicates once
+    for kind in dict.fromkeys(params.paths):  # listed order, duplicates once
         if kind == "turntable":
-            path, info = orbit_for(cams, aabb, params["frames"], params["max_side"])
+            path, info = orbit_for(cams, aabb, params.frames, params.max_side)
         elif kind == "flythrough":
-            path, info = flythrough_for(cams, views["train_index"], aabb, params["frames"], params["max_side"])
+            path, info = flythrough_for(cams, views.train_index, aabb, params.frames, params.max_side)
         else:
-            path, info = trajectory_for(scene, ingest_entry, params["max_side"])
+            path, info = trajectory_for(scene, ingest_entry, params.max_side)
             if path is None:
                 log("trajectory: the dataset ships no render path (NSVF test_traj.txt), so no trajectory.mp4")
-                summary["paths"]["trajectory"] = {"absent": True}
+                summary.paths["trajectory"] = {"absent": True}
                 continue
         moved = 0
         if kind != "trajectory":
@@ -136,19 +157,29 @@ def run_video(train_entry: Path, frame_entry: Path, views_entry: Path, ingest_en
             inside = int(np.sum(np.all((path.centers > lo) & (path.centers < hi), axis=1)))
             if inside:
                 log(f"trajectory: {inside} of {len(path)} poses lie inside the scene box (rendered as given)")
-        depth = kind == "turntable" and params["depth"]
+        depth = kind == "turntable" and params.depth
         rgb, depths = _render(model, path, kind, depth)
         encode(f"{kind}.mp4", rgb)
         if depth:
             finite = np.concatenate([d[np.isfinite(d)] for d in depths]) if depths else np.array([])
             near, far = (np.percentile(finite, 1), np.percentile(finite, 99)) if finite.size else (0.0, 1.0)
             encode(f"{kind}_depth.mp4", (colorize_depth(d, near, far) for d in depths))
-        summary["paths"][kind] = dict(info, frames=len(path), moved_cameras=moved)
+        summary.paths[kind] = dict(info, frames=len(path), moved_cameras=moved)
         log(f"{kind}: {len(path)} frames at {path.width[0]}x{path.height[0]}")
-    if "turntable" in summary["paths"]:  # the keys video.json had before video.paths
-        summary["path"] = summary["paths"]["turntable"]
-        summary["moved_cameras"] = summary["paths"]["turntable"]["moved_cameras"]
-    summary["videos"] = videos
-    (out / "video.json").write_text(json.dumps(summary, indent=1, default=float))
+    if "turntable" in summary.paths:  # the keys video.json had before video.paths
+        summary.path = summary.paths["turntable"]
+        summary.moved_cameras = summary.paths["turntable"]["moved_cameras"]
+    summary.videos = videos
+    summary.save(out)
     log("videos: " + ", ".join(videos))
-    return {"frames": {k: v["frames"] for k, v in summary["paths"].items() if "frames" in v}, "videos": list(videos)}
+    return {"frames": {k: v["frames"] for k, v in summary.paths.items() if "frames" in v}, "videos": list(videos)}
+
+
+SPEC = StageSpec(
+    # views: the training cameras the fly-through visits; ingest: a posed dataset's render path
+    "video", 2, lambda plan: ["train", "frame", "views", "ingest"], VideoStageConfig.of,
+    lambda ctx, cfg: run_video(ctx.inputs["train"], ctx.inputs["frame"], ctx.inputs["views"], ctx.inputs["ingest"],
+                               ctx.out, cfg, ctx.log),
+    outputs=tuple(f"{p}.mp4" for p in PATHS) + ("turntable_depth.mp4", VideoSummary.FILE),
+    shown=("turntable.mp4", "turntable_depth.mp4", "flythrough.mp4", "trajectory.mp4"),
+    libraries=lambda plan: ["torch", "imageio-ffmpeg"], check=lambda plan: check_paths(plan.config.video.paths))

@@ -1,7 +1,7 @@
 """views: choose the N training views; every other posed view (or the test split) is held out."""
 from __future__ import annotations
 
-import json
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import cv2
@@ -9,7 +9,10 @@ import numpy as np
 
 from rtrf.cameras import Cameras
 
+from ..config import ViewsConfig
 from ..errors import PipelineError
+from ..handoffs import Scene, Views
+from .spec import Plan, StageSpec, image_entry
 
 BLUR_FRACTION = 0.25
 """Candidates whose Laplacian variance is below this fraction of the median are avoided."""
@@ -60,10 +63,26 @@ def choose(cameras: Cameras, candidates: list[int], count: int, strategy: str, i
     return [candidates[i] for i in sorted(farthest_point(feats, count))]
 
 
-def run_views(frame_entry: Path, image_entry: Path, out: Path, params: dict, log) -> dict:
-    scene = json.loads((frame_entry / "scene.json").read_text())
-    cams = Cameras.from_dicts(scene["cameras"])
-    names, split = scene["names"], scene["split"]
+@dataclass
+class ViewsStageConfig:
+    """`pipeline.config.Config.views` and the run's seed (the random strategy draws with it)."""
+
+    views: ViewsConfig
+    seed: int
+
+    @classmethod
+    def of(cls, plan: Plan) -> ViewsStageConfig:
+        return cls(plan.config.views, plan.config.seed)
+
+    def key(self) -> dict:
+        return dict(asdict(self.views), seed=self.seed)
+
+
+def run_views(frame_entry: Path, images: Path, out: Path, cfg: ViewsStageConfig, log) -> dict:
+    scene = Scene.load(frame_entry)
+    cams = scene.camera_set()
+    names, split = scene.names, scene.split
+    strategy, indices = cfg.views.strategy, cfg.views.indices
     n = len(names)
     has_split = any(s in ("train", "test") for s in split)
     if has_split:
@@ -72,9 +91,9 @@ def run_views(frame_entry: Path, image_entry: Path, out: Path, params: dict, log
         source = "the dataset's test split"
     else:
         candidates, heldout, source = list(range(n)), None, "every posed view not chosen for training"
-    count = len(params["indices"]) if params["strategy"] == "indices" else params["count"]
+    count = len(indices) if strategy == "indices" else cfg.views.count
     limit = len(candidates) if has_split else len(candidates) - 1
-    if params["strategy"] == "indices" and not params["indices"]:
+    if strategy == "indices" and not indices:
         raise PipelineError("view strategy 'indices' needs --view-indices", "e.g. --view-indices 26,86,2,55")
     if count < 2 or count > limit:
         raise PipelineError(f"--views {count}: the capture has {len(candidates)} posed candidate views, "
@@ -82,24 +101,22 @@ def run_views(frame_entry: Path, image_entry: Path, out: Path, params: dict, log
                             f"pass --views between 2 and {limit}")
     notes = []
     pool = candidates
-    if params["strategy"] in ("spread", "even", "random"):
-        sharp = np.array([sharpness(image_entry / scene["files"][i]) for i in candidates])
+    if strategy in ("spread", "even", "random"):
+        sharp = np.array([sharpness(images / scene.files[i]) for i in candidates])
         ok = sharp >= BLUR_FRACTION * np.median(sharp)
         if ok.sum() >= count and not ok.all():
             pool = [c for c, k in zip(candidates, ok) if k]
             blurred = [names[c] for c, k in zip(candidates, ok) if not k]
             notes.append(f"avoided {len(blurred)} blurred candidate(s): {', '.join(blurred[:8])}")
-    train = choose(cams, pool, count, params["strategy"], params["indices"], params["seed"])
+    train = choose(cams, pool, count, strategy, indices, cfg.seed)
     if heldout is None:
         heldout = [i for i in range(n) if i not in set(train)]
-    result = {"train": [names[i] for i in train], "heldout": [names[i] for i in heldout],
-              "train_index": train, "heldout_index": heldout, "strategy": params["strategy"],
-              "heldout_source": source, "notes": notes}
-    (out / "views.json").write_text(json.dumps(result, indent=1))
-    plot_cameras(cams, train, heldout, np.asarray(scene["aabb"]), out / "cameras_top.png")
+    Views(train=[names[i] for i in train], heldout=[names[i] for i in heldout], train_index=train,
+          heldout_index=heldout, strategy=strategy, heldout_source=source, notes=notes).save(out)
+    plot_cameras(cams, train, heldout, np.asarray(scene.aabb), out / "cameras_top.png")
     for line in notes:
         log(line)
-    log(f"{len(train)} training views ({params['strategy']}), {len(heldout)} held out ({source})")
+    log(f"{len(train)} training views ({strategy}), {len(heldout)} held out ({source})")
     return {"train": len(train), "heldout": len(heldout)}
 
 
@@ -123,3 +140,9 @@ def plot_cameras(cams: Cameras, train: list[int], heldout: list[int], aabb: np.n
     fig.tight_layout()
     fig.savefig(path)
     plt.close(fig)
+
+
+SPEC = StageSpec(
+    "views", 1, lambda plan: ["frame", plan.image_stage], ViewsStageConfig.of,
+    lambda ctx, cfg: run_views(ctx.inputs["frame"], image_entry(ctx.inputs), ctx.out, cfg, ctx.log),
+    outputs=(Views.FILE, "cameras_top.png"), libraries=lambda plan: ["opencv-contrib-python-headless"])

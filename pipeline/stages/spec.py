@@ -1,0 +1,75 @@
+"""The stage contract: what one stage module exports (`SPEC`), and the plan every stage is built for.
+
+A stage module exports a `StageSpec`: its name, version, dependencies, its typed configuration
+(a dataclass built from the run's `pipeline.config.Config`, handed to its run function and hashed
+into its cache key) and the names of the files it writes. `pipeline.stages.build_stages` turns the
+registered specs into the DAG's stages for one plan.
+"""
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Callable
+
+from ..dag import Stage, StageContext
+
+SFM_KINDS = ("photos", "video")
+"""Input kinds without poses: structure from motion (the poses stage) finds them."""
+
+
+@dataclass
+class Plan:
+    """What one `run` works on: the effective configuration, the input and its kind."""
+
+    config: object          # pipeline.config.Config
+    source: Path
+    kind: str               # "photos", "video" or a posed-dataset format name
+
+    @property
+    def needs_sfm(self) -> bool:
+        return self.kind in SFM_KINDS
+
+    @property
+    def image_stage(self) -> str:
+        """The stage whose entry holds the images and their cameras: poses, or ingest for posed data."""
+        return "poses" if self.needs_sfm else "ingest"
+
+
+def image_entry(inputs: dict[str, Path]) -> Path:
+    """The entry of the image stage among a stage's inputs (poses where it ran, else ingest)."""
+    return inputs["poses"] if "poses" in inputs else inputs["ingest"]
+
+
+def cache_params(config) -> dict:
+    """A stage configuration's part of the cache key: its `key()` where it has one, else all its fields."""
+    key = getattr(config, "key", None)
+    return key() if callable(key) else asdict(config)
+
+
+def _always(plan: Plan) -> bool:
+    return True
+
+
+@dataclass(frozen=True)
+class StageSpec:
+    """One stage. deps, libraries: of a plan (a stage reads the image stage's entry, poses or ingest);
+    config(plan): the typed configuration `run(ctx, config)` gets; outputs: the files and folders it
+    writes into its entry; shown: those of them a run's summary lists; applies(plan): whether the
+    plan has this stage at all; check(plan): raises PipelineError before any stage runs."""
+
+    name: str
+    version: int
+    deps: Callable[[Plan], list[str]]
+    config: Callable[[Plan], object]
+    run: Callable[[StageContext, object], dict]
+    outputs: tuple[str, ...]
+    shown: tuple[str, ...] = ()
+    libraries: Callable[[Plan], list[str]] = field(default=lambda plan: [])
+    applies: Callable[[Plan], bool] = _always
+    check: Callable[[Plan], None] | None = None
+    hashes_source: bool = False
+
+    def stage(self, plan: Plan) -> Stage:
+        config = self.config(plan)
+        return Stage(self.name, self.version, self.deps(plan), lambda p: cache_params(config),
+                     lambda ctx: self.run(ctx, config), self.libraries(plan), self.hashes_source)
