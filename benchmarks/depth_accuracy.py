@@ -14,7 +14,8 @@ import trimesh
 from scipy.spatial import cKDTree
 
 from benchmarks.mesh_accuracy import normalized_to_capture, to_true_frame
-from pipeline.stages.common import load_trained, read_json
+from pipeline.handoffs import Views
+from pipeline.stages.common import load_trained
 from pipeline.stages.frame import load_scene
 from pipeline.stages.mesh import render_depth
 
@@ -23,11 +24,11 @@ def main(run: Path, cap: Path) -> dict:
     to_true, truth, diag, _, _ = to_true_frame(run, cap)
     _, cams = load_scene(run / "frame")
     model, _ = load_trained(run / "train", torch.device("cpu"))
-    views = read_json(run / "views" / "views.json")
+    views = Views.load(run / "views")
     tree = cKDTree(trimesh.sample.sample_surface(truth, 1_000_000, seed=0)[0])
     to_capture = normalized_to_capture(run)
     out = {}
-    for name, index in (("train", views["train_index"]), ("heldout", views["heldout_index"][::4])):
+    for name, index in (("train", views.train_index), ("heldout", views.heldout_index[::4])):
         p = render_depth(model, cams, index).points()
         d = tree.query(to_true(to_capture(p)))[0] / diag
         out[name] = {"opaque_pixels": len(p), "median": float(np.median(d)), "mean": float(d.mean()),

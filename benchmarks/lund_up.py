@@ -9,7 +9,6 @@ also the frame's up against the vertical method applied to the true cameras (wha
 costs) and the ground-truth world's -y axis against the true cameras' mean up (the model's own
 orientation, which comes from its cameras).
 """
-import json
 import sys
 from pathlib import Path
 
@@ -18,7 +17,7 @@ import numpy as np
 import pycolmap
 
 from pipeline.pose_eval import load_reference, umeyama
-from rtrf.cameras import load_cameras_json
+from pipeline.handoffs import CamerasFile, Scene
 
 DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "lund_door"
 
@@ -79,8 +78,9 @@ def plane_normals(n_planes: int = 2, seed: int = 0) -> list[np.ndarray]:
 
 def main(out: Path) -> None:
     gt_names, gt = load_reference(DATA / "colmap_ground_truth")
-    names, cams, _ = load_cameras_json(out / "poses" / "cameras.json")
-    t = np.array(json.loads((out / "frame" / "scene.json").read_text())["normalized_from_capture"])
+    posed = CamerasFile.load(out / "poses")
+    names, cams = posed.names, posed.cameras
+    t = np.array(Scene.load(out / "frame").normalized_from_capture)
     _, rot, _ = umeyama(cams.centers, gt.centers[[gt_names.index(Path(n).stem) for n in names]])
     up = rot @ (t[:3, :3].T @ np.array([0.0, 0.0, 1.0]))
     up /= np.linalg.norm(up)

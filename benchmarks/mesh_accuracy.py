@@ -30,6 +30,7 @@ from scipy.spatial import cKDTree
 
 from examples.procedural import cast_rays, texture_rgb
 from pipeline.pose_eval import umeyama
+from pipeline.handoffs import CamerasFile, Scene, Views
 from rtrf.cameras import load_cameras_json
 from rtrf.mesh import fscore, photo_colors as mesh_photo_colors
 
@@ -92,7 +93,8 @@ def colour_floor(cap: Path, truth: trimesh.Trimesh, diag: float, cams, names: li
 def to_true_frame(run: Path, cap: Path):
     """(map: capture-frame points (N, 3) -> the true frame, by the Umeyama similarity of the camera
     centres; the true mesh; its box diagonal; the true cameras and their names)."""
-    names, cams, _ = load_cameras_json(run / "poses" / "cameras.json")
+    posed = CamerasFile.load(run / "poses")
+    names, cams = posed.names, posed.cameras
     true_names, true_cams, _ = load_cameras_json(cap / "ground_truth" / "cameras.json")
     s, rot, t = umeyama(cams.centers, true_cams.centers[[true_names.index(n) for n in names]])
     truth = trimesh.load(cap / "ground_truth" / "mesh.ply", process=False)
@@ -102,7 +104,7 @@ def to_true_frame(run: Path, cap: Path):
 
 def normalized_to_capture(run: Path):
     """Map: points (N, 3) in the run's normalised frame (its model's) -> the capture frame."""
-    m = np.linalg.inv(np.asarray(json.loads((run / "frame" / "scene.json").read_text())["normalized_from_capture"]))
+    m = np.linalg.inv(np.asarray(Scene.load(run / "frame").normalized_from_capture))
     return lambda x: x @ m[:3, :3].T + m[:3, 3]
 
 
@@ -112,7 +114,7 @@ def main(run: Path, cap: Path) -> dict:
     v = to_true(mesh.vertices)
     pred = trimesh.Trimesh(v, mesh.faces, process=False)
     f = fscore(pred, truth, 0.01 * diag, n_samples=N_SAMPLES)
-    train = json.loads((run / "views" / "views.json").read_text())["train"]
+    train = Views.load(run / "views").train
     train_index = [true_names.index(n) for n in train]
     g, _ = trimesh.sample.sample_surface(truth, N_SAMPLES, seed=0)
     seen = visible(g, true_cams, train_index, 1e-3 * diag)

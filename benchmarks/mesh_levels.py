@@ -15,7 +15,8 @@ import trimesh
 
 from benchmarks.mesh_accuracy import normalized_to_capture, to_true_frame
 from pipeline.config import MeshConfig
-from pipeline.stages.common import load_trained, read_json
+from pipeline.handoffs import Views
+from pipeline.stages.common import load_trained
 from pipeline.stages.frame import load_scene
 from pipeline.stages.mesh import PHOTO_DEPTH_TOLERANCE, occupied_density, render_depth
 from rtrf.mesh import (CALIBRATION_RESOLUTION, density_grid, density_to_alpha_, fscore, grid_predicate, grid_spacing,
@@ -31,7 +32,7 @@ def main(run: Path, cap: Path, res: int, levels: list[float]) -> None:
     alpha = density_to_alpha_(density_grid(occupied_density(model), box, res), float(np.linalg.norm(spacing)))
     fill = MeshConfig().fill_radius * float(np.linalg.norm(box[1] - box[0]))
     cameras = load_scene(run / "frame")[1]
-    views = render_depth(model, cameras, read_json(run / "views" / "views.json")["train_index"])
+    views = render_depth(model, cameras, Views.load(run / "views").train_index)
     tolerance = PHOTO_DEPTH_TOLERANCE * float(spacing.max())
     seen = grid_predicate(lambda p: views.checkable(p, tolerance), box[0], spacing, alpha.shape,
                           stride=max(1, res // CALIBRATION_RESOLUTION))

@@ -16,6 +16,8 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
+from pipeline.handoffs import Metrics, TrainSummary  # noqa: E402
+
 
 def _file(run: Path, stage: str, name: str) -> Path:
     """run/stage/name for a run folder, run/name for a bench's preset folder."""
@@ -27,14 +29,15 @@ def main(out: Path, runs: list[tuple[str, Path]]) -> None:
     for label, run in runs:
         records = [json.loads(line) for line in _file(run, "train", "train_log.jsonl").read_text().splitlines()]
         pts = [(r["wall_s"], r["heldout_psnr"]) for r in records if r.get("heldout_psnr") is not None]
-        metrics = json.loads(_file(run, "evaluate", "metrics.json").read_text())
-        train = json.loads(_file(run, "train", "train.json").read_text())
+        metrics = Metrics.load(_file(run, "evaluate", Metrics.FILE))
+        train = TrainSummary.load(_file(run, "train", TrainSummary.FILE))
+        psnr = metrics.mean["psnr"]
         line, = ax.plot(*zip(*pts), "-o", ms=4, label=f"{label}: log subset")
-        ax.plot([train["train_seconds"]], [metrics["mean"]["psnr"]], "*", ms=14, color=line.get_color(),
-                mec="black", mew=0.6, label=f"{label}: {metrics['n_views']} test views, {metrics['mean']['psnr']:.2f} dB")
+        ax.plot([train.train_seconds], [psnr], "*", ms=14, color=line.get_color(),
+                mec="black", mew=0.6, label=f"{label}: {metrics.n_views} test views, {psnr:.2f} dB")
         for s, p in pts:
             print(f"{label},{s:.0f},{p:.2f}")
-        print(f"{label},final {train['train_seconds']:.0f},{metrics['mean']['psnr']:.2f}")
+        print(f"{label},final {train.train_seconds:.0f},{psnr:.2f}")
     ax.set_xlabel("training time (s)")
     ax.set_ylabel("held-out PSNR (dB)")
     ax.grid(alpha=0.3)

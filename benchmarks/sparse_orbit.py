@@ -16,6 +16,7 @@ import numpy as np
 from examples.procedural import make_capture
 from pipeline.cli import main
 from pipeline.pose_eval import compare_poses, umeyama
+from pipeline.handoffs import CamerasFile, Poses, Scene
 from rtrf.cameras import load_cameras_json
 
 
@@ -27,17 +28,17 @@ def run(width: int, height: int, seed: int, n_views: int = 10) -> dict:
     seconds = time.perf_counter() - t0
     if code != 0:
         return {"code": code, "seconds": seconds}
-    names, cams, _ = load_cameras_json(root / "out" / "poses" / "cameras.json")
+    posed = CamerasFile.load(root / "out" / "poses")
+    names, cams = posed.names, posed.cameras
     true_names, true_cams, _ = load_cameras_json(cap / "ground_truth" / "cameras.json")
     err = compare_poses(names, cams, true_names, true_cams)
-    poses = json.loads((root / "out" / "poses" / "poses.json").read_text())
-    scene = json.loads((root / "out" / "frame" / "scene.json").read_text())
-    t = np.array(scene["normalized_from_capture"])
+    poses = Poses.load(root / "out" / "poses")
+    t = np.array(Scene.load(root / "out" / "frame").normalized_from_capture)
     up = t[:3, :3].T @ np.array([0.0, 0.0, 1.0])
     _, rot, _ = umeyama(cams.centers, true_cams.centers[[true_names.index(Path(n).stem) for n in names]])
     up_true = rot @ up / np.linalg.norm(up)
-    kept = next(a for a in poses["attempts"] if a["name"] == poses["rung"])
-    return {"code": code, "registered": len(names), "of": n_views, "kept": poses["rung"],
+    kept = next(a for a in poses.attempts if a["name"] == poses.rung)
+    return {"code": code, "registered": len(names), "of": n_views, "kept": poses.rung,
             "unconfirmed": kept.get("unconfirmed", []), "rotation_median_deg": err.rotation_median_deg,
             "rotation_max_deg": err.rotation_max_deg, "position_median_pct": 100 * err.position_median_frac,
             "up_error_deg": float(np.degrees(np.arccos(np.clip(up_true[2], -1, 1)))), "seconds": seconds}

@@ -244,9 +244,10 @@ class Metrics(Handoff):
 @dataclass
 class MeshSummary(Handoff):
     """mesh.json: the library's statistics of the extracted mesh (`rtrf.mesh.MeshResult.stats`,
-    its run time left out) and what the stage adds: frame (capture | normalized), colors (vertices
-    coloured from photos and from the field), refined (the photo refinement, or None), heldout_check,
-    volume and bounds (of the written mesh, in the normalised frame)."""
+    its run time left out; readable as attributes: vertices, faces, watertight, level, ...) and what
+    the stage adds or replaces: frame (capture | normalized), colors (vertices coloured from photos
+    and from the field), refined (the photo refinement, or None), heldout_check, and volume and
+    bounds of the written mesh (normalised frame; they replace the library's, in its place)."""
 
     FILE: ClassVar[str] = "mesh.json"
     NUMPY: ClassVar[bool] = True
@@ -260,16 +261,15 @@ class MeshSummary(Handoff):
     volume: float
     bounds: list
 
-    def to_json(self) -> dict:   # the library's keys in its order, the stage's over them
+    def to_json(self) -> dict:   # the library's keys in its order, the stage's over them or after them
         return dict(self.stats, **{k: getattr(self, k) for k in self.STAGE_KEYS})
 
     @classmethod
     def from_json(cls, data: dict) -> MeshSummary:
-        return cls({k: v for k, v in data.items() if k not in cls.STAGE_KEYS}, **{k: data[k] for k in cls.STAGE_KEYS})
+        added = ("frame", "colors", "refined", "heldout_check")   # the library's stats have volume and bounds too
+        return cls({k: v for k, v in data.items() if k not in added}, **{k: data[k] for k in cls.STAGE_KEYS})
 
     def __getattr__(self, name: str):
-        """The library's statistics as attributes (vertices, faces, watertight, components_dropped,
-        level, level_calibration, resolution, decimation, interior_filled_voxels, ...)."""
         stats = self.__dict__.get("stats")
         if stats is not None and name in stats:
             return stats[name]

@@ -499,3 +499,24 @@ def test_photos_end_to_end_with_sfm(photos_run, helpers):
     assert obs[:, 0].max() < poses["registered"] and obs[:, 1].max() < len(points)
     assert "depth loss:" in res.out and "rays through the sparse points" in res.out
     assert not any(x.startswith("depth loss") for x in json.loads((out / "train" / "train.json").read_text())["left_out"])
+
+
+@pytest.mark.parametrize("run", ["e2e", "photos_run"])
+def test_handoff_files_read_back_to_the_same_bytes(run, request, tmp_path):
+    """Every file one stage hands another, read into its dataclass and written again, is the file
+    the stage wrote, byte for byte (so the dataclasses lose nothing a reader could need)."""
+    from pipeline.handoffs import (CamerasFile, Ingest, MeshSummary, Metrics, Poses, Scene, TrainSummary, VideoSummary,
+                                   Views)
+
+    out = request.getfixturevalue(run)["out"]
+    files = {("ingest", Ingest), ("ingest", CamerasFile), ("poses", CamerasFile), ("poses", Poses),
+             ("frame", Scene), ("views", Views), ("train", TrainSummary), ("evaluate", Metrics),
+             ("mesh", MeshSummary), ("video", VideoSummary)}
+    checked = []
+    for stage, cls in sorted(files, key=lambda f: (f[0], f[1].__name__)):
+        path = out / stage / cls.FILE
+        if path.is_file():
+            again = cls.load(path).save(tmp_path / f"{stage}-{cls.FILE}")
+            assert again.read_bytes() == path.read_bytes(), f"{stage}/{cls.FILE}"
+            checked.append(f"{stage}/{cls.FILE}")
+    assert len(checked) >= 8, checked

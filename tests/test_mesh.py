@@ -286,8 +286,12 @@ def test_mesh_stage_passes_the_budget_and_reports_a_missing_backend(monkeypatch,
     mesh.json, and turns a missing decimator into a PipelineError with the fix."""
     import json
 
+    from types import SimpleNamespace
+
     import pipeline.stages.mesh as stage
+    from pipeline.config import MeshConfig
     from pipeline.errors import PipelineError
+    from pipeline.handoffs import Views
 
     class Model:
         aabb = BOX
@@ -296,8 +300,10 @@ def test_mesh_stage_passes_the_budget_and_reports_a_missing_backend(monkeypatch,
     class Cams:
         centers = np.zeros((1, 3))
 
-    (tmp_path / "views.json").write_text(json.dumps({"train_index": [0]}))
-    monkeypatch.setattr(stage, "load_scene", lambda entry: ({"normalized_from_capture": np.eye(4).tolist()}, Cams()))
+    Views(train=["a"], heldout=[], train_index=[0], heldout_index=[], strategy="spread",
+          heldout_source="every posed view not chosen for training").save(tmp_path)
+    scene = SimpleNamespace(normalized_from_capture=np.eye(4).tolist())   # the one field run_mesh reads here
+    monkeypatch.setattr(stage, "load_scene", lambda entry: (scene, Cams()))
     monkeypatch.setattr(stage, "load_trained", lambda entry, device: (Model(), None))
     passed = {}
 
@@ -312,21 +318,23 @@ def test_mesh_stage_passes_the_budget_and_reports_a_missing_backend(monkeypatch,
 
     monkeypatch.setattr(stage, "extract_mesh", fake_extract)
     monkeypatch.setattr(stage, "color_vertices", lambda mesh, *a: {"from_photos": 0, "from_field": len(mesh.vertices)})
-    params = {"device": "cpu", "resolution": 16, "level_alpha": 0.005, "min_component_fraction": 0.02,
-              "fill_radius": 0.0, "frame": "normalized", "max_faces": 0, "colors": "field", "refine": 0.0, "smooth": 0}
+    def params(max_faces=0):
+        return stage.MeshStageConfig(MeshConfig(resolution=16, level_alpha=0.005, min_component_fraction=0.02,
+                                                fill_radius=0.0, frame="normalized", max_faces=max_faces,
+                                                colors="field", refine=0.0, smooth=0), device="cpu")
     logs = []
-    stage.run_mesh(tmp_path, tmp_path, tmp_path, tmp_path, tmp_path, params, logs.append)
+    stage.run_mesh(tmp_path, tmp_path, tmp_path, tmp_path, tmp_path, params(), logs.append)
     assert passed["max_faces"] is None
     assert json.loads((tmp_path / "mesh.json").read_text())["decimation"] is None
     if decimation_available():
-        stage.run_mesh(tmp_path, tmp_path, tmp_path, tmp_path, tmp_path, dict(params, max_faces=100), logs.append)
+        stage.run_mesh(tmp_path, tmp_path, tmp_path, tmp_path, tmp_path, params(max_faces=100), logs.append)
         dec = json.loads((tmp_path / "mesh.json").read_text())["decimation"]
         assert passed["max_faces"] == 100 and dec["max_faces"] == 100 and dec["faces_after"] <= 100
         assert any(line.startswith("decimation to at most 100 faces") for line in logs)
     monkeypatch.setattr(stage, "extract_mesh", lambda *a, **k: (_ for _ in ()).throw(
         DecimationUnavailableError("max_faces needs fast-simplification")))
     with pytest.raises(PipelineError, match="fast-simplification"):
-        stage.run_mesh(tmp_path, tmp_path, tmp_path, tmp_path, tmp_path, dict(params, max_faces=100), logs.append)
+        stage.run_mesh(tmp_path, tmp_path, tmp_path, tmp_path, tmp_path, params(max_faces=100), logs.append)
 
 
 def test_inward_ray_colors_builds_rays_in_chunks():
