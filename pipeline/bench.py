@@ -29,13 +29,10 @@ Outputs in OUT (default `./<SCENE name>_bench`):
 from __future__ import annotations
 
 import argparse
-import csv
 import dataclasses
-import datetime
 import json
 import math
 import os
-import platform
 import shlex
 import shutil
 import subprocess
@@ -45,15 +42,15 @@ from dataclasses import replace
 from pathlib import Path
 
 from . import runs
+from .bench_outputs import CSV_COLUMNS, comparability_notes, csv_rows, finite, summary_table, write_csv, write_plot
 from .errors import PipelineError
 from .handoffs import Metrics, TrainSummary, Views
+from .machine import default_threads, load_average, machine_info
 from .runs import RunOptions, build_config
 
 FORMAT = "rtrf-bench-v1"
 DEFAULT_PRESETS = "rtrf,rtrf-paper,coord-mlp"
 DEFAULT_EVAL_EVERY = 50
-CSV_COLUMNS = ["preset", "kind", "seconds", "step", "heldout_psnr", "heldout_ssim", "train_psnr",
-               "rays_per_s", "samples_per_ray"]
 SHARED_SECTIONS = ("ingest", "poses", "frame", "views")
 """Config sections every preset takes from the first one (after --set and the view options): the same
 images, poses, scene frame and training views for all, and one structure from motion to share."""
@@ -68,6 +65,18 @@ FINAL_WHAT = ("evaluate stage (evaluate/metrics.json): mean PSNR and SSIM over e
 SECONDS_WHAT = ("training wall time on the trainer's clock, the one the budget runs on: every step, "
                 "grid upsample and occupancy update; not the log's held-out renders (eval_s in the log), "
                 "loading, checkpoint writes or the evaluate stage")
+
+
+DEFINITIONS = {"seconds": SECONDS_WHAT, "curve": CURVE_WHAT, "final": FINAL_WHAT,
+              "rays_per_s": "training rays per second of step time, mean over the log's windows (train.json)",
+              "samples_per_ray": "samples evaluated per training ray, mean over the log's windows",
+              "parameters": "initial: at the start of training; final: the trained model (after grid upsamples)",
+              "peak_rss_mb": "peak resident set size of the preset's process (python, torch, data and "
+                             "every stage it ran), MB; GPU memory is not included",
+              "stages": "seconds each stage took when its cache entry was built; action ran or reused",
+              "csv": "bench.csv columns " + ", ".join(CSV_COLUMNS) + ": kind log = a training-log point "
+                     "(heldout_psnr only where the log measured it), kind final = the final evaluation"}
+"""What each figure of bench.json is (written into it)."""
 
 
 # -- command line -----------------------------------------------------------------------------------
@@ -284,7 +293,7 @@ def collect(run_dir: Path, dest: Path, cfg, stage_names: list[str], child: dict)
         "parameters": {"initial": _attr(train, "parameters"), "final": _final_parameters(run_dir / "train" / "model.pt")},
         "peak_rss_mb": child["peak_rss_mb"],
         "device": _attr(train, "device"),
-        "torch_threads": threads if threads > 0 else _default_threads(),
+        "torch_threads": threads if threads > 0 else default_threads(),
         "image_size": _attr(train, "image_size"),
         "final_train_psnr": _attr(train, "final_train_psnr"),
         "curve": {"what": CURVE_WHAT, "n_views": cfg.train.eval_views, "max_side": cfg.train.eval_max_side or cfg.train.max_side,
@@ -298,190 +307,6 @@ def collect(run_dir: Path, dest: Path, cfg, stage_names: list[str], child: dict)
                    for n in stage_names if n in state},
         "notes": notes,
     }
-
-
-# -- machine --------------------------------------------------------------------------------------
-def _default_threads() -> int:
-    import torch
-    return torch.get_num_threads()
-
-
-def _cpu_model() -> str:
-    try:
-        with open("/proc/cpuinfo") as f:
-            for line in f:
-                if line.lower().startswith("model name"):
-                    return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine() or "unknown"
-
-
-def _memory_gb() -> float | None:
-    try:
-        with open("/proc/meminfo") as f:
-            for line in f:
-                if line.startswith("MemTotal:"):
-                    return round(int(line.split()[1]) / 1024 ** 2, 1)
-    except (OSError, ValueError, IndexError):
-        pass
-    return None
-
-
-def _git_commit() -> str | None:
-    try:
-        head = subprocess.run(["git", "-C", str(PACKAGE_ROOT), "rev-parse", "HEAD"], capture_output=True,
-                              text=True, timeout=10)
-        if head.returncode != 0:
-            return None
-        dirty = subprocess.run(["git", "-C", str(PACKAGE_ROOT), "status", "--porcelain", "--untracked-files=no"],
-                               capture_output=True, text=True, timeout=10)
-        return head.stdout.strip() + (" (uncommitted changes)" if dirty.stdout.strip() else "")
-    except (OSError, subprocess.SubprocessError):
-        return None
-
-
-def _load() -> list[float] | None:
-    try:
-        return [round(x, 2) for x in os.getloadavg()]
-    except (OSError, AttributeError):
-        return None
-
-
-def machine_info() -> dict:
-    import torch
-    cuda = torch.cuda.is_available()
-    usable = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else None
-    return {"cpu": _cpu_model(), "cpu_cores": os.cpu_count(), "cpu_cores_usable": usable,
-            "memory_gb": _memory_gb(), "torch_threads_default": torch.get_num_threads(),
-            "torch": torch.__version__, "cuda": torch.version.cuda if cuda else None,
-            "gpu": torch.cuda.get_device_name(0) if cuda else None, "python": platform.python_version(),
-            "platform": platform.platform(), "git_commit": _git_commit(),
-            "date": datetime.datetime.now().astimezone().isoformat(timespec="seconds"),
-            "load_average_start": _load()}
-
-
-# -- outputs --------------------------------------------------------------------------------------
-def finite(obj, notes: list[str], where: str = ""):
-    """obj with every NaN or infinite float replaced by None, each replacement noted."""
-    if isinstance(obj, float) and not math.isfinite(obj):
-        notes.append(f"{where or 'value'}: {obj} written as null")
-        return None
-    if isinstance(obj, dict):
-        return {k: finite(v, notes, f"{where}.{k}" if where else str(k)) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [finite(v, notes, f"{where}[{i}]") for i, v in enumerate(obj)]
-    return obj
-
-
-def csv_rows(results: list[dict]) -> list[dict]:
-    rows = []
-    for r in results:
-        if r["status"] != "ok":
-            continue
-        last = 0.0
-        for p in r["curve"]["points"]:
-            rows.append({"preset": r["preset"], "kind": "log", "seconds": p["seconds"], "step": p["step"],
-                         "heldout_psnr": p["heldout_psnr"], "heldout_ssim": None, "train_psnr": p["train_psnr"],
-                         "rays_per_s": p["rays_per_s"], "samples_per_ray": p["samples_per_ray"]})
-            last = max(last, p["seconds"] or 0.0)
-        seconds = r["train_seconds"]
-        rows.append({"preset": r["preset"], "kind": "final", "seconds": max(seconds, last) if seconds is not None else None,
-                     "step": r["steps"], "heldout_psnr": r["final"]["psnr"], "heldout_ssim": r["final"]["ssim"],
-                     "train_psnr": r["final_train_psnr"], "rays_per_s": r["rays_per_s"],
-                     "samples_per_ray": r["samples_per_ray"]})
-    return rows
-
-
-def write_csv(path: Path, rows: list[dict]) -> None:
-    with open(path, "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=CSV_COLUMNS)
-        w.writeheader()
-        for row in rows:
-            w.writerow({k: ("" if row.get(k) is None else row[k]) for k in CSV_COLUMNS})
-
-
-def write_plot(path: Path, bench: dict) -> None:
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-    from matplotlib.lines import Line2D
-
-    fig = Figure(figsize=(11, 5), dpi=110)
-    FigureCanvasAgg(fig)
-    ax = fig.add_subplot(1, 1, 1)
-    colors = [f"C{i}" for i in range(10)]
-    curve_desc = final_desc = None
-    for i, r in enumerate(bench["results"]):
-        if r["status"] != "ok":
-            continue
-        c = colors[i % len(colors)]
-        pts = [(p["seconds"], p["heldout_psnr"]) for p in r["curve"]["points"]
-               if p["seconds"] is not None and p["heldout_psnr"] is not None]
-        final = r["final"]["psnr"]
-        label = r["preset"] + (f" (final {final:.2f} dB)" if final is not None else " (final: not measured)")
-        if pts:
-            ax.plot(*zip(*pts), "-o", color=c, ms=4, label=label)
-            label = None
-        if final is not None and r["train_seconds"] is not None:
-            ax.plot([r["train_seconds"]], [final], "*", color=c, ms=15, mec="black", mew=0.6, label=label)
-        curve_desc = f"{r['curve']['n_views']} held-out views at ≤{r['curve']['max_side']} px, during training"
-        sizes = {tuple(q["final"]["image_size"] or ()) for q in bench["results"] if q["status"] == "ok"}
-        size = "%dx%d px" % next(iter(sizes)) if len(sizes) == 1 and all(sizes) else "the training resolution"
-        final_desc = f"final evaluation: {r['final']['n_views']} held-out views at {size}"
-    ax.axvline(bench["budget_s"], color="grey", ls="--", lw=1)
-    ax.set_xlabel("training wall time (s)")
-    ax.set_ylabel("held-out PSNR (dB)")
-    m = bench["machine"]
-    threads = sorted({r["torch_threads"] for r in bench["results"] if r["status"] == "ok"}) or [m["torch_threads_default"]]
-    hw = m["gpu"] or f"{m['cpu']}, torch threads {'/'.join(map(str, threads))}"
-    ax.set_title(f"{Path(bench['scene']).name}: {bench['budget_minutes']:g} min per preset; {hw}\n"
-                 f"torch {m['torch']}, {m['date']}", fontsize=9)
-    handles, labels = ax.get_legend_handles_labels()
-    if curve_desc:
-        handles += [Line2D([], [], color="black", marker="o", ms=4, label=curve_desc),
-                    Line2D([], [], color="black", marker="*", ms=12, ls="", label=final_desc),
-                    Line2D([], [], color="grey", ls="--", label="budget")]
-        ax.legend(handles=handles, fontsize=8, loc="upper left", bbox_to_anchor=(1.02, 1.0), borderaxespad=0)
-    else:
-        ax.text(0.5, 0.5, "no preset finished", transform=ax.transAxes, ha="center")
-    ax.grid(alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(path)
-
-
-def _comparability(results: list[dict], plans: list[dict]) -> list[str]:
-    notes = []
-    ok = [r for r in results if r["status"] == "ok"]
-    if len({json.dumps(r["views"]["train"]) for r in ok}) > 1:
-        notes.append("the presets trained on different views: " +
-                     "; ".join(f"{r['preset']}: {r['views']['train']}" for r in ok))
-    sides = {p["name"]: p["config"].train.max_side for p in plans}
-    if len(set(sides.values())) > 1:
-        notes.append("the presets train, and are finally evaluated, at different resolutions (train.max_side "
-                     + ", ".join(f"{k} {v}" for k, v in sides.items())
-                     + "); pass --set train.max_side=N to compare at one resolution")
-    devices = {r["device"] for r in ok}
-    if len(devices) > 1:
-        notes.append(f"the presets ran on different devices: {sorted(map(str, devices))}")
-    return notes
-
-
-def _summary_table(results: list[dict]) -> str:
-    head = f"  {'preset':20s} {'steps':>6s} {'train s':>8s} {'PSNR dB':>8s} {'SSIM':>6s} {'rays/s':>8s} " \
-           f"{'smp/ray':>7s} {'params':>11s} {'peak MB':>8s}"
-    lines = [head]
-
-    def f(v, fmt):
-        return format(v, fmt) if isinstance(v, (int, float)) else "-"
-
-    for r in results:
-        if r["status"] != "ok":
-            lines.append(f"  {r['preset']:20s} failed: {r['error']}")
-            continue
-        lines.append(f"  {r['preset']:20s} {f(r['steps'], '6d')} {f(r['train_seconds'], '8.1f')} "
-                     f"{f(r['final']['psnr'], '8.2f')} {f(r['final']['ssim'], '6.3f')} {f(r['rays_per_s'], '8.0f')} "
-                     f"{f(r['samples_per_ray'], '7.1f')} {f(r['parameters']['final'], '11,d')} {f(r['peak_rss_mb'], '8.0f')}")
-    return "\n".join(lines)
 
 
 # -- the command ----------------------------------------------------------------------------------
@@ -542,8 +367,8 @@ def cmd_bench(args) -> int:
             print(f"  {name}: failed ({child['error']}); see {dest / 'run.log'}", flush=True)
         results.append(record)
 
-    notes = _comparability(results, plans)
-    machine["load_average_end"] = _load()
+    notes = comparability_notes(results, plans)
+    machine["load_average_end"] = load_average()
     bench = {
         "format": FORMAT, "scene": str(source_arg), "input_kind": kind,
         "budget_minutes": float(args.budget), "budget_s": float(args.budget) * 60, "presets": names,
@@ -551,15 +376,7 @@ def cmd_bench(args) -> int:
         "common": {"views": args.views, "view_strategy": args.view_strategy, "view_indices": args.view_indices,
                    "seed": args.seed, "sets": list(args.set or []), "eval_every": args.eval_every,
                    "pinned": pinned},
-        "definitions": {"seconds": SECONDS_WHAT, "curve": CURVE_WHAT, "final": FINAL_WHAT,
-                        "rays_per_s": "training rays per second of step time, mean over the log's windows (train.json)",
-                        "samples_per_ray": "samples evaluated per training ray, mean over the log's windows",
-                        "parameters": "initial: at the start of training; final: the trained model (after grid upsamples)",
-                        "peak_rss_mb": "peak resident set size of the preset's process (python, torch, data and "
-                                       "every stage it ran), MB; GPU memory is not included",
-                        "stages": "seconds each stage took when its cache entry was built; action ran or reused",
-                        "csv": "bench.csv columns " + ", ".join(CSV_COLUMNS) + ": kind log = a training-log point "
-                               "(heldout_psnr only where the log measured it), kind final = the final evaluation"},
+        "definitions": DEFINITIONS,
         "prepare": prepare, "results": results, "notes": notes,
     }
     nan_notes: list[str] = []
@@ -568,7 +385,7 @@ def cmd_bench(args) -> int:
     (out / "bench.json").write_text(json.dumps(bench, indent=1, allow_nan=False))
     write_csv(out / "bench.csv", csv_rows(bench["results"]))
     write_plot(out / "bench.png", bench)
-    print("\n" + _summary_table(bench["results"]))
+    print("\n" + summary_table(bench["results"]))
     for line in bench["notes"]:
         print(f"  note: {line}")
     for f in ("bench.json", "bench.csv", "bench.png"):

@@ -103,7 +103,7 @@ class PosesConfig:
         if not self.max_mean_reprojection_px > 0:
             raise PipelineError("config key 'poses.max_mean_reprojection_px' must be positive", "use e.g. 2.0")
 
-    def resolved(self, kind: str) -> "PosesConfig":
+    def resolved(self, kind: str) -> PosesConfig:
         """These settings with matcher "auto" made "sequential" for a video's frames (ordered in
         time) and "exhaustive" for photos (`kind`: the input kind); an explicit matcher is kept."""
         if self.matcher != "auto":

@@ -8,7 +8,6 @@ from pathlib import Path
 import numpy as np
 
 from ..cache import TIMINGS
-from ..dag import StageContext
 from ..handoffs import CamerasFile, Ingest, Poses
 from ..sfm import PosesConfig, run_sfm
 from .spec import Plan, StageSpec

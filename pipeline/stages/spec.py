@@ -11,6 +11,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Callable
 
+from ..config import Config
 from ..dag import Stage, StageContext
 
 SFM_KINDS = ("photos", "video")
@@ -21,7 +22,7 @@ SFM_KINDS = ("photos", "video")
 class Plan:
     """What one `run` works on: the effective configuration, the input and its kind."""
 
-    config: object          # pipeline.config.Config
+    config: Config
     source: Path
     kind: str               # "photos", "video" or a posed-dataset format name
 

@@ -74,6 +74,35 @@ def sparse_depth(frame_entry: Path, train_cams, train_index: list[int], aabb: np
     return DepthBank.from_points(train_cams, np.load(points), np.column_stack([k, obs[:, 1]])[k >= 0], aabb)
 
 
+def _resume_or_start(trainer: Trainer, ckpt: Path, log_path: Path, append, log) -> None:
+    """Resume from the checkpoint where one exists (the log cut back to its step), else start a new log."""
+    if trainer.load_checkpoint(ckpt):
+        log(f"resumed from checkpoint at step {trainer.step}")
+        if log_path.exists():  # drop what the killed run logged after its last checkpoint
+            kept = [line for line in log_path.read_text().splitlines() if json.loads(line)["step"] <= trainer.step]
+            log_path.write_text("".join(line + "\n" for line in kept))
+        append({"step": trainer.step, "wall_s": round(trainer.elapsed, 3), "event": f"resumed at step {trainer.step}"})
+    else:
+        log_path.unlink(missing_ok=True)
+
+
+def _budget_text(train_cfg: TrainConfig) -> str:
+    """"5000 steps or 1080 s of training, whichever comes first", or the one limit that is set."""
+    limits = ([f"{train_cfg.iters} steps"] if train_cfg.iters > 0 else []) + (
+        [f"{train_cfg.time_budget_s:.0f} s of training"] if train_cfg.time_budget_s > 0 else [])
+    return " or ".join(limits) + (", whichever comes first" if len(limits) == 2 else "")
+
+
+def _log_losses(trainer: Trainer, depth: DepthBank | None, train_cfg: TrainConfig, random_over: str | None,
+                log) -> None:
+    """The depth loss's rays, and the random training background (`random_over`: the evaluation's one)."""
+    if trainer.depth is not None:
+        log(f"depth loss: {len(depth.depth):,} rays through the sparse points the training views observed, "
+            f"weight {train_cfg.depth_weight:g}")
+    if random_over is not None:
+        log(f"training background: a random colour per ray (masked images; evaluation over {random_over})")
+
+
 def run_train(frame_entry: Path, views_entry: Path, image_dir: Path, out: Path, work: Path,
               params: TrainParams, log) -> dict:
     tp = params.train
@@ -85,8 +114,7 @@ def run_train(frame_entry: Path, views_entry: Path, image_dir: Path, out: Path, 
     random_bg = tp.random_background and background != "learned"
     train_cams, images = load_views(scene, cams, image_dir, views.train_index, tp.max_side,
                                     None if random_bg else background)
-    heldout_index = views.heldout_index
-    eval_index = heldout_index[:: max(1, len(heldout_index) // max(1, tp.eval_views))][: tp.eval_views]
+    eval_index = views.heldout_index[:: max(1, len(views.heldout_index) // max(1, tp.eval_views))][: tp.eval_views]
     eval_set = load_views(scene, cams, image_dir, eval_index, tp.eval_max_side or tp.max_side, background) if eval_index else None
     field_cfg = params.model
     train_cfg = tp.trainer_config(params.seed)
@@ -106,27 +134,13 @@ def run_train(frame_entry: Path, views_entry: Path, image_dir: Path, out: Path, 
     depth = sparse_depth(frame_entry, train_cams, views.train_index, np.asarray(scene.aabb))
     trainer = Trainer(model, train_cfg, RayBank.from_images(train_cams, images), eval_set, ckpt, append, device,
                       depth)
-    if trainer.load_checkpoint(ckpt):
-        log(f"resumed from checkpoint at step {trainer.step}")
-        if log_path.exists():  # drop what the killed run logged after its last checkpoint
-            kept = [line for line in log_path.read_text().splitlines() if json.loads(line)["step"] <= trainer.step]
-            log_path.write_text("".join(line + "\n" for line in kept))
-        append({"step": trainer.step, "wall_s": round(trainer.elapsed, 3), "event": f"resumed at step {trainer.step}"})
-    else:
-        log_path.unlink(missing_ok=True)
+    _resume_or_start(trainer, ckpt, log_path, append, log)
     n_params = sum(p.numel() for p in model.parameters())
-    limits = ([f"{train_cfg.iters} steps"] if train_cfg.iters > 0 else []) + (
-        [f"{train_cfg.time_budget_s:.0f} s of training"] if train_cfg.time_budget_s > 0 else [])
-    budget = " or ".join(limits) + (", whichever comes first" if len(limits) == 2 else "")
-    log(f"{len(images)} views at {int(train_cams.width[0])}x{int(train_cams.height[0])}, {budget}, "
+    log(f"{len(images)} views at {int(train_cams.width[0])}x{int(train_cams.height[0])}, {_budget_text(train_cfg)}, "
         f"{n_params:,} parameters, background {background}, device {device}")
     for line in left_out(field_cfg, background, scene, train_cfg, depth):
         log(f"left out: {line}")
-    if trainer.depth is not None:
-        log(f"depth loss: {len(depth.depth):,} rays through the sparse points the training views observed, "
-            f"weight {train_cfg.depth_weight:g}")
-    if random_bg:
-        log(f"training background: a random colour per ray (masked images; evaluation over {background})")
+    _log_losses(trainer, depth, train_cfg, background if random_bg else None, log)
     by_steps = train_cfg.time_budget_s <= 0   # the bar counts steps, else thousandths of the schedule
     total = train_cfg.iters if by_steps else 1000
     bar = tqdm(total=total, initial=int(trainer.progress() * total), desc="train", unit="step" if by_steps else "‰",
