@@ -324,10 +324,10 @@ def cmd_bench(args) -> int:
     kind = runs.input_kind(source)
     plans, pinned = plan_presets(args)
     out = Path(args.out) if args.out else default_out(source)
-    runs.check_out(out)
     if source.is_dir() and out.resolve().is_relative_to(source.resolve()):
         raise PipelineError(f"--out {out}: inside the input folder {source}",
                             "write the bench outside the scene (its files are hashed as the input)")
+    runs.claim_output_folder(out)
     sfm = kind in SFM_KINDS
     stage_names = [n for n in STAGE_NAMES[: STAGE_NAMES.index("evaluate") + 1] if sfm or n != "poses"]
     out.mkdir(parents=True, exist_ok=True)

@@ -38,12 +38,14 @@ def _print_summary(out: Path, results) -> None:
 
 def cmd_demo(args) -> int:
     from examples.procedural import make_capture
+    from .dag import OutputLock
     out = Path(args.out)
-    runs.check_out(out)
+    runs.claim_output_folder(out)
     capture = out / "capture"
-    if not (capture / "images").exists() or len(list((capture / "images").glob("*.jpg"))) < args.photos:
-        print(f"rendering the embedded capture ({args.photos} photos) into {capture} ...")
-        make_capture(capture, n_views=args.photos)
+    with OutputLock(out):  # a second demo on the same folder stops instead of rendering over this one
+        if not (capture / "images").exists() or len(list((capture / "images").glob("*.jpg"))) < args.photos:
+            print(f"rendering the embedded capture ({args.photos} photos) into {capture} ...")
+            make_capture(capture, n_views=args.photos)
     opts = runs.RunOptions.from_args(args)
     if opts.views is None:
         opts.views = 10

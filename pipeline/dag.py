@@ -192,12 +192,20 @@ class Engine:
             return f"cache entry invalid: {problem}"
         return "no cache entry"
 
+    def _check_links(self, names: list[str]) -> None:
+        """Stop before any stage runs where OUT/<name> is a file or folder and not this tool's link."""
+        for name in names:
+            link = self.out / name
+            if link.exists() and not link.is_symlink():
+                raise PipelineError(f"{link}: is a {'folder' if link.is_dir() else 'file'}, not this tool's link "
+                                    f"to the {name} stage's output, so it is left as it is",
+                                    f"move it out of {self.out} and run the same command again")
+
     def _link(self, name: str, entry: Path) -> None:
+        """Point OUT/<name> at `entry`; only a link is ever replaced (see `_check_links`)."""
         link = self.out / name
-        if link.is_symlink() or link.is_file():
+        if link.is_symlink():
             link.unlink()
-        elif link.is_dir():
-            shutil.rmtree(link)
         link.symlink_to(os.path.relpath(entry, self.out))
 
     def run(self, targets: list[str], force: set[str] = frozenset(),
@@ -208,6 +216,7 @@ class Engine:
             if on_locked is not None:
                 on_locked()
             cache.clean_tmp(self.cache_root)
+            self._check_links(self.needed(targets))
             state = self.state()
             results, digests, entries = [], {}, {}
             for name in self.needed(targets):

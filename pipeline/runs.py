@@ -1,7 +1,7 @@
 """One run of the pipeline, the API every verb uses (`run`, `demo`, `bench`):
 
 the run options (declared once: `RunOptions` and `add_run_options`), the configuration they give
-(`build_config`), the input's kind (`input_kind`), the output folder's check (`check_out`) and the
+(`build_config`), the input's kind (`input_kind`), the output folder's claim (`claim_output_folder`) and the
 DAG run itself (`run_pipeline`, or `execute` for options in, results out).
 """
 from __future__ import annotations
@@ -174,30 +174,50 @@ def describe_input(kind: str, cfg: Config) -> str:
     return kind + " dataset: poses given, no structure from motion"
 
 
-def check_out(out: Path) -> None:
-    """PipelineError unless `out` is (or can be made) a folder this process can write in."""
+OUTPUT_MARKER = ".rtrf-pipeline"
+"""The file that marks a folder as made by this tool (state.json marks the folders of older runs)."""
+
+
+def claim_output_folder(out: Path, flag: str = "--out") -> None:
+    """Make `out` this tool's output folder, or stop without touching it.
+
+    `out` may be absent, an empty folder, or a folder this tool made (its marker or its state.json);
+    anything else, such as a folder of the user's own files, is refused, because a run replaces
+    OUT/<stage> entries and must never remove what it did not write.
+    """
+    out = Path(out)
     if out.exists() and not out.is_dir():
-        raise PipelineError(f"--out {out}: exists and is a file", "pass a folder path (new or one made by an earlier run)")
+        raise PipelineError(f"{flag} {out}: exists and is a file", "pass a folder path (new or one made by an earlier run)")
     parent = out if out.exists() else next((p for p in out.parents if p.exists()), Path("."))
     if not os.access(parent, os.W_OK):
-        raise PipelineError(f"--out {out}: no permission to write in {parent}", "choose a folder you can write to")
+        raise PipelineError(f"{flag} {out}: no permission to write in {parent}", "choose a folder you can write to")
+    if out.is_dir() and not (out / OUTPUT_MARKER).exists() and not (out / "state.json").exists():
+        found = sorted(p.name for p in out.iterdir())
+        if found:
+            shown = ", ".join(found[:5]) + (", ..." if len(found) > 5 else "")
+            raise PipelineError(f"{flag} {out}: the folder holds files this tool did not make ({shown})",
+                                "pass a new or empty folder, or the output folder of an earlier run")
+    out.mkdir(parents=True, exist_ok=True)
+    marker = out / OUTPUT_MARKER
+    if not marker.exists():
+        marker.write_text("made by rtrf-pipeline: cache/, the stage links and state.json are its own\n")
 
 
 # -- running ----------------------------------------------------------------------------------------
 def run_pipeline(source: Path, out: Path, cfg: Config, targets: list[str], force: set[str],
                  echo: Callable[[str], None] = print) -> list:
-    """Run the stages `targets` need on `source` into `out` (config.yaml written there once the
-    folder is locked); returns the DAG's StageResult per stage."""
+    """Run the stages `targets` need on `source` into `out` (claimed once the stages are built, so a
+    configuration error leaves it untouched; config.yaml written there once the folder is locked);
+    returns the DAG's StageResult per stage."""
     from .dag import Engine
-    check_out(out)
     kind = input_kind(source)
     plan = registry.Plan(cfg, source.resolve(), kind)
     stages = registry.build_stages(plan)
+    claim_output_folder(out)
     names = {s.name for s in stages}
     if "poses" in targets and "poses" not in names:
         echo("poses: the input carries its own poses, so structure from motion is not needed (ingest reads them)")
         targets = [plan.image_stage if t == "poses" else t for t in targets]
-    out.mkdir(parents=True, exist_ok=True)
     echo(f"input: {source} ({describe_input(kind, cfg)})")
     engine = Engine(stages, out, plan, plan.source, echo)
     return engine.run(targets, force & names, on_locked=lambda: (out / "config.yaml").write_text(
