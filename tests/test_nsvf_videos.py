@@ -95,6 +95,8 @@ def test_nsvf_run_writes_turntable_flythrough_and_trajectory(nsvf_capture, tmp_p
 def test_trajectory_is_moved_into_the_scene_frame(tmp_path):
     """The video stage takes ingest's trajectory.json (dataset frame) through the frame stage's
     similarity and renders it at video resolution, even sized."""
+    from types import SimpleNamespace
+
     from pipeline.stages.video import trajectory_for
     from rtrf.camera_paths import look_at
     from rtrf.cameras import Cameras, save_cameras_json
@@ -106,12 +108,13 @@ def test_trajectory_is_moved_into_the_scene_frame(tmp_path):
     t = np.eye(4)
     t[:3, :3] = 0.5 * np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
     t[:3, 3] = [0.1, -0.2, 0.3]
-    traj, info = trajectory_for({"normalized_from_capture": t.tolist(), "format": "nsvf"}, tmp_path, max_side=50)
+    scene = SimpleNamespace(normalized_from_capture=t.tolist(), format="nsvf")   # the Scene fields it reads
+    traj, info = trajectory_for(scene, tmp_path, max_side=50)
     np.testing.assert_allclose(traj.centers, cams.centers @ t[:3, :3].T + t[:3, 3], atol=1e-12)
     np.testing.assert_allclose(traj.c2w[:, :3, :3], (t[:3, :3] / 0.5) @ cams.c2w[:, :3, :3], atol=1e-12)
     assert (int(traj.width[0]), int(traj.height[0])) == (50, 24)  # 101x51 -> 50x25 -> even
     assert traj.fx[0] == pytest.approx(80.0 * 50 / 101) and info["poses"] == 3
-    assert trajectory_for({"normalized_from_capture": t.tolist()}, tmp_path / "none", 50)[0] is None
+    assert trajectory_for(scene, tmp_path / "none", 50)[0] is None
 
 
 def test_unknown_video_path_stops_before_any_stage(nsvf_capture, tmp_path, helpers):
