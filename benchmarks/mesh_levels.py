@@ -18,9 +18,8 @@ from pipeline.config import MeshConfig
 from pipeline.handoffs import Views
 from pipeline.stages.common import load_trained
 from pipeline.stages.frame import load_scene
-from pipeline.stages.mesh import PHOTO_DEPTH_TOLERANCE, occupied_density, render_depth
-from rtrf.mesh import (CALIBRATION_RESOLUTION, density_grid, density_to_alpha_, fscore, grid_predicate, grid_spacing,
-                       level_surface)
+from rtrf.mesh import (CALIBRATION_RESOLUTION, PHOTO_DEPTH_TOLERANCE, density_grid, density_to_alpha_, fscore,
+                       grid_predicate, grid_spacing, level_surface, occupied_density, render_depth)
 
 
 def main(run: Path, cap: Path, res: int, levels: list[float]) -> None:
