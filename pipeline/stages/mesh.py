@@ -8,6 +8,7 @@ fill, the decimation, the refinement, where the colours came from, and the held-
 from __future__ import annotations
 
 import json
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
@@ -16,9 +17,12 @@ from rtrf.mesh import (DecimationUnavailableError, EmptyFieldError, FullFieldErr
                        save_mesh)
 
 from ..cache import TIMINGS
+from ..config import MeshConfig
 from ..errors import PipelineError
-from .common import load_trained, pick_device, read_json, read_rgba
+from ..handoffs import MeshSummary, Views
+from .common import load_trained, pick_device, read_rgba
 from .frame import load_scene
+from .spec import Plan, StageSpec, image_entry
 
 LOW_AGREEMENT = 0.5
 """Below this F-score between the chosen level's surface and the depth points, the stage warns."""
@@ -28,49 +32,67 @@ LOW_PHOTO_COVERAGE = 0.5
 is surface no photo shows, fog or the inside of the scene."""
 
 
-def _options(params: dict) -> ModelMeshOptions:
-    """The library's options from the stage's `mesh.*` parameters (level 0: chosen; max_faces 0: none)."""
-    return ModelMeshOptions(resolution=params["resolution"], level_alpha=params["level_alpha"] or None,
-                            min_component_fraction=params["min_component_fraction"],
-                            max_faces=params["max_faces"] or None, fill_radius=params["fill_radius"],
-                            refine=params["refine"], smooth=params["smooth"], colors=params["colors"])
+@dataclass
+class MeshStageConfig:
+    """`pipeline.config.Config.mesh` and the device the field is sampled on."""
+
+    mesh: MeshConfig
+    device: str
+
+    @classmethod
+    def of(cls, plan: Plan) -> MeshStageConfig:
+        return cls(plan.config.mesh, plan.config.train.device)
+
+    def key(self) -> dict:
+        return dict(asdict(self.mesh), device=self.device)
 
 
-def run_mesh(train_entry: Path, frame_entry: Path, views_entry: Path, image_entry: Path, out: Path, params: dict,
-             log) -> dict:
-    device = pick_device(params["device"])
+def _options(params: MeshConfig) -> ModelMeshOptions:
+    """The library's options from the stage's `mesh.*` settings (level 0: chosen; max_faces 0: none)."""
+    return ModelMeshOptions(resolution=params.resolution, level_alpha=params.level_alpha or None,
+                            min_component_fraction=params.min_component_fraction,
+                            max_faces=params.max_faces or None, fill_radius=params.fill_radius,
+                            refine=params.refine, smooth=params.smooth, colors=params.colors)
+
+
+def run_mesh(train_entry: Path, frame_entry: Path, views_entry: Path, image_entry: Path, out: Path,
+             cfg: MeshStageConfig, log) -> dict:
+    params = cfg.mesh
+    device = pick_device(cfg.device)
     scene, cams = load_scene(frame_entry)
     model, _ = load_trained(train_entry, device)
-    views = read_json(views_entry / "views.json")
-    train_index = views["train_index"]
+    views = Views.load(views_entry)
+    train_index = views.train_index
 
     def read(i: int, size: tuple[int, int]) -> np.ndarray:   # photo i at size (W, H), as photo_colors takes it
-        return read_rgba(image_entry / scene["files"][i], size)
+        return read_rgba(image_entry / scene.files[i], size)
 
     try:
-        made = mesh_model(model, cams, train_index, views.get("heldout_index", []), read, _options(params), device)
+        made = mesh_model(model, cams, train_index, views.heldout_index, read, _options(params), device)
     except (EmptyFieldError, FullFieldError) as e:
         raise PipelineError(f"mesh: {e}", "the field has no surface at this level: try another "
                             "--set mesh.level_alpha, or train longer") from None
     except DecimationUnavailableError as e:
         raise PipelineError(f"mesh: {e}", "pip install fast-simplification, or --set mesh.max_faces=0") from None
     mesh = made.result.mesh
-    t = np.asarray(scene["normalized_from_capture"], np.float64)
-    transform = np.linalg.inv(t) if params["frame"] == "capture" else np.eye(4)
+    t = np.asarray(scene.normalized_from_capture, np.float64)
+    transform = np.linalg.inv(t) if params.frame == "capture" else np.eye(4)
     save_mesh(mesh, out / "mesh.ply", out / "mesh.glb", transform=transform)
-    stats = dict(made.result.stats, frame=params["frame"], colors=made.colored, refined=made.refined,
-                 heldout_check=made.check, volume=float(mesh.volume), bounds=np.asarray(mesh.bounds).tolist())
-    (out / TIMINGS).write_text(json.dumps({"extract_s": stats.pop("seconds", None), **made.timings}))
-    (out / "mesh.json").write_text(json.dumps(stats, indent=1, default=float))
+    library_stats = dict(made.result.stats)
+    (out / TIMINGS).write_text(json.dumps({"extract_s": library_stats.pop("seconds", None), **made.timings}))
+    summary = MeshSummary(library_stats, frame=params.frame, colors=made.colored, refined=made.refined,
+                          heldout_check=made.check, volume=float(mesh.volume), bounds=np.asarray(mesh.bounds).tolist())
+    summary.save(out)
+    stats = summary.to_json()
     _log_summary(stats, params, len(train_index), log)
     return {"vertices": stats["vertices"], "faces": stats["faces"], "watertight": stats["watertight"]}
 
 
-def _log_summary(stats: dict, params: dict, n_train: int, log) -> None:
+def _log_summary(stats: dict, params: MeshConfig, n_train: int, log) -> None:
     """The mesh stage's log: level, fill, decimation, smoothing, refinement, colours, check, counts."""
-    level = params["level_alpha"] or None
+    level = params.level_alpha or None
     colored, refined, check = stats["colors"], stats["refined"], stats["heldout_check"]
-    from_photos = params["colors"] == "photos"
+    from_photos = params.colors == "photos"
     cal = stats.get("level_calibration")
     if cal and cal["level"] is not None:
         tried = ", ".join(f"{t['level']:g}: {t['fscore']:.2f}" for t in cal["tried"])
@@ -86,7 +108,7 @@ def _log_summary(stats: dict, params: dict, n_train: int, log) -> None:
         log(f"level: alpha {stats['level']:g} (no surface point in the training views to choose it from)")
     if stats["interior_filled_voxels"] is not None:
         log(f"interior: {stats['interior_filled_voxels']:,} grid vertices filled inside closed surfaces (gaps up to "
-            f"{2 * params['fill_radius']:.1%} of the box diagonal closed) and inside shells with wider holes, where "
+            f"{2 * params.fill_radius:.1%} of the box diagonal closed) and inside shells with wider holes, where "
             f"the field is faint and no training view sees in; the cameras' space kept open")
     dec = stats.get("decimation")
     if dec:
@@ -96,8 +118,8 @@ def _log_summary(stats: dict, params: dict, n_train: int, log) -> None:
             log(f"warning: the mesh could not be decimated to {dec['max_faces']:,} faces; "
                 f"it keeps {dec['faces_after']:,}")
     n = stats["vertices"]
-    if params["smooth"]:
-        log(f"smoothing: {params['smooth']} Taubin passes")
+    if params.smooth:
+        log(f"smoothing: {params.smooth} Taubin passes")
     if refined is not None:
         log(f"refinement: {refined['moved'] / n:.1%} of the vertices moved along their normals to where the "
             f"training photos agree (median {refined['median_offset']:.3g}, at most {refined['max_offset']:.3g}, "
@@ -118,4 +140,20 @@ def _log_summary(stats: dict, params: dict, n_train: int, log) -> None:
         log(f"check: the mesh's colours differ from {check['photos']} held-out photos by {check['mean_abs_error']:.3f} "
             f"on average (0..1, over {check['pairs']:,} vertex views; photos it was not coloured from)")
     log(f"{stats['vertices']:,} vertices, {stats['faces']:,} faces, {stats['components_dropped']} floater(s) "
-        f"dropped, {params['frame']} frame")
+        f"dropped, {params.frame} frame")
+
+
+SPEC = StageSpec(
+    # version 3: the level chosen from the training views' depth (views: which views those are);
+    # version 4: the interior filled, the level chosen against the median depth where the views see;
+    # the decimator's version is part of the key only when it runs.
+    # version 5: vertex colours from the training photos (the images are an input);
+    # version 6: vertices refined from the photos (mesh.refine) and smoothed (mesh.smooth), colours
+    # checked against held-out photos
+    # version 7: the inside of shells with wide holes filled where no training view sees in
+    "mesh", 7, lambda plan: ["train", "frame", "views", plan.image_stage], MeshStageConfig.of,
+    lambda ctx, cfg: run_mesh(ctx.inputs["train"], ctx.inputs["frame"], ctx.inputs["views"], image_entry(ctx.inputs),
+                              ctx.out, cfg, ctx.log),
+    outputs=("mesh.ply", "mesh.glb", MeshSummary.FILE, TIMINGS), shown=("mesh.ply", "mesh.glb"),
+    libraries=lambda plan: ["torch", "scikit-image", "trimesh"]
+    + (["fast-simplification"] if plan.config.mesh.max_faces else []))
