@@ -239,7 +239,7 @@ def test_out_with_the_users_files_is_refused_and_left_alone(blender_capture, tmp
 def test_a_real_folder_at_a_stage_link_is_never_removed(blender_capture, tmp_path, capsys, helpers):
     """In a folder this tool made, a user's folder where a stage link goes (OUT/ingest) stops the run
     before any stage runs, with a message; the folder and its file are kept, nothing is committed."""
-    from pipeline.dag import claim_output_folder
+    from pipeline.runs import claim_output_folder
 
     out = tmp_path / "out"
     claim_output_folder(out)
@@ -293,7 +293,8 @@ def test_status_without_a_run(tmp_path, capsys):
 
 def test_second_run_on_a_locked_folder(blender_capture, tmp_path, capsys, helpers):
     """While another run holds OUT/.lock, `run` exits 2 with "another run" and commits nothing."""
-    from pipeline.dag import OutputLock, claim_output_folder
+    from pipeline.dag import OutputLock
+    from pipeline.runs import claim_output_folder
 
     out = tmp_path / "out"
     claim_output_folder(out)
@@ -305,7 +306,8 @@ def test_second_run_on_a_locked_folder(blender_capture, tmp_path, capsys, helper
 def test_refused_second_run_leaves_config_yaml_alone(blender_capture, tmp_path, capsys):
     """A second run refused by the lock must not change anything in the folder the first run is
     writing, including the effective configuration OUT/config.yaml."""
-    from pipeline.dag import OutputLock, claim_output_folder
+    from pipeline.dag import OutputLock
+    from pipeline.runs import claim_output_folder
 
     out = tmp_path / "out"
     claim_output_folder(out)
