@@ -42,7 +42,9 @@ class FrameConfig:
 @dataclass
 class ViewsConfig:
     count: int = 10                       # training views (--views)
-    strategy: str = "spread"              # spread | even | indices | random
+    strategy: str = "spread"              # spread | even | indices | random | sequence (N frames evenly
+                                          # spaced through the training split, first and last included:
+                                          # the D-NeRF sparse protocol with count 25)
     indices: list[int] = field(default_factory=list)  # with strategy "indices" (--view-indices)
 
 
@@ -84,6 +86,8 @@ class MeshConfig:
     frame: str = "capture"                # capture (the input's own frame) | normalized
     colors: str = "photos"                # photos: read from the training photos that see a vertex, the
                                           # field's colour where none does | field: the field's everywhere
+    time: float = 0.5                     # dynamic models: the capture time in [0, 1] the mesh shows
+                                          # (colors must be field and refine 0: the photos show other times)
 
 
 @dataclass
@@ -96,6 +100,7 @@ class VideoConfig:
     crf: int = 18
     depth: bool = True                    # also write the colour-mapped depth video (of the turntable)
     paths: list[str] = field(default_factory=lambda: ["turntable", "flythrough", "trajectory"])
+    # (dynamic data: timesweep, a fixed camera through time 0 -> 1 | orbit, a turntable with time advancing)
     # turntable: orbit about the up axis | flythrough: through the training cameras |
     # trajectory: the dataset's own render path (NSVF test_traj.txt), only where it ships one
 
@@ -189,7 +194,7 @@ def _apply(obj, data: dict, prefix: str = "") -> None:
 
 
 def _check(cfg: Config) -> None:
-    choices = {"views.strategy": (cfg.views.strategy, ("spread", "even", "indices", "random")),
+    choices = {"views.strategy": (cfg.views.strategy, ("spread", "even", "indices", "random", "sequence")),
                "train.background": (cfg.train.background, ("auto", "white", "black", "learned")),
                "train.device": (cfg.train.device, ("auto", "cpu", "cuda")),
                "train.precision": (cfg.train.precision, ("float32", "bf16")),
@@ -200,6 +205,12 @@ def _check(cfg: Config) -> None:
         if value not in options:
             raise PipelineError(f"config key '{key}' is '{value}'", f"use one of: {', '.join(options)}")
     cfg.poses.check()
+    try:
+        cfg.model.validate()
+    except ValueError as e:
+        raise PipelineError(f"config key 'model.{str(e).split()[0]}': {e}", "see rtrf/fields/config.py") from None
+    if not 0 <= cfg.mesh.time <= 1:
+        raise PipelineError(f"config key 'mesh.time' is {cfg.mesh.time}", "give a capture time in [0, 1] (default 0.5)")
     positive = {"train.batch_rays": cfg.train.batch_rays,
                 "train.max_side": cfg.train.max_side, "mesh.resolution": cfg.mesh.resolution,
                 "video.frames": cfg.video.frames, "video.fps": cfg.video.fps, "evaluate.every": cfg.evaluate.every,

@@ -155,7 +155,8 @@ class Poses(Handoff):
 class Scene(Handoff):
     """scene.json: the normalised scene. cameras: one `Cameras.to_dicts` record per view (world =
     the normalised frame); aabb (2, 3) the box; normalized_from_capture (4, 4) the similarity from
-    the input's frame; files relative to the image stage's entry; times (one per view, seconds) or None."""
+    the input's frame; files relative to the image stage's entry; times (one per view, the fields'
+    time in [-1, 1]: a capture time t in [0, 1] is 2 t - 1) or None."""
 
     FILE: ClassVar[str] = "scene.json"
 
@@ -194,9 +195,11 @@ class Views(Handoff):
 @dataclass
 class TrainSummary(Handoff):
     """train.json: how training went. stopped_by: "steps" or "time"; *_psnr in dB (None when not
-    measured); image_size [W, H] of the training views; parameters at the start of training."""
+    measured); image_size [W, H] of the training views; parameters at the start of training;
+    kept: what a dynamic field keeps of time and why (None for a static field)."""
 
     FILE: ClassVar[str] = "train.json"
+    OPTIONAL: ClassVar[tuple[str, ...]] = ("kept",)
 
     steps: int
     train_seconds: float
@@ -216,6 +219,7 @@ class TrainSummary(Handoff):
     resolution: list[int]
     left_out: list[str]
     image_size: list[int]
+    kept: list[str] | None = None
 
     def limit_text(self) -> str:
         """The limit that ended training: "5000-step limit" or "1080 s budget, at step 1900 of 5000"."""
@@ -247,7 +251,8 @@ class MeshSummary(Handoff):
     its run time left out; readable as attributes: vertices, faces, watertight, level, ...) and what
     the stage adds or replaces: frame (capture | normalized), colors (vertices coloured from photos
     and from the field), refined (the photo refinement, or None), heldout_check, and volume and
-    bounds of the written mesh (normalised frame; they replace the library's, in its place)."""
+    bounds of the written mesh (normalised frame; they replace the library's, in its place); time:
+    the capture time in [0, 1] a dynamic model's mesh shows (absent for a static model)."""
 
     FILE: ClassVar[str] = "mesh.json"
     NUMPY: ClassVar[bool] = True
@@ -260,14 +265,17 @@ class MeshSummary(Handoff):
     heldout_check: dict | None
     volume: float
     bounds: list
+    time: float | None = None
 
     def to_json(self) -> dict:   # the library's keys in its order, the stage's over them or after them
-        return dict(self.stats, **{k: getattr(self, k) for k in self.STAGE_KEYS})
+        data = dict(self.stats, **{k: getattr(self, k) for k in self.STAGE_KEYS})
+        return data if self.time is None else dict(data, time=self.time)
 
     @classmethod
     def from_json(cls, data: dict) -> MeshSummary:
-        added = ("frame", "colors", "refined", "heldout_check")   # the library's stats have volume and bounds too
-        return cls({k: v for k, v in data.items() if k not in added}, **{k: data[k] for k in cls.STAGE_KEYS})
+        added = ("frame", "colors", "refined", "heldout_check", "time")   # the library's stats have volume and bounds too
+        return cls({k: v for k, v in data.items() if k not in added}, **{k: data[k] for k in cls.STAGE_KEYS},
+                   time=data.get("time"))
 
     def __getattr__(self, name: str):
         stats = self.__dict__.get("stats")

@@ -19,7 +19,7 @@ from .config import Config, load_config, parse_set
 from .errors import PipelineError
 from .safe_write import write_text_atomic
 
-VIEW_STRATEGIES = ("spread", "even", "indices", "random")
+VIEW_STRATEGIES = ("spread", "even", "indices", "random", "sequence")
 DEFAULT_TARGETS = ["report"]
 
 
@@ -145,9 +145,30 @@ def stage_list(text: str | None, what: str) -> list[str]:
     return names
 
 
-def build_config(opts: RunOptions) -> Config:
-    """The effective configuration: defaults, the preset or config file, then the options' overrides."""
-    return load_config(opts.preset, Path(opts.config) if opts.config else None, opts.overrides())
+DYNAMIC_PRESET = "rtrf-dynamic"
+"""The preset of an input whose views carry times, when neither --preset nor --config is given."""
+
+
+def build_config(opts: RunOptions, source: Path | None = None, echo: Callable[[str], None] | None = None) -> Config:
+    """The effective configuration: defaults, the preset or config file, then the options' overrides.
+    With neither a preset nor a config file, an input `source` whose views carry times gets
+    DYNAMIC_PRESET (said through `echo`), any other the default preset."""
+    preset = opts.preset
+    if preset is None and opts.config is None and source is not None and input_has_times(Path(source)):
+        preset = DYNAMIC_PRESET
+        if echo is not None:
+            echo(f"preset: {DYNAMIC_PRESET}, the input's views carry times (a space-time field; "
+                 f"--preset rtrf trains a static one and ignores the times)")
+    return load_config(preset, Path(opts.config) if opts.config else None, opts.overrides())
+
+
+def input_has_times(source: Path) -> bool:
+    """True for a posed dataset whose views carry times (D-NeRF, nerfstudio frames with "time")."""
+    if not source.is_dir():
+        return False
+    from .formats import detect_format, load_posed
+    fmt = detect_format(source)
+    return fmt is not None and load_posed(source, fmt).times is not None
 
 
 # -- the input and the output folder ----------------------------------------------------------------
@@ -234,7 +255,7 @@ class RunResult:
 
 def execute(source: Path, out: Path, opts: RunOptions, echo: Callable[[str], None] = print) -> RunResult:
     """`rtrf-pipeline run`: the configuration of `opts`, then the DAG on `source` into `out`."""
-    cfg = build_config(opts)
+    cfg = build_config(opts, Path(source), echo)
     results = run_pipeline(Path(source), Path(out), cfg, opts.targets(), set(opts.force), echo)
     return RunResult(cfg, Path(out), results)
 

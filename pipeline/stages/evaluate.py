@@ -1,4 +1,7 @@
-"""evaluate: render every (K-th) held-out view, PSNR and SSIM per view and their mean."""
+"""evaluate: render every (K-th) held-out view, PSNR and SSIM per view and their mean.
+
+A dynamic model renders each view at its own time (every test frame of a D-NeRF capture, each
+at its time); its per-view records also carry that capture time in [0, 1] ("time")."""
 from __future__ import annotations
 
 import json
@@ -50,14 +53,17 @@ def run_evaluate(train_entry: Path, frame_entry: Path, views_entry: Path, image_
     renders = out / "renders"
     renders.mkdir()
     per_view, render_seconds = [], []
+    dynamic = model.field.dynamic
     for k, i in enumerate(tqdm(index, desc="evaluate", unit="view", dynamic_ncols=True)):
         t1 = time.time()
-        rgb = model.render_camera(sub, k)["rgb"]
+        at = float(scene.times[i]) if dynamic else None    # the field time of the view
+        rgb = model.render_camera(sub, k, time=at)["rgb"]
         m = image_metrics(rgb, images[k])
         stem = scene.stems[i]
         if cfg.evaluate.save_renders:
             iio.imwrite(renders / f"{stem}.png", (np.clip(rgb, 0, 1) * 255 + 0.5).astype(np.uint8))
-        per_view.append({"name": scene.names[i], "file": f"renders/{stem}.png", **m})
+        per_view.append({"name": scene.names[i], "file": f"renders/{stem}.png", **m,
+                         **({"time": round((at + 1) / 2, 6)} if dynamic else {})})
         render_seconds.append(round(time.time() - t1, 3))
     mean = mean_metrics([{k: v for k, v in p.items() if k in ("psnr", "ssim")} for p in per_view])
     Metrics(mean={"psnr": mean.get("psnr"), "ssim": mean.get("ssim"), "lpips": None}, lpips=LPIPS_NOTE,

@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
+from rtrf.fields import FIELD_KINDS
 from rtrf.mesh import (DecimationUnavailableError, EmptyFieldError, FullFieldError, ModelMeshOptions, mesh_model,
                        save_mesh)
 
@@ -34,25 +35,35 @@ is surface no photo shows, fog or the inside of the scene."""
 
 @dataclass
 class MeshStageConfig:
-    """`pipeline.config.Config.mesh` and the device the field is sampled on."""
+    """`pipeline.config.Config.mesh`, the device the field is sampled on, and whether the field is
+    dynamic (`mesh.time` is read only then, and only then in the key: static keys stay as they were)."""
 
     mesh: MeshConfig
     device: str
+    dynamic: bool = False
 
     @classmethod
     def of(cls, plan: Plan) -> MeshStageConfig:
-        return cls(plan.config.mesh, plan.config.train.device)
+        return cls(plan.config.mesh, plan.config.train.device, FIELD_KINDS[plan.config.model.kind].dynamic)
 
     def key(self) -> dict:
-        return dict(asdict(self.mesh), device=self.device)
+        mesh = asdict(self.mesh)
+        if not self.dynamic:
+            del mesh["time"]
+        return dict(mesh, device=self.device)
 
 
-def _options(params: MeshConfig) -> ModelMeshOptions:
-    """The library's options from the stage's `mesh.*` settings (level 0: chosen; max_faces 0: none)."""
+def _options(params: MeshConfig, dynamic: bool) -> ModelMeshOptions:
+    """The library's options from the stage's `mesh.*` settings (level 0: chosen; max_faces 0: none;
+    a dynamic model's mesh at the field time of `mesh.time`, which needs colors field and refine 0)."""
+    if dynamic and (params.colors != "field" or params.refine > 0):
+        raise PipelineError("mesh: a dynamic model's mesh shows one time, and the photos show others",
+                            "use --set mesh.colors=field --set mesh.refine=0 (the rtrf-dynamic preset's)")
     return ModelMeshOptions(resolution=params.resolution, level_alpha=params.level_alpha or None,
                             min_component_fraction=params.min_component_fraction,
                             max_faces=params.max_faces or None, fill_radius=params.fill_radius,
-                            refine=params.refine, smooth=params.smooth, colors=params.colors)
+                            refine=params.refine, smooth=params.smooth, colors=params.colors,
+                            time=2 * params.time - 1 if dynamic else None)
 
 
 def run_mesh(train_entry: Path, frame_entry: Path, views_entry: Path, image_entry: Path, out: Path,
@@ -68,7 +79,8 @@ def run_mesh(train_entry: Path, frame_entry: Path, views_entry: Path, image_entr
         return read_rgba(image_entry / scene.files[i], size)
 
     try:
-        made = mesh_model(model, cams, train_index, views.heldout_index, read, _options(params), device)
+        made = mesh_model(model, cams, train_index, views.heldout_index, read, _options(params, model.field.dynamic),
+                          device)
     except (EmptyFieldError, FullFieldError) as e:
         raise PipelineError(f"mesh: {e}", "the field has no surface at this level: try another "
                             "--set mesh.level_alpha, or train longer") from None
@@ -81,7 +93,8 @@ def run_mesh(train_entry: Path, frame_entry: Path, views_entry: Path, image_entr
     library_stats = dict(made.result.stats)
     (out / TIMINGS).write_text(json.dumps({"extract_s": library_stats.pop("seconds", None), **made.timings}))
     summary = MeshSummary(library_stats, frame=params.frame, colors=made.colored, refined=made.refined,
-                          heldout_check=made.check, volume=float(mesh.volume), bounds=np.asarray(mesh.bounds).tolist())
+                          heldout_check=made.check, volume=float(mesh.volume), bounds=np.asarray(mesh.bounds).tolist(),
+                          time=params.time if model.field.dynamic else None)
     summary.save(out)
     stats = summary.to_json()
     _log_summary(stats, params, len(train_index), log)

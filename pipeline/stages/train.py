@@ -11,7 +11,7 @@ import torch
 from tqdm import tqdm
 
 from rtrf.encoding import resolution_for_voxels
-from rtrf.fields import FieldConfig
+from rtrf.fields import FIELD_KINDS, FieldConfig
 from rtrf.model import SceneModel, save_model
 from rtrf.trainer import DepthBank, RayBank, TrainConfig, Trainer, TrainingDiverged, previous_checkpoint
 
@@ -21,6 +21,10 @@ from ..handoffs import Scene, TrainSummary, Views
 from .common import background_for, load_views, pick_device, set_threads
 from .frame import load_scene
 from .spec import Plan, StageSpec, image_entry
+
+
+TIME_KEYS = ("time_cells_init", "time_cells_final", "time_smoothness_weight")
+"""The `model` keys only the dynamic kinds read."""
 
 
 @dataclass
@@ -38,8 +42,12 @@ class TrainParams:
         return cls(plan.config.model, plan.config.train, plan.config.seed)
 
     def key(self) -> dict:
-        # "train" holds the settings as the trainer runs them, its seed included
-        return {"model": asdict(self.model), "train": dict(asdict(self.train), seed=self.seed), "seed": self.seed}
+        # "train" holds the settings as the trainer runs them, its seed included; a static field's
+        # key leaves out the time keys it never reads, so static runs keep the keys they had
+        model = asdict(self.model)
+        if not FIELD_KINDS[self.model.kind].dynamic:
+            model = {k: v for k, v in model.items() if k not in TIME_KEYS}
+        return {"model": model, "train": dict(asdict(self.train), seed=self.seed), "seed": self.seed}
 
 
 def left_out(field_cfg: FieldConfig, background: str, scene: Scene, train_cfg: TrainConfig,
@@ -56,6 +64,9 @@ def left_out(field_cfg: FieldConfig, background: str, scene: Scene, train_cfg: T
         out.append(f"background model: none, the images are masked and composited over {background}")
     if scene.times is None:
         out.append("time axes: none, the scene is static")
+    elif not FIELD_KINDS[field_cfg.kind].dynamic:
+        out.append(f"time axes: none, the {field_cfg.kind!r} field is static, so the times of the views are "
+                   f"ignored (the dynamic default is the rtrf-dynamic preset)")
     if not field_cfg.use_planes:
         out.append("plane features: off (coordinate MLP only)")
     return out
@@ -72,6 +83,25 @@ def sparse_depth(frame_entry: Path, train_cams, train_index: list[int], aabb: np
     position[train_index] = np.arange(len(train_index))
     k = position[obs[:, 0]]
     return DepthBank.from_points(train_cams, np.load(points), np.column_stack([k, obs[:, 1]])[k >= 0], aabb)
+
+
+def field_times(field_cfg: FieldConfig, scene: Scene, index: list[int]) -> np.ndarray | None:
+    """The field times in [-1, 1] of views `index` for a dynamic field, None for a static one; a
+    PipelineError for a dynamic field on a scene without times."""
+    if not FIELD_KINDS[field_cfg.kind].dynamic:
+        return None
+    if scene.times is None:
+        raise PipelineError(f"model.kind {field_cfg.kind!r} is a dynamic field, and this scene carries no times",
+                            "use a static preset (rtrf, the default) for a static scene")
+    return np.asarray([scene.times[i] for i in index], np.float32)
+
+
+def kept_for_time(field_cfg: FieldConfig, times: np.ndarray) -> str:
+    """What a dynamic field keeps of time, and why: its time axis against the training times."""
+    n = len(np.unique(times))
+    return (f"time axes: HexPlane's space-time planes over {n} training time(s), "
+            f"{field_cfg.time_cells_init} -> {field_cfg.time_cells_final} time vertices (fewer than the "
+            f"training times, so the planes cannot fit each frame alone), time smoothness x{field_cfg.time_smoothness_weight:g}")
 
 
 def _budget_text(train_cfg: TrainConfig) -> str:
@@ -105,6 +135,7 @@ def run_train(frame_entry: Path, views_entry: Path, image_dir: Path, out: Path, 
     eval_index = views.heldout_index[:: max(1, len(views.heldout_index) // max(1, tp.eval_views))][: tp.eval_views]
     eval_set = load_views(scene, cams, image_dir, eval_index, tp.eval_max_side or tp.max_side, background) if eval_index else None
     field_cfg = params.model
+    train_times = field_times(field_cfg, scene, views.train_index)
     train_cfg = tp.trainer_config(params.seed)
     torch.manual_seed(params.seed)
     aabb = torch.tensor(scene.aabb, dtype=torch.float32)
@@ -119,15 +150,18 @@ def run_train(frame_entry: Path, views_entry: Path, image_dir: Path, out: Path, 
         with open(log_path, "a") as f:
             f.write(json.dumps(rec) + "\n")
 
-    depth = sparse_depth(frame_entry, train_cams, views.train_index, np.asarray(scene.aabb))
-    trainer = Trainer(model, train_cfg, RayBank.from_images(train_cams, images), eval_set, ckpt, append, device,
-                      depth)
+    depth = None if train_times is not None else sparse_depth(frame_entry, train_cams, views.train_index,
+                                                              np.asarray(scene.aabb))
+    trainer = Trainer(model, train_cfg, RayBank.from_images(train_cams, images, train_times), eval_set, ckpt, append,
+                      device, depth, eval_times=field_times(field_cfg, scene, eval_index) if eval_set else None)
     resume(trainer, ckpt, log_path, append, log)
     n_params = sum(p.numel() for p in model.parameters())
     log(f"{len(images)} views at {int(train_cams.width[0])}x{int(train_cams.height[0])}, {_budget_text(train_cfg)}, "
         f"{n_params:,} parameters, background {background}, device {device}")
     for line in left_out(field_cfg, background, scene, train_cfg, depth):
         log(f"left out: {line}")
+    if train_times is not None:
+        log(f"kept: {kept_for_time(field_cfg, train_times)}")
     _log_losses(trainer, depth, train_cfg, background if random_bg else None, log)
     bar, progress = progress_bar(trainer)
     t0 = time.time()
@@ -153,7 +187,8 @@ def run_train(frame_entry: Path, views_entry: Path, image_dir: Path, out: Path, 
         skipped_steps=trainer.skipped, background=background,
         training_background="random per ray" if random_bg else background, device=str(device),
         resolution=model.resolution, left_out=left_out(field_cfg, background, scene, train_cfg, depth),
-        image_size=[int(train_cams.width[0]), int(train_cams.height[0])])
+        image_size=[int(train_cams.width[0]), int(train_cams.height[0])],
+        kept=None if train_times is None else [kept_for_time(field_cfg, train_times)])
     summary.save(out)
     log(f"{trainer.step} steps in {trainer.elapsed:.0f} s (ended by the {summary.limit_text()}), train PSNR {summary.final_train_psnr or float('nan'):.2f} dB"
         + (f", held-out PSNR {summary.final_heldout_psnr:.2f} dB (log subset)" if heldout else ""))

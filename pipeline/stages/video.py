@@ -9,8 +9,14 @@
   frame with the frame stage's similarity, every pose rendered (`trajectory.mp4`); the log says so
   when the dataset has none.
 
-Turntable and fly-through frames inside the scene box are moved out along their view axis (logged);
-the dataset's trajectory is rendered as given.
+- timesweep (dynamic models): the first orbit camera held still while time runs 0 -> 1 (`timesweep.mp4`);
+- orbit (dynamic models): the turntable orbit with time advancing 0 -> 1 over its frames (`orbit.mp4`).
+
+Every frame of a dynamic model carries its time: on every path, time runs from 0 to 1 over the
+frames (video.json says so per path); timesweep and orbit are the default paths for dynamic data
+(configs/rtrf-dynamic.yaml) and are skipped, with a log line, for a static model.
+Turntable, orbit and fly-through frames inside the scene box are moved out along their view axis
+(logged); the dataset's trajectory is rendered as given.
 """
 from __future__ import annotations
 
@@ -32,7 +38,9 @@ from .frame import load_scene
 from .ingest import TRAJECTORY_FILE
 from .spec import Plan, StageSpec
 
-PATHS = ("turntable", "flythrough", "trajectory")
+PATHS = ("turntable", "flythrough", "trajectory", "timesweep", "orbit")
+TIMED_PATHS = ("timesweep", "orbit")
+"""The paths that show a dynamic scene through time; a static model has none of them."""
 """The camera paths `video.paths` may list; each writes `<path>.mp4`."""
 
 
@@ -93,10 +101,23 @@ def trajectory_for(scene: Scene, ingest_entry: Path, max_side: int):
                   "source": f"{scene.format} render path"}
 
 
-def _render(model, path: Cameras, desc: str, depth: bool):
+def frame_times(n: int) -> np.ndarray:
+    """The capture times in [0, 1] of n frames through time: 0 -> 1, the first and last included."""
+    return np.linspace(0.0, 1.0, n) if n > 1 else np.zeros(n)
+
+
+def timesweep_for(cams: Cameras, aabb: np.ndarray, frames: int, max_side: int):
+    """The orbit's first camera held still for `frames` frames (time runs while it stands)."""
+    orbit, info = orbit_for(cams, aabb, frames, max_side)
+    still = orbit.subset(np.zeros(frames, np.int64))
+    return still, dict(info, camera="the orbit's first")
+
+
+def _render(model, path: Cameras, desc: str, depth: bool, times: np.ndarray | None = None):
+    """rgb frames (and depth where asked) of `path`, frame i at capture time times[i] (None: static)."""
     rgb, depths = [], []
     for i in tqdm(range(len(path)), desc=desc, unit="frame", dynamic_ncols=True):
-        r = model.render_camera(path, i)
+        r = model.render_camera(path, i, time=None if times is None else 2 * float(times[i]) - 1)
         rgb.append(r["rgb"])
         if depth:
             depths.append(np.where(r["acc"] > 0.5, r["depth"] / np.maximum(r["acc"], 1e-6), np.inf))
@@ -136,9 +157,16 @@ def run_video(train_entry: Path, frame_entry: Path, views_entry: Path, ingest_en
         write_video(out / name, frames, fps=fps, crf=crf)
         videos[name] = probe_video(out / name)
 
+    dynamic = model.field.dynamic
     for kind in dict.fromkeys(params.paths):  # listed order, duplicates once
-        if kind == "turntable":
+        if kind in TIMED_PATHS and not dynamic:
+            log(f"{kind}: the model is static (no times), so no {kind}.mp4")
+            summary.paths[kind] = {"absent": True}
+            continue
+        if kind in ("turntable", "orbit"):
             path, info = orbit_for(cams, aabb, params.frames, params.max_side)
+        elif kind == "timesweep":
+            path, info = timesweep_for(cams, aabb, params.frames, params.max_side)
         elif kind == "flythrough":
             path, info = flythrough_for(cams, views.train_index, aabb, params.frames, params.max_side)
         else:
@@ -158,13 +186,15 @@ def run_video(train_entry: Path, frame_entry: Path, views_entry: Path, ingest_en
             if inside:
                 log(f"trajectory: {inside} of {len(path)} poses lie inside the scene box (rendered as given)")
         depth = kind == "turntable" and params.depth
-        rgb, depths = _render(model, path, kind, depth)
+        times = frame_times(len(path)) if dynamic else None
+        rgb, depths = _render(model, path, kind, depth, times)
         encode(f"{kind}.mp4", rgb)
         if depth:
             finite = np.concatenate([d[np.isfinite(d)] for d in depths]) if depths else np.array([])
             near, far = (np.percentile(finite, 1), np.percentile(finite, 99)) if finite.size else (0.0, 1.0)
             encode(f"{kind}_depth.mp4", (colorize_depth(d, near, far) for d in depths))
-        summary.paths[kind] = dict(info, frames=len(path), moved_cameras=moved)
+        summary.paths[kind] = dict(info, frames=len(path), moved_cameras=moved,
+                                   **({"time": [0.0, 1.0]} if dynamic else {}))
         log(f"{kind}: {len(path)} frames at {path.width[0]}x{path.height[0]}")
     if "turntable" in summary.paths:  # the keys video.json had before video.paths
         summary.path = summary.paths["turntable"]
@@ -181,5 +211,5 @@ SPEC = StageSpec(
     lambda ctx, cfg: run_video(ctx.inputs["train"], ctx.inputs["frame"], ctx.inputs["views"], ctx.inputs["ingest"],
                                ctx.out, cfg, ctx.log),
     outputs=tuple(f"{p}.mp4" for p in PATHS) + ("turntable_depth.mp4", VideoSummary.FILE),
-    shown=("turntable.mp4", "turntable_depth.mp4", "flythrough.mp4", "trajectory.mp4"),
+    shown=("turntable.mp4", "turntable_depth.mp4", "flythrough.mp4", "trajectory.mp4", "timesweep.mp4", "orbit.mp4"),
     libraries=lambda plan: ["torch", "imageio-ffmpeg"], check=lambda plan: check_paths(plan.config.video.paths))

@@ -40,9 +40,19 @@ def farthest_point(features: np.ndarray, count: int) -> list[int]:
     return chosen
 
 
+def sequence_positions(m: int, count: int) -> list[int]:
+    """`count` positions evenly spaced through 0..m-1, the first and the last included: position k
+    is k (m - 1) / (count - 1) rounded half up, in integers (the D-NeRF sparse protocol takes 25)."""
+    return [(2 * k * (m - 1) + (count - 1)) // (2 * (count - 1)) for k in range(count)]
+
+
 def choose(cameras: Cameras, candidates: list[int], count: int, strategy: str, indices: list[int],
-           seed: int) -> list[int]:
-    """Training views among `candidates` (positions into the camera list)."""
+           seed: int, times: list[float] | None = None) -> list[int]:
+    """Training views among `candidates` (positions into the camera list); `times` (one per
+    camera, or None) orders the candidates of the "sequence" strategy (else their file order)."""
+    if strategy == "sequence":
+        ordered = sorted(candidates, key=lambda i: (times[i], i)) if times is not None else list(candidates)
+        return [ordered[k] for k in sequence_positions(len(ordered), count)]
     if strategy == "indices":
         bad = [i for i in indices if not 0 <= i < len(candidates)]
         if bad:
@@ -108,7 +118,7 @@ def run_views(frame_entry: Path, images: Path, out: Path, cfg: ViewsStageConfig,
             pool = [c for c, k in zip(candidates, ok) if k]
             blurred = [names[c] for c, k in zip(candidates, ok) if not k]
             notes.append(f"avoided {len(blurred)} blurred candidate(s): {', '.join(blurred[:8])}")
-    train = choose(cams, pool, count, strategy, indices, cfg.seed)
+    train = choose(cams, pool, count, strategy, indices, cfg.seed, scene.times)
     if heldout is None:
         heldout = [i for i in range(n) if i not in set(train)]
     Views(train=[names[i] for i in train], heldout=[names[i] for i in heldout], train_index=train,
