@@ -21,6 +21,8 @@ train:
   time_budget_s: 900
   batch_rays: 2048
   voxels_final: 2097152    # 128^3
+  occupancy_at: [0.06667, 0.13333]   # two updates (the reference's), not five: each takes the maximum
+                                     # over the 16-24 time vertices, as many field evaluations per cell
   l1_weight: 0.0001
   l1_weight_late: 0.0001
 video:

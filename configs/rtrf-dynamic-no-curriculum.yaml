@@ -19,6 +19,7 @@ train:
   time_budget_s: 900
   batch_rays: 2048
   voxels_final: 2097152    # 128^3
+  occupancy_at: [0.06667, 0.13333]
   l1_weight: 0.0001        # the reference's L1 on the density planes
   l1_weight_late: 0.0001
 video:

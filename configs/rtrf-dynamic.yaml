@@ -3,7 +3,7 @@
 # pairs, the coordinate MLP on [f, t, xn], t also to the colour head, the channel-wise curriculum),
 # with the static default's CPU engineering (configs/rtrf.yaml): 16 channels instead of 48, 64-wide
 # MLPs instead of 256, the plane features' sum added to the density, 2048-ray batches, a 32^3 ->
-# 128^3 grid, five occupancy updates. The reference's values are configs/rtrf-dynamic-paper.yaml;
+# 128^3 grid; two occupancy updates (below). The reference's values are configs/rtrf-dynamic-paper.yaml;
 # the effect of each deviation on dynamic data is to be measured in BENCHMARKS.md.
 # Kept from the reference: the time axis 16 -> 24 vertices over the upsample steps (below the 25
 # training frames of the D-NeRF sparse protocol), the time-axis smoothness weighted 2.5x, L1 1e-4.
@@ -24,6 +24,8 @@ train:
   time_budget_s: 900
   batch_rays: 2048
   voxels_final: 2097152    # 128^3
+  occupancy_at: [0.06667, 0.13333]   # two updates (the reference's), not five: each takes the maximum
+                                     # over the 16-24 time vertices, as many field evaluations per cell
   l1_weight: 0.0001        # the reference's L1 on the density planes
   l1_weight_late: 0.0001
 video:

@@ -36,7 +36,39 @@ def _print_summary(out: Path, results) -> None:
             print(f"  held-out PSNR {m['psnr']:.2f} dB, SSIM {m['ssim']:.3f}")
 
 
+DYNAMIC_DEMO_SETS = ["train.time_budget_s=420", "train.max_side=100", "video.frames=48", "video.max_side=128",
+                     "mesh.resolution=128"]
+"""What `demo --dynamic` sets over the rtrf-dynamic preset (the user's --set apply after these): 7
+minutes of training at 100 pixels, two 48-frame videos at 128 and a 128^3 mesh, so that capture,
+training, the 20 test frames, the videos, the mesh and the report end within 15 minutes on 2 CPU
+cores (BENCHMARKS.md, "Dynamic demo")."""
+
+
+def cmd_demo_dynamic(args) -> int:
+    """`demo --dynamic`: examples/dynamic.py's animated capture (D-NeRF layout), then the chain with
+    the rtrf-dynamic preset sized by DYNAMIC_DEMO_SETS."""
+    from examples.dynamic import make_dynamic_capture
+    from .dag import OutputLock
+    out = Path(args.out)
+    runs.claim_output_folder(out)
+    capture = out / "capture"
+    with OutputLock(out):
+        if not (capture / "transforms_test.json").exists():
+            print(f"rendering the animated capture ({args.frames} training frames, {args.size} px) into {capture} ...")
+            make_dynamic_capture(capture, n_train=args.frames, n_test=args.test_frames, n_val=0,
+                                 width=args.size, height=args.size)
+    opts = runs.RunOptions.from_args(args)
+    if opts.preset is None and opts.config is None:
+        opts.preset = runs.DYNAMIC_PRESET
+    opts.sets = DYNAMIC_DEMO_SETS + opts.sets
+    result = runs.execute(capture, out / "run", opts)
+    _print_summary(result.out, result.results)
+    return 0
+
+
 def cmd_demo(args) -> int:
+    if args.dynamic:
+        return cmd_demo_dynamic(args)
     from examples.procedural import make_capture
     from .dag import OutputLock
     out = Path(args.out)
@@ -147,6 +179,11 @@ def parser() -> argparse.ArgumentParser:
     runs.add_run_options(d)
     d.add_argument("--out", default="rtrf-demo", help="output folder (capture/ and run/ go inside)")
     d.add_argument("--photos", type=int, default=30, help="photos rendered on the orbit")
+    d.add_argument("--dynamic", action="store_true", help="the animated capture of examples/dynamic.py (D-NeRF "
+                   "layout) and the rtrf-dynamic preset: time-sweep and orbit videos, per-frame metrics, a mesh at t=0.5")
+    d.add_argument("--frames", type=int, default=50, help="--dynamic: training frames rendered")
+    d.add_argument("--test-frames", type=int, default=20, help="--dynamic: test frames rendered (between training times)")
+    d.add_argument("--size", type=int, default=200, help="--dynamic: width and height of the frames, pixels")
     d.set_defaults(func=cmd_demo)
 
     s = sub.add_parser("status", help="each stage's state, cache key, run time and files",

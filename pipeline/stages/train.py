@@ -99,9 +99,10 @@ def field_times(field_cfg: FieldConfig, scene: Scene, index: list[int]) -> np.nd
 def kept_for_time(field_cfg: FieldConfig, times: np.ndarray) -> str:
     """What a dynamic field keeps of time, and why: its time axis against the training times."""
     n = len(np.unique(times))
-    return (f"time axes: HexPlane's space-time planes over {n} training time(s), "
-            f"{field_cfg.time_cells_init} -> {field_cfg.time_cells_final} time vertices (fewer than the "
-            f"training times, so the planes cannot fit each frame alone), time smoothness x{field_cfg.time_smoothness_weight:g}")
+    why = ("fewer than the training times, so the planes cannot fit each frame alone" if field_cfg.time_cells_final < n
+           else "not fewer than the training times: the time planes can fit each frame alone")
+    return (f"time axes: HexPlane's space-time planes over {n} training time(s), {field_cfg.time_cells_init} -> "
+            f"{field_cfg.time_cells_final} time vertices ({why}), time smoothness x{field_cfg.time_smoothness_weight:g}")
 
 
 def _budget_text(train_cfg: TrainConfig) -> str:
