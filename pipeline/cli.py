@@ -39,9 +39,11 @@ def _print_summary(out: Path, results) -> None:
 DYNAMIC_DEMO_SETS = ["train.time_budget_s=420", "train.max_side=100", "video.frames=48", "video.max_side=128",
                      "mesh.resolution=128"]
 """What `demo --dynamic` sets over the rtrf-dynamic preset (the user's --set apply after these): 7
-minutes of training at 100 pixels, two 48-frame videos at 128 and a 128^3 mesh, so that capture,
-training, the 20 test frames, the videos, the mesh and the report end within 15 minutes on 2 CPU
-cores (BENCHMARKS.md, "Dynamic demo")."""
+minutes of training at 100 pixels, two 48-frame videos at 128 pixels and a 128^3 mesh. Estimated
+from the static default's rates on 2 CPU cores (BENCHMARKS.md: about 5,000 training rays/s, so
+some 1,000 steps of 2048 rays in the budget), capture, training, the 20 test frames, the videos,
+the mesh and the report take about 11 of the 15 minutes the issue allows; to be measured on an
+idle machine."""
 
 
 def cmd_demo_dynamic(args) -> int:
