@@ -91,7 +91,8 @@ def test_dynamic_demo_end_to_end(demo):
         assert video["paths"][path]["time"] == [0.0, 1.0]
     mesh = json.loads((run / "mesh" / "mesh.json").read_text())
     assert mesh["time"] == 0.5 and mesh["faces"] > 0
-    assert (run / "report" / "report.html").exists()
+    report = (run / "report" / "report.html").read_text()
+    assert "timesweep.mp4" in report and "orbit.mp4" in report and "<h2>Kept</h2>" in report
     train = json.loads((run / "train" / "train.json").read_text())
     assert train["kept"] and "time vertices" in train["kept"][0] and len(train["resolution"]) == 4
     assert "preset" not in res.out or "rtrf-dynamic" in res.out

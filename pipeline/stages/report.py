@@ -160,7 +160,7 @@ def run_report(inputs: dict[str, Path], out: Path, params: ReportConfig, log) ->
     n_shown = min(params.thumbnails, len(metrics.views))
     pick = set(np.linspace(0, len(metrics.views) - 1, n_shown).astype(int).tolist()) if metrics.views else set()
     for k, v in enumerate(metrics.views):
-        rows.append([v["name"], _fmt(v["psnr"]), _fmt(v["ssim"], 3)])
+        rows.append([v["name"], _fmt(v["psnr"]), _fmt(v["ssim"], 3)] + ([_fmt(v["time"], 3)] if "time" in v else []))
         render = inputs["evaluate"] / v["file"]
         if k in pick and render.exists():
             r = iio.imread(render)
@@ -173,7 +173,8 @@ def run_report(inputs: dict[str, Path], out: Path, params: ReportConfig, log) ->
     sections.append(("Held-out views",
                      f"<p>Mean over {metrics.n_views} views: <b>PSNR {_fmt(mean['psnr'])} dB</b>, SSIM {_fmt(mean['ssim'], 3)}; "
                      f"LPIPS {html.escape(metrics.lpips)}. Image size {metrics.image_size}, background {metrics.background}.</p>"
-                     + "".join(thumbs) + _table(rows, ["view", "PSNR (dB)", "SSIM"])))
+                     + "".join(thumbs) + _table(rows, ["view", "PSNR (dB)", "SSIM"]
+                                                + (["time"] if any("time" in v for v in metrics.views) else []))))
 
     if "mesh" in inputs:
         sections.append(("Mesh", _mesh_section(inputs["mesh"])))
@@ -191,6 +192,8 @@ def run_report(inputs: dict[str, Path], out: Path, params: ReportConfig, log) ->
         stage_rows.append([name, _fmt(man.get("seconds"), 1), man.get("created", ""), man.get("key", "")[:12]])
     sections.append(("Stages", _table(stage_rows, ["stage", "seconds (when it ran)", "created", "cache key"])))
     sections.append(("Left out", "<ul>" + "".join(f"<li>{html.escape(x)}</li>" for x in train.left_out) + "</ul>"))
+    if train.kept:   # a dynamic field: what it keeps of time, and why
+        sections.append(("Kept", "<ul>" + "".join(f"<li>{html.escape(x)}</li>" for x in train.kept) + "</ul>"))
 
     body = "\n".join(f'<section id="{t.lower().replace(" ", "-")}"><h2>{t}</h2>\n{c}\n</section>' for t, c in sections)
     page = f"""<!doctype html><html><head><meta charset="utf-8"><title>rtrf-pipeline report</title>
