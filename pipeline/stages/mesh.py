@@ -79,7 +79,7 @@ def run_mesh(train_entry: Path, frame_entry: Path, views_entry: Path, image_entr
         return read_rgba(image_entry / scene.files[i], size)
 
     try:
-        made = mesh_model(model, cams, train_index, views.heldout_index, read, _options(params, model.field.dynamic),
+        made = mesh_model(model, cams, train_index, views.heldout_index, read, _options(params, cfg.dynamic),
                           device)
     except (EmptyFieldError, FullFieldError) as e:
         raise PipelineError(f"mesh: {e}", "the field has no surface at this level: try another "
@@ -94,7 +94,7 @@ def run_mesh(train_entry: Path, frame_entry: Path, views_entry: Path, image_entr
     (out / TIMINGS).write_text(json.dumps({"extract_s": library_stats.pop("seconds", None), **made.timings}))
     summary = MeshSummary(library_stats, frame=params.frame, colors=made.colored, refined=made.refined,
                           heldout_check=made.check, volume=float(mesh.volume), bounds=np.asarray(mesh.bounds).tolist(),
-                          time=params.time if model.field.dynamic else None)
+                          time=params.time if cfg.dynamic else None)
     summary.save(out)
     stats = summary.to_json()
     _log_summary(stats, params, len(train_index), log)
