@@ -168,7 +168,10 @@ def input_has_times(source: Path) -> bool:
         return False
     from .formats import detect_format, load_posed
     fmt = detect_format(source)
-    return fmt is not None and load_posed(source, fmt).times is not None
+    if fmt == "dnerf":          # detected by the "time" of its frames
+        return True
+    # of the other formats only nerfstudio's frames may carry times: the others are not read twice
+    return fmt == "nerfstudio" and load_posed(source, fmt).times is not None
 
 
 # -- the input and the output folder ----------------------------------------------------------------
