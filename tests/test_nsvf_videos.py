@@ -118,7 +118,7 @@ def test_trajectory_is_moved_into_the_scene_frame(tmp_path):
 
 
 def test_unknown_video_path_stops_before_any_stage(nsvf_capture, tmp_path, helpers):
-    res = helpers.run_main(["run", nsvf_capture, "--out", tmp_path / "out", "--set", "video.paths=[turntable,orbit]"])
+    res = helpers.run_main(["run", nsvf_capture, "--out", tmp_path / "out", "--set", "video.paths=[turntable,spiral]"])
     assert res.code != 0
     assert "video.paths" in res.out + res.err and "flythrough" in res.out + res.err
     assert not (tmp_path / "out" / "cache").exists()
