@@ -1,0 +1,206 @@
+"""Re-localisation of the cameras that no other attempt confirms, against the confirmed ones.
+
+A camera of the kept model that no other attempt places within AGREE_DEG (`checks.consensus`) may
+be right (the others erred) or wrong (placed on a repetitive texture's false matches, say). Either
+way it is not trusted as it is:
+
+1. The doubted cameras are taken out of the model (`deregister_frame`, which drops their
+   observations) and the points are bundle-adjusted to the confirmed cameras alone (their poses
+   and the intrinsics held, as in every bundle adjustment here: `_bundle_adjust`).
+2. Each doubted photo's keypoints are tied to the confirmed points through its verified inlier
+   matches (the database of the kept attempt's feature set) with the confirmed photos, and its
+   pose is estimated from these 2D-3D pairs by LO-RANSAC and refined
+   (`pycolmap.estimate_and_refine_absolute_pose`, the camera's intrinsics held). It is refused
+   with too few inliers, too low an inlier ratio, or when the matches left over support a second,
+   different pose nearly as well (an ambiguous, repetitive view).
+3. The accepted cameras are put back with their inlier observations, they and the points are
+   bundle-adjusted, and each re-localised camera must then reproject its points within
+   `PosesConfig.max_mean_reprojection_px` on average with most of them in front of it; a camera
+   that does not is taken out again.
+
+A camera taken out is named with the reason (`Relocalisation.left_out`), never used silently.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from pipeline.pose_eval import rotation_angle_deg
+from .checks import AGREE_DEG, MIN_FRACTION_IN_FRONT
+from .mapping import MIN_IMAGES
+
+RANSAC_MAX_ERROR_PX = 4.0
+"""LO-RANSAC inlier threshold (pixels): twice the largest mean reprojection error a model may have
+(`PosesConfig.max_mean_reprojection_px`, 2 px by default), so a correct pose keeps the tail of its
+matches while a pose off by a degree (several pixels at a focal length of some hundred pixels)
+does not collect them."""
+MIN_INLIERS = 30
+"""Fewest 2D-3D inliers to accept a re-localised pose: COLMAP's own registration default
+(`abs_pose_min_num_inliers`)."""
+MIN_INLIER_RATIO = 0.25
+"""Least inlier fraction of the 2D-3D pairs: COLMAP's `abs_pose_min_inlier_ratio` default."""
+MAX_RIVAL_SUPPORT = 0.5
+"""A second pose, more than AGREE_DEG away and fitted to the pairs the first left over, may gather
+at most this fraction of the first pose's inliers; more means the view is ambiguous."""
+
+
+@dataclass
+class Relocalisation:
+    """What `relocalise` did, photo name -> a sentence for the log.
+
+    kept: re-localised, checked and put back (with how far it moved from the attempt's pose).
+    left_out: taken out of the model, with the reason.
+    """
+
+    kept: dict[str, str] = field(default_factory=dict)
+    left_out: dict[str, str] = field(default_factory=dict)
+
+
+def _pairs(pycolmap, rec, db_path: Path, image_id: int, confirmed: list[int]) -> tuple[np.ndarray, np.ndarray,
+                                                                                       np.ndarray]:
+    """2D-3D pairs of image `image_id`: (M,) keypoint indices, (M, 2) their pixel positions,
+    (M,) confirmed 3D point ids, from the verified inlier matches with the `confirmed` images."""
+    image = rec.image(image_id)
+    found: set[tuple[int, int]] = set()
+    db = pycolmap.Database.open(str(db_path))
+    try:
+        for other in confirmed:
+            if not db.exists_two_view_geometry(image_id, other):
+                continue
+            matches = db.read_two_view_geometry(image_id, other).inlier_matches
+            seen = rec.image(other).points2D
+            for i, j in np.asarray(matches, np.int64).reshape(-1, 2):
+                if seen[int(j)].has_point3D():
+                    found.add((int(i), int(seen[int(j)].point3D_id)))
+    finally:
+        db.close()
+    pairs = sorted(found)
+    idx = np.array([i for i, _ in pairs], np.int64)
+    xy = np.array([image.points2D[int(i)].xy for i in idx], np.float64).reshape(-1, 2)
+    return idx, xy, np.array([p for _, p in pairs], np.int64)
+
+
+def _estimate(pycolmap, rec, camera, xy: np.ndarray, point_ids: np.ndarray, seed: int):
+    """LO-RANSAC + refinement on the pairs: the result dict of pycolmap, or None."""
+    if len(xy) < MIN_INLIERS:
+        return None
+    opts = pycolmap.AbsolutePoseEstimationOptions()
+    opts.ransac.max_error = RANSAC_MAX_ERROR_PX
+    opts.ransac.random_seed = seed
+    xyz = np.array([rec.point3D(int(p)).xyz for p in point_ids], np.float64)
+    return pycolmap.estimate_and_refine_absolute_pose(xy, xyz, camera, estimation_options=opts)
+
+
+def _locate(pycolmap, rec, db_path: Path, image_id: int, confirmed: list[int], seed: int):
+    """(cam_from_world, [(keypoint index, point id)] inliers, None) or (None, None, why refused)."""
+    idx, xy, point_ids = _pairs(pycolmap, rec, db_path, image_id, confirmed)
+    camera = rec.camera(rec.image(image_id).camera_id)
+    first = _estimate(pycolmap, rec, camera, xy, point_ids, seed)
+    if first is None:
+        return None, None, f"only {len(xy)} matches with the confirmed cameras' points ({MIN_INLIERS} needed)"
+    mask = np.asarray(first["inlier_mask"], bool)
+    n_in = int(mask.sum())
+    if n_in < MIN_INLIERS or n_in < MIN_INLIER_RATIO * len(xy):
+        return None, None, (f"{n_in} of {len(xy)} matches with the confirmed cameras' points fit one pose "
+                            f"({MIN_INLIERS} and {100 * MIN_INLIER_RATIO:.0f}% needed)")
+    rival = _estimate(pycolmap, rec, camera, xy[~mask], point_ids[~mask], seed)
+    if rival is not None:
+        r_in = int(np.asarray(rival["inlier_mask"], bool).sum())
+        apart = float(rotation_angle_deg(first["cam_from_world"].rotation.matrix(),
+                                         rival["cam_from_world"].rotation.matrix()))
+        if apart > AGREE_DEG and r_in > MAX_RIVAL_SUPPORT * n_in:
+            return None, None, (f"ambiguous: a second pose {apart:.0f} deg away fits {r_in} of the matches, "
+                                f"against {n_in} for the best")
+    inliers = [(int(i), int(p)) for i, p in zip(idx[mask], point_ids[mask])]
+    return first["cam_from_world"], inliers, None
+
+
+def _put_back(rec, image_id: int, cam_from_world, inliers: list[tuple[int, int]], pycolmap) -> None:
+    """Register `image_id` at `cam_from_world` with one observation per inlier keypoint and point."""
+    image = rec.image(image_id)
+    frame = rec.frame(image.frame_id)
+    frame.set_cam_from_world(image.camera_id, cam_from_world)
+    rec.register_frame(image.frame_id)
+    used_points: set[int] = set()
+    for i, p in inliers:
+        if p in used_points or rec.image(image_id).points2D[i].has_point3D():
+            continue
+        used_points.add(p)
+        rec.add_observation(p, pycolmap.TrackElement(image_id, i))
+
+
+def _residuals(rec, image_id: int) -> tuple[float, float, int]:
+    """(mean reprojection error px, fraction of points in front, observations) of one image."""
+    image = rec.image(image_id)
+    camera = rec.camera(image.camera_id)
+    cam_from_world = image.cam_from_world()
+    obs = [p for p in image.points2D if p.has_point3D()]
+    if not obs:
+        return float("inf"), 0.0, 0
+    xyz = np.array([rec.point3D(p.point3D_id).xyz for p in obs])
+    in_cam = xyz @ cam_from_world.rotation.matrix().T + cam_from_world.translation
+    front = in_cam[:, 2] > 0
+    errors = [np.linalg.norm(np.asarray(camera.img_from_cam(c)).reshape(-1)[:2] - p.xy)
+              for c, p, f in zip(in_cam, obs, front) if f]
+    return (float(np.mean(errors)) if errors else float("inf")), float(front.mean()), len(obs)
+
+
+def _bundle_adjust(pycolmap, rec, held: list[int]) -> None:
+    """Bundle adjustment of the points and of the poses of the images not in `held` (image ids),
+    whose poses stay as the attempt placed them: they are the confirmed, trusted ones (and they
+    fix the gauge). Intrinsics are held too: they came from the attempt's adjustment over every
+    camera and point."""
+    opts = pycolmap.BundleAdjustmentOptions()
+    opts.print_summary = False
+    opts.refine_focal_length = False
+    opts.refine_extra_params = False
+    config = pycolmap.BundleAdjustmentConfig()
+    for i in rec.reg_image_ids():
+        config.add_image(i)
+        config.set_constant_cam_intrinsics(rec.image(i).camera_id)
+    for i in held:
+        config.set_constant_rig_from_world_pose(rec.image(i).frame_id)
+    pycolmap.create_default_bundle_adjuster(opts, config, rec).solve()
+
+
+def relocalise(pycolmap, rec, db_path: Path, doubted: list[str], max_mean_reprojection_px: float,
+               seed: int) -> Relocalisation:
+    """Re-localise the images named `doubted` (file names in `rec`) against the model's other
+    images, in place (module docstring); `db_path`: the database `rec` was mapped from. Returns
+    what was kept and what left out, per name."""
+    out = Relocalisation()
+    ids = {rec.image(i).name: i for i in rec.reg_image_ids()}
+    doubted_ids = [ids[n] for n in doubted]
+    confirmed = [i for i in ids.values() if i not in doubted_ids]
+    before = {i: rec.image(i).cam_from_world() for i in doubted_ids}
+    for i in doubted_ids:
+        rec.deregister_frame(rec.image(i).frame_id)
+    if len(confirmed) < MIN_IMAGES:
+        why = f"only {len(confirmed)} confirmed cameras to re-localise against ({MIN_IMAGES} needed)"
+        return Relocalisation(left_out={rec.image(i).name: why for i in doubted_ids})
+    _bundle_adjust(pycolmap, rec, confirmed)
+    placed = []
+    for i in doubted_ids:
+        pose, inliers, why = _locate(pycolmap, rec, db_path, i, confirmed, seed)
+        if pose is None:
+            out.left_out[rec.image(i).name] = why
+            continue
+        _put_back(rec, i, pose, inliers, pycolmap)
+        placed.append((i, len(inliers)))
+    if placed:
+        _bundle_adjust(pycolmap, rec, confirmed)
+    for i, n_in in placed:
+        name = rec.image(i).name
+        error, in_front, n_obs = _residuals(rec, i)
+        if error > max_mean_reprojection_px or in_front <= MIN_FRACTION_IN_FRONT:
+            rec.deregister_frame(rec.image(i).frame_id)
+            out.left_out[name] = (f"re-localised with {n_in} inliers, but after bundle adjustment it reprojects "
+                                  f"its points {error:.2f} px off on average ({max_mean_reprojection_px:.2f} allowed), "
+                                  f"{100 * in_front:.0f}% in front")
+            continue
+        moved = float(rotation_angle_deg(before[i].rotation.matrix(), rec.image(i).cam_from_world().rotation.matrix()))
+        out.kept[name] = (f"re-localised against {len(confirmed)} confirmed cameras: {n_in} inliers, "
+                          f"{error:.2f} px after bundle adjustment, turned {moved:.1f} deg from the attempt's pose")
+    return out
