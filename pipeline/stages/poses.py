@@ -66,8 +66,9 @@ def run_poses(ingest_entry: Path, out: Path, work: Path, cfg: PosesStageConfig, 
 
 
 SPEC = StageSpec(
-    # version 3: observations.npy (which photo saw which sparse point)
-    "poses", 3, lambda plan: ["ingest"], PosesStageConfig.of,
+    # version 3: observations.npy (which photo saw which sparse point); version 4: the kept attempt's
+    # unconfirmed cameras re-localised or left out
+    "poses", 4, lambda plan: ["ingest"], PosesStageConfig.of,
     lambda ctx, cfg: run_poses(ctx.inputs["ingest"], ctx.out, ctx.work, cfg, ctx.log),
     outputs=(CamerasFile.FILE, Poses.FILE, "images", "points.npy", "point_colors.npy", "observations.npy", TIMINGS),
     libraries=lambda plan: ["pycolmap"], applies=lambda plan: plan.needs_sfm)
