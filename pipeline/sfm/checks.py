@@ -109,7 +109,8 @@ def consensus(candidates: dict[str, object], voters: dict[str, object],
     no two models agree on all. With no confirmed candidate, the one with the fewest unconfirmed
     cameras is kept, and among those the one whose unconfirmed cameras' reprojection error stands
     out least against its own other cameras (`_camera_residual_ratio`; a misplaced camera fits its
-    points about twice as badly as the rest); the disagreement is reported. Absolute reprojection
+    points about twice as badly as the rest); the disagreement is reported, and the ladder
+    re-localises those cameras (`relocalise`). Absolute reprojection
     error does not rank here: it is not comparable between feature sets. Records `unconfirmed`
     (camera stems no other attempt backs) in each candidate's attempt dict.
     """

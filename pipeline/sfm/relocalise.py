@@ -117,7 +117,7 @@ def _locate(pycolmap, rec, db_path: Path, image_id: int, confirmed: list[int], s
     return first["cam_from_world"], inliers, None
 
 
-def _put_back(rec, image_id: int, cam_from_world, inliers: list[tuple[int, int]], pycolmap) -> None:
+def _put_back(pycolmap, rec, image_id: int, cam_from_world, inliers: list[tuple[int, int]]) -> None:
     """Register `image_id` at `cam_from_world` with one observation per inlier keypoint and point."""
     image = rec.image(image_id)
     frame = rec.frame(image.frame_id)
@@ -131,20 +131,21 @@ def _put_back(rec, image_id: int, cam_from_world, inliers: list[tuple[int, int]]
         rec.add_observation(p, pycolmap.TrackElement(image_id, i))
 
 
-def _residuals(rec, image_id: int) -> tuple[float, float, int]:
-    """(mean reprojection error px, fraction of points in front, observations) of one image."""
+def _residuals(rec, image_id: int) -> tuple[float, float]:
+    """(mean reprojection error in pixels of the points in front, fraction of its points in front)
+    of one image."""
     image = rec.image(image_id)
     camera = rec.camera(image.camera_id)
     cam_from_world = image.cam_from_world()
     obs = [p for p in image.points2D if p.has_point3D()]
     if not obs:
-        return float("inf"), 0.0, 0
+        return float("inf"), 0.0
     xyz = np.array([rec.point3D(p.point3D_id).xyz for p in obs])
     in_cam = xyz @ cam_from_world.rotation.matrix().T + cam_from_world.translation
     front = in_cam[:, 2] > 0
     errors = [np.linalg.norm(np.asarray(camera.img_from_cam(c)).reshape(-1)[:2] - p.xy)
               for c, p, f in zip(in_cam, obs, front) if f]
-    return (float(np.mean(errors)) if errors else float("inf")), float(front.mean()), len(obs)
+    return (float(np.mean(errors)) if errors else float("inf")), float(front.mean())
 
 
 def _bundle_adjust(pycolmap, rec, held: list[int]) -> None:
@@ -187,13 +188,13 @@ def relocalise(pycolmap, rec, db_path: Path, doubted: list[str], max_mean_reproj
         if pose is None:
             out.left_out[rec.image(i).name] = why
             continue
-        _put_back(rec, i, pose, inliers, pycolmap)
+        _put_back(pycolmap, rec, i, pose, inliers)
         placed.append((i, len(inliers)))
     if placed:
         _bundle_adjust(pycolmap, rec, confirmed)
     for i, n_in in placed:
         name = rec.image(i).name
-        error, in_front, n_obs = _residuals(rec, i)
+        error, in_front = _residuals(rec, i)
         if error > max_mean_reprojection_px or in_front <= MIN_FRACTION_IN_FRONT:
             rec.deregister_frame(rec.image(i).frame_id)
             out.left_out[name] = (f"re-localised with {n_in} inliers, but after bundle adjustment it reprojects "
