@@ -113,6 +113,7 @@ def misplace(out: Path, row: dict) -> list[tuple]:
     """(camera, error before, error after re-localisation, worst camera after, outcome) per camera
     of one orbit's kept model (`--misplace`)."""
     import pycolmap
+
     from pipeline.pose_eval import cameras_from_reconstruction
     from pipeline.sfm.relocalise import relocalise
 

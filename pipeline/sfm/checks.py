@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from pipeline.pose_eval import camera_disagreement_deg, cameras_from_reconstruction
+
 from .mapping import MIN_IMAGES
 from .options import PosesConfig
 

@@ -5,9 +5,10 @@ from __future__ import annotations
 
 from pathlib import Path
 
-
 from pipeline.errors import PipelineError
+
 from .options import PosesConfig
+
 
 def _extraction_options(pycolmap, options: PosesConfig, sparse: bool):
     ext = pycolmap.FeatureExtractionOptions()

@@ -3,12 +3,13 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 
 from pipeline.errors import PipelineError
+
 from .checks import check, consensus, model_stats, score
 from .database import camera_groups, database_summary, extract, match
 from .mapping import MIN_IMAGES, run_mapper

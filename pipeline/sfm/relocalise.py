@@ -28,6 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from pipeline.pose_eval import rotation_angle_deg
+
 from .checks import AGREE_DEG, MIN_FRACTION_IN_FRONT
 from .mapping import MIN_IMAGES
 
