@@ -193,6 +193,7 @@ def relocalise(pycolmap, rec, db_path: Path, doubted: list[str], max_mean_reproj
         placed.append((i, len(inliers)))
     if placed:
         _bundle_adjust(pycolmap, rec, confirmed)
+        rec.update_point_3d_errors()   # bundle adjustment leaves the points' stored errors as they were
     for i, n_in in placed:
         name = rec.image(i).name
         error, in_front = _residuals(rec, i)
