@@ -1,4 +1,4 @@
-"""Command line: `rtrf-pipeline run | demo | status | eval-poses | export-poses | bench`."""
+"""Command line: `rtrf-pipeline run | demo | status | eval-poses | export-poses | bench | gc`."""
 from __future__ import annotations
 
 import argparse
@@ -168,11 +168,19 @@ def parser() -> argparse.ArgumentParser:
     x.set_defaults(func=cmd_export_poses)
 
     from .bench import add_parser as add_bench_parser
+    from .gc import add_parser as add_gc_parser
     add_bench_parser(sub)
+    add_gc_parser(sub)
+    p.add_argument("--debug", action="store_true", help="print the full traceback of an unexpected error")
+    for verb in sub.choices.values():   # also accepted after the verb
+        verb.add_argument("--debug", action="store_true", default=argparse.SUPPRESS, help=argparse.SUPPRESS)
     return p
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Run one verb; every exception ends as a message and a non-zero exit (2: a problem with the
+    input or configuration, 1: an unexpected error, its traceback in the run's log, 130: Ctrl-C)."""
+    argv = sys.argv[1:] if argv is None else list(argv)
     args = parser().parse_args(argv)
     try:
         return args.func(args)
@@ -183,6 +191,13 @@ def main(argv: list[str] | None = None) -> int:
         print("\ninterrupted: finished stages are cached, the interrupted stage left no output "
               "(training resumes from its last checkpoint)", file=sys.stderr)
         return 130
+    except Exception as e:
+        from . import crash
+        if args.debug:
+            crash.print_traceback(e)
+        out = getattr(args, "out", None)
+        print("error: " + crash.describe(e, argv, Path(out) if out else None), file=sys.stderr)
+        return 1
 
 
 if __name__ == "__main__":

@@ -1,8 +1,8 @@
 """A DAG of cached stages.
 
 A stage's cache key hashes (name, version, effective parameters, the content digests of its
-inputs' entries, the versions of libraries that change its result, and for the first stage the
-content of the input files); the manifest's checksums catch an entry changed or cut short. Entries live in OUT/cache/<stage>/<key>;
+inputs' entries, the versions of libraries that change its result, the digests of the source files
+that compute it (`pipeline.code_digest`), and for the first stage the content of the input files); the manifest's checksums catch an entry changed or cut short. Entries live in OUT/cache/<stage>/<key>;
 OUT/<stage> links to the entry the last run used. Each run prints, per stage, `ran` (and why) or
 `reused`. A lock keeps two runs from writing one output folder at once.
 """
@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import Callable
 
 from . import cache
+from .crash import StageWhere, mark
 from .errors import PipelineError
 from .safe_write import DISK_FULL, disk_full_error, write_text_atomic
 
@@ -53,6 +54,7 @@ class Stage:
     run: Callable[[StageContext], dict]
     libraries: list[str] = field(default_factory=list)
     hashes_source: bool = False   # the key includes a digest of the input folder's files
+    code: dict[str, str] = field(default_factory=dict)  # module -> source digest of the code computing it
 
 
 def library_versions(names: list[str]) -> dict[str, str]:
@@ -155,7 +157,7 @@ class Engine:
 
     def key_material(self, stage: Stage, dep_digests: dict[str, str]) -> dict:
         material = {"stage": stage.name, "version": stage.version, "params": stage.params(self.plan),
-                    "inputs": dep_digests, "libraries": library_versions(stage.libraries)}
+                    "inputs": dep_digests, "libraries": library_versions(stage.libraries), "code": stage.code}
         if stage.hashes_source and self.source is not None:
             material["source"] = source_digest(self.source)
         return material
@@ -259,6 +261,7 @@ class Engine:
             shutil.rmtree(tmp, ignore_errors=True)
             if isinstance(e, OSError) and e.errno in DISK_FULL:
                 raise disk_full_error(e, stage.name, self.out) from None
+            mark(e, StageWhere(stage.name, ctx.inputs, work, self.out))  # the message names the stage
             raise
         shutil.rmtree(work, ignore_errors=True)
         return manifest

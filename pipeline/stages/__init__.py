@@ -7,12 +7,14 @@ never runs it.
 
 Each stage is one module of this package exporting `SPEC` (a `spec.StageSpec`: its name, version,
 dependencies, typed configuration and output names); REGISTRY lists them in run order. A new stage
-is its module and one line in REGISTRY.
+is its module and one line in REGISTRY. A stage's cache key includes the digests of its module and
+of the repository modules it imports (`pipeline.code_digest`).
 """
 from __future__ import annotations
 
 import importlib
 
+from ..code_digest import code_digests
 from ..dag import Stage
 from .spec import SFM_KINDS, Plan, StageSpec
 
@@ -50,4 +52,4 @@ def build_stages(plan: Plan) -> list[Stage]:
     for s in chosen:
         if s.check is not None:
             s.check(plan)
-    return [s.stage(plan) for s in chosen]
+    return [s.stage(plan, code_digests(f"{__name__}.{s.name}")) for s in chosen]

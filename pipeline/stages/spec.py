@@ -70,7 +70,9 @@ class StageSpec:
     check: Callable[[Plan], None] | None = None
     hashes_source: bool = False
 
-    def stage(self, plan: Plan) -> Stage:
+    def stage(self, plan: Plan, code: dict[str, str]) -> Stage:
+        """The DAG's stage for `plan`; `code`: the digests of the modules that compute it
+        (`pipeline.code_digest.code_digests`), part of its cache key."""
         config = self.config(plan)
         return Stage(self.name, self.version, self.deps(plan), lambda p: cache_params(config),
-                     lambda ctx: self.run(ctx, config), self.libraries(plan), self.hashes_source)
+                     lambda ctx: self.run(ctx, config), self.libraries(plan), self.hashes_source, code)
