@@ -118,3 +118,27 @@ def test_eval_poses_reads_a_renamed_cameras_file_and_refuses_other_json(photos_r
     assert main(["eval-poses", str(out), str(other)]) == 2
     err = capsys.readouterr().err
     assert str(other) in err and "file_path" in err and "Traceback" not in err
+
+
+def test_poses_stage_writes_a_colmap_binary_model_pycolmap_reads(photos_run):
+    """poses/sparse/0 is a COLMAP binary model of the undistorted images: pycolmap reads it back with
+    the same registered images as cameras.json (file names under images/), the same poses and
+    intrinsics, and the same number of sparse points as points.npy. Both files hold the same float64
+    numbers, so the only error is the c2w inversion: ~1e-12 on unit-scale poses, bound 1e-9."""
+    import pycolmap
+
+    from pipeline.pose_eval import cameras_from_reconstruction
+
+    _, out = photos_run
+    model = out / "poses" / "sparse" / "0"
+    assert {"cameras.bin", "images.bin", "points3D.bin"} <= {p.name for p in model.iterdir()}
+    rec = pycolmap.Reconstruction(str(model))
+    _, cams, data = load_cameras_json(out / "poses" / "cameras.json")
+    image_names = [f["file"].split("/", 1)[1] for f in data["frames"]]
+    assert sorted(rec.image(i).name for i in rec.reg_image_ids()) == sorted(image_names)
+    assert all((out / "poses" / "images" / n).is_file() for n in image_names)
+    _, read = cameras_from_reconstruction(rec, image_names)
+    assert np.abs(read.c2w - cams.c2w).max() < 1e-9
+    assert np.allclose(read.fx, cams.fx) and np.allclose(read.cx, cams.cx)
+    assert (read.width == cams.width).all() and (read.height == cams.height).all()
+    assert rec.num_points3D() == len(np.load(out / "poses" / "points.npy"))

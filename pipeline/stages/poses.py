@@ -32,6 +32,31 @@ class PosesStageConfig:
         return dict(asdict(self.options), seed=self.seed)
 
 
+SPARSE_MODEL = "sparse/0"
+"""The kept model as a COLMAP binary model (cameras.bin, images.bin, points3D.bin and COLMAP's rigs.bin,
+frames.bin) of the undistorted pinhole images in images/: the layout COLMAP opens (`colmap gui`,
+File > Import model, with images/ as the image folder) and other tools read."""
+UNDISTORTED_MODEL = "undistorted/sparse"
+"""Where `run_sfm` leaves the model of its undistorted images, inside its work folder."""
+
+
+def write_colmap_model(model_dir: Path, names: list[str], dest: Path) -> None:
+    """Write the COLMAP model at `model_dir` in binary to `dest`, keeping exactly the images `names`
+    registered (an image `run_sfm` left out of its result is deregistered, with its observations)."""
+    import pycolmap
+
+    rec = pycolmap.Reconstruction(str(model_dir))
+    registered = {rec.image(i).name: i for i in rec.reg_image_ids()}
+    missing = sorted(set(names) - set(registered))
+    if missing:
+        raise RuntimeError(f"the undistorted model in {model_dir} lacks the registered images {missing}")
+    for name, image_id in registered.items():
+        if name not in names:
+            rec.deregister_frame(rec.image(image_id).frame_id)
+    dest.mkdir(parents=True)
+    rec.write_binary(str(dest))
+
+
 def run_poses(ingest_entry: Path, out: Path, work: Path, cfg: PosesStageConfig, log) -> dict:
     ingest = Ingest.load(ingest_entry)
     by_file = {Path(im["file"]).name: im["name"] for im in ingest.images}
@@ -44,6 +69,7 @@ def run_poses(ingest_entry: Path, out: Path, work: Path, cfg: PosesStageConfig, 
             f"{'ordered video frames' if ingest.kind == 'video' else 'unordered photos'})")
     result = run_sfm(ingest_entry / "images", names, work / "sfm", images_dir, cfg.options, log, labels=sources,
                      seed=cfg.seed)
+    write_colmap_model(work / "sfm" / UNDISTORTED_MODEL, result.names, out / SPARSE_MODEL)
     frame_names = [by_file[n] for n in result.names]
     CamerasFile(frame_names, result.cameras, [f"images/{n}" for n in result.names], format="photos",
                 background="none", split=[""] * len(frame_names), posed=False).save(out)
@@ -66,8 +92,8 @@ def run_poses(ingest_entry: Path, out: Path, work: Path, cfg: PosesStageConfig, 
 
 
 SPEC = StageSpec(
-    # version 3: observations.npy (which photo saw which sparse point)
-    "poses", 3, lambda plan: ["ingest"], PosesStageConfig.of,
+    # version 4: sparse/0, the COLMAP binary model
+    "poses", 4, lambda plan: ["ingest"], PosesStageConfig.of,
     lambda ctx, cfg: run_poses(ctx.inputs["ingest"], ctx.out, ctx.work, cfg, ctx.log),
-    outputs=(CamerasFile.FILE, Poses.FILE, "images", "points.npy", "point_colors.npy", "observations.npy", TIMINGS),
+    outputs=(CamerasFile.FILE, Poses.FILE, "images", SPARSE_MODEL, "points.npy", "point_colors.npy", "observations.npy", TIMINGS),
     libraries=lambda plan: ["pycolmap"], applies=lambda plan: plan.needs_sfm)
