@@ -1,6 +1,7 @@
 """A trained scene: the field, its background and its occupancy grid, saved without pickled code."""
 from __future__ import annotations
 
+import io
 from pathlib import Path
 
 import numpy as np
@@ -96,10 +97,19 @@ class SceneModel(nn.Module):
         return SceneModel(**a)
 
 
+def torch_bytes(obj) -> bytes:
+    """`obj` as `torch.save` writes it. Files are written from these bytes with a plain `write`, so a
+    full disk raises OSError (ENOSPC), which callers report as such, where torch's own file writer
+    raises a RuntimeError ("unexpected pos ...") that names no cause."""
+    buf = io.BytesIO()
+    torch.save(obj, buf)
+    return buf.getvalue()
+
+
 def save_model(path: Path, model: SceneModel, extra: dict | None = None) -> None:
     """Constructor arguments + state_dict (+ JSON-able extras); loads with weights_only=True."""
-    torch.save({"format": CHECKPOINT_FORMAT, "args": model.constructor_args(),
-                "state_dict": model.state_dict(), "extra": extra or {}}, path)
+    Path(path).write_bytes(torch_bytes({"format": CHECKPOINT_FORMAT, "args": model.constructor_args(),
+                                        "state_dict": model.state_dict(), "extra": extra or {}}))
 
 
 def load_model(path: Path, device: torch.device | str = "cpu") -> tuple[SceneModel, dict]:

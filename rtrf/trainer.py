@@ -15,7 +15,7 @@ import torch
 
 from .cameras import Cameras
 from .encoding import log_spaced_resolutions, resolution_for_voxels
-from .model import SceneModel
+from .model import SceneModel, torch_bytes
 from .rays import Rays
 from .render import ray_weights
 from .schedule import EventSchedule, decayed_lr
@@ -446,10 +446,10 @@ class Trainer:
         tmp = path.with_suffix(".tmp")
         try:
             with open(tmp, "wb") as f:
-                torch.save({"format": CHECKPOINT_FORMAT, "model_args": self.model.constructor_args(),
-                            "model": self.model.state_dict(), "optimizer": self.optimizer.state_dict(),
-                            "state": self.state(), "train_config": asdict(self.cfg),
-                            "generator": self.generator.get_state(), "torch_rng": torch.get_rng_state()}, f)
+                f.write(torch_bytes({"format": CHECKPOINT_FORMAT, "model_args": self.model.constructor_args(),
+                                     "model": self.model.state_dict(), "optimizer": self.optimizer.state_dict(),
+                                     "state": self.state(), "train_config": asdict(self.cfg),
+                                     "generator": self.generator.get_state(), "torch_rng": torch.get_rng_state()}))
                 f.flush()
                 os.fsync(f.fileno())
         except BaseException:
