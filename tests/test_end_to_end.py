@@ -520,3 +520,69 @@ def test_handoff_files_read_back_to_the_same_bytes(run, request, tmp_path):
             assert again.read_bytes() == path.read_bytes(), f"{stage}/{cls.FILE}"
             checked.append(f"{stage}/{cls.FILE}")
     assert len(checked) >= 8, checked
+
+
+def test_heldout_psnr_beats_the_best_constant_image_by_3_db(e2e):
+    """A quality level, not finiteness: the held-out PSNR of the 60-step run exceeds, by 3 dB (half
+    the squared error), that of the best image carrying no scene at all, each held-out photo's own
+    mean colour (its PSNR is -10 log10 of the photo's variance, computed here from the photos). A
+    field that learned only the average colour, or nothing (a blank white render scores lower still),
+    fails; the 6-view, 60-step fast run clears it by several dB more (on the order of 20 dB against
+    about 11 here: most of the white-backed frame is predicted to a fraction of a level), so the
+    margin holds on other CPUs and library builds, whose training differs by far less."""
+    from pipeline.handoffs import Views
+    from pipeline.stages.common import load_views
+    from pipeline.stages.frame import load_scene
+
+    out = e2e["out"]
+    m = json.loads((out / "evaluate" / "metrics.json").read_text())
+    scene, cams = load_scene(out / "frame")
+    index = Views.load(out / "views").heldout_index[::m["every"]]
+    _, photos = load_views(scene, cams, out / "ingest", index, max(m["image_size"]), m["background"])
+    constant = np.mean([-10 * np.log10(np.mean((p - p.mean((0, 1))) ** 2)) for p in photos])
+    assert m["mean"]["psnr"] > constant + 3.0, (m["mean"]["psnr"], constant)
+
+
+def _chroma_420(rgb: np.ndarray) -> np.ndarray:
+    """`rgb` (H, W, 3) in 0..1 with its chroma averaged over 2x2 blocks, as yuv420p stores it
+    (BT.601 YCbCr, the matrix ffmpeg uses for rgb24 <-> yuv420p by default); H and W even."""
+    m = np.array([[0.299, 0.587, 0.114], [-0.168736, -0.331264, 0.5], [0.5, -0.418688, -0.081312]])
+    ycc = rgb @ m.T
+    h, w = rgb.shape[:2]
+    c = ycc[..., 1:].reshape(h // 2, 2, w // 2, 2, 2).mean((1, 3))
+    ycc[..., 1:] = np.repeat(np.repeat(c, 2, 0), 2, 1)
+    return np.clip(ycc @ np.linalg.inv(m).T, 0, 1)
+
+
+def test_decoded_video_frame_matches_a_render_of_its_camera(e2e):
+    """The turntable MP4's first frame, decoded, against the trained model's render of the first
+    turntable camera (rebuilt here as the video stage builds it). yuv420p loses what 2x2 chroma
+    averaging loses, computed here from the render itself; H.264 at video.crf then quantises: the
+    first frame is an I-frame, coded at a QP of at most the CRF, 18, whose quantiser step is
+    0.625 * 2^(18/6) = 5 levels; a uniform quantiser errs by at most half a step per coefficient
+    and the transform is orthonormal, so the mean absolute error stays within a step, 5/255, and
+    8-bit YCbCr rounding adds at most one level each way: the bound is chroma + 7/255. The next
+    turntable camera's render (45 degrees round) is farther off than that bound."""
+    import imageio.v2 as imageio
+
+    from pipeline.stages.common import load_trained
+    from pipeline.stages.frame import load_scene
+    from pipeline.stages.video import orbit_for
+    from rtrf.camera_paths import push_outside_box
+
+    out = e2e["out"]
+    info = json.loads((out / "video" / "video.json").read_text())["paths"]["turntable"]
+    scene, cams = load_scene(out / "frame")
+    aabb = np.asarray(scene.aabb)
+    path, meta = orbit_for(cams, aabb, info["frames"], 48)   # video.max_side=48, as main_argv sets
+    path, _ = push_outside_box(path, aabb, margin=0.0)
+    assert meta["size"] == info["size"]
+    model, _ = load_trained(out / "train", torch.device("cpu"))
+    render = np.clip(model.render_camera(path, 0)["rgb"], 0, 1)
+    with imageio.get_reader(str(out / "video" / "turntable.mp4"), format="FFMPEG") as reader:
+        decoded = reader.get_data(0).astype(np.float64) / 255
+    assert decoded.shape == render.shape
+    bound = np.abs(_chroma_420(render) - render).mean() + 7 / 255
+    assert np.abs(decoded - render).mean() < bound
+    other = np.clip(model.render_camera(path, 1)["rgb"], 0, 1)
+    assert np.abs(decoded - other).mean() > bound

@@ -95,7 +95,10 @@ def test_sigkill_at_every_stage_then_resume_matches_an_uninterrupted_run(tiny_ca
     (resuming from a checkpoint restores the model, optimiser and random state, so the gap is what
     float reduction order allows, far below 0.1 dB)."""
     ref, out = tmp_path / "ref", tmp_path / "out"
-    assert not _run_until(_cli(tiny_capture, ref), tmp_path / "ref.log", lambda: False)
+    # the uninterrupted run alongside the killed ones (one torch thread each: two cores, half the time)
+    with open(tmp_path / "ref.log", "w") as ref_log:
+        reference = subprocess.Popen(_cli(tiny_capture, ref), cwd=ROOT, env=_env(), stdout=ref_log,
+                                     stderr=subprocess.STDOUT)
 
     events = {
         "after ingest": lambda: (out / "ingest").is_symlink(),
@@ -109,6 +112,7 @@ def test_sigkill_at_every_stage_then_resume_matches_an_uninterrupted_run(tiny_ca
         _assert_cache_consistent(out)
         assert not (out / "report").exists(), what
     assert not _run_until(_cli(tiny_capture, out), tmp_path / "out.log", lambda: False)
+    assert reference.wait(timeout=300) == 0, (tmp_path / "ref.log").read_text()[-3000:]
     _assert_cache_consistent(out)
     assert "resumed from checkpoint" in (tmp_path / "out.log").read_text()
     for stage in DETERMINISTIC:
