@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import ast
 import hashlib
-from functools import lru_cache
+from functools import cache
 from pathlib import Path
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
@@ -58,7 +58,7 @@ def imported_modules(name: str, root: Path) -> set[str]:
             for m in _with_parents(cand) if module_file(m, root) is not None}
 
 
-@lru_cache(maxsize=None)
+@cache
 def _named_imports(name: str, is_package: bool, source: str) -> tuple[str, ...]:
     """Every module name of this repository's packages that `source` (module `name`) imports, or
     might: `from pkg import x` names `pkg` and `pkg.x` (a submodule where one exists)."""
