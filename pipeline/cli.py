@@ -16,7 +16,10 @@ DEFAULT_OUT = "rtrf-out"
 
 
 def cmd_run(args) -> int:
-    result = runs.execute(Path(args.input), Path(args.out), runs.RunOptions.from_args(args))
+    opts = runs.RunOptions.from_args(args)
+    if args.nproc is not None:   # one scene on N processes: the train stage's train.nproc
+        opts.sets.append(f"train.nproc={args.nproc}")
+    result = runs.execute(Path(args.input), Path(args.out), opts)
     _print_summary(result.out, result.results)
     return 0
 
@@ -140,6 +143,8 @@ def parser() -> argparse.ArgumentParser:
                    "COLMAP, LLFF, NSVF)")
     runs.add_run_options(r)
     r.add_argument("--out", default=DEFAULT_OUT, help="output folder (cache, stage links, state)")
+    r.add_argument("--nproc", type=int, default=None, help="train on N processes, data-parallel over the ray "
+                   "batch (gloo on CPU, NCCL on CUDA; default: train.nproc, 1)")
     r.set_defaults(func=cmd_run)
 
     d = sub.add_parser("demo", help="render the embedded example capture and run the pipeline on it",

@@ -56,6 +56,8 @@ class TrainStageConfig(TrainSchedule):
     threads: int = 0                      # CPU threads for torch; 0 = all cores
     eval_views: int = 3                   # held-out views in the training log's PSNR ...
     eval_max_side: int = 0                # ... rendered at this longest side; 0 = max_side, as the evaluate stage
+    nproc: int = 1                        # processes training one scene data-parallel (--nproc); each renders
+                                          # batch_rays / nproc rays per step, the gradients averaged
 
     def trainer_config(self, seed: int) -> TrainConfig:
         """What the trainer runs: this schedule and the run's seed (`Config.seed`)."""
@@ -207,7 +209,7 @@ def _check(cfg: Config) -> None:
                 "ingest.video_fps": cfg.ingest.video_fps, "train.depth_rays": cfg.train.depth_rays,
                 "train.depth_sigma": cfg.train.depth_sigma, "ingest.max_side": cfg.ingest.max_side,
                 "train.log_every": cfg.train.log_every, "train.eval_every": cfg.train.eval_every,
-                "train.checkpoint_every": cfg.train.checkpoint_every}
+                "train.checkpoint_every": cfg.train.checkpoint_every, "train.nproc": cfg.train.nproc}
     for key, value in positive.items():
         if not 0 < value < math.inf:  # also refuses NaN
             raise PipelineError(f"config key '{key}' must be a positive finite number, got {value}",

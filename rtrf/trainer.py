@@ -245,6 +245,7 @@ class Trainer:
         self.skipped = 0
         self.bad_in_a_row = 0
         self.l1_weight = config.l1_weight
+        self.shard = None           # distributed hook: an rtrf.distributed.Shard (set by its caller), or None
         self.optimizer = self._make_optimizer()
         self._good = None
 
@@ -270,6 +271,8 @@ class Trainer:
         groups = [{"params": net, "lr": self.cfg.lr_net, "base_lr": self.cfg.lr_net}]
         if grid:
             groups.append({"params": grid, "lr": self.cfg.lr_grid, "base_lr": self.cfg.lr_grid})
+        if self.shard is not None:  # distributed hook: the DDP wrapper follows the parameters
+            self.shard.wrap(self.model)
         return torch.optim.Adam(groups, betas=(0.9, 0.99))
 
     def _set_lr(self, progress: float) -> None:
@@ -280,8 +283,12 @@ class Trainer:
         events = []
         for k in self.occupancy_updates.due(progress):
             previous = self.model.occupancy.occupied.clone()
-            frac = self.model.occupancy.update(self.model.field.occupancy_density, self.model.step,
-                                               self.cfg.occupancy_threshold, generator=self.generator)
+            if self.shard is not None:  # distributed hook: computed on rank 0, broadcast
+                frac = self.shard.update_occupancy(self.model.occupancy, self.model.field.occupancy_density,
+                                                   self.model.step, self.cfg.occupancy_threshold, self.generator)
+            else:
+                frac = self.model.occupancy.update(self.model.field.occupancy_density, self.model.step,
+                                                   self.cfg.occupancy_threshold, generator=self.generator)
             if frac < MIN_OCCUPIED_FRACTION:
                 # A field that has not grown any density yet would leave nothing to sample.
                 self.model.occupancy.occupied = previous
@@ -310,9 +317,12 @@ class Trainer:
             bg = torch.rand(idx.shape[0], 3, generator=self.generator).to(self.device)
             a = self.rays.alpha[idx, None]
             target = target + bg * (1 - a)
+        sampler, render = self.model.sampler.jittered(self.generator), self.model.render
+        if self.shard is not None:  # distributed hook: this rank's slice, rendered through the DDP wrapper
+            idx, target, bg, sampler = self.shard.local(idx, target, bg, sampler)
+            render = self.shard.forward
         with self._autocast():
-            out = self.model.render(self.rays.batch(idx), self.model.sampler.jittered(self.generator), progress,
-                                    background_rgb=bg, distortion=self.cfg.distortion_weight > 0)
+            out = render(self.rays.batch(idx), sampler, progress, bg, self.cfg.distortion_weight > 0)
         mse = torch.mean((out.rgb - target) ** 2)
         loss = mse
         field = self.model.field
@@ -384,6 +394,8 @@ class Trainer:
             loss, mse, n_samples = self._loss(p)
             self.optimizer.zero_grad(set_to_none=True)
             ok = math.isfinite(float(loss.detach()))
+            if self.shard is not None:  # distributed hook: a step one rank skips, every rank skips
+                ok = self.shard.all_agree(ok)
             if ok and loss.requires_grad:  # a batch whose rays all miss has nothing to learn
                 loss.backward()
                 ok = self._finite_grads()

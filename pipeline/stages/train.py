@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import json
+import os
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -20,6 +21,7 @@ from ..errors import PipelineError
 from ..handoffs import Scene, TrainSummary, Views
 from .common import background_for, load_views, pick_device, set_threads
 from .frame import load_scene
+from .train_ranks import train_on_ranks
 from .spec import Plan, StageSpec, image_entry
 
 
@@ -39,7 +41,10 @@ class TrainParams:
 
     def key(self) -> dict:
         # "train" holds the settings as the trainer runs them, its seed included
-        return {"model": asdict(self.model), "train": dict(asdict(self.train), seed=self.seed), "seed": self.seed}
+        train = asdict(self.train)
+        nproc = train.pop("nproc")   # keyed only when above 1: one process keeps the keys it had
+        key = {"model": asdict(self.model), "train": dict(train, seed=self.seed), "seed": self.seed}
+        return key if nproc == 1 else dict(key, nproc=nproc)
 
 
 def left_out(field_cfg: FieldConfig, background: str, scene: Scene, train_cfg: TrainConfig,
@@ -91,11 +96,32 @@ def _log_losses(trainer: Trainer, depth: DepthBank | None, train_cfg: TrainConfi
         log(f"training background: a random colour per ray (masked images; evaluation over {random_over})")
 
 
-def run_train(frame_entry: Path, views_entry: Path, image_dir: Path, out: Path, work: Path,
-              params: TrainParams, log) -> dict:
+@dataclass
+class TrainSetup:
+    """What one training process builds from the stage's inputs: the scene, the training views
+    (cameras, images), the background, the model, the depth rays and the held-out log subset."""
+
+    scene: Scene
+    train_cams: object
+    images: list
+    background: str
+    random_bg: bool
+    train_cfg: TrainConfig
+    model: SceneModel
+    depth: DepthBank | None
+    eval_set: tuple | None
+    device: torch.device
+
+
+def setup_training(frame_entry: Path, views_entry: Path, image_dir: Path, params: TrainParams, rank: int = 0,
+                   with_eval: bool = True) -> TrainSetup:
+    """The model and data of one training process (`rank` of `params.train.nproc`; its device is
+    CUDA device `rank` on a machine with several); `with_eval`: load the held-out log subset."""
     tp = params.train
-    set_threads(tp.threads)
+    set_threads(tp.threads if tp.threads > 0 or tp.nproc == 1 else max(1, (os.cpu_count() or 1) // tp.nproc))
     device = pick_device(tp.device)
+    if device.type == "cuda" and tp.nproc > 1:
+        device = torch.device("cuda", rank % torch.cuda.device_count())
     scene, cams = load_scene(frame_entry)
     views = Views.load(views_entry)
     background = background_for(scene, tp.background)
@@ -103,15 +129,24 @@ def run_train(frame_entry: Path, views_entry: Path, image_dir: Path, out: Path, 
     train_cams, images = load_views(scene, cams, image_dir, views.train_index, tp.max_side,
                                     None if random_bg else background)
     eval_index = views.heldout_index[:: max(1, len(views.heldout_index) // max(1, tp.eval_views))][: tp.eval_views]
-    eval_set = load_views(scene, cams, image_dir, eval_index, tp.eval_max_side or tp.max_side, background) if eval_index else None
-    field_cfg = params.model
+    eval_set = (load_views(scene, cams, image_dir, eval_index, tp.eval_max_side or tp.max_side, background)
+                if eval_index and with_eval else None)
     train_cfg = tp.trainer_config(params.seed)
     torch.manual_seed(params.seed)
     aabb = torch.tensor(scene.aabb, dtype=torch.float32)
     size = (aabb[1] - aabb[0]).tolist()
     occ = [max(4, round(train_cfg.occupancy_resolution * s / max(size))) for s in size]
-    model = SceneModel(field_cfg, aabb, resolution_for_voxels(train_cfg.voxels_init, size), background, occ,
+    model = SceneModel(params.model, aabb, resolution_for_voxels(train_cfg.voxels_init, size), background, occ,
                        train_cfg.step_ratio, train_cfg.max_samples)
+    depth = sparse_depth(frame_entry, train_cams, views.train_index, np.asarray(scene.aabb))
+    return TrainSetup(scene, train_cams, images, background, random_bg, train_cfg, model, depth, eval_set, device)
+
+
+def run_train(frame_entry: Path, views_entry: Path, image_dir: Path, out: Path, work: Path,
+              params: TrainParams, log) -> dict:
+    su = setup_training(frame_entry, views_entry, image_dir, params)
+    field_cfg, train_cfg, model, depth, background = params.model, su.train_cfg, su.model, su.depth, su.background
+    train_cams, images, scene, device, random_bg = su.train_cams, su.images, su.scene, su.device, su.random_bg
     log_path = work / "train_log.jsonl"
     ckpt = work / "checkpoint.pt"
 
@@ -119,8 +154,7 @@ def run_train(frame_entry: Path, views_entry: Path, image_dir: Path, out: Path, 
         with open(log_path, "a") as f:
             f.write(json.dumps(rec) + "\n")
 
-    depth = sparse_depth(frame_entry, train_cams, views.train_index, np.asarray(scene.aabb))
-    trainer = Trainer(model, train_cfg, RayBank.from_images(train_cams, images), eval_set, ckpt, append, device,
+    trainer = Trainer(model, train_cfg, RayBank.from_images(train_cams, images), su.eval_set, ckpt, append, device,
                       depth)
     resume(trainer, ckpt, log_path, append, log)
     n_params = sum(p.numel() for p in model.parameters())
@@ -132,7 +166,7 @@ def run_train(frame_entry: Path, views_entry: Path, image_dir: Path, out: Path, 
     bar, progress = progress_bar(trainer)
     t0 = time.time()
     try:
-        trainer.train(progress)
+        train_on_ranks(trainer, frame_entry, views_entry, image_dir, params, log, progress)
     except TrainingDiverged as e:
         raise PipelineError(f"training diverged: {e}", "lower train.lr_grid / train.lr_net, or check the poses") from None
     finally:

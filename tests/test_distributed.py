@@ -1,0 +1,114 @@
+"""One scene on several processes (rtrf.distributed): gradients averaged through the DDP wrapper,
+and a 2-process gloo run of the train stage that ends where the 1-process run does."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from rtrf.distributed import Launch, Shard, attach
+from rtrf.fields import FieldConfig
+from rtrf.model import SceneModel
+from rtrf.sampling import Sampler
+from rtrf.trainer import RayBank, TrainConfig, Trainer
+
+from test_trainer import BOX, _cameras, _gradient_images
+
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
+
+
+def _trainer() -> Trainer:
+    torch.manual_seed(0)
+    model = SceneModel(FieldConfig(channels=4, mlp_width=16, color_width=16, curriculum_start=1.0), BOX,
+                       [8, 8, 8], "learned", [8, 8, 8], max_samples=16)
+    cfg = TrainConfig(iters=10, batch_rays=64, upsample_at=[], occupancy_at=[], seed=3)
+    return Trainer(model, cfg, RayBank.from_images(_cameras(), _gradient_images()))
+
+
+def _grads(trainer: Trainer) -> torch.Tensor:
+    return torch.cat([p.grad.flatten() if p.grad is not None else torch.zeros(p.numel())
+                      for p in trainer.model.parameters()])
+
+
+def _grad_job(rank: int, world: int, folder: Path, bypass: bool) -> None:
+    """One step's gradients of rank `rank` into folder/grad_RANK.pt: the render through the DDP
+    wrapper, or (bypass) the model called directly as nerfstudio #1847 does."""
+    trainer = _trainer()
+    shard = Shard()
+    attach(trainer, shard)
+    if bypass:
+        shard.forward = trainer.model.render
+    loss, _, _ = trainer._loss(0.5)
+    loss.backward()
+    torch.save(_grads(trainer), folder / f"grad_{rank}.pt")
+
+
+def _two_rank_grads(tmp_path: Path, bypass: bool) -> tuple[torch.Tensor, torch.Tensor]:
+    with Launch(2, "gloo", _grad_job, (tmp_path, bypass)):
+        _grad_job(0, 2, tmp_path, bypass)
+    return torch.load(tmp_path / "grad_0.pt"), torch.load(tmp_path / "grad_1.pt")
+
+
+def test_gradients_are_averaged_over_the_ranks_only_through_the_wrapper(tmp_path):
+    """Through the wrapper both ranks hold the same gradient, the full batch's one (rank r renders
+    rays r*32..r*32+31 of the same 64 the single process draws, with the same jitter); with the
+    wrapper bypassed each rank keeps its own half-batch gradient, and this test's check fails."""
+    single = _trainer()
+    loss, _, _ = single._loss(0.5)
+    loss.backward()
+    full = _grads(single)
+    (tmp_path / "ddp").mkdir()
+    g0, g1 = _two_rank_grads(tmp_path / "ddp", False)
+    # float32: the two means of 32 rays averaged vs one mean of 64 differ by rounding, ~1e-7 relative
+    # per addition over a few hundred samples: 1e-5 of the largest gradient is ample and far below
+    # the half-batch differences (of the order of the gradient itself)
+    atol = 1e-5 * float(full.abs().max())
+    assert torch.allclose(g0, g1, atol=atol, rtol=0)
+    assert torch.allclose(g0, full, atol=atol, rtol=0)
+    (tmp_path / "bypass").mkdir()
+    b0, b1 = _two_rank_grads(tmp_path / "bypass", True)
+    assert not torch.allclose(b0, b1, atol=atol, rtol=0), "bypassed wrapper: the ranks' gradients should differ"
+    assert torch.allclose((b0 + b1) / 2, full, atol=atol, rtol=0)   # the halves are the right halves
+
+
+def test_shard_slices_and_jitter_match_one_process():
+    """The slices tile the batch, their jitter is the single process's jitter for those rays, and
+    the shared generator ends where the single process's does."""
+    one = torch.Generator().manual_seed(5)
+    whole = torch.rand(8, 1, generator=one)
+    shard = Shard.__new__(Shard)   # rank and world without a process group
+    parts, idx = [], []
+    for rank in range(2):
+        shard.rank, shard.world = rank, 2
+        g = torch.Generator().manual_seed(5)
+        i, _, _, sampler = shard.local(torch.arange(8), torch.zeros(8, 3), None, Sampler(0.1, 4, None, generator=g))
+        parts.append(torch.rand(4, 1, generator=sampler.generator))
+        idx.append(i)
+        assert torch.equal(g.get_state(), one.get_state())
+    assert torch.equal(torch.cat(parts), whole)
+    assert torch.equal(torch.cat(idx), torch.arange(8))
+
+
+@pytest.mark.slow
+def test_two_gloo_processes_end_within_a_tenth_of_a_db_of_one(tmp_path):
+    """The train stage on 1 and on 2 processes, same seed, same 256 rays per step, an occupancy
+    update and a grid upsample on the way: the held-out PSNRs agree within 0.1 dB (the two runs take
+    the same steps up to float rounding of the gradient average)."""
+    from examples.procedural import make_capture
+    from pipeline.cli import main
+    cap = make_capture(tmp_path / "cap", n_views=10, width=64, height=48, layout="blender")
+    tiny = ["--preset", "fast", "--views", "4", "--outputs", "train", "--set", "train.iters=40",
+            "--set", "train.batch_rays=256", "--set", "train.max_samples=24", "--set", "train.upsample_at=[0.5]",
+            "--set", "train.occupancy_at=[0.4]", "--set", "train.voxels_init=4096", "--set", "train.voxels_final=13824",
+            "--set", "train.max_side=48", "--set", "train.eval_views=2", "--set", "train.checkpoint_every=25"]
+    psnr = {}
+    for n in (1, 2):
+        out = tmp_path / f"out{n}"
+        assert main(["run", str(cap), "--out", str(out), "--nproc", str(n)] + tiny) == 0
+        summary = json.loads((out / "train" / "train.json").read_text())
+        assert summary["steps"] == 40
+        psnr[n] = summary["final_heldout_psnr"]
+    assert np.isfinite(psnr[1]) and abs(psnr[1] - psnr[2]) < 0.1, psnr
