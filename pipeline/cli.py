@@ -1,4 +1,4 @@
-"""Command line: `rtrf-pipeline run | demo | status | eval-poses | export-poses | bench`."""
+"""Command line: `rtrf-pipeline run | demo | status | eval-poses | export-poses | bench | batch`."""
 from __future__ import annotations
 
 import argparse
@@ -174,6 +174,8 @@ def parser() -> argparse.ArgumentParser:
 
     from .bench import add_parser as add_bench_parser
     add_bench_parser(sub)
+    from .batch import add_parser as add_batch_parser
+    add_batch_parser(sub)
     return p
 
 
