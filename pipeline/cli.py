@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from dataclasses import asdict
 from pathlib import Path
@@ -17,8 +18,10 @@ DEFAULT_OUT = "rtrf-out"
 
 def cmd_run(args) -> int:
     opts = runs.RunOptions.from_args(args)
-    if args.nproc is not None:   # one scene on N processes: the train stage's train.nproc
-        opts.sets.append(f"train.nproc={args.nproc}")
+    from rtrf.distributed import under_torchrun
+    nproc = int(os.environ["WORLD_SIZE"]) if under_torchrun() else args.nproc
+    if nproc is not None:   # one scene on N processes: the train stage's train.nproc
+        opts.sets.append(f"train.nproc={nproc}")
     result = runs.execute(Path(args.input), Path(args.out), opts)
     _print_summary(result.out, result.results)
     return 0
@@ -180,6 +183,9 @@ def parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from rtrf import distributed
+    if distributed.under_torchrun() and int(os.environ["RANK"]) > 0:
+        return distributed.serve()   # torchrun's ranks 1..: train what rank 0 (the pipeline) sends
     args = parser().parse_args(argv)
     try:
         return args.func(args)
@@ -190,6 +196,8 @@ def main(argv: list[str] | None = None) -> int:
         print("\ninterrupted: finished stages are cached, the interrupted stage left no output "
               "(training resumes from its last checkpoint)", file=sys.stderr)
         return 130
+    finally:
+        distributed.release()
 
 
 if __name__ == "__main__":

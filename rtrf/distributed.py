@@ -7,8 +7,9 @@ ranks: the mean of equal-sized slice means is the full batch's mean, the step on
 Occupancy updates run on rank 0 and are broadcast; the wrapper is rebuilt with the optimiser after
 each grid upsample (new parameter tensors). Backend: gloo on CPU, NCCL on CUDA.
 
-`Shard` is what a `Trainer` calls through its distributed hooks (`Trainer.shard`); `launch` starts
-the other ranks of a run on this machine, or joins the group `torchrun` set up.
+`Shard` is what a `Trainer` calls through its distributed hooks (`Trainer.shard`); `Launch` starts
+the other ranks of a run on this machine; under `torchrun` every rank runs the command, rank 0 the
+pipeline, and the others `serve` the training jobs rank 0 sends them.
 """
 from __future__ import annotations
 
@@ -99,11 +100,11 @@ class Shard:
         (which then hold exactly rank 0's result and random state); returns the occupied fraction."""
         if self.rank == 0:
             occupancy.update(density_fn, step, threshold, generator=generator)
-        grid = occupancy.occupied.to(torch.uint8)
-        state = generator.get_state()
+        grid = occupancy.occupied.to(self.device, torch.uint8)
+        state = generator.get_state().to(self.device)   # on the device: NCCL carries no CPU tensors
         dist.broadcast(grid, 0)
-        dist.broadcast(state, 0)   # gloo and NCCL both carry uint8 (the generator state's dtype)
-        occupancy.occupied = grid.bool()
+        dist.broadcast(state, 0)
+        occupancy.occupied = grid.bool().to(occupancy.occupied.device)
         generator.set_state(state.cpu())
         return float(occupancy.occupied.float().mean())
 
@@ -126,6 +127,45 @@ def attach(trainer, shard: Shard) -> None:
 def under_torchrun() -> bool:
     """True in a process `torchrun` started with more than one rank (WORLD_SIZE, RANK set)."""
     return int(os.environ.get("WORLD_SIZE", "1")) > 1 and "RANK" in os.environ
+
+
+def torchrun_backend() -> str:
+    """The group's backend under torchrun: gloo for CPU tensors (and the job messages), NCCL for
+    CUDA ones where CUDA is present."""
+    return "cpu:gloo,cuda:nccl" if torch.cuda.is_available() else "gloo"
+
+
+def _join_torchrun() -> None:
+    if not dist.is_initialized():
+        dist.init_process_group(torchrun_backend())   # env:// from torchrun's MASTER_ADDR, RANK, ...
+
+
+def send_job(job: Callable, args: tuple) -> None:
+    """Rank 0 under torchrun: have every other rank (waiting in `serve`) run `job(rank, world, *args)`."""
+    _join_torchrun()
+    dist.broadcast_object_list([(job, args)], 0)
+
+
+def serve() -> int:
+    """Ranks 1.. under torchrun: run the jobs rank 0 sends (`send_job`) until it lets them go
+    (`release`); returns the exit status, 0."""
+    _join_torchrun()
+    while True:
+        msg = [None]
+        dist.broadcast_object_list(msg, 0)
+        if msg[0] is None:
+            break
+        job, args = msg[0]
+        job(dist.get_rank(), dist.get_world_size(), *args)
+    dist.destroy_process_group()
+    return 0
+
+
+def release() -> None:
+    """Rank 0 under torchrun, at the end of its run: let the ranks in `serve` exit."""
+    if under_torchrun() and dist.is_initialized():
+        dist.broadcast_object_list([None], 0)
+        dist.destroy_process_group()
 
 
 def _free_port() -> int:

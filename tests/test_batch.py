@@ -26,7 +26,7 @@ TINY = ["train.iters=20", "train.batch_rays=256", "train.max_samples=24", "train
 @pytest.fixture(scope="module")
 def scenes(tmp_path_factory) -> Path:
     """SCENES.yaml: one Blender-layout capture at 4 and at 5 views, and a photo folder with no photos
-    (it fails in ingest)."""
+    (it fails: the folder is empty)."""
     from examples.procedural import make_capture
     root = tmp_path_factory.mktemp("batch")
     make_capture(root / "cap", n_views=10, width=64, height=48, layout="blender")
@@ -71,7 +71,7 @@ class _Page(HTMLParser):
 
 def _check_summary(out: Path) -> dict:
     records = {r["name"]: r for r in json.loads((out / "batch.json").read_text())["scenes"]}
-    assert records["broken"]["status"] == "failed" and "ingest" in records["broken"]["error"]
+    assert records["broken"]["status"] == "failed" and "the folder is empty" in records["broken"]["error"]
     for name in ("four", "five"):
         assert records[name]["status"] == "ok", records[name]["error"]
         assert records[name]["heldout_psnr"] is not None
@@ -82,7 +82,7 @@ def _check_summary(out: Path) -> dict:
     page.feed((out / "index.html").read_text())
     assert page.open == []
     cells = {r[0]: r for r in page.rows if r}
-    assert cells["broken"][1].startswith("failed") and "ingest" in cells["broken"][1]
+    assert cells["broken"][1].startswith("failed") and "the folder is empty" in cells["broken"][1]
     assert all((out / link).exists() for link in page.links) and any(l.endswith("report.html") for l in page.links)
     return records
 

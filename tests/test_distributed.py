@@ -92,6 +92,32 @@ def test_shard_slices_and_jitter_match_one_process():
     assert torch.equal(torch.cat(idx), torch.arange(8))
 
 
+def _train_job(rank: int, world: int, folder: Path, resume: bool) -> None:
+    """20 steps on `world` ranks, checkpoints from rank 0 (every 10 steps: the one at step 10 is
+    the last); `resume`: start from that checkpoint, as the train stage's ranks do. Rank 0 writes
+    the final parameters to folder/final_{resume}.pt."""
+    trainer = _trainer()
+    trainer.cfg.iters, trainer.cfg.checkpoint_every = 20, 10
+    trainer.checkpoint_path = folder / "ckpt.pt" if rank == 0 and not resume else None
+    if resume:
+        assert trainer.load_checkpoint(folder / "ckpt.pt") and trainer.step == 10
+    attach(trainer, Shard())
+    trainer.train()
+    if rank == 0:
+        torch.save(torch.cat([p.detach().flatten() for p in trainer.model.parameters()]), folder / f"final_{resume}.pt")
+
+
+def test_two_rank_resume_ends_where_the_uninterrupted_run_does(tmp_path):
+    """A 2-rank run resumed at step 10 from rank 0's checkpoint (model, optimiser, schedule and the
+    shared generator's state) takes the uninterrupted run's steps 11..20: the same parameters (the
+    gradient averages are the same sums in the same order, so to float rounding only)."""
+    for resume in (False, True):
+        with Launch(2, "gloo", _train_job, (tmp_path, resume)):
+            _train_job(0, 2, tmp_path, resume)
+    a, b = torch.load(tmp_path / "final_False.pt"), torch.load(tmp_path / "final_True.pt")
+    assert torch.allclose(a, b, atol=1e-6 * float(a.abs().max()), rtol=0)
+
+
 @pytest.mark.slow
 def test_two_gloo_processes_end_within_a_tenth_of_a_db_of_one(tmp_path):
     """The train stage on 1 and on 2 processes, same seed, same 256 rays per step, an occupancy

@@ -1,11 +1,12 @@
-"""The train stage on `train.nproc` processes (`rtrf-pipeline run --nproc N`): this process is rank 0
-(it alone logs, checkpoints and writes the model); ranks 1..N-1 are started here, each building
-the same model and rays and training its slice of every batch (rtrf.distributed)."""
+"""The train stage on `train.nproc` processes (`rtrf-pipeline run --nproc N`, or N ranks of
+torchrun): this process is rank 0 (it alone logs, checkpoints and writes the model); ranks 1..N-1
+are started here (or are torchrun's), each building the same model and rays and training its slice
+of every batch (rtrf.distributed)."""
 from __future__ import annotations
 
 from pathlib import Path
 
-from rtrf.distributed import Launch, Shard, attach, backend_for
+from rtrf.distributed import Launch, Shard, attach, backend_for, send_job, under_torchrun
 from rtrf.trainer import RayBank, Trainer
 
 from ..errors import PipelineError
@@ -24,9 +25,13 @@ def train_on_ranks(trainer: Trainer, frame_entry: Path, views_entry: Path, image
                             f"use a multiple of {nproc}")
     backend = backend_for(trainer.device)
     log(f"training on {nproc} processes ({backend}): {params.train.batch_rays // nproc} rays each per step")
-    resumed = trainer.step > 0
-    with Launch(nproc, backend, _rank_job, (frame_entry, views_entry, image_dir, params,
-                                             trainer.checkpoint_path if resumed else None)):
+    args = (frame_entry, views_entry, image_dir, params, trainer.checkpoint_path if trainer.step > 0 else None)
+    if under_torchrun():   # the other ranks are torchrun's, waiting in rtrf.distributed.serve
+        send_job(_rank_job, args)
+        attach(trainer, Shard(trainer.device))
+        trainer.train(progress)
+        return
+    with Launch(nproc, backend, _rank_job, args):
         attach(trainer, Shard(trainer.device))
         trainer.train(progress)
 
