@@ -44,6 +44,7 @@ def _print_summary(out: Path, results) -> None:
 
 def cmd_demo(args) -> int:
     from examples.procedural import make_capture
+
     from .dag import OutputLock
     out = Path(args.out)
     runs.claim_output_folder(out)
@@ -177,8 +178,19 @@ def parser() -> argparse.ArgumentParser:
 
     from .bench import add_parser as add_bench_parser
     add_bench_parser(sub)
-    from .batch import add_parser as add_batch_parser
-    add_batch_parser(sub)
+    from .batch import cmd_batch
+    b = sub.add_parser("batch", help="run many scenes, each its own DAG, as Ray tasks (or one after another)",
+                       formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    b.add_argument("scenes", help="a SCENES.yaml (scenes: [{input, name, views, view_strategy, preset, set}], "
+                   "batch: {num_cpus, num_gpus, address}) or a folder with one scene folder per subfolder")
+    runs.add_run_options(b)
+    b.add_argument("--out", default="rtrf-batch", help="the batch's folder: OUT/<scene>, batch.json, batch.csv, "
+                   "index.html (on a cluster: shared storage every worker mounts at the same path)")
+    b.add_argument("--serial", action="store_true", help="run the scenes one after another in this process, without Ray")
+    b.add_argument("--num-cpus", type=float, default=None, help="CPUs per scene task (default: batch.num_cpus, 1)")
+    b.add_argument("--num-gpus", type=float, default=None, help="GPUs per scene task (default: batch.num_gpus, 0)")
+    b.add_argument("--address", default=None, help="the Ray cluster to join (default: RAY_ADDRESS, else a local instance)")
+    b.set_defaults(func=cmd_batch)
     return p
 
 

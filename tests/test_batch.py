@@ -83,7 +83,7 @@ def _check_summary(out: Path) -> dict:
     assert page.open == []
     cells = {r[0]: r for r in page.rows if r}
     assert cells["broken"][1].startswith("failed") and "the folder is empty" in cells["broken"][1]
-    assert all((out / link).exists() for link in page.links) and any(l.endswith("report.html") for l in page.links)
+    assert all((out / link).exists() for link in page.links) and any(link.endswith("report.html") for link in page.links)
     return records
 
 

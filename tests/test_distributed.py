@@ -8,14 +8,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from test_trainer import BOX, _cameras, _gradient_images
 
 from rtrf.distributed import Launch, Shard, attach
 from rtrf.fields import FieldConfig
 from rtrf.model import SceneModel
 from rtrf.sampling import Sampler
 from rtrf.trainer import RayBank, TrainConfig, Trainer
-
-from test_trainer import BOX, _cameras, _gradient_images
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 

@@ -21,8 +21,8 @@ from ..errors import PipelineError
 from ..handoffs import Scene, TrainSummary, Views
 from .common import background_for, load_views, pick_device, set_threads
 from .frame import load_scene
-from .train_ranks import train_on_ranks
 from .spec import Plan, StageSpec, image_entry
+from .train_ranks import train_on_ranks
 
 
 @dataclass
