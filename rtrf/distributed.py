@@ -39,8 +39,8 @@ class _Render(nn.Module):
         super().__init__()
         self.model = model
 
-    def forward(self, rays: Rays, sampler: Sampler, progress: float, background_rgb: torch.Tensor | None,
-                distortion: bool) -> RenderOutput:
+    def forward(self, rays: Rays, sampler: Sampler, progress: float, background_rgb: torch.Tensor | None = None,
+                distortion: bool = False) -> RenderOutput:
         return self.model.render(rays, sampler, progress, background_rgb, distortion)
 
 
@@ -89,24 +89,26 @@ class Shard:
         return idx[s.start:s.stop], target[s.start:s.stop], None if bg is None else bg[s.start:s.stop], \
             replace(sampler, generator=mine)
 
-    def forward(self, rays: Rays, sampler: Sampler, progress: float, background_rgb: torch.Tensor | None,
-                distortion: bool) -> RenderOutput:
+    def forward(self, rays: Rays, sampler: Sampler, progress: float, background_rgb: torch.Tensor | None = None,
+                distortion: bool = False) -> RenderOutput:
         """The training render through the DDP wrapper (its backward averages the gradients)."""
-        return self.ddp(rays, sampler, progress, background_rgb, distortion)
+        return self.ddp(rays, sampler, progress, background_rgb=background_rgb, distortion=distortion)
 
-    def update_occupancy(self, occupancy, density_fn, step: float, threshold: float,
-                         generator: torch.Generator) -> float:
-        """`OccupancyGrid.update` on rank 0, its grid and generator state broadcast to the others
-        (which then hold exactly rank 0's result and random state); returns the occupied fraction."""
-        if self.rank == 0:
-            occupancy.update(density_fn, step, threshold, generator=generator)
-        grid = occupancy.occupied.to(self.device, torch.uint8)
-        state = generator.get_state().to(self.device)   # on the device: NCCL carries no CPU tensors
-        dist.broadcast(grid, 0)
-        dist.broadcast(state, 0)
-        occupancy.occupied = grid.bool().to(occupancy.occupied.device)
-        generator.set_state(state.cpu())
-        return float(occupancy.occupied.float().mean())
+    def occupancy_update(self, occupancy) -> Callable[..., float]:
+        """`occupancy.update` (rtrf.occupancy.OccupancyGrid) as rank 0 runs it, its grid and the
+        generator's state then broadcast, so every rank holds rank 0's result and random state;
+        the function returns the occupied fraction."""
+        def update(density_fn, step: float, threshold: float, generator: torch.Generator) -> float:
+            if self.rank == 0:
+                occupancy.update(density_fn, step, threshold, generator=generator)
+            grid = occupancy.occupied.to(self.device, torch.uint8)
+            state = generator.get_state().to(self.device)   # on the device: NCCL carries no CPU tensors
+            dist.broadcast(grid, 0)
+            dist.broadcast(state, 0)
+            occupancy.occupied = grid.bool().to(occupancy.occupied.device)
+            generator.set_state(state.cpu())
+            return float(occupancy.occupied.float().mean())
+        return update
 
     def all_agree(self, ok: bool) -> bool:
         """True only when `ok` on every rank (a step one rank skips, every rank skips)."""

@@ -283,12 +283,9 @@ class Trainer:
         events = []
         for k in self.occupancy_updates.due(progress):
             previous = self.model.occupancy.occupied.clone()
-            if self.shard is not None:  # distributed hook: computed on rank 0, broadcast
-                frac = self.shard.update_occupancy(self.model.occupancy, self.model.field.occupancy_density,
-                                                   self.model.step, self.cfg.occupancy_threshold, self.generator)
-            else:
-                frac = self.model.occupancy.update(self.model.field.occupancy_density, self.model.step,
-                                                   self.cfg.occupancy_threshold, generator=self.generator)
+            update = self.model.occupancy.update if self.shard is None else self.shard.occupancy_update(self.model.occupancy)
+            frac = update(self.model.field.occupancy_density, self.model.step, self.cfg.occupancy_threshold,
+                          generator=self.generator)   # distributed hook above: a shard's update is rank 0's, broadcast
             if frac < MIN_OCCUPIED_FRACTION:
                 # A field that has not grown any density yet would leave nothing to sample.
                 self.model.occupancy.occupied = previous
@@ -322,7 +319,7 @@ class Trainer:
             idx, target, bg, sampler = self.shard.local(idx, target, bg, sampler)
             render = self.shard.forward
         with self._autocast():
-            out = render(self.rays.batch(idx), sampler, progress, bg, self.cfg.distortion_weight > 0)
+            out = render(self.rays.batch(idx), sampler, progress, background_rgb=bg, distortion=self.cfg.distortion_weight > 0)
         mse = torch.mean((out.rgb - target) ** 2)
         loss = mse
         field = self.model.field
@@ -394,8 +391,7 @@ class Trainer:
             loss, mse, n_samples = self._loss(p)
             self.optimizer.zero_grad(set_to_none=True)
             ok = math.isfinite(float(loss.detach()))
-            if self.shard is not None:  # distributed hook: a step one rank skips, every rank skips
-                ok = self.shard.all_agree(ok)
+            ok = ok if self.shard is None else self.shard.all_agree(ok)   # distributed hook: one rank skips, all skip
             if ok and loss.requires_grad:  # a batch whose rays all miss has nothing to learn
                 loss.backward()
                 ok = self._finite_grads()

@@ -2,27 +2,23 @@
 from __future__ import annotations
 
 import json
-import os
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
-import torch
 from tqdm import tqdm
 
-from rtrf.encoding import resolution_for_voxels
 from rtrf.fields import FieldConfig
-from rtrf.model import SceneModel, save_model
+from rtrf.model import save_model
 from rtrf.trainer import DepthBank, RayBank, TrainConfig, Trainer, TrainingDiverged, previous_checkpoint
 
 from ..config import TrainStageConfig
 from ..errors import PipelineError
-from ..handoffs import Scene, TrainSummary, Views
-from .common import background_for, load_views, pick_device, set_threads
-from .frame import load_scene
+from ..handoffs import Scene, TrainSummary
 from .spec import Plan, StageSpec, image_entry
 from .train_ranks import train_on_ranks
+from .train_setup import setup_training
 
 
 @dataclass
@@ -66,19 +62,6 @@ def left_out(field_cfg: FieldConfig, background: str, scene: Scene, train_cfg: T
     return out
 
 
-def sparse_depth(frame_entry: Path, train_cams, train_index: list[int], aabb: np.ndarray) -> DepthBank | None:
-    """Rays of the training views through the sparse points they observed (frame's points.npy and
-    observations.npy, written for photos), or None for an input without them."""
-    points, observations = frame_entry / "points.npy", frame_entry / "observations.npy"
-    if not (points.exists() and observations.exists()):
-        return None
-    obs = np.load(observations)
-    position = np.full(max(max(train_index, default=0), int(obs[:, 0].max(initial=0))) + 1, -1)  # scene index -> view
-    position[train_index] = np.arange(len(train_index))
-    k = position[obs[:, 0]]
-    return DepthBank.from_points(train_cams, np.load(points), np.column_stack([k, obs[:, 1]])[k >= 0], aabb)
-
-
 def _budget_text(train_cfg: TrainConfig) -> str:
     """"5000 steps or 1080 s of training, whichever comes first", or the one limit that is set."""
     limits = ([f"{train_cfg.iters} steps"] if train_cfg.iters > 0 else []) + (
@@ -94,52 +77,6 @@ def _log_losses(trainer: Trainer, depth: DepthBank | None, train_cfg: TrainConfi
             f"weight {train_cfg.depth_weight:g}")
     if random_over is not None:
         log(f"training background: a random colour per ray (masked images; evaluation over {random_over})")
-
-
-@dataclass
-class TrainSetup:
-    """What one training process builds from the stage's inputs: the scene, the training views
-    (cameras, images), the background, the model, the depth rays and the held-out log subset."""
-
-    scene: Scene
-    train_cams: object
-    images: list
-    background: str
-    random_bg: bool
-    train_cfg: TrainConfig
-    model: SceneModel
-    depth: DepthBank | None
-    eval_set: tuple | None
-    device: torch.device
-
-
-def setup_training(frame_entry: Path, views_entry: Path, image_dir: Path, params: TrainParams, rank: int = 0,
-                   with_eval: bool = True) -> TrainSetup:
-    """The model and data of one training process (`rank` of `params.train.nproc`; its device is
-    CUDA device `rank` on a machine with several); `with_eval`: load the held-out log subset."""
-    tp = params.train
-    set_threads(tp.threads if tp.threads > 0 or tp.nproc == 1 else max(1, (os.cpu_count() or 1) // tp.nproc))
-    device = pick_device(tp.device)
-    if device.type == "cuda" and tp.nproc > 1:
-        device = torch.device("cuda", rank % torch.cuda.device_count())
-    scene, cams = load_scene(frame_entry)
-    views = Views.load(views_entry)
-    background = background_for(scene, tp.background)
-    random_bg = tp.random_background and background != "learned"
-    train_cams, images = load_views(scene, cams, image_dir, views.train_index, tp.max_side,
-                                    None if random_bg else background)
-    eval_index = views.heldout_index[:: max(1, len(views.heldout_index) // max(1, tp.eval_views))][: tp.eval_views]
-    eval_set = (load_views(scene, cams, image_dir, eval_index, tp.eval_max_side or tp.max_side, background)
-                if eval_index and with_eval else None)
-    train_cfg = tp.trainer_config(params.seed)
-    torch.manual_seed(params.seed)
-    aabb = torch.tensor(scene.aabb, dtype=torch.float32)
-    size = (aabb[1] - aabb[0]).tolist()
-    occ = [max(4, round(train_cfg.occupancy_resolution * s / max(size))) for s in size]
-    model = SceneModel(params.model, aabb, resolution_for_voxels(train_cfg.voxels_init, size), background, occ,
-                       train_cfg.step_ratio, train_cfg.max_samples)
-    depth = sparse_depth(frame_entry, train_cams, views.train_index, np.asarray(scene.aabb))
-    return TrainSetup(scene, train_cams, images, background, random_bg, train_cfg, model, depth, eval_set, device)
 
 
 def run_train(frame_entry: Path, views_entry: Path, image_dir: Path, out: Path, work: Path,

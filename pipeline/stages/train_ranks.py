@@ -10,6 +10,7 @@ from rtrf.distributed import Launch, Shard, attach, backend_for, send_job, under
 from rtrf.trainer import RayBank, Trainer
 
 from ..errors import PipelineError
+from .train_setup import setup_training
 
 
 def train_on_ranks(trainer: Trainer, frame_entry: Path, views_entry: Path, image_dir: Path, params, log,
@@ -40,7 +41,6 @@ def _rank_job(rank: int, world: int, frame_entry: Path, views_entry: Path, image
               checkpoint: Path | None) -> None:
     """Rank `rank` (>= 1): the same model and rays as rank 0, no log, no checkpoint, no held-out
     subset; resumed from rank 0's checkpoint when rank 0 resumed from it."""
-    from .train import setup_training
     su = setup_training(frame_entry, views_entry, image_dir, params, rank=rank, with_eval=False)
     trainer = Trainer(su.model, su.train_cfg, RayBank.from_images(su.train_cams, su.images), None, None, None,
                       su.device, su.depth)
