@@ -6,6 +6,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import torch
+
 from rtrf.distributed import Launch, Shard, attach, backend_for, send_job, under_torchrun
 from rtrf.trainer import RayBank, Trainer
 
@@ -24,6 +26,9 @@ def train_on_ranks(trainer: Trainer, frame_entry: Path, views_entry: Path, image
     if params.train.batch_rays % nproc:
         raise PipelineError(f"train.batch_rays {params.train.batch_rays} does not split evenly over {nproc} processes",
                             f"use a multiple of {nproc}")
+    if trainer.device.type == "cuda" and nproc > torch.cuda.device_count() and not under_torchrun():
+        raise PipelineError(f"--nproc {nproc} on CUDA needs {nproc} GPUs, this machine has {torch.cuda.device_count()}",
+                            "use one process per GPU, or --set train.device=cpu")
     backend = backend_for(trainer.device)
     log(f"training on {nproc} processes ({backend}): {params.train.batch_rays // nproc} rays each per step")
     args = (frame_entry, views_entry, image_dir, params, trainer.checkpoint_path if trainer.step > 0 else None)
