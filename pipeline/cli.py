@@ -1,8 +1,9 @@
-"""Command line: `rtrf-pipeline run | demo | status | eval-poses | export-poses | bench | gc`."""
+"""Command line: `rtrf-pipeline run | demo | status | eval-poses | export-poses | bench | batch | gc`."""
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from dataclasses import asdict
 from pathlib import Path
@@ -16,7 +17,12 @@ DEFAULT_OUT = "rtrf-out"
 
 
 def cmd_run(args) -> int:
-    result = runs.execute(Path(args.input), Path(args.out), runs.RunOptions.from_args(args))
+    opts = runs.RunOptions.from_args(args)
+    from rtrf.distributed import under_torchrun
+    nproc = int(os.environ["WORLD_SIZE"]) if under_torchrun() else args.nproc
+    if nproc is not None:   # one scene on N processes: the train stage's train.nproc
+        opts.sets.append(f"train.nproc={nproc}")
+    result = runs.execute(Path(args.input), Path(args.out), opts)
     _print_summary(result.out, result.results)
     return 0
 
@@ -72,6 +78,7 @@ def cmd_demo(args) -> int:
     if args.dynamic:
         return cmd_demo_dynamic(args)
     from examples.procedural import make_capture
+
     from .dag import OutputLock
     out = Path(args.out)
     runs.claim_output_folder(out)
@@ -174,6 +181,8 @@ def parser() -> argparse.ArgumentParser:
                    "COLMAP, LLFF, NSVF)")
     runs.add_run_options(r)
     r.add_argument("--out", default=DEFAULT_OUT, help="output folder (cache, stage links, state)")
+    r.add_argument("--nproc", type=int, default=None, help="train on N processes, data-parallel over the ray "
+                   "batch (gloo on CPU, NCCL on CUDA; default: train.nproc, 1)")
     r.set_defaults(func=cmd_run)
 
     d = sub.add_parser("demo", help="render the embedded example capture and run the pipeline on it",
@@ -210,6 +219,19 @@ def parser() -> argparse.ArgumentParser:
     from .gc import add_parser as add_gc_parser
     add_bench_parser(sub)
     add_gc_parser(sub)
+    from .batch import cmd_batch
+    b = sub.add_parser("batch", help="run many scenes, each its own DAG, as Ray tasks (or one after another)",
+                       formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    b.add_argument("scenes", help="a SCENES.yaml (scenes: [{input, name, views, view_strategy, preset, set}], "
+                   "batch: {num_cpus, num_gpus, address}) or a folder with one scene folder per subfolder")
+    runs.add_run_options(b)
+    b.add_argument("--out", default="rtrf-batch", help="the batch's folder: OUT/<scene>, batch.json, batch.csv, "
+                   "index.html (on a cluster: shared storage every worker mounts at the same path)")
+    b.add_argument("--serial", action="store_true", help="run the scenes one after another in this process, without Ray")
+    b.add_argument("--num-cpus", type=float, default=None, help="CPUs per scene task (default: batch.num_cpus, 1)")
+    b.add_argument("--num-gpus", type=float, default=None, help="GPUs per scene task (default: batch.num_gpus, 0)")
+    b.add_argument("--address", default=None, help="the Ray cluster to join (default: RAY_ADDRESS, else a local instance)")
+    b.set_defaults(func=cmd_batch)
     p.add_argument("--debug", action="store_true", help="print the full traceback of an unexpected error")
     for verb in sub.choices.values():   # also accepted after the verb
         verb.add_argument("--debug", action="store_true", default=argparse.SUPPRESS, help=argparse.SUPPRESS)
@@ -220,6 +242,9 @@ def main(argv: list[str] | None = None) -> int:
     """Run one verb; every exception ends as a message and a non-zero exit (2: a problem with the
     input or configuration, 1: an unexpected error, its traceback in the run's log, 130: Ctrl-C)."""
     argv = sys.argv[1:] if argv is None else list(argv)
+    from rtrf import distributed
+    if distributed.under_torchrun() and int(os.environ["RANK"]) > 0:
+        return distributed.serve()   # torchrun's ranks 1..: train what rank 0 (the pipeline) sends
     args = parser().parse_args(argv)
     try:
         return args.func(args)
@@ -237,6 +262,8 @@ def main(argv: list[str] | None = None) -> int:
         out = getattr(args, "out", None)
         print("error: " + crash.describe(e, argv, Path(out) if out else None), file=sys.stderr)
         return 1
+    finally:
+        distributed.release()
 
 
 if __name__ == "__main__":
