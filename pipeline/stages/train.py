@@ -7,20 +7,18 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
-import torch
 from tqdm import tqdm
 
-from rtrf.encoding import resolution_for_voxels
 from rtrf.fields import FIELD_KINDS, FieldConfig
-from rtrf.model import SceneModel, save_model
+from rtrf.model import save_model
 from rtrf.trainer import DepthBank, RayBank, TrainConfig, Trainer, TrainingDiverged, previous_checkpoint
 
 from ..config import TrainStageConfig
 from ..errors import PipelineError
-from ..handoffs import Scene, TrainSummary, Views
-from .common import background_for, load_views, pick_device, set_threads
-from .frame import load_scene
+from ..handoffs import Scene, TrainSummary
 from .spec import Plan, StageSpec, image_entry
+from .train_ranks import train_on_ranks
+from .train_setup import setup_training
 
 
 TIME_KEYS = ("time_cells_init", "time_cells_final", "time_smoothness_weight")
@@ -43,11 +41,15 @@ class TrainParams:
 
     def key(self) -> dict:
         # "train" holds the settings as the trainer runs them, its seed included; a static field's
-        # key leaves out the time keys it never reads, so static runs keep the keys they had
+        # key leaves out the time keys it never reads, and one process leaves out nproc, so such runs
+        # keep the keys they had
         model = asdict(self.model)
         if not FIELD_KINDS[self.model.kind].dynamic:
             model = {k: v for k, v in model.items() if k not in TIME_KEYS}
-        return {"model": model, "train": dict(asdict(self.train), seed=self.seed), "seed": self.seed}
+        train = asdict(self.train)
+        nproc = train.pop("nproc")
+        key = {"model": model, "train": dict(train, seed=self.seed), "seed": self.seed}
+        return key if nproc == 1 else dict(key, nproc=nproc)
 
 
 def left_out(field_cfg: FieldConfig, background: str, scene: Scene, train_cfg: TrainConfig,
@@ -70,30 +72,6 @@ def left_out(field_cfg: FieldConfig, background: str, scene: Scene, train_cfg: T
     if not field_cfg.use_planes:
         out.append("plane features: off (coordinate MLP only)")
     return out
-
-
-def sparse_depth(frame_entry: Path, train_cams, train_index: list[int], aabb: np.ndarray) -> DepthBank | None:
-    """Rays of the training views through the sparse points they observed (frame's points.npy and
-    observations.npy, written for photos), or None for an input without them."""
-    points, observations = frame_entry / "points.npy", frame_entry / "observations.npy"
-    if not (points.exists() and observations.exists()):
-        return None
-    obs = np.load(observations)
-    position = np.full(max(max(train_index, default=0), int(obs[:, 0].max(initial=0))) + 1, -1)  # scene index -> view
-    position[train_index] = np.arange(len(train_index))
-    k = position[obs[:, 0]]
-    return DepthBank.from_points(train_cams, np.load(points), np.column_stack([k, obs[:, 1]])[k >= 0], aabb)
-
-
-def field_times(field_cfg: FieldConfig, scene: Scene, index: list[int]) -> np.ndarray | None:
-    """The field times in [-1, 1] of views `index` for a dynamic field, None for a static one; a
-    PipelineError for a dynamic field on a scene without times."""
-    if not FIELD_KINDS[field_cfg.kind].dynamic:
-        return None
-    if scene.times is None:
-        raise PipelineError(f"model.kind {field_cfg.kind!r} is a dynamic field, and this scene carries no times",
-                            "use a static preset (rtrf, the default) for a static scene")
-    return np.asarray([scene.times[i] for i in index], np.float32)
 
 
 def kept_for_time(field_cfg: FieldConfig, times: np.ndarray) -> str:
@@ -124,26 +102,10 @@ def _log_losses(trainer: Trainer, depth: DepthBank | None, train_cfg: TrainConfi
 
 def run_train(frame_entry: Path, views_entry: Path, image_dir: Path, out: Path, work: Path,
               params: TrainParams, log) -> dict:
-    tp = params.train
-    set_threads(tp.threads)
-    device = pick_device(tp.device)
-    scene, cams = load_scene(frame_entry)
-    views = Views.load(views_entry)
-    background = background_for(scene, tp.background)
-    random_bg = tp.random_background and background != "learned"
-    train_cams, images = load_views(scene, cams, image_dir, views.train_index, tp.max_side,
-                                    None if random_bg else background)
-    eval_index = views.heldout_index[:: max(1, len(views.heldout_index) // max(1, tp.eval_views))][: tp.eval_views]
-    eval_set = load_views(scene, cams, image_dir, eval_index, tp.eval_max_side or tp.max_side, background) if eval_index else None
-    field_cfg = params.model
-    train_times = field_times(field_cfg, scene, views.train_index)
-    train_cfg = tp.trainer_config(params.seed)
-    torch.manual_seed(params.seed)
-    aabb = torch.tensor(scene.aabb, dtype=torch.float32)
-    size = (aabb[1] - aabb[0]).tolist()
-    occ = [max(4, round(train_cfg.occupancy_resolution * s / max(size))) for s in size]
-    model = SceneModel(field_cfg, aabb, resolution_for_voxels(train_cfg.voxels_init, size), background, occ,
-                       train_cfg.step_ratio, train_cfg.max_samples)
+    su = setup_training(frame_entry, views_entry, image_dir, params)
+    field_cfg, train_cfg, model, depth, background = params.model, su.train_cfg, su.model, su.depth, su.background
+    train_cams, images, scene, device, random_bg = su.train_cams, su.images, su.scene, su.device, su.random_bg
+    train_times = su.train_times
     log_path = work / "train_log.jsonl"
     ckpt = work / "checkpoint.pt"
 
@@ -151,10 +113,8 @@ def run_train(frame_entry: Path, views_entry: Path, image_dir: Path, out: Path, 
         with open(log_path, "a") as f:
             f.write(json.dumps(rec) + "\n")
 
-    depth = None if train_times is not None else sparse_depth(frame_entry, train_cams, views.train_index,
-                                                              np.asarray(scene.aabb))
-    trainer = Trainer(model, train_cfg, RayBank.from_images(train_cams, images, train_times), eval_set, ckpt, append,
-                      device, depth, eval_times=field_times(field_cfg, scene, eval_index) if eval_set else None)
+    trainer = Trainer(model, train_cfg, RayBank.from_images(train_cams, images, train_times), su.eval_set, ckpt, append,
+                      device, depth, eval_times=su.eval_times)
     resume(trainer, ckpt, log_path, append, log)
     n_params = sum(p.numel() for p in model.parameters())
     log(f"{len(images)} views at {int(train_cams.width[0])}x{int(train_cams.height[0])}, {_budget_text(train_cfg)}, "
@@ -167,7 +127,7 @@ def run_train(frame_entry: Path, views_entry: Path, image_dir: Path, out: Path, 
     bar, progress = progress_bar(trainer)
     t0 = time.time()
     try:
-        trainer.train(progress)
+        train_on_ranks(trainer, frame_entry, views_entry, image_dir, params, log, progress)
     except TrainingDiverged as e:
         raise PipelineError(f"training diverged: {e}", "lower train.lr_grid / train.lr_net, or check the poses") from None
     finally:
