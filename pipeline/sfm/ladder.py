@@ -172,6 +172,14 @@ class _Run:
         stems = set(unconfirmed)
         doubted = [rec.image(i).name for i in rec.reg_image_ids() if Path(rec.image(i).name).stem in stems]
         doubted.sort(key=self.order.__getitem__)
+        if 2 * len(doubted) > rec.num_reg_images():
+            # The confirmed cameras are the minority: too narrow a reference to re-localise the rest
+            # against (they often see another part of the scene), so the model is kept as mapped and
+            # every camera it could not check is named.
+            self.warn([f"{len(doubted)} of {rec.num_reg_images()} cameras of attempt {kept} are confirmed by no other "
+                       f"attempt and too few are confirmed to re-localise them against; they are kept as mapped: "
+                       + ", ".join(self.label(n) for n in doubted)])
+            return
         feature_set = next(f for r, f, _ in LADDER if r == kept)
         t0 = time.perf_counter()
         done = relocalise(self.pycolmap, rec, self.work_dir / f"{feature_set}.db", doubted,
