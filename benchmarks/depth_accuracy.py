@@ -4,6 +4,7 @@
 (`rtrf.mesh.render_depth`: one point per pixel with opacity above 0.5, at its median
 depth), maps the points onto the true frame (`mesh_accuracy.to_true_frame`) and prints, per set,
 the number of opaque pixels and their distance to the true surface (fractions of the box diagonal)."""
+
 import json
 import sys
 from pathlib import Path
@@ -31,8 +32,12 @@ def main(run: Path, cap: Path) -> dict:
     for name, index in (("train", views.train_index), ("heldout", views.heldout_index[::4])):
         p = render_depth(model, cams, index).points()
         d = tree.query(to_true(to_capture(p)))[0] / diag
-        out[name] = {"opaque_pixels": len(p), "median": float(np.median(d)), "mean": float(d.mean()),
-                     "within_1_percent": float((d < 0.01).mean())}
+        out[name] = {
+            "opaque_pixels": len(p),
+            "median": float(np.median(d)),
+            "mean": float(d.mean()),
+            "within_1_percent": float((d < 0.01).mean()),
+        }
     return out
 
 

@@ -9,6 +9,7 @@ also the frame's up against the vertical method applied to the true cameras (wha
 costs) and the ground-truth world's -y axis against the true cameras' mean up (the model's own
 orientation, which comes from its cameras).
 """
+
 import sys
 from pathlib import Path
 
@@ -16,8 +17,8 @@ import cv2
 import numpy as np
 import pycolmap
 
-from pipeline.pose_eval import load_reference, umeyama
 from pipeline.handoffs import CamerasFile, Scene
+from pipeline.pose_eval import load_reference, umeyama
 
 DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "lund_door"
 
@@ -40,14 +41,14 @@ def vanishing_up(gt_names, gt) -> tuple[np.ndarray, np.ndarray]:
         keep = (np.degrees(np.arctan2(np.abs(dx), np.abs(dy))) < 20) & (length > 60)
         p1 = np.c_[camera.cam_from_img(lines[keep, :2].astype(np.float64)), np.ones(keep.sum())]
         p2 = np.c_[camera.cam_from_img(lines[keep, 2:].astype(np.float64)), np.ones(keep.sum())]
-        n = np.cross(p1, p2)                # each segment's plane normal through the camera centre
+        n = np.cross(p1, p2)  # each segment's plane normal through the camera centre
         n /= np.linalg.norm(n, axis=1, keepdims=True)
         w = wt = length[keep]
-        for _ in range(10):                 # the direction d with n . d = 0, reweighted
+        for _ in range(10):  # the direction d with n . d = 0, reweighted
             d = np.linalg.svd(n * wt[:, None])[2][-1]
             r = np.abs(n @ d)
             wt = np.where(r > 0.05, 0.0, w / np.maximum(r, 0.01))
-        d = -d if d[1] > 0 else d           # image up is -y
+        d = -d if d[1] > 0 else d  # image up is -y
         ups.append(gt.c2w[i, :3, :3] @ d)
     ups = np.array(ups)
     mean = ups.mean(0) / np.linalg.norm(ups.mean(0))
@@ -89,17 +90,23 @@ def main(out: Path) -> None:
     vp, spread = vanishing_up(gt_names, gt)
     normals = plane_normals()
     x_axes = gt.c2w[:, :3, 0]
-    vertical_gt = np.linalg.svd(x_axes)[2][-1]          # the vertical method on the true cameras
+    vertical_gt = np.linalg.svd(x_axes)[2][-1]  # the vertical method on the true cameras
     vertical_gt = vertical_gt if vertical_gt @ mean_cam > 0 else -vertical_gt
     print(f"vanishing-point vertical: per-image spread median {np.median(spread):.2f}, max {spread.max():.2f} deg")
-    print(f"the ground-truth world's -y axis is {np.degrees(np.arccos(np.clip(-mean_cam[1], -1, 1))):.3f} deg "
-          "from the true cameras' mean up (the model is oriented by its cameras, not by gravity)")
-    print(f"frame up: {np.degrees(np.arccos(np.clip(up @ vertical_gt, -1, 1))):.3f} deg from the vertical "
-          "method applied to the true cameras (the pose error's share)")
+    print(
+        f"the ground-truth world's -y axis is {np.degrees(np.arccos(np.clip(-mean_cam[1], -1, 1))):.3f} deg "
+        "from the true cameras' mean up (the model is oriented by its cameras, not by gravity)"
+    )
+    print(
+        f"frame up: {np.degrees(np.arccos(np.clip(up @ vertical_gt, -1, 1))):.3f} deg from the vertical "
+        "method applied to the true cameras (the pose error's share)"
+    )
     for label, u in (("frame up", up), ("mean camera up", mean_cam), ("vanishing point", vp)):
         off = ", ".join(f"{np.degrees(np.arcsin(abs(u @ n))):.2f}" for n in normals)
-        print(f"{label}: {np.degrees(np.arccos(np.clip(u @ vp, -1, 1))):.2f} deg from the vanishing-point "
-              f"vertical, out of the point planes by {off} deg")
+        print(
+            f"{label}: {np.degrees(np.arccos(np.clip(u @ vp, -1, 1))):.2f} deg from the vanishing-point "
+            f"vertical, out of the point planes by {off} deg"
+        )
 
 
 if __name__ == "__main__":

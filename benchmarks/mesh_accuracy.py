@@ -19,6 +19,7 @@ the Umeyama similarity of the camera centres. Prints:
   a photo sees the point, the share of the surface no training photo (and no photo at all) sees, and
   the whole-surface error if each unseen point got the texture's median colour, the best constant.
 """
+
 import json
 import sys
 from pathlib import Path
@@ -29,14 +30,15 @@ from PIL import Image
 from scipy.spatial import cKDTree
 
 from examples.procedural import cast_rays, texture_rgb
-from pipeline.pose_eval import umeyama
 from pipeline.handoffs import CamerasFile, Scene, Views
+from pipeline.pose_eval import umeyama
 from rtrf.cameras import load_cameras_json
-from rtrf.mesh import fscore, photo_colors as mesh_photo_colors
+from rtrf.mesh import fscore
+from rtrf.mesh import photo_colors as mesh_photo_colors
 
 N_SAMPLES = 100000
-N_NEAREST = 2_000_000     # true surface samples for the nearest true point of a vertex
-DISTANCE_BINS = [0, 0.0025, 0.005, 0.01, 0.02, 0.05, np.inf]   # fractions of the box diagonal
+N_NEAREST = 2_000_000  # true surface samples for the nearest true point of a vertex
+DISTANCE_BINS = [0, 0.0025, 0.005, 0.01, 0.02, 0.05, np.inf]  # fractions of the box diagonal
 
 
 def project(points: np.ndarray, cams, i: int, tolerance: float):
@@ -59,20 +61,22 @@ def visible(points: np.ndarray, cams, index: list[int], tolerance: float) -> np.
     return seen
 
 
-def photo_colors(points: np.ndarray, normals: np.ndarray, cams, index: list[int], images: list[Path],
-                 tolerance: float) -> tuple[np.ndarray, np.ndarray]:
+def photo_colors(
+    points: np.ndarray, normals: np.ndarray, cams, index: list[int], images: list[Path], tolerance: float
+) -> tuple[np.ndarray, np.ndarray]:
     """`rtrf.mesh.photo_colors` of points from the photos `images` of cameras `index`, with the true
     visibility (`project`) instead of a rendered depth: colours (N, 3) and (N,) bool where one photo
     sees the point."""
     rgb = [np.asarray(Image.open(path).convert("RGB"), np.float32) / 255.0 for path in images]
     sub = cams.subset(index)
-    sub = sub.resized(np.array([im.shape[1] for im in rgb]) / sub.width)     # cameras at the photos' size
+    sub = sub.resized(np.array([im.shape[1] for im in rgb]) / sub.width)  # cameras at the photos' size
     rgba = (np.concatenate([im, np.ones_like(im[..., :1])], -1) for im in rgb)
     return mesh_photo_colors(points, normals, sub, rgba, lambda k, p: project(p, sub, k, tolerance)[2])
 
 
-def colour_floor(cap: Path, truth: trimesh.Trimesh, diag: float, cams, names: list[str], train: list[str],
-                 n_samples: int = N_SAMPLES) -> dict:
+def colour_floor(
+    cap: Path, truth: trimesh.Trimesh, diag: float, cams, names: list[str], train: list[str], n_samples: int = N_SAMPLES
+) -> dict:
     """The whole-surface vertex-colour error of a perfect mesh coloured from the training photos
     `train` (names) of capture `cap`, whose true mesh, box diagonal, cameras and their names
     `to_true_frame` gives: see the module's `floor`."""
@@ -85,9 +89,13 @@ def colour_floor(cap: Path, truth: trimesh.Trimesh, diag: float, cams, names: li
     e = np.abs(c - tex).mean(1)
     seen_any = visible(points, cams, list(range(len(names))), 1e-3 * diag)
     constant = np.abs(tex - np.median(tex, 0)).mean(1)
-    return {"photo_at_seen": float(e[seen].mean()), "unseen_by_training": float(1 - seen.mean()),
-            "unseen_by_any_photo": float(1 - seen_any.mean()), "median_colour_error": float(constant.mean()),
-            "whole_surface": float(np.where(seen, e, constant).mean())}
+    return {
+        "photo_at_seen": float(e[seen].mean()),
+        "unseen_by_training": float(1 - seen.mean()),
+        "unseen_by_any_photo": float(1 - seen_any.mean()),
+        "median_colour_error": float(constant.mean()),
+        "whole_surface": float(np.where(seen, e, constant).mean()),
+    }
 
 
 def to_true_frame(run: Path, cap: Path):
@@ -138,16 +146,24 @@ def main(run: Path, cap: Path) -> dict:
     def err(c, truth_c, sel=slice(None)):
         return float(np.abs(c[sel] - truth_c[sel]).mean())
 
-    return {"fscore": f, "seen": {"fraction_of_truth": float(seen.mean()), "recall": recall_seen, "fscore": f_seen},
-            "diag": diag, "area_by_distance": dict(zip([f"<{b:g}" for b in DISTANCE_BINS[1:]], area.tolist())),
-            "mean_abs_color_error": err(field, at_vertex), "color_error_at_nearest_true_point": err(field, at_nearest),
-            "photo_bound": {"vertices_seen": float(photo_seen.mean()),
-                            "photo_at_vertex": err(photo, at_vertex, photo_seen),
-                            "photo_at_nearest": err(photo, at_nearest, photo_seen),
-                            "field_at_vertex": err(field, at_vertex, photo_seen),
-                            "field_at_nearest": err(field, at_nearest, photo_seen)},
-            "floor": colour_floor(cap, truth, diag, true_cams, true_names, train),
-            "vertices": len(v), "inside_fraction": float(inside.mean())}
+    return {
+        "fscore": f,
+        "seen": {"fraction_of_truth": float(seen.mean()), "recall": recall_seen, "fscore": f_seen},
+        "diag": diag,
+        "area_by_distance": dict(zip([f"<{b:g}" for b in DISTANCE_BINS[1:]], area.tolist())),
+        "mean_abs_color_error": err(field, at_vertex),
+        "color_error_at_nearest_true_point": err(field, at_nearest),
+        "photo_bound": {
+            "vertices_seen": float(photo_seen.mean()),
+            "photo_at_vertex": err(photo, at_vertex, photo_seen),
+            "photo_at_nearest": err(photo, at_nearest, photo_seen),
+            "field_at_vertex": err(field, at_vertex, photo_seen),
+            "field_at_nearest": err(field, at_nearest, photo_seen),
+        },
+        "floor": colour_floor(cap, truth, diag, true_cams, true_names, train),
+        "vertices": len(v),
+        "inside_fraction": float(inside.mean()),
+    }
 
 
 if __name__ == "__main__":

@@ -6,6 +6,7 @@ should be near the best of these. Alpha is the opacity of one grid step (the cel
 `mesh.fill_radius`, the cameras' space kept open, what the training views see from their rendered
 depth); the meshes are not coloured.
 """
+
 import sys
 from pathlib import Path
 
@@ -18,8 +19,18 @@ from pipeline.config import MeshConfig
 from pipeline.handoffs import Views
 from pipeline.stages.common import load_trained
 from pipeline.stages.frame import load_scene
-from rtrf.mesh import (CALIBRATION_RESOLUTION, PHOTO_DEPTH_TOLERANCE, density_grid, density_to_alpha_, fscore,
-                       grid_predicate, grid_spacing, level_surface, occupied_density, render_depth)
+from rtrf.mesh import (
+    CALIBRATION_RESOLUTION,
+    PHOTO_DEPTH_TOLERANCE,
+    density_grid,
+    density_to_alpha_,
+    fscore,
+    grid_predicate,
+    grid_spacing,
+    level_surface,
+    occupied_density,
+    render_depth,
+)
 
 
 def main(run: Path, cap: Path, res: int, levels: list[float]) -> None:
@@ -33,13 +44,20 @@ def main(run: Path, cap: Path, res: int, levels: list[float]) -> None:
     cameras = load_scene(run / "frame")[1]
     views = render_depth(model, cameras, Views.load(run / "views").train_index)
     tolerance = PHOTO_DEPTH_TOLERANCE * float(spacing.max())
-    seen = grid_predicate(lambda p: views.checkable(p, tolerance), box[0], spacing, alpha.shape,
-                          stride=max(1, res // CALIBRATION_RESOLUTION))
+    seen = grid_predicate(
+        lambda p: views.checkable(p, tolerance),
+        box[0],
+        spacing,
+        alpha.shape,
+        stride=max(1, res // CALIBRATION_RESOLUTION),
+    )
     for level in levels:
         mesh = level_surface(alpha, level, box[0], spacing, fill_radius=fill, free_points=cameras.centers, seen=seen)
         f = fscore(trimesh.Trimesh(to_true(to_capture(mesh.vertices)), mesh.faces, process=False), truth, 0.01 * diag)
-        print(f"alpha {level:g}: {len(mesh.faces):,} faces, precision {f['precision']:.3f}, "
-              f"recall {f['recall']:.3f}, F-score {f['fscore']:.3f}")
+        print(
+            f"alpha {level:g}: {len(mesh.faces):,} faces, precision {f['precision']:.3f}, "
+            f"recall {f['recall']:.3f}, F-score {f['fscore']:.3f}"
+        )
 
 
 if __name__ == "__main__":

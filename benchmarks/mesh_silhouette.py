@@ -5,6 +5,7 @@ mean intersection over union of the mask (alpha > 1/2) and the mesh's silhouette
 samples projected, gaps closed by two dilations), the share of the silhouette outside the mask
 (surface where there is none) and of the mask outside the silhouette (surface missing).
 """
+
 import sys
 from pathlib import Path
 
@@ -34,8 +35,12 @@ def silhouette_scores(dataset: Path, mesh_path: Path) -> dict:
         iou.append((sil & mask).sum() / (sil | mask).sum())
         outside.append((sil & ~mask).sum() / sil.sum())
         missed.append((mask & ~sil).sum() / mask.sum())
-    return {"views": len(test), "iou": float(np.mean(iou)), "outside_mask": float(np.mean(outside)),
-            "mask_missed": float(np.mean(missed))}
+    return {
+        "views": len(test),
+        "iou": float(np.mean(iou)),
+        "outside_mask": float(np.mean(outside)),
+        "mask_missed": float(np.mean(missed)),
+    }
 
 
 if __name__ == "__main__":

@@ -3,6 +3,7 @@
 Renders camera 0 of RUN (scene order) at longest side SIDE with early ray termination
 (`SceneModel.render_camera`) and densely (`render_rays` in chunks), and prints both times, their
 largest colour difference and the samples evaluated per ray."""
+
 import sys
 import time
 from pathlib import Path
@@ -24,14 +25,20 @@ def main(run: Path, side: int) -> None:
     rays = Rays.make(*cam.rays(0))
     with torch.no_grad():
         t0 = time.perf_counter()
-        dense = torch.cat([render_rays(model.field, model.background, rays[i:i + 8192], model.sampler).rgb
-                           for i in range(0, len(rays), 8192)])
+        dense = torch.cat(
+            [
+                render_rays(model.field, model.background, rays[i : i + 8192], model.sampler).rgb
+                for i in range(0, len(rays), 8192)
+            ]
+        )
         t1 = time.perf_counter()
         marching = model.render_camera(cam, 0)["rgb"].reshape(-1, 3)
         t2 = time.perf_counter()
     diff = (dense.clamp(0, 1) - torch.from_numpy(marching)).abs().max()
-    print(f"{int(cam.width[0])}x{int(cam.height[0])}: dense {t1 - t0:.2f} s, early termination {t2 - t1:.2f} s, "
-          f"max colour difference {float(diff):.4f}")
+    print(
+        f"{int(cam.width[0])}x{int(cam.height[0])}: dense {t1 - t0:.2f} s, early termination {t2 - t1:.2f} s, "
+        f"max colour difference {float(diff):.4f}"
+    )
 
 
 if __name__ == "__main__":

@@ -14,6 +14,7 @@ tests/test_report_browser.py loads this file for `check_report`, so the test and
 check the same things. Chromium: `apt-get install chromium` (Debian) or any of `CHROMIUM_NAMES`
 on PATH.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -86,11 +87,23 @@ def find_chromium() -> str | None:
 
 
 def _flags(profile: Path) -> list[str]:
-    return ["--headless=new", "--no-sandbox", "--disable-gpu", "--hide-scrollbars", "--mute-audio",
-            "--force-device-scale-factor=1", f"--user-data-dir={profile}", "--no-first-run",
-            "--no-default-browser-check", "--disable-extensions", "--disable-sync",
-            "--disable-background-networking", "--disable-component-update",
-            "--host-resolver-rules=MAP * ~NOTFOUND, EXCLUDE localhost", "--proxy-server=127.0.0.1:9"]
+    return [
+        "--headless=new",
+        "--no-sandbox",
+        "--disable-gpu",
+        "--hide-scrollbars",
+        "--mute-audio",
+        "--force-device-scale-factor=1",
+        f"--user-data-dir={profile}",
+        "--no-first-run",
+        "--no-default-browser-check",
+        "--disable-extensions",
+        "--disable-sync",
+        "--disable-background-networking",
+        "--disable-component-update",
+        "--host-resolver-rules=MAP * ~NOTFOUND, EXCLUDE localhost",
+        "--proxy-server=127.0.0.1:9",
+    ]
 
 
 def _chromium(binary: str, profile: Path, args: list[str], timeout: float) -> subprocess.CompletedProcess:
@@ -107,7 +120,7 @@ class _Dom(HTMLParser):
         super().__init__(convert_charrefs=True)
         self.sections: list[str] = []
         self.headings: list[str] = []
-        self.sources: list[tuple[str, str]] = []   # (tag, src or "")
+        self.sources: list[tuple[str, str]] = []  # (tag, src or "")
         self.refs: list[tuple[str, str, str]] = []  # (tag, attribute, value) for href/src/poster/srcset
         self.probe = ""
         self._text: list[str] | None = None
@@ -145,32 +158,40 @@ class _Dom(HTMLParser):
 class ReportCheck:
     """What Chromium made of a report page; `problems` lists every failed check (empty: all passed)."""
 
-    sections: list[str] = field(default_factory=list)        # <section id>s in page order
-    headings: list[str] = field(default_factory=list)        # h1 and h2 texts in page order
+    sections: list[str] = field(default_factory=list)  # <section id>s in page order
+    headings: list[str] = field(default_factory=list)  # h1 and h2 texts in page order
     sources: list[tuple[str, str]] = field(default_factory=list)  # (tag, src) of each <img>/<video>
-    images: list[dict] = field(default_factory=list)         # the probe's view of each <img>
-    videos: list[dict] = field(default_factory=list)         # ... and of each <video>
-    resources: list[str] = field(default_factory=list)       # what the page fetched
-    height: int = 0                                          # page height, CSS pixels
+    images: list[dict] = field(default_factory=list)  # the probe's view of each <img>
+    videos: list[dict] = field(default_factory=list)  # ... and of each <video>
+    resources: list[str] = field(default_factory=list)  # what the page fetched
+    height: int = 0  # page height, CSS pixels
     screenshot: Path | None = None
     screenshot_size: tuple[int, int] = (0, 0)
     screenshot_colours: int = 0
-    blank_regions: list[str] = field(default_factory=list)   # images/videos whose screenshot region is one colour
+    blank_regions: list[str] = field(default_factory=list)  # images/videos whose screenshot region is one colour
     problems: list[str] = field(default_factory=list)
 
     def summary(self) -> str:
-        lines = [f"sections ({len(self.sections)}): {', '.join(self.sections)}",
-                 f"headings: {' | '.join(self.headings)}",
-                 f"images: {len(self.images)}, decoded: {sum(1 for i in self.images if i['natural'][0] > 0)}"]
-        for (tag, src), im in zip([s for s in self.sources if s[0] == "img"], self.images):
-            lines.append(f"  img '{im['alt']}': {src[:22]}... {len(src) / 1e3:.0f} kB, "
-                         f"natural {im['natural'][0]}x{im['natural'][1]}, at y={im['rect'][1]:.0f}")
-        for (tag, src), v in zip([s for s in self.sources if s[0] == "video"], self.videos):
-            lines.append(f"  video: {src[:22]}... {len(src) / 1e3:.0f} kB, {v['size'][0]}x{v['size'][1]}, "
-                         f"{v['duration']} s, ready state {v['ready_state']}, error {v['error']}")
+        lines = [
+            f"sections ({len(self.sections)}): {', '.join(self.sections)}",
+            f"headings: {' | '.join(self.headings)}",
+            f"images: {len(self.images)}, decoded: {sum(1 for i in self.images if i['natural'][0] > 0)}",
+        ]
+        for (_, src), im in zip([s for s in self.sources if s[0] == "img"], self.images):
+            lines.append(
+                f"  img '{im['alt']}': {src[:22]}... {len(src) / 1e3:.0f} kB, "
+                f"natural {im['natural'][0]}x{im['natural'][1]}, at y={im['rect'][1]:.0f}"
+            )
+        for (_, src), v in zip([s for s in self.sources if s[0] == "video"], self.videos):
+            lines.append(
+                f"  video: {src[:22]}... {len(src) / 1e3:.0f} kB, {v['size'][0]}x{v['size'][1]}, "
+                f"{v['duration']} s, ready state {v['ready_state']}, error {v['error']}"
+            )
         lines.append(f"resources fetched: {self.resources or 'none'}")
-        lines.append(f"page height {self.height} px; screenshot {self.screenshot_size[0]}x{self.screenshot_size[1]}, "
-                     f"{self.screenshot_colours} colours")
+        lines.append(
+            f"page height {self.height} px; screenshot {self.screenshot_size[0]}x{self.screenshot_size[1]}, "
+            f"{self.screenshot_colours} colours"
+        )
         lines.append("problems: " + ("none" if not self.problems else "\n  " + "\n  ".join(self.problems)))
         return "\n".join(lines)
 
@@ -193,8 +214,13 @@ def _image_stats(png: Path, rects: dict[str, list[float]]) -> tuple[tuple[int, i
     return rgb.size, colours, blank
 
 
-def check_report(report: Path, screenshot: Path | None = None, chromium: str | None = None,
-                 budget_ms: int = 10000, timeout: float = 180) -> ReportCheck:
+def check_report(
+    report: Path,
+    screenshot: Path | None = None,
+    chromium: str | None = None,
+    budget_ms: int = 10000,
+    timeout: float = 180,
+) -> ReportCheck:
     """Open `report` in headless Chromium; see the module docstring. `screenshot`: where to write
     the full-page PNG (None: a temporary file, checked and removed)."""
     binary = chromium or find_chromium()
@@ -207,14 +233,23 @@ def check_report(report: Path, screenshot: Path | None = None, chromium: str | N
         tmp = Path(tmp)
         probed = tmp / "page" / "probed.html"
         probed.parent.mkdir()
-        probed.write_text(page.replace("</body>", PROBE + "</body>") if "</body>" in page else page + PROBE,
-                          encoding="utf-8")
+        probed.write_text(
+            page.replace("</body>", PROBE + "</body>") if "</body>" in page else page + PROBE, encoding="utf-8"
+        )
         plain = tmp / "page" / report.name
         plain.write_text(page, encoding="utf-8")
 
-        dump = _chromium(binary, tmp / "profile", [f"--window-size={WIDTH},{DUMP_HEIGHT}",
-                                                   f"--virtual-time-budget={budget_ms}", "--dump-dom",
-                                                   probed.as_uri()], timeout)
+        dump = _chromium(
+            binary,
+            tmp / "profile",
+            [
+                f"--window-size={WIDTH},{DUMP_HEIGHT}",
+                f"--virtual-time-budget={budget_ms}",
+                "--dump-dom",
+                probed.as_uri(),
+            ],
+            timeout,
+        )
         dom = _Dom()
         dom.feed(dump.stdout)
         res.sections, res.headings, res.sources = dom.sections, dom.headings, dom.sources
@@ -247,9 +282,17 @@ def check_report(report: Path, screenshot: Path | None = None, chromium: str | N
         out = Path(screenshot) if screenshot else tmp / "screenshot.png"
         out.parent.mkdir(parents=True, exist_ok=True)
         height = min(MAX_HEIGHT, res.height + 16) if res.height else FALLBACK_HEIGHT
-        shot = _chromium(binary, tmp / "profile", [f"--window-size={WIDTH},{height}",
-                                                   f"--virtual-time-budget={budget_ms}",
-                                                   f"--screenshot={out}", plain.as_uri()], timeout)
+        shot = _chromium(
+            binary,
+            tmp / "profile",
+            [
+                f"--window-size={WIDTH},{height}",
+                f"--virtual-time-budget={budget_ms}",
+                f"--screenshot={out}",
+                plain.as_uri(),
+            ],
+            timeout,
+        )
         if not out.is_file():
             res.problems.append(f"no screenshot written (exit {shot.returncode}): {shot.stderr.strip()[-500:]}")
             return res

@@ -7,6 +7,7 @@ log's held-out PSNR (train.eval_views views at train.eval_max_side, against the 
 log evaluations excluded), the star the final evaluation of evaluate/metrics.json at the end of
 training. Prints each run's points as CSV lines (label, seconds, PSNR) for BENCHMARKS.md.
 """
+
 import json
 import sys
 from pathlib import Path
@@ -32,9 +33,17 @@ def main(out: Path, runs: list[tuple[str, Path]]) -> None:
         metrics = Metrics.load(_file(run, "evaluate", Metrics.FILE))
         train = TrainSummary.load(_file(run, "train", TrainSummary.FILE))
         psnr = metrics.mean["psnr"]
-        line, = ax.plot(*zip(*pts), "-o", ms=4, label=f"{label}: log subset")
-        ax.plot([train.train_seconds], [psnr], "*", ms=14, color=line.get_color(),
-                mec="black", mew=0.6, label=f"{label}: {metrics.n_views} test views, {psnr:.2f} dB")
+        (line,) = ax.plot(*zip(*pts), "-o", ms=4, label=f"{label}: log subset")
+        ax.plot(
+            [train.train_seconds],
+            [psnr],
+            "*",
+            ms=14,
+            color=line.get_color(),
+            mec="black",
+            mew=0.6,
+            label=f"{label}: {metrics.n_views} test views, {psnr:.2f} dB",
+        )
         for s, p in pts:
             print(f"{label},{s:.0f},{p:.2f}")
         print(f"{label},final {train.train_seconds:.0f},{psnr:.2f}")

@@ -15,6 +15,7 @@ camera in turn, turns it MISPLACE_DEG about the vertical through the points' med
 registered camera would be), re-localises it (`pipeline.sfm.relocalise`) and prints its error
 against the truth before and after, and the worst camera's error after.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -41,8 +42,11 @@ ORBITS = {
     "320x240-s2-300": (320, 240, 2, 300.0),
     "400x300-s6-270": (400, 300, 6, 270.0),
     "480x360-s1-324": (480, 360, 1, 324.0),
-    **{f"{w}x{h}-s{seed}-360": (w, h, seed, 360.0) for w, h in ((320, 240), (400, 300), (480, 360), (640, 480))
-       for seed in range(8, 14)},
+    **{
+        f"{w}x{h}-s{seed}-360": (w, h, seed, 360.0)
+        for w, h in ((320, 240), (400, 300), (480, 360), (640, 480))
+        for seed in range(8, 14)
+    },
 }
 N_VIEWS = 10
 MISPLACE_DEG = 15.0
@@ -74,17 +78,28 @@ def run_orbit(out: Path, key: str) -> dict:
     t0 = time.perf_counter()
     row: dict = {"orbit": key, "of": len(names)}
     try:
-        result = run_sfm(images, names, out / "work" / key, out / "undistorted" / key,
-                         PosesConfig(matcher="exhaustive"), log=lines.append, seed=0)
+        result = run_sfm(
+            images,
+            names,
+            out / "work" / key,
+            out / "undistorted" / key,
+            PosesConfig(matcher="exhaustive"),
+            log=lines.append,
+            seed=0,
+        )
     except Exception as e:  # a failed orbit is a row of the table, not the end of the sweep
         row.update(registered=0, error=f"{type(e).__name__}: {e}")
     else:
         errors = per_camera_errors(result.names, result.cameras, true_names, true_cams)
-        row.update(registered=len(result.names), rung=result.rung,
-                   max_rotation_deg=max(r for r, _ in errors.values()),
-                   max_position_frac=max(p for _, p in errors.values()),
-                   cameras={k: [round(r, 3), round(p, 4)] for k, (r, p) in errors.items()},
-                   unregistered=result.unregistered, warnings=result.warnings)
+        row.update(
+            registered=len(result.names),
+            rung=result.rung,
+            max_rotation_deg=max(r for r, _ in errors.values()),
+            max_position_frac=max(p for _, p in errors.values()),
+            cameras={k: [round(r, 3), round(p, 4)] for k, (r, p) in errors.items()},
+            unregistered=result.unregistered,
+            warnings=result.warnings,
+        )
     row["seconds"] = round(time.perf_counter() - t0, 1)
     row["log"] = lines
     return row
@@ -93,9 +108,11 @@ def run_orbit(out: Path, key: str) -> dict:
 def table(rows: list[dict]) -> str:
     """Markdown: one line per orbit with the registered count, the worst kept camera's rotation and
     position errors, the kept attempt and what re-localisation did."""
-    out = ["| orbit (WxH-seed-arc) | registered | max rotation error (deg) | max position error (% of extent) "
-           "| kept attempt | re-localised | left out | within target |",
-           "|---|---|---|---|---|---|---|---|"]
+    out = [
+        "| orbit (WxH-seed-arc) | registered | max rotation error (deg) | max position error (% of extent) "
+        "| kept attempt | re-localised | left out | within target |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
     for r in {r["orbit"]: r for r in rows}.values():
         if "error" in r:
             out.append(f"| {r['orbit']} | 0/{r['of']} | - | - | failed: {r['error'][:80]} | - | - | no |")
@@ -103,9 +120,11 @@ def table(rows: list[dict]) -> str:
         relocal = [ln.split(":")[1].strip() for ln in r["log"] if "no other attempt confirmed its pose" in ln]
         left = [n for n, why in r["unregistered"].items() if why.startswith("left out")]
         good = r["registered"] >= r["of"] - 1 and r["max_rotation_deg"] <= 2.0
-        out.append(f"| {r['orbit']} | {r['registered']}/{r['of']} | {r['max_rotation_deg']:.2f} | "
-                   f"{100 * r['max_position_frac']:.2f} | {r['rung']} | {', '.join(relocal) or '-'} | "
-                   f"{', '.join(left) or '-'} | {'yes' if good else 'no'} |")
+        out.append(
+            f"| {r['orbit']} | {r['registered']}/{r['of']} | {r['max_rotation_deg']:.2f} | "
+            f"{100 * r['max_position_frac']:.2f} | {r['rung']} | {', '.join(relocal) or '-'} | "
+            f"{', '.join(left) or '-'} | {'yes' if good else 'no'} |"
+        )
     return "\n".join(out)
 
 
@@ -133,12 +152,20 @@ def misplace(out: Path, row: dict) -> list[tuple]:
         w2c[:3] = image.cam_from_world().matrix()
         wrong = np.linalg.inv(shift @ turn @ np.linalg.inv(shift) @ np.linalg.inv(w2c))
         rec.frame(image.frame_id).set_cam_from_world(
-            image.camera_id, pycolmap.Rigid3d(pycolmap.Rotation3d(wrong[:3, :3]), wrong[:3, 3]))
+            image.camera_id, pycolmap.Rigid3d(pycolmap.Rotation3d(wrong[:3, :3]), wrong[:3, 3])
+        )
         before = per_camera_errors(*cameras_from_reconstruction(rec), true_names, true_cams)[name][0]
         done = relocalise(pycolmap, rec, out / "work" / key / f"{feature_set}.db", [image.name], 2.0, seed=0)
         after = per_camera_errors(*cameras_from_reconstruction(rec), true_names, true_cams)
-        found.append((name, round(before, 2), round(after[name][0], 2) if name in after else None,
-                      round(max(r for r, _ in after.values()), 2), "kept" if done.kept else done.left_out[image.name]))
+        found.append(
+            (
+                name,
+                round(before, 2),
+                round(after[name][0], 2) if name in after else None,
+                round(max(r for r, _ in after.values()), 2),
+                "kept" if done.kept else done.left_out[image.name],
+            )
+        )
     return found
 
 
@@ -151,8 +178,9 @@ def main() -> None:
     args = parser.parse_args()
     if args.misplace:
         import pycolmap
+
         pycolmap.logging.minloglevel = 2
-        for row in [json.loads(line) for line in open(args.out / "results.jsonl")][:args.misplace]:
+        for row in [json.loads(line) for line in open(args.out / "results.jsonl")][: args.misplace]:
             print(json.dumps({"orbit": row["orbit"], "cameras": misplace(args.out, row)}), flush=True)
         return
     if args.table:

@@ -5,6 +5,7 @@ runs `rtrf-pipeline run ... --outputs frame` in a temporary folder, and prints t
 count, the kept attempt, the rotation and position errors against the ground truth, and the angle
 between the frame's up vector (mapped into the true frame by the camera-centre similarity) and +z.
 """
+
 import json
 import sys
 import tempfile
@@ -15,8 +16,8 @@ import numpy as np
 
 from examples.procedural import make_capture
 from pipeline.cli import main
-from pipeline.pose_eval import compare_poses, umeyama
 from pipeline.handoffs import CamerasFile, Poses, Scene
+from pipeline.pose_eval import compare_poses, umeyama
 from rtrf.cameras import load_cameras_json
 
 
@@ -38,10 +39,18 @@ def run(width: int, height: int, seed: int, n_views: int = 10) -> dict:
     _, rot, _ = umeyama(cams.centers, true_cams.centers[[true_names.index(Path(n).stem) for n in names]])
     up_true = rot @ up / np.linalg.norm(up)
     kept = next(a for a in poses.attempts if a["name"] == poses.rung)
-    return {"code": code, "registered": len(names), "of": n_views, "kept": poses.rung,
-            "unconfirmed": kept.get("unconfirmed", []), "rotation_median_deg": err.rotation_median_deg,
-            "rotation_max_deg": err.rotation_max_deg, "position_median_pct": 100 * err.position_median_frac,
-            "up_error_deg": float(np.degrees(np.arccos(np.clip(up_true[2], -1, 1)))), "seconds": seconds}
+    return {
+        "code": code,
+        "registered": len(names),
+        "of": n_views,
+        "kept": poses.rung,
+        "unconfirmed": kept.get("unconfirmed", []),
+        "rotation_median_deg": err.rotation_median_deg,
+        "rotation_max_deg": err.rotation_max_deg,
+        "position_median_pct": 100 * err.position_median_frac,
+        "up_error_deg": float(np.degrees(np.arccos(np.clip(up_true[2], -1, 1)))),
+        "seconds": seconds,
+    }
 
 
 if __name__ == "__main__":

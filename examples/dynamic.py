@@ -29,6 +29,7 @@ colour at both (`static_mask`).
 
     python -m examples.dynamic OUT --train 50 --test 20 --width 200 --height 200
 """
+
 from __future__ import annotations
 
 import argparse
@@ -129,8 +130,10 @@ def pillar_rgb(time: float) -> np.ndarray:
 
 def _dome_rgb(x, y, z):
     """Smooth colour of the dome: gradients of wavelength above twice its radius."""
-    return np.stack([0.55 + 0.35 * np.cos(2.2 * x + 0.4), 0.5 + 0.3 * np.sin(2.6 * y - 0.3),
-                     0.45 + 0.4 * np.cos(3.0 * (z - _TOP))], axis=1)
+    return np.stack(
+        [0.55 + 0.35 * np.cos(2.2 * x + 0.4), 0.5 + 0.3 * np.sin(2.6 * y - 0.3), 0.45 + 0.4 * np.cos(3.0 * (z - _TOP))],
+        axis=1,
+    )
 
 
 def _turntable_rgb(x, y, time):
@@ -176,9 +179,9 @@ def _trace(origins: np.ndarray, dirs: np.ndarray, time: float, colour: bool = Tr
     t, part = np.full(len(d), np.inf), np.full(len(d), MISS)
     rgb = np.zeros((len(d), 3)) if colour else None
     for s in range(0, len(d), _CHUNK):
-        dc = [np.ascontiguousarray(d[s:s + _CHUNK, k]) for k in range(3)]
-        oc = [np.ascontiguousarray(o[s:s + _CHUNK, k]) for k in range(3)]
-        tc, pc = t[s:s + _CHUNK], part[s:s + _CHUNK]
+        dc = [np.ascontiguousarray(d[s : s + _CHUNK, k]) for k in range(3)]
+        oc = [np.ascontiguousarray(o[s : s + _CHUNK, k]) for k in range(3)]
+        tc, pc = t[s : s + _CHUNK], part[s : s + _CHUNK]
         for pid, prim in enumerate(parts):
             if prim is None:
                 continue
@@ -262,8 +265,13 @@ def render_view(cameras: Cameras, i: int, time: float, supersample: int = 2) -> 
         fg = np.where(alpha[..., None] > 0, fg_sum / alpha[..., None], 0.0)
         depth = np.where(alpha >= 0.5, depth_sum / alpha, np.inf)
     rgb_white = fg * alpha[..., None] + (1.0 - alpha[..., None])
-    return TimedView(rgb=rgb_white.astype(np.float32), alpha=alpha.astype(np.float32),
-                     fg=fg.astype(np.float32), depth=depth.astype(np.float32), time=time)
+    return TimedView(
+        rgb=rgb_white.astype(np.float32),
+        alpha=alpha.astype(np.float32),
+        fg=fg.astype(np.float32),
+        depth=depth.astype(np.float32),
+        time=time,
+    )
 
 
 def static_mask(cameras: Cameras, i: int, time_a: float, time_b: float, supersample: int = 2) -> np.ndarray:
@@ -316,14 +324,15 @@ def hemisphere_cameras(n_views: int, width: int, height: int, seed: int = 0) -> 
     az = 2 * np.pi * ((u0 + k * _R2) % 1.0)
     lo, hi = (math.sin(math.radians(e)) for e in ELEVATION_DEG)
     sin_el = lo + (hi - lo) * ((v0 + k * _R2 * _R2) % 1.0)
-    cos_el = np.sqrt(1.0 - sin_el ** 2)
+    cos_el = np.sqrt(1.0 - sin_el**2)
     centres = CAMERA_RADIUS * np.stack([cos_el * np.cos(az), cos_el * np.sin(az), sin_el], axis=1)
     f = FOCAL * min(width, height)
     return Cameras(_look_at(centres, np.zeros(3)), f, f, width / 2.0, height / 2.0, width, height)
 
 
-def capture_frames(n_train: int = 50, n_test: int = 20, n_val: int = 5, width: int = 200, height: int = 200,
-                   seed: int = 0) -> tuple[Cameras, np.ndarray, list[str]]:
+def capture_frames(
+    n_train: int = 50, n_test: int = 20, n_val: int = 5, width: int = 200, height: int = 200, seed: int = 0
+) -> tuple[Cameras, np.ndarray, list[str]]:
     """Every frame of a capture in file order (train, val, test): its camera (each frame its own
     place on the hemisphere), its time in [0, 1] (frame_times) and its split."""
     times = frame_times(n_train, n_test, n_val)
@@ -338,32 +347,65 @@ def capture_frames(n_train: int = 50, n_test: int = 20, n_val: int = 5, width: i
 def scene_description() -> dict:
     """The scene as JSON-ready data: bounds, the parts with their shapes, motion and colours."""
     return {
-        "name": SCENE_NAME, "up": [0.0, 0.0, 1.0], "bounds": SCENE_BOUNDS.tolist(), "time_range": [0.0, 1.0],
+        "name": SCENE_NAME,
+        "up": [0.0, 0.0, 1.0],
+        "bounds": SCENE_BOUNDS.tolist(),
+        "time_range": [0.0, 1.0],
         "static_parts": [PART_NAMES[p] for p in STATIC_PARTS],
         "parts": {
-            "slab": {"shape": "box", "center": list(_SLAB.center), "half_size": list(_SLAB.half),
-                     "colour": "solid texture (examples.procedural.texture_rgb)", "changes": "nothing"},
-            "dome": {"shape": "half ball above z = center z", "center": list(_DOME_CENTER),
-                     "radius": _DOME_RADIUS, "colour": "smooth gradient", "changes": "nothing"},
-            "pillar": {"shape": "box", "center": list(_PILLAR.center), "half_size": list(_PILLAR.half),
-                       "colour": "0.5 + 0.4 cos(2 pi (t - c / 3)) for channel c, darker at the foot",
-                       "changes": "colour only"},
-            "turntable": {"shape": "cylinder", "center_xy": list(_TURNTABLE.center_xy),
-                          "radius": _TURNTABLE.radius, "z": [_TURNTABLE.z0, _TURNTABLE.z1],
-                          "colour": f"{TURNTABLE_STRIPES} angular stripes, light and dark",
-                          "changes": f"stripes turn {TURNTABLE_TURNS} revolutions about z over [0, 1]"},
-            "body": {"shape": "ball", "radius": BODY_RADIUS, "path_center": list(_BODY_PATH_CENTER),
-                     "path_radius": _BODY_PATH_RADIUS, "colour": "0.4 solid texture moving with it + 0.6 orange",
-                     "changes": f"circles its path {BODY_TURNS} times over [0, 1], counter-clockwise from +x"},
-            "popper": {"shape": "box", "center": list(_POPPER.center), "half_size": list(_POPPER.half),
-                       "yaw_deg": 45.0, "colour": "solid texture", "present": list(POP_TIMES),
-                       "changes": "present for present[0] <= t < present[1] only"},
+            "slab": {
+                "shape": "box",
+                "center": list(_SLAB.center),
+                "half_size": list(_SLAB.half),
+                "colour": "solid texture (examples.procedural.texture_rgb)",
+                "changes": "nothing",
+            },
+            "dome": {
+                "shape": "half ball above z = center z",
+                "center": list(_DOME_CENTER),
+                "radius": _DOME_RADIUS,
+                "colour": "smooth gradient",
+                "changes": "nothing",
+            },
+            "pillar": {
+                "shape": "box",
+                "center": list(_PILLAR.center),
+                "half_size": list(_PILLAR.half),
+                "colour": "0.5 + 0.4 cos(2 pi (t - c / 3)) for channel c, darker at the foot",
+                "changes": "colour only",
+            },
+            "turntable": {
+                "shape": "cylinder",
+                "center_xy": list(_TURNTABLE.center_xy),
+                "radius": _TURNTABLE.radius,
+                "z": [_TURNTABLE.z0, _TURNTABLE.z1],
+                "colour": f"{TURNTABLE_STRIPES} angular stripes, light and dark",
+                "changes": f"stripes turn {TURNTABLE_TURNS} revolutions about z over [0, 1]",
+            },
+            "body": {
+                "shape": "ball",
+                "radius": BODY_RADIUS,
+                "path_center": list(_BODY_PATH_CENTER),
+                "path_radius": _BODY_PATH_RADIUS,
+                "colour": "0.4 solid texture moving with it + 0.6 orange",
+                "changes": f"circles its path {BODY_TURNS} times over [0, 1], counter-clockwise from +x",
+            },
+            "popper": {
+                "shape": "box",
+                "center": list(_POPPER.center),
+                "half_size": list(_POPPER.half),
+                "yaw_deg": 45.0,
+                "colour": "solid texture",
+                "present": list(POP_TIMES),
+                "changes": "present for present[0] <= t < present[1] only",
+            },
         },
     }
 
 
-def _write_split(out_dir: Path, split: str, cameras: Cameras, idx: list[int], times: np.ndarray,
-                 supersample: int) -> list[str]:
+def _write_split(
+    out_dir: Path, split: str, cameras: Cameras, idx: list[int], times: np.ndarray, supersample: int
+) -> list[str]:
     """Render frames idx of one split to {split}/r_<k>.png (RGBA, alpha = coverage, transparent
     background) and write transforms_{split}.json; returns the image files relative to out_dir."""
     (out_dir / split).mkdir(parents=True, exist_ok=True)
@@ -375,17 +417,37 @@ def _write_split(out_dir: Path, split: str, cameras: Cameras, idx: list[int], ti
         rgba = np.concatenate([view.fg, view.alpha[..., None]], axis=-1)
         Image.fromarray(to_uint8(rgba), mode="RGBA").save(out_dir / f"{rel}.png")
         files.append(f"{rel}.png")
-        frames.append({"file_path": f"./{rel}", "time": float(times[i]),
-                       "transform_matrix": (cameras.c2w[i] @ OPENGL_TO_OPENCV).tolist()})
-    meta = {"camera_angle_x": 2.0 * math.atan(w / (2.0 * cameras.fx[0])), "fl_x": float(cameras.fx[0]),
-            "fl_y": float(cameras.fy[0]), "cx": float(cameras.cx[0]), "cy": float(cameras.cy[0]), "w": w, "h": h,
-            "frames": frames}
+        frames.append(
+            {
+                "file_path": f"./{rel}",
+                "time": float(times[i]),
+                "transform_matrix": (cameras.c2w[i] @ OPENGL_TO_OPENCV).tolist(),
+            }
+        )
+    meta = {
+        "camera_angle_x": 2.0 * math.atan(w / (2.0 * cameras.fx[0])),
+        "fl_x": float(cameras.fx[0]),
+        "fl_y": float(cameras.fy[0]),
+        "cx": float(cameras.cx[0]),
+        "cy": float(cameras.cy[0]),
+        "w": w,
+        "h": h,
+        "frames": frames,
+    }
     (out_dir / f"transforms_{split}.json").write_text(json.dumps(meta, indent=1))
     return files
 
 
-def make_dynamic_capture(out_dir: Path, n_train: int = 50, n_test: int = 20, n_val: int = 5, width: int = 200,
-                         height: int = 200, seed: int = 0, supersample: int = 2) -> Path:
+def make_dynamic_capture(
+    out_dir: Path,
+    n_train: int = 50,
+    n_test: int = 20,
+    n_val: int = 5,
+    width: int = 200,
+    height: int = 200,
+    seed: int = 0,
+    supersample: int = 2,
+) -> Path:
     """Render the animated scene into out_dir in the D-NeRF layout, with its ground truth.
 
     Writes transforms_{train,val,test}.json (camera_angle_x, OpenGL camera-to-world, each frame's
@@ -405,9 +467,19 @@ def make_dynamic_capture(out_dir: Path, n_train: int = 50, n_test: int = 20, n_v
     names = [f"{s}_{k:03d}" for s in SPLITS for k in range(splits.count(s))]
     gt = out_dir / "ground_truth"
     gt.mkdir(exist_ok=True)
-    save_cameras_json(gt / "cameras.json", names, cameras, files,
-                      extra={"scene": SCENE_NAME, "up": [0.0, 0.0, 1.0], "look_at": [0.0, 0.0, 0.0], "seed": seed,
-                             "time_range": [0.0, 1.0]})
+    save_cameras_json(
+        gt / "cameras.json",
+        names,
+        cameras,
+        files,
+        extra={
+            "scene": SCENE_NAME,
+            "up": [0.0, 0.0, 1.0],
+            "look_at": [0.0, 0.0, 0.0],
+            "seed": seed,
+            "time_range": [0.0, 1.0],
+        },
+    )
     data = json.loads((gt / "cameras.json").read_text())
     for frame, t, s in zip(data["frames"], times, splits):
         frame["time"], frame["split"] = float(t), s
@@ -426,7 +498,8 @@ def make_dynamic_capture(out_dir: Path, n_train: int = 50, n_test: int = 20, n_v
         f"{BODY_TURNS} times, moving more than its diameter between consecutive frames of a 50-frame "
         f"sequence; a box present only for {POP_TIMES[0]:g} <= t < {POP_TIMES[1]:g}. ground_truth/cameras.json "
         f"holds the exact cameras (camera-to-world 4x4 with OpenCV axes, pinhole intrinsics in pixels) with "
-        f"each frame's time and split, ground_truth/scene.json the parts and their motion.\n")
+        f"each frame's time and split, ground_truth/scene.json the parts and their motion.\n"
+    )
     return out_dir
 
 

@@ -26,15 +26,16 @@ the ground truth (cameras, mesh) and a README common to all layouts.
     python -m examples.procedural OUT --views 30 --layout photos
     python -m examples.procedural OUT --views 24 --width 160 --height 90 --layout nsvf   # Tanks and Temples layout
 """
+
 from __future__ import annotations
 
 import argparse
 import json
 import math
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
-from typing import Callable, Iterable, Iterator, Sequence
 
 import numpy as np
 import trimesh
@@ -179,8 +180,8 @@ def texture_rgb(points: np.ndarray, scale: float = 1.0) -> np.ndarray:
     p = np.asarray(points, np.float64).reshape(-1, 3)
     out = np.empty((len(p), 3))
     for s in range(0, len(p), _CHUNK):
-        q = p[s:s + _CHUNK] / scale
-        out[s:s + _CHUNK] = _texture_xyz(*(np.ascontiguousarray(q[:, k]) for k in range(3)))
+        q = p[s : s + _CHUNK] / scale
+        out[s : s + _CHUNK] = _texture_xyz(*(np.ascontiguousarray(q[:, k]) for k in range(3)))
     return out
 
 
@@ -251,7 +252,7 @@ class _Sphere:
         oc = [o[k] - self.center[k] for k in range(3)]
         a = d[0] * d[0] + d[1] * d[1] + d[2] * d[2]
         b = oc[0] * d[0] + oc[1] * d[1] + oc[2] * d[2]
-        c = oc[0] * oc[0] + oc[1] * oc[1] + oc[2] * oc[2] - self.radius ** 2
+        c = oc[0] * oc[0] + oc[1] * oc[1] + oc[2] * oc[2] - self.radius**2
         disc = b * b - a * c
         ok = disc >= 0
         sq = np.sqrt(np.where(ok, disc, 0.0))
@@ -271,7 +272,7 @@ class _Cylinder:
         ox, oy = o[0] - self.center_xy[0], o[1] - self.center_xy[1]
         a = d[0] * d[0] + d[1] * d[1]
         b = ox * d[0] + oy * d[1]
-        c = ox * ox + oy * oy - self.radius ** 2
+        c = ox * ox + oy * oy - self.radius**2
         disc = b * b - a * c
         vertical = a <= 1e-24 * (a + d[2] * d[2])
         ok = (disc >= 0) & ~vertical
@@ -286,7 +287,7 @@ class _Cylinder:
 
 
 _SLAB = _Box((0.0, 0.0, -0.05), (1.2, 1.2, 0.05))
-_SPHERE = _Sphere((0.55, 0.55, 0.2), 0.28)            # sunk into the slab, bottom at z = -0.08
+_SPHERE = _Sphere((0.55, 0.55, 0.2), 0.28)  # sunk into the slab, bottom at z = -0.08
 _BOX = _Box((-0.55, 0.55, 0.3), (0.24, 0.24, 0.3))
 _CYLINDER = _Cylinder((-0.55, -0.55), 0.24, 0.0, 0.75)
 _TURNED_BOX = _Box((0.55, -0.55, 0.2), (0.3, 0.18, 0.2), yaw=math.radians(30.0))
@@ -321,16 +322,16 @@ def cast_rays(origins: np.ndarray, directions: np.ndarray, scale: float = 1.0) -
     t = np.empty(len(d))
     rgb = np.empty((len(d), 3))
     for s in range(0, len(d), _CHUNK):
-        dc = [np.ascontiguousarray(d[s:s + _CHUNK, k]) for k in range(3)]
-        oc = [o[0, k] if single else np.ascontiguousarray(o[s:s + _CHUNK, k]) for k in range(3)]
+        dc = [np.ascontiguousarray(d[s : s + _CHUNK, k]) for k in range(3)]
+        oc = [o[0, k] if single else np.ascontiguousarray(o[s : s + _CHUNK, k]) for k in range(3)]
         tc = _first_hit(oc, dc)
         hit = np.flatnonzero(np.isfinite(tc))
         col = _sky(*dc)
         if len(hit):
             p = [(oc[k] if single else oc[k][hit]) + tc[hit] * dc[k][hit] for k in range(3)]
             col[hit] = _texture_xyz(*p)
-        t[s:s + _CHUNK] = tc
-        rgb[s:s + _CHUNK] = col
+        t[s : s + _CHUNK] = tc
+        rgb[s : s + _CHUNK] = col
     return t, rgb
 
 
@@ -357,9 +358,18 @@ def _orbit_azimuths(n_views: int, arc_deg: float) -> np.ndarray:
     return np.linspace(0.0, arc_deg, n_views)
 
 
-def orbit_cameras(n_views: int, width: int, height: int, radius: float = 4.0,
-                  elevation_deg: float | Sequence[float] = 25.0, arc_deg: float = 360.0, scale: float = 1.0,
-                  focal_px: float | None = None, *, jitter_seed: int = 0) -> Cameras:
+def orbit_cameras(
+    n_views: int,
+    width: int,
+    height: int,
+    radius: float = 4.0,
+    elevation_deg: float | Sequence[float] = 25.0,
+    arc_deg: float = 360.0,
+    scale: float = 1.0,
+    focal_px: float | None = None,
+    *,
+    jitter_seed: int = 0,
+) -> Cameras:
     """Cameras on a circle about the z axis (or on several), looking at LOOK_AT * scale.
 
     Camera k sits at azimuth a_k (degrees, from +x towards +y; `arc_deg` / n_views apart for a
@@ -422,8 +432,10 @@ def _render_one(cameras: Cameras, i: int, scale: float, supersample: int) -> Ren
     w, h, s = int(cameras.width[i]), int(cameras.height[i]), int(supersample)
     # subsample centres y + (k + 0.5) / s in pixel coordinates (pixel centres at +0.5)
     v, u = np.meshgrid((np.arange(h * s) + 0.5) / s, (np.arange(w * s) + 0.5) / s, indexing="ij")
-    dirs_cam = np.stack([(u.ravel() - cameras.cx[i]) / cameras.fx[i],
-                         (v.ravel() - cameras.cy[i]) / cameras.fy[i], np.ones(u.size)], axis=1)
+    dirs_cam = np.stack(
+        [(u.ravel() - cameras.cx[i]) / cameras.fx[i], (v.ravel() - cameras.cy[i]) / cameras.fy[i], np.ones(u.size)],
+        axis=1,
+    )
     # camera z component 1: the ray parameter is the depth along the camera axis
     rot = cameras.c2w[i, :3, :3]
     dirs = np.stack([dirs_cam[:, 0] * rot[k, 0] + dirs_cam[:, 1] * rot[k, 1] + rot[k, 2] for k in range(3)], axis=1)
@@ -439,8 +451,12 @@ def _render_one(cameras: Cameras, i: int, scale: float, supersample: int) -> Ren
     with np.errstate(invalid="ignore", divide="ignore"):
         fg = np.where(alpha[..., None] > 0, fg_sum / alpha[..., None], 0.0)
         depth = np.where(alpha >= 0.5, depth_sum / alpha, np.inf)
-    return RenderedView(rgb=pix(rgb).astype(np.float32), depth=depth.astype(np.float32),
-                        alpha=alpha.astype(np.float32), fg=fg.astype(np.float32))
+    return RenderedView(
+        rgb=pix(rgb).astype(np.float32),
+        depth=depth.astype(np.float32),
+        alpha=alpha.astype(np.float32),
+        fg=fg.astype(np.float32),
+    )
 
 
 def render_views(cameras: Cameras, scale: float = 1.0, supersample: int = 2) -> Iterator[RenderedView]:
@@ -559,10 +575,9 @@ def _refine(v: np.ndarray, f: np.ndarray, max_edge: float) -> tuple[np.ndarray, 
     """
     while True:
         e = f[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)
-        keys, inv = np.unique(np.minimum(e[:, 0], e[:, 1]) * len(v) + np.maximum(e[:, 0], e[:, 1]),
-                              return_inverse=True)
+        keys, inv = np.unique(np.minimum(e[:, 0], e[:, 1]) * len(v) + np.maximum(e[:, 0], e[:, 1]), return_inverse=True)
         uniq = np.stack([keys // len(v), keys % len(v)], axis=1)
-        long = np.sum((v[uniq[:, 0]] - v[uniq[:, 1]]) ** 2, axis=1) > max_edge ** 2
+        long = np.sum((v[uniq[:, 0]] - v[uniq[:, 1]]) ** 2, axis=1) > max_edge**2
         if not long.any():
             return v, f
         mid = np.full(len(uniq), -1)
@@ -595,7 +610,7 @@ def _unit_mesh(max_edge: float) -> tuple[np.ndarray, np.ndarray]:
     spacing = 0.03
     mb = _MeshBuilder()
     # footprints on the slab top (z = 0), shared exactly with the primitives' bottom rims
-    ring_sphere = _circle(_SPHERE.center[:2], math.sqrt(_SPHERE.radius ** 2 - _SPHERE.center[2] ** 2))
+    ring_sphere = _circle(_SPHERE.center[:2], math.sqrt(_SPHERE.radius**2 - _SPHERE.center[2] ** 2))
     ring_box, ring_turned = _box_ring(_BOX, spacing), _box_ring(_TURNED_BOX, spacing)
     ring_cyl = _circle(_CYLINDER.center_xy, _CYLINDER.radius)
     # slab: outline and quadrant tiles on one grid of coordinates (identical floats)
@@ -611,13 +626,20 @@ def _unit_mesh(max_edge: float) -> tuple[np.ndarray, np.ndarray]:
     outline = square(0, 0, 2 * k)
     mb.wall(outline, -0.1, 0.0)
     mb.fan(np.zeros(2), outline, -0.1, up=False)
-    tiles = {(1, 1): (ring_sphere, _SPHERE.center[:2]), (0, 1): (ring_box, _BOX.center[:2]),
-             (0, 0): (ring_cyl, _CYLINDER.center_xy), (1, 0): (ring_turned, _TURNED_BOX.center[:2])}
+    tiles = {
+        (1, 1): (ring_sphere, _SPHERE.center[:2]),
+        (0, 1): (ring_box, _BOX.center[:2]),
+        (0, 0): (ring_cyl, _CYLINDER.center_xy),
+        (1, 0): (ring_turned, _TURNED_BOX.center[:2]),
+    }
     for (qx, qy), (ring, centre) in tiles.items():
         mb.annulus(ring, square(qx * k, qy * k, k), np.asarray(centre), 0.0)
     # boxes and cylinder: walls from the footprint ring, flat tops
-    for ring, prim, top in ((ring_box, _BOX, 2 * _BOX.half[2]), (ring_turned, _TURNED_BOX, 2 * _TURNED_BOX.half[2]),
-                            (ring_cyl, _CYLINDER, _CYLINDER.z1)):
+    for ring, prim, top in (
+        (ring_box, _BOX, 2 * _BOX.half[2]),
+        (ring_turned, _TURNED_BOX, 2 * _TURNED_BOX.half[2]),
+        (ring_cyl, _CYLINDER, _CYLINDER.z1),
+    ):
         centre = np.asarray(prim.center[:2] if isinstance(prim, _Box) else prim.center_xy)
         mb.wall(ring, 0.0, top)
         mb.fan(centre, ring, top, up=True)
@@ -628,8 +650,14 @@ def _unit_mesh(max_edge: float) -> tuple[np.ndarray, np.ndarray]:
     n_lat = int(math.ceil(theta0 / (2 * np.pi / _N_ROUND)))
     phi = 2 * np.pi * np.arange(_N_ROUND) / _N_ROUND
     th = theta0 * np.arange(1, n_lat) / n_lat
-    rings = np.stack([cx + r * np.sin(th)[:, None] * np.cos(phi), cy + r * np.sin(th)[:, None] * np.sin(phi),
-                      np.broadcast_to(cz + r * np.cos(th)[:, None], (n_lat - 1, _N_ROUND))], axis=-1)
+    rings = np.stack(
+        [
+            cx + r * np.sin(th)[:, None] * np.cos(phi),
+            cy + r * np.sin(th)[:, None] * np.sin(phi),
+            np.broadcast_to(cz + r * np.cos(th)[:, None], (n_lat - 1, _N_ROUND)),
+        ],
+        axis=-1,
+    )
     rings = np.concatenate([rings, np.c_[ring_sphere, np.zeros(_N_ROUND)][None]]).reshape(-1, 3)
     v = np.concatenate([[[cx, cy, cz + r]], rings])
     j = np.arange(_N_ROUND)
@@ -674,9 +702,11 @@ LAYOUTS: dict[str, LayoutWriter] = {}
 
 def register_layout(name: str) -> Callable[[LayoutWriter], LayoutWriter]:
     """Decorator adding a writer to LAYOUTS under `name`."""
+
     def deco(writer: LayoutWriter) -> LayoutWriter:
         LAYOUTS[name] = writer
         return writer
+
     return deco
 
 
@@ -686,8 +716,9 @@ def to_uint8(x: np.ndarray) -> np.ndarray:
 
 
 @register_layout("photos")
-def _write_photos(out_dir: Path, cameras: Cameras, names: list[str], views: Iterable[RenderedView],
-                  **_: object) -> list[str]:
+def _write_photos(
+    out_dir: Path, cameras: Cameras, names: list[str], views: Iterable[RenderedView], **_: object
+) -> list[str]:
     """images/<name>.jpg, JPEG quality 95, like a user's photo folder."""
     (out_dir / "images").mkdir(parents=True, exist_ok=True)
     files = []
@@ -708,8 +739,9 @@ def blender_split(n_views: int) -> dict[str, list[int]]:
 
 
 @register_layout("blender")
-def _write_blender(out_dir: Path, cameras: Cameras, names: list[str], views: Iterable[RenderedView],
-                   **_: object) -> list[str]:
+def _write_blender(
+    out_dir: Path, cameras: Cameras, names: list[str], views: Iterable[RenderedView], **_: object
+) -> list[str]:
     """NeRF-synthetic layout: transforms_{train,val,test}.json and {split}/r_<k>.png (RGBA,
     alpha = coverage, transparent background), c2w in OpenGL axes."""
     split_of = {}
@@ -725,14 +757,25 @@ def _write_blender(out_dir: Path, cameras: Cameras, names: list[str], views: Ite
         files.append(rel)
     w, h = int(cameras.width[0]), int(cameras.height[0])
     for split in ("train", "val", "test"):
-        frames = [{"file_path": "./" + split_of[i][1],
-                   "transform_matrix": (cameras.c2w[i] @ OPENGL_TO_OPENCV).tolist(),
-                   "name": names[i]}
-                  for i in sorted(split_of) if split_of[i][0] == split]
-        meta = {"camera_angle_x": 2.0 * math.atan(w / (2.0 * cameras.fx[0])),
-                "fl_x": float(cameras.fx[0]), "fl_y": float(cameras.fy[0]),
-                "cx": float(cameras.cx[0]), "cy": float(cameras.cy[0]), "w": w, "h": h,
-                "frames": frames}
+        frames = [
+            {
+                "file_path": "./" + split_of[i][1],
+                "transform_matrix": (cameras.c2w[i] @ OPENGL_TO_OPENCV).tolist(),
+                "name": names[i],
+            }
+            for i in sorted(split_of)
+            if split_of[i][0] == split
+        ]
+        meta = {
+            "camera_angle_x": 2.0 * math.atan(w / (2.0 * cameras.fx[0])),
+            "fl_x": float(cameras.fx[0]),
+            "fl_y": float(cameras.fy[0]),
+            "cx": float(cameras.cx[0]),
+            "cy": float(cameras.cy[0]),
+            "w": w,
+            "h": h,
+            "frames": frames,
+        }
         (out_dir / f"transforms_{split}.json").write_text(json.dumps(meta, indent=1))
     return files
 
@@ -741,9 +784,15 @@ NSVF_PREFIX = {"train": "0_", "val": "1_", "test": "2_"}
 """NSVF / Tanks and Temples split prefixes of the rgb/ and pose/ file names."""
 
 
-def write_nsvf(out_dir: Path, cameras: Cameras, stems: Sequence[str], images: Iterable[np.ndarray] | None = None,
-               aabb: np.ndarray | None = None, trajectory: np.ndarray | None = None,
-               voxel_size: float | None = None) -> list[str]:
+def write_nsvf(
+    out_dir: Path,
+    cameras: Cameras,
+    stems: Sequence[str],
+    images: Iterable[np.ndarray] | None = None,
+    aabb: np.ndarray | None = None,
+    trajectory: np.ndarray | None = None,
+    voxel_size: float | None = None,
+) -> list[str]:
     """Write a posed capture in the NSVF layout, as TensoRF's nsvf.py / tankstemple.py and NSVF read it.
 
     intrinsics.txt   K as a 4x4 matrix (fx 0 cx 0 / 0 fy cy 0 / 0 0 1 0 / 0 0 0 1), pixels of the
@@ -821,8 +870,16 @@ NSVF_BOX_PADDING = 0.05
 
 
 @register_layout("nsvf")
-def _write_nsvf(out_dir: Path, cameras: Cameras, names: list[str], views: Iterable[RenderedView], *,
-                scale: float = 1.0, trajectory_poses: int = 60, **_: object) -> list[str]:
+def _write_nsvf(
+    out_dir: Path,
+    cameras: Cameras,
+    names: list[str],
+    views: Iterable[RenderedView],
+    *,
+    scale: float = 1.0,
+    trajectory_poses: int = 60,
+    **_: object,
+) -> list[str]:
     """NSVF / Tanks and Temples layout (see `write_nsvf`): rgb/<p><k>.png, RGB masked to white (the
     sky replaced by white, edges by coverage, like the masked Tanks and Temples photos), with the
     split prefix p of `blender_split` (0_ train, 1_ val, 2_ test) and k the view number;
@@ -847,9 +904,18 @@ def _rings_text(elevation_deg: float | Sequence[float]) -> str:
     return f"orbits {', '.join(rings[:-1])} and {rings[-1]} degrees above the scene (negative: below)"
 
 
-def make_capture(out_dir: Path, n_views: int = 30, width: int = 400, height: int = 300, scale: float = 1.0,
-                 elevation_deg: float | Sequence[float] = 25.0, arc_deg: float = 360.0, seed: int = 0,
-                 layout: str = "photos", trajectory_poses: int = 60) -> Path:
+def make_capture(
+    out_dir: Path,
+    n_views: int = 30,
+    width: int = 400,
+    height: int = 300,
+    scale: float = 1.0,
+    elevation_deg: float | Sequence[float] = 25.0,
+    arc_deg: float = 360.0,
+    seed: int = 0,
+    layout: str = "photos",
+    trajectory_poses: int = 60,
+) -> Path:
     """Render an orbit capture of the scene into out_dir with its ground truth.
 
     Writes the layout's images and metadata (LAYOUTS[layout]; "photos": images/view_000.jpg
@@ -866,17 +932,30 @@ def make_capture(out_dir: Path, n_views: int = 30, width: int = 400, height: int
         raise ValueError(f"unknown layout {layout!r}; known: {sorted(LAYOUTS)}")
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    cameras = orbit_cameras(n_views, width, height, elevation_deg=elevation_deg, arc_deg=arc_deg,
-                            scale=scale, jitter_seed=seed)
+    cameras = orbit_cameras(
+        n_views, width, height, elevation_deg=elevation_deg, arc_deg=arc_deg, scale=scale, jitter_seed=seed
+    )
     names = [f"view_{i:03d}" for i in range(n_views)]
-    files = LAYOUTS[layout](out_dir, cameras, names, render_views(cameras, scale), scale=scale,
-                            trajectory_poses=trajectory_poses)
+    files = LAYOUTS[layout](
+        out_dir, cameras, names, render_views(cameras, scale), scale=scale, trajectory_poses=trajectory_poses
+    )
     gt = out_dir / "ground_truth"
     gt.mkdir(exist_ok=True)
-    save_cameras_json(gt / "cameras.json", names, cameras, files,
-                      extra={"scale": scale, "up": [0.0, 0.0, 1.0], "scene": SCENE_NAME, "layout": layout,
-                             "seed": seed, "look_at": (LOOK_AT * scale).tolist(),
-                             "scene_radius": SCENE_RADIUS * scale})
+    save_cameras_json(
+        gt / "cameras.json",
+        names,
+        cameras,
+        files,
+        extra={
+            "scale": scale,
+            "up": [0.0, 0.0, 1.0],
+            "scene": SCENE_NAME,
+            "layout": layout,
+            "seed": seed,
+            "look_at": (LOOK_AT * scale).tolist(),
+            "scene_radius": SCENE_RADIUS * scale,
+        },
+    )
     true_mesh(scale).export(gt / "mesh.ply")
     (out_dir / "README.txt").write_text(
         f"Procedural test capture '{SCENE_NAME}' rendered by examples/procedural.py (layout '{layout}'): "
@@ -888,7 +967,8 @@ def make_capture(out_dir: Path, n_views: int = 30, width: int = 400, height: int
         f"supersampled. ground_truth/cameras.json holds the exact cameras "
         f"(camera-to-world 4x4 with OpenCV axes, pinhole intrinsics in pixels, focal length 1.2 times the "
         f"larger image side, as COLMAP assumes without EXIF) and ground_truth/mesh.ply the exact scene "
-        f"surface with vertex colours, both in the same world units.\n")
+        f"surface with vertex colours, both in the same world units.\n"
+    )
     return out_dir
 
 
@@ -899,15 +979,21 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--width", type=int, default=400)
     ap.add_argument("--height", type=int, default=300)
     ap.add_argument("--scale", type=float, default=1.0)
-    ap.add_argument("--elevation", type=float, nargs="+", default=[25.0],
-                    help="degrees above the look-at point, one per ring of views (negative: below)")
+    ap.add_argument(
+        "--elevation",
+        type=float,
+        nargs="+",
+        default=[25.0],
+        help="degrees above the look-at point, one per ring of views (negative: below)",
+    )
     ap.add_argument("--arc", type=float, default=360.0, help="degrees of azimuth covered")
     ap.add_argument("--seed", type=int, default=0, help="0: exact orbit; other: jittered poses")
     ap.add_argument("--layout", default="photos", choices=sorted(LAYOUTS))
     ap.add_argument("--trajectory-poses", type=int, default=60, help="nsvf layout: poses in test_traj.txt (0: none)")
     a = ap.parse_args(argv)
-    out = make_capture(a.out, a.views, a.width, a.height, a.scale, a.elevation, a.arc, a.seed, a.layout,
-                       a.trajectory_poses)
+    out = make_capture(
+        a.out, a.views, a.width, a.height, a.scale, a.elevation, a.arc, a.seed, a.layout, a.trajectory_poses
+    )
     print(out)
 
 

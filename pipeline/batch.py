@@ -6,6 +6,7 @@ views, view strategy, preset and `set` overrides; an optional `batch:` section o
 from a folder of scene folders (one scene per subfolder). The batch-wide run options apply to every
 scene first, a scene's own after. A scene that fails is recorded with its message; the others go on.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -24,8 +25,10 @@ from .errors import PipelineError
 from .handoffs import Metrics
 from .safe_write import write_text_atomic
 
-INSTALL_HINT = "install the cluster extra: pip install 'rtrf-pipeline[cluster]' (or pip install 'ray>=2.9'), " \
-               "or pass --serial to run the scenes one after another without Ray"
+INSTALL_HINT = (
+    "install the cluster extra: pip install 'rtrf-pipeline[cluster]' (or pip install 'ray>=2.9'), "
+    "or pass --serial to run the scenes one after another without Ray"
+)
 SHARED_MARKER = ".rtrf-batch-driver"
 """A file the driver writes into the batch folder; a worker that cannot read it cannot see the folder."""
 
@@ -73,8 +76,10 @@ def _scene_of(entry: dict, base: Path, common: runs.RunOptions, k: int) -> Scene
         opts.views = entry["views"]
     if entry.get("view_strategy"):
         if entry["view_strategy"] not in runs.VIEW_STRATEGIES:
-            raise PipelineError(f"scenes[{k}].view_strategy is {entry['view_strategy']!r}",
-                                f"use one of: {', '.join(runs.VIEW_STRATEGIES)}")
+            raise PipelineError(
+                f"scenes[{k}].view_strategy is {entry['view_strategy']!r}",
+                f"use one of: {', '.join(runs.VIEW_STRATEGIES)}",
+            )
         opts.view_strategy = entry["view_strategy"]
     if entry.get("preset"):
         opts.preset, opts.config = str(entry["preset"]), None
@@ -88,7 +93,9 @@ def load_scenes(spec: Path, common: runs.RunOptions) -> tuple[list[Scene], Batch
     if spec.is_dir():
         folders = sorted(p for p in spec.iterdir() if p.is_dir() and not p.name.startswith("."))
         if not folders:
-            raise PipelineError(f"{spec}: holds no scene folders", "pass a folder with one subfolder per scene, or a SCENES.yaml")
+            raise PipelineError(
+                f"{spec}: holds no scene folders", "pass a folder with one subfolder per scene, or a SCENES.yaml"
+            )
         scenes = [Scene(p.name, p.resolve(), dataclasses.replace(common, sets=list(common.sets))) for p in folders]
     elif spec.is_file():
         try:
@@ -117,16 +124,28 @@ def run_scene(scene: Scene, batch_out: Path, marker_text: str) -> dict:
     is recorded with its message. Fails first when batch_out's driver marker is not what the driver
     wrote (this process cannot see the driver's folder: it must be shared storage)."""
     t0 = time.time()
-    rec = {"name": scene.name, "input": str(scene.input), "out": scene.name, "status": "ok", "error": None,
-           "seconds": None, "heldout_psnr": None, "stages": {}, "files": {}}
+    rec = {
+        "name": scene.name,
+        "input": str(scene.input),
+        "out": scene.name,
+        "status": "ok",
+        "error": None,
+        "seconds": None,
+        "heldout_psnr": None,
+        "stages": {},
+        "files": {},
+    }
     marker = Path(batch_out) / SHARED_MARKER
     try:
         if not marker.exists() or marker.read_text() != marker_text:
-            raise PipelineError(f"{batch_out}: this worker ({os.uname().nodename}) does not see the batch folder "
-                                "the driver wrote", "the output folder must be shared storage that every Ray worker "
-                                "mounts at the same path")
+            raise PipelineError(
+                f"{batch_out}: this worker ({os.uname().nodename}) does not see the batch folder the driver wrote",
+                "the output folder must be shared storage that every Ray worker mounts at the same path",
+            )
         out = Path(batch_out) / scene.name
-        result = runs.execute(scene.input, out, scene.opts, echo=lambda line: print(f"[{scene.name}] {line}", flush=True))
+        result = runs.execute(
+            scene.input, out, scene.opts, echo=lambda line: print(f"[{scene.name}] {line}", flush=True)
+        )
         rec["stages"] = {r.name: r.action for r in result.results}
         rec["files"] = _links(out, result.results)
         metrics = out / "evaluate" / Metrics.FILE
@@ -134,8 +153,9 @@ def run_scene(scene: Scene, batch_out: Path, marker_text: str) -> dict:
             rec["heldout_psnr"] = Metrics.load(metrics).mean.get("psnr")
     except Exception as e:  # noqa: BLE001 - one scene's failure, whatever it is, must not stop the batch
         rec["status"] = "failed"
-        rec["error"] = str(e) if isinstance(e, PipelineError) else \
-            f"{type(e).__name__}: {e}\n{traceback.format_exc(limit=4)}"
+        rec["error"] = (
+            str(e) if isinstance(e, PipelineError) else f"{type(e).__name__}: {e}\n{traceback.format_exc(limit=4)}"
+        )
     rec["seconds"] = round(time.time() - t0, 2)
     return rec
 
@@ -151,8 +171,9 @@ def _links(out: Path, results: list) -> dict[str, list[str]]:
 
 
 # -- the batch -----------------------------------------------------------------------------------------
-def run_batch(scenes: list[Scene], out: Path, cfg: BatchConfig, serial: bool,
-              echo: Callable[[str], None] = print) -> list[dict]:
+def run_batch(
+    scenes: list[Scene], out: Path, cfg: BatchConfig, serial: bool, echo: Callable[[str], None] = print
+) -> list[dict]:
     """Every scene into out/<name>, on Ray (or serially); the scenes' records, in the input's order."""
     runs.claim_output_folder(out)
     marker_text = f"{os.uname().nodename} {time.time_ns()}\n"
@@ -185,10 +206,14 @@ def _run_on_ray(scenes: list[Scene], out: Path, cfg: BatchConfig, marker_text: s
     have = ray.cluster_resources()
     for what, asked in (("CPU", cfg.num_cpus), ("GPU", cfg.num_gpus)):
         if asked > have.get(what, 0):
-            raise PipelineError(f"batch: each scene asks for {asked:g} {what}(s), the Ray cluster has {have.get(what, 0):g}",
-                                f"lower batch.num_{what.lower()}s (--num-{what.lower()}s)")
-    echo(f"ray: {'cluster ' + address if address else 'a local instance'}, "
-         f"{cfg.num_cpus:g} CPU(s) and {cfg.num_gpus:g} GPU(s) per scene")
+            raise PipelineError(
+                f"batch: each scene asks for {asked:g} {what}(s), the Ray cluster has {have.get(what, 0):g}",
+                f"lower batch.num_{what.lower()}s (--num-{what.lower()}s)",
+            )
+    echo(
+        f"ray: {'cluster ' + address if address else 'a local instance'}, "
+        f"{cfg.num_cpus:g} CPU(s) and {cfg.num_gpus:g} GPU(s) per scene"
+    )
     task = ray.remote(run_scene).options(num_cpus=cfg.num_cpus, num_gpus=cfg.num_gpus, max_retries=0)
     pending = {task.remote(s, out.resolve(), marker_text): s for s in scenes}
     for s in scenes:
@@ -199,9 +224,19 @@ def _run_on_ray(scenes: list[Scene], out: Path, cfg: BatchConfig, marker_text: s
         try:
             finished(ray.get(done[0]))
         except Exception as e:  # noqa: BLE001 - the task itself died (worker lost): that scene failed
-            finished({"name": scene.name, "input": str(scene.input), "out": scene.name, "status": "failed",
-                      "error": f"the Ray task failed: {type(e).__name__}: {e}", "seconds": 0.0,
-                      "heldout_psnr": None, "stages": {}, "files": {}})
+            finished(
+                {
+                    "name": scene.name,
+                    "input": str(scene.input),
+                    "out": scene.name,
+                    "status": "failed",
+                    "error": f"the Ray task failed: {type(e).__name__}: {e}",
+                    "seconds": 0.0,
+                    "heldout_psnr": None,
+                    "stages": {},
+                    "files": {},
+                }
+            )
 
 
 # -- the verb ------------------------------------------------------------------------------------------
@@ -209,6 +244,7 @@ def cmd_batch(args) -> int:
     """`rtrf-pipeline batch SCENES`: the scenes, the BatchConfig (the file's section, then the flags),
     the run, the summary files; exit status 1 when a scene failed."""
     from .batch_report import write_batch_report
+
     common = runs.RunOptions.from_args(args)
     if common.config:
         common.config = str(Path(common.config).resolve())
@@ -226,4 +262,3 @@ def cmd_batch(args) -> int:
     for p in write_batch_report(out, records):
         print(f"  output: {p}")
     return 1 if failed else 0
-

@@ -1,6 +1,7 @@
 """A batch's summary files: batch.json (every scene's record), batch.csv (one row per scene) and
 index.html (one self-contained page, no scripts or external files: a table with each scene's
 status, held-out PSNR, time and links to its report, mesh and videos, relative to the batch folder)."""
+
 from __future__ import annotations
 
 import csv
@@ -16,11 +17,16 @@ CSV_COLUMNS = ["name", "status", "heldout_psnr", "seconds", "stages_ran", "stage
 
 def _row(rec: dict) -> dict:
     actions = list(rec["stages"].values())
-    return {"name": rec["name"], "status": rec["status"],
-            "heldout_psnr": "" if rec["heldout_psnr"] is None else f"{rec['heldout_psnr']:.3f}",
-            "seconds": f"{rec['seconds']:.1f}", "stages_ran": actions.count("ran"),
-            "stages_reused": actions.count("reused"), "input": rec["input"],
-            "error": (rec["error"] or "").splitlines()[0] if rec["error"] else ""}
+    return {
+        "name": rec["name"],
+        "status": rec["status"],
+        "heldout_psnr": "" if rec["heldout_psnr"] is None else f"{rec['heldout_psnr']:.3f}",
+        "seconds": f"{rec['seconds']:.1f}",
+        "stages_ran": actions.count("ran"),
+        "stages_reused": actions.count("reused"),
+        "input": rec["input"],
+        "error": (rec["error"] or "").splitlines()[0] if rec["error"] else "",
+    }
 
 
 def _html(records: list[dict], title: str) -> str:
@@ -28,13 +34,19 @@ def _html(records: list[dict], title: str) -> str:
     rows = []
     for rec in records:
         r = _row(rec)
-        links = " ".join(f'<a href="{esc(f)}">{esc(Path(f).name)}</a>'
-                         for stage in ("report", "mesh", "video") for f in rec["files"].get(stage, []))
-        status = esc(rec["status"]) if rec["status"] == "ok" else \
-            f'{esc(rec["status"])}<pre>{esc(rec["error"] or "")}</pre>'
-        rows.append(f'<tr class="{esc(rec["status"])}"><td>{esc(rec["name"])}</td><td>{status}</td>'
-                    f'<td>{esc(r["heldout_psnr"] or "-")}</td><td>{esc(r["seconds"])}</td>'
-                    f'<td>{r["stages_ran"]} ran, {r["stages_reused"]} reused</td><td>{links}</td></tr>')
+        links = " ".join(
+            f'<a href="{esc(f)}">{esc(Path(f).name)}</a>'
+            for stage in ("report", "mesh", "video")
+            for f in rec["files"].get(stage, [])
+        )
+        status = (
+            esc(rec["status"]) if rec["status"] == "ok" else f"{esc(rec['status'])}<pre>{esc(rec['error'] or '')}</pre>"
+        )
+        rows.append(
+            f'<tr class="{esc(rec["status"])}"><td>{esc(rec["name"])}</td><td>{status}</td>'
+            f"<td>{esc(r['heldout_psnr'] or '-')}</td><td>{esc(r['seconds'])}</td>"
+            f"<td>{r['stages_ran']} ran, {r['stages_reused']} reused</td><td>{links}</td></tr>"
+        )
     ok = sum(rec["status"] == "ok" for rec in records)
     return f"""<!DOCTYPE html>
 <html lang="en"><head><meta charset="utf-8"><title>{esc(title)}</title>

@@ -26,6 +26,7 @@ Outputs in OUT (default `./<SCENE name>_bench`):
   train.json, train_log.jsonl, metrics.json, views.json, state.json and config.yaml.
 - run/: the shared pipeline output folder (cache; its stage links point at the last preset's entries).
 """
+
 from __future__ import annotations
 
 import argparse
@@ -57,42 +58,69 @@ images, poses, scene frame and training views for all, and one structure from mo
 PINNED_KEYS = ("seed", "train.eval_views", "train.eval_max_side", "evaluate.every")
 """... and these keys, so that every preset is measured on the same held-out views."""
 PACKAGE_ROOT = Path(__file__).resolve().parent.parent
-CURVE_WHAT = ("held-out PSNR during training, from train_log.jsonl: mean over train.eval_views held-out "
-              "views rendered at train.eval_max_side pixels (longest side; 0: train.max_side), every train.eval_every steps "
-              "and at the last step")
-FINAL_WHAT = ("evaluate stage (evaluate/metrics.json): mean PSNR and SSIM over every evaluate.every-th "
-              "held-out view at the training resolution (train.max_side)")
-SECONDS_WHAT = ("training wall time on the trainer's clock, the one the budget runs on: every step, "
-                "grid upsample and occupancy update; not the log's held-out renders (eval_s in the log), "
-                "loading, checkpoint writes or the evaluate stage")
+CURVE_WHAT = (
+    "held-out PSNR during training, from train_log.jsonl: mean over train.eval_views held-out "
+    "views rendered at train.eval_max_side pixels (longest side; 0: train.max_side), every train.eval_every steps "
+    "and at the last step"
+)
+FINAL_WHAT = (
+    "evaluate stage (evaluate/metrics.json): mean PSNR and SSIM over every evaluate.every-th "
+    "held-out view at the training resolution (train.max_side)"
+)
+SECONDS_WHAT = (
+    "training wall time on the trainer's clock, the one the budget runs on: every step, "
+    "grid upsample and occupancy update; not the log's held-out renders (eval_s in the log), "
+    "loading, checkpoint writes or the evaluate stage"
+)
 
 
-DEFINITIONS = {"seconds": SECONDS_WHAT, "curve": CURVE_WHAT, "final": FINAL_WHAT,
-              "rays_per_s": "training rays per second of step time, mean over the log's windows (train.json)",
-              "samples_per_ray": "samples evaluated per training ray, mean over the log's windows",
-              "parameters": "initial: at the start of training; final: the trained model (after grid upsamples)",
-              "peak_rss_mb": "peak resident set size of the preset's process (python, torch, data and "
-                             "every stage it ran), MB; GPU memory is not included",
-              "stages": "seconds each stage took when its cache entry was built; action ran or reused",
-              "csv": "bench.csv columns " + ", ".join(CSV_COLUMNS) + ": kind log = a training-log point "
-                     "(heldout_psnr only where the log measured it), kind final = the final evaluation"}
+DEFINITIONS = {
+    "seconds": SECONDS_WHAT,
+    "curve": CURVE_WHAT,
+    "final": FINAL_WHAT,
+    "rays_per_s": "training rays per second of step time, mean over the log's windows (train.json)",
+    "samples_per_ray": "samples evaluated per training ray, mean over the log's windows",
+    "parameters": "initial: at the start of training; final: the trained model (after grid upsamples)",
+    "peak_rss_mb": "peak resident set size of the preset's process (python, torch, data and "
+    "every stage it ran), MB; GPU memory is not included",
+    "stages": "seconds each stage took when its cache entry was built; action ran or reused",
+    "csv": "bench.csv columns " + ", ".join(CSV_COLUMNS) + ": kind log = a training-log point "
+    "(heldout_psnr only where the log measured it), kind final = the final evaluation",
+}
 """What each figure of bench.json is (written into it)."""
 
 
 # -- command line -----------------------------------------------------------------------------------
 def add_parser(sub) -> argparse.ArgumentParser:
-    b = sub.add_parser("bench", help="train several presets for one wall-clock budget each on the same views; "
-                       "held-out error against time, speed, memory (bench.json, bench.csv, bench.png)",
-                       description="Writes OUT/bench.json, bench.csv and bench.png; see pipeline/bench.py and the README.")
+    b = sub.add_parser(
+        "bench",
+        help="train several presets for one wall-clock budget each on the same views; "
+        "held-out error against time, speed, memory (bench.json, bench.csv, bench.png)",
+        description="Writes OUT/bench.json, bench.csv and bench.png; see pipeline/bench.py and the README.",
+    )
     b.add_argument("input", help="the scene: a posed dataset, a folder of photos or a video file (as for `run`)")
-    b.add_argument("--presets", default=DEFAULT_PRESETS, help=f"comma-separated presets from configs/, in the order they run (default: {DEFAULT_PRESETS})")
-    b.add_argument("--budget", type=float, required=True, metavar="MINUTES",
-                   help="wall-clock training budget of every preset (train.time_budget_s, steps unlimited); schedules follow it")
+    b.add_argument(
+        "--presets",
+        default=DEFAULT_PRESETS,
+        help=f"comma-separated presets from configs/, in the order they run (default: {DEFAULT_PRESETS})",
+    )
+    b.add_argument(
+        "--budget",
+        type=float,
+        required=True,
+        metavar="MINUTES",
+        help="wall-clock training budget of every preset (train.time_budget_s, steps unlimited); schedules follow it",
+    )
     # the views, --set and the seed apply to every preset (every preset gets the first one's views)
     runs.add_run_options(b, config_file=False, targets=False, time_budget=False)
-    b.add_argument("--eval-every", type=int, default=DEFAULT_EVAL_EVERY, metavar="STEPS",
-                   help="steps between the curve's held-out points (train.eval_every of every preset; "
-                   "train.log_every is lowered to divide it where needed; default: %(default)s)")
+    b.add_argument(
+        "--eval-every",
+        type=int,
+        default=DEFAULT_EVAL_EVERY,
+        metavar="STEPS",
+        help="steps between the curve's held-out points (train.eval_every of every preset; "
+        "train.log_every is lowered to divide it where needed; default: %(default)s)",
+    )
     b.add_argument("--out", default=None, help="output folder (default: ./<SCENE name>_bench)")
     b.set_defaults(func=cmd_bench)
     return b
@@ -146,7 +174,9 @@ def plan_presets(args) -> tuple[list[dict], dict]:
     names = _presets(args.presets)
     base = base_options(args)
     if args.eval_every is None or args.eval_every < 1:
-        raise PipelineError(f"--eval-every {args.eval_every}: must be a whole number of steps, at least 1", "e.g. --eval-every 50")
+        raise PipelineError(
+            f"--eval-every {args.eval_every}: must be a whole number of steps, at least 1", "e.g. --eval-every 50"
+        )
     pinned = pins(build_config(replace(base, preset=names[0])), args.eval_every)
     plans = []
     for name in names:
@@ -158,10 +188,18 @@ def plan_presets(args) -> tuple[list[dict], dict]:
             cfg = build_config(replace(base, preset=name, sets=base.sets + extra))
         wrong = [k for k, v in pinned.items() if _get(cfg, k) != v]
         if wrong:  # a value that does not survive the round trip through --set
-            raise PipelineError(f"preset {name}: cannot set {wrong[0]} to {pinned[wrong[0]]!r} like the first preset",
-                                f"pass --set {wrong[0]}=VALUE")
-        plans.append({"name": name, "config": cfg, "options": replace(base, preset=name, sets=base.sets + extra),
-                      "bench_sets": extra})
+            raise PipelineError(
+                f"preset {name}: cannot set {wrong[0]} to {pinned[wrong[0]]!r} like the first preset",
+                f"pass --set {wrong[0]}=VALUE",
+            )
+        plans.append(
+            {
+                "name": name,
+                "config": cfg,
+                "options": replace(base, preset=name, sets=base.sets + extra),
+                "bench_sets": extra,
+            }
+        )
     return plans, pinned
 
 
@@ -183,8 +221,9 @@ def run_child(argv: list[str], log_path: Path, label: str) -> dict:
     with open(log_path, "w") as log:
         log.write("$ " + shlex.join(cmd) + "\n")
         log.flush()
-        proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=env, text=True,
-                                errors="replace", bufsize=1)
+        proc = subprocess.Popen(
+            cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=env, text=True, errors="replace", bufsize=1
+        )
         try:
             for line in proc.stdout:
                 log.write(line)
@@ -210,9 +249,13 @@ def run_child(argv: list[str], log_path: Path, label: str) -> dict:
     if proc.returncode != 0:
         errors = [t for t in tail if t.startswith("error:")]
         error = errors[-1] if errors else (tail[-1] if tail else f"exit status {proc.returncode}")
-    return {"command": shlex.join(["rtrf-pipeline", *argv]), "returncode": proc.returncode,
-            "process_seconds": round(time.time() - t0, 2),
-            "peak_rss_mb": round(peak_mb, 1) if peak_mb is not None else None, "error": error}
+    return {
+        "command": shlex.join(["rtrf-pipeline", *argv]),
+        "returncode": proc.returncode,
+        "process_seconds": round(time.time() - t0, 2),
+        "peak_rss_mb": round(peak_mb, 1) if peak_mb is not None else None,
+        "error": error,
+    }
 
 
 # -- what a finished run left -----------------------------------------------------------------------
@@ -249,6 +292,7 @@ def _final_parameters(model_path: Path) -> int | None:
     """Parameter count of the trained model (after the grid upsamples; train.json counts them at the start)."""
     try:
         from rtrf.model import load_model
+
         model, _ = load_model(model_path, "cpu")
     except Exception:  # a missing or foreign file: reported as not measured
         return None
@@ -263,9 +307,14 @@ def _attr(handoff, name: str):
 def collect(run_dir: Path, dest: Path, cfg, stage_names: list[str], child: dict) -> dict:
     """A preset's record from the run folder right after its run (before the next preset relinks it)."""
     dest.mkdir(parents=True, exist_ok=True)
-    copies = {f"train/{TrainSummary.FILE}": TrainSummary.FILE, "train/train_log.jsonl": "train_log.jsonl",
-              f"evaluate/{Metrics.FILE}": Metrics.FILE, f"views/{Views.FILE}": Views.FILE,
-              "state.json": "state.json", "config.yaml": "config.yaml"}
+    copies = {
+        f"train/{TrainSummary.FILE}": TrainSummary.FILE,
+        "train/train_log.jsonl": "train_log.jsonl",
+        f"evaluate/{Metrics.FILE}": Metrics.FILE,
+        f"views/{Views.FILE}": Views.FILE,
+        "state.json": "state.json",
+        "config.yaml": "config.yaml",
+    }
     for src, name in copies.items():
         if (run_dir / src).is_file():
             shutil.copyfile(run_dir / src, dest / name)
@@ -275,14 +324,25 @@ def collect(run_dir: Path, dest: Path, cfg, stage_names: list[str], child: dict)
     state = _read_json(dest / "state.json") or {}
     records = _log_records(dest / "train_log.jsonl")
     steps = [r for r in records if "loss" in r]
-    points = [{"seconds": r.get("wall_s"), "step": r.get("step"), "progress": r.get("progress"),
-               "heldout_psnr": r.get("heldout_psnr"), "train_psnr": r.get("psnr"),
-               "rays_per_s": r.get("rays_per_s"), "samples_per_ray": r.get("samples_per_ray")} for r in steps]
+    points = [
+        {
+            "seconds": r.get("wall_s"),
+            "step": r.get("step"),
+            "progress": r.get("progress"),
+            "heldout_psnr": r.get("heldout_psnr"),
+            "train_psnr": r.get("psnr"),
+            "rays_per_s": r.get("rays_per_s"),
+            "samples_per_ray": r.get("samples_per_ray"),
+        }
+        for r in steps
+    ]
     events = [{"seconds": r.get("wall_s"), "step": r.get("step"), "event": r["event"]} for r in records if "event" in r]
     notes = []
     if any(str(e["event"]).startswith("resumed") for e in events):
-        notes.append("training resumed from the checkpoint of an interrupted run: peak memory and process "
-                     "time cover the resumed part only")
+        notes.append(
+            "training resumed from the checkpoint of an interrupted run: peak memory and process "
+            "time cover the resumed part only"
+        )
     mean = (metrics.mean if metrics else None) or {}
     threads = cfg.train.threads
     return {
@@ -290,21 +350,35 @@ def collect(run_dir: Path, dest: Path, cfg, stage_names: list[str], child: dict)
         "steps": _attr(train, "steps"),
         "rays_per_s": _attr(train, "rays_per_s"),
         "samples_per_ray": _attr(train, "samples_per_ray"),
-        "parameters": {"initial": _attr(train, "parameters"), "final": _final_parameters(run_dir / "train" / "model.pt")},
+        "parameters": {
+            "initial": _attr(train, "parameters"),
+            "final": _final_parameters(run_dir / "train" / "model.pt"),
+        },
         "peak_rss_mb": child["peak_rss_mb"],
         "device": _attr(train, "device"),
         "torch_threads": threads if threads > 0 else default_threads(),
         "image_size": _attr(train, "image_size"),
         "final_train_psnr": _attr(train, "final_train_psnr"),
-        "curve": {"what": CURVE_WHAT, "n_views": cfg.train.eval_views, "max_side": cfg.train.eval_max_side or cfg.train.max_side,
-                  "eval_every": cfg.train.eval_every, "points": points},
-        "final": {"what": FINAL_WHAT, "psnr": mean.get("psnr"), "ssim": mean.get("ssim"),
-                  "n_views": _attr(metrics, "n_views"), "image_size": _attr(metrics, "image_size"),
-                  "heldout_source": _attr(metrics, "heldout_source")},
+        "curve": {
+            "what": CURVE_WHAT,
+            "n_views": cfg.train.eval_views,
+            "max_side": cfg.train.eval_max_side or cfg.train.max_side,
+            "eval_every": cfg.train.eval_every,
+            "points": points,
+        },
+        "final": {
+            "what": FINAL_WHAT,
+            "psnr": mean.get("psnr"),
+            "ssim": mean.get("ssim"),
+            "n_views": _attr(metrics, "n_views"),
+            "image_size": _attr(metrics, "image_size"),
+            "heldout_source": _attr(metrics, "heldout_source"),
+        },
         "events": events,
         "views": {"train": _attr(views, "train"), "heldout": _attr(views, "heldout")},
-        "stages": {n: {"seconds": state[n].get("seconds"), "action": state[n].get("action")}
-                   for n in stage_names if n in state},
+        "stages": {
+            n: {"seconds": state[n].get("seconds"), "action": state[n].get("action")} for n in stage_names if n in state
+        },
         "notes": notes,
     }
 
@@ -325,8 +399,10 @@ def cmd_bench(args) -> int:
     plans, pinned = plan_presets(args)
     out = Path(args.out) if args.out else default_out(source)
     if source.is_dir() and out.resolve().is_relative_to(source.resolve()):
-        raise PipelineError(f"--out {out}: inside the input folder {source}",
-                            "write the bench outside the scene (its files are hashed as the input)")
+        raise PipelineError(
+            f"--out {out}: inside the input folder {source}",
+            "write the bench outside the scene (its files are hashed as the input)",
+        )
     runs.claim_output_folder(out)
     sfm = kind in SFM_KINDS
     stage_names = [n for n in STAGE_NAMES[: STAGE_NAMES.index("evaluate") + 1] if sfm or n != "poses"]
@@ -335,9 +411,12 @@ def cmd_bench(args) -> int:
     source_arg = source.resolve()
     machine = machine_info()
     names = [p["name"] for p in plans]
-    print(f"bench: {', '.join(names)} on {source} ({kind}), {args.budget:g} min of training each; "
-          f"{machine['cpu']}, {machine['torch_threads_default']} torch threads"
-          + (f", GPU {machine['gpu']}" if machine["gpu"] else ""), flush=True)
+    print(
+        f"bench: {', '.join(names)} on {source} ({kind}), {args.budget:g} min of training each; "
+        f"{machine['cpu']}, {machine['torch_threads_default']} torch threads"
+        + (f", GPU {machine['gpu']}" if machine["gpu"] else ""),
+        flush=True,
+    )
 
     prepare = None
     if sfm:
@@ -352,17 +431,24 @@ def cmd_bench(args) -> int:
         print(f"preset {k + 1}/{len(plans)}: {name}", flush=True)
         dest = out / "presets" / name
         dest.mkdir(parents=True, exist_ok=True)
-        child = run_child(_child_argv(source_arg, run_dir, plan, ["evaluate"], ["train", "evaluate"]),
-                          dest / "run.log", name)
-        record = {"preset": name, "status": "ok" if child["returncode"] == 0 else "failed", **child,
-                  "bench_sets": plan["bench_sets"],
-                  "log": str((dest / "run.log").relative_to(out))}
+        child = run_child(
+            _child_argv(source_arg, run_dir, plan, ["evaluate"], ["train", "evaluate"]), dest / "run.log", name
+        )
+        record = {
+            "preset": name,
+            "status": "ok" if child["returncode"] == 0 else "failed",
+            **child,
+            "bench_sets": plan["bench_sets"],
+            "log": str((dest / "run.log").relative_to(out)),
+        }
         if child["returncode"] == 0:
             record.update(collect(run_dir, dest, plan["config"], stage_names, child))
             fin = record["final"]
-            print(f"  {name}: {record['steps']} steps in {record['train_seconds']} s, held-out PSNR "
-                  f"{fin['psnr'] if fin['psnr'] is None else round(fin['psnr'], 2)} dB, peak {record['peak_rss_mb']} MB",
-                  flush=True)
+            print(
+                f"  {name}: {record['steps']} steps in {record['train_seconds']} s, held-out PSNR "
+                f"{fin['psnr'] if fin['psnr'] is None else round(fin['psnr'], 2)} dB, peak {record['peak_rss_mb']} MB",
+                flush=True,
+            )
         else:
             print(f"  {name}: failed ({child['error']}); see {dest / 'run.log'}", flush=True)
         results.append(record)
@@ -370,14 +456,26 @@ def cmd_bench(args) -> int:
     notes = comparability_notes(results, plans)
     machine["load_average_end"] = load_average()
     bench = {
-        "format": FORMAT, "scene": str(source_arg), "input_kind": kind,
-        "budget_minutes": float(args.budget), "budget_s": float(args.budget) * 60, "presets": names,
+        "format": FORMAT,
+        "scene": str(source_arg),
+        "input_kind": kind,
+        "budget_minutes": float(args.budget),
+        "budget_s": float(args.budget) * 60,
+        "presets": names,
         "machine": machine,
-        "common": {"views": args.views, "view_strategy": args.view_strategy, "view_indices": args.view_indices,
-                   "seed": args.seed, "sets": list(args.set or []), "eval_every": args.eval_every,
-                   "pinned": pinned},
+        "common": {
+            "views": args.views,
+            "view_strategy": args.view_strategy,
+            "view_indices": args.view_indices,
+            "seed": args.seed,
+            "sets": list(args.set or []),
+            "eval_every": args.eval_every,
+            "pinned": pinned,
+        },
         "definitions": DEFINITIONS,
-        "prepare": prepare, "results": results, "notes": notes,
+        "prepare": prepare,
+        "results": results,
+        "notes": notes,
     }
     nan_notes: list[str] = []
     bench = finite(bench, nan_notes)

@@ -1,5 +1,6 @@
 """What `rtrf-pipeline bench` writes besides bench.json: bench.csv, bench.png, the notes on how
 comparable the presets' figures are, and the summary table it prints."""
+
 from __future__ import annotations
 
 import csv
@@ -7,8 +8,17 @@ import json
 import math
 from pathlib import Path
 
-CSV_COLUMNS = ["preset", "kind", "seconds", "step", "heldout_psnr", "heldout_ssim", "train_psnr",
-               "rays_per_s", "samples_per_ray"]
+CSV_COLUMNS = [
+    "preset",
+    "kind",
+    "seconds",
+    "step",
+    "heldout_psnr",
+    "heldout_ssim",
+    "train_psnr",
+    "rays_per_s",
+    "samples_per_ray",
+]
 
 
 def finite(obj, notes: list[str], where: str = ""):
@@ -30,15 +40,34 @@ def csv_rows(results: list[dict]) -> list[dict]:
             continue
         last = 0.0
         for p in r["curve"]["points"]:
-            rows.append({"preset": r["preset"], "kind": "log", "seconds": p["seconds"], "step": p["step"],
-                         "heldout_psnr": p["heldout_psnr"], "heldout_ssim": None, "train_psnr": p["train_psnr"],
-                         "rays_per_s": p["rays_per_s"], "samples_per_ray": p["samples_per_ray"]})
+            rows.append(
+                {
+                    "preset": r["preset"],
+                    "kind": "log",
+                    "seconds": p["seconds"],
+                    "step": p["step"],
+                    "heldout_psnr": p["heldout_psnr"],
+                    "heldout_ssim": None,
+                    "train_psnr": p["train_psnr"],
+                    "rays_per_s": p["rays_per_s"],
+                    "samples_per_ray": p["samples_per_ray"],
+                }
+            )
             last = max(last, p["seconds"] or 0.0)
         seconds = r["train_seconds"]
-        rows.append({"preset": r["preset"], "kind": "final", "seconds": max(seconds, last) if seconds is not None else None,
-                     "step": r["steps"], "heldout_psnr": r["final"]["psnr"], "heldout_ssim": r["final"]["ssim"],
-                     "train_psnr": r["final_train_psnr"], "rays_per_s": r["rays_per_s"],
-                     "samples_per_ray": r["samples_per_ray"]})
+        rows.append(
+            {
+                "preset": r["preset"],
+                "kind": "final",
+                "seconds": max(seconds, last) if seconds is not None else None,
+                "step": r["steps"],
+                "heldout_psnr": r["final"]["psnr"],
+                "heldout_ssim": r["final"]["ssim"],
+                "train_psnr": r["final_train_psnr"],
+                "rays_per_s": r["rays_per_s"],
+                "samples_per_ray": r["samples_per_ray"],
+            }
+        )
     return rows
 
 
@@ -64,8 +93,11 @@ def write_plot(path: Path, bench: dict) -> None:
         if r["status"] != "ok":
             continue
         c = colors[i % len(colors)]
-        pts = [(p["seconds"], p["heldout_psnr"]) for p in r["curve"]["points"]
-               if p["seconds"] is not None and p["heldout_psnr"] is not None]
+        pts = [
+            (p["seconds"], p["heldout_psnr"])
+            for p in r["curve"]["points"]
+            if p["seconds"] is not None and p["heldout_psnr"] is not None
+        ]
         final = r["final"]["psnr"]
         label = r["preset"] + (f" (final {final:.2f} dB)" if final is not None else " (final: not measured)")
         if pts:
@@ -75,21 +107,28 @@ def write_plot(path: Path, bench: dict) -> None:
             ax.plot([r["train_seconds"]], [final], "*", color=c, ms=15, mec="black", mew=0.6, label=label)
         curve_desc = f"{r['curve']['n_views']} held-out views at ≤{r['curve']['max_side']} px, during training"
         sizes = {tuple(q["final"]["image_size"] or ()) for q in bench["results"] if q["status"] == "ok"}
-        size = "%dx%d px" % next(iter(sizes)) if len(sizes) == 1 and all(sizes) else "the training resolution"
+        size = "{}x{} px".format(*next(iter(sizes))) if len(sizes) == 1 and all(sizes) else "the training resolution"
         final_desc = f"final evaluation: {r['final']['n_views']} held-out views at {size}"
     ax.axvline(bench["budget_s"], color="grey", ls="--", lw=1)
     ax.set_xlabel("training wall time (s)")
     ax.set_ylabel("held-out PSNR (dB)")
     m = bench["machine"]
-    threads = sorted({r["torch_threads"] for r in bench["results"] if r["status"] == "ok"}) or [m["torch_threads_default"]]
+    threads = sorted({r["torch_threads"] for r in bench["results"] if r["status"] == "ok"}) or [
+        m["torch_threads_default"]
+    ]
     hw = m["gpu"] or f"{m['cpu']}, torch threads {'/'.join(map(str, threads))}"
-    ax.set_title(f"{Path(bench['scene']).name}: {bench['budget_minutes']:g} min per preset; {hw}\n"
-                 f"torch {m['torch']}, {m['date']}", fontsize=9)
+    ax.set_title(
+        f"{Path(bench['scene']).name}: {bench['budget_minutes']:g} min per preset; {hw}\n"
+        f"torch {m['torch']}, {m['date']}",
+        fontsize=9,
+    )
     handles, labels = ax.get_legend_handles_labels()
     if curve_desc:
-        handles += [Line2D([], [], color="black", marker="o", ms=4, label=curve_desc),
-                    Line2D([], [], color="black", marker="*", ms=12, ls="", label=final_desc),
-                    Line2D([], [], color="grey", ls="--", label="budget")]
+        handles += [
+            Line2D([], [], color="black", marker="o", ms=4, label=curve_desc),
+            Line2D([], [], color="black", marker="*", ms=12, ls="", label=final_desc),
+            Line2D([], [], color="grey", ls="--", label="budget"),
+        ]
         ax.legend(handles=handles, fontsize=8, loc="upper left", bbox_to_anchor=(1.02, 1.0), borderaxespad=0)
     else:
         ax.text(0.5, 0.5, "no preset finished", transform=ax.transAxes, ha="center")
@@ -102,13 +141,16 @@ def comparability_notes(results: list[dict], plans: list[dict]) -> list[str]:
     notes = []
     ok = [r for r in results if r["status"] == "ok"]
     if len({json.dumps(r["views"]["train"]) for r in ok}) > 1:
-        notes.append("the presets trained on different views: " +
-                     "; ".join(f"{r['preset']}: {r['views']['train']}" for r in ok))
+        notes.append(
+            "the presets trained on different views: " + "; ".join(f"{r['preset']}: {r['views']['train']}" for r in ok)
+        )
     sides = {p["name"]: p["config"].train.max_side for p in plans}
     if len(set(sides.values())) > 1:
-        notes.append("the presets train, and are finally evaluated, at different resolutions (train.max_side "
-                     + ", ".join(f"{k} {v}" for k, v in sides.items())
-                     + "); pass --set train.max_side=N to compare at one resolution")
+        notes.append(
+            "the presets train, and are finally evaluated, at different resolutions (train.max_side "
+            + ", ".join(f"{k} {v}" for k, v in sides.items())
+            + "); pass --set train.max_side=N to compare at one resolution"
+        )
     devices = {r["device"] for r in ok}
     if len(devices) > 1:
         notes.append(f"the presets ran on different devices: {sorted(map(str, devices))}")
@@ -116,8 +158,10 @@ def comparability_notes(results: list[dict], plans: list[dict]) -> list[str]:
 
 
 def summary_table(results: list[dict]) -> str:
-    head = f"  {'preset':20s} {'steps':>6s} {'train s':>8s} {'PSNR dB':>8s} {'SSIM':>6s} {'rays/s':>8s} " \
-           f"{'smp/ray':>7s} {'params':>11s} {'peak MB':>8s}"
+    head = (
+        f"  {'preset':20s} {'steps':>6s} {'train s':>8s} {'PSNR dB':>8s} {'SSIM':>6s} {'rays/s':>8s} "
+        f"{'smp/ray':>7s} {'params':>11s} {'peak MB':>8s}"
+    )
     lines = [head]
 
     def f(v, fmt):
@@ -127,7 +171,9 @@ def summary_table(results: list[dict]) -> str:
         if r["status"] != "ok":
             lines.append(f"  {r['preset']:20s} failed: {r['error']}")
             continue
-        lines.append(f"  {r['preset']:20s} {f(r['steps'], '6d')} {f(r['train_seconds'], '8.1f')} "
-                     f"{f(r['final']['psnr'], '8.2f')} {f(r['final']['ssim'], '6.3f')} {f(r['rays_per_s'], '8.0f')} "
-                     f"{f(r['samples_per_ray'], '7.1f')} {f(r['parameters']['final'], '11,d')} {f(r['peak_rss_mb'], '8.0f')}")
+        lines.append(
+            f"  {r['preset']:20s} {f(r['steps'], '6d')} {f(r['train_seconds'], '8.1f')} "
+            f"{f(r['final']['psnr'], '8.2f')} {f(r['final']['ssim'], '6.3f')} {f(r['rays_per_s'], '8.0f')} "
+            f"{f(r['samples_per_ray'], '7.1f')} {f(r['parameters']['final'], '11,d')} {f(r['peak_rss_mb'], '8.0f')}"
+        )
     return "\n".join(lines)

@@ -1,4 +1,5 @@
 """Content-addressed cache entries committed atomically, with a manifest of file checksums."""
+
 from __future__ import annotations
 
 import hashlib
@@ -39,8 +40,10 @@ def json_digest(obj) -> str:
 
 def write_manifest(entry: Path, meta: dict) -> dict:
     """Checksum every file of the entry and write manifest.json (last)."""
-    files = {rel.as_posix(): {"sha256": file_digest(entry / rel), "bytes": (entry / rel).stat().st_size}
-             for rel in tree_files(entry)}
+    files = {
+        rel.as_posix(): {"sha256": file_digest(entry / rel), "bytes": (entry / rel).stat().st_size}
+        for rel in tree_files(entry)
+    }
     manifest = dict(meta, files=files)
     content = {k: v["sha256"] for k, v in files.items() if Path(k).name != TIMINGS}
     manifest["digest"] = json_digest({"files": content, "key": meta.get("key")})
@@ -57,9 +60,12 @@ def _well_formed(manifest) -> bool:
         return False
     files = manifest.get("files")
     return isinstance(files, dict) and all(
-        isinstance(info, dict) and isinstance(info.get("sha256"), str)
-        and isinstance(info.get("bytes"), int) and not isinstance(info.get("bytes"), bool)
-        for info in files.values())
+        isinstance(info, dict)
+        and isinstance(info.get("sha256"), str)
+        and isinstance(info.get("bytes"), int)
+        and not isinstance(info.get("bytes"), bool)
+        for info in files.values()
+    )
 
 
 def verify(entry: Path) -> tuple[dict | None, str]:
@@ -71,7 +77,7 @@ def verify(entry: Path) -> tuple[dict | None, str]:
         return None, "entry has no manifest (partial)"
     try:
         manifest = json.loads(path.read_text())
-    except (ValueError, OSError):   # OSError: unreadable file; ValueError: not JSON, or not UTF-8
+    except (ValueError, OSError):  # OSError: unreadable file; ValueError: not JSON, or not UTF-8
         return None, "manifest unreadable"
     if not _well_formed(manifest):
         return None, "manifest malformed"

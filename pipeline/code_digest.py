@@ -7,6 +7,7 @@ old code. The engine modules of ENGINE_MODULES run every stage but compute none 
 outputs; they are left out, with what they import, so that changing how stages are scheduled,
 cached or configured does not re-run every stage (a changed value still changes the parameters).
 """
+
 from __future__ import annotations
 
 import ast
@@ -17,10 +18,21 @@ from pathlib import Path
 REPO_ROOT = Path(__file__).resolve().parent.parent
 PACKAGES = ("rtrf", "pipeline")
 """The top-level packages of this repository whose modules are hashed."""
-ENGINE_MODULES = frozenset({
-    "pipeline", "pipeline.stages", "pipeline.stages.spec", "pipeline.dag", "pipeline.cache",
-    "pipeline.code_digest", "pipeline.config", "pipeline.errors", "pipeline.safe_write", "pipeline.runs",
-    "pipeline.cli"})
+ENGINE_MODULES = frozenset(
+    {
+        "pipeline",
+        "pipeline.stages",
+        "pipeline.stages.spec",
+        "pipeline.dag",
+        "pipeline.cache",
+        "pipeline.code_digest",
+        "pipeline.config",
+        "pipeline.errors",
+        "pipeline.safe_write",
+        "pipeline.runs",
+        "pipeline.cli",
+    }
+)
 """Scheduling, caching, configuration and messages: not part of any stage's code."""
 
 
@@ -39,7 +51,7 @@ def _resolve(node: ast.ImportFrom, module: str, is_package: bool) -> str:
         return node.module or ""
     parts = module.split(".")
     base = parts if is_package else parts[:-1]
-    base = base[:len(base) - (node.level - 1)]
+    base = base[: len(base) - (node.level - 1)]
     return ".".join(base + ([node.module] if node.module else []))
 
 
@@ -54,8 +66,12 @@ def imported_modules(name: str, root: Path) -> set[str]:
     path = module_file(name, root)
     if path is None:
         return set()
-    return {m for cand in _named_imports(name, path.name == "__init__.py", path.read_text())
-            for m in _with_parents(cand) if module_file(m, root) is not None}
+    return {
+        m
+        for cand in _named_imports(name, path.name == "__init__.py", path.read_text())
+        for m in _with_parents(cand)
+        if module_file(m, root) is not None
+    }
 
 
 @cache

@@ -3,6 +3,7 @@
 An unknown key or a value of the wrong type stops with a PipelineError naming the key and the
 closest valid one. The effective configuration is what the stages hash into their cache keys.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -27,39 +28,39 @@ DEFAULT_PRESET = "rtrf"
 
 @dataclass
 class IngestConfig:
-    max_side: int = 1600          # photos are downscaled so their longest side is at most this (pixels)
-    min_images: int = 3           # fewer usable images than this is an error
-    video_fps: float = 2.0        # video input: frames kept per second of video (the sharpest of each 1/video_fps s)
+    max_side: int = 1600  # photos are downscaled so their longest side is at most this (pixels)
+    min_images: int = 3  # fewer usable images than this is an error
+    video_fps: float = 2.0  # video input: frames kept per second of video (the sharpest of each 1/video_fps s)
 
 
 @dataclass
 class FrameConfig:
-    camera_radius: float = 3.0            # photos: cameras are scaled to this mean distance from the centre
+    camera_radius: float = 3.0  # photos: cameras are scaled to this mean distance from the centre
     box_percentiles: list[float] = field(default_factory=lambda: [1.0, 99.0])  # of the sparse points
-    box_padding: float = 0.15             # fraction of the box size added on every side
+    box_padding: float = 0.15  # fraction of the box size added on every side
 
 
 @dataclass
 class ViewsConfig:
-    count: int = 10                       # training views (--views)
-    strategy: str = "spread"              # spread | even | indices | random | sequence (N frames evenly
-                                          # spaced through the training split, first and last included:
-                                          # the D-NeRF sparse protocol with count 25)
+    count: int = 10  # training views (--views)
+    strategy: str = "spread"  # spread | even | indices | random | sequence (N frames evenly
+    # spaced through the training split, first and last included:
+    # the D-NeRF sparse protocol with count 25)
     indices: list[int] = field(default_factory=list)  # with strategy "indices" (--view-indices)
 
 
 @dataclass
 class TrainStageConfig(TrainSchedule):
-    max_side: int = 400                   # training images are downscaled to this longest side (pixels)
-    background: str = "auto"              # auto (white for masked data, learned for photos) | white | black | learned
-    random_background: bool = True        # masked data: train over a random colour per ray (no floaters
-                                          # faking the background); evaluation uses `background`
-    device: str = "auto"                  # auto (CUDA when present) | cpu | cuda
-    threads: int = 0                      # CPU threads for torch; 0 = all cores
-    eval_views: int = 3                   # held-out views in the training log's PSNR ...
-    eval_max_side: int = 0                # ... rendered at this longest side; 0 = max_side, as the evaluate stage
-    nproc: int = 1                        # processes training one scene data-parallel (--nproc); each renders
-                                          # batch_rays / nproc rays per step, the gradients averaged
+    max_side: int = 400  # training images are downscaled to this longest side (pixels)
+    background: str = "auto"  # auto (white for masked data, learned for photos) | white | black | learned
+    random_background: bool = True  # masked data: train over a random colour per ray (no floaters
+    # faking the background); evaluation uses `background`
+    device: str = "auto"  # auto (CUDA when present) | cpu | cuda
+    threads: int = 0  # CPU threads for torch; 0 = all cores
+    eval_views: int = 3  # held-out views in the training log's PSNR ...
+    eval_max_side: int = 0  # ... rendered at this longest side; 0 = max_side, as the evaluate stage
+    nproc: int = 1  # processes training one scene data-parallel (--nproc); each renders
+    # batch_rays / nproc rays per step, the gradients averaged
 
     def trainer_config(self, seed: int) -> TrainConfig:
         """What the trainer runs: this schedule and the run's seed (`Config.seed`)."""
@@ -68,39 +69,39 @@ class TrainStageConfig(TrainSchedule):
 
 @dataclass
 class EvaluateConfig:
-    every: int = 1                        # evaluate every K-th held-out view
+    every: int = 1  # evaluate every K-th held-out view
     save_renders: bool = True
 
 
 @dataclass
 class MeshConfig:
-    resolution: int = 256                 # marching-cubes grid vertices per axis
-    level_alpha: float = 0.0              # iso-level on alpha = 1 - exp(-sigma * cell diagonal); 0 = chosen
-                                          # per scene from the training views' rendered depth
+    resolution: int = 256  # marching-cubes grid vertices per axis
+    level_alpha: float = 0.0  # iso-level on alpha = 1 - exp(-sigma * cell diagonal); 0 = chosen
+    # per scene from the training views' rendered depth
     min_component_fraction: float = 0.02  # drop connected components with fewer faces than this fraction
-    fill_radius: float = 0.015            # fill the inside of closed surfaces (no inner walls of hollow shells),
-                                          # closing gaps up to 2x this fraction of the box diagonal, and of
-                                          # shells with wider holes where no training view sees in; 0 = off
-    max_faces: int = 0                    # 0 = keep every face; else quadric decimation to at most this many faces
-    refine: float = 0.006                 # move each vertex two or more training photos see along its normal,
-                                          # up to this fraction of the box diagonal, to where they agree best; 0 = off
-    smooth: int = 3                       # Taubin smoothing passes after the refinement (volume-preserving); 0 = off
-    frame: str = "capture"                # capture (the input's own frame) | normalized
-    colors: str = "photos"                # photos: read from the training photos that see a vertex, the
-                                          # field's colour where none does | field: the field's everywhere
-    time: float = 0.5                     # dynamic models: the capture time in [0, 1] the mesh shows
-                                          # (colors must be field and refine 0: the photos show other times)
+    fill_radius: float = 0.015  # fill the inside of closed surfaces (no inner walls of hollow shells),
+    # closing gaps up to 2x this fraction of the box diagonal, and of
+    # shells with wider holes where no training view sees in; 0 = off
+    max_faces: int = 0  # 0 = keep every face; else quadric decimation to at most this many faces
+    refine: float = 0.006  # move each vertex two or more training photos see along its normal,
+    # up to this fraction of the box diagonal, to where they agree best; 0 = off
+    smooth: int = 3  # Taubin smoothing passes after the refinement (volume-preserving); 0 = off
+    frame: str = "capture"  # capture (the input's own frame) | normalized
+    colors: str = "photos"  # photos: read from the training photos that see a vertex, the
+    # field's colour where none does | field: the field's everywhere
+    time: float = 0.5  # dynamic models: the capture time in [0, 1] the mesh shows
+    # (colors must be field and refine 0: the photos show other times)
 
 
 @dataclass
 class VideoConfig:
     frames: int = 72
     fps: int = 24
-    max_side: int = 200                   # longest side of the frames, pixels; 0 = the training resolution.
-                                          # A real capture's three videos take 7 minutes at 320 and 13 at
-                                          # 400 on 2 CPU cores (BENCHMARKS.md, "Fox end to end")
+    max_side: int = 200  # longest side of the frames, pixels; 0 = the training resolution.
+    # A real capture's three videos take 7 minutes at 320 and 13 at
+    # 400 on 2 CPU cores (BENCHMARKS.md, "Fox end to end")
     crf: int = 18
-    depth: bool = True                    # also write the colour-mapped depth video (of the turntable)
+    depth: bool = True  # also write the colour-mapped depth video (of the turntable)
     paths: list[str] = field(default_factory=lambda: ["turntable", "flythrough", "trajectory"])
     # (dynamic data: timesweep, a fixed camera through time 0 -> 1 | orbit, a turntable with time advancing)
     # turntable: orbit about the up axis | flythrough: through the training cameras |
@@ -109,7 +110,7 @@ class VideoConfig:
 
 @dataclass
 class ReportConfig:
-    thumbnails: int = 6                   # held-out views shown with ground truth beside the render
+    thumbnails: int = 6  # held-out views shown with ground truth beside the render
 
 
 @dataclass
@@ -145,10 +146,9 @@ def _coerce(value, tp, key: str):
     if origin is list:
         (item_tp,) = typing.get_args(tp)
         if isinstance(value, (int, float, str)) and not isinstance(value, bool):
-            value = [value]   # a single item: --set video.paths=turntable
+            value = [value]  # a single item: --set video.paths=turntable
         if not isinstance(value, (list, tuple)):
-            raise PipelineError(f"config key '{key}' needs a list, got {value!r}",
-                                f"write it as [a, b, ...] or a,b,...")
+            raise PipelineError(f"config key '{key}' needs a list, got {value!r}", "write it as [a, b, ...] or a,b,...")
         return [_coerce(v, item_tp, f"{key}[{i}]") for i, v in enumerate(value)]
     if tp is bool:
         if isinstance(value, bool):
@@ -178,8 +178,10 @@ def _coerce(value, tp, key: str):
 
 def _apply(obj, data: dict, prefix: str = "") -> None:
     if not isinstance(data, dict):
-        raise PipelineError(f"config section '{prefix.rstrip('.') or '(top level)'}' must be a mapping, got {data!r}",
-                            "write it as key: value lines")
+        raise PipelineError(
+            f"config section '{prefix.rstrip('.') or '(top level)'}' must be a mapping, got {data!r}",
+            "write it as key: value lines",
+        )
     hints = typing.get_type_hints(type(obj))
     names = [f.name for f in dataclasses.fields(obj)]
     for key, value in data.items():
@@ -196,13 +198,15 @@ def _apply(obj, data: dict, prefix: str = "") -> None:
 
 
 def _check(cfg: Config) -> None:
-    choices = {"views.strategy": (cfg.views.strategy, ("spread", "even", "indices", "random", "sequence")),
-               "train.background": (cfg.train.background, ("auto", "white", "black", "learned")),
-               "train.device": (cfg.train.device, ("auto", "cpu", "cuda")),
-               "train.precision": (cfg.train.precision, ("float32", "bf16")),
-               "mesh.frame": (cfg.mesh.frame, ("capture", "normalized")),
-               "mesh.colors": (cfg.mesh.colors, ("photos", "field")),
-               "model.kind": (cfg.model.kind, field_kinds())}   # the one registry of field kinds
+    choices = {
+        "views.strategy": (cfg.views.strategy, ("spread", "even", "indices", "random", "sequence")),
+        "train.background": (cfg.train.background, ("auto", "white", "black", "learned")),
+        "train.device": (cfg.train.device, ("auto", "cpu", "cuda")),
+        "train.precision": (cfg.train.precision, ("float32", "bf16")),
+        "mesh.frame": (cfg.mesh.frame, ("capture", "normalized")),
+        "mesh.colors": (cfg.mesh.colors, ("photos", "field")),
+        "model.kind": (cfg.model.kind, field_kinds()),
+    }  # the one registry of field kinds
     for key, (value, options) in choices.items():
         if value not in options:
             raise PipelineError(f"config key '{key}' is '{value}'", f"use one of: {', '.join(options)}")
@@ -213,49 +217,76 @@ def _check(cfg: Config) -> None:
         raise PipelineError(f"config key 'model.{str(e).split()[0]}': {e}", "see rtrf/fields/config.py") from None
     if not 0 <= cfg.mesh.time <= 1:
         raise PipelineError(f"config key 'mesh.time' is {cfg.mesh.time}", "give a capture time in [0, 1] (default 0.5)")
-    positive = {"train.batch_rays": cfg.train.batch_rays,
-                "train.max_side": cfg.train.max_side, "mesh.resolution": cfg.mesh.resolution,
-                "video.frames": cfg.video.frames, "video.fps": cfg.video.fps, "evaluate.every": cfg.evaluate.every,
-                "model.channels": cfg.model.channels, "model.mlp_width": cfg.model.mlp_width,
-                "ingest.video_fps": cfg.ingest.video_fps, "train.depth_rays": cfg.train.depth_rays,
-                "train.depth_sigma": cfg.train.depth_sigma, "ingest.max_side": cfg.ingest.max_side,
-                "train.log_every": cfg.train.log_every, "train.eval_every": cfg.train.eval_every,
-                "train.checkpoint_every": cfg.train.checkpoint_every, "train.nproc": cfg.train.nproc}
+    positive = {
+        "train.batch_rays": cfg.train.batch_rays,
+        "train.max_side": cfg.train.max_side,
+        "mesh.resolution": cfg.mesh.resolution,
+        "video.frames": cfg.video.frames,
+        "video.fps": cfg.video.fps,
+        "evaluate.every": cfg.evaluate.every,
+        "model.channels": cfg.model.channels,
+        "model.mlp_width": cfg.model.mlp_width,
+        "ingest.video_fps": cfg.ingest.video_fps,
+        "train.depth_rays": cfg.train.depth_rays,
+        "train.depth_sigma": cfg.train.depth_sigma,
+        "ingest.max_side": cfg.ingest.max_side,
+        "train.log_every": cfg.train.log_every,
+        "train.eval_every": cfg.train.eval_every,
+        "train.checkpoint_every": cfg.train.checkpoint_every,
+        "train.nproc": cfg.train.nproc,
+    }
     for key, value in positive.items():
         if not 0 < value < math.inf:  # also refuses NaN
-            raise PipelineError(f"config key '{key}' must be a positive finite number, got {value}",
-                                "give a finite value above 0")
+            raise PipelineError(
+                f"config key '{key}' must be a positive finite number, got {value}", "give a finite value above 0"
+            )
     limits = {"train.iters": cfg.train.iters, "train.time_budget_s": cfg.train.time_budget_s}
     for key, value in limits.items():
         if not 0 <= value < math.inf:
             raise PipelineError(f"config key '{key}' is {value}", "use 0 (no such limit) or a positive finite value")
     if not any(limits.values()):
-        raise PipelineError("config keys 'train.iters' and 'train.time_budget_s' are both 0: training would never end",
-                            "set a step limit (train.iters, default 5000) or a time budget (--time-budget MINUTES)")
+        raise PipelineError(
+            "config keys 'train.iters' and 'train.time_budget_s' are both 0: training would never end",
+            "set a step limit (train.iters, default 5000) or a time budget (--time-budget MINUTES)",
+        )
     if not 0 <= cfg.train.depth_weight < math.inf:
-        raise PipelineError(f"config key 'train.depth_weight' is {cfg.train.depth_weight}",
-                            "use 0 (no depth loss) or a positive weight (default 0.001)")
+        raise PipelineError(
+            f"config key 'train.depth_weight' is {cfg.train.depth_weight}",
+            "use 0 (no depth loss) or a positive weight (default 0.001)",
+        )
     if not 0 <= cfg.train.distortion_weight < math.inf:
-        raise PipelineError(f"config key 'train.distortion_weight' is {cfg.train.distortion_weight}",
-                            "use 0 (no distortion loss, the default) or a positive weight (0.01 tried)")
+        raise PipelineError(
+            f"config key 'train.distortion_weight' is {cfg.train.distortion_weight}",
+            "use 0 (no distortion loss, the default) or a positive weight (0.01 tried)",
+        )
     if not 0 <= cfg.mesh.fill_radius < 0.5:
-        raise PipelineError(f"config key 'mesh.fill_radius' is {cfg.mesh.fill_radius}",
-                            "use 0 (no fill) or a fraction of the box diagonal below 0.5 (default 0.015)")
+        raise PipelineError(
+            f"config key 'mesh.fill_radius' is {cfg.mesh.fill_radius}",
+            "use 0 (no fill) or a fraction of the box diagonal below 0.5 (default 0.015)",
+        )
     if not 0 <= cfg.mesh.refine < 0.1:
-        raise PipelineError(f"config key 'mesh.refine' is {cfg.mesh.refine}",
-                            "use a fraction of the box diagonal in [0, 0.1) (default 0.006; 0 = no refinement)")
+        raise PipelineError(
+            f"config key 'mesh.refine' is {cfg.mesh.refine}",
+            "use a fraction of the box diagonal in [0, 0.1) (default 0.006; 0 = no refinement)",
+        )
     if cfg.mesh.smooth < 0:
-        raise PipelineError(f"config key 'mesh.smooth' is {cfg.mesh.smooth}",
-                            "use 0 (no smoothing) or a number of Taubin passes (default 3)")
+        raise PipelineError(
+            f"config key 'mesh.smooth' is {cfg.mesh.smooth}",
+            "use 0 (no smoothing) or a number of Taubin passes (default 3)",
+        )
     box = cfg.frame.box_percentiles
     if len(box) != 2 or not 0 <= box[0] < box[1] <= 100:
-        raise PipelineError(f"config key 'frame.box_percentiles' is {box}",
-                            "give two percentiles [low, high] with 0 <= low < high <= 100 (default [1, 99])")
+        raise PipelineError(
+            f"config key 'frame.box_percentiles' is {box}",
+            "give two percentiles [low, high] with 0 <= low < high <= 100 (default [1, 99])",
+        )
     if cfg.mesh.resolution < 8:
         raise PipelineError(f"config key 'mesh.resolution' is {cfg.mesh.resolution}", "use at least 8 (default 256)")
     if cfg.mesh.max_faces < 0 or 0 < cfg.mesh.max_faces < 4:
-        raise PipelineError(f"config key 'mesh.max_faces' is {cfg.mesh.max_faces}",
-                            "use 0 (keep every face, the default) or a face budget of at least 4")
+        raise PipelineError(
+            f"config key 'mesh.max_faces' is {cfg.mesh.max_faces}",
+            "use 0 (keep every face, the default) or a face budget of at least 4",
+        )
 
 
 def available_presets() -> list[str]:
@@ -289,8 +320,9 @@ def parse_set(item: str) -> tuple[str, object]:
         try:
             return yaml.safe_load(text) if text.strip() else ""
         except yaml.YAMLError:
-            raise PipelineError(f"--set {key}: cannot read the value '{text}'",
-                                "write lists as a,b,c or [a, b, c]") from None
+            raise PipelineError(
+                f"--set {key}: cannot read the value '{text}'", "write lists as a,b,c or [a, b, c]"
+            ) from None
 
     value = read(raw)
     if isinstance(value, str) and "," in value:
@@ -308,8 +340,9 @@ def nest(key: str, value) -> dict:
     return out
 
 
-def load_config(preset: str | None = None, config_file: Path | None = None,
-                overrides: list[tuple[str, object]] | None = None) -> Config:
+def load_config(
+    preset: str | None = None, config_file: Path | None = None, overrides: list[tuple[str, object]] | None = None
+) -> Config:
     """Defaults, then the preset (configs/NAME.yaml) or a config file, then overrides, validated."""
     cfg = Config()
     if preset and config_file:
@@ -318,7 +351,9 @@ def load_config(preset: str | None = None, config_file: Path | None = None,
         path = CONFIG_DIR / f"{preset}.yaml"
         if not path.exists():
             names = available_presets()
-            raise PipelineError(f"unknown preset '{preset}'", _suggest(preset, names) + f" (presets: {', '.join(names)})")
+            raise PipelineError(
+                f"unknown preset '{preset}'", _suggest(preset, names) + f" (presets: {', '.join(names)})"
+            )
         _apply(cfg, read_yaml(path))
     elif config_file:
         _apply(cfg, read_yaml(Path(config_file)))

@@ -5,6 +5,7 @@ exception into a message that names the stage, the file or configuration key inv
 are known, and what to do, after writing the full traceback to the run's log (OUT/log.txt, or a
 file in the system's temporary folder when no output folder is known).
 """
+
 from __future__ import annotations
 
 import sys
@@ -35,7 +36,7 @@ def mark(e: BaseException, where: StageWhere) -> None:
     if getattr(e, "rtrf_where", None) is None:
         try:
             e.rtrf_where = where
-        except AttributeError:   # an exception type without a __dict__: the message names no stage
+        except AttributeError:  # an exception type without a __dict__: the message names no stage
             pass
 
 
@@ -55,15 +56,19 @@ def _fix(e: BaseException, stage: str | None) -> str:
     """What a user can do about `e`, by its kind."""
     section = f" (the {stage}.* keys)" if stage else ""
     if isinstance(e, MemoryError) or type(e).__name__ == "OutOfMemoryError":
-        return (f"the machine ran out of memory: lower the sizes of this stage{section}, e.g. "
-                "train.batch_rays, train.max_side or ingest.max_side, or free memory, and run the same command again")
+        return (
+            f"the machine ran out of memory: lower the sizes of this stage{section}, e.g. "
+            "train.batch_rays, train.max_side or ingest.max_side, or free memory, and run the same command again"
+        )
     if isinstance(e, PermissionError):
         return "give this user permission to read the file named above (or write its folder), then run again"
     if isinstance(e, OSError) and e.filename:
         return "check that the file named above exists and is readable, then run the same command again"
-    return (f"this is a bug or an input nothing checks yet: if you changed settings of this stage{section}, "
-            "try the preset's values; otherwise report it with the traceback from the log. Finished stages "
-            "are cached, so the same command resumes where this one stopped")
+    return (
+        f"this is a bug or an input nothing checks yet: if you changed settings of this stage{section}, "
+        "try the preset's values; otherwise report it with the traceback from the log. Finished stages "
+        "are cached, so the same command resumes where this one stopped"
+    )
 
 
 def log_path(out: Path | None) -> Path:
@@ -76,8 +81,9 @@ def log_path(out: Path | None) -> Path:
 def write_log(e: BaseException, path: Path, argv: list[str]) -> Path | None:
     """Append the command and the traceback of `e` to `path`; None when it cannot be written (a full
     disk, say): the message then points to --debug only."""
-    text = (f"=== {time.strftime('%Y-%m-%d %H:%M:%S')} rtrf-pipeline {' '.join(argv)}\n"
-            + "".join(traceback.format_exception(e)))
+    text = f"=== {time.strftime('%Y-%m-%d %H:%M:%S')} rtrf-pipeline {' '.join(argv)}\n" + "".join(
+        traceback.format_exception(e)
+    )
     try:
         with open(path, "a") as f:
             f.write(text)
@@ -92,8 +98,10 @@ def describe(e: BaseException, argv: list[str], out: Path | None) -> str:
     where: StageWhere | None = getattr(e, "rtrf_where", None)
     stage = where.stage if where else None
     log = write_log(e, log_path(where.out if where else out), argv)
-    lines = [f"{'stage ' + stage if stage else 'rtrf-pipeline'} failed: unexpected {type(e).__name__}: {e}",
-             f"  raised at {_origin(e)}"]
+    lines = [
+        f"{'stage ' + stage if stage else 'rtrf-pipeline'} failed: unexpected {type(e).__name__}: {e}",
+        f"  raised at {_origin(e)}",
+    ]
     if isinstance(e, OSError) and e.filename:
         lines.append(f"  file: {e.filename}")
     if isinstance(e, KeyError) and e.args:
@@ -101,8 +109,11 @@ def describe(e: BaseException, argv: list[str], out: Path | None) -> str:
     if where:
         inputs = ", ".join(f"{d} {p}" for d, p in where.inputs.items()) or "the input folder"
         lines.append(f"  stage input: {inputs}; its settings: the {stage}.* keys of {where.out / 'config.yaml'}")
-    lines.append("  traceback: " + (f"written to {log}" if log else "not written (the log could not be written)")
-                 + "; run again with --debug to print it here")
+    lines.append(
+        "  traceback: "
+        + (f"written to {log}" if log else "not written (the log could not be written)")
+        + "; run again with --debug to print it here"
+    )
     lines.append(f"  fix: {_fix(e, stage)}")
     return "\n".join(lines)
 

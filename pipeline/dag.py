@@ -6,6 +6,7 @@ that compute it (`pipeline.code_digest`), and for the first stage the content of
 OUT/<stage> links to the entry the last run used. Each run prints, per stage, `ran` (and why) or
 `reused`. A lock keeps two runs from writing one output folder at once.
 """
+
 from __future__ import annotations
 
 import fcntl
@@ -14,9 +15,9 @@ import json
 import os
 import shutil
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable
 
 from . import cache
 from .crash import StageWhere, mark
@@ -53,7 +54,7 @@ class Stage:
     params: Callable[[object], dict]
     run: Callable[[StageContext], dict]
     libraries: list[str] = field(default_factory=list)
-    hashes_source: bool = False   # the key includes a digest of the input folder's files
+    hashes_source: bool = False  # the key includes a digest of the input folder's files
     code: dict[str, str] = field(default_factory=dict)  # module -> source digest of the code computing it
 
 
@@ -94,8 +95,10 @@ class OutputLock:
         except BlockingIOError:
             os.close(self.fd)
             holder = self.path.read_text().strip() or "another process"
-            raise PipelineError(f"{self.path.parent}: another run is using this output folder ({holder})",
-                                "wait for it to finish, or pass a different --out") from None
+            raise PipelineError(
+                f"{self.path.parent}: another run is using this output folder ({holder})",
+                "wait for it to finish, or pass a different --out",
+            ) from None
         os.ftruncate(self.fd, 0)
         os.write(self.fd, f"pid {os.getpid()}".encode())
         return self
@@ -120,7 +123,7 @@ def _diff(old: dict, new: dict, prefix: str = "") -> list[str]:
 @dataclass
 class StageResult:
     name: str
-    action: str            # "ran" | "reused"
+    action: str  # "ran" | "reused"
     reason: str
     key: str
     entry: Path
@@ -131,8 +134,9 @@ class StageResult:
 class Engine:
     """Runs the stages a target set needs, in dependency order, against OUT/cache."""
 
-    def __init__(self, stages: list[Stage], out: Path, plan, source: Path | None,
-                 echo: Callable[[str], None] = print) -> None:
+    def __init__(
+        self, stages: list[Stage], out: Path, plan, source: Path | None, echo: Callable[[str], None] = print
+    ) -> None:
         self.stages = {s.name: s for s in stages}
         self.out = Path(out)
         self.cache_root = self.out / "cache"
@@ -156,8 +160,14 @@ class Engine:
         return order
 
     def key_material(self, stage: Stage, dep_digests: dict[str, str]) -> dict:
-        material = {"stage": stage.name, "version": stage.version, "params": stage.params(self.plan),
-                    "inputs": dep_digests, "libraries": library_versions(stage.libraries), "code": stage.code}
+        material = {
+            "stage": stage.name,
+            "version": stage.version,
+            "params": stage.params(self.plan),
+            "inputs": dep_digests,
+            "libraries": library_versions(stage.libraries),
+            "code": stage.code,
+        }
         if stage.hashes_source and self.source is not None:
             material["source"] = source_digest(self.source)
         return material
@@ -190,9 +200,11 @@ class Engine:
         for name in names:
             link = self.out / name
             if link.exists() and not link.is_symlink():
-                raise PipelineError(f"{link}: is a {'folder' if link.is_dir() else 'file'}, not this tool's link "
-                                    f"to the {name} stage's output, so it is left as it is",
-                                    f"move it out of {self.out} and run the same command again")
+                raise PipelineError(
+                    f"{link}: is a {'folder' if link.is_dir() else 'file'}, not this tool's link "
+                    f"to the {name} stage's output, so it is left as it is",
+                    f"move it out of {self.out} and run the same command again",
+                )
 
     def _link(self, name: str, entry: Path) -> None:
         """Point OUT/<name> at `entry`; only a link is ever replaced (see `_check_links`)."""
@@ -201,8 +213,9 @@ class Engine:
             link.unlink()
         link.symlink_to(os.path.relpath(entry, self.out))
 
-    def run(self, targets: list[str], force: set[str] = frozenset(),
-            on_locked: Callable[[], None] | None = None) -> list[StageResult]:
+    def run(
+        self, targets: list[str], force: set[str] = frozenset(), on_locked: Callable[[], None] | None = None
+    ) -> list[StageResult]:
         """Run what `targets` need; `on_locked` runs first, once the output folder is locked."""
         self.cache_root.mkdir(parents=True, exist_ok=True)
         with OutputLock(self.out):
@@ -236,9 +249,15 @@ class Engine:
                 self._link(name, entry)
                 seconds = round(time.time() - t0, 3)
                 results.append(StageResult(name, action, reason, key, entry, seconds, manifest.get("summary", {})))
-                state[name] = {"key": key, "material": material, "entry": str(entry.relative_to(self.out)),
-                               "action": action, "reason": reason, "seconds": manifest.get("seconds"),
-                               "finished": time.strftime("%Y-%m-%d %H:%M:%S")}
+                state[name] = {
+                    "key": key,
+                    "material": material,
+                    "entry": str(entry.relative_to(self.out)),
+                    "action": action,
+                    "reason": reason,
+                    "seconds": manifest.get("seconds"),
+                    "finished": time.strftime("%Y-%m-%d %H:%M:%S"),
+                }
                 self._save_state(state)
                 if action == "ran":
                     self.echo(f"[{name}] done in {seconds:.1f} s")
@@ -248,13 +267,26 @@ class Engine:
         tmp = cache.new_tmp_dir(self.cache_root, stage.name)
         work = self.cache_root / ".work" / f"{stage.name}-{key[:16]}"
         work.mkdir(parents=True, exist_ok=True)
-        ctx = StageContext(stage.name, tmp, {d: entries[d] for d in stage.deps}, work, material["params"],
-                           self.source, lambda msg: self.echo(f"[{stage.name}] {msg}"))
+        ctx = StageContext(
+            stage.name,
+            tmp,
+            {d: entries[d] for d in stage.deps},
+            work,
+            material["params"],
+            self.source,
+            lambda msg: self.echo(f"[{stage.name}] {msg}"),
+        )
         t0 = time.time()
         try:
             summary = stage.run(ctx) or {}
-            meta = {"stage": stage.name, "key": key, "material": material, "summary": summary,
-                    "seconds": round(time.time() - t0, 3), "created": time.strftime("%Y-%m-%d %H:%M:%S")}
+            meta = {
+                "stage": stage.name,
+                "key": key,
+                "material": material,
+                "summary": summary,
+                "seconds": round(time.time() - t0, 3),
+                "created": time.strftime("%Y-%m-%d %H:%M:%S"),
+            }
             manifest = cache.write_manifest(tmp, meta)
             cache.commit(tmp, entry)
         except BaseException as e:

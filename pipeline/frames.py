@@ -12,14 +12,15 @@ The selection (``window_index``, ``select_sharpest``, ``sharpness``) is pure; ``
 streams a file through it, holding at most one candidate frame in memory, and hands each kept frame
 to a callback as soon as its window closes.
 """
+
 from __future__ import annotations
 
 import contextlib
 import math
 import os
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable, Sequence
 
 import numpy as np
 
@@ -170,9 +171,11 @@ def extract_sharpest(path: Path, fps: float, max_side: int, on_frame: Callable[[
         cap = cv2.VideoCapture(str(path))
         try:
             if not cap.isOpened():
-                raise PipelineError(f"{path}: cannot be read as a video (OpenCV/FFmpeg could not open it)",
-                                    "check that the file is a complete video that plays, or re-encode it, e.g. "
-                                    "ffmpeg -i input -c:v libx264 -pix_fmt yuv420p clip.mp4")
+                raise PipelineError(
+                    f"{path}: cannot be read as a video (OpenCV/FFmpeg could not open it)",
+                    "check that the file is a complete video that plays, or re-encode it, e.g. "
+                    "ffmpeg -i input -c:v libx264 -pix_fmt yuv420p clip.mp4",
+                )
             declared = cap.get(cv2.CAP_PROP_FPS)
             stats.container_fps = float(declared) if declared and math.isfinite(declared) and declared > 0 else 0.0
             count = cap.get(cv2.CAP_PROP_FRAME_COUNT)
@@ -215,9 +218,11 @@ def extract_sharpest(path: Path, fps: float, max_side: int, on_frame: Callable[[
         finally:
             cap.release()
     if stats.frames_read == 0:
-        raise PipelineError(f"{path}: no frame could be decoded from the video",
-                            "check that the file is a complete video that plays, or re-encode it, e.g. "
-                            "ffmpeg -i input -c:v libx264 -pix_fmt yuv420p clip.mp4")
+        raise PipelineError(
+            f"{path}: no frame could be decoded from the video",
+            "check that the file is a complete video that plays, or re-encode it, e.g. "
+            "ffmpeg -i input -c:v libx264 -pix_fmt yuv420p clip.mp4",
+        )
     interval = 1.0 / stats.container_fps if stats.container_fps > 0 else 0.0
     stats.duration_s = last_t + interval
     return stats

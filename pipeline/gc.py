@@ -5,6 +5,7 @@ every other entry (an earlier configuration's, an earlier code version's) and th
 interrupted runs (OUT/cache/.tmp, trash of replaced entries) are removed. OUT/cache/.work holds the
 resumable state of interrupted stages (training checkpoints) and is kept.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -45,8 +46,10 @@ def referenced_entries(out: Path) -> set[Path]:
         try:
             state = json.loads(state_path.read_text())
         except ValueError:
-            raise PipelineError(f"{state_path}: not valid JSON, so the entries it points to are unknown",
-                                "run the pipeline on this folder once (it rewrites state.json), then gc") from None
+            raise PipelineError(
+                f"{state_path}: not valid JSON, so the entries it points to are unknown",
+                "run the pipeline on this folder once (it rewrites state.json), then gc",
+            ) from None
         for record in state.values():
             if isinstance(record, dict) and isinstance(record.get("entry"), str):
                 refs.add((out / record["entry"]).resolve())
@@ -74,10 +77,12 @@ def collect(out: Path, dry_run: bool, echo=print) -> Garbage:
     """Find and (unless `dry_run`) remove the garbage of `out`, under the output folder's lock."""
     from .dag import OutputLock
     from .runs import OUTPUT_MARKER
+
     out = Path(out)
     if not (out / "state.json").exists() and not (out / OUTPUT_MARKER).exists():
-        raise PipelineError(f"{out}: not an output folder of this tool (no state.json)",
-                            "pass the --out folder of an earlier run")
+        raise PipelineError(
+            f"{out}: not an output folder of this tool (no state.json)", "pass the --out folder of an earlier run"
+        )
     with OutputLock(out):
         garbage = find_garbage(out)
         verb = "would remove" if dry_run else "removing"
@@ -85,9 +90,11 @@ def collect(out: Path, dry_run: bool, echo=print) -> Garbage:
             echo(f"{verb} {os.path.relpath(p, out)}")
             if not dry_run:
                 shutil.rmtree(p)
-    echo(f"{'would free' if dry_run else 'freed'} {garbage.bytes / 1e6:.1f} MB in {len(garbage.remove)} "
-         f"folder(s); kept {len(garbage.kept)} entries the stage links or state.json point to "
-         "(and cache/.work, the resumable state of interrupted stages)")
+    echo(
+        f"{'would free' if dry_run else 'freed'} {garbage.bytes / 1e6:.1f} MB in {len(garbage.remove)} "
+        f"folder(s); kept {len(garbage.kept)} entries the stage links or state.json point to "
+        "(and cache/.work, the resumable state of interrupted stages)"
+    )
     return garbage
 
 
@@ -97,8 +104,11 @@ def cmd_gc(args) -> int:
 
 
 def add_parser(sub) -> argparse.ArgumentParser:
-    g = sub.add_parser("gc", help="remove cache entries no stage link or state.json points to",
-                       formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    g = sub.add_parser(
+        "gc",
+        help="remove cache entries no stage link or state.json points to",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
     g.add_argument("out", help="an output folder of an earlier run")
     g.add_argument("--dry-run", action="store_true", help="list what would be removed, remove nothing")
     g.set_defaults(func=cmd_gc)

@@ -6,6 +6,7 @@ keys, same order, same indentation), so cache entries written before these class
 `OPTIONAL` fields are left out of the file when they are None (a key only some inputs have).
 Nested records (one per image, per attempt, per held-out view) stay JSON objects.
 """
+
 from __future__ import annotations
 
 import json
@@ -31,11 +32,14 @@ class Handoff:
 
     FILE: ClassVar[str]
     OPTIONAL: ClassVar[tuple[str, ...]] = ()
-    NUMPY: ClassVar[bool] = False   # the writer passes numpy scalars (written as floats)
+    NUMPY: ClassVar[bool] = False  # the writer passes numpy scalars (written as floats)
 
     def to_json(self) -> dict:
-        return {f.name: getattr(self, f.name) for f in fields(self)
-                if not (f.name in self.OPTIONAL and getattr(self, f.name) is None)}
+        return {
+            f.name: getattr(self, f.name)
+            for f in fields(self)
+            if not (f.name in self.OPTIONAL and getattr(self, f.name) is None)
+        }
 
     @classmethod
     def from_json(cls, data: dict):
@@ -66,12 +70,12 @@ class Ingest(Handoff):
     images: list[dict]
     rejected: list[dict]
     max_side: int
-    format: str | None = None                    # posed: the dataset format
+    format: str | None = None  # posed: the dataset format
     skipped_non_images: list[str] | None = None  # photos and video: files that are not images
-    skipped_entries: list[str] | None = None     # posed: entries the loader skipped
-    video: dict | None = None                    # video: what was read and kept
+    skipped_entries: list[str] | None = None  # posed: entries the loader skipped
+    video: dict | None = None  # video: what was read and kept
 
-    def to_json(self) -> dict:   # the order the three ingests have always written
+    def to_json(self) -> dict:  # the order the three ingests have always written
         order = ["kind", "format", "images", "rejected", "skipped_non_images", "skipped_entries", "max_side", "video"]
         data = super().to_json()
         return {k: data[k] for k in order if k in data}
@@ -89,22 +93,22 @@ class CamerasFile:
     cameras: Cameras
     files: list[str] | None = None
     format: str | None = None
-    split: list[str] | None = None               # train | val | test | "" per camera
-    background: str | None = None                # white | black | none
-    aabb: list | None = None                     # (2, 3) box of the dataset's own frame, or None
+    split: list[str] | None = None  # train | val | test | "" per camera
+    background: str | None = None  # white | black | none
+    aabb: list | None = None  # (2, 3) box of the dataset's own frame, or None
     near_far: list | None = None
     times: list[float] | None = None
     stems: list[str] | None = None
     skipped: list[str] | None = None
     notes: list[str] | None = None
-    source: str | None = None                    # trajectory.json: where the path comes from
-    posed: bool = True                           # a posed dataset's file: its keys are all written
+    source: str | None = None  # trajectory.json: where the path comes from
+    posed: bool = True  # a posed dataset's file: its keys are all written
 
     def _extra(self) -> dict:
-        if self.posed:   # ingest of a posed dataset writes every key, None included
+        if self.posed:  # ingest of a posed dataset writes every key, None included
             keys = ["format", "split", "background", "aabb", "near_far", "times", "stems", "skipped", "notes"]
             return {k: getattr(self, k) for k in keys}
-        keys = ["format", "background", "split", "source"]   # structure from motion's file, a render path
+        keys = ["format", "background", "split", "source"]  # structure from motion's file, a render path
         return {k: getattr(self, k) for k in keys if getattr(self, k) is not None}
 
     def save(self, path: Path) -> Path:
@@ -143,11 +147,11 @@ class Poses(Handoff):
     registered: int
     total: int
     rung: str
-    unregistered: dict[str, str]          # frame name -> why it was not registered
+    unregistered: dict[str, str]  # frame name -> why it was not registered
     mean_reprojection_error_px: float
     attempts: list[dict]
     warnings: list[str]
-    options: dict                         # pipeline.sfm.PosesConfig as run, and its seed
+    options: dict  # pipeline.sfm.PosesConfig as run, and its seed
     points: int
 
 
@@ -225,8 +229,9 @@ class TrainSummary(Handoff):
         """The limit that ended training: "5000-step limit" or "1080 s budget, at step 1900 of 5000"."""
         if self.stopped_by == "steps":
             return f"{self.step_limit}-step limit"
-        return f"{self.time_budget_s:.0f} s budget" + (f", at step {self.steps} of {self.step_limit}"
-                                                       if self.step_limit else "")
+        return f"{self.time_budget_s:.0f} s budget" + (
+            f", at step {self.steps} of {self.step_limit}" if self.step_limit else ""
+        )
 
 
 @dataclass
@@ -235,14 +240,14 @@ class Metrics(Handoff):
 
     FILE: ClassVar[str] = "metrics.json"
 
-    mean: dict                            # psnr, ssim, lpips (None where not measured)
+    mean: dict  # psnr, ssim, lpips (None where not measured)
     lpips: str
     n_views: int
     every: int
     image_size: list[int] | None
     background: str
     heldout_source: str
-    views: list[dict]                     # name, file (the render), psnr, ssim
+    views: list[dict]  # name, file (the render), psnr, ssim
 
 
 @dataclass
@@ -267,15 +272,24 @@ class MeshSummary(Handoff):
     bounds: list
     time: float | None = None
 
-    def to_json(self) -> dict:   # the library's keys in its order, the stage's over them or after them
+    def to_json(self) -> dict:  # the library's keys in its order, the stage's over them or after them
         data = dict(self.stats, **{k: getattr(self, k) for k in self.STAGE_KEYS})
         return data if self.time is None else dict(data, time=self.time)
 
     @classmethod
     def from_json(cls, data: dict) -> MeshSummary:
-        added = ("frame", "colors", "refined", "heldout_check", "time")   # the library's stats have volume and bounds too
-        return cls({k: v for k, v in data.items() if k not in added}, **{k: data[k] for k in cls.STAGE_KEYS},
-                   time=data.get("time"))
+        added = (
+            "frame",
+            "colors",
+            "refined",
+            "heldout_check",
+            "time",
+        )  # the library's stats have volume and bounds too
+        return cls(
+            {k: v for k, v in data.items() if k not in added},
+            **{k: data[k] for k in cls.STAGE_KEYS},
+            time=data.get("time"),
+        )
 
     def __getattr__(self, name: str):
         stats = self.__dict__.get("stats")

@@ -8,12 +8,13 @@ scale (1/2, 1/4 or 1/8, never below the size it is downscaled to), so it needs a
 the output's pixels, or 1/64 of its own; other formats are decoded whole up to MAX_DECODE_PIXELS and refused above it,
 naming the file and its size.
 """
+
 from __future__ import annotations
 
 import contextlib
 import math
+from collections.abc import Iterator
 from pathlib import Path
-from typing import Iterator
 
 import numpy as np
 from PIL import Image
@@ -39,7 +40,7 @@ def open_image(path: Path) -> Iterator[Image.Image]:
     """`PIL.Image.open(path)` without PIL's decompression-bomb error; a non-JPEG image above
     MAX_DECODE_PIXELS raises ImageTooLarge (JPEGs decode at a reduced scale: `reduce_decode`)."""
     limit = Image.MAX_IMAGE_PIXELS
-    Image.MAX_IMAGE_PIXELS = None   # this function checks the size itself, below
+    Image.MAX_IMAGE_PIXELS = None  # this function checks the size itself, below
     try:
         img = Image.open(path)
     finally:
@@ -47,9 +48,11 @@ def open_image(path: Path) -> Iterator[Image.Image]:
     try:
         w, h = img.size
         if w * h > MAX_DECODE_PIXELS and img.format not in JPEG_FORMATS:
-            raise ImageTooLarge(f"{w}x{h} pixels ({w * h / 1e6:.0f} megapixels) is above the "
-                                f"{MAX_DECODE_PIXELS / 1e6:.0f} megapixels decoded whole for non-JPEG files; "
-                                "downscale it or save it as JPEG")
+            raise ImageTooLarge(
+                f"{w}x{h} pixels ({w * h / 1e6:.0f} megapixels) is above the "
+                f"{MAX_DECODE_PIXELS / 1e6:.0f} megapixels decoded whole for non-JPEG files; "
+                "downscale it or save it as JPEG"
+            )
         yield img
     finally:
         img.close()

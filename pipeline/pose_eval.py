@@ -5,6 +5,7 @@ images both sets share, then reports the rotation error of every shared camera a
 the position error as a fraction of the reference's camera extent. `load_reference` reads reference
 poses from a COLMAP model or an instant-ngp / nerfstudio `transforms.json`.
 """
+
 from __future__ import annotations
 
 import json
@@ -30,7 +31,7 @@ def umeyama(src: np.ndarray, dst: np.ndarray) -> tuple[float, np.ndarray, np.nda
         raise ValueError(f"umeyama needs at least 3 point pairs, got {len(src)}")
     mu_s, mu_d = src.mean(0), dst.mean(0)
     xs, xd = src - mu_s, dst - mu_d
-    var_s = (xs ** 2).sum() / len(src)
+    var_s = (xs**2).sum() / len(src)
     if var_s <= 0:
         raise ValueError("umeyama: the source points all coincide")
     cov = xd.T @ xs / len(src)
@@ -86,8 +87,9 @@ def rotation_angle_deg(rot_a: np.ndarray, rot_b: np.ndarray) -> np.ndarray:
     """
     rel = np.swapaxes(rot_a, -1, -2) @ rot_b
     cos = (np.trace(rel, axis1=-2, axis2=-1) - 1.0) / 2.0
-    skew = np.stack([rel[..., 2, 1] - rel[..., 1, 2], rel[..., 0, 2] - rel[..., 2, 0],
-                     rel[..., 1, 0] - rel[..., 0, 1]], axis=-1)
+    skew = np.stack(
+        [rel[..., 2, 1] - rel[..., 1, 2], rel[..., 0, 2] - rel[..., 2, 0], rel[..., 1, 0] - rel[..., 0, 1]], axis=-1
+    )
     sin = np.linalg.norm(skew, axis=-1) / 2.0
     return np.degrees(np.arctan2(sin, cos))
 
@@ -116,13 +118,18 @@ def compare_poses(names_a: list[str], cams_a: Cameras, names_b: list[str], cams_
     ref = cams_b.centers
     extent = float(np.max(np.linalg.norm(ref[:, None] - ref[None], axis=-1)))
     pos_err = np.linalg.norm(aligned_centres - cb, axis=1) / max(extent, 1e-12)
-    return PoseErrors(n_shared=len(shared), n_reference=len(cams_b),
-                      rotation_median_deg=float(np.median(rot_err)), rotation_max_deg=float(rot_err.max()),
-                      position_median_frac=float(np.median(pos_err)))
+    return PoseErrors(
+        n_shared=len(shared),
+        n_reference=len(cams_b),
+        rotation_median_deg=float(np.median(rot_err)),
+        rotation_max_deg=float(rot_err.max()),
+        position_median_frac=float(np.median(pos_err)),
+    )
 
 
-def camera_disagreement_deg(names_a: list[str], cams_a: Cameras, names_b: list[str],
-                            cams_b: Cameras) -> dict[str, float]:
+def camera_disagreement_deg(
+    names_a: list[str], cams_a: Cameras, names_b: list[str], cams_b: Cameras
+) -> dict[str, float]:
     """Per-camera rotation disagreement of two models of the same images, degrees, keyed by stem.
 
     Frame-free: for each shared camera i, the median over the other shared cameras j of the angle
@@ -137,7 +144,7 @@ def camera_disagreement_deg(names_a: list[str], cams_a: Cameras, names_b: list[s
         return {}
     ra = cams_a.c2w[[index_a[s] for s in shared], :3, :3]
     rb = cams_b.c2w[[index_b[s] for s in shared], :3, :3]
-    rel_a = np.swapaxes(ra, -1, -2)[:, None] @ ra[None]   # (S, S, 3, 3): R_i^T R_j
+    rel_a = np.swapaxes(ra, -1, -2)[:, None] @ ra[None]  # (S, S, 3, 3): R_i^T R_j
     rel_b = np.swapaxes(rb, -1, -2)[:, None] @ rb[None]
     angles = rotation_angle_deg(rel_a, rel_b)
     np.fill_diagonal(angles, np.nan)
@@ -180,10 +187,9 @@ def _load_transforms_json(path: Path) -> tuple[list[str], Cameras]:
     names, c2w, intr = [], [], []
     for k, frame in enumerate(data.get("frames", [])):
         if "file_path" not in frame or "transform_matrix" not in frame:
-            raise ValueError(f"{path}: frame {k} has no 'file_path' or 'transform_matrix' "
-                             "(not a transforms.json)")
+            raise ValueError(f"{path}: frame {k} has no 'file_path' or 'transform_matrix' (not a transforms.json)")
         file = root / frame["file_path"]
-        if not file.suffix and not file.exists():   # NeRF-synthetic style "./train/r_0"
+        if not file.suffix and not file.exists():  # NeRF-synthetic style "./train/r_0"
             file = file.with_suffix(".png")
         if not file.exists():
             continue
@@ -191,6 +197,7 @@ def _load_transforms_json(path: Path) -> tuple[list[str], Cameras]:
         w, h = merged.get("w"), merged.get("h")
         if w is None or h is None:
             from PIL import Image
+
             with Image.open(file) as im:
                 w, h = im.size
         w, h = float(w), float(h)
@@ -226,14 +233,18 @@ def load_reference(path: Path) -> tuple[list[str], Cameras]:
     Names are sorted by stem for a COLMAP model and in file order for a transforms.json.
     """
     path = Path(path)
-    if path.is_dir() and (path / "transforms.json").is_file() and not any(
-            (path / f"cameras.{ext}").is_file() for ext in ("txt", "bin")):
+    if (
+        path.is_dir()
+        and (path / "transforms.json").is_file()
+        and not any((path / f"cameras.{ext}").is_file() for ext in ("txt", "bin"))
+    ):
         path = path / "transforms.json"
     if path.is_file() and path.suffix == ".json":
         return _load_transforms_json(path)
     if not path.is_dir():
         raise FileNotFoundError(f"{path}: neither a COLMAP model folder nor a transforms.json")
     import pycolmap
+
     rec = pycolmap.Reconstruction(str(path))
     names, cams = cameras_from_reconstruction(rec)
     return [_stem(n) for n in names], cams

@@ -4,13 +4,14 @@ the run options (declared once: `RunOptions` and `add_run_options`), the configu
 (`build_config`), the input's kind (`input_kind`), the output folder's claim (`claim_output_folder`) and the
 DAG run itself (`run_pipeline`, or `execute` for options in, results out).
 """
+
 from __future__ import annotations
 
 import argparse
 import os
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Callable
 
 import yaml
 
@@ -51,16 +52,28 @@ class RunOptions:
         """The options `add_run_options` declared on a parser, from its parsed arguments (an option
         that parser did not declare keeps its default)."""
         get = vars(args).get
-        return cls(views=get("views"), view_strategy=get("view_strategy"),
-                   view_indices=parse_indices(get("view_indices")), preset=get("preset"), config=get("config"),
-                   sets=list(get("set") or []), seed=get("seed"), time_budget=get("time_budget"),
-                   outputs=stage_list(get("outputs"), "--outputs"), force=stage_list(get("force"), "--force"))
+        return cls(
+            views=get("views"),
+            view_strategy=get("view_strategy"),
+            view_indices=parse_indices(get("view_indices")),
+            preset=get("preset"),
+            config=get("config"),
+            sets=list(get("set") or []),
+            seed=get("seed"),
+            time_budget=get("time_budget"),
+            outputs=stage_list(get("outputs"), "--outputs"),
+            force=stage_list(get("force"), "--force"),
+        )
 
     def to_argv(self) -> list[str]:
         """These options as `rtrf-pipeline run` arguments (what `from_args` reads back)."""
         argv: list[str] = []
-        for flag, value in (("--preset", self.preset), ("--config", self.config),
-                            ("--outputs", ",".join(self.outputs)), ("--force", ",".join(self.force))):
+        for flag, value in (
+            ("--preset", self.preset),
+            ("--config", self.config),
+            ("--outputs", ",".join(self.outputs)),
+            ("--force", ",".join(self.force)),
+        ):
             if value:
                 argv += [flag, value]
         if self.time_budget is not None:
@@ -98,31 +111,58 @@ class RunOptions:
         return self.outputs or list(DEFAULT_TARGETS)
 
 
-def add_run_options(parser: argparse.ArgumentParser, *, config_file: bool = True, targets: bool = True,
-                    time_budget: bool = True) -> None:
+def add_run_options(
+    parser: argparse.ArgumentParser, *, config_file: bool = True, targets: bool = True, time_budget: bool = True
+) -> None:
     """Declare RunOptions' command-line options on `parser`: the view and configuration options
     always; --preset and --config with `config_file`, --outputs and --force with `targets`,
     --time-budget with `time_budget` (bench sets these itself)."""
-    parser.add_argument("--views", type=int, default=None, help="training views (default: views.count of the preset, 10)")
-    parser.add_argument("--view-strategy", choices=VIEW_STRATEGIES, default=None,
-                        help="how to choose the training views (default spread: farthest-point over positions and directions)")
-    parser.add_argument("--view-indices", default=None,
-                        help="comma-separated indices into the training candidates (implies --view-strategy indices)")
+    parser.add_argument(
+        "--views", type=int, default=None, help="training views (default: views.count of the preset, 10)"
+    )
+    parser.add_argument(
+        "--view-strategy",
+        choices=VIEW_STRATEGIES,
+        default=None,
+        help="how to choose the training views (default spread: farthest-point over positions and directions)",
+    )
+    parser.add_argument(
+        "--view-indices",
+        default=None,
+        help="comma-separated indices into the training candidates (implies --view-strategy indices)",
+    )
     if config_file:
-        parser.add_argument("--preset", default=None, help="a preset from configs/ (rtrf, rtrf-paper, coord-mlp, "
-                            "rtrf-no-curriculum, fast, demo, ...); default: rtrf (demo: demo)")
+        parser.add_argument(
+            "--preset",
+            default=None,
+            help="a preset from configs/ (rtrf, rtrf-paper, coord-mlp, "
+            "rtrf-no-curriculum, fast, demo, ...); default: rtrf (demo: demo)",
+        )
         parser.add_argument("--config", default=None, help="a YAML config file instead of a preset")
-    parser.add_argument("--set", action="append", metavar="KEY=VALUE",
-                        help="override any config key, e.g. train.iters=2000 (repeatable)")
+    parser.add_argument(
+        "--set",
+        action="append",
+        metavar="KEY=VALUE",
+        help="override any config key, e.g. train.iters=2000 (repeatable)",
+    )
     if targets:
-        parser.add_argument("--outputs", default=None, help="comma-separated stages to produce (and what they need); "
-                            f"default: all ({','.join(registry.STAGE_NAMES)})")
+        parser.add_argument(
+            "--outputs",
+            default=None,
+            help="comma-separated stages to produce (and what they need); "
+            f"default: all ({','.join(registry.STAGE_NAMES)})",
+        )
         parser.add_argument("--force", default=None, help="comma-separated stages to re-run even when cached")
     parser.add_argument("--seed", type=int, default=None, help="random seed (default 0)")
     if time_budget:
-        parser.add_argument("--time-budget", type=float, default=None, metavar="MINUTES",
-                            help="train for this wall-clock budget, steps unlimited; schedules follow it (default: "
-                                 "train.iters steps or train.time_budget_s seconds, whichever comes first)")
+        parser.add_argument(
+            "--time-budget",
+            type=float,
+            default=None,
+            metavar="MINUTES",
+            help="train for this wall-clock budget, steps unlimited; schedules follow it (default: "
+            "train.iters steps or train.time_budget_s seconds, whichever comes first)",
+        )
 
 
 def parse_indices(text: str | None) -> list[int]:
@@ -157,8 +197,10 @@ def build_config(opts: RunOptions, source: Path | None = None, echo: Callable[[s
     if preset is None and opts.config is None and source is not None and input_has_times(Path(source)):
         preset = DYNAMIC_PRESET
         if echo is not None:
-            echo(f"preset: {DYNAMIC_PRESET}, the input's views carry times (a space-time field; "
-                 f"--preset rtrf trains a static one and ignores the times)")
+            echo(
+                f"preset: {DYNAMIC_PRESET}, the input's views carry times (a space-time field; "
+                f"--preset rtrf trains a static one and ignores the times)"
+            )
     return load_config(preset, Path(opts.config) if opts.config else None, opts.overrides())
 
 
@@ -167,8 +209,9 @@ def input_has_times(source: Path) -> bool:
     if not source.is_dir():
         return False
     from .formats import detect_format, load_posed
+
     fmt = detect_format(source)
-    if fmt == "dnerf":          # detected by the "time" of its frames
+    if fmt == "dnerf":  # detected by the "time" of its frames
         return True
     # of the other formats only nerfstudio's frames may carry times: the others are not read twice
     return fmt == "nerfstudio" and load_posed(source, fmt).times is not None
@@ -176,16 +219,21 @@ def input_has_times(source: Path) -> bool:
 
 # -- the input and the output folder ----------------------------------------------------------------
 def input_kind(source: Path) -> str:
-    """"video" for a video file, a posed-dataset format name, or "photos" for any other folder."""
+    """ "video" for a video file, a posed-dataset format name, or "photos" for any other folder."""
     from .formats import detect_format
     from .frames import VIDEO_EXTENSIONS, is_video_file
+
     if not source.exists():
-        raise PipelineError(f"INPUT {source}: does not exist", "pass a folder of photos, a video file or a posed dataset")
+        raise PipelineError(
+            f"INPUT {source}: does not exist", "pass a folder of photos, a video file or a posed dataset"
+        )
     if source.is_file():
         if is_video_file(source):
             return "video"
-        raise PipelineError(f"INPUT {source}: is a file, and not a video",
-                            f"pass the folder that holds the photos, or a video file ({', '.join(VIDEO_EXTENSIONS)})")
+        raise PipelineError(
+            f"INPUT {source}: is a file, and not a video",
+            f"pass the folder that holds the photos, or a video file ({', '.join(VIDEO_EXTENSIONS)})",
+        )
     fmt = detect_format(source)
     return fmt or "photos"
 
@@ -194,8 +242,10 @@ def describe_input(kind: str, cfg: Config) -> str:
     if kind == "photos":
         return "photos: structure from motion will run"
     if kind == "video":
-        return (f"video: the sharpest frame of every {1 / cfg.ingest.video_fps:.3g} s is kept "
-                f"(ingest.video_fps = {cfg.ingest.video_fps:g}), then structure from motion runs")
+        return (
+            f"video: the sharpest frame of every {1 / cfg.ingest.video_fps:.3g} s is kept "
+            f"(ingest.video_fps = {cfg.ingest.video_fps:g}), then structure from motion runs"
+        )
     return kind + " dataset: poses given, no structure from motion"
 
 
@@ -212,7 +262,9 @@ def claim_output_folder(out: Path, flag: str = "--out") -> None:
     """
     out = Path(out)
     if out.exists() and not out.is_dir():
-        raise PipelineError(f"{flag} {out}: exists and is a file", "pass a folder path (new or one made by an earlier run)")
+        raise PipelineError(
+            f"{flag} {out}: exists and is a file", "pass a folder path (new or one made by an earlier run)"
+        )
     parent = out if out.exists() else next((p for p in out.parents if p.exists()), Path("."))
     if not os.access(parent, os.W_OK):
         raise PipelineError(f"{flag} {out}: no permission to write in {parent}", "choose a folder you can write to")
@@ -220,8 +272,10 @@ def claim_output_folder(out: Path, flag: str = "--out") -> None:
         found = sorted(p.name for p in out.iterdir())
         if found:
             shown = ", ".join(found[:5]) + (", ..." if len(found) > 5 else "")
-            raise PipelineError(f"{flag} {out}: the folder holds files this tool did not make ({shown})",
-                                "pass a new or empty folder, or the output folder of an earlier run")
+            raise PipelineError(
+                f"{flag} {out}: the folder holds files this tool did not make ({shown})",
+                "pass a new or empty folder, or the output folder of an earlier run",
+            )
     out.mkdir(parents=True, exist_ok=True)
     marker = out / OUTPUT_MARKER
     if not marker.exists():
@@ -229,12 +283,14 @@ def claim_output_folder(out: Path, flag: str = "--out") -> None:
 
 
 # -- running ----------------------------------------------------------------------------------------
-def run_pipeline(source: Path, out: Path, cfg: Config, targets: list[str], force: set[str],
-                 echo: Callable[[str], None] = print) -> list:
+def run_pipeline(
+    source: Path, out: Path, cfg: Config, targets: list[str], force: set[str], echo: Callable[[str], None] = print
+) -> list:
     """Run the stages `targets` need on `source` into `out` (claimed once the stages are built, so a
     configuration error leaves it untouched; config.yaml written there once the folder is locked);
     returns the DAG's StageResult per stage."""
     from .dag import Engine
+
     kind = input_kind(source)
     plan = registry.Plan(cfg, source.resolve(), kind)
     stages = registry.build_stages(plan)
@@ -245,15 +301,18 @@ def run_pipeline(source: Path, out: Path, cfg: Config, targets: list[str], force
         targets = [plan.image_stage if t == "poses" else t for t in targets]
     echo(f"input: {source} ({describe_input(kind, cfg)})")
     engine = Engine(stages, out, plan, plan.source, echo)
-    return engine.run(targets, force & names, on_locked=lambda: write_text_atomic(
-        out / "config.yaml", yaml.safe_dump(asdict(cfg), sort_keys=False)))
+    return engine.run(
+        targets,
+        force & names,
+        on_locked=lambda: write_text_atomic(out / "config.yaml", yaml.safe_dump(asdict(cfg), sort_keys=False)),
+    )
 
 
 @dataclass
 class RunResult:
     config: Config
     out: Path
-    results: list          # dag.StageResult per stage that ran or was reused, in order
+    results: list  # dag.StageResult per stage that ran or was reused, in order
 
 
 def execute(source: Path, out: Path, opts: RunOptions, echo: Callable[[str], None] = print) -> RunResult:
@@ -267,4 +326,6 @@ def shown_outputs(out: Path, results: list) -> list[Path]:
     """The files a run's summary lists, OUT/<stage>/<file>: each stage's `shown` outputs that exist,
     in stage order, for the stages of this run (an earlier run's outputs of other stages are not listed)."""
     planned = {r.name for r in results}
-    return [out / s.name / f for s in registry.specs() if s.name in planned for f in s.shown if (out / s.name / f).exists()]
+    return [
+        out / s.name / f for s in registry.specs() if s.name in planned for f in s.shown if (out / s.name / f).exists()
+    ]

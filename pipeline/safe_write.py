@@ -1,5 +1,6 @@
 """Writing the run's own small files (state.json, config.yaml) whole or not at all, and a full
 disk reported as a message instead of a traceback."""
+
 from __future__ import annotations
 
 import errno
@@ -15,9 +16,11 @@ DISK_FULL = (errno.ENOSPC, errno.EDQUOT)
 def disk_full_error(e: OSError, what: str, out: Path) -> PipelineError:
     """The message for a full disk while `what` (a stage name or a file) was written under `out`."""
     where = f": {e.filename}" if e.filename else ""
-    return PipelineError(f"{what}: the disk is full ({e.strerror}{where})",
-                         f"free space where {out} lives and run the same command again: "
-                         "finished stages and the previous entries are kept")
+    return PipelineError(
+        f"{what}: the disk is full ({e.strerror}{where})",
+        f"free space where {out} lives and run the same command again: "
+        "finished stages and the previous entries are kept",
+    )
 
 
 def write_text_atomic(path: Path, text: str) -> None:

@@ -9,6 +9,7 @@ No system ffmpeg or ffprobe is needed: imageio-ffmpeg ships an ffmpeg binary onl
 so `probe_video` runs that binary with `-i` and parses the stream line of its stderr, and counts
 frames with `imageio_ffmpeg.count_frames_and_secs` (which decodes the whole file).
 """
+
 from __future__ import annotations
 
 import os
@@ -66,13 +67,21 @@ def write_video(path: str | Path, frames: Iterable, fps: float = 30, crf: int = 
             if size is None:
                 size = img.shape[:2]
                 writer = imageio.get_writer(
-                    str(tmp), format="FFMPEG", mode="I", fps=fps, codec="libx264", quality=None,
-                    pixelformat="yuv420p", macro_block_size=2,
-                    output_params=["-crf", str(int(crf)), "-preset", "medium",
-                                   "-movflags", "+faststart"])
+                    str(tmp),
+                    format="FFMPEG",
+                    mode="I",
+                    fps=fps,
+                    codec="libx264",
+                    quality=None,
+                    pixelformat="yuv420p",
+                    macro_block_size=2,
+                    output_params=["-crf", str(int(crf)), "-preset", "medium", "-movflags", "+faststart"],
+                )
             elif img.shape[:2] != size:
-                raise ValueError(f"frame {n} is {img.shape[1]}x{img.shape[0]} after cropping, "
-                                 f"frame 0 was {size[1]}x{size[0]}: all frames must share one size")
+                raise ValueError(
+                    f"frame {n} is {img.shape[1]}x{img.shape[0]} after cropping, "
+                    f"frame 0 was {size[1]}x{size[0]}: all frames must share one size"
+                )
             writer.append_data(img)
             n += 1
         if writer is None:
@@ -113,8 +122,7 @@ def probe_video(path: str | Path) -> dict:
     if not path.is_file():
         raise FileNotFoundError(f"no video at {path}")
     exe = imageio_ffmpeg.get_ffmpeg_exe()
-    proc = subprocess.run([exe, "-hide_banner", "-i", str(path)], capture_output=True, text=True,
-                          errors="replace")
+    proc = subprocess.run([exe, "-hide_banner", "-i", str(path)], capture_output=True, text=True, errors="replace")
     line = None
     for candidate in proc.stderr.splitlines():
         m = _STREAM_RE.search(candidate)

@@ -1,4 +1,5 @@
 """What a ray sees behind the box: a constant colour (masked data) or a learned colour per direction."""
+
 from __future__ import annotations
 
 import torch
@@ -41,7 +42,7 @@ class ConstantBackground(nn.Module):
 
 
 def make_background(kind: str) -> nn.Module:
-    """"white"/"black": constant (masked data); "learned": a direction MLP (unmasked captures)."""
+    """ "white"/"black": constant (masked data); "learned": a direction MLP (unmasked captures)."""
     if kind in BACKGROUND_COLORS:
         return ConstantBackground(BACKGROUND_COLORS[kind])
     if kind == "learned":

@@ -1,5 +1,6 @@
 """The training data of a Trainer: the bank of pixel rays (with times for dynamic scenes) and the
 bank of rays through the sparse points of structure from motion, with the depth loss on them."""
+
 from __future__ import annotations
 
 import math
@@ -32,7 +33,7 @@ class RayBank:
     times: torch.Tensor | None = None
 
     @staticmethod
-    def from_images(cameras: Cameras, images: list[np.ndarray], times: np.ndarray | None = None) -> "RayBank":
+    def from_images(cameras: Cameras, images: list[np.ndarray], times: np.ndarray | None = None) -> RayBank:
         """Rays of every pixel; images (H, W, 3) colour, or all (H, W, 4) premultiplied colour and
         alpha; times (N_images,) field times in [-1, 1] of the images, or None (static)."""
         o, d, c, counts = [], [], [], []
@@ -56,12 +57,19 @@ class RayBank:
 
     def batch(self, idx: torch.Tensor) -> Rays:
         """The rays at indices idx (B,) as a Rays batch, with their times when the bank has them."""
-        return Rays(self.origins[idx], self.dirs[idx], self.near[idx], self.far[idx],
-                    None if self.times is None else self.times[idx])
+        return Rays(
+            self.origins[idx],
+            self.dirs[idx],
+            self.near[idx],
+            self.far[idx],
+            None if self.times is None else self.times[idx],
+        )
 
-    def to(self, device) -> "RayBank":
-        return RayBank(*(t.to(device) for t in (self.origins, self.dirs, self.rgb, self.near, self.far)),
-                       *(None if t is None else t.to(device) for t in (self.alpha, self.times)))
+    def to(self, device) -> RayBank:
+        return RayBank(
+            *(t.to(device) for t in (self.origins, self.dirs, self.rgb, self.near, self.far)),
+            *(None if t is None else t.to(device) for t in (self.alpha, self.times)),
+        )
 
 
 @dataclass
@@ -77,8 +85,9 @@ class DepthBank:
     far: torch.Tensor
 
     @staticmethod
-    def from_points(cameras: Cameras, points: np.ndarray, observations: np.ndarray,
-                    aabb: np.ndarray) -> "DepthBank | None":
+    def from_points(
+        cameras: Cameras, points: np.ndarray, observations: np.ndarray, aabb: np.ndarray
+    ) -> DepthBank | None:
         """cameras: the training cameras; points (P, 3) world units; observations (K, 2): (index into
         `cameras`, row of `points`). Points outside the box (2, 3) and behind their camera's near
         bound are left out; None when no observation remains."""
@@ -93,14 +102,14 @@ class DepthBank:
         keep = np.all((p > aabb[0]) & (p < aabb[1]), axis=1) & (depth > np.maximum(near, 1e-6))
         if not keep.any():
             return None
-        t = (lambda x: torch.from_numpy(np.ascontiguousarray(x[keep], dtype=np.float32)))
+        t = lambda x: torch.from_numpy(np.ascontiguousarray(x[keep], dtype=np.float32))
         return DepthBank(t(o), t(d / depth[:, None]), t(depth), t(near), t(np.maximum(far, depth * 1.01)))
 
     def batch(self, idx: torch.Tensor) -> Rays:
         """The rays at indices idx (B,) as a Rays batch."""
         return Rays(self.origins[idx], self.dirs[idx], self.near[idx], self.far[idx])
 
-    def to(self, device) -> "DepthBank":
+    def to(self, device) -> DepthBank:
         return DepthBank(*(x.to(device) for x in (self.origins, self.dirs, self.depth, self.near, self.far)))
 
 
@@ -108,8 +117,9 @@ DEPTH_EPS = 1e-5
 """Added to the weights inside the depth loss's log (DS-NeRF's value)."""
 
 
-def depth_loss(weights: torch.Tensor, t: torch.Tensor, delta: torch.Tensor, depth: torch.Tensor,
-               sigma: float) -> torch.Tensor:
+def depth_loss(
+    weights: torch.Tensor, t: torch.Tensor, delta: torch.Tensor, depth: torch.Tensor, sigma: float
+) -> torch.Tensor:
     """DS-NeRF's depth loss: the cross-entropy of each ray's termination weights against a Gaussian
     of std `sigma` (world units) about the distance `depth` (R,) of its sparse point.
 

@@ -3,6 +3,7 @@
 All poses are camera-to-world 4x4 matrices with OpenCV camera axes (x right, y down, z forward),
 world units, as in `rtrf.cameras.Cameras`; intrinsics in pixels.
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -48,8 +49,18 @@ def _perpendicular_basis(up: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return e1, e2
 
 
-def turntable(center, up, radius: float, elevation_deg: float, n_frames: int, width: int, height: int,
-              fx: float, fy: float | None = None, start_deg: float = 0.0) -> Cameras:
+def turntable(
+    center,
+    up,
+    radius: float,
+    elevation_deg: float,
+    n_frames: int,
+    width: int,
+    height: int,
+    fx: float,
+    fy: float | None = None,
+    start_deg: float = 0.0,
+) -> Cameras:
     """n_frames cameras evenly spaced on a circle about the `up` axis through `center`.
 
     center: (3,) world point looked at; up: (3,) world up; radius: distance from each camera
@@ -82,6 +93,7 @@ def turntable(center, up, radius: float, elevation_deg: float, n_frames: int, wi
 
 # -- rotations as quaternions (w, x, y, z) -------------------------------------------------
 
+
 def _quat_from_matrix(r: np.ndarray) -> np.ndarray:
     """Unit quaternion (w, x, y, z) of a 3x3 rotation (Shepperd's method)."""
     tr = np.trace(r)
@@ -103,11 +115,13 @@ def _quat_from_matrix(r: np.ndarray) -> np.ndarray:
 
 def _matrix_from_quat(q: np.ndarray) -> np.ndarray:
     w, x, y, z = q / np.linalg.norm(q)
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-    ])
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ]
+    )
 
 
 def _slerp(q0: np.ndarray, q1: np.ndarray, t: float) -> np.ndarray:
@@ -124,8 +138,7 @@ def _slerp(q0: np.ndarray, q1: np.ndarray, t: float) -> np.ndarray:
 def _catmull_rom(p0, p1, p2, p3, t: float) -> np.ndarray:
     """Uniform Catmull-Rom between p1 (t=0) and p2 (t=1)."""
     t2, t3 = t * t, t * t * t
-    return 0.5 * (2 * p1 + (-p0 + p2) * t + (2 * p0 - 5 * p1 + 4 * p2 - p3) * t2
-                  + (-p0 + 3 * p1 - 3 * p2 + p3) * t3)
+    return 0.5 * (2 * p1 + (-p0 + p2) * t + (2 * p0 - 5 * p1 + 4 * p2 - p3) * t2 + (-p0 + 3 * p1 - 3 * p2 + p3) * t3)
 
 
 def interpolate(cameras: Cameras, n_frames: int, method: str = "catmull_rom") -> Cameras:
@@ -166,8 +179,7 @@ def interpolate(cameras: Cameras, n_frames: int, method: str = "catmull_rom") ->
             pos = _catmull_rom(p0, centers[seg], centers[seg + 1], p3, t)
         c2w[j, :3, :3] = _matrix_from_quat(_slerp(quats[seg], quats[seg + 1], t))
         c2w[j, :3, 3] = pos
-    return Cameras(c2w, cameras.fx[0], cameras.fy[0], cameras.cx[0], cameras.cy[0],
-                   cameras.width[0], cameras.height[0])
+    return Cameras(c2w, cameras.fx[0], cameras.fy[0], cameras.cx[0], cameras.cy[0], cameras.width[0], cameras.height[0])
 
 
 def push_outside_box(cameras: Cameras, aabb, margin: float = 0.0) -> tuple[Cameras, int]:
@@ -199,18 +211,24 @@ def push_outside_box(cameras: Cameras, aabb, margin: float = 0.0) -> tuple[Camer
                 t_exit = min(t_exit, (box[0, a] - c[a]) / back[a])
         c2w[i, :3, 3] = c + (t_exit + eps) * back
         moved += 1
-    return Cameras(c2w, cameras.fx, cameras.fy, cameras.cx, cameras.cy, cameras.width,
-                   cameras.height), moved
+    return Cameras(c2w, cameras.fx, cameras.fy, cameras.cx, cameras.cy, cameras.width, cameras.height), moved
 
 
 # -- fly-through: a tour of given cameras --------------------------------------------------
+
 
 def _qmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Hamilton product of quaternions (w, x, y, z)."""
     w1, x1, y1, z1 = a
     w2, x2, y2, z2 = b
-    return np.array([w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2, w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
-                     w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2, w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2])
+    return np.array(
+        [
+            w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
+            w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
+            w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
+            w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
+        ]
+    )
 
 
 def _qconj(q: np.ndarray) -> np.ndarray:
@@ -309,7 +327,7 @@ def _nearest_tour(p: np.ndarray) -> list[int]:
                 before = d[order[i - 1], order[i]] + (d[order[j], order[j + 1]] if j + 1 < k else 0.0)
                 after = d[order[i - 1], order[j]] + (d[order[i], order[j + 1]] if j + 1 < k else 0.0)
                 if after < before - 1e-12:
-                    order[i:j + 1] = order[i:j + 1][::-1]
+                    order[i : j + 1] = order[i : j + 1][::-1]
                     improved = True
     return order
 
@@ -351,7 +369,7 @@ def tour_order(cameras: Cameras, up=(0.0, 0.0, 1.0), center=None, order: str = "
     closed = bool(gaps[widest] < 2.5 * np.median(gaps))
     ring = [int(i) for i in idx]
     if not closed:
-        ring = ring[widest + 1:] + ring[:widest + 1]
+        ring = ring[widest + 1 :] + ring[: widest + 1]
     return ring, closed
 
 
@@ -416,8 +434,10 @@ def _spline_path(cameras: Cameras, ring: list[int], closed: bool, n_frames: int,
         radius = 1.0
     counts = _allocate(chord + radius * angle, max(n_frames - (0 if closed else 1), segs))
     tangent = _knot_tangents(p, chord, closed)
-    ctrl = [quats[j] if not closed and j in (0, k - 1) else _squad_control(quats[(j - 1) % k], quats[j], quats[nxt(j)])
-            for j in range(k)]
+    ctrl = [
+        quats[j] if not closed and j in (0, k - 1) else _squad_control(quats[(j - 1) % k], quats[j], quats[nxt(j)])
+        for j in range(k)
+    ]
 
     frames = []
     for i in range(segs):
@@ -437,8 +457,17 @@ def _spline_path(cameras: Cameras, ring: list[int], closed: bool, n_frames: int,
     return np.array(frames)
 
 
-def flythrough(cameras: Cameras, n_frames: int, up=(0.0, 0.0, 1.0), center=None, order: str = "auto",
-               closed: bool | None = None, reference: int = 0, aabb=None, margin: float = 0.0) -> Cameras:
+def flythrough(
+    cameras: Cameras,
+    n_frames: int,
+    up=(0.0, 0.0, 1.0),
+    center=None,
+    order: str = "auto",
+    closed: bool | None = None,
+    reference: int = 0,
+    aabb=None,
+    margin: float = 0.0,
+) -> Cameras:
     """A smooth camera path through every camera of `cameras`, about n_frames poses long.
 
     The cameras are visited in the order of `tour_order(cameras, up, center, order)` (a loop when

@@ -4,6 +4,7 @@ Convention (fixed here and converted only at the format boundary):
 camera-to-world 4x4 matrices with OpenCV camera axes (x right, y down, z forward),
 intrinsics in pixels, pixel centres at integer + 0.5.
 """
+
 from __future__ import annotations
 
 import json
@@ -59,12 +60,21 @@ class Cameras:
         """(N, 3) unit viewing directions (camera +z) in world axes."""
         return self.c2w[:, :3, 2]
 
-    def subset(self, index) -> "Cameras":
+    def subset(self, index) -> Cameras:
         index = np.asarray(index)
-        return Cameras(self.c2w[index], self.fx[index], self.fy[index], self.cx[index],
-                       self.cy[index], self.width[index], self.height[index], self.near[index], self.far[index])
+        return Cameras(
+            self.c2w[index],
+            self.fx[index],
+            self.fy[index],
+            self.cx[index],
+            self.cy[index],
+            self.width[index],
+            self.height[index],
+            self.near[index],
+            self.far[index],
+        )
 
-    def resized(self, scale: "float | np.ndarray") -> "Cameras":
+    def resized(self, scale: float | np.ndarray) -> Cameras:
         """Cameras for images resized by `scale`, one value or (N,) per camera
         (new size = round(old size * scale))."""
         w = np.maximum(1, np.round(self.width * scale)).astype(np.int64)
@@ -72,7 +82,7 @@ class Cameras:
         sx, sy = w / self.width, h / self.height
         return Cameras(self.c2w, self.fx * sx, self.fy * sy, self.cx * sx, self.cy * sy, w, h, self.near, self.far)
 
-    def transformed(self, world_from_old: np.ndarray) -> "Cameras":
+    def transformed(self, world_from_old: np.ndarray) -> Cameras:
         """Apply a similarity transform (4x4, rotation times uniform scale plus translation).
 
         Camera axes stay orthonormal: the scale acts on positions (and near/far) only.
@@ -83,10 +93,11 @@ class Cameras:
         c2w = self.c2w.copy()
         c2w[:, :3, :3] = rot @ self.c2w[:, :3, :3]
         c2w[:, :3, 3] = self.centers @ t[:3, :3].T + t[:3, 3]
-        return Cameras(c2w, self.fx, self.fy, self.cx, self.cy, self.width, self.height,
-                       self.near * scale, self.far * scale)
+        return Cameras(
+            c2w, self.fx, self.fy, self.cx, self.cy, self.width, self.height, self.near * scale, self.far * scale
+        )
 
-    def with_bounds(self, near: np.ndarray | float, far: np.ndarray | float) -> "Cameras":
+    def with_bounds(self, near: np.ndarray | float, far: np.ndarray | float) -> Cameras:
         """The same cameras with new near/far ((N,) or one value, world units)."""
         return Cameras(self.c2w, self.fx, self.fy, self.cx, self.cy, self.width, self.height, near, far)
 
@@ -96,15 +107,18 @@ class Cameras:
         Returns origins (H*W, 3) and unit directions (H*W, 3), float32 on `device`.
         """
         w, h = int(self.width[i]), int(self.height[i])
-        v, u = torch.meshgrid(torch.arange(h, dtype=torch.float64) + 0.5,
-                              torch.arange(w, dtype=torch.float64) + 0.5, indexing="ij")
+        v, u = torch.meshgrid(
+            torch.arange(h, dtype=torch.float64) + 0.5, torch.arange(w, dtype=torch.float64) + 0.5, indexing="ij"
+        )
         return self.rays_at(i, u.reshape(-1), v.reshape(-1), device)
 
-    def rays_at(self, i: int, u: torch.Tensor, v: torch.Tensor,
-                device: torch.device | str = "cpu") -> tuple[torch.Tensor, torch.Tensor]:
+    def rays_at(
+        self, i: int, u: torch.Tensor, v: torch.Tensor, device: torch.device | str = "cpu"
+    ) -> tuple[torch.Tensor, torch.Tensor]:
         """Rays through pixel coordinates (u, v) (each (M,), pixels) of camera i."""
-        dirs_cam = torch.stack([(u - self.cx[i]) / self.fx[i], (v - self.cy[i]) / self.fy[i],
-                                torch.ones_like(u, dtype=torch.float64)], -1)
+        dirs_cam = torch.stack(
+            [(u - self.cx[i]) / self.fx[i], (v - self.cy[i]) / self.fy[i], torch.ones_like(u, dtype=torch.float64)], -1
+        )
         rot = torch.from_numpy(self.c2w[i, :3, :3])
         dirs = dirs_cam.to(torch.float64) @ rot.T
         dirs = dirs / dirs.norm(dim=-1, keepdim=True)
@@ -123,22 +137,36 @@ class Cameras:
     # -- serialisation -------------------------------------------------------------------
     def to_dicts(self) -> list[dict]:
         return [
-            {"width": int(self.width[i]), "height": int(self.height[i]), "fx": float(self.fx[i]),
-             "fy": float(self.fy[i]), "cx": float(self.cx[i]), "cy": float(self.cy[i]),
-             "c2w": self.c2w[i].tolist()}
+            {
+                "width": int(self.width[i]),
+                "height": int(self.height[i]),
+                "fx": float(self.fx[i]),
+                "fy": float(self.fy[i]),
+                "cx": float(self.cx[i]),
+                "cy": float(self.cy[i]),
+                "c2w": self.c2w[i].tolist(),
+            }
             | ({"near": float(self.near[i])} if self.near[i] > 0 else {})
             | ({"far": float(self.far[i])} if np.isfinite(self.far[i]) else {})
             for i in range(len(self))
         ]
 
     @staticmethod
-    def from_dicts(items: list[dict]) -> "Cameras":
+    def from_dicts(items: list[dict]) -> Cameras:
         def col(key):
             return np.array([it[key] for it in items])
-        return Cameras(np.array([it["c2w"] for it in items], np.float64).reshape(-1, 4, 4),
-                       col("fx"), col("fy"), col("cx"), col("cy"), col("width"), col("height"),
-                       np.array([it.get("near", 0.0) for it in items]),
-                       np.array([it.get("far", np.inf) for it in items]))
+
+        return Cameras(
+            np.array([it["c2w"] for it in items], np.float64).reshape(-1, 4, 4),
+            col("fx"),
+            col("fy"),
+            col("cx"),
+            col("cy"),
+            col("width"),
+            col("height"),
+            np.array([it.get("near", 0.0) for it in items]),
+            np.array([it.get("far", np.inf) for it in items]),
+        )
 
 
 def views_at(cams: Cameras, index: list[int], max_side: int) -> Cameras:
@@ -147,8 +175,9 @@ def views_at(cams: Cameras, index: list[int], max_side: int) -> Cameras:
     return sub.resized(np.minimum(1.0, max_side / np.maximum(sub.width, sub.height)))
 
 
-def save_cameras_json(path: Path, names: list[str], cameras: Cameras, files: list[str] | None = None,
-                      extra: dict | None = None) -> None:
+def save_cameras_json(
+    path: Path, names: list[str], cameras: Cameras, files: list[str] | None = None, extra: dict | None = None
+) -> None:
     """Write the project's camera file: {"frames": [{"name", "file", width, height, fx, fy, cx, cy, c2w}]}."""
     frames = []
     for k, (name, cam) in enumerate(zip(names, cameras.to_dicts())):

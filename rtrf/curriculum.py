@@ -1,4 +1,5 @@
 """The channel-wise curriculum of RTRF ("Eq. 3" as the reference implements it)."""
+
 from __future__ import annotations
 
 import math

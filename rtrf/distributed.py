@@ -11,6 +11,7 @@ each grid upsample (new parameter tensors). Backend: gloo on CPU, NCCL on CUDA.
 the other ranks of a run on this machine; under `torchrun` every rank runs the command, rank 0 the
 pipeline, and the others `serve` the training jobs rank 0 sends them.
 """
+
 from __future__ import annotations
 
 import os
@@ -39,8 +40,14 @@ class _Render(nn.Module):
         super().__init__()
         self.model = model
 
-    def forward(self, rays: Rays, sampler: Sampler, progress: float, background_rgb: torch.Tensor | None = None,
-                distortion: bool = False) -> RenderOutput:
+    def forward(
+        self,
+        rays: Rays,
+        sampler: Sampler,
+        progress: float,
+        background_rgb: torch.Tensor | None = None,
+        distortion: bool = False,
+    ) -> RenderOutput:
         return self.model.render(rays, sampler, progress, background_rgb, distortion)
 
 
@@ -74,8 +81,9 @@ class Shard:
         ids = [self.device.index or 0] if self.device.type == "cuda" else None
         self.ddp = nn.parallel.DistributedDataParallel(_Render(model), device_ids=ids)
 
-    def local(self, idx: torch.Tensor, target: torch.Tensor, bg: torch.Tensor | None,
-              sampler: Sampler) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None, Sampler]:
+    def local(
+        self, idx: torch.Tensor, target: torch.Tensor, bg: torch.Tensor | None, sampler: Sampler
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None, Sampler]:
         """This rank's slice of a step's ray indices idx (B,), targets (B, 3) and backgrounds (B, 3),
         and a sampler whose jitter is the slice's part of the jitter one process draws for all B
         rays. The shared generator advances by those B draws, so every rank stays in step."""
@@ -84,13 +92,23 @@ class Shard:
         mine = torch.Generator().manual_seed(0)
         mine.set_state(g.get_state())
         if s.start:
-            torch.rand(s.start, 1, generator=mine)          # the earlier ranks' jitter
-        torch.rand(idx.shape[0], 1, generator=g)            # the whole batch's, as one process draws
-        return idx[s.start:s.stop], target[s.start:s.stop], None if bg is None else bg[s.start:s.stop], \
-            replace(sampler, generator=mine)
+            torch.rand(s.start, 1, generator=mine)  # the earlier ranks' jitter
+        torch.rand(idx.shape[0], 1, generator=g)  # the whole batch's, as one process draws
+        return (
+            idx[s.start : s.stop],
+            target[s.start : s.stop],
+            None if bg is None else bg[s.start : s.stop],
+            replace(sampler, generator=mine),
+        )
 
-    def forward(self, rays: Rays, sampler: Sampler, progress: float, background_rgb: torch.Tensor | None = None,
-                distortion: bool = False) -> RenderOutput:
+    def forward(
+        self,
+        rays: Rays,
+        sampler: Sampler,
+        progress: float,
+        background_rgb: torch.Tensor | None = None,
+        distortion: bool = False,
+    ) -> RenderOutput:
         """The training render through the DDP wrapper (its backward averages the gradients)."""
         return self.ddp(rays, sampler, progress, background_rgb=background_rgb, distortion=distortion)
 
@@ -98,16 +116,18 @@ class Shard:
         """`occupancy.update` (rtrf.occupancy.OccupancyGrid) as rank 0 runs it, its grid and the
         generator's state then broadcast, so every rank holds rank 0's result and random state;
         the function returns the occupied fraction."""
+
         def update(density_fn, step: float, threshold: float, generator: torch.Generator) -> float:
             if self.rank == 0:
                 occupancy.update(density_fn, step, threshold, generator=generator)
             grid = occupancy.occupied.to(self.device, torch.uint8)
-            state = generator.get_state().to(self.device)   # on the device: NCCL carries no CPU tensors
+            state = generator.get_state().to(self.device)  # on the device: NCCL carries no CPU tensors
             dist.broadcast(grid, 0)
             dist.broadcast(state, 0)
             occupancy.occupied = grid.bool().to(occupancy.occupied.device)
             generator.set_state(state.cpu())
             return float(occupancy.occupied.float().mean())
+
         return update
 
     def all_agree(self, ok: bool) -> bool:
@@ -139,7 +159,7 @@ def torchrun_backend() -> str:
 
 def _join_torchrun() -> None:
     if not dist.is_initialized():
-        dist.init_process_group(torchrun_backend())   # env:// from torchrun's MASTER_ADDR, RANK, ...
+        dist.init_process_group(torchrun_backend())  # env:// from torchrun's MASTER_ADDR, RANK, ...
 
 
 def send_job(job: Callable, args: tuple) -> None:
@@ -198,11 +218,13 @@ class Launch:
 
     def __enter__(self) -> Launch:
         import torch.multiprocessing as mp
+
         port = _free_port()
         ctx = mp.get_context("spawn")
         for rank in range(1, self.nproc):
-            p = ctx.Process(target=_rank_main, args=(rank, self.nproc, port, self.backend, self.job, self.args),
-                            daemon=True)
+            p = ctx.Process(
+                target=_rank_main, args=(rank, self.nproc, port, self.backend, self.job, self.args), daemon=True
+            )
             p.start()
             self.procs.append(p)
         dist.init_process_group(self.backend, init_method=f"tcp://127.0.0.1:{port}", rank=0, world_size=self.nproc)
@@ -216,5 +238,6 @@ class Launch:
                 p.terminate()
         failed = [p.exitcode for p in self.procs if p.exitcode]
         if failed and exc_type is None:
-            raise RuntimeError(f"{len(failed)} of the other {self.nproc - 1} training processes failed "
-                               f"(exit codes {failed})")
+            raise RuntimeError(
+                f"{len(failed)} of the other {self.nproc - 1} training processes failed (exit codes {failed})"
+            )

@@ -8,6 +8,7 @@ features are concatenated (RTRF, 3C values) or summed over components (TensoRF).
 Static VM:   ((0, 1), (2,)), ((0, 2), (1,)), ((1, 2), (0,))   - plane XY with line Z, ...
 HexPlane:    ((0, 1), (2, 3)), ((0, 2), (1, 3)), ((1, 2), (0, 3))  - plane XY with plane ZT, ...
 """
+
 from __future__ import annotations
 
 import math
@@ -34,8 +35,14 @@ class FactorisedGrid(nn.Module):
         combine: "concat" -> (N, n_components * C); "sum" -> (N, C) summed over components.
     """
 
-    def __init__(self, components: tuple[Component, ...], channels: int, resolution: list[int],
-                 init_std: float = 0.1, combine: str = "concat") -> None:
+    def __init__(
+        self,
+        components: tuple[Component, ...],
+        channels: int,
+        resolution: list[int],
+        init_std: float = 0.1,
+        combine: str = "concat",
+    ) -> None:
         super().__init__()
         if combine not in ("concat", "sum"):
             raise ValueError(f"combine must be 'concat' or 'sum', got {combine!r}")
@@ -52,8 +59,9 @@ class FactorisedGrid(nn.Module):
 
     def _check_resolution(self, resolution: list[int]) -> None:
         if len(resolution) != self.n_axes:
-            raise ValueError(f"this grid spans {self.n_axes} axes: give {self.n_axes} resolutions, "
-                             f"got {list(resolution)}")
+            raise ValueError(
+                f"this grid spans {self.n_axes} axes: give {self.n_axes} resolutions, got {list(resolution)}"
+            )
 
     @property
     def has_time(self) -> bool:
@@ -108,8 +116,9 @@ class FactorisedGrid(nn.Module):
             for j, axes in enumerate(comp):
                 k = 2 * i + j
                 shape = self._shape(axes, resolution)
-                self.factors[k] = nn.Parameter(F.interpolate(self.factors[k].data, size=shape[2:],
-                                                             mode="bilinear", align_corners=True))
+                self.factors[k] = nn.Parameter(
+                    F.interpolate(self.factors[k].data, size=shape[2:], mode="bilinear", align_corners=True)
+                )
         self.resolution = list(resolution)
 
     def smoothness(self, axis_weights: dict[int, float] | None = None) -> torch.Tensor:

@@ -8,6 +8,7 @@ error (pooling the squared error over a batch gives a different, lower PSNR).
 LPIPS is deliberately absent: it needs AlexNet/VGG backbone weights that cannot be downloaded on
 these machines, and a random backbone would give meaningless numbers.
 """
+
 from __future__ import annotations
 
 import math
@@ -59,9 +60,11 @@ def ssim(pred, gt) -> float:
     from skimage.metrics import structural_similarity
 
     p, g = _check_pair(pred, gt)
-    return float(structural_similarity(p, g, gaussian_weights=True, sigma=1.5,
-                                       use_sample_covariance=False, data_range=1.0,
-                                       channel_axis=-1))
+    return float(
+        structural_similarity(
+            p, g, gaussian_weights=True, sigma=1.5, use_sample_covariance=False, data_range=1.0, channel_axis=-1
+        )
+    )
 
 
 def image_metrics(pred, gt) -> dict[str, float]:

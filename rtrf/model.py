@@ -1,4 +1,5 @@
 """A trained scene: the field, its background and its occupancy grid, saved without pickled code."""
+
 from __future__ import annotations
 
 import io
@@ -27,9 +28,16 @@ class SceneModel(nn.Module):
     step_ratio: sample spacing as a fraction of the mean grid cell size (reference: 0.5).
     """
 
-    def __init__(self, field_config: FieldConfig, aabb: torch.Tensor, resolution: list[int],
-                 background: str, occupancy_resolution: list[int], step_ratio: float = 0.5,
-                 max_samples: int = 1024) -> None:
+    def __init__(
+        self,
+        field_config: FieldConfig,
+        aabb: torch.Tensor,
+        resolution: list[int],
+        background: str,
+        occupancy_resolution: list[int],
+        step_ratio: float = 0.5,
+        max_samples: int = 1024,
+    ) -> None:
         super().__init__()
         self.field = make_field(field_config, aabb, resolution)
         self.background_kind = background
@@ -37,7 +45,9 @@ class SceneModel(nn.Module):
         self.occupancy = OccupancyGrid(aabb, occupancy_resolution)
         self.step_ratio = step_ratio
         self.max_samples = max_samples
-        self.resolution = self.field.grid_resolution(list(resolution), 0.0) if len(resolution) == 3 else list(resolution)
+        self.resolution = (
+            self.field.grid_resolution(list(resolution), 0.0) if len(resolution) == 3 else list(resolution)
+        )
 
     @property
     def aabb(self) -> torch.Tensor:
@@ -62,18 +72,32 @@ class SceneModel(nn.Module):
         self.field.upsample(resolution)
         self.resolution = list(resolution)
 
-    def render(self, rays: Rays, sampler: Sampler | None = None, progress: float | None = None,
-               background_rgb: torch.Tensor | None = None, distortion: bool = False) -> RenderOutput:
+    def render(
+        self,
+        rays: Rays,
+        sampler: Sampler | None = None,
+        progress: float | None = None,
+        background_rgb: torch.Tensor | None = None,
+        distortion: bool = False,
+    ) -> RenderOutput:
         """Render R rays with gradients (`rtrf.render.render_rays`): sampler None is `self.sampler`;
         progress: training progress for the curriculum (None: evaluation); background_rgb: (R, 3)
         colours behind the rays instead of the background model's (training on masked data);
         distortion: also each ray's distortion loss."""
-        return render_rays(self.field, self.background, rays, self.sampler if sampler is None else sampler,
-                           progress, background_rgb, distortion)
+        return render_rays(
+            self.field,
+            self.background,
+            rays,
+            self.sampler if sampler is None else sampler,
+            progress,
+            background_rgb,
+            distortion,
+        )
 
     @torch.no_grad()
-    def render_camera(self, cameras: Cameras, i: int, chunk: int = 16384,
-                      time: float | None = None) -> dict[str, np.ndarray]:
+    def render_camera(
+        self, cameras: Cameras, i: int, chunk: int = 16384, time: float | None = None
+    ) -> dict[str, np.ndarray]:
         """Render camera i at `time` (field time in [-1, 1]; None for a static field): rgb (H, W, 3),
         depth (H, W) (expected distance x opacity, world units along the ray), median_depth (H, W)
         (where the opacity reaches 1/2; 0 where it does not), acc (H, W)."""
@@ -82,19 +106,26 @@ class SceneModel(nn.Module):
         rays = Rays.make(o, d, float(cameras.near[i]), float(cameras.far[i]), None if time is None else float(time))
         out = render_chunked(self.field, self.background, rays, self.sampler, chunk)
         h, w = int(cameras.height[i]), int(cameras.width[i])
-        return {"rgb": out.rgb.reshape(h, w, 3).clamp(0, 1).cpu().numpy(),
-                "depth": out.depth.reshape(h, w).cpu().numpy(),
-                "median_depth": out.median.reshape(h, w).cpu().numpy(),
-                "acc": out.acc.reshape(h, w).cpu().numpy()}
+        return {
+            "rgb": out.rgb.reshape(h, w, 3).clamp(0, 1).cpu().numpy(),
+            "depth": out.depth.reshape(h, w).cpu().numpy(),
+            "median_depth": out.median.reshape(h, w).cpu().numpy(),
+            "acc": out.acc.reshape(h, w).cpu().numpy(),
+        }
 
     def constructor_args(self) -> dict:
-        return {"field_config": self.field.config.to_dict(), "aabb": self.aabb.cpu().tolist(),
-                "resolution": self.resolution, "background": self.background_kind,
-                "occupancy_resolution": list(self.occupancy.occupied.shape),
-                "step_ratio": self.step_ratio, "max_samples": self.max_samples}
+        return {
+            "field_config": self.field.config.to_dict(),
+            "aabb": self.aabb.cpu().tolist(),
+            "resolution": self.resolution,
+            "background": self.background_kind,
+            "occupancy_resolution": list(self.occupancy.occupied.shape),
+            "step_ratio": self.step_ratio,
+            "max_samples": self.max_samples,
+        }
 
     @staticmethod
-    def from_args(args: dict) -> "SceneModel":
+    def from_args(args: dict) -> SceneModel:
         a = dict(args)
         a["field_config"] = FieldConfig(**a["field_config"])
         a["aabb"] = torch.tensor(a["aabb"])
@@ -112,8 +143,16 @@ def torch_bytes(obj) -> bytes:
 
 def save_model(path: Path, model: SceneModel, extra: dict | None = None) -> None:
     """Constructor arguments + state_dict (+ JSON-able extras); loads with weights_only=True."""
-    Path(path).write_bytes(torch_bytes({"format": CHECKPOINT_FORMAT, "args": model.constructor_args(),
-                                        "state_dict": model.state_dict(), "extra": extra or {}}))
+    Path(path).write_bytes(
+        torch_bytes(
+            {
+                "format": CHECKPOINT_FORMAT,
+                "args": model.constructor_args(),
+                "state_dict": model.state_dict(),
+                "extra": extra or {},
+            }
+        )
+    )
 
 
 def load_model(path: Path, device: torch.device | str = "cpu") -> tuple[SceneModel, dict]:

@@ -1,4 +1,5 @@
 """A binary occupancy grid over the scene box that lets the sampler skip empty space."""
+
 from __future__ import annotations
 
 import torch
@@ -37,8 +38,15 @@ class OccupancyGrid(nn.Module):
         return self.occupied[ijk[:, 0], ijk[:, 1], ijk[:, 2]] & inside
 
     @torch.no_grad()
-    def update(self, density_fn, step: float, threshold: float, dilation: int = 3,
-               chunk: int = 65536, generator: torch.Generator | None = None) -> float:
+    def update(
+        self,
+        density_fn,
+        step: float,
+        threshold: float,
+        dilation: int = 3,
+        chunk: int = 65536,
+        generator: torch.Generator | None = None,
+    ) -> float:
         """Re-mark cells: occupied where alpha = 1 - exp(-sigma * step) > threshold.
 
         sigma is taken at one jittered point per cell (density_fn: (M, 3) -> (M,)), then
@@ -51,9 +59,9 @@ class OccupancyGrid(nn.Module):
         size = (self.aabb[1] - self.aabb[0]) / torch.tensor(res, device=device)
         alpha = torch.empty(ijk.shape[0], device=device)
         for s in range(0, ijk.shape[0], chunk):
-            jitter = torch.rand(ijk[s:s + chunk].shape, generator=generator, device="cpu").to(device)
-            pts = self.aabb[0] + (ijk[s:s + chunk] + jitter) * size
-            alpha[s:s + chunk] = 1 - torch.exp(-density_fn(pts).float() * step)
+            jitter = torch.rand(ijk[s : s + chunk].shape, generator=generator, device="cpu").to(device)
+            pts = self.aabb[0] + (ijk[s : s + chunk] + jitter) * size
+            alpha[s : s + chunk] = 1 - torch.exp(-density_fn(pts).float() * step)
         grid = alpha.reshape(1, 1, *res)
         if dilation > 1:
             grid = F.max_pool3d(grid, dilation, stride=1, padding=dilation // 2)

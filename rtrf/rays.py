@@ -1,4 +1,5 @@
 """A batch of rays: where they start, where they point, the part of them that counts, and when."""
+
 from __future__ import annotations
 
 import math
@@ -40,8 +41,13 @@ class Rays:
                 raise ValueError(f"Rays.{name} must be ({n},), one per ray, got {tuple(value.shape)}")
 
     @staticmethod
-    def make(origins: torch.Tensor, directions: torch.Tensor, near: float | torch.Tensor = 0.0,
-             far: float | torch.Tensor = math.inf, times: float | torch.Tensor | None = None) -> "Rays":
+    def make(
+        origins: torch.Tensor,
+        directions: torch.Tensor,
+        near: float | torch.Tensor = 0.0,
+        far: float | torch.Tensor = math.inf,
+        times: float | torch.Tensor | None = None,
+    ) -> Rays:
         """Rays from origins and unit directions (N, 3), with near, far (world units) and times
         given as one value for all rays or (N,) each."""
         n = origins.shape[0]
@@ -56,12 +62,17 @@ class Rays:
     def __len__(self) -> int:
         return self.origins.shape[0]
 
-    def __getitem__(self, index) -> "Rays":
+    def __getitem__(self, index) -> Rays:
         """The rays at `index` (a slice, an index tensor or a boolean mask over the N rays)."""
-        return Rays(self.origins[index], self.directions[index], self.near[index], self.far[index],
-                    None if self.times is None else self.times[index])
+        return Rays(
+            self.origins[index],
+            self.directions[index],
+            self.near[index],
+            self.far[index],
+            None if self.times is None else self.times[index],
+        )
 
 
-def field_time(time: "float | torch.Tensor") -> "float | torch.Tensor":
+def field_time(time: float | torch.Tensor) -> float | torch.Tensor:
     """A capture's time in [0, 1] (D-NeRF's `time`) -> the fields' time in [-1, 1]: 2 time - 1."""
     return 2 * time - 1

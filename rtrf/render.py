@@ -5,6 +5,7 @@ The renderers see a field only through the `rtrf.fields.Field` protocol (`query`
 of the rays (if any) reach the field with every sample. Compositing is in float32 and telescoping,
 so the weights of a ray sum to at most 1 by construction.
 """
+
 from __future__ import annotations
 
 import math
@@ -61,8 +62,9 @@ class RenderOutput:
     distortion: torch.Tensor | None = None
 
 
-def _weighed_samples(field: Field, rays: Rays, sampler: Sampler, progress: float | None
-                     ) -> tuple[Samples, torch.Tensor, torch.Tensor, torch.Tensor] | None:
+def _weighed_samples(
+    field: Field, rays: Rays, sampler: Sampler, progress: float | None
+) -> tuple[Samples, torch.Tensor, torch.Tensor, torch.Tensor] | None:
     """The sampler's samples, the field at them and their volume-rendering weights: (packed Samples,
     features (M, feature_dim), weights (R, S), segment lengths delta (R, S), 0 at empty slots), or
     None when no ray has a sample."""
@@ -86,12 +88,18 @@ def distortion_loss(weights: torch.Tensor, t: torch.Tensor, delta: torch.Tensor)
     """
     w_before = torch.cumsum(weights, -1) - weights
     wt_before = torch.cumsum(weights * t, -1) - weights * t
-    return 2 * (weights * (t * w_before - wt_before)).sum(-1) + (weights ** 2 * delta).sum(-1) / 3
+    return 2 * (weights * (t * w_before - wt_before)).sum(-1) + (weights**2 * delta).sum(-1) / 3
 
 
-def render_rays(field: Field, background: nn.Module, rays: Rays, sampler: Sampler,
-                progress: float | None = None, background_rgb: torch.Tensor | None = None,
-                distortion: bool = False) -> RenderOutput:
+def render_rays(
+    field: Field,
+    background: nn.Module,
+    rays: Rays,
+    sampler: Sampler,
+    progress: float | None = None,
+    background_rgb: torch.Tensor | None = None,
+    distortion: bool = False,
+) -> RenderOutput:
     """Render R rays through `field` over `background` (directions (R, 3) -> RGB (R, 3)), with
     gradients.
 
@@ -112,8 +120,9 @@ def render_rays(field: Field, background: nn.Module, rays: Rays, sampler: Sample
     rgb_s = torch.zeros(s.ray.shape[0], 3, device=dirs.device, dtype=torch.float32)
     if bool(use.any()):
         times = None if s.times is None else s.times[use]
-        rgb_s = rgb_s.index_put((use.nonzero(as_tuple=True)[0],),
-                                field.color(feats[use], dirs[s.ray[use]], times).float())
+        rgb_s = rgb_s.index_put(
+            (use.nonzero(as_tuple=True)[0],), field.color(feats[use], dirs[s.ray[use]], times).float()
+        )
     acc = weights.sum(-1)
     rgb = torch.zeros(r, 3, device=dirs.device).index_add(0, s.ray, w[:, None] * rgb_s)
     t_dense = scatter_dense(s.distance, s, r)
@@ -123,8 +132,9 @@ def render_rays(field: Field, background: nn.Module, rays: Rays, sampler: Sample
     return RenderOutput(rgb, depth, acc, int(s.ray.numel()), distortion=dist)
 
 
-def ray_weights(field: Field, rays: Rays, sampler: Sampler, progress: float | None = None
-                ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+def ray_weights(
+    field: Field, rays: Rays, sampler: Sampler, progress: float | None = None
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """The termination weights of R rays, sampled as `render_rays` samples them, without colour.
 
     Returns weights, t, delta (R, S): the volume-rendering weight of each sample slot, its distance
@@ -139,8 +149,9 @@ def ray_weights(field: Field, rays: Rays, sampler: Sampler, progress: float | No
 
 
 @torch.no_grad()
-def render_marching(field: Field, background: nn.Module, rays: Rays, sampler: Sampler, block: int = 16,
-                    stop_transmittance: float = 1e-3) -> RenderOutput:
+def render_marching(
+    field: Field, background: nn.Module, rays: Rays, sampler: Sampler, block: int = 16, stop_transmittance: float = 1e-3
+) -> RenderOutput:
     """Evaluation rendering with early ray termination (no gradients, no curriculum).
 
     Marches `block` sample slots at a time (at slot centres: the sampler must not jitter) and
@@ -166,28 +177,28 @@ def render_marching(field: Field, background: nn.Module, rays: Rays, sampler: Sa
         if alive.numel() == 0:
             break
         slots = torch.arange(s0, min(s0 + block, n), device=device, dtype=origins.dtype) + 0.5
-        t = t_near[alive, None] + slots * step                                   # (A, B)
+        t = t_near[alive, None] + slots * step  # (A, B)
         valid = t < t_far[alive, None]
-        pts = origins[alive, None] + dirs[alive, None] * t[..., None]            # (A, B, 3)
+        pts = origins[alive, None] + dirs[alive, None] * t[..., None]  # (A, B, 3)
         if sampler.occupancy is not None:
             valid &= sampler.occupancy.query(pts.reshape(-1, 3)).reshape(valid.shape)
         if not bool(valid.any()):
             continue
         a_idx, b_idx = valid.nonzero(as_tuple=True)
-        ray_of = alive[a_idx]                                                    # (M,) the ray of each sample
+        ray_of = alive[a_idx]  # (M,) the ray of each sample
         times = None if rays.times is None else rays.times[ray_of]
         sigma_s, feats = field.query(pts[a_idx, b_idx], times)
         n_evaluated += int(a_idx.numel())
         sigma = torch.zeros(valid.shape, device=device)
         sigma[a_idx, b_idx] = sigma_s.float()
-        w = composite_weights(sigma, torch.full_like(sigma, step)) * trans[alive, None]   # (A, B)
+        w = composite_weights(sigma, torch.full_like(sigma, step)) * trans[alive, None]  # (A, B)
         ws = w[a_idx, b_idx]
         use = ws > COLOR_THRESHOLD
         if bool(use.any()):
             c = field.color(feats[use], dirs[ray_of[use]], None if times is None else times[use]).float()
             rgb.index_add_(0, ray_of[use], ws[use, None] * c)
         depth.index_add_(0, alive, (w * t).sum(-1))
-        after = trans[alive, None] - torch.cumsum(w, -1)                        # transmittance behind each sample
+        after = trans[alive, None] - torch.cumsum(w, -1)  # transmittance behind each sample
         halved = after <= 0.5
         crossing = halved.any(-1) & (trans[alive] > 0.5)
         median[alive[crossing]] = t[crossing, halved[crossing].float().argmax(-1)]
@@ -198,13 +209,18 @@ def render_marching(field: Field, background: nn.Module, rays: Rays, sampler: Sa
 
 
 @torch.no_grad()
-def render_chunked(field: Field, background: nn.Module, rays: Rays, sampler: Sampler,
-                   chunk: int = 16384) -> RenderOutput:
+def render_chunked(
+    field: Field, background: nn.Module, rays: Rays, sampler: Sampler, chunk: int = 16384
+) -> RenderOutput:
     """Evaluation rendering of many rays in memory-bounded chunks of `chunk` rays (`render_marching`)."""
-    outs = [render_marching(field, background, rays[i:i + chunk], sampler) for i in range(0, len(rays), chunk)]
-    return RenderOutput(torch.cat([o.rgb for o in outs]), torch.cat([o.depth for o in outs]),
-                        torch.cat([o.acc for o in outs]), sum(o.n_samples for o in outs),
-                        torch.cat([o.median for o in outs]))
+    outs = [render_marching(field, background, rays[i : i + chunk], sampler) for i in range(0, len(rays), chunk)]
+    return RenderOutput(
+        torch.cat([o.rgb for o in outs]),
+        torch.cat([o.depth for o in outs]),
+        torch.cat([o.acc for o in outs]),
+        sum(o.n_samples for o in outs),
+        torch.cat([o.median for o in outs]),
+    )
 
 
 @torch.no_grad()
@@ -216,9 +232,9 @@ def render_segment(field: Field, rays: Rays, n_samples: int = 32) -> torch.Tenso
     the colour at its last sample), so surface colours are not darkened by the missing background.
     """
     r = len(rays)
-    delta = (rays.far - rays.near) / n_samples                                                        # (R,)
+    delta = (rays.far - rays.near) / n_samples  # (R,)
     slots = torch.arange(n_samples, device=rays.origins.device, dtype=rays.origins.dtype) + 0.5
-    t = rays.near[:, None] + slots[None, :] * delta[:, None]                                          # (R, S)
+    t = rays.near[:, None] + slots[None, :] * delta[:, None]  # (R, S)
     xyz = (rays.origins[:, None] + rays.directions[:, None] * t[..., None]).reshape(-1, 3)
     times = None if rays.times is None else rays.times[:, None].expand(r, n_samples).reshape(-1)
     sigma, feats = field.query(xyz, times)

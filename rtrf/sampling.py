@@ -3,6 +3,7 @@
 Samples are held as a dense (R, S) layout of slots with a validity mask; the network runs only on
 the valid (packed) samples, so skipped space costs nothing but index bookkeeping.
 """
+
 from __future__ import annotations
 
 import math
@@ -14,9 +15,13 @@ from .occupancy import OccupancyGrid
 from .rays import Rays
 
 
-def ray_aabb(origins: torch.Tensor, dirs: torch.Tensor, aabb: torch.Tensor,
-             near: float | torch.Tensor = 0.0,
-             far: float | torch.Tensor = math.inf) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+def ray_aabb(
+    origins: torch.Tensor,
+    dirs: torch.Tensor,
+    aabb: torch.Tensor,
+    near: float | torch.Tensor = 0.0,
+    far: float | torch.Tensor = math.inf,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Slab intersection of rays with a box, limited to [near, far] along each ray.
 
     origins, dirs: (R, 3); aabb: (2, 3); near, far: one value or (R,), world units. Returns
@@ -89,7 +94,7 @@ class Sampler:
         if self.max_samples < 1:
             raise ValueError(f"Sampler.max_samples must be at least 1, got {self.max_samples}")
 
-    def jittered(self, generator: torch.Generator | None) -> "Sampler":
+    def jittered(self, generator: torch.Generator | None) -> Sampler:
         """This sampler with per-ray jitter drawn from `generator` (training)."""
         return replace(self, jitter=True, generator=generator)
 
@@ -100,8 +105,11 @@ class Sampler:
         span = (t_far - t_near).max() if hit.any() else torch.zeros(())
         n = int(min(self.max_samples, max(1, int(torch.ceil(span / self.step).item()))))
         r = origins.shape[0]
-        offset = (torch.rand(r, 1, generator=self.generator, device="cpu").to(origins.device)
-                  if self.jitter else torch.full((r, 1), 0.5, device=origins.device))
+        offset = (
+            torch.rand(r, 1, generator=self.generator, device="cpu").to(origins.device)
+            if self.jitter
+            else torch.full((r, 1), 0.5, device=origins.device)
+        )
         t = t_near[:, None] + (torch.arange(n, device=origins.device, dtype=origins.dtype) + offset) * self.step
         valid = (t < t_far[:, None]) & hit[:, None]
         ray, slot = valid.nonzero(as_tuple=True)

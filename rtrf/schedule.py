@@ -1,5 +1,6 @@
 """Schedules expressed in training progress p in [0, 1], so an iteration count and a time
 budget drive the same run: p = step / iters, or p = elapsed / budget (the larger, when both are set)."""
+
 from __future__ import annotations
 
 from dataclasses import dataclass

@@ -1,14 +1,14 @@
 """Training loop for a SceneModel on a bank of rays: schedules, NaN guard, log, resumable checkpoints."""
+
 from __future__ import annotations
 
 import copy
-import json
 import math
 import os
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 import torch
@@ -29,42 +29,42 @@ MIN_OCCUPIED_FRACTION = 1e-3
 class TrainSchedule:
     """Optimisation schedule. Every point in time is a fraction of training progress (0..1)."""
 
-    iters: int = 5000                   # step limit (0 = none)
-    time_budget_s: float = 1080.0       # limit on the training clock, seconds (0 = none). Training ends
-                                        # at whichever limit it reaches first, and the schedule follows
-                                        # the one further along. On 2 CPU cores lego's 8 views do their
-                                        # 5000 steps in 12.5-18 minutes, a real capture stops at the clock
-                                        # (BENCHMARKS.md, "Fox end to end" and "Lego, 8 views")
+    iters: int = 5000  # step limit (0 = none)
+    time_budget_s: float = 1080.0  # limit on the training clock, seconds (0 = none). Training ends
+    # at whichever limit it reaches first, and the schedule follows
+    # the one further along. On 2 CPU cores lego's 8 views do their
+    # 5000 steps in 12.5-18 minutes, a real capture stops at the clock
+    # (BENCHMARKS.md, "Fox end to end" and "Lego, 8 views")
     batch_rays: int = 2048
-    lr_grid: float = 0.02               # planes and lines
-    lr_net: float = 1e-3                # MLPs and background
-    lr_final_factor: float = 0.1        # exponential decay to this over a run
-    lr_reset_on_upsample: bool = True   # the decay restarts at each grid upsample
-    voxels_init: int = 32 ** 3          # grid size at the start
-    voxels_final: int = 128 ** 3        # ... and after the last upsample
+    lr_grid: float = 0.02  # planes and lines
+    lr_net: float = 1e-3  # MLPs and background
+    lr_final_factor: float = 0.1  # exponential decay to this over a run
+    lr_reset_on_upsample: bool = True  # the decay restarts at each grid upsample
+    voxels_init: int = 32**3  # grid size at the start
+    voxels_final: int = 128**3  # ... and after the last upsample
     upsample_at: list[float] = field(default_factory=lambda: [0.12, 0.17, 0.23, 0.3, 0.37, 0.43, 0.5])
     occupancy_at: list[float] = field(default_factory=lambda: [0.05, 0.1, 0.2, 0.3, 0.45])
-    occupancy_resolution: int = 64      # cells along the longest box side
-    occupancy_threshold: float = 1e-3   # alpha of one sample step below which a cell is empty
-    step_ratio: float = 0.5             # sample spacing / grid cell size
-    max_samples: int = 160              # cap on samples across the box diagonal (sets the finest step)
-    tv_weight: float = 9e-4             # quadratic smoothness on planes and lines
-    l1_weight: float = 8e-5             # L1 on planes and lines ...
-    l1_weight_late: float = 4e-5        # ... after the first occupancy update
+    occupancy_resolution: int = 64  # cells along the longest box side
+    occupancy_threshold: float = 1e-3  # alpha of one sample step below which a cell is empty
+    step_ratio: float = 0.5  # sample spacing / grid cell size
+    max_samples: int = 160  # cap on samples across the box diagonal (sets the finest step)
+    tv_weight: float = 9e-4  # quadratic smoothness on planes and lines
+    l1_weight: float = 8e-5  # L1 on planes and lines ...
+    l1_weight_late: float = 4e-5  # ... after the first occupancy update
     log_every: int = 50
-    eval_every: int = 500               # held-out PSNR on a small fixed subset
+    eval_every: int = 500  # held-out PSNR on a small fixed subset
     checkpoint_every: int = 250
-    max_bad_steps: int = 20             # consecutive non-finite steps before giving up
-    depth_weight: float = 1e-3          # weight of the depth loss on rays through the sparse points of
-                                        # structure from motion (photos only; 0 = off). BENCHMARKS.md:
-                                        # 1e-2 fills the demo's sky with fog, 1e-3 does not
-    depth_rays: int = 256               # such rays per step
-    depth_sigma: float = 0.01           # std of the loss's Gaussian about each point, fraction of the box diagonal
-    distortion_weight: float = 0.0      # mip-NeRF 360's distortion loss on the colour rays, distances
-                                        # in box diagonals (0 = off). 0.01: fox +0.11 dB, lego +0.29 dB;
-                                        # the demo's PSNR unchanged, its mesh F-score lower (BENCHMARKS.md)
-    precision: str = "float32"          # float32 | bf16: the network's matmuls under bfloat16 autocast
-                                        # (grid lookups, compositing and the loss stay float32)
+    max_bad_steps: int = 20  # consecutive non-finite steps before giving up
+    depth_weight: float = 1e-3  # weight of the depth loss on rays through the sparse points of
+    # structure from motion (photos only; 0 = off). BENCHMARKS.md:
+    # 1e-2 fills the demo's sky with fog, 1e-3 does not
+    depth_rays: int = 256  # such rays per step
+    depth_sigma: float = 0.01  # std of the loss's Gaussian about each point, fraction of the box diagonal
+    distortion_weight: float = 0.0  # mip-NeRF 360's distortion loss on the colour rays, distances
+    # in box diagonals (0 = off). 0.01: fox +0.11 dB, lego +0.29 dB;
+    # the demo's PSNR unchanged, its mesh F-score lower (BENCHMARKS.md)
+    precision: str = "float32"  # float32 | bf16: the network's matmuls under bfloat16 autocast
+    # (grid lookups, compositing and the loss stay float32)
 
 
 @dataclass
@@ -118,15 +118,24 @@ class Trainer:
     log_fn: receives each log record (a dict) — the caller appends it as a JSON line.
     """
 
-    def __init__(self, model: SceneModel, config: TrainConfig, rays: RayBank,
-                 eval_set: tuple[Cameras, list[np.ndarray]] | None = None,
-                 checkpoint_path: Path | None = None, log_fn: Callable[[dict], None] | None = None,
-                 device: torch.device | str = "cpu", depth: DepthBank | None = None,
-                 eval_times: np.ndarray | None = None) -> None:
+    def __init__(
+        self,
+        model: SceneModel,
+        config: TrainConfig,
+        rays: RayBank,
+        eval_set: tuple[Cameras, list[np.ndarray]] | None = None,
+        checkpoint_path: Path | None = None,
+        log_fn: Callable[[dict], None] | None = None,
+        device: torch.device | str = "cpu",
+        depth: DepthBank | None = None,
+        eval_times: np.ndarray | None = None,
+    ) -> None:
         dynamic = model.field.dynamic
         if dynamic != (rays.times is not None):
-            raise ValueError(f"the {model.field.config.kind!r} field is {'dynamic' if dynamic else 'static'}: "
-                             f"its training rays {'need' if dynamic else 'must not carry'} times")
+            raise ValueError(
+                f"the {model.field.config.kind!r} field is {'dynamic' if dynamic else 'static'}: "
+                f"its training rays {'need' if dynamic else 'must not carry'} times"
+            )
         if dynamic and eval_set and (eval_times is None or len(eval_times) != len(eval_set[1])):
             raise ValueError("a dynamic field's held-out views need one time each (eval_times)")
         if dynamic and depth is not None and config.depth_weight > 0:
@@ -135,7 +144,7 @@ class Trainer:
         self.cfg = config
         self.rays = rays.to(device)
         self.depth = depth.to(device) if depth is not None and config.depth_weight > 0 else None
-        self.diagonal = float(torch.linalg.norm(model.aabb[1] - model.aabb[0]))   # world units
+        self.diagonal = float(torch.linalg.norm(model.aabb[1] - model.aabb[0]))  # world units
         self.depth_sigma = config.depth_sigma * self.diagonal
         self.eval_set = eval_set
         self.eval_times = None if eval_times is None else [float(t) for t in eval_times]
@@ -148,14 +157,14 @@ class Trainer:
         self.upsamples = EventSchedule(list(config.upsample_at))
         self.occupancy_updates = EventSchedule(list(config.occupancy_at))
         self.step = 0
-        self.elapsed = 0.0          # training seconds (the clock of a time budget)
-        self.eval_seconds = 0.0     # seconds spent on the log's held-out PSNR, not in `elapsed`
+        self.elapsed = 0.0  # training seconds (the clock of a time budget)
+        self.eval_seconds = 0.0  # seconds spent on the log's held-out PSNR, not in `elapsed`
         self.lr_since = 0.0
         self.lr_mult = 1.0
         self.skipped = 0
         self.bad_in_a_row = 0
         self.l1_weight = config.l1_weight
-        self.shard = None           # distributed hook: an rtrf.distributed.Shard (set by its caller), or None
+        self.shard = None  # distributed hook: an rtrf.distributed.Shard (set by its caller), or None
         self.optimizer = self._make_optimizer()
         self._good = None
 
@@ -193,9 +202,15 @@ class Trainer:
         events = []
         for k in self.occupancy_updates.due(progress):
             previous = self.model.occupancy.occupied.clone()
-            update = self.model.occupancy.update if self.shard is None else self.shard.occupancy_update(self.model.occupancy)
-            frac = update(self.model.field.occupancy_density, self.model.step, self.cfg.occupancy_threshold,
-                          generator=self.generator)   # distributed hook above: a shard's update is rank 0's, broadcast
+            update = (
+                self.model.occupancy.update if self.shard is None else self.shard.occupancy_update(self.model.occupancy)
+            )
+            frac = update(
+                self.model.field.occupancy_density,
+                self.model.step,
+                self.cfg.occupancy_threshold,
+                generator=self.generator,
+            )  # distributed hook above: a shard's update is rank 0's, broadcast
             if frac < MIN_OCCUPIED_FRACTION:
                 # A field that has not grown any density yet would leave nothing to sample.
                 self.model.occupancy.occupied = previous
@@ -230,7 +245,9 @@ class Trainer:
             idx, target, bg, sampler = self.shard.local(idx, target, bg, sampler)
             render = self.shard.forward
         with self._autocast():
-            out = render(self.rays.batch(idx), sampler, progress, background_rgb=bg, distortion=self.cfg.distortion_weight > 0)
+            out = render(
+                self.rays.batch(idx), sampler, progress, background_rgb=bg, distortion=self.cfg.distortion_weight > 0
+            )
         mse = torch.mean((out.rgb - target) ** 2)
         loss = mse
         field = self.model.field
@@ -261,8 +278,11 @@ class Trainer:
         return all(bool(torch.isfinite(g).all()) for g in grads)
 
     def _snapshot(self) -> None:
-        self._good = (copy.deepcopy(self.model.state_dict()), copy.deepcopy(self.optimizer.state_dict()),
-                      list(self.model.resolution))
+        self._good = (
+            copy.deepcopy(self.model.state_dict()),
+            copy.deepcopy(self.optimizer.state_dict()),
+            list(self.model.resolution),
+        )
 
     def _restore(self) -> None:
         if self._good is None:
@@ -302,7 +322,7 @@ class Trainer:
             loss, mse, n_samples = self._loss(p)
             self.optimizer.zero_grad(set_to_none=True)
             ok = math.isfinite(float(loss.detach()))
-            ok = ok if self.shard is None else self.shard.all_agree(ok)   # distributed hook: one rank skips, all skip
+            ok = ok if self.shard is None else self.shard.all_agree(ok)  # distributed hook: one rank skips, all skip
             if ok and loss.requires_grad:  # a batch whose rays all miss has nothing to learn
                 loss.backward()
                 ok = self._finite_grads()
@@ -328,12 +348,17 @@ class Trainer:
                 self.log_fn({"step": self.step, "wall_s": round(self.elapsed, 3), "event": e})
             last = self.done()
             if self.step % cfg.log_every == 0 or last:
-                rec = {"step": self.step, "wall_s": round(self.elapsed, 3), "progress": round(self.progress(), 4),
-                       "loss": float(loss.detach()) if ok else None,
-                       "psnr": mse_to_psnr(float(np.mean(window_mse))) if window_mse else None,
-                       "rays_per_s": round(window_rays / max(window_time, 1e-9), 1),
-                       "samples_per_ray": round(window_samples / max(window_rays, 1), 2),
-                       "skipped": self.skipped, "lr_net": self.optimizer.param_groups[0]["lr"]}
+                rec = {
+                    "step": self.step,
+                    "wall_s": round(self.elapsed, 3),
+                    "progress": round(self.progress(), 4),
+                    "loss": float(loss.detach()) if ok else None,
+                    "psnr": mse_to_psnr(float(np.mean(window_mse))) if window_mse else None,
+                    "rays_per_s": round(window_rays / max(window_time, 1e-9), 1),
+                    "samples_per_ray": round(window_samples / max(window_rays, 1), 2),
+                    "skipped": self.skipped,
+                    "lr_net": self.optimizer.param_groups[0]["lr"],
+                }
                 if self.step % cfg.eval_every == 0 or last:
                     # Off the training clock: the budget and wall_s are training time only.
                     t1 = time.perf_counter()
@@ -352,9 +377,17 @@ class Trainer:
 
     # -- checkpoints ----------------------------------------------------------------------------
     def state(self) -> dict:
-        return {"step": self.step, "elapsed": self.elapsed, "eval_seconds": self.eval_seconds, "lr_since": self.lr_since,
-                "lr_mult": self.lr_mult, "skipped": self.skipped, "l1_weight": self.l1_weight,
-                "upsample_next": self.upsamples.next_index, "occupancy_next": self.occupancy_updates.next_index}
+        return {
+            "step": self.step,
+            "elapsed": self.elapsed,
+            "eval_seconds": self.eval_seconds,
+            "lr_since": self.lr_since,
+            "lr_mult": self.lr_mult,
+            "skipped": self.skipped,
+            "l1_weight": self.l1_weight,
+            "upsample_next": self.upsamples.next_index,
+            "occupancy_next": self.occupancy_updates.next_index,
+        }
 
     def save_checkpoint(self, path: Path) -> None:
         """Model arguments + state_dict, optimiser, schedule position and RNG states. Atomic and
@@ -365,14 +398,24 @@ class Trainer:
         tmp = path.with_suffix(".tmp")
         try:
             with open(tmp, "wb") as f:
-                f.write(torch_bytes({"format": CHECKPOINT_FORMAT, "model_args": self.model.constructor_args(),
-                                     "model": self.model.state_dict(), "optimizer": self.optimizer.state_dict(),
-                                     "state": self.state(), "train_config": asdict(self.cfg),
-                                     "generator": self.generator.get_state(), "torch_rng": torch.get_rng_state()}))
+                f.write(
+                    torch_bytes(
+                        {
+                            "format": CHECKPOINT_FORMAT,
+                            "model_args": self.model.constructor_args(),
+                            "model": self.model.state_dict(),
+                            "optimizer": self.optimizer.state_dict(),
+                            "state": self.state(),
+                            "train_config": asdict(self.cfg),
+                            "generator": self.generator.get_state(),
+                            "torch_rng": torch.get_rng_state(),
+                        }
+                    )
+                )
                 f.flush()
                 os.fsync(f.fileno())
         except BaseException:
-            tmp.unlink(missing_ok=True)   # a full disk leaves no half-written file behind
+            tmp.unlink(missing_ok=True)  # a full disk leaves no half-written file behind
             raise
         if path.exists():
             os.replace(path, previous_checkpoint(path))

@@ -1,5 +1,6 @@
 """Shared fixtures for the pipeline tests: small procedural captures and helpers that read what a
 run printed and what it left in its output folder."""
+
 from __future__ import annotations
 
 import contextlib
@@ -70,8 +71,9 @@ def blender_capture(tmp_path_factory) -> Path:
     so no structure from motion runs on it."""
     from examples.procedural import make_capture
 
-    return make_capture(tmp_path_factory.mktemp("blender") / "capture", n_views=16, width=100, height=75,
-                        layout="blender")
+    return make_capture(
+        tmp_path_factory.mktemp("blender") / "capture", n_views=16, width=100, height=75, layout="blender"
+    )
 
 
 @pytest.fixture

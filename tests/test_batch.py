@@ -1,5 +1,6 @@
 """`rtrf-pipeline batch`: scenes as Ray tasks (or serially), a failing scene listed while the others
 finish, a second call reusing every stage, the summary files, and the shared-storage check."""
+
 from __future__ import annotations
 
 import csv
@@ -17,10 +18,24 @@ from pipeline.cli import main
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 # Tiny scenes: every stage runs for real, at sizes that take seconds (as test_end_to_end's TINY).
-TINY = ["train.iters=20", "train.batch_rays=256", "train.max_samples=24", "train.upsample_at=[]",
-        "train.occupancy_at=[]", "train.voxels_init=13824", "train.voxels_final=13824", "train.lr_grid=0.1",
-        "train.lr_net=0.01", "train.eval_views=1", "train.max_side=48", "mesh.resolution=16", "video.frames=2",
-        "video.max_side=32", "video.depth=false", "evaluate.every=4"]
+TINY = [
+    "train.iters=20",
+    "train.batch_rays=256",
+    "train.max_samples=24",
+    "train.upsample_at=[]",
+    "train.occupancy_at=[]",
+    "train.voxels_init=13824",
+    "train.voxels_final=13824",
+    "train.lr_grid=0.1",
+    "train.lr_net=0.01",
+    "train.eval_views=1",
+    "train.max_side=48",
+    "mesh.resolution=16",
+    "video.frames=2",
+    "video.max_side=32",
+    "video.depth=false",
+    "evaluate.every=4",
+]
 
 
 @pytest.fixture(scope="module")
@@ -28,19 +43,28 @@ def scenes(tmp_path_factory) -> Path:
     """SCENES.yaml: one Blender-layout capture at 4 and at 5 views, and a photo folder with no photos
     (it fails: the folder is empty)."""
     from examples.procedural import make_capture
+
     root = tmp_path_factory.mktemp("batch")
     make_capture(root / "cap", n_views=10, width=64, height=48, layout="blender")
     (root / "empty").mkdir()
-    spec = {"batch": {"num_cpus": 1},
-            "scenes": [{"input": "cap", "name": "four", "views": 4},
-                       {"input": "empty", "name": "broken"},
-                       {"input": "cap", "name": "five", "views": 5, "set": ["seed=1"]}]}
+    spec = {
+        "batch": {"num_cpus": 1},
+        "scenes": [
+            {"input": "cap", "name": "four", "views": 4},
+            {"input": "empty", "name": "broken"},
+            {"input": "cap", "name": "five", "views": 5, "set": ["seed=1"]},
+        ],
+    }
     (root / "SCENES.yaml").write_text(yaml.safe_dump(spec))
     return root / "SCENES.yaml"
 
 
 def _argv(spec: Path, out: Path, *extra: str) -> list[str]:
-    return ["batch", str(spec), "--out", str(out), "--preset", "fast"] + [a for s in TINY for a in ("--set", s)] + list(extra)
+    return (
+        ["batch", str(spec), "--out", str(out), "--preset", "fast"]
+        + [a for s in TINY for a in ("--set", s)]
+        + list(extra)
+    )
 
 
 class _Page(HTMLParser):
@@ -83,17 +107,20 @@ def _check_summary(out: Path) -> dict:
     assert page.open == []
     cells = {r[0]: r for r in page.rows if r}
     assert cells["broken"][1].startswith("failed") and "the folder is empty" in cells["broken"][1]
-    assert all((out / link).exists() for link in page.links) and any(link.endswith("report.html") for link in page.links)
+    assert all((out / link).exists() for link in page.links) and any(
+        link.endswith("report.html") for link in page.links
+    )
     return records
 
 
 def test_batch_on_ray_lists_the_failure_and_reuses_everything_the_second_time(scenes, tmp_path, capsys):
     pytest.importorskip("ray", reason="Ray is not installed (pip install 'rtrf-pipeline[cluster]')")
     import ray
+
     out = tmp_path / "out"
     ray.init(num_cpus=2, include_dashboard=False)
     try:
-        assert main(_argv(scenes, out)) == 1          # one scene failed
+        assert main(_argv(scenes, out)) == 1  # one scene failed
         first = _check_summary(out)
         assert "ran" in first["four"]["stages"].values()
         assert "scene broken (" in capsys.readouterr().out
@@ -107,10 +134,18 @@ def test_batch_on_ray_lists_the_failure_and_reuses_everything_the_second_time(sc
 
 
 def test_serial_runs_without_ray_and_batch_without_it_says_how_to_install(scenes, tmp_path, monkeypatch, capsys):
-    monkeypatch.setitem(sys.modules, "ray", None)    # `import ray` raises ImportError
+    monkeypatch.setitem(sys.modules, "ray", None)  # `import ray` raises ImportError
     spec = tmp_path / "one.yaml"
-    spec.write_text(yaml.safe_dump({"scenes": [{"input": str(scenes.parent / "cap"), "name": "four", "views": 4},
-                                               {"input": str(scenes.parent / "empty"), "name": "broken"}]}))
+    spec.write_text(
+        yaml.safe_dump(
+            {
+                "scenes": [
+                    {"input": str(scenes.parent / "cap"), "name": "four", "views": 4},
+                    {"input": str(scenes.parent / "empty"), "name": "broken"},
+                ]
+            }
+        )
+    )
     assert main(_argv(spec, tmp_path / "ray-less")) == 2
     assert "pip install 'rtrf-pipeline[cluster]'" in capsys.readouterr().err
     assert main(_argv(spec, tmp_path / "serial", "--serial")) == 1

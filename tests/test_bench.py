@@ -4,6 +4,7 @@ One bench run (module fixture) feeds the output checks; the bad-argument checks 
 anything runs. The --set items only keep the run short on 2 shared CPU cores: no grid upsamples or
 occupancy updates, few rays with few samples, 48-pixel images, one torch thread.
 """
+
 from __future__ import annotations
 
 import csv
@@ -16,22 +17,53 @@ from pipeline.bench import CSV_COLUMNS, csv_rows, finite, write_csv
 
 PRESETS = ["fast", "coord-mlp"]
 BUDGET_MIN = 0.05
-TINY = ["--set", "train.batch_rays=256", "--set", "train.max_samples=24", "--set", "train.upsample_at=[]",
-        "--set", "train.occupancy_at=[]", "--set", "train.voxels_init=13824", "--set", "train.voxels_final=13824",
-        "--set", "train.max_side=48", "--set", "train.threads=1"]
+TINY = [
+    "--set",
+    "train.batch_rays=256",
+    "--set",
+    "train.max_samples=24",
+    "--set",
+    "train.upsample_at=[]",
+    "--set",
+    "train.occupancy_at=[]",
+    "--set",
+    "train.voxels_init=13824",
+    "--set",
+    "train.voxels_final=13824",
+    "--set",
+    "train.max_side=48",
+    "--set",
+    "train.threads=1",
+]
 
 
 def _strict_json(text: str):
     def refuse(name):
         raise AssertionError(f"non-finite number {name} in bench.json")
+
     return json.loads(text, parse_constant=refuse)
 
 
 @pytest.fixture(scope="module")
 def bench(blender_capture, tmp_path_factory, helpers):
     out = tmp_path_factory.mktemp("bench") / "b"
-    res = helpers.run_main(["bench", blender_capture, "--presets", ",".join(PRESETS), "--budget", BUDGET_MIN,
-                            "--views", "6", "--eval-every", "10", "--out", out, *TINY])
+    res = helpers.run_main(
+        [
+            "bench",
+            blender_capture,
+            "--presets",
+            ",".join(PRESETS),
+            "--budget",
+            BUDGET_MIN,
+            "--views",
+            "6",
+            "--eval-every",
+            "10",
+            "--out",
+            out,
+            *TINY,
+        ]
+    )
     return {"out": out, "res": res}
 
 
@@ -95,12 +127,15 @@ def test_bench_csv_monotone_seconds(bench):
         assert sum(1 for row in mine if row["heldout_psnr"]) >= 3
 
 
-@pytest.mark.parametrize("argv, words", [
-    (["--presets", "fast,turbo"], ["'turbo'", "rtrf-paper"]),
-    (["--presets", "fast,fast"], ["'fast'", "twice"]),
-    (["--presets", "fast", "--budget", "0"], ["--budget"]),
-    (["--presets", "fast", "--set", "train.itres=5"], ["train.itres", "iters"]),
-])
+@pytest.mark.parametrize(
+    "argv, words",
+    [
+        (["--presets", "fast,turbo"], ["'turbo'", "rtrf-paper"]),
+        (["--presets", "fast,fast"], ["'fast'", "twice"]),
+        (["--presets", "fast", "--budget", "0"], ["--budget"]),
+        (["--presets", "fast", "--set", "train.itres=5"], ["train.itres", "iters"]),
+    ],
+)
 def test_bench_bad_arguments_stop_before_anything_runs(blender_capture, tmp_path, helpers, argv, words):
     """A bad preset name (or a duplicate, a zero budget, an unknown key) exits 2 naming it, and
     nothing is written."""
@@ -118,11 +153,31 @@ def test_bench_bad_arguments_stop_before_anything_runs(blender_capture, tmp_path
 def test_non_finite_values_become_null(tmp_path):
     """NaN and infinities are written as null (JSON) or an empty cell (CSV), each with a note."""
     notes: list[str] = []
-    rec = finite({"preset": "x", "status": "ok", "train_seconds": 3.0, "steps": 10, "rays_per_s": float("inf"),
-                  "samples_per_ray": 8.0, "final_train_psnr": float("nan"),
-                  "final": {"psnr": float("nan"), "ssim": 0.5},
-                  "curve": {"points": [{"seconds": 1.0, "step": 5, "heldout_psnr": float("-inf"), "train_psnr": 9.0,
-                                        "rays_per_s": 1.0, "samples_per_ray": 2.0}]}}, notes)
+    rec = finite(
+        {
+            "preset": "x",
+            "status": "ok",
+            "train_seconds": 3.0,
+            "steps": 10,
+            "rays_per_s": float("inf"),
+            "samples_per_ray": 8.0,
+            "final_train_psnr": float("nan"),
+            "final": {"psnr": float("nan"), "ssim": 0.5},
+            "curve": {
+                "points": [
+                    {
+                        "seconds": 1.0,
+                        "step": 5,
+                        "heldout_psnr": float("-inf"),
+                        "train_psnr": 9.0,
+                        "rays_per_s": 1.0,
+                        "samples_per_ray": 2.0,
+                    }
+                ]
+            },
+        },
+        notes,
+    )
     assert rec["final"]["psnr"] is None and rec["rays_per_s"] is None
     assert len(notes) == 4 and any("final.psnr" in n for n in notes)
     json.dumps(rec, allow_nan=False)

@@ -94,6 +94,7 @@ def test_push_outside_box():
 
 # -- fly-through ---------------------------------------------------------------------------
 
+
 def _jittered_orbit(n, seed=0, arc_deg=360.0, radius=3.0):
     """n cameras looking at (0, 0, 0.2) from a jittered orbit (azimuth, elevation, distance), shuffled."""
     rng = np.random.default_rng(seed)

@@ -3,6 +3,7 @@ naming the file or key, and leaves nothing half-written in the cache.
 
 Calls `pipeline.cli.main([...])` in-process; stdout/stderr through capsys.
 """
+
 from __future__ import annotations
 
 import json
@@ -25,8 +26,9 @@ def photo(path: Path, seed: int, size=(64, 48)) -> Path:
     return path
 
 
-def assert_clean_failure(capsys, code, *needles, out: Path | None = None, stage: str | None = None,
-                         helpers=None) -> str:
+def assert_clean_failure(
+    capsys, code, *needles, out: Path | None = None, stage: str | None = None, helpers=None
+) -> str:
     """Exit code 2, an `error:` message on stderr holding every needle, no traceback; and, when
     given, no committed entry of `stage` and nothing left in cache/.tmp under `out`."""
     captured = capsys.readouterr()
@@ -88,8 +90,9 @@ def test_only_corrupt_images(tmp_path, capsys, helpers):
     for i, n in enumerate(names):
         (src / n).write_bytes(rng.integers(0, 256, 2000 + i, dtype=np.uint8).tobytes())
     code = main(["run", str(src), "--out", str(out)] + FAST)
-    err = assert_clean_failure(capsys, code, "0 usable", "4 rejected", "unreadable", out=out, stage="ingest",
-                               helpers=helpers)
+    err = assert_clean_failure(
+        capsys, code, "0 usable", "4 rejected", "unreadable", out=out, stage="ingest", helpers=helpers
+    )
     for n in names[:4]:
         assert n in err
 
@@ -143,8 +146,9 @@ def test_views_out_of_range(blender_capture, tmp_path, capsys, helpers, views):
     the number of candidates and the valid range; no views entry is committed."""
     out = tmp_path / "out"
     code = main(["run", str(blender_capture), "--out", str(out), "--views", views] + FAST)
-    assert_clean_failure(capsys, code, f"--views {views}", "10 posed candidate views", "2..10",
-                         out=out, stage="views", helpers=helpers)
+    assert_clean_failure(
+        capsys, code, f"--views {views}", "10 posed candidate views", "2..10", out=out, stage="views", helpers=helpers
+    )
     assert helpers.committed_entries(out, "train") == []
 
 
@@ -246,8 +250,9 @@ def test_a_real_folder_at_a_stage_link_is_never_removed(blender_capture, tmp_pat
     (out / "ingest").mkdir()
     (out / "ingest" / "notes.txt").write_text("keep me")
     code = main(["run", str(blender_capture), "--out", str(out), "--outputs", "ingest"] + FAST)
-    assert_clean_failure(capsys, code, str(out / "ingest"), "left as it is", "move it out",
-                         out=out, stage="ingest", helpers=helpers)
+    assert_clean_failure(
+        capsys, code, str(out / "ingest"), "left as it is", "move it out", out=out, stage="ingest", helpers=helpers
+    )
     assert (out / "ingest" / "notes.txt").read_text() == "keep me"
 
 
@@ -328,8 +333,9 @@ def test_sfm_registering_too_few_images(tmp_path, capsys, helpers):
     for i, n in enumerate(names):
         photo(src / n, 100 + i, size=(160, 120))
     code = main(["run", str(src), "--out", str(out), "--outputs", "poses"] + FAST)
-    err = assert_clean_failure(capsys, code, "structure from motion failed", "0 of 4", "fix:",
-                               out=out, stage="poses", helpers=helpers)
+    err = assert_clean_failure(
+        capsys, code, "structure from motion failed", "0 of 4", "fix:", out=out, stage="poses", helpers=helpers
+    )
     for n in names:
         assert n in err
     assert_says_what_was_tried(err)
@@ -405,9 +411,12 @@ def two_scenes(tmp_path_factory) -> tuple[Path, Path]:
 
     root = tmp_path_factory.mktemp("scenes")
     a = proc.make_capture(root / "a", n_views=10, width=320, height=240, arc_deg=135.0)
-    other = (proc._Box((0.1, -0.2, -0.05), (1.0, 0.7, 0.05)), proc._Sphere((-0.4, 0.1, 0.35), 0.35),
-             proc._Box((0.5, -0.3, 0.15), (0.15, 0.3, 0.15), yaw=math.radians(-20.0)),
-             proc._Cylinder((0.3, 0.35), 0.12, 0.0, 0.5))
+    other = (
+        proc._Box((0.1, -0.2, -0.05), (1.0, 0.7, 0.05)),
+        proc._Sphere((-0.4, 0.1, 0.35), 0.35),
+        proc._Box((0.5, -0.3, 0.15), (0.15, 0.3, 0.15), yaw=math.radians(-20.0)),
+        proc._Cylinder((0.3, 0.35), 0.12, 0.0, 0.5),
+    )
     texture = proc._texture_xyz
 
     def other_texture(x, y, z):
@@ -516,7 +525,8 @@ def test_same_picture_resaved_as_png_is_a_duplicate(two_scenes, tmp_path, capsys
     ingest = json.loads((out / "ingest" / "ingest.json").read_text())
     assert sorted(r["file"] for r in ingest["rejected"]) == ["a05.png", "resaved_a06.png"]
     assert sorted((out / "ingest" / "images").iterdir()) == sorted(
-        out / "ingest" / im["file"] for im in ingest["images"])  # no file left of a rejected duplicate
+        out / "ingest" / im["file"] for im in ingest["images"]
+    )  # no file left of a rejected duplicate
     report = json.loads((out / "poses" / "poses.json").read_text())
     assert (report["registered"], report["total"], report["unregistered"]) == (8, 8, {})
     assert len(helpers.committed_entries(out, "poses")) == 1 and helpers.tmp_leftovers(out) == []
@@ -561,7 +571,7 @@ def test_mixed_image_sizes_all_register(mixed_sizes_run, helpers):
     for i, n in enumerate(names):
         w, h = sizes[n]
         assert abs(cams.width[i] - w) <= 0.05 * w and abs(cams.height[i] - h) <= 0.05 * h, (n, w, h)
-        assert 1.0 < cams.fx[i] / w < 1.3, (n, cams.fx[i], w)   # true focal: 1.2 * width
+        assert 1.0 < cams.fx[i] / w < 1.3, (n, cams.fx[i], w)  # true focal: 1.2 * width
     true_names, true_cams, _ = load_cameras_json(truth)
     err = compare_poses(names, cams, true_names, true_cams)
     assert err.n_shared == 10 and err.rotation_median_deg < 2.0, err

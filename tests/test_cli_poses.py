@@ -1,4 +1,5 @@
 """`eval-poses` and `export-poses`: a run's cameras written out and read back, and compared."""
+
 import json
 
 import numpy as np

@@ -1,6 +1,7 @@
 """The code's own habits, checked: no module over 500 lines and no function over 80 lines in
 `rtrf/` and `pipeline/`, unless a `# long: <why>` comment stands on the line above the `def` (or in
 the module's first five lines, for a module)."""
+
 from __future__ import annotations
 
 import ast

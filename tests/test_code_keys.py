@@ -1,4 +1,5 @@
 """Cache keys hash the code that computes each stage; `rtrf-pipeline gc` removes unreferenced entries."""
+
 from __future__ import annotations
 
 import json
@@ -52,15 +53,18 @@ def test_imports_inside_functions_and_relative_imports_are_followed():
 def _toy(root: Path) -> list[Stage]:
     """Three stages computed by modules of a repository copy at `root`: a (rtrf/toy_a.py), b
     after a (rtrf/toy_b.py), c apart (rtrf/toy_c.py)."""
+
     def run(name):
         def go(ctx):
-            (ctx.out / "out.txt").write_text(name + "".join(
-                (p / "out.txt").read_text() for p in ctx.inputs.values()))
+            (ctx.out / "out.txt").write_text(name + "".join((p / "out.txt").read_text() for p in ctx.inputs.values()))
             return {}
+
         return go
 
-    return [Stage(n, 1, deps, lambda p: {}, run(n), code=code_digests(f"rtrf.toy_{n}", root))
-            for n, deps in (("a", []), ("b", ["a"]), ("c", []))]
+    return [
+        Stage(n, 1, deps, lambda p: {}, run(n), code=code_digests(f"rtrf.toy_{n}", root))
+        for n, deps in (("a", []), ("b", ["a"]), ("c", []))
+    ]
 
 
 def test_a_code_change_reruns_its_stage_and_the_dependents_only(tmp_path, capsys):

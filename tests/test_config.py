@@ -1,4 +1,5 @@
 """Typed configuration: defaults, presets, `--set` overrides and the errors for bad keys and values."""
+
 from __future__ import annotations
 
 import dataclasses
@@ -83,19 +84,22 @@ def test_set_override_changes_the_value_and_nothing_else():
     assert {k for k in a if a[k] != b[k]} == {"train.iters"}
 
 
-@pytest.mark.parametrize("item, key, expected", [
-    ("mesh.resolution=32", "mesh.resolution", 32),
-    ("train.lr_grid=0.01", "train.lr_grid", 0.01),
-    ("train.lr_grid=1", "train.lr_grid", 1.0),          # an int where a float is declared
-    ("train.iters=300.0", "train.iters", 300),          # a whole float where an int is declared
-    ("video.depth=false", "video.depth", False),
-    ("train.device=cpu", "train.device", "cpu"),
-    ("views.indices=3,1,4", "views.indices", [3, 1, 4]),
-    ("views.indices=[2, 7]", "views.indices", [2, 7]),
-    ("views.indices=5", "views.indices", [5]),           # a single number becomes a one-item list
-    ("train.upsample_at=[]", "train.upsample_at", []),
-    ("seed=7", "seed", 7),
-])
+@pytest.mark.parametrize(
+    "item, key, expected",
+    [
+        ("mesh.resolution=32", "mesh.resolution", 32),
+        ("train.lr_grid=0.01", "train.lr_grid", 0.01),
+        ("train.lr_grid=1", "train.lr_grid", 1.0),  # an int where a float is declared
+        ("train.iters=300.0", "train.iters", 300),  # a whole float where an int is declared
+        ("video.depth=false", "video.depth", False),
+        ("train.device=cpu", "train.device", "cpu"),
+        ("views.indices=3,1,4", "views.indices", [3, 1, 4]),
+        ("views.indices=[2, 7]", "views.indices", [2, 7]),
+        ("views.indices=5", "views.indices", [5]),  # a single number becomes a one-item list
+        ("train.upsample_at=[]", "train.upsample_at", []),
+        ("seed=7", "seed", 7),
+    ],
+)
 def test_set_values_are_read_as_yaml_and_coerced(item, key, expected):
     """A `--set` value is read as YAML and coerced to the field's declared type."""
     cfg = load_config(overrides=[parse_set(item)])
@@ -126,14 +130,17 @@ def test_wrong_type_names_the_key_and_the_value():
     assert "integer" in e.value.message and "abc" in e.value.message
 
 
-@pytest.mark.parametrize("item, key", [
-    ("train.iters=12.5", "train.iters"),
-    ("train.iters=true", "train.iters"),
-    ("video.depth=3", "video.depth"),
-    ("train.lr_grid=fast", "train.lr_grid"),
-    ("views.indices=1,2,x", "views.indices[2]"),
-    ("poses.camera_model=7", "poses.camera_model"),
-])
+@pytest.mark.parametrize(
+    "item, key",
+    [
+        ("train.iters=12.5", "train.iters"),
+        ("train.iters=true", "train.iters"),
+        ("video.depth=3", "video.depth"),
+        ("train.lr_grid=fast", "train.lr_grid"),
+        ("views.indices=1,2,x", "views.indices[2]"),
+        ("poses.camera_model=7", "poses.camera_model"),
+    ],
+)
 def test_other_wrong_types_name_the_key(item, key):
     """Non-whole floats for ints, bools given as numbers, text for numbers, a bad list item: each
     names the offending key (with the list position for list items)."""
@@ -142,19 +149,27 @@ def test_other_wrong_types_name_the_key(item, key):
     assert f"'{key}'" in e.value.message
 
 
-@pytest.mark.parametrize("item, key", [("train.iters=-1", "train.iters"), ("video.fps=-1", "video.fps"),
-                                       ("train.time_budget_s=-5", "train.time_budget_s"),
-                                       ("train.time_budget_s=.inf", "train.time_budget_s"),
-                                       ("mesh.resolution=4", "mesh.resolution"),
-                                       ("mesh.max_faces=-1", "mesh.max_faces"), ("mesh.max_faces=3", "mesh.max_faces"),
-                                       ("views.strategy=best", "views.strategy"),
-                                       ("train.device=tpu", "train.device"),
-                                       ("train.depth_weight=-1", "train.depth_weight"),
-                                       ("train.distortion_weight=-0.01", "train.distortion_weight"),
-                                       ("mesh.colors=texture", "mesh.colors"),
-                                       ("mesh.refine=-0.01", "mesh.refine"), ("mesh.refine=0.5", "mesh.refine"),
-                                       ("mesh.smooth=-1", "mesh.smooth"),
-                                       ("train.depth_sigma=0", "train.depth_sigma")])
+@pytest.mark.parametrize(
+    "item, key",
+    [
+        ("train.iters=-1", "train.iters"),
+        ("video.fps=-1", "video.fps"),
+        ("train.time_budget_s=-5", "train.time_budget_s"),
+        ("train.time_budget_s=.inf", "train.time_budget_s"),
+        ("mesh.resolution=4", "mesh.resolution"),
+        ("mesh.max_faces=-1", "mesh.max_faces"),
+        ("mesh.max_faces=3", "mesh.max_faces"),
+        ("views.strategy=best", "views.strategy"),
+        ("train.device=tpu", "train.device"),
+        ("train.depth_weight=-1", "train.depth_weight"),
+        ("train.distortion_weight=-0.01", "train.distortion_weight"),
+        ("mesh.colors=texture", "mesh.colors"),
+        ("mesh.refine=-0.01", "mesh.refine"),
+        ("mesh.refine=0.5", "mesh.refine"),
+        ("mesh.smooth=-1", "mesh.smooth"),
+        ("train.depth_sigma=0", "train.depth_sigma"),
+    ],
+)
 def test_out_of_range_values_name_the_key(item, key):
     """Values of the right type but outside what the stages accept (non-positive counts, too small
     a mesh grid or face budget, an unknown choice) are refused with the key named."""
@@ -311,7 +326,7 @@ def test_paper_preset_keeps_the_reference_sampling_and_occupancy():
     assert cfg.train.occupancy_threshold == pytest.approx(1e-4)
     assert cfg.train.step_ratio == 0.5 and cfg.train.max_samples >= 692
     assert cfg.train.occupancy_at == pytest.approx([0.06667, 0.13333])
-    assert cfg.train.voxels_final == 200 ** 3 and cfg.model.channels == 48 and cfg.model.mlp_width == 256
+    assert cfg.train.voxels_final == 200**3 and cfg.model.channels == 48 and cfg.model.mlp_width == 256
 
 
 def test_training_needs_a_limit():

@@ -2,6 +2,7 @@
 
 Graph used throughout:   a -> b -> c,   a -> d   (d does not depend on b).
 """
+
 from __future__ import annotations
 
 import json
@@ -35,15 +36,19 @@ class Fake:
             if name in self.fail:
                 raise self.fail[name]
             return {"x": ctx.params["x"]}
+
         return run
 
     def stages(self):
         def params(name):
             return lambda plan: {"x": plan[name]}
-        return [Stage("a", 1, [], params("a"), self._run("a")),
-                Stage("b", 1, ["a"], params("b"), self._run("b")),
-                Stage("c", 1, ["b"], params("c"), self._run("c")),
-                Stage("d", 1, ["a"], params("d"), self._run("d"))]
+
+        return [
+            Stage("a", 1, [], params("a"), self._run("a")),
+            Stage("b", 1, ["a"], params("b"), self._run("b")),
+            Stage("c", 1, ["b"], params("c"), self._run("c")),
+            Stage("d", 1, ["a"], params("d"), self._run("d")),
+        ]
 
 
 @pytest.fixture
@@ -337,6 +342,7 @@ def test_source_change_reruns_a_stage_that_hashes_its_source(tmp_path):
 
 def test_stage_version_bump_reruns(tmp_path):
     """Bumping a stage's version invalidates its cache (reason names the version)."""
+
     def make(version):
         return [Stage("a", version, [], lambda p: {}, lambda ctx: (ctx.out / "f").write_text("x") and {})]
 

@@ -1,5 +1,6 @@
 """One scene on several processes (rtrf.distributed): gradients averaged through the DDP wrapper,
 and a 2-process gloo run of the train stage that ends where the 1-process run does."""
+
 from __future__ import annotations
 
 import json
@@ -21,15 +22,22 @@ pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 def _trainer() -> Trainer:
     torch.manual_seed(0)
-    model = SceneModel(FieldConfig(channels=4, mlp_width=16, color_width=16, curriculum_start=1.0), BOX,
-                       [8, 8, 8], "learned", [8, 8, 8], max_samples=16)
+    model = SceneModel(
+        FieldConfig(channels=4, mlp_width=16, color_width=16, curriculum_start=1.0),
+        BOX,
+        [8, 8, 8],
+        "learned",
+        [8, 8, 8],
+        max_samples=16,
+    )
     cfg = TrainConfig(iters=10, batch_rays=64, upsample_at=[], occupancy_at=[], seed=3)
     return Trainer(model, cfg, RayBank.from_images(_cameras(), _gradient_images()))
 
 
 def _grads(trainer: Trainer) -> torch.Tensor:
-    return torch.cat([p.grad.flatten() if p.grad is not None else torch.zeros(p.numel())
-                      for p in trainer.model.parameters()])
+    return torch.cat(
+        [p.grad.flatten() if p.grad is not None else torch.zeros(p.numel()) for p in trainer.model.parameters()]
+    )
 
 
 def _grad_job(rank: int, world: int, folder: Path, bypass: bool) -> None:
@@ -70,7 +78,7 @@ def test_gradients_are_averaged_over_the_ranks_only_through_the_wrapper(tmp_path
     (tmp_path / "bypass").mkdir()
     b0, b1 = _two_rank_grads(tmp_path / "bypass", True)
     assert not torch.allclose(b0, b1, atol=atol, rtol=0), "bypassed wrapper: the ranks' gradients should differ"
-    assert torch.allclose((b0 + b1) / 2, full, atol=atol, rtol=0)   # the halves are the right halves
+    assert torch.allclose((b0 + b1) / 2, full, atol=atol, rtol=0)  # the halves are the right halves
 
 
 def test_shard_slices_and_jitter_match_one_process():
@@ -78,7 +86,7 @@ def test_shard_slices_and_jitter_match_one_process():
     the shared generator ends where the single process's does."""
     one = torch.Generator().manual_seed(5)
     whole = torch.rand(8, 1, generator=one)
-    shard = Shard.__new__(Shard)   # rank and world without a process group
+    shard = Shard.__new__(Shard)  # rank and world without a process group
     parts, idx = [], []
     for rank in range(2):
         shard.rank, shard.world = rank, 2
@@ -124,11 +132,36 @@ def test_two_gloo_processes_end_within_a_tenth_of_a_db_of_one(tmp_path):
     the same steps up to float rounding of the gradient average)."""
     from examples.procedural import make_capture
     from pipeline.cli import main
+
     cap = make_capture(tmp_path / "cap", n_views=10, width=64, height=48, layout="blender")
-    tiny = ["--preset", "fast", "--views", "4", "--outputs", "train", "--set", "train.iters=40",
-            "--set", "train.batch_rays=256", "--set", "train.max_samples=24", "--set", "train.upsample_at=[0.5]",
-            "--set", "train.occupancy_at=[0.4]", "--set", "train.voxels_init=4096", "--set", "train.voxels_final=13824",
-            "--set", "train.max_side=48", "--set", "train.eval_views=2", "--set", "train.checkpoint_every=25"]
+    tiny = [
+        "--preset",
+        "fast",
+        "--views",
+        "4",
+        "--outputs",
+        "train",
+        "--set",
+        "train.iters=40",
+        "--set",
+        "train.batch_rays=256",
+        "--set",
+        "train.max_samples=24",
+        "--set",
+        "train.upsample_at=[0.5]",
+        "--set",
+        "train.occupancy_at=[0.4]",
+        "--set",
+        "train.voxels_init=4096",
+        "--set",
+        "train.voxels_final=13824",
+        "--set",
+        "train.max_side=48",
+        "--set",
+        "train.eval_views=2",
+        "--set",
+        "train.checkpoint_every=25",
+    ]
     psnr = {}
     for n in (1, 2):
         out = tmp_path / f"out{n}"

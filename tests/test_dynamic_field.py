@@ -2,6 +2,7 @@
 the time axis of the grid and its schedule, the space-time smoothness against a hand-computed
 value, occupancy as the maximum over time, the stiff and extreme cases on the time axis, training
 on rays with times, and the exact resume of a dynamic checkpoint."""
+
 from __future__ import annotations
 
 import math
@@ -23,18 +24,29 @@ from rtrf.sampling import Sampler
 from rtrf.trainer import RayBank, TrainConfig, Trainer
 
 BOX = torch.tensor([[-1.0, -1.0, -1.0], [1.0, 1.0, 1.0]])
-TINY = {"channels": 4, "density_channels": 3, "mlp_width": 16, "color_width": 16,
-        "time_cells_init": 4, "time_cells_final": 6}
-DYNAMIC = {"rtrf-dynamic": FieldConfig(**TINY, kind="rtrf-dynamic"),
-           "hexplane": FieldConfig(**TINY, kind="hexplane", curriculum_start=0.0, curriculum_end=0.0)}
+TINY = {
+    "channels": 4,
+    "density_channels": 3,
+    "mlp_width": 16,
+    "color_width": 16,
+    "time_cells_init": 4,
+    "time_cells_final": 6,
+}
+DYNAMIC = {
+    "rtrf-dynamic": FieldConfig(**TINY, kind="rtrf-dynamic"),
+    "hexplane": FieldConfig(**TINY, kind="hexplane", curriculum_start=0.0, curriculum_end=0.0),
+}
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def _points(n=13, seed=0):
     g = torch.Generator().manual_seed(seed)
-    return (torch.rand(n, 3, generator=g) * 2 - 1, F.normalize(torch.randn(n, 3, generator=g), dim=-1),
-            torch.rand(n, generator=g) * 2 - 1)
+    return (
+        torch.rand(n, 3, generator=g) * 2 - 1,
+        F.normalize(torch.randn(n, 3, generator=g), dim=-1),
+        torch.rand(n, generator=g) * 2 - 1,
+    )
 
 
 def test_the_dynamic_kinds_are_every_registered_dynamic_kind():
@@ -74,8 +86,12 @@ def test_dynamic_kinds_require_times(name):
     field = make_field(DYNAMIC[name], BOX, [5, 6, 7])
     x, d, t = _points()
     match = f"the {name!r} field is dynamic: it needs times"
-    for call in (lambda: field.density(x), lambda: field(x, d), lambda: field.query(x),
-                 lambda: field.color(field.query(x, t)[1], d)):
+    for call in (
+        lambda: field.density(x),
+        lambda: field(x, d),
+        lambda: field.query(x),
+        lambda: field.color(field.query(x, t)[1], d),
+    ):
         with pytest.raises(ValueError, match=match):
             call()
     rays = Rays.make(torch.tensor([[0.0, 0.0, 3.0]]), torch.tensor([[0.0, 0.0, -1.0]]))
@@ -118,8 +134,11 @@ def test_space_time_smoothness_against_a_hand_computed_value():
     1, 1, 2, 2 -> mean square (1 + 1 + 4 + 4) / 4 = 2.5, along z 0.
     Unweighted: 4 + 2.5 = 6.5; with the time axis weighted 2.5: 4 + 2.5 x 2.5 = 10.25. The field's
     smoothness uses its config's time_smoothness_weight (2.5 by default)."""
-    field = make_field(FieldConfig(kind="rtrf-dynamic", channels=1, mlp_width=8, color_width=8,
-                                   time_cells_init=3, time_cells_final=3), BOX, [2, 2, 2])
+    field = make_field(
+        FieldConfig(kind="rtrf-dynamic", channels=1, mlp_width=8, color_width=8, time_cells_init=3, time_cells_final=3),
+        BOX,
+        [2, 2, 2],
+    )
     grid = field.grid
     assert [tuple(f.shape) for f in grid.factors][:2] == [(1, 1, 2, 2), (1, 1, 3, 2)]
     with torch.no_grad():
@@ -138,7 +157,7 @@ def test_occupancy_density_is_the_maximum_over_the_time_vertices(name):
     torch.manual_seed(1)
     field = make_field(DYNAMIC[name], BOX, [5, 6, 7])
     x, _, _ = _points(50)
-    times = torch.linspace(-1, 1, 4)   # time_cells_init = 4 vertices
+    times = torch.linspace(-1, 1, 4)  # time_cells_init = 4 vertices
     assert torch.equal(field.occupancy_times(), times)
     manual = torch.stack([field.density(x, torch.full((50,), float(t))) for t in times]).amax(0)
     assert torch.equal(field.occupancy_density(x), manual)
@@ -147,8 +166,10 @@ def test_occupancy_density_is_the_maximum_over_the_time_vertices(name):
 def test_a_static_config_builds_no_time_planes():
     """The static kinds' grids span 3 axes only (no factor over axis 3) and their SceneModel
     resolution has 3 entries; the dynamic one's 4."""
-    for cfg in (FieldConfig(channels=2), FieldConfig(kind="tensorf-vm", channels=2, curriculum_start=0.0,
-                                                     curriculum_end=0.0)):
+    for cfg in (
+        FieldConfig(channels=2),
+        FieldConfig(kind="tensorf-vm", channels=2, curriculum_start=0.0, curriculum_end=0.0),
+    ):
         model = SceneModel(cfg, BOX, [5, 5, 5], "white", [4, 4, 4])
         grids = [m for m in model.modules() if isinstance(m, FactorisedGrid)]
         assert grids and all(g.n_axes == 3 and not g.has_time for g in grids)
@@ -187,8 +208,9 @@ def test_extreme_all_rays_at_one_time_render_with_finite_gradients(name):
     n = 32
     o = torch.tensor([[0.0, 0.0, 3.0]]).repeat(n, 1)
     d = F.normalize(torch.randn(n, 3) * 0.2 + torch.tensor([0.0, 0.0, -1.0]), dim=-1)
-    out = render_rays(field, ConstantBackground((1.0, 1.0, 1.0)), Rays.make(o, d, times=0.25), Sampler(0.1),
-                      progress=0.6)
+    out = render_rays(
+        field, ConstantBackground((1.0, 1.0, 1.0)), Rays.make(o, d, times=0.25), Sampler(0.1), progress=0.6
+    )
     assert bool(torch.isfinite(out.rgb).all())
     out.rgb.sum().backward()
     assert _grads_finite(field)
@@ -196,16 +218,20 @@ def test_extreme_all_rays_at_one_time_render_with_finite_gradients(name):
 
 # -- training on rays with times -----------------------------------------------------------------
 def _cameras(n, size=12) -> Cameras:
-    c2w = [look_at((3 * np.cos(a), 3 * np.sin(a), 1.0), (0.0, 0.0, 0.0), (0.0, 0.0, 1.0))
-           for a in np.linspace(0, np.pi / 2, n)]
+    c2w = [
+        look_at((3 * np.cos(a), 3 * np.sin(a), 1.0), (0.0, 0.0, 0.0), (0.0, 0.0, 1.0))
+        for a in np.linspace(0, np.pi / 2, n)
+    ]
     return Cameras(np.stack(c2w), size * 1.2, size * 1.2, size / 2, size / 2, size, size)
 
 
 def _timed_images(times01, size=12) -> list[np.ndarray]:
     """A colour gradient whose blue channel is the capture time in [0, 1]: the scene changes with time."""
     u = np.linspace(0, 1, size)
-    return [np.stack(np.broadcast_arrays(u[None, :], u[:, None], np.full((size, size), t)), -1).astype(np.float32)
-            for t in times01]
+    return [
+        np.stack(np.broadcast_arrays(u[None, :], u[:, None], np.full((size, size), t)), -1).astype(np.float32)
+        for t in times01
+    ]
 
 
 def _dynamic_bank(times01) -> RayBank:
@@ -219,8 +245,17 @@ def _model(kind="rtrf-dynamic", seed=0) -> SceneModel:
 
 
 def _cfg(**kw) -> TrainConfig:
-    base = dict(iters=40, time_budget_s=0.0, batch_rays=64, voxels_init=8 ** 3, voxels_final=12 ** 3, log_every=1,
-                eval_every=10 ** 9, checkpoint_every=20, seed=3)
+    base = dict(
+        iters=40,
+        time_budget_s=0.0,
+        batch_rays=64,
+        voxels_init=8**3,
+        voxels_final=12**3,
+        log_every=1,
+        eval_every=10**9,
+        checkpoint_every=20,
+        seed=3,
+    )
     base.update(kw)
     return TrainConfig(**base)
 
@@ -253,9 +288,14 @@ def test_a_tiny_dynamic_run_learns(kind):
     bank = _dynamic_bank(times)
     logs = []
     cams = _cameras(4)
-    tr = Trainer(_model(kind), _cfg(iters=80, eval_every=40, checkpoint_every=10 ** 9, batch_rays=128), bank,
-                 eval_set=(cams.subset([1]), [_timed_images([times[1]])[0]]),
-                 eval_times=field_time(np.array([times[1]])), log_fn=logs.append)
+    tr = Trainer(
+        _model(kind),
+        _cfg(iters=80, eval_every=40, checkpoint_every=10**9, batch_rays=128),
+        bank,
+        eval_set=(cams.subset([1]), [_timed_images([times[1]])[0]]),
+        eval_times=field_time(np.array([times[1]])),
+        log_fn=logs.append,
+    )
     tr.train()
     losses = [r["loss"] for r in logs if r.get("loss") is not None]
     assert len(losses) == 80 and np.mean(losses[-10:]) < np.mean(losses[:10])
@@ -318,8 +358,7 @@ def test_mesh_of_a_dynamic_model_reads_the_density_at_its_time():
     x, _, _ = _points(20)
     for t in (-1.0, 0.0, 0.5):
         assert torch.equal(occupied_density(model, t)(x), model.field.density(x, torch.full((20,), t)))
-    common = dict(resolution=8, level_alpha=None, min_component_fraction=0.0, max_faces=None, fill_radius=0.0,
-                  smooth=0)
+    common = dict(resolution=8, level_alpha=None, min_component_fraction=0.0, max_faces=None, fill_radius=0.0, smooth=0)
     ModelMeshOptions(**common, refine=0.0, colors="field", time=0.0)
     for bad in (dict(refine=0.0, colors="photos"), dict(refine=0.01, colors="field")):
         with pytest.raises(ValueError, match="colors 'field' and refine 0"):

@@ -2,6 +2,7 @@
 preset, and `demo --dynamic` end to end at a tiny size (per-frame metrics at each frame's time,
 the time-sweep and orbit videos, a mesh at mesh.time), with video frames that change where the
 scene moves and stay where it is static."""
+
 from __future__ import annotations
 
 import json
@@ -14,7 +15,6 @@ from pipeline.config import load_config
 from pipeline.runs import RunOptions, build_config, input_has_times
 from pipeline.stages.views import choose, sequence_positions
 from rtrf.cameras import Cameras
-
 
 
 def test_sequence_positions_worked_example():
@@ -30,7 +30,7 @@ def test_sequence_strategy_follows_time_not_file_order():
     """The candidates are ordered by time before the evenly spaced pick (file order breaks ties);
     `--views N` keeps its meaning: N frames."""
     cams = Cameras(np.tile(np.eye(4), (6, 1, 1)), 10.0, 10.0, 5.0, 5.0, 10, 10)
-    times = [1.0, -1.0, 0.0, -0.5, 0.5, 0.25]          # field times of cameras 0..5
+    times = [1.0, -1.0, 0.0, -0.5, 0.5, 0.25]  # field times of cameras 0..5
     # in time order the cameras are 1, 3, 2, 5, 4, 0; 3 of 6 take positions 0, 2.5 -> 3, 5
     assert choose(cams, [0, 1, 2, 3, 4, 5], 3, "sequence", [], 0, times) == [1, 5, 0]
     assert choose(cams, [0, 1, 2, 3, 4, 5], 6, "sequence", [], 0, times) == [1, 3, 2, 5, 4, 0]
@@ -39,8 +39,9 @@ def test_sequence_strategy_follows_time_not_file_order():
 
 @pytest.fixture(scope="module")
 def capture(tmp_path_factory):
-    return D.make_dynamic_capture(tmp_path_factory.mktemp("dyncap") / "cap", n_train=6, n_test=2, n_val=0,
-                                  width=16, height=16)
+    return D.make_dynamic_capture(
+        tmp_path_factory.mktemp("dyncap") / "cap", n_train=6, n_test=2, n_val=0, width=16, height=16
+    )
 
 
 def test_data_with_times_gets_the_dynamic_preset(capture, tmp_path):
@@ -59,9 +60,19 @@ def test_data_with_times_gets_the_dynamic_preset(capture, tmp_path):
         assert c.mesh.colors == "field" and c.mesh.refine == 0 and c.model.time_cells_final < 25
 
 
-TINY_SETS = ["train.iters=40", "train.time_budget_s=0", "train.batch_rays=256", "train.max_side=16",
-             "train.occupancy_resolution=16", "train.log_every=20", "train.eval_every=40", "video.frames=5",
-             "video.max_side=16", "mesh.resolution=24", "evaluate.every=1"]
+TINY_SETS = [
+    "train.iters=40",
+    "train.time_budget_s=0",
+    "train.batch_rays=256",
+    "train.max_side=16",
+    "train.occupancy_resolution=16",
+    "train.log_every=20",
+    "train.eval_every=40",
+    "video.frames=5",
+    "video.max_side=16",
+    "mesh.resolution=24",
+    "evaluate.every=1",
+]
 
 
 @pytest.fixture(scope="module")

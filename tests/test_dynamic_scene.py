@@ -1,4 +1,5 @@
 """The animated capture (examples/dynamic.py): D-NeRF layout, times, and what each part does over time."""
+
 from __future__ import annotations
 
 import json
@@ -29,8 +30,9 @@ def _parts(cams: Cameras, time: float) -> np.ndarray:
 
 @pytest.fixture(scope="module")
 def capture(tmp_path_factory):
-    return D.make_dynamic_capture(tmp_path_factory.mktemp("dyn") / "cap", n_train=6, n_test=4, n_val=2,
-                                  width=24, height=20)
+    return D.make_dynamic_capture(
+        tmp_path_factory.mktemp("dyn") / "cap", n_train=6, n_test=4, n_val=2, width=24, height=20
+    )
 
 
 def test_layout_is_detected_as_dnerf_and_loads_with_times(capture):
@@ -127,8 +129,15 @@ def test_static_mask_of_an_orbit_view_matches_the_renders():
 def test_the_popper_is_absent_at_the_ends_and_present_mid_sequence():
     cams = _top_down(0.0, 0.0, size=24, focal=40.0)
     popper = D.PART_NAMES.index("popper")
-    for time, present in ((0.0, False), (D.POP_TIMES[0] - 0.01, False), (D.POP_TIMES[0], True), (0.5, True),
-                          (D.POP_TIMES[1] - 0.01, True), (D.POP_TIMES[1], False), (1.0, False)):
+    for time, present in (
+        (0.0, False),
+        (D.POP_TIMES[0] - 0.01, False),
+        (D.POP_TIMES[0], True),
+        (0.5, True),
+        (D.POP_TIMES[1] - 0.01, True),
+        (D.POP_TIMES[1], False),
+        (1.0, False),
+    ):
         assert D.popper_present(time) == present
         assert (_parts(cams, time) == popper).any() == present
     # seen from above the popper covers the slab: same coverage, nearer surface

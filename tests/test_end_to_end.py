@@ -5,6 +5,7 @@ the reruns work on copies of its output folder so the checks do not depend on th
 second, tiny run is interrupted during training and resumed; a photos-layout run goes through
 structure from motion.
 """
+
 from __future__ import annotations
 
 import errno
@@ -17,7 +18,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 import torch
 
 from pipeline.video import probe_video
@@ -30,19 +30,61 @@ SECTIONS = ["capture", "cameras", "error-against-time", "held-out-views", "mesh"
 def main_argv(cap: Path, out: Path) -> list[str]:
     # batch_rays and video.max_side only keep the run short on 2 shared CPU cores (about half the
     # time of the fast preset's 1024 rays and 96-pixel video); every stage still runs for real.
-    return ["run", str(cap), "--out", str(out), "--preset", "fast", "--views", "6", "--set", "train.iters=60",
-            "--set", "mesh.resolution=32", "--set", "video.frames=8", "--set", "train.batch_rays=256",
-            "--set", "video.max_side=48"]
+    return [
+        "run",
+        str(cap),
+        "--out",
+        str(out),
+        "--preset",
+        "fast",
+        "--views",
+        "6",
+        "--set",
+        "train.iters=60",
+        "--set",
+        "mesh.resolution=32",
+        "--set",
+        "video.frames=8",
+        "--set",
+        "train.batch_rays=256",
+        "--set",
+        "video.max_side=48",
+    ]
 
 
 # Tiny training for the runs whose point is not the field itself: no grid upsampling or occupancy
 # updates (each costs seconds on a CPU), few rays with few samples, learning rates high enough that
 # the density forms a surface within 20 steps, a coarse mesh, a two-frame low-resolution video.
-TINY = ["--set", "train.batch_rays=256", "--set", "train.max_samples=24", "--set", "train.upsample_at=[]",
-        "--set", "train.occupancy_at=[]", "--set", "train.voxels_init=13824", "--set", "train.voxels_final=13824",
-        "--set", "train.lr_grid=0.1", "--set", "train.lr_net=0.01", "--set", "train.eval_views=1",
-        "--set", "train.max_side=48", "--set", "mesh.resolution=16", "--set", "video.frames=2",
-        "--set", "video.max_side=32", "--set", "video.depth=false"]
+TINY = [
+    "--set",
+    "train.batch_rays=256",
+    "--set",
+    "train.max_samples=24",
+    "--set",
+    "train.upsample_at=[]",
+    "--set",
+    "train.occupancy_at=[]",
+    "--set",
+    "train.voxels_init=13824",
+    "--set",
+    "train.voxels_final=13824",
+    "--set",
+    "train.lr_grid=0.1",
+    "--set",
+    "train.lr_net=0.01",
+    "--set",
+    "train.eval_views=1",
+    "--set",
+    "train.max_side=48",
+    "--set",
+    "mesh.resolution=16",
+    "--set",
+    "video.frames=2",
+    "--set",
+    "video.max_side=32",
+    "--set",
+    "video.depth=false",
+]
 
 
 @pytest.fixture(scope="session")
@@ -111,7 +153,9 @@ def test_mesh_has_vertex_colours(e2e):
     # by default the training photos colour what they see, the field the rest
     counts = json.loads((e2e["out"] / "mesh" / "mesh.json").read_text())["colors"]
     assert counts["from_photos"] + counts["from_field"] == len(mesh.vertices) and counts["from_photos"] > 0
-    assert re.search(r"\[mesh\] colours: [\d.]+% of the vertices from the 6 training photos that see them", e2e["res"].out)
+    assert re.search(
+        r"\[mesh\] colours: [\d.]+% of the vertices from the 6 training photos that see them", e2e["res"].out
+    )
     # and move the vertices they see to where they agree
     refined = json.loads((e2e["out"] / "mesh" / "mesh.json").read_text())["refined"]
     assert 0 < refined["moved"] <= counts["from_photos"] and 0 < refined["median_offset"] <= refined["max_offset"]
@@ -127,6 +171,7 @@ def test_field_colors_rerun_only_the_mesh(e2e, tmp_path, capsys, helpers):
     """`--set mesh.colors=field` re-runs mesh (and report, downstream) and nothing else, on the same
     geometry: every vertex coloured by the field, and the colours differ from the photos'."""
     import trimesh
+
     from pipeline.cli import main
 
     out = copy_out(e2e["out"], tmp_path / "out")
@@ -145,12 +190,14 @@ def test_field_colors_rerun_only_the_mesh(e2e, tmp_path, capsys, helpers):
     assert counts == {"from_photos": 0, "from_field": len(after.vertices)}
 
 
-def test_refine_and_smooth_off_rerun_only_the_mesh_and_leave_the_marching_cubes_vertices(e2e, tmp_path, capsys,
-                                                                                          helpers):
+def test_refine_and_smooth_off_rerun_only_the_mesh_and_leave_the_marching_cubes_vertices(
+    e2e, tmp_path, capsys, helpers
+):
     """`--set mesh.refine=0 --set mesh.smooth=0` re-runs mesh (and report) only; the faces are the
     same, the vertices are where marching cubes put them (others than the default's), and neither
     the log nor mesh.json mentions a refinement or smoothing."""
     import trimesh
+
     from pipeline.cli import main
 
     out = copy_out(e2e["out"], tmp_path / "out")
@@ -267,6 +314,7 @@ def test_deleted_file_in_cache_entry_reruns_that_stage(e2e, tmp_path, capsys, he
     assert acts["mesh"] == ("ran", "cache entry invalid: file mesh.json missing")
     assert all(acts[s][0] == "reused" for s in ALL_POSED if s not in ("mesh", "report"))
     new_files = json.loads((out / "mesh" / "manifest.json").read_text())["files"]
+
     def content(files):  # run times (timings.json) are not part of an entry's content digest
         return {k: v for k, v in files.items() if k != "timings.json"}
 
@@ -291,8 +339,23 @@ def test_outputs_mesh_on_a_fresh_folder_runs_no_video(blender_capture, tmp_path,
     """`--outputs mesh` on a fresh output folder runs exactly what the mesh needs (ingest, frame,
     views, train, mesh): no video, evaluate or report stage runs and none has a cache entry."""
     out = tmp_path / "out"
-    res = helpers.run_main(["run", str(blender_capture), "--out", str(out), "--preset", "fast", "--views", "4",
-                            "--outputs", "mesh", "--set", "train.iters=20"] + TINY)
+    res = helpers.run_main(
+        [
+            "run",
+            str(blender_capture),
+            "--out",
+            str(out),
+            "--preset",
+            "fast",
+            "--views",
+            "4",
+            "--outputs",
+            "mesh",
+            "--set",
+            "train.iters=20",
+        ]
+        + TINY
+    )
     assert res.code == 0, res.err[-3000:]
     assert list(helpers.stage_actions(res.out)) == ["ingest", "frame", "views", "train", "mesh"]
     assert (out / "mesh" / "mesh.ply").is_file()
@@ -312,20 +375,26 @@ def test_outputs_video_after_a_full_run_lists_no_mesh(e2e, tmp_path, capsys, hel
     assert "video" in acts and not {"mesh", "evaluate", "report"} & set(acts)
     listed = re.findall(r"^\s+output: (\S+)$", printed.split("summary:")[1], re.M)
     assert listed and all("/video/" in f for f in listed)
-    assert (out / "mesh" / "mesh.ply").is_file()                  # the earlier run's mesh stays
+    assert (out / "mesh" / "mesh.ply").is_file()  # the earlier run's mesh stays
 
 
 def _cache_snapshot(out: Path) -> dict[str, str]:
     """Every committed file of the cache (relative path -> sha256) and where each stage link points."""
     import hashlib
-    snap = {str(p.relative_to(out)): hashlib.sha256(p.read_bytes()).hexdigest()
-            for p in sorted((out / "cache").rglob("*")) if p.is_file() and ".work" not in p.parts}
+
+    snap = {
+        str(p.relative_to(out)): hashlib.sha256(p.read_bytes()).hexdigest()
+        for p in sorted((out / "cache").rglob("*"))
+        if p.is_file() and ".work" not in p.parts
+    }
     snap.update({f"link:{p.name}": os.readlink(p) for p in out.iterdir() if p.is_symlink()})
     return snap
 
 
-FAILURES = {"ctrl-c": (KeyboardInterrupt, 130, "interrupted"),
-            "disk-full": (lambda: OSError(errno.ENOSPC, "No space left on device", "out.bin"), 2, "disk is full")}
+FAILURES = {
+    "ctrl-c": (KeyboardInterrupt, 130, "interrupted"),
+    "disk-full": (lambda: OSError(errno.ENOSPC, "No space left on device", "out.bin"), 2, "disk is full"),
+}
 
 
 @pytest.mark.parametrize("failure", sorted(FAILURES))
@@ -347,9 +416,11 @@ def test_failure_during_each_stage_keeps_the_previous_entry(e2e, tmp_path, monke
         built = real_build(plan)
         for s in built:
             if s.name == stage:
+
                 def run(ctx):
                     (ctx.out / "half-written.bin").write_bytes(b"\0" * 1000)
                     raise make_error()
+
                 s.run = run
         return built
 
@@ -362,10 +433,11 @@ def test_failure_during_each_stage_keeps_the_previous_entry(e2e, tmp_path, monke
     assert not list(out.rglob("half-written.bin"))
     assert not list((out / "cache" / ".tmp").glob("*")) if (out / "cache" / ".tmp").exists() else True
     assert _cache_snapshot(out) == before
-    state = json.loads((out / "state.json").read_text())   # readable, and every stage at its old entry
+    state = json.loads((out / "state.json").read_text())  # readable, and every stage at its old entry
     assert state[stage] == state_before[stage]
-    assert {k: (v["key"], v["entry"]) for k, v in state.items()} == \
-        {k: (v["key"], v["entry"]) for k, v in state_before.items()}
+    assert {k: (v["key"], v["entry"]) for k, v in state.items()} == {
+        k: (v["key"], v["entry"]) for k, v in state_before.items()
+    }
 
 
 ITERS, CHECKPOINT_EVERY, KILL_AT = 30, 10, 15
@@ -379,9 +451,24 @@ def resumed(blender_capture, tmp_path_factory, helpers):
     import pipeline.stages.train as train_mod
 
     out = tmp_path_factory.mktemp("resume") / "out"
-    argv = ["run", str(blender_capture), "--out", str(out), "--preset", "fast", "--views", "4", "--outputs", "train",
-            "--set", f"train.iters={ITERS}", "--set", f"train.checkpoint_every={CHECKPOINT_EVERY}",
-            "--set", "train.log_every=5"] + TINY
+    argv = [
+        "run",
+        str(blender_capture),
+        "--out",
+        str(out),
+        "--preset",
+        "fast",
+        "--views",
+        "4",
+        "--outputs",
+        "train",
+        "--set",
+        f"train.iters={ITERS}",
+        "--set",
+        f"train.checkpoint_every={CHECKPOINT_EVERY}",
+        "--set",
+        "train.log_every=5",
+    ] + TINY
 
     class KilledTrainer(train_mod.Trainer):
         def _loss(self, progress):
@@ -392,9 +479,11 @@ def resumed(blender_capture, tmp_path_factory, helpers):
     with pytest.MonkeyPatch.context() as mp:
         mp.setattr(train_mod, "Trainer", KilledTrainer)
         first = helpers.run_main(argv)
-    after_kill = {"work": sorted(p.name for p in (out / "cache" / ".work").glob("train-*/*")),
-                  "train_entries": sorted((out / "cache" / "train").glob("*/manifest.json")),
-                  "tmp": sorted((out / "cache" / ".tmp").glob("*")) if (out / "cache" / ".tmp").exists() else []}
+    after_kill = {
+        "work": sorted(p.name for p in (out / "cache" / ".work").glob("train-*/*")),
+        "train_entries": sorted((out / "cache" / "train").glob("*/manifest.json")),
+        "tmp": sorted((out / "cache" / ".tmp").glob("*")) if (out / "cache" / ".tmp").exists() else [],
+    }
     second = helpers.run_main(argv)
     return {"out": out, "argv": argv, "first": first, "second": second, "after_kill": after_kill}
 
@@ -417,12 +506,17 @@ def test_rerun_resumes_from_the_checkpoint(resumed, helpers):
     assert second.code == 0, second.err[-3000:]
     assert helpers.stage_actions(second.out)["train"][0] == "ran"
     records = [json.loads(line) for line in (out / "train" / "train_log.jsonl").read_text().splitlines()]
-    resumed_at = [int(m.group(1)) for r in records if "event" in r
-                  for m in [re.fullmatch(r"resumed at step (\d+)", r["event"])] if m]
+    resumed_at = [
+        int(m.group(1))
+        for r in records
+        if "event" in r
+        for m in [re.fullmatch(r"resumed at step (\d+)", r["event"])]
+        if m
+    ]
     assert resumed_at == [RESUME_AT] and 0 < RESUME_AT < ITERS
     k = next(i for i, r in enumerate(records) if r.get("event") == f"resumed at step {RESUME_AT}")
     before = [r["step"] for r in records[:k] if "loss" in r]
-    after = [r["step"] for r in records[k + 1:] if "loss" in r]
+    after = [r["step"] for r in records[k + 1 :] if "loss" in r]
     assert before == list(range(5, RESUME_AT + 1, 5))  # the killed run's log up to its checkpoint is kept
     assert after == list(range(RESUME_AT + 5, ITERS + 1, 5))  # ... and continues from the checkpoint
     assert records[k]["step"] == RESUME_AT
@@ -470,8 +564,10 @@ def photos_run(tmp_path_factory, helpers):
     root = tmp_path_factory.mktemp("photos")
     cap = make_capture(root / "capture", n_views=12, width=200, height=150)
     out = root / "out"
-    res = helpers.run_main(["run", str(cap / "images"), "--out", str(out), "--preset", "fast", "--views", "6",
-                            "--set", "train.iters=20"] + TINY)
+    res = helpers.run_main(
+        ["run", str(cap / "images"), "--out", str(out), "--preset", "fast", "--views", "6", "--set", "train.iters=20"]
+        + TINY
+    )
     return {"out": out, "res": res}
 
 
@@ -498,20 +594,40 @@ def test_photos_end_to_end_with_sfm(photos_run, helpers):
     assert obs.shape[1] == 2 and len(obs) >= 2 * len(points) > 0
     assert obs[:, 0].max() < poses["registered"] and obs[:, 1].max() < len(points)
     assert "depth loss:" in res.out and "rays through the sparse points" in res.out
-    assert not any(x.startswith("depth loss") for x in json.loads((out / "train" / "train.json").read_text())["left_out"])
+    assert not any(
+        x.startswith("depth loss") for x in json.loads((out / "train" / "train.json").read_text())["left_out"]
+    )
 
 
 @pytest.mark.parametrize("run", ["e2e", "photos_run"])
 def test_handoff_files_read_back_to_the_same_bytes(run, request, tmp_path):
     """Every file one stage hands another, read into its dataclass and written again, is the file
     the stage wrote, byte for byte (so the dataclasses lose nothing a reader could need)."""
-    from pipeline.handoffs import (CamerasFile, Ingest, MeshSummary, Metrics, Poses, Scene, TrainSummary, VideoSummary,
-                                   Views)
+    from pipeline.handoffs import (
+        CamerasFile,
+        Ingest,
+        MeshSummary,
+        Metrics,
+        Poses,
+        Scene,
+        TrainSummary,
+        VideoSummary,
+        Views,
+    )
 
     out = request.getfixturevalue(run)["out"]
-    files = {("ingest", Ingest), ("ingest", CamerasFile), ("poses", CamerasFile), ("poses", Poses),
-             ("frame", Scene), ("views", Views), ("train", TrainSummary), ("evaluate", Metrics),
-             ("mesh", MeshSummary), ("video", VideoSummary)}
+    files = {
+        ("ingest", Ingest),
+        ("ingest", CamerasFile),
+        ("poses", CamerasFile),
+        ("poses", Poses),
+        ("frame", Scene),
+        ("views", Views),
+        ("train", TrainSummary),
+        ("evaluate", Metrics),
+        ("mesh", MeshSummary),
+        ("video", VideoSummary),
+    }
     checked = []
     for stage, cls in sorted(files, key=lambda f: (f[0], f[1].__name__)):
         path = out / stage / cls.FILE
@@ -538,7 +654,7 @@ def test_heldout_psnr_beats_the_best_constant_image_by_1_5_db(e2e):
     out = e2e["out"]
     m = json.loads((out / "evaluate" / "metrics.json").read_text())
     scene, cams = load_scene(out / "frame")
-    index = Views.load(out / "views").heldout_index[::m["every"]]
+    index = Views.load(out / "views").heldout_index[:: m["every"]]
     _, photos = load_views(scene, cams, out / "ingest", index, max(m["image_size"]), m["background"])
     constant = np.mean([-10 * np.log10(np.mean((p - p.mean((0, 1))) ** 2)) for p in photos])
     assert m["mean"]["psnr"] > constant + 1.5, (m["mean"]["psnr"], constant)
@@ -575,7 +691,7 @@ def test_decoded_video_frame_matches_a_render_of_its_camera(e2e):
     info = json.loads((out / "video" / "video.json").read_text())["paths"]["turntable"]
     scene, cams = load_scene(out / "frame")
     aabb = np.asarray(scene.aabb)
-    path, meta = orbit_for(cams, aabb, info["frames"], 48)   # video.max_side=48, as main_argv sets
+    path, meta = orbit_for(cams, aabb, info["frames"], 48)  # video.max_side=48, as main_argv sets
     path, _ = push_outside_box(path, aabb, margin=0.0)
     assert meta["size"] == info["size"]
     model, _ = load_trained(out / "train", torch.device("cpu"))

@@ -1,5 +1,6 @@
 """Real faults: `rtrf-pipeline run` killed with SIGKILL across its stages and resumed, a real full disk
 (a small tmpfs), and an unexpected exception inside a stage turned into a message."""
+
 from __future__ import annotations
 
 import json
@@ -18,13 +19,52 @@ ROOT = Path(__file__).resolve().parents[1]
 
 # A tiny posed scene and a tiny training (as test_end_to_end's TINY): every stage runs for real in
 # a few seconds each; 40 steps with a checkpoint every 10 leave room to kill training in the middle.
-TINY = ["--preset", "fast", "--views", "4", "--set", "train.iters=40", "--set", "train.checkpoint_every=10",
-        "--set", "train.log_every=5", "--set", "train.eval_every=20", "--set", "train.batch_rays=256",
-        "--set", "train.max_samples=24", "--set", "train.upsample_at=[]", "--set", "train.occupancy_at=[]",
-        "--set", "train.voxels_init=13824", "--set", "train.voxels_final=13824", "--set", "train.lr_grid=0.1",
-        "--set", "train.lr_net=0.01", "--set", "train.eval_views=1", "--set", "train.max_side=48",
-        "--set", "mesh.resolution=16", "--set", "mesh.refine=0", "--set", "mesh.colors=field",
-        "--set", "video.frames=2", "--set", "video.max_side=32", "--set", "video.depth=false"]
+TINY = [
+    "--preset",
+    "fast",
+    "--views",
+    "4",
+    "--set",
+    "train.iters=40",
+    "--set",
+    "train.checkpoint_every=10",
+    "--set",
+    "train.log_every=5",
+    "--set",
+    "train.eval_every=20",
+    "--set",
+    "train.batch_rays=256",
+    "--set",
+    "train.max_samples=24",
+    "--set",
+    "train.upsample_at=[]",
+    "--set",
+    "train.occupancy_at=[]",
+    "--set",
+    "train.voxels_init=13824",
+    "--set",
+    "train.voxels_final=13824",
+    "--set",
+    "train.lr_grid=0.1",
+    "--set",
+    "train.lr_net=0.01",
+    "--set",
+    "train.eval_views=1",
+    "--set",
+    "train.max_side=48",
+    "--set",
+    "mesh.resolution=16",
+    "--set",
+    "mesh.refine=0",
+    "--set",
+    "mesh.colors=field",
+    "--set",
+    "video.frames=2",
+    "--set",
+    "video.max_side=32",
+    "--set",
+    "video.depth=false",
+]
 DETERMINISTIC = ["ingest", "frame", "views"]
 """Stages whose outputs are a function of their inputs alone: equal bit for bit after any resume."""
 
@@ -34,8 +74,7 @@ def tiny_capture(tmp_path_factory) -> Path:
     """A 12-view Blender-layout capture at 64x48 (7 train, 2 val, 3 test): posed, no SfM."""
     from examples.procedural import make_capture
 
-    return make_capture(tmp_path_factory.mktemp("tiny") / "capture", n_views=12, width=64, height=48,
-                        layout="blender")
+    return make_capture(tmp_path_factory.mktemp("tiny") / "capture", n_views=12, width=64, height=48, layout="blender")
 
 
 def _cli(cap: Path, out: Path) -> list[str]:
@@ -79,8 +118,7 @@ def _assert_cache_consistent(out: Path) -> None:
 
 def _files(entry: Path) -> dict[str, bytes]:
     """Every file of a stage's entry but its manifest and run times (which record when it ran)."""
-    return {rel.as_posix(): (entry / rel).read_bytes() for rel in cache.tree_files(entry)
-            if rel.name != cache.TIMINGS}
+    return {rel.as_posix(): (entry / rel).read_bytes() for rel in cache.tree_files(entry) if rel.name != cache.TIMINGS}
 
 
 def _psnr(out: Path) -> float:
@@ -97,8 +135,9 @@ def test_sigkill_at_every_stage_then_resume_matches_an_uninterrupted_run(tiny_ca
     ref, out = tmp_path / "ref", tmp_path / "out"
     # the uninterrupted run alongside the killed ones (one torch thread each: two cores, half the time)
     with open(tmp_path / "ref.log", "w") as ref_log:
-        reference = subprocess.Popen(_cli(tiny_capture, ref), cwd=ROOT, env=_env(), stdout=ref_log,
-                                     stderr=subprocess.STDOUT)
+        reference = subprocess.Popen(
+            _cli(tiny_capture, ref), cwd=ROOT, env=_env(), stdout=ref_log, stderr=subprocess.STDOUT
+        )
 
     events = {
         "after ingest": lambda: (out / "ingest").is_symlink(),
@@ -167,8 +206,9 @@ def test_real_full_disk_fails_with_the_message_and_leaves_the_cache_valid(tiny_c
     assert (out / "train" / "model.pt").is_file()
 
 
-def test_unexpected_exception_in_a_stage_is_a_message_with_the_traceback_in_the_log(tiny_capture, tmp_path,
-                                                                                   monkeypatch, helpers):
+def test_unexpected_exception_in_a_stage_is_a_message_with_the_traceback_in_the_log(
+    tiny_capture, tmp_path, monkeypatch, helpers
+):
     """A ZeroDivisionError raised inside the frame stage: exit 1, a message naming the stage, where
     it was raised, the stage's input entry and settings, the log file and a fix, and no traceback;
     OUT/log.txt holds the traceback; with --debug it is printed too."""
@@ -197,5 +237,5 @@ def test_unexpected_exception_in_a_stage_is_a_message_with_the_traceback_in_the_
     assert "Traceback" in log and "ZeroDivisionError" in log and "run " + str(tiny_capture) in log
     res = helpers.run_main(["--debug"] + argv)
     assert res.code == 1 and "Traceback" in res.err and "stage frame failed" in res.err
-    res = helpers.run_main(argv + ["--debug"])   # also after the verb
+    res = helpers.run_main(argv + ["--debug"])  # also after the verb
     assert res.code == 1 and "Traceback" in res.err

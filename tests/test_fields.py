@@ -1,6 +1,7 @@
 """Pin the Field protocol (rtrf.fields), its one registry of kinds, and the Rays and Sampler the
 renderers take: every registered kind implements the protocol, static fields refuse a time, the
 registry is what the config accepts, and the times of rays reach the field in every renderer."""
+
 from __future__ import annotations
 
 import math
@@ -52,12 +53,12 @@ def test_every_kind_implements_the_protocol(name):
     assert q.shape == (13,) and feats.shape == (13, field.config.feature_dim)
     assert field.color(feats, d, None).shape == (13, 3)
     assert torch.equal(field.occupancy_density(x), sigma)
-    assert torch.equal(field.normalize(BOX), BOX)   # the box is already [-1, 1]^3
+    assert torch.equal(field.normalize(BOX), BOX)  # the box is already [-1, 1]^3
     has_grid = field.grid is not None
     assert has_grid == (name != "coord-mlp") == bool(field.grid_parameters())
     for term in (field.smoothness(), field.l1_penalty()):
         assert (term is not None) == has_grid and (term is None or bool(torch.isfinite(term)))
-    field.upsample([7, 8, 9])   # a no-op without grids
+    field.upsample([7, 8, 9])  # a no-op without grids
     assert field.density(x).shape == (13,)
 
 
@@ -69,8 +70,12 @@ def test_static_fields_refuse_a_time(name):
     x, d = _points()
     t = torch.zeros(13)
     match = f"{CONFIGS[name].kind!r} field is static: it takes t=None"
-    for call in (lambda: field.density(x, t), lambda: field(x, d, t), lambda: field.query(x, t),
-                 lambda: field.color(field.query(x)[1], d, t)):
+    for call in (
+        lambda: field.density(x, t),
+        lambda: field(x, d, t),
+        lambda: field.query(x, t),
+        lambda: field.color(field.query(x)[1], d, t),
+    ):
         with pytest.raises(ValueError, match=match):
             call()
     rays = Rays.make(torch.tensor([[0.0, 0.0, 3.0]]), torch.tensor([[0.0, 0.0, -1.0]]), times=0.5)
@@ -89,7 +94,9 @@ def test_the_registry_is_what_the_config_accepts(monkeypatch):
     assert "model.kind" in str(e.value) and all(kind in e.value.hint for kind in field_kinds())
     monkeypatch.setitem(FIELD_KINDS, "test-kind", RTRFField)
     assert load_config(overrides=[("model.kind", "test-kind")]).model.kind == "test-kind"
-    with pytest.raises(ValueError, match="unknown field kind 'nerf': use one of rtrf, tensorf-vm, rtrf-dynamic, hexplane, test-kind"):
+    with pytest.raises(
+        ValueError, match="unknown field kind 'nerf': use one of rtrf, tensorf-vm, rtrf-dynamic, hexplane, test-kind"
+    ):
         make_field(FieldConfig(kind="nerf"), BOX, [4, 4, 4])
 
 
@@ -98,11 +105,13 @@ def test_rays_validate_shapes_and_broadcast_bounds():
     indexing keeps every tensor's rows together."""
     o, d = torch.zeros(4, 3), F.normalize(torch.ones(4, 3), dim=-1)
     n4 = torch.zeros(4)
-    for bad, name in [(lambda: Rays(torch.zeros(4, 2), d, n4, n4), "origins"),
-                      (lambda: Rays(o, torch.zeros(3, 3), n4, n4), "directions"),
-                      (lambda: Rays(o, d, torch.zeros(4, 1), n4), "near"),
-                      (lambda: Rays(o, d, n4, torch.zeros(5)), "far"),
-                      (lambda: Rays(o, d, n4, n4, torch.zeros(3)), "times")]:
+    for bad, name in [
+        (lambda: Rays(torch.zeros(4, 2), d, n4, n4), "origins"),
+        (lambda: Rays(o, torch.zeros(3, 3), n4, n4), "directions"),
+        (lambda: Rays(o, d, torch.zeros(4, 1), n4), "near"),
+        (lambda: Rays(o, d, n4, torch.zeros(5)), "far"),
+        (lambda: Rays(o, d, n4, n4, torch.zeros(3)), "times"),
+    ]:
         with pytest.raises(ValueError, match=f"Rays.{name} must be"):
             bad()
     rays = Rays.make(o, d, 0.5, math.inf, times=torch.linspace(-1, 1, 4))

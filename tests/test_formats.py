@@ -1,4 +1,5 @@
 """Dataset-format loaders: synthetic scenes in each exact layout, real datasets, bad input, exports."""
+
 from __future__ import annotations
 
 import json
@@ -10,8 +11,15 @@ import numpy as np
 import pytest
 
 from pipeline.errors import PipelineError
-from pipeline.formats import (FORMATS, PosedDataset, detect_format, export_colmap, export_nerfstudio, load_posed,
-                              sparse_points)
+from pipeline.formats import (
+    FORMATS,
+    PosedDataset,
+    detect_format,
+    export_colmap,
+    export_nerfstudio,
+    load_posed,
+    sparse_points,
+)
 from rtrf.camera_paths import look_at
 from rtrf.cameras import OPENGL_TO_OPENCV, Cameras
 
@@ -84,8 +92,11 @@ def write_blender(root: Path, gt: Cameras, n_per_split=(3, 2, 2), times=None) ->
         frames = []
         for j in range(n):
             write_png(root / split / f"r_{j}.png", alpha=True)
-            fr = {"file_path": f"./{split}/r_{j}", "rotation": 0.1,
-                  "transform_matrix": (gt.c2w[k] @ OPENGL_TO_OPENCV).tolist()}
+            fr = {
+                "file_path": f"./{split}/r_{j}",
+                "rotation": 0.1,
+                "transform_matrix": (gt.c2w[k] @ OPENGL_TO_OPENCV).tolist(),
+            }
             if times is not None:
                 fr["time"] = float(times[k])
             frames.append(fr)
@@ -112,7 +123,8 @@ def write_colmap_model(model: Path, gt: Cameras, names: list[str]) -> None:
 
     model.mkdir(parents=True, exist_ok=True)
     (model / "cameras.txt").write_text(
-        f"1 PINHOLE {W} {H} " + " ".join(repr(float(v)) for v in [gt.fx[0], gt.fy[0], gt.cx[0], gt.cy[0]]) + "\n")
+        f"1 PINHOLE {W} {H} " + " ".join(repr(float(v)) for v in [gt.fx[0], gt.fy[0], gt.cx[0], gt.cy[0]]) + "\n"
+    )
     lines = []
     for i, name in enumerate(names):
         w2c = np.linalg.inv(gt.c2w[i])
@@ -123,6 +135,7 @@ def write_colmap_model(model: Path, gt: Cameras, names: list[str]) -> None:
 
 
 # -- loaders on synthetic scenes -------------------------------------------------------------------
+
 
 def test_blender_synthetic(tmp_path):
     gt = blender_gt()
@@ -152,22 +165,43 @@ def test_dnerf_synthetic(tmp_path):
 
 def test_nerfstudio_synthetic(tmp_path):
     c2w = random_c2ws(5)
-    gt = Cameras(c2w, [20.0, 20.0, 20.0, 21.0, 22.0], [19.0, 19.0, 19.0, 21.5, 22.5], [7.9, 7.9, 7.9, 8.2, 8.0],
-                 [6.1, 6.1, 6.1, 5.8, 6.0], W, H)
+    gt = Cameras(
+        c2w,
+        [20.0, 20.0, 20.0, 21.0, 22.0],
+        [19.0, 19.0, 19.0, 21.5, 22.5],
+        [7.9, 7.9, 7.9, 8.2, 8.0],
+        [6.1, 6.1, 6.1, 5.8, 6.0],
+        W,
+        H,
+    )
     frames = []
     for i in range(5):
         name = f"images/frame_{i:05d}.png"
         write_png(tmp_path / name)
-        fr = {"file_path": name if i != 1 else name[:-4],  # one entry without extension
-              "transform_matrix": (c2w[i] @ OPENGL_TO_OPENCV).tolist()}
+        fr = {
+            "file_path": name if i != 1 else name[:-4],  # one entry without extension
+            "transform_matrix": (c2w[i] @ OPENGL_TO_OPENCV).tolist(),
+        }
         if i >= 3:  # per-frame intrinsics override the shared ones
             fr.update(fl_x=gt.fx[i], fl_y=gt.fy[i], cx=gt.cx[i], cy=gt.cy[i])
         frames.append(fr)
     frames.append({"file_path": "images/gone.png", "transform_matrix": np.eye(4).tolist()})
-    data = {"fl_x": 20.0, "fl_y": 19.0, "cx": 7.9, "cy": 6.1, "w": W, "h": H, "k1": 0.01, "k2": -0.002,
-            "p1": 0.0, "p2": 0.0, "camera_model": "OPENCV", "frames": frames,
-            "train_filenames": ["images/frame_00000.png", "images/frame_00002.png"],
-            "test_filenames": ["images/frame_00004.png"]}
+    data = {
+        "fl_x": 20.0,
+        "fl_y": 19.0,
+        "cx": 7.9,
+        "cy": 6.1,
+        "w": W,
+        "h": H,
+        "k1": 0.01,
+        "k2": -0.002,
+        "p1": 0.0,
+        "p2": 0.0,
+        "camera_model": "OPENCV",
+        "frames": frames,
+        "train_filenames": ["images/frame_00000.png", "images/frame_00002.png"],
+        "test_filenames": ["images/frame_00004.png"],
+    }
     (tmp_path / "transforms.json").write_text(json.dumps(data))
     assert detect_format(tmp_path) == "nerfstudio"
     assert detect_format(tmp_path / "transforms.json") == "nerfstudio"
@@ -261,10 +295,15 @@ def test_nsvf_synthetic(tmp_path):
     stems = ["0_0000", "0_0001", "0_0002", "1_0000", "2_0000"]
     traj = random_c2ws(3)
     images = (rng.integers(0, 255, size=(H, W, 3), dtype=np.uint8) for _ in stems)
-    write_nsvf(tmp_path, gt, stems, images, aabb=[[-0.5, -0.6, -0.7], [0.5, 0.6, 0.7]], trajectory=traj,
-               voxel_size=0.01)
-    assert np.loadtxt(tmp_path / "intrinsics.txt").tolist() == [[19.0, 0, 7.7, 0], [0, 19.5, 6.2, 0], [0, 0, 1, 0],
-                                                                  [0, 0, 0, 1]]
+    write_nsvf(
+        tmp_path, gt, stems, images, aabb=[[-0.5, -0.6, -0.7], [0.5, 0.6, 0.7]], trajectory=traj, voxel_size=0.01
+    )
+    assert np.loadtxt(tmp_path / "intrinsics.txt").tolist() == [
+        [19.0, 0, 7.7, 0],
+        [0, 19.5, 6.2, 0],
+        [0, 0, 1, 0],
+        [0, 0, 0, 1],
+    ]
     assert (tmp_path / "bbox.txt").read_text().split() == ["-0.5", "-0.6", "-0.7", "0.5", "0.6", "0.7", "0.01"]
     write_png(tmp_path / "rgb" / "0_0099.png")  # no pose file
     assert detect_format(tmp_path) == "nsvf"
@@ -298,6 +337,7 @@ def test_registry_and_unknown_folder(tmp_path):
 
 # -- exports round-trip ------------------------------------------------------------------------
 
+
 def test_export_nerfstudio_roundtrip(tmp_path):
     gt = blender_gt()
     t = np.linspace(0, 1, len(gt))
@@ -320,8 +360,13 @@ def test_export_colmap_roundtrip(tmp_path):
     gt = Cameras(c2w, [20.0, 20.0, 21.0, 21.0, 22.0], [20.0, 20.0, 21.5, 21.5, 22.0], 8.0, 6.0, W, H)
     for i in range(5):
         write_png(tmp_path / "data" / "images" / f"{i}.png")
-    ds = PosedDataset("nerfstudio", [str(i) for i in range(5)],
-                      [tmp_path / "data" / "images" / f"{i}.png" for i in range(5)], gt, [""] * 5)
+    ds = PosedDataset(
+        "nerfstudio",
+        [str(i) for i in range(5)],
+        [tmp_path / "data" / "images" / f"{i}.png" for i in range(5)],
+        gt,
+        [""] * 5,
+    )
     out = export_colmap(ds, tmp_path / "model")
     assert "PINHOLE" in (out / "cameras.txt").read_text()
     assert len((out / "cameras.txt").read_text().strip().splitlines()) == 3 + 3  # header + 3 distinct cameras
@@ -332,6 +377,7 @@ def test_export_colmap_roundtrip(tmp_path):
 
 
 # -- bad input -----------------------------------------------------------------------------------
+
 
 def test_non_rigid_matrix_names_file_and_frame(tmp_path):
     gt = blender_gt()
@@ -372,8 +418,9 @@ def test_missing_key_names_the_key(tmp_path):
         load_posed(tmp_path / "n")
     assert "'transform_matrix'" in str(e.value) and "frame 0" in str(e.value)
 
-    (tmp_path / "n" / "transforms.json").write_text(json.dumps(
-        {"frames": [{"file_path": "a.png", "transform_matrix": np.eye(4).tolist()}]}))
+    (tmp_path / "n" / "transforms.json").write_text(
+        json.dumps({"frames": [{"file_path": "a.png", "transform_matrix": np.eye(4).tolist()}]})
+    )
     with pytest.raises(PipelineError, match="'fl_x'"):
         load_posed(tmp_path / "n")
 
@@ -396,6 +443,7 @@ def test_all_entries_missing(tmp_path):
 
 
 # -- real datasets ---------------------------------------------------------------------------------
+
 
 def need(rel: str) -> Path:
     p = DATA / rel
@@ -450,6 +498,8 @@ def test_real_lund_door():
     pts = sparse_points(root)
     assert pts.shape == (11384, 3)
     # the sparse points lie in front of the cameras that see them (OpenCV z forward)
-    z = [(np.linalg.inv(ds.cameras.c2w[i])[:3, :3] @ pts.T + np.linalg.inv(ds.cameras.c2w[i])[:3, 3:])[2]
-         for i in range(len(ds))]
+    z = [
+        (np.linalg.inv(ds.cameras.c2w[i])[:3, :3] @ pts.T + np.linalg.inv(ds.cameras.c2w[i])[:3, 3:])[2]
+        for i in range(len(ds))
+    ]
     assert np.median(np.concatenate(z)) > 0

@@ -1,9 +1,9 @@
 """The scene frame (pipeline/stages/frame.py): up vector and its sign, per-camera near/far, and the
 cameras' bounds through the similarity transform."""
+
 from __future__ import annotations
 
 import numpy as np
-import pytest
 import torch
 
 from examples.procedural import orbit_cameras
@@ -37,11 +37,11 @@ def test_half_upside_down_cameras_take_the_sign_from_the_points():
     cameras) decide, and a note says so."""
     cams = orbit_cameras(12, 320, 240, jitter_seed=3)
     rolled = _roll(cams, np.where(np.arange(12) % 2, 180.0, 0.0))
-    points = np.random.default_rng(0).uniform(-0.5, 0.5, (500, 3))   # the object, below the cameras
+    points = np.random.default_rng(0).uniform(-0.5, 0.5, (500, 3))  # the object, below the cameras
     up, notes = estimate_up(rolled, points)
     assert _angle_deg(up, np.array([0, 0, 1.0])) < 1.0
     assert any("sparse points" in n for n in notes)
-    down, _ = estimate_up(rolled, points + [0, 0, 5.0])   # points above every camera: the other sign
+    down, _ = estimate_up(rolled, points + [0, 0, 5.0])  # points above every camera: the other sign
     assert _angle_deg(down, np.array([0, 0, -1.0])) < 1.0
 
 

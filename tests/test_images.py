@@ -1,4 +1,5 @@
 """Reading training and evaluation images: premultiplied alpha, compositing and resizing."""
+
 from __future__ import annotations
 
 import cv2
@@ -16,7 +17,7 @@ def test_rgb_file_reads_with_alpha_one_and_composites_to_itself(tmp_path):
     """An image without alpha: read_rgba gives its colour (RGB order) and alpha 1; read_image over any
     background is that colour."""
     bgr = np.zeros((4, 6, 3), np.uint8)
-    bgr[..., 0] = 255                                    # blue in OpenCV's BGR
+    bgr[..., 0] = 255  # blue in OpenCV's BGR
     p = _write(tmp_path / "blue.png", bgr)
     rgba = read_rgba(p, (6, 4))
     assert rgba.shape == (4, 6, 4) and np.all(rgba[..., 3] == 1)
@@ -30,10 +31,10 @@ def test_transparent_colour_does_not_leak_into_a_resized_edge(tmp_path):
     black is grey-white at the edge, never red; over white the transparent half is white."""
     bgra = np.zeros((8, 8, 4), np.uint8)
     bgra[:, :4] = (255, 255, 255, 255)
-    bgra[:, 4:] = (0, 0, 255, 0)                          # red, alpha 0
+    bgra[:, 4:] = (0, 0, 255, 0)  # red, alpha 0
     p = _write(tmp_path / "edge.png", bgra)
     rgba = read_rgba(p, (4, 4))
-    assert np.allclose(rgba[..., :3], rgba[..., 3:] * np.ones(3))   # premultiplied white: colour == alpha
+    assert np.allclose(rgba[..., :3], rgba[..., 3:] * np.ones(3))  # premultiplied white: colour == alpha
     over_black = read_image(p, (4, 4), "black")
     assert np.allclose(over_black[..., 0], over_black[..., 1]) and np.allclose(over_black[..., 1], over_black[..., 2])
     assert np.allclose(read_image(p, (8, 8), "white")[:, 4:], 1.0)

@@ -1,6 +1,7 @@
 """The import graph of `rtrf/` and `pipeline/`, read statically (ast, no module executed): every
 `import` and `from ... import`, relative ones resolved and those inside functions included. It must
 have no cycle between modules, and no `rtrf` module may import `pipeline`."""
+
 from __future__ import annotations
 
 import ast
@@ -66,7 +67,7 @@ def import_graph() -> dict[str, set[str]]:
 
 def find_cycle(graph: dict[str, set[str]]) -> list[str] | None:
     """One cycle of the graph as [a, b, ..., a], or None (iterative depth-first search)."""
-    state: dict[str, int] = {}   # 1: on the current path, 2: done
+    state: dict[str, int] = {}  # 1: on the current path, 2: done
     for start in sorted(graph):
         if state.get(start):
             continue
@@ -78,7 +79,7 @@ def find_cycle(graph: dict[str, set[str]]) -> list[str] | None:
                 state[path.pop()] = 2
                 stack.pop()
             elif state.get(nxt) == 1:
-                return path[path.index(nxt):] + [nxt]
+                return path[path.index(nxt) :] + [nxt]
             elif not state.get(nxt):
                 state[nxt] = 1
                 path.append(nxt)
@@ -89,10 +90,10 @@ def find_cycle(graph: dict[str, set[str]]) -> list[str] | None:
 def test_the_graph_sees_relative_and_function_level_imports():
     """The reader itself: a relative import, one inside a function and a submodule import all count."""
     graph = import_graph()
-    assert "pipeline.errors" in graph["pipeline.runs"]            # from .errors import PipelineError
-    assert "pipeline.dag" in graph["pipeline.runs"]               # inside run_pipeline
-    assert "pipeline.stages.spec" in graph["pipeline.stages"]     # from .spec import ...
-    assert "rtrf.cameras" in graph["pipeline.handoffs"]           # absolute
+    assert "pipeline.errors" in graph["pipeline.runs"]  # from .errors import PipelineError
+    assert "pipeline.dag" in graph["pipeline.runs"]  # inside run_pipeline
+    assert "pipeline.stages.spec" in graph["pipeline.stages"]  # from .spec import ...
+    assert "rtrf.cameras" in graph["pipeline.handoffs"]  # absolute
     assert find_cycle({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": set()}) == ["a", "b", "c", "a"]
     assert find_cycle({"a": {"b"}, "b": set()}) is None
 
@@ -103,7 +104,10 @@ def test_no_import_cycle_between_modules():
 
 
 def test_rtrf_never_imports_pipeline():
-    bad = {m: sorted(d for d in deps if d.split(".")[0] == "pipeline")
-           for m, deps in import_graph().items() if m.split(".")[0] == "rtrf"}
+    bad = {
+        m: sorted(d for d in deps if d.split(".")[0] == "pipeline")
+        for m, deps in import_graph().items()
+        if m.split(".")[0] == "rtrf"
+    }
     bad = {m: d for m, d in bad.items() if d}
     assert bad == {}, f"rtrf modules importing pipeline: {bad}"

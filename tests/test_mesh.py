@@ -6,12 +6,34 @@ import pytest
 import torch
 import trimesh
 
-from rtrf.mesh import (FALLBACK_LEVEL, DecimationUnavailableError, EmptyFieldError, FullFieldError, MeshOptions,
-                       MeshResult, ViewEvidence, choose_level, decimation_available, density_grid, extract_mesh,
-                       fscore, grid_spacing, enclosed_unseen, facing_camera, fill_interior_, grid_predicate, interior,
-                       inward_ray_colors, photo_agreement, photo_colors, photo_disagreement, point_fscore,
-                       refine_vertices, save_mesh)
-from rtrf.mesh import REFINE_MAX_TURN_DEG, best_offsets
+from rtrf.mesh import (
+    FALLBACK_LEVEL,
+    REFINE_MAX_TURN_DEG,
+    DecimationUnavailableError,
+    EmptyFieldError,
+    FullFieldError,
+    MeshOptions,
+    MeshResult,
+    ViewEvidence,
+    best_offsets,
+    choose_level,
+    decimation_available,
+    density_grid,
+    enclosed_unseen,
+    extract_mesh,
+    facing_camera,
+    fill_interior_,
+    fscore,
+    grid_predicate,
+    grid_spacing,
+    interior,
+    inward_ray_colors,
+    photo_colors,
+    photo_disagreement,
+    point_fscore,
+    refine_vertices,
+    save_mesh,
+)
 from rtrf.mesh.refine import _pool_rings, _ring_median, _unfold
 
 R_SPHERE = 0.5
@@ -52,7 +74,7 @@ def test_sphere_mesh(sphere):
     voxel = float(grid_spacing(BOX, 128).max())
     radius = np.linalg.norm(mesh.vertices, axis=1)
     assert np.all(np.abs(radius - R_SPHERE) <= voxel)
-    true_volume = 4 / 3 * math.pi * R_SPHERE ** 3
+    true_volume = 4 / 3 * math.pi * R_SPHERE**3
     assert mesh.volume > 0  # outward winding
     assert mesh.volume == pytest.approx(true_volume, rel=0.03)
     assert mesh.is_watertight and stats["watertight"]
@@ -80,7 +102,7 @@ def test_level_on_alpha_uses_cell_diagonal_step():
         return sigma_at_level * torch.exp(-(p.norm(dim=-1) - 0.4) / 0.05)
 
     out = extract_mesh(f, None, box, MeshOptions(resolution=res))
-    assert out.mesh.volume == pytest.approx(4 / 3 * math.pi * 0.4 ** 3, rel=0.02)
+    assert out.mesh.volume == pytest.approx(4 / 3 * math.pi * 0.4**3, rel=0.02)
     assert np.all(out.mesh.visual.vertex_colors == [200, 200, 200, 255])
     # an explicit, 10x larger step moves the surface outwards
     bigger = extract_mesh(f, None, box, MeshOptions(resolution=res, step=10 * step))
@@ -108,8 +130,10 @@ def test_floater_removal_matches_trimesh_split():
     kept, same faces, the kept mesh's vertices exactly those its faces use."""
     from rtrf.mesh.surface import _drop_floaters
 
-    parts = [trimesh.creation.icosphere(subdivisions=s, radius=0.1).apply_translation([i, 0, 0])
-             for i, s in enumerate([3, 1, 2, 0, 1])]
+    parts = [
+        trimesh.creation.icosphere(subdivisions=s, radius=0.1).apply_translation([i, 0, 0])
+        for i, s in enumerate([3, 1, 2, 0, 1])
+    ]
     mesh = trimesh.util.concatenate(parts)
     mesh = trimesh.Trimesh(mesh.vertices, mesh.faces, process=False)
     fraction = 0.05
@@ -139,8 +163,13 @@ def test_level_chosen_from_surface_points_skips_the_fog():
     cell = 2.0 / 47
     fixed = extract_mesh(foggy_sphere, None, box, MeshOptions(resolution=48))
     assert np.abs(np.linalg.norm(fixed.mesh.vertices, axis=1) - 0.9).max() < 2 * cell
-    chosen = extract_mesh(foggy_sphere, None, box, MeshOptions(resolution=48, level_alpha=None),
-                          ViewEvidence(surface_points=points.numpy()))
+    chosen = extract_mesh(
+        foggy_sphere,
+        None,
+        box,
+        MeshOptions(resolution=48, level_alpha=None),
+        ViewEvidence(surface_points=points.numpy()),
+    )
     assert np.abs(np.linalg.norm(chosen.mesh.vertices, axis=1) - R_SPHERE).max() < 2 * cell
     cal = chosen.stats["level_calibration"]
     fog_alpha = 1 - math.exp(-1.0 * chosen.stats["step"])
@@ -151,8 +180,13 @@ def test_level_chosen_from_surface_points_skips_the_fog():
 
 
 def test_level_falls_back_without_surface_points():
-    out = extract_mesh(sphere_density, None, BOX, MeshOptions(resolution=16, level_alpha=None),
-                       ViewEvidence(surface_points=np.zeros((0, 3))))
+    out = extract_mesh(
+        sphere_density,
+        None,
+        BOX,
+        MeshOptions(resolution=16, level_alpha=None),
+        ViewEvidence(surface_points=np.zeros((0, 3))),
+    )
     assert out.stats["level"] == FALLBACK_LEVEL and out.stats["level_calibration"] is None
 
 
@@ -201,12 +235,16 @@ def test_max_faces_decimates_a_sphere_within_budget_and_recolours():
     assert 0.5 * budget <= len(mesh.faces) <= budget
     assert stats["faces"] == len(mesh.faces) and stats["vertices"] == len(mesh.vertices)
     assert stats["decimated"] and stats["decimation"] == {
-        "max_faces": budget, "faces_before": len(full.mesh.faces), "faces_after": len(mesh.faces),
-        "smoothed": False, "within_budget": True}
+        "max_faces": budget,
+        "faces_before": len(full.mesh.faces),
+        "faces_after": len(mesh.faces),
+        "smoothed": False,
+        "within_budget": True,
+    }
     assert full.stats["decimation"] is None and not full.stats["decimated"]
     assert mesh.is_watertight and stats["watertight"]
     assert mesh.volume > 0 and mesh.volume == pytest.approx(full.mesh.volume, rel=0.02)
-    assert mesh.volume == pytest.approx(4 / 3 * math.pi * R_SPHERE ** 3, rel=0.03)
+    assert mesh.volume == pytest.approx(4 / 3 * math.pi * R_SPHERE**3, rel=0.03)
     assert np.abs(np.linalg.norm(mesh.vertices, axis=1) - R_SPHERE).max() <= voxel
     assert fscore(mesh, full.mesh, threshold=voxel, n_samples=20000)["fscore"] > 0.98
     assert np.mean(np.sum(mesh.vertex_normals * mesh.vertices, axis=1) > 0) > 0.99
@@ -240,11 +278,16 @@ def test_max_faces_zero_or_above_the_count_leaves_the_mesh_untouched():
     assert np.array_equal(zero.mesh.visual.vertex_colors, base.mesh.visual.vertex_colors)
     assert zero.stats["decimation"] is None and not zero.stats["decimated"]
     if decimation_available():
-        big = extract_mesh(sphere_density, position_color, BOX, MeshOptions(resolution=24, max_faces=10 ** 6))
+        big = extract_mesh(sphere_density, position_color, BOX, MeshOptions(resolution=24, max_faces=10**6))
         assert np.array_equal(big.mesh.faces, base.mesh.faces) and not big.stats["decimated"]
         n = len(base.mesh.faces)
-        assert big.stats["decimation"] == {"max_faces": 10 ** 6, "faces_before": n, "faces_after": n,
-                                           "smoothed": False, "within_budget": True}
+        assert big.stats["decimation"] == {
+            "max_faces": 10**6,
+            "faces_before": n,
+            "faces_after": n,
+            "smoothed": False,
+            "within_budget": True,
+        }
     with pytest.raises(ValueError, match="at least 4"):
         extract_mesh(sphere_density, None, BOX, MeshOptions(resolution=24, max_faces=3))
 
@@ -289,7 +332,6 @@ def test_mesh_stage_passes_the_budget_and_reports_a_missing_backend(monkeypatch,
     """run_mesh hands mesh.max_faces to extract_mesh (0 as None), writes the decimation into
     mesh.json, and turns a missing decimator into a PipelineError with the fix."""
     import json
-
     from types import SimpleNamespace
 
     import pipeline.stages.mesh as stage
@@ -305,9 +347,15 @@ def test_mesh_stage_passes_the_budget_and_reports_a_missing_backend(monkeypatch,
     class Cams:
         centers = np.zeros((1, 3))
 
-    Views(train=["a"], heldout=[], train_index=[0], heldout_index=[], strategy="spread",
-          heldout_source="every posed view not chosen for training").save(tmp_path)
-    scene = SimpleNamespace(normalized_from_capture=np.eye(4).tolist())   # the one field run_mesh reads here
+    Views(
+        train=["a"],
+        heldout=[],
+        train_index=[0],
+        heldout_index=[],
+        strategy="spread",
+        heldout_source="every posed view not chosen for training",
+    ).save(tmp_path)
+    scene = SimpleNamespace(normalized_from_capture=np.eye(4).tolist())  # the one field run_mesh reads here
     monkeypatch.setattr(stage, "load_scene", lambda entry: (scene, Cams()))
     monkeypatch.setattr(stage, "load_trained", lambda entry, device: (Model(), None))
     passed = {}
@@ -322,12 +370,26 @@ def test_mesh_stage_passes_the_budget_and_reports_a_missing_backend(monkeypatch,
         return extract_mesh(sphere_density, None, BOX, MeshOptions(resolution=16, max_faces=max_faces))
 
     monkeypatch.setattr(trained, "extract_mesh", fake_extract)
-    monkeypatch.setattr(trained, "color_vertices", lambda mesh, *a: {"from_photos": 0, "from_field": len(mesh.vertices)})
+    monkeypatch.setattr(
+        trained, "color_vertices", lambda mesh, *a: {"from_photos": 0, "from_field": len(mesh.vertices)}
+    )
 
     def params(max_faces=0):
-        return stage.MeshStageConfig(MeshConfig(resolution=16, level_alpha=0.005, min_component_fraction=0.02,
-                                                fill_radius=0.0, frame="normalized", max_faces=max_faces,
-                                                colors="field", refine=0.0, smooth=0), device="cpu")
+        return stage.MeshStageConfig(
+            MeshConfig(
+                resolution=16,
+                level_alpha=0.005,
+                min_component_fraction=0.02,
+                fill_radius=0.0,
+                frame="normalized",
+                max_faces=max_faces,
+                colors="field",
+                refine=0.0,
+                smooth=0,
+            ),
+            device="cpu",
+        )
+
     logs = []
     stage.run_mesh(tmp_path, tmp_path, tmp_path, tmp_path, tmp_path, params(), logs.append)
     assert passed["max_faces"] is None
@@ -337,8 +399,11 @@ def test_mesh_stage_passes_the_budget_and_reports_a_missing_backend(monkeypatch,
         dec = json.loads((tmp_path / "mesh.json").read_text())["decimation"]
         assert passed["max_faces"] == 100 and dec["max_faces"] == 100 and dec["faces_after"] <= 100
         assert any(line.startswith("decimation to at most 100 faces") for line in logs)
-    monkeypatch.setattr(trained, "extract_mesh", lambda *a, **k: (_ for _ in ()).throw(
-        DecimationUnavailableError("max_faces needs fast-simplification")))
+    monkeypatch.setattr(
+        trained,
+        "extract_mesh",
+        lambda *a, **k: (_ for _ in ()).throw(DecimationUnavailableError("max_faces needs fast-simplification")),
+    )
     with pytest.raises(PipelineError, match="fast-simplification"):
         stage.run_mesh(tmp_path, tmp_path, tmp_path, tmp_path, tmp_path, params(max_faces=100), logs.append)
 
@@ -369,8 +434,9 @@ def test_inward_ray_colors_builds_rays_in_chunks():
         seen.append((origins.norm(dim=-1).min().item(), (dirs * origins).sum(-1).max().item()))
         return torch.full((len(origins), 3), 0.5)
 
-    out = extract_mesh(sphere_density, lambda p, d: inward_ray_colors(render_colour, p, -d, 0.05, 0.1), BOX,
-                       MeshOptions(resolution=24))
+    out = extract_mesh(
+        sphere_density, lambda p, d: inward_ray_colors(render_colour, p, -d, 0.05, 0.1), BOX, MeshOptions(resolution=24)
+    )
     assert min(s[0] for s in seen) > R_SPHERE
     assert max(s[1] for s in seen) < 0
     assert np.all(out.mesh.visual.vertex_colors[:, :3] == 128)
@@ -473,7 +539,7 @@ def test_enclosed_unseen_space_is_the_inside_of_a_shell_whatever_its_hole():
     outside = _radius() > 15
     assert not interior(holed, 2)[centre]
     inside = enclosed_unseen(holed, outside)
-    assert inside[centre] and inside[34, 20, 20]             # the centre, and the hole's channel
+    assert inside[centre] and inside[34, 20, 20]  # the centre, and the hole's channel
     assert (inside == (~holed & ~outside)).all()
     assert not enclosed_unseen(holed, outside, free=np.array([centre])).any()
     slab = np.zeros((40, 40, 40), bool)
@@ -481,7 +547,7 @@ def test_enclosed_unseen_space_is_the_inside_of_a_shell_whatever_its_hole():
     above = np.zeros_like(slab)
     above[:, :, 20:] = True
     assert not enclosed_unseen(slab, above).any()
-    nothing = np.zeros_like(slab)                      # extreme grids: nothing to enclose
+    nothing = np.zeros_like(slab)  # extreme grids: nothing to enclose
     assert not enclosed_unseen(nothing, nothing).any() and not enclosed_unseen(~nothing, nothing).any()
     assert not enclosed_unseen(nothing, ~nothing).any()
 
@@ -498,11 +564,11 @@ def test_fill_closes_a_holed_shell_only_where_its_inside_is_faint():
     for inside_alpha, filled in ((0.5 * (FILL_LEVEL + 0.5), True), (0.0, False)):
         alpha = np.where(holed, 1.0, np.where(r < 12, inside_alpha, 0.0)).astype(np.float32)
         plain = alpha.copy()
-        closed = fill_interior_(plain, 0.5, np.zeros(3), np.ones(3), 2.0)   # nooks at the hole's rim
-        assert plain[20, 20, 20] == inside_alpha                  # the hole is too wide to close
+        closed = fill_interior_(plain, 0.5, np.zeros(3), np.ones(3), 2.0)  # nooks at the hole's rim
+        assert plain[20, 20, 20] == inside_alpha  # the hole is too wide to close
         n = fill_interior_(alpha, 0.5, np.zeros(3), np.ones(3), 2.0, seen=outside)
         assert bool(alpha[20, 20, 20] == 1.0) == filled and (n > closed) == filled
-        if filled:       # the whole inside; the hole's channel, empty, stays a dimple
+        if filled:  # the whole inside; the hole's channel, empty, stays a dimple
             assert (alpha[r < 12] == 1.0).all() and (alpha[34, 20, 20] == 0.0)
 
 
@@ -529,6 +595,7 @@ def test_mesh_of_a_hollow_shell_is_its_outer_surface_only():
     """A field that is opaque only in a shell 0.4 < r < 0.5 (what a radiance field learns of a solid
     ball) with a small hole: without the fill the mesh has the inner wall too; with it every vertex
     lies on the outer sphere and the volume is the ball's."""
+
     def shell(p):
         r = p.norm(dim=-1)
         hole = (p[:, 1:].norm(dim=-1) < 0.04) & (p[:, 0] > 0)
@@ -536,11 +603,11 @@ def test_mesh_of_a_hollow_shell_is_its_outer_surface_only():
 
     voxel = float(grid_spacing(BOX, 64).max())
     plain = extract_mesh(shell, None, BOX, MeshOptions(resolution=64)).mesh
-    assert np.mean(np.linalg.norm(plain.vertices, axis=1) < 0.45) > 0.3       # the inner wall
+    assert np.mean(np.linalg.norm(plain.vertices, axis=1) < 0.45) > 0.3  # the inner wall
     filled = extract_mesh(shell, None, BOX, MeshOptions(resolution=64, fill_radius=3 * voxel))
     radius = np.linalg.norm(filled.mesh.vertices, axis=1)
     assert np.all(np.abs(radius - R_SPHERE) <= 2 * voxel)
-    assert filled.mesh.volume == pytest.approx(4 / 3 * math.pi * R_SPHERE ** 3, rel=0.05)
+    assert filled.mesh.volume == pytest.approx(4 / 3 * math.pi * R_SPHERE**3, rel=0.05)
     assert filled.stats["interior_filled_voxels"] > 0
 
 
@@ -553,7 +620,7 @@ def test_mesh_of_a_hollow_ball_with_a_wide_hole_is_its_outer_surface_given_what_
 
     voxel = float(grid_spacing(BOX, 64).max())
     step = float(np.linalg.norm(grid_spacing(BOX, 64)))
-    faint = -math.log(1 - 0.5 * (FILL_LEVEL + 0.5)) / step     # sigma whose alpha per step lies between
+    faint = -math.log(1 - 0.5 * (FILL_LEVEL + 0.5)) / step  # sigma whose alpha per step lies between
 
     def holed_ball(p):
         r = p.norm(dim=-1)
@@ -564,11 +631,11 @@ def test_mesh_of_a_hollow_ball_with_a_wide_hole_is_its_outer_surface_given_what_
     assert FILL_LEVEL < float(np.median(alpha[alpha < 0.5][alpha[alpha < 0.5] > 0])) < 0.5
     options = MeshOptions(resolution=64, level_alpha=0.5, fill_radius=3 * voxel)
     plain = extract_mesh(holed_ball, None, BOX, options).mesh
-    assert np.mean(np.linalg.norm(plain.vertices, axis=1) < 0.45) > 0.3       # the inner wall
+    assert np.mean(np.linalg.norm(plain.vertices, axis=1) < 0.45) > 0.3  # the inner wall
     seen = lambda p: np.linalg.norm(p, axis=1) > R_SPHERE + voxel
     filled = extract_mesh(holed_ball, None, BOX, options, ViewEvidence(seen=seen))
     assert np.all(np.abs(np.linalg.norm(filled.mesh.vertices, axis=1) - R_SPHERE) <= 2 * voxel)
-    assert filled.mesh.volume == pytest.approx(4 / 3 * math.pi * R_SPHERE ** 3, rel=0.05)
+    assert filled.mesh.volume == pytest.approx(4 / 3 * math.pi * R_SPHERE**3, rel=0.05)
 
 
 def test_precision_counts_only_the_checked_points():
@@ -596,13 +663,13 @@ def test_rendered_views_check_what_the_views_see():
             o, d = (t.numpy() for t in sub.rays(k))
             wall = np.zeros((20, 20), bool)
             wall[:, :10] = True
-            dist = 2.0 / d[:, 2].reshape(20, 20)          # the plane z = 2 along each ray
+            dist = 2.0 / d[:, 2].reshape(20, 20)  # the plane z = 2 along each ray
             return {"acc": wall.astype(float), "median_depth": np.where(wall, dist, 0.0)}
 
     views = render_depth(Model(), cams, [0], max_side=20)
     points, checkable = views.points(), views.checkable
     assert len(points) == 200 and np.allclose(points[:, 2], 2.0, atol=1e-5)
-    ray_left = np.array([-0.3, 0.0, 1.0])   # through the wall half (camera x axis = world x, image u grows with x)
+    ray_left = np.array([-0.3, 0.0, 1.0])  # through the wall half (camera x axis = world x, image u grows with x)
     ray_right = np.array([0.3, 0.0, 1.0])
     probes = np.array([ray_left * 1.5, ray_left * 2.0, ray_left * 2.5, ray_right * 9.0, -ray_left, [5.0, 0.0, 1.0]])
     assert checkable(probes, 0.05).tolist() == [True, True, False, True, False, False]
@@ -628,6 +695,7 @@ def test_a_box_full_but_for_an_enclosed_pocket_has_no_surface_once_filled():
 def _cameras(eyes, size: int = 20, focal: float = 20.0):
     from rtrf.camera_paths import look_at
     from rtrf.cameras import Cameras
+
     c2w = np.stack([look_at(e, (0.0, 0.0, 2.0), (0.0, -1.0, 0.0)) for e in eyes])
     return Cameras(c2w, focal, focal, size / 2, size / 2, size, size)
 
@@ -641,9 +709,11 @@ def test_photo_colors_read_the_pixel_each_point_projects_to():
     o, d = (t.numpy().astype(np.float64) for t in cams.rays(0))
     pick = [0, 21, 210, 399]
     points = o[pick] + d[pick] * (2.0 / d[pick, 2:3])
-    between = np.array([[0.0, 0.0, 2.0]])          # the image centre: the corner of four pixels
-    normals = np.tile([0.0, 0.0, -1.0], (5, 1))     # facing the camera
-    rgb, seen = photo_colors(np.concatenate([points, between]), normals, cams, [image], lambda k, p: np.ones(len(p), bool))
+    between = np.array([[0.0, 0.0, 2.0]])  # the image centre: the corner of four pixels
+    normals = np.tile([0.0, 0.0, -1.0], (5, 1))  # facing the camera
+    rgb, seen = photo_colors(
+        np.concatenate([points, between]), normals, cams, [image], lambda k, p: np.ones(len(p), bool)
+    )
     assert seen.all()
     np.testing.assert_allclose(rgb[:4], image.reshape(-1, 4)[pick, :3], atol=1e-6)
     np.testing.assert_allclose(rgb[4], [0.5, 0.5, 0.5], atol=1e-6)
@@ -660,7 +730,7 @@ def test_photo_colors_weigh_views_by_pixels_per_area_and_skip_what_they_cannot_s
     img_a = np.concatenate([np.broadcast_to(a, (20, 20, 3)), np.ones((20, 20, 1))], -1).astype(np.float32)
     img_b = np.concatenate([np.broadcast_to(b * 0.5, (20, 20, 3)), np.full((20, 20, 1), 0.5)], -1).astype(np.float32)
     p = np.array([[0.0, 0.0, 2.0]] * 4)
-    n = np.array([[0.0, 0.0, -1.0]] * 3 + [[0.0, 0.0, 1.0]])      # the last faces away from both
+    n = np.array([[0.0, 0.0, -1.0]] * 3 + [[0.0, 0.0, 1.0]])  # the last faces away from both
     everyone = lambda k, q: np.ones(len(q), bool)
     rgb, seen = photo_colors(p, n, cams, [img_a, img_b], everyone)
     np.testing.assert_allclose(rgb[0], (8 * a + b) / 9, atol=1e-6)
@@ -689,8 +759,9 @@ def _wall_photos(cams, texture) -> list[np.ndarray]:
 
 
 def _stripes(x, y):
-    return np.stack([0.5 + 0.4 * np.sin(11 * x) * np.cos(9 * y), 0.5 + 0.4 * np.sin(8 * y + 2 * x),
-                     np.full_like(x, 0.5)], -1)
+    return np.stack(
+        [0.5 + 0.4 * np.sin(11 * x) * np.cos(9 * y), 0.5 + 0.4 * np.sin(8 * y + 2 * x), np.full_like(x, 0.5)], -1
+    )
 
 
 def _flat(x, y):
@@ -714,11 +785,11 @@ def test_photo_offsets_find_the_textured_wall_and_leave_what_they_cannot_judge()
     xy = np.stack(np.meshgrid(np.linspace(-0.3, 0.3, 7), np.linspace(-0.3, 0.3, 7)), -1).reshape(-1, 2)
     depth = np.where(np.arange(len(xy)) % 2 == 0, 2.0 - 0.03, 2.0 + 0.02)
     points = np.column_stack([xy, depth])
-    normals = np.tile([0.0, 0.0, -1.0], (len(points), 1))       # facing the cameras
+    normals = np.tile([0.0, 0.0, -1.0], (len(points), 1))  # facing the cameras
     offsets, moved = photo_offsets(points, normals, cams, iter(photos), EVERYONE, max_offset=0.1)
     assert moved.all()
     step = 0.2 / 40
-    np.testing.assert_allclose(points[:, 2] - offsets, 2.0, atol=0.25 * step)   # p + t n back on z = 2
+    np.testing.assert_allclose(points[:, 2] - offsets, 2.0, atol=0.25 * step)  # p + t n back on z = 2
     # no texture: no clear minimum
     offsets, moved = photo_offsets(points, normals, cams, _wall_photos(cams, _flat), EVERYONE, max_offset=0.1)
     assert not moved.any() and not offsets.any()
@@ -738,7 +809,7 @@ def test_photo_offsets_ignore_transparent_pixels():
     on the right half is judged by all three."""
     cams = _cameras([(-1.0, 0.0, 0.0), (0.0, 0.0, 0.0), (1.0, 0.0, 0.0)], size=96, focal=96.0)
     photos = _wall_photos(cams, _stripes)
-    photos[0][:, :48] = 0.0                                   # premultiplied colour and alpha 0
+    photos[0][:, :48] = 0.0  # premultiplied colour and alpha 0
     points = np.array([[-0.1, 0.05, 1.97], [0.1, -0.05, 1.97]])
     normals = np.tile([0.0, 0.0, -1.0], (2, 1))
     offsets, moved = photo_offsets(points, normals, cams, photos, EVERYONE, max_offset=0.1)
@@ -763,10 +834,10 @@ def test_refine_vertices_puts_a_displaced_wall_back_and_keeps_its_faces():
     quads = [(i * n + j, i * n + j + 1, (i + 1) * n + j) for i in range(n - 1) for j in range(n - 1)]
     quads += [(i * n + j + 1, (i + 1) * n + j + 1, (i + 1) * n + j) for i in range(n - 1) for j in range(n - 1)]
     mesh = trimesh.Trimesh(verts, np.array(quads), process=False)
-    if mesh.vertex_normals[0, 2] > 0:                          # wind the faces towards the cameras
+    if mesh.vertex_normals[0, 2] > 0:  # wind the faces towards the cameras
         mesh.faces = mesh.faces[:, ::-1]
     faces = mesh.faces.copy()
-    wrong = (2.0 - verts[:, 2]) / mesh.vertex_normals[:, 2]     # the offsets along n that reach z = 2
+    wrong = (2.0 - verts[:, 2]) / mesh.vertex_normals[:, 2]  # the offsets along n that reach z = 2
     wrong[40] = 0.5 * wrong[40]
     mended = _ring_median(mesh, wrong, np.ones(n * n, bool))
     assert mended[40] == pytest.approx(wrong[41], abs=0.003)
@@ -782,10 +853,10 @@ def test_pool_rings_averages_each_vertex_with_its_neighbours_where_they_have_sam
     mesh = trimesh.Trimesh([[0, 0, 0], [1, 0, 0], [2, 0, 0], [5, 5, 5]], [[0, 1, 2]], process=False)
     cost = np.array([[1.0, 2.0, 6.0, np.nan], [np.nan, 4.0, 8.0, np.nan]], np.float32)
     out = _pool_rings(mesh, cost, 1)
-    np.testing.assert_allclose(out[:, :3], [[3.0, 3.0, 3.0], [6.0, 6.0, 6.0]])   # a triangle: all neighbours
+    np.testing.assert_allclose(out[:, :3], [[3.0, 3.0, 3.0], [6.0, 6.0, 6.0]])  # a triangle: all neighbours
     assert np.isnan(out[:, 3]).all()
     path = trimesh.Trimesh([[0, 0, 0], [1, 0, 0], [2, 0, 0], [1, 1, 0]], [[0, 1, 3], [1, 2, 3]], process=False)
-    out = _pool_rings(path, cost, 1)                             # vertex 0 and 2 are not neighbours
+    out = _pool_rings(path, cost, 1)  # vertex 0 and 2 are not neighbours
     np.testing.assert_allclose(out[0, :3], [1.5, 3.0, 4.0])
     np.testing.assert_allclose(out[1, :3], [4.0, 6.0, 6.0])
 
@@ -799,10 +870,12 @@ def test_unfold_shrinks_offsets_that_would_fold_faces_and_keeps_the_rest():
     g = np.arange(n, dtype=np.float64)
     x, y = np.meshgrid(g, g)
     verts = np.column_stack([x.ravel(), y.ravel(), np.zeros(n * n)])
-    faces = np.array([(i * n + j, i * n + j + 1, (i + 1) * n + j) for i in range(n - 1) for j in range(n - 1)]
-                     + [(i * n + j + 1, (i + 1) * n + j + 1, (i + 1) * n + j) for i in range(n - 1) for j in range(n - 1)])
+    faces = np.array(
+        [(i * n + j, i * n + j + 1, (i + 1) * n + j) for i in range(n - 1) for j in range(n - 1)]
+        + [(i * n + j + 1, (i + 1) * n + j + 1, (i + 1) * n + j) for i in range(n - 1) for j in range(n - 1)]
+    )
     normals = np.tile([0.0, 0.0, 1.0], (n * n, 1))
-    gentle = 0.1 * np.sin(verts[:, 0])                      # turns faces by at most ~6 degrees
+    gentle = 0.1 * np.sin(verts[:, 0])  # turns faces by at most ~6 degrees
     np.testing.assert_array_equal(_unfold(faces, verts, normals, gentle), gentle)
     wild = gentle.copy()
     wild[40], wild[41] = 3.0, -2.0

@@ -37,8 +37,9 @@ def test_ssim_matches_skimage_options_and_bounds():
     from skimage.metrics import structural_similarity
 
     a, b = _img(0), np.clip(_img(0) + 0.05 * _img(1), 0, 1)
-    ref = structural_similarity(a, b, gaussian_weights=True, sigma=1.5, use_sample_covariance=False,
-                                data_range=1, channel_axis=-1)
+    ref = structural_similarity(
+        a, b, gaussian_weights=True, sigma=1.5, use_sample_covariance=False, data_range=1, channel_axis=-1
+    )
     assert ssim(a, b) == pytest.approx(ref)
     assert ssim(a, a) == pytest.approx(1.0)
     assert ssim(a, _img(2)) < 0.2

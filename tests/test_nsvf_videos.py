@@ -1,6 +1,7 @@
 """The procedural scene in the NSVF / Tanks and Temples layout: the loader reads what the writer
 wrote, and `rtrf-pipeline run ... --outputs video` on it gives the turntable, the fly-through and the
 dataset's own trajectory (test_traj.txt) as H.264 yuv420p MP4s. Small enough for 2 CPU cores."""
+
 from __future__ import annotations
 
 import json
@@ -15,19 +16,52 @@ from pipeline.video import probe_video
 N_VIEWS, TRAJ_POSES = 10, 6
 # fast preset, then only what keeps the run short: tiny training (no upsampling or occupancy
 # updates), a 4-frame low-resolution turntable and fly-through, no depth video
-TINY = ["--preset", "fast", "--views", "4", "--outputs", "video", "--set", "train.iters=20",
-        "--set", "train.batch_rays=256", "--set", "train.max_samples=24", "--set", "train.upsample_at=[]",
-        "--set", "train.occupancy_at=[]", "--set", "train.voxels_init=13824", "--set", "train.voxels_final=13824",
-        "--set", "train.eval_views=1", "--set", "train.max_side=48", "--set", "video.frames=4",
-        "--set", "video.max_side=32", "--set", "video.depth=false"]
+TINY = [
+    "--preset",
+    "fast",
+    "--views",
+    "4",
+    "--outputs",
+    "video",
+    "--set",
+    "train.iters=20",
+    "--set",
+    "train.batch_rays=256",
+    "--set",
+    "train.max_samples=24",
+    "--set",
+    "train.upsample_at=[]",
+    "--set",
+    "train.occupancy_at=[]",
+    "--set",
+    "train.voxels_init=13824",
+    "--set",
+    "train.voxels_final=13824",
+    "--set",
+    "train.eval_views=1",
+    "--set",
+    "train.max_side=48",
+    "--set",
+    "video.frames=4",
+    "--set",
+    "video.max_side=32",
+    "--set",
+    "video.depth=false",
+]
 
 
 @pytest.fixture(scope="module")
 def nsvf_capture(tmp_path_factory) -> Path:
     from examples.procedural import make_capture
 
-    return make_capture(tmp_path_factory.mktemp("nsvf") / "tnt", n_views=N_VIEWS, width=64, height=36,
-                        layout="nsvf", trajectory_poses=TRAJ_POSES)
+    return make_capture(
+        tmp_path_factory.mktemp("nsvf") / "tnt",
+        n_views=N_VIEWS,
+        width=64,
+        height=36,
+        layout="nsvf",
+        trajectory_poses=TRAJ_POSES,
+    )
 
 
 def test_loader_reads_the_written_layout(nsvf_capture):
@@ -85,8 +119,9 @@ def test_nsvf_run_writes_turntable_flythrough_and_trajectory(nsvf_capture, tmp_p
     cap2 = tmp_path / "no_traj"
     shutil.copytree(nsvf_capture, cap2)
     (cap2 / "test_traj.txt").unlink()
-    res = helpers.run_main(["run", cap2, "--out", tmp_path / "out2"] + TINY
-                           + ["--set", "video.paths=[trajectory,turntable]"])
+    res = helpers.run_main(
+        ["run", cap2, "--out", tmp_path / "out2"] + TINY + ["--set", "video.paths=[trajectory,turntable]"]
+    )
     assert res.code == 0, res.err[-3000:]
     assert "the dataset ships no render path" in res.out
     assert sorted(p.name for p in (tmp_path / "out2" / "video").glob("*.mp4")) == ["turntable.mp4"]
@@ -108,7 +143,7 @@ def test_trajectory_is_moved_into_the_scene_frame(tmp_path):
     t = np.eye(4)
     t[:3, :3] = 0.5 * np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
     t[:3, 3] = [0.1, -0.2, 0.3]
-    scene = SimpleNamespace(normalized_from_capture=t.tolist(), format="nsvf")   # the Scene fields it reads
+    scene = SimpleNamespace(normalized_from_capture=t.tolist(), format="nsvf")  # the Scene fields it reads
     traj, info = trajectory_for(scene, tmp_path, max_side=50)
     np.testing.assert_allclose(traj.centers, cams.centers @ t[:3, :3].T + t[:3, 3], atol=1e-12)
     np.testing.assert_allclose(traj.c2w[:, :3, :3], (t[:3, :3] / 0.5) @ cams.c2w[:, :3, :3], atol=1e-12)

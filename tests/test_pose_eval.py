@@ -1,4 +1,5 @@
 """Tests for pipeline.pose_eval: Umeyama alignment, pose comparison, reference loading."""
+
 from __future__ import annotations
 
 import json
@@ -73,8 +74,9 @@ def test_compare_poses_perturbed_camera():
     ref = cams.transformed(_similarity())
     perturbed = Cameras(cams.c2w.copy(), cams.fx, cams.fy, cams.cx, cams.cy, cams.width, cams.height)
     # rotate camera 3 by 7 degrees about its own centre: alignment (on centres) is unchanged
-    perturbed.c2w[3, :3, :3] = Rotation.from_rotvec(np.radians(7.0) * np.array([0.6, 0.0, 0.8])).as_matrix() \
-        @ perturbed.c2w[3, :3, :3]
+    perturbed.c2w[3, :3, :3] = (
+        Rotation.from_rotvec(np.radians(7.0) * np.array([0.6, 0.0, 0.8])).as_matrix() @ perturbed.c2w[3, :3, :3]
+    )
     err = compare_poses(names, perturbed, names, ref)
     assert err.rotation_max_deg == pytest.approx(7.0, abs=1e-6)
     assert err.rotation_median_deg < 1e-5
@@ -104,21 +106,26 @@ def test_load_reference_transforms_json(tmp_path):
     cams = _orbit(3)
     (tmp_path / "images").mkdir()
     for i in (0, 1):
-        (tmp_path / "images" / f"{i:04d}.jpg").write_bytes(b"")   # only existence is checked
-    frames = [{"file_path": f"images/{i:04d}.jpg", "transform_matrix": (cams.c2w[i] @ OPENGL_TO_OPENCV).tolist()}
-              for i in range(3)]   # frame 2's file is missing
-    (tmp_path / "transforms.json").write_text(json.dumps(
-        {"fl_x": 500.0, "fl_y": 501.0, "cx": 320.0, "cy": 240.0, "w": 640, "h": 480, "frames": frames}))
+        (tmp_path / "images" / f"{i:04d}.jpg").write_bytes(b"")  # only existence is checked
+    frames = [
+        {"file_path": f"images/{i:04d}.jpg", "transform_matrix": (cams.c2w[i] @ OPENGL_TO_OPENCV).tolist()}
+        for i in range(3)
+    ]  # frame 2's file is missing
+    (tmp_path / "transforms.json").write_text(
+        json.dumps({"fl_x": 500.0, "fl_y": 501.0, "cx": 320.0, "cy": 240.0, "w": 640, "h": 480, "frames": frames})
+    )
     names, ref = load_reference(tmp_path / "transforms.json")
     assert names == ["0000", "0001"]
     assert np.allclose(ref.c2w, cams.c2w[:2])
     assert ref.fy[0] == 501.0 and ref.width[0] == 640
-    names_dir, _ = load_reference(tmp_path)   # a folder holding transforms.json works too
+    names_dir, _ = load_reference(tmp_path)  # a folder holding transforms.json works too
     assert names_dir == names
 
 
-@pytest.mark.skipif(not (DATA / "lund_door" / "colmap_ground_truth").is_dir(),
-                    reason=f"shared test data not found at {DATA} (a fresh clone has no ../shared)")
+@pytest.mark.skipif(
+    not (DATA / "lund_door" / "colmap_ground_truth").is_dir(),
+    reason=f"shared test data not found at {DATA} (a fresh clone has no ../shared)",
+)
 def test_load_reference_colmap_model():
     names, cams = load_reference(DATA / "lund_door" / "colmap_ground_truth")
     assert names == [f"DSC_{i:04d}" for i in range(1, 13)]
@@ -129,8 +136,10 @@ def test_load_reference_colmap_model():
     assert (cams.forward @ cams.forward.mean(0)).min() > 0.5
 
 
-@pytest.mark.skipif(not (DATA / "instant_ngp_fox" / "transforms.json").is_file(),
-                    reason=f"shared test data not found at {DATA} (a fresh clone has no ../shared)")
+@pytest.mark.skipif(
+    not (DATA / "instant_ngp_fox" / "transforms.json").is_file(),
+    reason=f"shared test data not found at {DATA} (a fresh clone has no ../shared)",
+)
 def test_load_reference_fox_skips_missing_frames():
     names, cams = load_reference(DATA / "instant_ngp_fox" / "transforms.json")
     assert len(names) == 50 and len(cams) == 50

@@ -1,4 +1,5 @@
 """The procedural capture: renderer, ground truth and the layouts written from it."""
+
 from __future__ import annotations
 
 import json
@@ -125,8 +126,9 @@ def test_orbit_cameras_geometry():
     np.testing.assert_array_equal(a.c2w, b.c2w)
     moved = np.linalg.norm(a.centers - plain.centers, axis=1)
     assert (moved > 0).all() and (moved < 0.6).all()
-    np.testing.assert_allclose(a.forward, -(a.centers - P.LOOK_AT) / np.linalg.norm(a.centers - P.LOOK_AT, axis=1,
-                                                                                   keepdims=True), atol=1e-12)
+    np.testing.assert_allclose(
+        a.forward, -(a.centers - P.LOOK_AT) / np.linalg.norm(a.centers - P.LOOK_AT, axis=1, keepdims=True), atol=1e-12
+    )
 
 
 def test_true_mesh_is_the_closed_union_surface():
@@ -135,8 +137,13 @@ def test_true_mesh_is_the_closed_union_surface():
     np.testing.assert_allclose(mesh.bounds, P.SCENE_BOUNDS, atol=1e-12)
     # analytic volume of the union (the cylinder and the sphere cap are slightly smaller as polygons)
     sphere_cap_h = P._SPHERE.radius + P._SPHERE.center[2]
-    volume = (2.4 * 2.4 * 0.1 + 0.48 * 0.48 * 0.6 + math.pi * 0.24 ** 2 * 0.75 + 0.6 * 0.36 * 0.4
-              + math.pi * sphere_cap_h ** 2 * (3 * P._SPHERE.radius - sphere_cap_h) / 3)
+    volume = (
+        2.4 * 2.4 * 0.1
+        + 0.48 * 0.48 * 0.6
+        + math.pi * 0.24**2 * 0.75
+        + 0.6 * 0.36 * 0.4
+        + math.pi * sphere_cap_h**2 * (3 * P._SPHERE.radius - sphere_cap_h) / 3
+    )
     assert mesh.volume == pytest.approx(volume, rel=1e-3)
     assert mesh.volume < volume
     assert np.sqrt((np.diff(mesh.vertices[mesh.edges_unique], axis=1) ** 2).sum(-1)).max() <= 0.05 + 1e-12

@@ -3,6 +3,7 @@ or key and the fix (exit 2, no traceback), or is read correctly, or is survived 
 
 Calls `pipeline.cli.main([...])` in-process on small procedural captures.
 """
+
 from __future__ import annotations
 
 import json
@@ -12,10 +13,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 from PIL import Image
+from test_cli_bad_input import FAST, assert_clean_failure, photo
 
 from pipeline.cli import main
-
-from test_cli_bad_input import FAST, assert_clean_failure, photo
 
 
 def posed_copy(capture: Path, dest: Path) -> Path:
@@ -43,26 +43,29 @@ def nerfstudio_capture(blender: Path, dest: Path, **changes) -> Path:
 
 # -- intrinsics -------------------------------------------------------------------------------
 
+
 def test_camera_angle_x_zero_is_named(blender_capture, tmp_path, capsys, helpers):
     """`camera_angle_x: 0` (a zero field of view, an infinite focal length) names the key and the
     file instead of dividing by zero; nothing is committed."""
     src, out = posed_copy(blender_capture, tmp_path / "cap"), tmp_path / "out"
     edit_json(src / "transforms_train.json", camera_angle_x=0)
     code = main(["run", str(src), "--out", str(out), "--outputs", "ingest"] + FAST)
-    assert_clean_failure(capsys, code, "camera_angle_x", "transforms_train.json", "radians",
-                         out=out, stage="ingest", helpers=helpers)
+    assert_clean_failure(
+        capsys, code, "camera_angle_x", "transforms_train.json", "radians", out=out, stage="ingest", helpers=helpers
+    )
 
 
-@pytest.mark.parametrize("value, needle", [("abc", "'abc', not a number"), (float("nan"), "is nan"),
-                                           (-300.0, "must be positive"), (0.0, "must be positive")])
+@pytest.mark.parametrize(
+    "value, needle",
+    [("abc", "'abc', not a number"), (float("nan"), "is nan"), (-300.0, "must be positive"), (0.0, "must be positive")],
+)
 def test_bad_nerfstudio_focal_is_named(blender_capture, tmp_path, capsys, helpers, value, needle):
     """`fl_x` that is text, NaN, negative or zero stops with a message naming fl_x and the file
     (text raised a ValueError; NaN and negative focal lengths were accepted)."""
     src = nerfstudio_capture(blender_capture, tmp_path / "ns", fl_x=value, fl_y=value)
     out = tmp_path / "out"
     code = main(["run", str(src), "--out", str(out), "--outputs", "ingest"] + FAST)
-    assert_clean_failure(capsys, code, "'fl_x'", needle, "transforms.json", out=out, stage="ingest",
-                         helpers=helpers)
+    assert_clean_failure(capsys, code, "'fl_x'", needle, "transforms.json", out=out, stage="ingest", helpers=helpers)
 
 
 def test_good_nerfstudio_focal_still_loads(blender_capture, tmp_path, capsys):
@@ -74,11 +77,19 @@ def test_good_nerfstudio_focal_still_loads(blender_capture, tmp_path, capsys):
 
 # -- configuration: refused before any stage runs -----------------------------------------------
 
-@pytest.mark.parametrize("setting, key", [
-    ("train.log_every=0", "train.log_every"), ("train.eval_every=0", "train.eval_every"),
-    ("train.checkpoint_every=0", "train.checkpoint_every"), ("frame.box_percentiles=5", "frame.box_percentiles"),
-    ("frame.box_percentiles=[99,1]", "frame.box_percentiles"), ("ingest.max_side=0", "ingest.max_side"),
-    ("ingest.max_side=-5", "ingest.max_side")])
+
+@pytest.mark.parametrize(
+    "setting, key",
+    [
+        ("train.log_every=0", "train.log_every"),
+        ("train.eval_every=0", "train.eval_every"),
+        ("train.checkpoint_every=0", "train.checkpoint_every"),
+        ("frame.box_percentiles=5", "frame.box_percentiles"),
+        ("frame.box_percentiles=[99,1]", "frame.box_percentiles"),
+        ("ingest.max_side=0", "ingest.max_side"),
+        ("ingest.max_side=-5", "ingest.max_side"),
+    ],
+)
 def test_out_of_range_setting_is_refused_before_any_stage(blender_capture, tmp_path, capsys, setting, key):
     """Zero log / eval / checkpoint intervals (a ZeroDivisionError after the earlier stages ran),
     one box percentile, and a non-positive ingest.max_side (every photo shrunk to 1x1, or a
@@ -91,13 +102,15 @@ def test_out_of_range_setting_is_refused_before_any_stage(blender_capture, tmp_p
 
 # -- image files ------------------------------------------------------------------------------
 
+
 def test_photo_over_the_decompression_limit_is_read_downscaled(tmp_path, capsys, monkeypatch):
     """Photos above PIL's decompression-bomb limit (179 M pixels, twice Image.MAX_IMAGE_PIXELS;
     here the limit is lowered so 160x120 photos are above it) are real photos: a JPEG is decoded
     at a reduced scale and downscaled to ingest.max_side, a PNG is decoded whole, both recorded
     with their original size; before, PIL raised DecompressionBombError out of ingest."""
     from PIL import Image as PILImage
-    monkeypatch.setattr(PILImage, "MAX_IMAGE_PIXELS", 4000)   # 2 x 4000 < 160 x 120 = 19200 pixels
+
+    monkeypatch.setattr(PILImage, "MAX_IMAGE_PIXELS", 4000)  # 2 x 4000 < 160 x 120 = 19200 pixels
     src, out = tmp_path / "big", tmp_path / "out"
     src.mkdir()
     for i in range(3):
@@ -119,6 +132,7 @@ def test_non_jpeg_above_the_decode_ceiling_is_rejected_by_name(tmp_path, capsys,
     from PIL import Image as PILImage
 
     import pipeline.image_files as image_files
+
     monkeypatch.setattr(PILImage, "MAX_IMAGE_PIXELS", 4000)
     monkeypatch.setattr(image_files, "MAX_DECODE_PIXELS", 10000)
     src, out = tmp_path / "big", tmp_path / "out"
@@ -138,10 +152,12 @@ def test_posed_images_over_the_decompression_limit_load(blender_capture, tmp_pat
     """A posed dataset whose images are above PIL's limit (lowered here) reads their headers and
     ingests them."""
     from PIL import Image as PILImage
-    monkeypatch.setattr(PILImage, "MAX_IMAGE_PIXELS", 1000)   # 2 x 1000 < 100 x 75 = 7500 pixels
+
+    monkeypatch.setattr(PILImage, "MAX_IMAGE_PIXELS", 1000)  # 2 x 1000 < 100 x 75 = 7500 pixels
     out = tmp_path / "out"
-    assert main(["run", str(blender_capture), "--out", str(out), "--outputs", "ingest"] + FAST) == 0, \
+    assert main(["run", str(blender_capture), "--out", str(out), "--outputs", "ingest"] + FAST) == 0, (
         capsys.readouterr().err
+    )
 
 
 def test_corrupt_image_in_a_posed_dataset_is_left_out_at_ingest(blender_capture, tmp_path, capsys, helpers):
@@ -174,7 +190,7 @@ def test_sixteen_bit_grey_photos_keep_their_range(tmp_path, capsys):
     ramp = np.linspace(0, 65535, 96, dtype=np.float64)
     for i in range(3):
         rng = np.random.default_rng(i)
-        img = np.tile(ramp, (64, 1)) + rng.integers(0, 2, (64, 96)) * 257   # distinct pixels per photo
+        img = np.tile(ramp, (64, 1)) + rng.integers(0, 2, (64, 96)) * 257  # distinct pixels per photo
         Image.fromarray(np.clip(img, 0, 65535).astype(np.uint16)).save(src / f"g{i}.png")
     assert Image.open(src / "g0.png").mode.startswith("I")
     assert main(["run", str(src), "--out", str(out), "--outputs", "ingest"] + FAST) == 0, capsys.readouterr().err
@@ -186,8 +202,18 @@ def test_sixteen_bit_grey_photos_keep_their_range(tmp_path, capsys):
 
 # -- the cache --------------------------------------------------------------------------------
 
-@pytest.mark.parametrize("manifest", [[], {"files": []}, {"files": {"a": "b"}, "digest": "x"},
-                                      {"files": {"a": {"sha256": "0"}}, "digest": "x"}, {"files": {}}, "text"])
+
+@pytest.mark.parametrize(
+    "manifest",
+    [
+        [],
+        {"files": []},
+        {"files": {"a": "b"}, "digest": "x"},
+        {"files": {"a": {"sha256": "0"}}, "digest": "x"},
+        {"files": {}},
+        "text",
+    ],
+)
 def test_manifest_with_the_wrong_structure_is_an_invalid_entry(tmp_path, manifest):
     """cache.verify reports a manifest of the wrong shape as an invalid entry instead of raising."""
     from pipeline import cache
@@ -216,6 +242,7 @@ def test_rerun_over_a_malformed_manifest_rebuilds_the_stage(blender_capture, tmp
 
 # -- a full disk while the run's own files are written -------------------------------------------
 
+
 @pytest.mark.parametrize("name", ["state.json", "config.yaml"])
 def test_full_disk_writing_the_runs_own_files(blender_capture, tmp_path, helpers, name):
     """A real ENOSPC from the kernel while OUT/state.json or OUT/config.yaml is written: their
@@ -240,20 +267,36 @@ def test_full_disk_writing_the_runs_own_files(blender_capture, tmp_path, helpers
 # -- a torn training log or checkpoint (a full disk or a power cut mid-write) ----------------------
 
 ITERS, CHECKPOINT_EVERY, KILL_AT = 30, 10, 25
-LAST, PREVIOUS = 20, 10   # the checkpoints on disk after the kill: the last one and the one before it
+LAST, PREVIOUS = 20, 10  # the checkpoints on disk after the kill: the last one and the one before it
 
 
 @pytest.fixture
 def killed(blender_capture, tmp_path, helpers):
     """A training run (30 steps, checkpoint every 10) interrupted after step 25 (a KeyboardInterrupt
     raised inside the Trainer): (OUT, argv, the train work folder holding the checkpoints and log)."""
-    import pipeline.stages.train as train_mod
     from test_end_to_end import TINY
 
+    import pipeline.stages.train as train_mod
+
     out = tmp_path / "out"
-    argv = ["run", blender_capture, "--out", out, "--preset", "fast", "--views", "4", "--outputs", "train",
-            "--set", f"train.iters={ITERS}", "--set", f"train.checkpoint_every={CHECKPOINT_EVERY}",
-            "--set", "train.log_every=5"] + TINY
+    argv = [
+        "run",
+        blender_capture,
+        "--out",
+        out,
+        "--preset",
+        "fast",
+        "--views",
+        "4",
+        "--outputs",
+        "train",
+        "--set",
+        f"train.iters={ITERS}",
+        "--set",
+        f"train.checkpoint_every={CHECKPOINT_EVERY}",
+        "--set",
+        "train.log_every=5",
+    ] + TINY
 
     class KilledTrainer(train_mod.Trainer):
         def _loss(self, progress):
@@ -281,7 +324,7 @@ def test_torn_last_log_line_does_not_stop_the_resume(killed, helpers):
     out, argv, work = killed
     log = work / "train_log.jsonl"
     full = log.read_text()
-    log.write_text(full + full.splitlines()[-1][:17])   # a record cut short, no newline
+    log.write_text(full + full.splitlines()[-1][:17])  # a record cut short, no newline
     res = helpers.run_main(argv)
     assert res.code == 0, res.err[-3000:]
     assert "train_log.jsonl: its last line" in res.out and "dropped" in res.out
@@ -294,7 +337,7 @@ def test_torn_checkpoint_falls_back_to_the_previous_one(killed, helpers):
     it (step 10), then finishes; before, training silently started over from step 0."""
     out, argv, work = killed
     ckpt = work / "checkpoint.pt"
-    assert (work / "checkpoint.prev.pt").exists()   # kept when the step-20 checkpoint replaced it
+    assert (work / "checkpoint.prev.pt").exists()  # kept when the step-20 checkpoint replaced it
     data = ckpt.read_bytes()
     ckpt.write_bytes(data[: len(data) // 2])
     res = helpers.run_main(argv)

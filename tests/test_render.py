@@ -1,4 +1,5 @@
 """Evaluation rendering with early ray termination agrees with the training renderer."""
+
 import pytest
 import torch
 
@@ -52,7 +53,7 @@ def test_median_depth_is_where_the_opacity_reaches_one_half(shift):
     cum = torch.cumsum(w, -1)
     reached = cum[:, -1] >= 0.5
     expected = torch.where(reached, t.gather(1, (cum >= 0.5).float().argmax(-1, keepdim=True))[:, 0], 0.0)
-    close = (march.median - expected).abs() <= model.step * 1.01   # a crossing at exactly 1/2 may fall either side
+    close = (march.median - expected).abs() <= model.step * 1.01  # a crossing at exactly 1/2 may fall either side
     assert reached.any() and bool(close.all())
     assert float((march.median - expected).abs().le(1e-4).float().mean()) > 0.95
     assert bool((march.median[~reached & (march.acc < 0.49)] == 0).all())
@@ -69,7 +70,7 @@ def test_distortion_loss_is_the_double_sum_and_lowest_for_a_surface():
     t = torch.sort(torch.rand(6, 9, generator=g) * 4, -1)[0]
     delta = torch.rand(6, 9, generator=g) * 0.1
     pairs = (w[:, :, None] * w[:, None, :] * (t[:, :, None] - t[:, None, :]).abs()).sum((1, 2))
-    torch.testing.assert_close(distortion_loss(w, t, delta), pairs + (w ** 2 * delta).sum(-1) / 3)
+    torch.testing.assert_close(distortion_loss(w, t, delta), pairs + (w**2 * delta).sum(-1) / 3)
 
     t = (torch.arange(100) * 0.02 + 0.01)[None]
     delta = torch.full_like(t, 0.02)
@@ -82,7 +83,9 @@ def test_distortion_loss_is_the_double_sum_and_lowest_for_a_surface():
 
     model = _model(0.0)
     o = torch.tensor([[0.0, 0.0, 3.0]] * 4)
-    d = torch.nn.functional.normalize(torch.tensor([[0.1, 0.0, -1.0], [0.0, 0.1, -1.0], [0.0, 0.0, -1.0], [-0.1, 0.0, -1.0]]), dim=-1)
+    d = torch.nn.functional.normalize(
+        torch.tensor([[0.1, 0.0, -1.0], [0.0, 0.1, -1.0], [0.0, 0.0, -1.0], [-0.1, 0.0, -1.0]]), dim=-1
+    )
     sampler = Sampler(model.step, occupancy=model.occupancy)
     assert render_rays(model.field, model.background, Rays.make(o, d), sampler).distortion is None
     out = render_rays(model.field, model.background, Rays.make(o, d), sampler, distortion=True)

@@ -1,5 +1,6 @@
 """Pin the RTRF method of method.md: the channel-wise curriculum's worked numbers, the factorised
 (VM / HexPlane) encoding, the field's architecture, its parameter count and its initialisation."""
+
 from __future__ import annotations
 
 import math
@@ -8,10 +9,10 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from rtrf.curriculum import ChannelCurriculum
-from rtrf.encoding import HEXPLANE_COMPONENTS, VM_COMPONENTS, FactorisedGrid
 import rtrf.fields.color
 import rtrf.fields.layers
+from rtrf.curriculum import ChannelCurriculum
+from rtrf.encoding import HEXPLANE_COMPONENTS, VM_COMPONENTS, FactorisedGrid
 from rtrf.fields import FieldConfig, make_field
 from rtrf.fields.layers import linear_over_blocks
 from rtrf.fields.rtrf import RTRFField
@@ -48,7 +49,7 @@ def test_curriculum_channel_k_fully_on_first_at_3000_plus_250_k_plus_1():
 def test_curriculum_worked_numbers_at_p_0_2_and_0_5():
     w = LEGO.weights(0.2)
     assert int((w[:48] == 1).sum()) == 12
-    assert bool((w[12:48] == 0).all())          # alpha = 12 exactly: channel 12 has not started
+    assert bool((w[12:48] == 0).all())  # alpha = 12 exactly: channel 12 has not started
     assert LEGO.active_channels(0.2) == 12
     w = LEGO.weights(0.5)
     assert bool((w == 1).all()) and w.numel() == 3 * 48
@@ -64,14 +65,14 @@ def test_curriculum_matches_float64_formula():
 
 
 def test_curriculum_identity_cases():
-    assert LEGO.weights(None) is None                      # evaluation
+    assert LEGO.weights(None) is None  # evaluation
     assert ChannelCurriculum(0.3, 0.3, 48).weights(0.3) is None  # start == end: curriculum off
     assert ChannelCurriculum(0.0, 0.0, 48).weights(0.7) is None
     assert LEGO.weights(-0.01) is None
     assert LEGO.weights(1.0) is None
     assert LEGO.weights(1.5) is None
     assert LEGO.active_channels(None) == 48
-    assert LEGO.weights(0.0) is not None                    # inside [0, 1): not the identity
+    assert LEGO.weights(0.0) is not None  # inside [0, 1): not the identity
 
 
 def test_curriculum_weights_repeat_per_component():
@@ -111,8 +112,7 @@ def _bilinear(plane: torch.Tensor, xa: torch.Tensor, xb: torch.Tensor) -> torch.
     tu, tv = (u - i0)[:, None], (v - j0)[:, None]
     i1, j1 = (i0 + 1).clamp(max=w - 1), (j0 + 1).clamp(max=h - 1)
     g = lambda j, i: p[:, j, i].t()  # noqa: E731
-    return ((1 - tu) * (1 - tv) * g(j0, i0) + tu * (1 - tv) * g(j0, i1)
-            + (1 - tu) * tv * g(j1, i0) + tu * tv * g(j1, i1))
+    return (1 - tu) * (1 - tv) * g(j0, i0) + tu * (1 - tv) * g(j0, i1) + (1 - tu) * tv * g(j1, i0) + tu * tv * g(j1, i1)
 
 
 def _manual_factor(factor: torch.Tensor, coords: torch.Tensor, axes) -> torch.Tensor:
@@ -141,8 +141,14 @@ def test_grid_output_shapes_concat_and_sum():
     c = cat(x)
     assert torch.allclose(summed(x), c[:, :5] + c[:, 5:10] + c[:, 10:], atol=1e-6)
     # storage: plane over (a, b) is (1, C, res_b, res_a), line over (c,) is (1, C, res_c, 1)
-    assert [tuple(f.shape) for f in cat.factors] == [(1, 5, 7, 6), (1, 5, 8, 1), (1, 5, 8, 6),
-                                                     (1, 5, 7, 1), (1, 5, 8, 7), (1, 5, 6, 1)]
+    assert [tuple(f.shape) for f in cat.factors] == [
+        (1, 5, 7, 6),
+        (1, 5, 8, 1),
+        (1, 5, 8, 6),
+        (1, 5, 7, 1),
+        (1, 5, 8, 7),
+        (1, 5, 6, 1),
+    ]
     with pytest.raises(ValueError):
         FactorisedGrid(VM_COMPONENTS, 5, [6, 7, 8], combine="mean")
 
@@ -150,8 +156,7 @@ def test_grid_output_shapes_concat_and_sum():
 def test_grid_vm_component_is_plane_times_line_manual_bilinear():
     torch.manual_seed(1)
     grid = FactorisedGrid(VM_COMPONENTS, 3, [4, 5, 6])
-    x = torch.tensor([[0.1, -0.3, 0.77], [-0.99, 0.5, -0.2], [0.0, 0.0, 0.0], [1.0, -1.0, 0.33],
-                      [0.61, 0.92, -0.48]])
+    x = torch.tensor([[0.1, -0.3, 0.77], [-0.99, 0.5, -0.2], [0.0, 0.0, 0.0], [1.0, -1.0, 0.33], [0.61, 0.92, -0.48]])
     got = grid(x).double()
     assert torch.allclose(got, _manual_features(grid, x.double()), atol=1e-6)
 
@@ -162,12 +167,12 @@ def test_grid_vm_reproduces_bilinear_times_linear_functions():
     res = [3, 4, 5]
     grid = FactorisedGrid(VM_COMPONENTS, 2, res).double()
     g = lambda a, b, c: (1 + c) + 0.5 * a - 0.3 * b + 0.2 * a * b  # noqa: E731  (c = channel)
-    h = lambda x, c: 0.4 + (c + 1) * x                              # noqa: E731
+    h = lambda x, c: 0.4 + (c + 1) * x  # noqa: E731
     with torch.no_grad():
         for i, ((a, b), (lc,)) in enumerate(VM_COMPONENTS):
             va, vb, vc = _vertices(res[a]), _vertices(res[b]), _vertices(res[lc])
             for c in range(2):
-                grid.factors[2 * i][0, c] = g(va[None, :], vb[:, None], c)   # (H = res_b, W = res_a)
+                grid.factors[2 * i][0, c] = g(va[None, :], vb[:, None], c)  # (H = res_b, W = res_a)
                 grid.factors[2 * i + 1][0, c, :, 0] = h(vc, c)
     torch.manual_seed(2)
     x = torch.rand(50, 3, dtype=torch.float64) * 2 - 1
@@ -353,8 +358,7 @@ def test_row_blocks_change_nothing_but_speed(monkeypatch, kind):
     equal one call over all 50."""
     torch.manual_seed(0)
     extra = {"curriculum_start": 0.0, "curriculum_end": 0.0} if kind == "tensorf-vm" else {}
-    field = make_field(FieldConfig(channels=4, mlp_width=16, color_width=16, kind=kind, **extra),
-                                  AABB, [8, 8, 8])
+    field = make_field(FieldConfig(channels=4, mlp_width=16, color_width=16, kind=kind, **extra), AABB, [8, 8, 8])
     xyz, d = torch.rand(50, 3) * 2 - 1, F.normalize(torch.randn(50, 3), dim=-1)
 
     def run():
@@ -365,12 +369,15 @@ def test_row_blocks_change_nothing_but_speed(monkeypatch, kind):
         return [sigma, feats, rgb] + [p.grad.clone() for p in field.parameters() if p.grad is not None]
 
     whole = run()
-    rows, inner = [], rtrf.fields.color.linear_over_blocks   # the colour head's layer, in both kinds
-    monkeypatch.setattr(rtrf.fields.color, "linear_over_blocks",
-                        lambda layer, bl: rows.append(next(x for x, _ in bl if x is not None).shape[0]) or inner(layer, bl))
+    rows, inner = [], rtrf.fields.color.linear_over_blocks  # the colour head's layer, in both kinds
+    monkeypatch.setattr(
+        rtrf.fields.color,
+        "linear_over_blocks",
+        lambda layer, bl: rows.append(next(x for x, _ in bl if x is not None).shape[0]) or inner(layer, bl),
+    )
     monkeypatch.setattr(rtrf.fields.layers, "CPU_ROW_BLOCK", 7)
     blocks = run()
-    assert max(rows) == 7 and 1 in rows           # the colour head saw blocks: 7 x 7 points and 1
+    assert max(rows) == 7 and 1 in rows  # the colour head saw blocks: 7 x 7 points and 1
     assert len(whole) == len(blocks) > 3
     assert all(torch.allclose(a, b, atol=1e-5) for a, b in zip(whole, blocks))
 
@@ -388,7 +395,7 @@ def test_row_blocks_change_nothing_but_speed(monkeypatch, kind):
 # encoding of its 43 feature inputs (SH 16 + 27): 2 * 2 * 43 = 172 more inputs to C1 (230 instead of
 # 58). method.md's colour-head formula leaves that encoding out; the grid part is identical, which
 # the 199^3 figure confirms: 6,005,407 - 44,032 = 5,961,375 is ours at 199^3.
-LEGO_PARAMS_48 = 612_895   # the reference's own count at 48^3 (method.md)
+LEGO_PARAMS_48 = 612_895  # the reference's own count at 48^3 (method.md)
 
 
 def _n_params(module) -> int:
@@ -448,7 +455,7 @@ def test_field_init_xavier_uniform_relu_gain_zero_biases_and_plane_std():
         bound = gain * math.sqrt(6.0 / (fan_in + fan_out))
         w = layer.weight.detach()
         assert w.abs().max().item() <= bound + 1e-6
-        assert w.abs().max().item() > 0.95 * bound                  # fills the whole interval
+        assert w.abs().max().item() > 0.95 * bound  # fills the whole interval
         assert w.std().item() == pytest.approx(bound / math.sqrt(3), rel=0.1)
         assert abs(w.mean().item()) < 0.05 * bound
     planes = torch.cat([f.detach().flatten() for f in field.grid.factors])
@@ -460,8 +467,17 @@ def test_field_init_xavier_uniform_relu_gain_zero_biases_and_plane_std():
 # the tensorf-vm baseline and the presets built from the same modules
 # ---------------------------------------------------------------------------------------------
 def _tensorf(**kw):
-    cfg = FieldConfig(**{"kind": "tensorf-vm", "channels": 6, "density_channels": 4, "color_width": 16,
-                         "curriculum_start": 0.0, "curriculum_end": 0.0, **kw})
+    cfg = FieldConfig(
+        **{
+            "kind": "tensorf-vm",
+            "channels": 6,
+            "density_channels": 4,
+            "color_width": 16,
+            "curriculum_start": 0.0,
+            "curriculum_end": 0.0,
+            **kw,
+        }
+    )
     torch.manual_seed(0)
     return make_field(cfg, AABB, [5, 6, 7])
 
@@ -479,7 +495,7 @@ def test_tensorf_density_is_the_summed_density_planes_through_the_shifted_softpl
     for i, comp in enumerate(dens.components):
         a = dens._sample(dens.factors[2 * i].double(), xn.double(), comp[0])
         b = dens._sample(dens.factors[2 * i + 1].double(), xn.double(), comp[1])
-        total += (a * b).sum(0)   # _sample gives (C, N)
+        total += (a * b).sum(0)  # _sample gives (C, N)
     ref = F.softplus(total - 10.0) * 25.0
     assert torch.allclose(sigma.double(), ref, rtol=1e-5, atol=1e-9)
     assert feats.shape == (64, 27) and field.basis.bias is None

@@ -1,5 +1,6 @@
 """The run API (pipeline/runs.py), the stage registry and the typed stage configuration: options
 declared once and read back exactly, one seed, one set of pose defaults, and the handoff files."""
+
 from __future__ import annotations
 
 import argparse
@@ -24,9 +25,17 @@ def _options(argv: list[str], **kinds) -> RunOptions:
 def test_run_options_round_trip_through_the_command_line():
     """to_argv gives arguments that from_args reads back to the same options (bench starts each
     preset's run from them), and the overrides are the keys the options name."""
-    opts = RunOptions(views=7, view_strategy="even", view_indices=[3, 1, 2], preset="fast",
-                      sets=["train.iters=30", "video.paths=turntable,flythrough"], seed=4, time_budget=1.5,
-                      outputs=["evaluate", "mesh"], force=["train"])
+    opts = RunOptions(
+        views=7,
+        view_strategy="even",
+        view_indices=[3, 1, 2],
+        preset="fast",
+        sets=["train.iters=30", "video.paths=turntable,flythrough"],
+        seed=4,
+        time_budget=1.5,
+        outputs=["evaluate", "mesh"],
+        force=["train"],
+    )
     assert _options(opts.to_argv()) == opts
     assert _options([]) == RunOptions()
     keys = dict(opts.overrides())
@@ -107,23 +116,45 @@ def test_handoffs_write_what_the_stages_always_wrote(tmp_path):
     """Field order, the keys left out where None, and the numpy scalars of the writers."""
     import numpy as np
 
-    from pipeline.handoffs import Ingest, MeshSummary, Views, VideoSummary
+    from pipeline.handoffs import Ingest, MeshSummary, VideoSummary, Views
 
     photos = Ingest("photos", [{"name": "a"}], [], 1600, skipped_non_images=["x.txt"])
     assert list(json.loads(photos.save(tmp_path).read_text())) == [
-        "kind", "images", "rejected", "skipped_non_images", "max_side"]
+        "kind",
+        "images",
+        "rejected",
+        "skipped_non_images",
+        "max_side",
+    ]
     posed = Ingest("posed", [], [], 800, format="blender", skipped_entries=[])
     assert list(posed.to_json()) == ["kind", "format", "images", "rejected", "skipped_entries", "max_side"]
     assert Ingest.load(photos.save(tmp_path)) == photos
     views = Views(["a"], ["b"], [0], [1], "spread", "every posed view not chosen for training")
     assert views.save(tmp_path).read_text() == json.dumps(
-        {"train": ["a"], "heldout": ["b"], "train_index": [0], "heldout_index": [1], "strategy": "spread",
-         "heldout_source": "every posed view not chosen for training", "notes": []}, indent=1)
+        {
+            "train": ["a"],
+            "heldout": ["b"],
+            "train_index": [0],
+            "heldout_index": [1],
+            "strategy": "spread",
+            "heldout_source": "every posed view not chosen for training",
+            "notes": [],
+        },
+        indent=1,
+    )
     stats = {"vertices": 3, "volume": 0.0, "bounds": [], "level": np.float32(0.5)}
     mesh = MeshSummary(stats, "capture", {"from_photos": 1}, None, None, 2.0, [[0.0] * 3] * 2)
     text = mesh.save(tmp_path).read_text()
-    assert list(json.loads(text)) == ["vertices", "volume", "bounds", "level", "frame", "colors", "refined",
-                                      "heldout_check"]
+    assert list(json.loads(text)) == [
+        "vertices",
+        "volume",
+        "bounds",
+        "level",
+        "frame",
+        "colors",
+        "refined",
+        "heldout_check",
+    ]
     assert MeshSummary.load(tmp_path).save(tmp_path / "again.json").read_text() == text
     assert MeshSummary.load(tmp_path).vertices == 3
     assert list(VideoSummary(paths={}).to_json()) == ["paths", "videos"]

@@ -1,4 +1,5 @@
 """Tests for pipeline.sfm on real photos (skipped where ../shared/data is absent) and bad input."""
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -17,7 +18,8 @@ SFM_OPTIONS = PosesConfig(max_image_size=1600, matcher="exhaustive")
 ET = DATA / "bundler_kermit_et" / "ET"
 needs_data = pytest.mark.skipif(
     not (KERMIT.is_dir() and ET.is_dir()),
-    reason=f"shared test photos not found at {DATA} (a fresh clone has no ../shared/data)")
+    reason=f"shared test photos not found at {DATA} (a fresh clone has no ../shared/data)",
+)
 
 
 def _link(folder: Path, sources: list[Path]) -> list[str]:
@@ -61,7 +63,7 @@ def test_kermit_cameras_and_outputs(kermit):
     assert np.abs(np.swapaxes(rot, 1, 2) @ rot - np.eye(3)).max() < 1e-9
     assert np.allclose(np.linalg.det(rot), 1.0)
     assert np.allclose(cams.c2w[:, 3], [0, 0, 0, 1])
-    for k, name in enumerate(result.names):   # undistorted images exist with the cameras' sizes
+    for k, name in enumerate(result.names):  # undistorted images exist with the cameras' sizes
         with Image.open(undistorted / name) as im:
             assert im.size == (cams.width[k], cams.height[k])
     assert np.all(np.abs(cams.width - 640) <= 40) and np.all(np.abs(cams.height - 480) <= 40)
@@ -80,8 +82,7 @@ def test_fewer_than_three_photos(tmp_path):
 
 def test_missing_photo_and_bad_options(tmp_path):
     with pytest.raises(PipelineError, match="not found"):
-        run_sfm(tmp_path, ["a.jpg", "b.jpg", "c.jpg"], tmp_path / "w", tmp_path / "u", SFM_OPTIONS,
-                log=lambda s: None)
+        run_sfm(tmp_path, ["a.jpg", "b.jpg", "c.jpg"], tmp_path / "w", tmp_path / "u", SFM_OPTIONS, log=lambda s: None)
     with pytest.raises(PipelineError, match="matcher"):
         PosesConfig(matcher="vocab_tree")
 
@@ -107,9 +108,16 @@ def test_two_unrelated_scenes_raise(tmp_path):
     folder = tmp_path / "photos"
     names = _link(folder, sorted(KERMIT.glob("*.jpg"))[:3] + sorted(ET.glob("*.jpg"))[:3])
     with pytest.raises(PipelineError) as info:
-        run_sfm(folder, names, tmp_path / "w", tmp_path / "u", PosesConfig(max_image_size=320, matcher="exhaustive"), log=lambda s: None)
+        run_sfm(
+            folder,
+            names,
+            tmp_path / "w",
+            tmp_path / "u",
+            PosesConfig(max_image_size=320, matcher="exhaustive"),
+            log=lambda s: None,
+        )
     message = info.value.message
     assert "3 of 6" in message
-    assert all(n in message for n in names)   # one group registered, the other did not connect
+    assert all(n in message for n in names)  # one group registered, the other did not connect
     assert "did not connect" in message.lower()
     assert info.value.hint

@@ -1,6 +1,7 @@
 """pipeline.sfm.relocalise on a synthetic reconstruction: a doubted camera is re-localised against
 the confirmed cameras' points (whether the attempt had placed it wrongly or rightly), and one whose
 matches fit no pose is left out with the reason."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -43,7 +44,7 @@ def _scene(tmp_path, attempt_pose_error_deg: float, scramble_doubted: bool):
     `scramble_doubted`, its keypoints are random (its matches then fit no pose)."""
     rng = np.random.default_rng(0)
     cams = orbit_cameras(N_VIEWS, W, H)
-    target = cams.c2w[0, :3, 3] + cams.c2w[0, :3, 2] * DISTANCE   # the look-at point
+    target = cams.c2w[0, :3, 3] + cams.c2w[0, :3, 2] * DISTANCE  # the look-at point
     xyz = target + rng.uniform(-HALF_SIZE, HALF_SIZE, (N_POINTS, 3))
     f = float(cams.fx[0])
     assert f == 384 and np.allclose(np.linalg.norm(cams.c2w[:, :3, 3] - target, axis=1), DISTANCE)
@@ -65,20 +66,24 @@ def _scene(tmp_path, attempt_pose_error_deg: float, scramble_doubted: bool):
     for k in range(N_POINTS):
         rec.add_point3D(xyz[k], pycolmap.Track([pycolmap.TrackElement(i + 1, k) for i in range(N_VIEWS)]))
     tmp_path.mkdir(parents=True, exist_ok=True)
-    db_path = tmp_path / "sparse.db"   # the sparse feature set's database, as `ladder._Run` names it
+    db_path = tmp_path / "sparse.db"  # the sparse feature set's database, as `ladder._Run` names it
     db = pycolmap.Database.open(str(db_path))
     matches = np.stack([np.arange(N_POINTS)] * 2, axis=1).astype(np.uint32)
     for a in range(N_VIEWS):
         for b in range(a + 1, N_VIEWS):
-            db.write_two_view_geometry(a + 1, b + 1, pycolmap.TwoViewGeometry(
-                config=pycolmap.TwoViewGeometryConfiguration.CALIBRATED, inlier_matches=matches))
+            db.write_two_view_geometry(
+                a + 1,
+                b + 1,
+                pycolmap.TwoViewGeometry(
+                    config=pycolmap.TwoViewGeometryConfiguration.CALIBRATED, inlier_matches=matches
+                ),
+            )
     db.close()
     return rec, db_path, cams.c2w
 
 
 def _error_deg(rec, image_id: int, c2w: np.ndarray) -> float:
-    return float(rotation_angle_deg(rec.image(image_id).cam_from_world().rotation.matrix(),
-                                    np.linalg.inv(c2w)[:3, :3]))
+    return float(rotation_angle_deg(rec.image(image_id).cam_from_world().rotation.matrix(), np.linalg.inv(c2w)[:3, :3]))
 
 
 @pytest.mark.parametrize("attempt_pose_error_deg", [15.0, 0.0])
@@ -91,7 +96,7 @@ def test_a_doubted_camera_is_relocalised_onto_the_confirmed_points(tmp_path, att
     assert list(done.kept) == [f"view_{DOUBTED:03d}.jpg"] and done.left_out == {}
     assert rec.num_reg_images() == N_VIEWS
     assert _error_deg(rec, DOUBTED + 1, c2w[DOUBTED]) < TOLERANCE_DEG
-    for i in range(N_VIEWS):   # the confirmed cameras are held where the attempt placed them
+    for i in range(N_VIEWS):  # the confirmed cameras are held where the attempt placed them
         assert _error_deg(rec, i + 1, c2w[i]) < 1e-6 or i == DOUBTED
     assert rec.image(DOUBTED + 1).num_points3D > MIN_INLIER_RATIO * N_POINTS
 
@@ -109,9 +114,16 @@ def _run_holding(rec, db_path, needed: int, lines: list[str]):
     """A `ladder._Run` whose ladder kept attempt "sparse" with the model `rec` (from `db_path`)."""
     from pipeline.sfm.ladder import _Run
     from pipeline.sfm.options import PosesConfig
+
     run = object.__new__(_Run)
-    run.pycolmap, run.work_dir, run.options, run.log, run.labels, run.seed = \
-        pycolmap, db_path.parent, PosesConfig(matcher="exhaustive"), lines.append, {}, 0
+    run.pycolmap, run.work_dir, run.options, run.log, run.labels, run.seed = (
+        pycolmap,
+        db_path.parent,
+        PosesConfig(matcher="exhaustive"),
+        lines.append,
+        {},
+        0,
+    )
     run.names = [rec.image(i).name for i in sorted(rec.reg_image_ids())]
     run.order = {n: k for k, n in enumerate(run.names)}
     run.needed, run.timings, run.warnings = needed, {}, []
@@ -124,6 +136,7 @@ def test_the_ladder_names_a_camera_it_leaves_out_and_fails_when_too_few_remain(t
     cameras: a camera that cannot be re-localised is named in the log and the warnings and
     recorded in the attempt; when that leaves fewer than needed, structure from motion fails."""
     from pipeline.errors import PipelineError
+
     rec, db_path, _ = _scene(tmp_path, 15.0, scramble_doubted=True)
     lines: list[str] = []
     run = _run_holding(rec, db_path, N_VIEWS - 1, lines)

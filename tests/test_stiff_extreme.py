@@ -5,6 +5,7 @@ Every test name contains "stiff" or "extreme", so `pytest -k "stiff or extreme"`
 Where it makes sense a case is compared against a float64 reference computed in the test; each
 test states the property it checks in its docstring.
 """
+
 from __future__ import annotations
 
 import itertools
@@ -16,8 +17,8 @@ import torch
 import torch.nn.functional as F
 
 import rtrf.render as render_mod
-from rtrf.encoding import VM_COMPONENTS, FactorisedGrid
 from rtrf.background import ConstantBackground
+from rtrf.encoding import VM_COMPONENTS, FactorisedGrid
 from rtrf.fields import FieldConfig
 from rtrf.fields.rtrf import RTRFField
 from rtrf.model import SceneModel
@@ -131,7 +132,9 @@ def test_extreme_render_rays_that_miss_the_box():
     assert out.n_samples == 0
     _assert_background_only(out, torch.ones(3))
     black = _scene(background="black")
-    _assert_background_only(render_rays(black.field, black.background, Rays.make(o, d), Sampler(black.step)), torch.zeros(3))
+    _assert_background_only(
+        render_rays(black.field, black.background, Rays.make(o, d), Sampler(black.step)), torch.zeros(3)
+    )
 
 
 def test_extreme_render_rays_with_zero_samples():
@@ -162,8 +165,9 @@ def test_extreme_render_all_samples_culled_by_empty_occupancy():
     m = _scene()
     m.occupancy.occupied.zero_()
     o = torch.tensor([[0.0, 0.0, 3.0]]).repeat(16, 1)
-    d = F.normalize(torch.randn(16, 3, generator=torch.Generator().manual_seed(0)) * 0.1
-                    + torch.tensor([0.0, 0.0, -1.0]), dim=-1)
+    d = F.normalize(
+        torch.randn(16, 3, generator=torch.Generator().manual_seed(0)) * 0.1 + torch.tensor([0.0, 0.0, -1.0]), dim=-1
+    )
     assert bool(ray_aabb(o, d, BOX)[2].all())
     s = Sampler(m.step, occupancy=m.occupancy).sample(Rays.make(o, d), BOX)
     assert s.ray.numel() == 0 and s.xyz.shape == (0, 3)
@@ -178,8 +182,19 @@ def test_extreme_all_culled_batch_does_not_crash_coord_mlp_training():
     m = _scene(use_planes=False)
     m.occupancy.occupied.zero_()
     bank = _constant_bank()
-    trainer = Trainer(m, TrainConfig(iters=3, batch_rays=32, occupancy_at=[], upsample_at=[], log_every=1,
-                                     eval_every=10 ** 9, checkpoint_every=10 ** 9), bank)
+    trainer = Trainer(
+        m,
+        TrainConfig(
+            iters=3,
+            batch_rays=32,
+            occupancy_at=[],
+            upsample_at=[],
+            log_every=1,
+            eval_every=10**9,
+            checkpoint_every=10**9,
+        ),
+        bank,
+    )
     trainer.train()
     assert trainer.step == 3
 
@@ -298,8 +313,12 @@ def test_stiff_ray_aabb_degenerate_rays_vs_analytic(near):
     (t_near, t_far) as the float64 analytic slab test; a miss returns t_far == t_near."""
     _check_aabb(RAYS, near)
     names = list(RAYS)
-    t_near, t_far, hit = ray_aabb(torch.tensor([RAYS[n][0] for n in names]),
-                                  F.normalize(torch.tensor([RAYS[n][1] for n in names]), dim=-1), BOX, near)
+    t_near, t_far, hit = ray_aabb(
+        torch.tensor([RAYS[n][0] for n in names]),
+        F.normalize(torch.tensor([RAYS[n][1] for n in names]), dim=-1),
+        BOX,
+        near,
+    )
     i = names.index("along_the_min_edge")
     assert bool(hit[i]) and (t_near[i].item(), t_far[i].item()) == pytest.approx((2.0, 4.0))
     assert t_near[names.index("starts_inside")].item() == near
@@ -347,13 +366,15 @@ BF16_RGB_ATOL, BF16_ACC_ATOL, BF16_RGB_MEAN, BF16_DEPTH_ATOL = 0.02, 0.03, 5e-3,
 
 def _autocast_fixture(device="cpu"):
     torch.manual_seed(0)
-    m = SceneModel(FieldConfig(channels=8, mlp_width=64, color_width=64), BOX, [16, 16, 16], "white",
-                   [8, 8, 8], 0.5, 128).to(device)
+    m = SceneModel(
+        FieldConfig(channels=8, mlp_width=64, color_width=64), BOX, [16, 16, 16], "white", [8, 8, 8], 0.5, 128
+    ).to(device)
     with torch.no_grad():
         m.field.l4.bias[0] = 10.0  # softplus(o0 - 10) ~ softplus(0): a moderately opaque field
     o = torch.tensor([[0.0, 0.0, 3.0]]).repeat(256, 1)
-    d = F.normalize(torch.randn(256, 3, generator=torch.Generator().manual_seed(1)) * 0.2
-                    + torch.tensor([0.0, 0.0, -1.0]), dim=-1)
+    d = F.normalize(
+        torch.randn(256, 3, generator=torch.Generator().manual_seed(1)) * 0.2 + torch.tensor([0.0, 0.0, -1.0]), dim=-1
+    )
     return m, o.to(device), d.to(device)
 
 
@@ -422,7 +443,9 @@ def test_stiff_autocast_bf16_training_matches_float32():
         model.zero_grad(set_to_none=True)
         tr.train()
         with torch.no_grad():
-            final[precision] = float(torch.mean((model.render(Rays.make(tr.rays.origins, tr.rays.dirs)).rgb - tr.rays.rgb) ** 2))
+            final[precision] = float(
+                torch.mean((model.render(Rays.make(tr.rays.origins, tr.rays.dirs)).rgb - tr.rays.rgb) ** 2)
+            )
     assert losses["bf16"] == pytest.approx(losses["float32"], rel=0.02)
     assert final["bf16"] < final["float32"] + 0.01 and math.isfinite(final["bf16"])
 
@@ -438,8 +461,15 @@ def _constant_bank(n=300, rgb=(0.8, 0.3, 0.1)) -> RayBank:
 
 
 def _tiny_cfg(**kw) -> TrainConfig:
-    base = dict(iters=30, batch_rays=64, voxels_init=8 ** 3, voxels_final=10 ** 3, log_every=1,
-                eval_every=10 ** 9, checkpoint_every=10 ** 9)
+    base = dict(
+        iters=30,
+        batch_rays=64,
+        voxels_init=8**3,
+        voxels_final=10**3,
+        log_every=1,
+        eval_every=10**9,
+        checkpoint_every=10**9,
+    )
     base.update(kw)
     return TrainConfig(**base)
 
@@ -459,7 +489,7 @@ def test_extreme_learning_rate_100x_too_high_finishes_finite():
     assert _all_finite(m)
     skips = [r for r in logs if "non-finite" in r.get("event", "")]
     assert len(skips) == trainer.skipped
-    assert trainer.lr_mult == 0.5 ** trainer.skipped
+    assert trainer.lr_mult == 0.5**trainer.skipped
     for r in logs:
         if "loss" in r and r["loss"] is not None:
             assert math.isfinite(r["loss"])
@@ -521,7 +551,7 @@ def test_extreme_injected_nan_skips_restores_and_halves_lr(kind):
 def test_extreme_nan_at_an_upsample_step_keeps_the_scheduled_resolution():
     """A non-finite step right when the grid is upsampled must not leave the run at the old resolution."""
     m = _scene()
-    cfg = _tiny_cfg(iters=20, log_every=10, occupancy_at=[], upsample_at=[0.5], voxels_final=12 ** 3)
+    cfg = _tiny_cfg(iters=20, log_every=10, occupancy_at=[], upsample_at=[0.5], voxels_final=12**3)
     trainer = Trainer(m, cfg, _constant_bank())
     orig = trainer._loss
 
@@ -542,8 +572,17 @@ def test_extreme_occupancy_query_outside_box_is_empty():
     """Points outside the box (just beyond a face, far away, +-1e30) are never occupied, even with
     every cell occupied; points on the boundary are inside."""
     occ = OccupancyGrid(BOX, [4, 5, 6])
-    pts = torch.tensor([[1.0001, 0.0, 0.0], [-1.0001, 0.0, 0.0], [0.0, 1.5, 0.0], [0.0, 0.0, -7.0],
-                        [1e30, 1e30, 1e30], [-1e30, 0.0, 0.0], [2.0, 2.0, 2.0]])
+    pts = torch.tensor(
+        [
+            [1.0001, 0.0, 0.0],
+            [-1.0001, 0.0, 0.0],
+            [0.0, 1.5, 0.0],
+            [0.0, 0.0, -7.0],
+            [1e30, 1e30, 1e30],
+            [-1e30, 0.0, 0.0],
+            [2.0, 2.0, 2.0],
+        ]
+    )
     assert not bool(occ.query(pts).any())
     edge = torch.tensor([[1.0, 1.0, 1.0], [-1.0, -1.0, -1.0], [0.0, 0.0, 0.0], [1.0, -1.0, 0.3]])
     assert bool(occ.query(edge).all())

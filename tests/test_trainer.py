@@ -1,4 +1,5 @@
 """The training loop: exact resume, time budgets, checkpoint robustness, the model file and the log."""
+
 from __future__ import annotations
 
 import math
@@ -21,9 +22,11 @@ BOX = torch.tensor([[-1.0, -1.0, -1.0], [1.0, 1.0, 1.0]])
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
-
 def _cameras(n=2, size=16) -> Cameras:
-    c2w = [look_at((3 * np.cos(a), 3 * np.sin(a), 1.0), (0.0, 0.0, 0.0), (0.0, 0.0, 1.0)) for a in np.linspace(0, np.pi / 2, n)]
+    c2w = [
+        look_at((3 * np.cos(a), 3 * np.sin(a), 1.0), (0.0, 0.0, 0.0), (0.0, 0.0, 1.0))
+        for a in np.linspace(0, np.pi / 2, n)
+    ]
     return Cameras(np.stack(c2w), size * 1.2, size * 1.2, size / 2, size / 2, size, size)
 
 
@@ -48,8 +51,17 @@ def _model(seed=0, **kw) -> SceneModel:
 def _cfg(**kw) -> TrainConfig:
     """Tiny run (8^3 -> 12^3 grid) with the default schedule points unless a test sets its own; the
     steps alone set the schedule (no time budget) unless a test sets one."""
-    base = dict(iters=40, time_budget_s=0.0, batch_rays=64, voxels_init=8 ** 3, voxels_final=12 ** 3, log_every=1,
-                eval_every=10 ** 9, checkpoint_every=20, seed=3)
+    base = dict(
+        iters=40,
+        time_budget_s=0.0,
+        batch_rays=64,
+        voxels_init=8**3,
+        voxels_final=12**3,
+        log_every=1,
+        eval_every=10**9,
+        checkpoint_every=20,
+        seed=3,
+    )
     base.update(kw)
     return TrainConfig(**base)
 
@@ -112,14 +124,14 @@ def test_the_limit_reached_first_ends_training(bank):
     tr = Trainer(_model(), _cfg(iters=15, time_budget_s=1e6), bank)
     tr.train()
     assert tr.step == 15 and tr.progress() == 1.0 and tr.stopped_by() == "steps"
-    tr = Trainer(_model(), _cfg(iters=10 ** 9, time_budget_s=0.5, checkpoint_every=10 ** 9), bank)
+    tr = Trainer(_model(), _cfg(iters=10**9, time_budget_s=0.5, checkpoint_every=10**9), bank)
     tr.train()
-    assert tr.elapsed >= 0.5 and tr.step < 10 ** 9 and tr.stopped_by() == "time budget"
+    assert tr.elapsed >= 0.5 and tr.step < 10**9 and tr.stopped_by() == "time budget"
     tr = Trainer(_model(), _cfg(iters=100, time_budget_s=10.0), bank)
     tr.step, tr.elapsed = 10, 5.0
-    assert tr.progress() == pytest.approx(0.5)      # the clock is further along
+    assert tr.progress() == pytest.approx(0.5)  # the clock is further along
     tr.elapsed = 0.5
-    assert tr.progress() == pytest.approx(0.1)      # the steps are
+    assert tr.progress() == pytest.approx(0.1)  # the steps are
 
 
 def test_time_budget_finishes_on_time_with_events_in_order(bank):
@@ -129,8 +141,14 @@ def test_time_budget_finishes_on_time_with_events_in_order(bank):
     # warm the process up (first-call costs of the kernels) so the budget is spent on training
     Trainer(_model(), _cfg(iters=2, occupancy_at=[], upsample_at=[]), bank).train()
     logs = []
-    cfg = _cfg(time_budget_s=2.0, iters=10 ** 9, checkpoint_every=10 ** 9, log_every=1,
-               occupancy_at=[0.067, 0.133], upsample_at=[0.12, 0.17, 0.23, 0.3, 0.37, 0.43, 0.5])
+    cfg = _cfg(
+        time_budget_s=2.0,
+        iters=10**9,
+        checkpoint_every=10**9,
+        log_every=1,
+        occupancy_at=[0.067, 0.133],
+        upsample_at=[0.12, 0.17, 0.23, 0.3, 0.37, 0.43, 0.5],
+    )
     tr = Trainer(_model(), cfg, bank, log_fn=logs.append)
     t0 = time.perf_counter()
     tr.train()
@@ -139,13 +157,14 @@ def test_time_budget_finishes_on_time_with_events_in_order(bank):
     steps = [r for r in logs if "loss" in r]
     assert steps[-1]["progress"] == 1.0 and steps[-1]["step"] == tr.step
     assert steps[-2]["wall_s"] <= 2.0 < tr.elapsed  # it stopped at the first step past the budget
-    assert tr.elapsed < 3.0 and wall < 8.0          # "roughly 2 s" (loose for a shared machine)
+    assert tr.elapsed < 3.0 and wall < 8.0  # "roughly 2 s" (loose for a shared machine)
     assert [r["progress"] for r in steps] == sorted(r["progress"] for r in steps)
     events = [r for r in logs if "event" in r]
     occ = [r for r in events if r["event"].startswith("occupancy update")]
     ups = [r for r in events if r["event"].startswith("grid upsampled")]
     assert [r["event"].split(":")[0].removesuffix(" skipped") for r in occ] == [
-        f"occupancy update {k + 1}" for k in range(len(cfg.occupancy_at))]
+        f"occupancy update {k + 1}" for k in range(len(cfg.occupancy_at))
+    ]
     assert len(ups) == len(cfg.upsample_at) and len(events) == len(occ) + len(ups)
     res = [int(r["event"].split("[")[1].split(",")[0]) for r in ups]
     assert res == sorted(res) and res[-1] == 12 and tr.model.resolution == [12, 12, 12]
@@ -220,14 +239,12 @@ def test_log_records_are_complete_and_finite(bank):
     samples per ray and skipped steps, all finite; the held-out PSNR appears at eval steps."""
     logs = []
     eval_set = (_cameras().resized(0.5), [img[::2, ::2] for img in _gradient_images()])
-    tr = Trainer(_model(), _cfg(iters=10, log_every=5, eval_every=5), bank, eval_set=eval_set,
-                 log_fn=logs.append)
+    tr = Trainer(_model(), _cfg(iters=10, log_every=5, eval_every=5), bank, eval_set=eval_set, log_fn=logs.append)
     tr.train()
     recs = [r for r in logs if "loss" in r]
     assert [r["step"] for r in recs] == [5, 10]
     for r in recs:
-        for key in ("step", "wall_s", "loss", "psnr", "rays_per_s", "samples_per_ray", "skipped",
-                    "heldout_psnr"):
+        for key in ("step", "wall_s", "loss", "psnr", "rays_per_s", "samples_per_ray", "skipped", "heldout_psnr"):
             assert key in r and r[key] is not None and math.isfinite(r[key]), key
         assert r["samples_per_ray"] > 0 and r["rays_per_s"] > 0 and r["skipped"] == 0
 
@@ -235,8 +252,9 @@ def test_log_records_are_complete_and_finite(bank):
 def test_rgba_bank_stores_premultiplied_colour_and_alpha():
     """RGBA images give a bank with alpha (N,) and the colour as given (premultiplied); RGB images
     give no alpha."""
-    imgs = [np.concatenate([img * 0.5, np.full(img.shape[:2] + (1,), 0.5, np.float32)], -1)
-            for img in _gradient_images()]
+    imgs = [
+        np.concatenate([img * 0.5, np.full(img.shape[:2] + (1,), 0.5, np.float32)], -1) for img in _gradient_images()
+    ]
     bank = RayBank.from_images(_cameras(), imgs)
     assert bank.alpha is not None and bank.alpha.shape == (2 * 16 * 16,) and torch.all(bank.alpha == 0.5)
     assert torch.allclose(bank.rgb, torch.from_numpy(np.stack(imgs)[..., :3].reshape(-1, 3)))
@@ -256,15 +274,18 @@ def test_random_background_teaches_a_transparent_scene_to_stay_empty():
     for name, images in (("random", clear), ("white", white)):
         model = _model(seed=1)
         with torch.no_grad():
-            model.field.l4.bias[0] = 6.0         # softplus(6 - 10) * 25 = 0.45 per unit: half opaque
-            model.field.c2.bias.fill_(6.0)       # white: sigmoid(6) ~ 0.998
+            model.field.l4.bias[0] = 6.0  # softplus(6 - 10) * 25 = 0.45 per unit: half opaque
+            model.field.c2.bias.fill_(6.0)  # white: sigmoid(6) ~ 0.998
         bank = RayBank.from_images(_cameras(), images)
         with torch.no_grad():
             start = float(model.render(Rays.make(bank.origins, bank.dirs)).acc.mean())
         assert start > 0.3
         seen = []
         render = model.render
-        model.render = lambda *a, **kw: (seen.append(kw.get("background_rgb")), render(*a, **kw))[1]
+        model.render = lambda *a, seen=seen, render=render, **kw: (
+            seen.append(kw.get("background_rgb")),
+            render(*a, **kw),
+        )[1]
         Trainer(model, _cfg(iters=60, occupancy_at=[], upsample_at=[], lr_net=1e-2), bank).train()
         with torch.no_grad():
             acc[name] = float(render(Rays.make(bank.origins, bank.dirs)).acc.mean()) / start
@@ -291,13 +312,19 @@ def test_depth_loss_is_lowest_with_the_opacity_at_the_point():
     t = (torch.arange(100) * 0.02 + 0.01)[None]
     delta = torch.full_like(t, 0.02)
     depth = torch.tensor([1.0])
-    loss = {name: float(depth_loss(_weights_at(t, m), t, delta, depth, 0.03)) for name, m in {
-        "at the point": {1.0: 0.95}, "fog in front": {0.3: 0.3, 0.6: 0.3, 1.0: 0.35},
-        "surface behind": {1.3: 0.95}, "nothing": {}}.items()}
+    loss = {
+        name: float(depth_loss(_weights_at(t, m), t, delta, depth, 0.03))
+        for name, m in {
+            "at the point": {1.0: 0.95},
+            "fog in front": {0.3: 0.3, 0.6: 0.3, 1.0: 0.35},
+            "surface behind": {1.3: 0.95},
+            "nothing": {},
+        }.items()
+    }
     assert loss["at the point"] < min(loss["fog in front"], loss["surface behind"], loss["nothing"]), loss
     assert all(math.isfinite(v) and v >= 0 for v in loss.values())
     one = torch.zeros(1, 100)
-    one[0, 49] = 0.5                                       # t = 0.99
+    one[0, 49] = 0.5  # t = 0.99
     g = torch.exp(-0.5 * ((t - 1.0) / 0.03) ** 2) / (0.03 * math.sqrt(2 * math.pi))
     expected = float((-torch.log(one + 1e-5) * g * delta).sum())
     assert float(depth_loss(one, t, delta, depth, 0.03)) == pytest.approx(expected, rel=1e-6)
@@ -307,7 +334,7 @@ def test_depth_bank_rays_end_at_their_points_and_skip_points_outside():
     """Each kept observation gives a unit ray from its camera whose depth reaches the point; points
     outside the box or nearer than the camera's near bound are left out; no observation: None."""
     cams = _cameras().with_bounds(np.array([0.5, 0.5]), np.array([6.0, 6.0]))
-    points = np.array([[0.2, 0.1, 0.0], [0.0, -0.5, 0.3], [5.0, 0.0, 0.0]])       # the last: outside
+    points = np.array([[0.2, 0.1, 0.0], [0.0, -0.5, 0.3], [5.0, 0.0, 0.0]])  # the last: outside
     obs = np.array([[0, 0], [1, 0], [1, 1], [0, 2]])
     b = DepthBank.from_points(cams, points, obs, BOX.numpy())
     assert len(b.depth) == 3
@@ -334,8 +361,12 @@ def test_depth_loss_pulls_the_surface_to_the_sparse_points():
     err = {}
     for weight in (0.0, 0.5):
         model = _model(seed=2)
-        Trainer(model, _cfg(iters=200, occupancy_at=[], upsample_at=[], lr_net=1e-2, depth_weight=weight,
-                            depth_rays=64), bank, depth=depth).train()
+        Trainer(
+            model,
+            _cfg(iters=200, occupancy_at=[], upsample_at=[], lr_net=1e-2, depth_weight=weight, depth_rays=64),
+            bank,
+            depth=depth,
+        ).train()
         with torch.no_grad():
             out = model.render(Rays.make(depth.origins, depth.dirs, depth.near, depth.far))
         err[weight] = float((out.depth / out.acc.clamp(min=1e-6) - depth.depth).abs().median())
@@ -355,11 +386,17 @@ def test_distortion_loss_gathers_each_rays_weight():
     dist, mse = {}, {}
     for weight in (0.0, 1.0):
         model = _model(seed=2)
-        Trainer(model, _cfg(iters=300, occupancy_at=[], upsample_at=[], lr_net=1e-2, distortion_weight=weight),
-                bank).train()
+        Trainer(
+            model, _cfg(iters=300, occupancy_at=[], upsample_at=[], lr_net=1e-2, distortion_weight=weight), bank
+        ).train()
         with torch.no_grad():
-            out = render_rays(model.field, model.background, Rays.make(bank.origins, bank.dirs, bank.near, bank.far),
-                              Sampler(model.step, occupancy=model.occupancy), distortion=True)
+            out = render_rays(
+                model.field,
+                model.background,
+                Rays.make(bank.origins, bank.dirs, bank.near, bank.far),
+                Sampler(model.step, occupancy=model.occupancy),
+                distortion=True,
+            )
         dist[weight] = float(out.distortion.mean())
         mse[weight] = float(((out.rgb - bank.rgb) ** 2).mean())
     assert dist[1.0] < 0.5 * dist[0.0], dist

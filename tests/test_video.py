@@ -66,5 +66,6 @@ def test_colorize_depth():
     assert np.array_equal(img[2, 0], first) and np.array_equal(img[2, 1], last)  # clipped
     assert np.all(img[1] == 0)  # inf, nan and 0 are black
     assert not np.array_equal(img[0, 1], img[0, 0])
-    assert np.array_equal(colorize_depth(depth, 1.0, 3.0, cmap="viridis")[0, 0],
-                          np.round(np.array(colormaps["viridis"](0.0)[:3]) * 255))
+    assert np.array_equal(
+        colorize_depth(depth, 1.0, 3.0, cmap="viridis")[0, 0], np.round(np.array(colormaps["viridis"](0.0)[:3]) * 255)
+    )

@@ -6,6 +6,7 @@ pixel), each written as three video frames at 6 fps, one sharp and two Gaussian-
 (sigma 2.5 and 1.5 px), the sharp one first, second or third in turn. At the default 2 kept frames
 per second each 0.5 s window holds exactly one view's three frames.
 """
+
 from __future__ import annotations
 
 import json
@@ -16,13 +17,13 @@ import numpy as np
 import pytest
 
 from pipeline.cli import main
-from pipeline.runs import input_kind
 from pipeline.errors import PipelineError
 from pipeline.frames import select_sharpest, sharpness, window_index
+from pipeline.runs import input_kind
 
 N_VIEWS, WIDTH, HEIGHT, ARC_DEG = 12, 320, 240, 180.0
-CLIP_FPS = 6               # frames per second of the written clip
-FRAMES_PER_VIEW = 3        # one sharp, two blurred: one 0.5 s window at ingest.video_fps 2
+CLIP_FPS = 6  # frames per second of the written clip
+FRAMES_PER_VIEW = 3  # one sharp, two blurred: one 0.5 s window at ingest.video_fps 2
 BLUR_SIGMAS_PX = (2.5, 1.5)
 
 
@@ -36,8 +37,7 @@ def blurred_run(image: np.ndarray, k: int) -> list[np.ndarray]:
 def write_clip(path: Path, frames: list[np.ndarray], fps: float = CLIP_FPS) -> Path:
     import imageio
 
-    writer = imageio.get_writer(path, fps=fps, codec="libx264", quality=None, pixelformat="yuv420p",
-                                macro_block_size=2)
+    writer = imageio.get_writer(path, fps=fps, codec="libx264", quality=None, pixelformat="yuv420p", macro_block_size=2)
     for f in frames:
         writer.append_data(f)
     writer.close()
@@ -194,8 +194,9 @@ def test_too_short_video_names_the_rate_key(tmp_path, helpers):
     path = write_clip(tmp_path / "short.mp4", frames)
     out = tmp_path / "out"
     res = helpers.run_main(["run", path, "--out", out, "--outputs", "ingest"])
-    _assert_clean_failure(res, out, helpers, path, "2 frame(s) kept", "at least 3", "ingest.video_fps",
-                          "film a longer video")
+    _assert_clean_failure(
+        res, out, helpers, path, "2 frame(s) kept", "at least 3", "ingest.video_fps", "film a longer video"
+    )
 
 
 @pytest.mark.parametrize("name", ["notes.txt", "one.jpg"])

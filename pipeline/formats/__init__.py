@@ -12,6 +12,7 @@ because LLFF scenes also ship sparse/0. A folder of plain photos matches none (N
 Options go to the loader: colmap.load(path, images=None, allow_distortion=False),
 llff.load(path, images=None).
 """
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -32,8 +33,15 @@ FORMATS = {
     "colmap": colmap,
 }
 
-__all__ = ["FORMATS", "PosedDataset", "detect_format", "load_posed", "export_colmap", "export_nerfstudio",
-           "sparse_points"]
+__all__ = [
+    "FORMATS",
+    "PosedDataset",
+    "detect_format",
+    "load_posed",
+    "export_colmap",
+    "export_nerfstudio",
+    "sparse_points",
+]
 
 
 def detect_format(path) -> str | None:
@@ -59,7 +67,8 @@ def load_posed(path, format: str | None = None, **options) -> PosedDataset:
                 f"{path}: not a posed dataset in any known layout ({', '.join(FORMATS)})",
                 "expected transforms_*.json (Blender/D-NeRF), transforms.json (nerfstudio/instant-ngp), "
                 "intrinsics.txt + pose/ + rgb/ (NSVF), poses_bounds.npy + images/ (LLFF) or sparse/ "
-                "(COLMAP); for plain photos run the structure-from-motion stage")
+                "(COLMAP); for plain photos run the structure-from-motion stage",
+            )
     if format not in FORMATS:
         raise PipelineError(f"unknown dataset format '{format}'", f"use one of: {', '.join(FORMATS)}")
     dataset = FORMATS[format].load(path, **options)

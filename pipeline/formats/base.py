@@ -15,6 +15,7 @@ Conventions (every loader converts to these and nothing downstream converts agai
   hard-coded resolution; where the format states a size and the file differs by a uniform scale
   (a downscaled copy), the intrinsics are scaled to the file and a note says so.
 """
+
 from __future__ import annotations
 
 import json
@@ -102,6 +103,7 @@ class PosedDataset:
 
 # -- validation ------------------------------------------------------------------------------
 
+
 def check_rigid(matrix, where: str, frame: str, tol: float = 1e-4) -> np.ndarray:
     """Return `matrix` as a float64 4x4 after checking it is a rigid transform.
 
@@ -114,16 +116,18 @@ def check_rigid(matrix, where: str, frame: str, tol: float = 1e-4) -> np.ndarray
     try:
         m = np.asarray(matrix, dtype=np.float64)
     except (TypeError, ValueError):
-        raise PipelineError(f"{where}: the matrix of frame {frame} is not numeric",
-                            "give a 4x4 camera-to-world matrix of numbers") from None
+        raise PipelineError(
+            f"{where}: the matrix of frame {frame} is not numeric", "give a 4x4 camera-to-world matrix of numbers"
+        ) from None
     if m.shape == (3, 4):
         m = np.vstack([m, [0.0, 0.0, 0.0, 1.0]])
     if m.shape != (4, 4):
-        raise PipelineError(f"{where}: the matrix of frame {frame} has shape {m.shape}, expected 4x4",
-                            "give a 4x4 camera-to-world matrix (rows of 4 numbers)")
+        raise PipelineError(
+            f"{where}: the matrix of frame {frame} has shape {m.shape}, expected 4x4",
+            "give a 4x4 camera-to-world matrix (rows of 4 numbers)",
+        )
     if not np.all(np.isfinite(m)):
-        raise PipelineError(f"{where}: the matrix of frame {frame} has non-finite values",
-                            "fix or remove that frame")
+        raise PipelineError(f"{where}: the matrix of frame {frame} has non-finite values", "fix or remove that frame")
     r = m[:3, :3]
     ortho = np.abs(r.T @ r - np.eye(3)).max()
     det = np.linalg.det(r)
@@ -132,10 +136,13 @@ def check_rigid(matrix, where: str, frame: str, tol: float = 1e-4) -> np.ndarray
             f"{where}: the pose of frame {frame} is not a rigid transform "
             f"(max |R^T R - I| = {ortho:.3g}, det R = {det:.6g}; expected 0 and +1 within {tol:g})",
             "the rotation block must be orthonormal with determinant +1: remove scale or shear "
-            "from that matrix, or check the file is camera-to-world and not a projection matrix")
+            "from that matrix, or check the file is camera-to-world and not a projection matrix",
+        )
     if np.abs(m[3] - [0.0, 0.0, 0.0, 1.0]).max() > tol:
-        raise PipelineError(f"{where}: the matrix of frame {frame} has bottom row {m[3].tolist()}, "
-                            "expected [0, 0, 0, 1]", "give an affine camera-to-world matrix")
+        raise PipelineError(
+            f"{where}: the matrix of frame {frame} has bottom row {m[3].tolist()}, expected [0, 0, 0, 1]",
+            "give an affine camera-to-world matrix",
+        )
     m[3] = [0.0, 0.0, 0.0, 1.0]
     u, _, vt = np.linalg.svd(r)  # snap to the nearest rotation (changes at most ~tol)
     m[:3, :3] = u @ vt
@@ -146,8 +153,9 @@ def require(mapping: dict, key: str, where: str, context: str = ""):
     """mapping[key], or a PipelineError naming the key, the file and (optionally) the frame."""
     if not isinstance(mapping, dict) or key not in mapping:
         ctx = f" in {context}" if context else ""
-        raise PipelineError(f"{where}: missing key '{key}'{ctx}",
-                            f"add '{key}' to the file (see the format's documentation)")
+        raise PipelineError(
+            f"{where}: missing key '{key}'{ctx}", f"add '{key}' to the file (see the format's documentation)"
+        )
     return mapping[key]
 
 
@@ -158,8 +166,9 @@ def number(value, key: str, where, context: str = "") -> float:
     try:
         x = float(value)
     except (TypeError, ValueError):
-        raise PipelineError(f"{where}: '{key}'{ctx} is {value!r}, not a number",
-                            f"write '{key}' as a plain number") from None
+        raise PipelineError(
+            f"{where}: '{key}'{ctx} is {value!r}, not a number", f"write '{key}' as a plain number"
+        ) from None
     if not math.isfinite(x):
         raise PipelineError(f"{where}: '{key}'{ctx} is {x}", f"give '{key}' a finite value")
     return x
@@ -170,12 +179,14 @@ def field_of_view(value, key: str, where, context: str = "") -> float:
     angle = number(value, key, where, context)
     if not 0.0 < angle < math.pi:
         ctx = f" in {context}" if context else ""
-        raise PipelineError(f"{where}: '{key}'{ctx} is {angle}, not an angle of view in (0, pi) radians",
-                            f"give '{key}' in radians (a 50 mm lens on 36 mm film: 0.691)")
+        raise PipelineError(
+            f"{where}: '{key}'{ctx} is {angle}, not an angle of view in (0, pi) radians",
+            f"give '{key}' in radians (a 50 mm lens on 36 mm film: 0.691)",
+        )
     return angle
 
 
-def check_cameras(ds: "PosedDataset") -> None:
+def check_cameras(ds: PosedDataset) -> None:
     """Every frame's focal lengths finite and positive and its principal point finite, else a
     PipelineError naming the dataset and the frame (a loader's conversion may hide the key)."""
     c = ds.cameras
@@ -185,7 +196,8 @@ def check_cameras(ds: "PosedDataset") -> None:
             raise PipelineError(
                 f"{ds.source}: frame {name} has focal lengths fx={fx:g}, fy={fy:g} and principal point "
                 f"cx={cx:g}, cy={cy:g}; focal lengths must be positive and all four finite",
-                "fix the intrinsics of that frame (focal lengths in pixels, e.g. fl_x / fl_y)")
+                "fix the intrinsics of that frame (focal lengths in pixels, e.g. fl_x / fl_y)",
+            )
 
 
 def read_json(path: Path) -> dict:
@@ -214,12 +226,15 @@ def read_numbers(path: Path) -> list[list[float]]:
         try:
             rows.append([float(w) for w in line.replace(",", " ").split()])
         except ValueError:
-            raise PipelineError(f"{path}: line {k} is not a row of numbers: {line[:60]!r}",
-                                "the file must hold whitespace-separated numbers") from None
+            raise PipelineError(
+                f"{path}: line {k} is not a row of numbers: {line[:60]!r}",
+                "the file must hold whitespace-separated numbers",
+            ) from None
     return rows
 
 
 # -- images ----------------------------------------------------------------------------------
+
 
 def image_info(path: Path) -> tuple[int, int, bool, int]:
     """(width, height, has_alpha, exif_orientation) from the file header, without decoding pixels."""
@@ -239,8 +254,10 @@ def image_info(path: Path) -> tuple[int, int, bool, int]:
     except FileNotFoundError:
         raise PipelineError(f"{path}: image file missing", "restore the file or remove its entry") from None
     except OSError as e:
-        raise PipelineError(f"{path}: cannot read the image header ({e})",
-                            "the file is not an image PIL can read; convert it to PNG or JPEG") from None
+        raise PipelineError(
+            f"{path}: cannot read the image header ({e})",
+            "the file is not an image PIL can read; convert it to PNG or JPEG",
+        ) from None
 
 
 def resolve_image(base: Path, file_path: str, default_ext: str | None = None) -> Path | None:
@@ -265,8 +282,10 @@ def resolve_image(base: Path, file_path: str, default_ext: str | None = None) ->
 
 def list_images(folder: Path) -> list[Path]:
     """Image files directly inside `folder`, sorted by name."""
-    return sorted((p for p in folder.iterdir() if p.is_file() and p.suffix in IMAGE_EXTENSIONS
-                   and not p.name.startswith(".")), key=lambda p: p.name)
+    return sorted(
+        (p for p in folder.iterdir() if p.is_file() and p.suffix in IMAGE_EXTENSIONS and not p.name.startswith(".")),
+        key=lambda p: p.name,
+    )
 
 
 def frame_names(files: list[Path], root: Path | None = None) -> list[str]:
@@ -297,18 +316,23 @@ def fit_intrinsics(fx, fy, cx, cy, ref_w, ref_h, img_w, img_h, where: str, notes
     sx, sy = img_w / float(ref_w), img_h / float(ref_h)
     if abs(round(ref_w * sy) - img_w) <= 1 and abs(round(ref_h * sx) - img_h) <= 1:
         if notes is not None:
-            notes.append(f"{where}: image is {img_w}x{img_h} but the intrinsics are for "
-                         f"{int(ref_w)}x{int(ref_h)}; intrinsics scaled by {sx:.6g} x {sy:.6g}")
+            notes.append(
+                f"{where}: image is {img_w}x{img_h} but the intrinsics are for "
+                f"{int(ref_w)}x{int(ref_h)}; intrinsics scaled by {sx:.6g} x {sy:.6g}"
+            )
         return fx * sx, fy * sy, cx * sx, cy * sy
     raise PipelineError(
         f"{where}: image is {img_w}x{img_h} but the dataset's intrinsics are for {int(ref_w)}x{int(ref_h)} "
         "(not a uniform rescale)",
-        "use the original images, or give intrinsics for the images as stored")
+        "use the original images, or give intrinsics for the images as stored",
+    )
 
 
 def exif_note(files_orient: list[tuple[Path, int]]) -> list[str]:
     rotated = [f for f, o in files_orient if o not in (0, 1)]
     if not rotated:
         return []
-    return [f"{len(rotated)} image(s) carry an EXIF rotation (e.g. {rotated[0]}); the cameras refer to the "
-            "stored pixel grid, so read these images without applying the EXIF orientation"]
+    return [
+        f"{len(rotated)} image(s) carry an EXIF rotation (e.g. {rotated[0]}); the cameras refer to the "
+        "stored pixel grid, so read these images without applying the EXIF orientation"
+    ]

@@ -12,6 +12,7 @@ white), the box [-1.5, 1.5]^3 (TensoRF's scene_bbox) and near/far (2, 6) (NeRF's
 Frame order: train, val, test, each in file order. Names are "train/r_0" etc. because the stems
 repeat across splits (see base.frame_names); the split label is the json file's split.
 """
+
 from __future__ import annotations
 
 import math
@@ -22,8 +23,18 @@ import numpy as np
 from pipeline.errors import PipelineError
 from rtrf.cameras import OPENGL_TO_OPENCV, Cameras
 
-from .base import (PosedDataset, check_rigid, exif_note, field_of_view, frame_names, image_info, number,
-                   read_json, require, resolve_image)
+from .base import (
+    PosedDataset,
+    check_rigid,
+    exif_note,
+    field_of_view,
+    frame_names,
+    image_info,
+    number,
+    read_json,
+    require,
+    resolve_image,
+)
 
 SPLIT_FILES = {"train": "transforms_train.json", "val": "transforms_val.json", "test": "transforms_test.json"}
 NAME = "blender"
@@ -60,8 +71,10 @@ def load_layout(path: Path, fmt: str) -> PosedDataset:
     path = Path(path).resolve()
     files_by_split = split_files(path)
     if not files_by_split:
-        raise PipelineError(f"{path}: no transforms_train.json, transforms_val.json or transforms_test.json",
-                            "point at the folder that holds the Blender-layout json files")
+        raise PipelineError(
+            f"{path}: no transforms_train.json, transforms_val.json or transforms_test.json",
+            "point at the folder that holds the Blender-layout json files",
+        )
     files, c2ws, fxs, ws, hs, splits, times, skipped, orient = [], [], [], [], [], [], [], [], []
     any_alpha = False
     for split, jpath in files_by_split.items():
@@ -81,8 +94,10 @@ def load_layout(path: Path, fmt: str) -> PosedDataset:
             if fmt == "dnerf":
                 t = number(require(fr, "time", jpath, ctx), "time", jpath, ctx)
                 if not (-1e-6 <= t <= 1 + 1e-6):
-                    raise PipelineError(f"{jpath}: frame {k} ({fp}) has time {t}, expected a value in [0, 1]",
-                                        "D-NeRF times are normalised to [0, 1]")
+                    raise PipelineError(
+                        f"{jpath}: frame {k} ({fp}) has time {t}, expected a value in [0, 1]",
+                        "D-NeRF times are normalised to [0, 1]",
+                    )
                 times.append(2.0 * min(max(t, 0.0), 1.0) - 1.0)
             w, h, alpha, o = image_info(img)
             any_alpha |= alpha
@@ -94,15 +109,27 @@ def load_layout(path: Path, fmt: str) -> PosedDataset:
             hs.append(h)
             splits.append(split)
     if not files:
-        raise PipelineError(f"{path}: none of the frames has an image file ({len(skipped)} listed)",
-                            "check the image folders next to the json files")
+        raise PipelineError(
+            f"{path}: none of the frames has an image file ({len(skipped)} listed)",
+            "check the image folders next to the json files",
+        )
     ws_a, hs_a = np.array(ws), np.array(hs)
     cams = Cameras(np.array(c2ws), np.array(fxs), np.array(fxs), ws_a / 2.0, hs_a / 2.0, ws_a, hs_a)
     notes = [f"loaded splits: {', '.join(f'{s} {splits.count(s)}' for s in files_by_split)}"] + exif_note(orient)
     if not any_alpha:
         notes.append("images have no alpha channel; background 'white' assumes they were rendered over white")
     return PosedDataset(
-        format=fmt, names=frame_names(files, path), files=files, cameras=cams, split=splits,
-        times=np.array(times) if fmt == "dnerf" else None, background="white",
-        aabb=np.array([[-1.5, -1.5, -1.5], [1.5, 1.5, 1.5]]), near_far=(2.0, 6.0), distortion=None,
-        skipped=skipped, notes=notes, source=path)
+        format=fmt,
+        names=frame_names(files, path),
+        files=files,
+        cameras=cams,
+        split=splits,
+        times=np.array(times) if fmt == "dnerf" else None,
+        background="white",
+        aabb=np.array([[-1.5, -1.5, -1.5], [1.5, 1.5, 1.5]]),
+        near_far=(2.0, 6.0),
+        distortion=None,
+        skipped=skipped,
+        notes=notes,
+        source=path,
+    )

@@ -22,6 +22,7 @@ coefficients in `distortion` (for pose-only uses such as comparing against groun
 Frames are in image-id order (COLMAP assigns ids in feature-extraction order; `export_colmap` in
 dataset order, so an export loads back in the same order); split "" for all; background "none"; no box or near/far.
 """
+
 from __future__ import annotations
 
 import os
@@ -32,8 +33,7 @@ import numpy as np
 from pipeline.errors import PipelineError
 from rtrf.cameras import Cameras
 
-from .base import (IMAGE_EXTENSIONS, PosedDataset, check_rigid, exif_note, fit_intrinsics, frame_names,
-                   image_info)
+from .base import IMAGE_EXTENSIONS, PosedDataset, check_rigid, exif_note, fit_intrinsics, frame_names, image_info
 
 NAME = "colmap"
 PINHOLE_MODELS = ("SIMPLE_PINHOLE", "PINHOLE")
@@ -45,8 +45,9 @@ IMAGE_DIR_COMMENT = "# Image folder:"
 def _is_model(folder: Path) -> bool:
     if not folder.is_dir():
         return False
-    return all((folder / f"{n}.txt").is_file() or (folder / f"{n}.bin").is_file()
-               for n in ("cameras", "images", "points3D"))
+    return all(
+        (folder / f"{n}.txt").is_file() or (folder / f"{n}.bin").is_file() for n in ("cameras", "images", "points3D")
+    )
 
 
 def _candidate_models(path: Path) -> list[Path]:
@@ -71,16 +72,20 @@ def _read(model: Path):
     try:
         return pycolmap.Reconstruction(str(model))
     except Exception as e:  # noqa: BLE001 - pycolmap raises plain RuntimeError/ValueError on bad files
-        raise PipelineError(f"{model}: COLMAP model cannot be read ({e})",
-                            "check cameras/images/points3D are a complete COLMAP model (all .txt or all .bin)") from None
+        raise PipelineError(
+            f"{model}: COLMAP model cannot be read ({e})",
+            "check cameras/images/points3D are a complete COLMAP model (all .txt or all .bin)",
+        ) from None
 
 
 def choose_model(path: Path, notes: list[str] | None = None):
     """(model folder, pycolmap.Reconstruction) with the most registered images under `path`."""
     models = _candidate_models(path)
     if not models:
-        raise PipelineError(f"{path}: no COLMAP model (cameras, images, points3D .txt/.bin) here or in sparse/*",
-                            "point at the folder holding sparse/ or at a model folder")
+        raise PipelineError(
+            f"{path}: no COLMAP model (cameras, images, points3D .txt/.bin) here or in sparse/*",
+            "point at the folder holding sparse/ or at a model folder",
+        )
     best = None
     counts = []
     for m in models:
@@ -90,11 +95,16 @@ def choose_model(path: Path, notes: list[str] | None = None):
         if best is None or n > best[2]:
             best = (m, rec, n)
     if notes is not None and len(models) > 1:
-        notes.append(f"{len(models)} COLMAP models: " + ", ".join(f"{m.name} ({n} registered)" for m, n in counts)
-                     + f"; using {best[0].name}")
+        notes.append(
+            f"{len(models)} COLMAP models: "
+            + ", ".join(f"{m.name} ({n} registered)" for m, n in counts)
+            + f"; using {best[0].name}"
+        )
     if best[2] == 0:
-        raise PipelineError(f"{best[0]}: the COLMAP model has no registered images",
-                            "structure from motion failed for this set; rerun it with more overlap or other settings")
+        raise PipelineError(
+            f"{best[0]}: the COLMAP model has no registered images",
+            "structure from motion failed for this set; rerun it with more overlap or other settings",
+        )
     return best[0], best[1]
 
 
@@ -107,7 +117,7 @@ def _image_dir_from_comment(model: Path) -> Path | None:
             if not line.startswith("#"):
                 break
             if line.startswith(IMAGE_DIR_COMMENT):
-                p = Path(line[len(IMAGE_DIR_COMMENT):].strip())
+                p = Path(line[len(IMAGE_DIR_COMMENT) :].strip())
                 return p if p.is_absolute() else (model / p)
     return None
 
@@ -118,13 +128,19 @@ def find_image_dir(model: Path, images: Path | str | None = None) -> Path:
         if not d.is_dir():
             raise PipelineError(f"{d}: images folder does not exist", "pass the folder the COLMAP image names refer to")
         return d.resolve()
-    candidates = [_image_dir_from_comment(model), model / "images", model.parent / "images",
-                  model.parent.parent / "images"]
+    candidates = [
+        _image_dir_from_comment(model),
+        model / "images",
+        model.parent / "images",
+        model.parent.parent / "images",
+    ]
     for c in candidates:
         if c is not None and c.is_dir():
             return c.resolve()
-    raise PipelineError(f"{model}: no images folder found (looked for images/ in, beside and above the model)",
-                        "put the photos in images/ beside sparse/, or pass images=<folder>")
+    raise PipelineError(
+        f"{model}: no images folder found (looked for images/ in, beside and above the model)",
+        "put the photos in images/ beside sparse/, or pass images=<folder>",
+    )
 
 
 def _pinhole(cam, allow_distortion: bool, where: str):
@@ -143,7 +159,8 @@ def _pinhole(cam, allow_distortion: bool, where: str):
             f"{where}: camera {cam.camera_id} is {model} with lens distortion {coeffs}; "
             "the radiance field needs undistorted pinhole images",
             "undistort first (colmap image_undistorter, or pycolmap.undistort_images(output, model, images)) "
-            "and load the undistorted folder, or pass the photos folder to the structure-from-motion stage")
+            "and load the undistorted folder, or pass the photos folder to the structure-from-motion stage",
+        )
     dist = {"model": model, **coeffs}
     return cam.focal_length_x, cam.focal_length_y, cam.principal_point_x, cam.principal_point_y, dist
 
@@ -182,8 +199,10 @@ def load(path: Path, images: Path | str | None = None, allow_distortion: bool = 
         ws.append(w)
         hs.append(h)
     if not files:
-        raise PipelineError(f"{model}: none of the {len(regs)} registered images is in {image_dir}",
-                            "pass images=<the folder the COLMAP image names refer to>")
+        raise PipelineError(
+            f"{model}: none of the {len(regs)} registered images is in {image_dir}",
+            "pass images=<the folder the COLMAP image names refer to>",
+        )
     registered = {im.name for im in regs}
     for p in sorted(image_dir.rglob("*")):
         if p.is_file() and p.suffix in IMAGE_EXTENSIONS:
@@ -194,16 +213,29 @@ def load(path: Path, images: Path | str | None = None, allow_distortion: bool = 
     dist_out = None
     if distortion:
         dist_out = next(iter(distortion.values())) if len(distortion) == 1 else {"per_camera": distortion}
-        notes.append("lens distortion recorded but NOT removed (allow_distortion=True): fine for poses, "
-                     "not for training a pinhole radiance field")
+        notes.append(
+            "lens distortion recorded but NOT removed (allow_distortion=True): fine for poses, "
+            "not for training a pinhole radiance field"
+        )
     K = np.array(K)
     ws_a, hs_a = np.array(ws), np.array(hs)
     cams = Cameras(np.array(c2ws), K[:, 0], K[:, 1], K[:, 2], K[:, 3], ws_a, hs_a)
     notes.insert(0, f"model {model}, images {image_dir}")
     return PosedDataset(
-        format=NAME, names=frame_names(files, image_dir), files=files, cameras=cams, split=[""] * len(files),
-        times=None, background="none", aabb=None, near_far=None, distortion=dist_out, skipped=skipped,
-        notes=notes + exif_note(orient), source=path)
+        format=NAME,
+        names=frame_names(files, image_dir),
+        files=files,
+        cameras=cams,
+        split=[""] * len(files),
+        times=None,
+        background="none",
+        aabb=None,
+        near_far=None,
+        distortion=dist_out,
+        skipped=skipped,
+        notes=notes + exif_note(orient),
+        source=path,
+    )
 
 
 def sparse_points(path: Path) -> np.ndarray:

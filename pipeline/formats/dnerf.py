@@ -4,6 +4,7 @@ Everything is read as for blender (OpenGL -> OpenCV, focal from camera_angle_x, 
 box [-1.5, 1.5]^3, near/far (2, 6)); `times` = 2 * time - 1, in [-1, 1] as HexPlane/TensoRF-style
 time grids use. Detected before blender: a Blender-layout folder whose first frame has "time".
 """
+
 from __future__ import annotations
 
 from pathlib import Path

@@ -6,6 +6,7 @@ deepest folder holding all images, which images.txt names in a "# Image folder: 
 the model folder>" comment that `colmap.load` reads; COLMAP itself ignores comments, so give it
 that folder as image_path). Paths are absolute only where no relative path exists.
 """
+
 from __future__ import annotations
 
 import json
@@ -35,16 +36,20 @@ def _opencv_coeffs(dist: dict | None) -> dict | None:
     if not dist:
         return None
     if "per_frame" in dist or "per_camera" in dist:
-        raise PipelineError("export: the dataset has per-frame lens distortion, which these writers cannot express",
-                            "undistort the images first")
+        raise PipelineError(
+            "export: the dataset has per-frame lens distortion, which these writers cannot express",
+            "undistort the images first",
+        )
     coeffs = {}
     for key, v in dist.items():
         if key == "model":
             continue
         key = "k1" if key == "k" else key
         if key not in DIST_KEYS:
-            raise PipelineError(f"export: distortion parameter '{key}' of model {dist.get('model')} has no "
-                                "OPENCV equivalent", "undistort the images first")
+            raise PipelineError(
+                f"export: distortion parameter '{key}' of model {dist.get('model')} has no OPENCV equivalent",
+                "undistort the images first",
+            )
         coeffs[key] = float(v)
     return coeffs
 
@@ -126,15 +131,22 @@ def export_colmap(dataset: PosedDataset, out_dir: Path) -> Path:
     model = "OPENCV" if coeffs else "PINHOLE"
     extra = [coeffs.get(k, 0.0) for k in ("k1", "k2", "p1", "p2")] if coeffs else []
     if coeffs and (coeffs.get("k3", 0.0) or coeffs.get("k4", 0.0)):
-        raise PipelineError("export_colmap: k3/k4 distortion is not part of COLMAP's OPENCV model",
-                            "undistort the images first")
+        raise PipelineError(
+            "export_colmap: k3/k4 distortion is not part of COLMAP's OPENCV model", "undistort the images first"
+        )
 
     cam_ids: dict[tuple, int] = {}
     cam_lines = []
     per_frame_cam = []
     for i in range(len(dataset)):
-        key = (int(cams.width[i]), int(cams.height[i]), float(cams.fx[i]), float(cams.fy[i]),
-               float(cams.cx[i]), float(cams.cy[i]))
+        key = (
+            int(cams.width[i]),
+            int(cams.height[i]),
+            float(cams.fx[i]),
+            float(cams.fy[i]),
+            float(cams.cx[i]),
+            float(cams.cy[i]),
+        )
         if key not in cam_ids:
             cam_ids[key] = len(cam_ids) + 1
             params = " ".join(repr(v) for v in list(key[2:]) + extra)
@@ -142,26 +154,32 @@ def export_colmap(dataset: PosedDataset, out_dir: Path) -> Path:
         per_frame_cam.append(cam_ids[key])
     (out_dir / "cameras.txt").write_text(
         "# Camera list with one line of data per camera:\n#   CAMERA_ID, MODEL, WIDTH, HEIGHT, PARAMS[]\n"
-        f"# Number of cameras: {len(cam_lines)}\n" + "\n".join(cam_lines) + "\n")
+        f"# Number of cameras: {len(cam_lines)}\n" + "\n".join(cam_lines) + "\n"
+    )
 
-    lines = ["# Image list with two lines of data per image:",
-             "#   IMAGE_ID, QW, QX, QY, QZ, TX, TY, TZ, CAMERA_ID, NAME",
-             "#   POINTS2D[] as (X, Y, POINT3D_ID)",
-             f"# Number of images: {len(dataset)}, mean observations per image: 0",
-             f"{IMAGE_DIR_COMMENT} {_rel(root, out_dir)}"]
+    lines = [
+        "# Image list with two lines of data per image:",
+        "#   IMAGE_ID, QW, QX, QY, QZ, TX, TY, TZ, CAMERA_ID, NAME",
+        "#   POINTS2D[] as (X, Y, POINT3D_ID)",
+        f"# Number of images: {len(dataset)}, mean observations per image: 0",
+        f"{IMAGE_DIR_COMMENT} {_rel(root, out_dir)}",
+    ]
     for i in range(len(dataset)):
         w2c = np.linalg.inv(cams.c2w[i])
         q = rotmat_to_qvec(w2c[:3, :3])
         t = w2c[:3, 3]
         name = files[i].relative_to(root).as_posix()
         if any(c.isspace() for c in name):
-            raise PipelineError(f"export_colmap: image name {name!r} contains whitespace, which COLMAP's text "
-                                "format cannot hold", "rename the image files")
+            raise PipelineError(
+                f"export_colmap: image name {name!r} contains whitespace, which COLMAP's text format cannot hold",
+                "rename the image files",
+            )
         lines.append(f"{i + 1} " + " ".join(repr(float(v)) for v in (*q, *t)) + f" {per_frame_cam[i]} {name}")
         lines.append("")
     (out_dir / "images.txt").write_text("\n".join(lines) + "\n")
     (out_dir / "points3D.txt").write_text(
         "# 3D point list with one line of data per point:\n"
         "#   POINT3D_ID, X, Y, Z, R, G, B, ERROR, TRACK[] as (IMAGE_ID, POINT2D_IDX)\n"
-        "# Number of points: 0, mean track length: 0\n")
+        "# Number of points: 0, mean track length: 0\n"
+    )
     return out_dir

@@ -12,6 +12,7 @@ per row; the stored size may be a uniform downscale of hwf's (the focal is scale
 loader does for images_N). near_far = (min near, max far). No split (""), background "none", no box.
 NeRF's LLFF loader also recentres and rescales the poses (bd_factor); this loader does not.
 """
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -49,24 +50,31 @@ def load(path: Path, images: Path | str | None = None) -> PosedDataset:
     try:
         arr = np.load(npy, allow_pickle=False)
     except (OSError, ValueError) as e:
-        raise PipelineError(f"{npy}: cannot be read as a numpy array ({e})",
-                            "write it with numpy.save as a float array of shape (N, 17)") from None
+        raise PipelineError(
+            f"{npy}: cannot be read as a numpy array ({e})",
+            "write it with numpy.save as a float array of shape (N, 17)",
+        ) from None
     if arr.ndim != 2 or arr.shape[1] != 17 or arr.shape[0] == 0:
         raise PipelineError(
             f"{npy}: array has shape {arr.shape}, expected (N, 17): per image a 3x5 pose [R | t | hwf] "
             "flattened (15 values) then near and far bounds",
-            "regenerate it with LLFF's imgs2poses.py (an (N, 15) array lacks the two bounds columns)")
+            "regenerate it with LLFF's imgs2poses.py (an (N, 15) array lacks the two bounds columns)",
+        )
     arr = arr.astype(np.float64)
     img_dir = Path(images) if images is not None else path / "images"
     if not img_dir.is_absolute():
         img_dir = path / img_dir
     if not img_dir.is_dir():
-        raise PipelineError(f"{img_dir}: images folder missing (needed beside {FILE})",
-                            "put the photos in images/ (sorted names match the rows of poses_bounds.npy)")
+        raise PipelineError(
+            f"{img_dir}: images folder missing (needed beside {FILE})",
+            "put the photos in images/ (sorted names match the rows of poses_bounds.npy)",
+        )
     files = list_images(img_dir)
     if len(files) != len(arr):
-        raise PipelineError(f"{npy}: {len(arr)} poses but {len(files)} images in {img_dir}",
-                            "the sorted image files must match the rows one to one; remove extra files")
+        raise PipelineError(
+            f"{npy}: {len(arr)} poses but {len(files)} images in {img_dir}",
+            "the sorted image files must match the rows one to one; remove extra files",
+        )
     notes: list[str] = []
     c2ws, K, ws, hs, orient = [], [], [], [], []
     for i, (row, f) in enumerate(zip(arr, files)):
@@ -82,14 +90,25 @@ def load(path: Path, images: Path | str | None = None) -> PosedDataset:
         orient.append((f, o))
     bounds = arr[:, 15:17]
     if np.any(bounds <= 0) or np.any(bounds[:, 1] <= bounds[:, 0]):
-        raise PipelineError(f"{npy}: depth bounds must satisfy 0 < near < far for every row",
-                            "regenerate poses_bounds.npy")
+        raise PipelineError(
+            f"{npy}: depth bounds must satisfy 0 < near < far for every row", "regenerate poses_bounds.npy"
+        )
     K = np.array(K)
     ws_a, hs_a = np.array(ws), np.array(hs)
     cams = Cameras(np.array(c2ws), K[:, 0], K[:, 1], K[:, 2], K[:, 3], ws_a, hs_a)
     files = [f.resolve() for f in files]
     return PosedDataset(
-        format=NAME, names=frame_names(files, img_dir), files=files, cameras=cams, split=[""] * len(files),
-        times=None, background="none", aabb=None,
-        near_far=(float(bounds[:, 0].min()), float(bounds[:, 1].max())), distortion=None, skipped=[],
-        notes=notes + exif_note(orient), source=path)
+        format=NAME,
+        names=frame_names(files, img_dir),
+        files=files,
+        cameras=cams,
+        split=[""] * len(files),
+        times=None,
+        background="none",
+        aabb=None,
+        near_far=(float(bounds[:, 0].min()), float(bounds[:, 1].max())),
+        distortion=None,
+        skipped=[],
+        notes=notes + exif_note(orient),
+        source=path,
+    )

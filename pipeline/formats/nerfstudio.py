@@ -18,6 +18,7 @@ summary in `notes` ("17 of 67 entries have no image file"). Split: nerfstudio's 
 the file's order. Frames that all carry "time" in [0, 1] give `times` = 2 t - 1. Background "white"
 when the images have an alpha channel (instant-ngp composites those), else "none".
 """
+
 from __future__ import annotations
 
 import math
@@ -29,8 +30,19 @@ import numpy as np
 from pipeline.errors import PipelineError
 from rtrf.cameras import OPENGL_TO_OPENCV, Cameras
 
-from .base import (PosedDataset, check_rigid, exif_note, field_of_view, fit_intrinsics, frame_names, image_info,
-                   number, read_json, require, resolve_image)
+from .base import (
+    PosedDataset,
+    check_rigid,
+    exif_note,
+    field_of_view,
+    fit_intrinsics,
+    frame_names,
+    image_info,
+    number,
+    read_json,
+    require,
+    resolve_image,
+)
 
 NAME = "nerfstudio"
 DIST_KEYS = ("k1", "k2", "k3", "k4", "p1", "p2")
@@ -64,6 +76,7 @@ def _intrinsics(get, w_img: int, h_img: int, where: Path, ctx: str) -> tuple[flo
     """(fx, fy, cx, cy, w, h) of one frame as the file gives them (`get(key, default)`: the frame's
     own key, else the file's), for the reference size w x h (the stored image's when not given);
     every value a finite number, focal lengths and sizes positive, else a PipelineError naming the key."""
+
     def num(key, default=None):
         value = get(key, default)
         return None if value is None else number(value, key, where, ctx)
@@ -76,17 +89,23 @@ def _intrinsics(get, w_img: int, h_img: int, where: Path, ctx: str) -> tuple[flo
         fy = num("fl_y", fx)
     elif get("camera_angle_x") is not None:
         fx = 0.5 * w / math.tan(0.5 * field_of_view(get("camera_angle_x"), "camera_angle_x", where, ctx))
-        fy = (0.5 * h / math.tan(0.5 * field_of_view(get("camera_angle_y"), "camera_angle_y", where, ctx))
-              if get("camera_angle_y") is not None else fx)
+        fy = (
+            0.5 * h / math.tan(0.5 * field_of_view(get("camera_angle_y"), "camera_angle_y", where, ctx))
+            if get("camera_angle_y") is not None
+            else fx
+        )
         if get("fl_y") is not None:
             fy = num("fl_y")
     else:
-        raise PipelineError(f"{where}: missing key 'fl_x' (or 'camera_angle_x') in {ctx} and at the top level",
-                            "give the focal length in pixels as fl_x / fl_y, or the field of view as camera_angle_x")
+        raise PipelineError(
+            f"{where}: missing key 'fl_x' (or 'camera_angle_x') in {ctx} and at the top level",
+            "give the focal length in pixels as fl_x / fl_y, or the field of view as camera_angle_x",
+        )
     for key, value in (("fl_x", fx), ("fl_y", fy), ("w", w), ("h", h)):
         if value <= 0:
-            raise PipelineError(f"{where}: '{key}' in {ctx} is {value:g}, it must be positive",
-                                f"give '{key}' in pixels (above 0)")
+            raise PipelineError(
+                f"{where}: '{key}' in {ctx} is {value:g}, it must be positive", f"give '{key}' in pixels (above 0)"
+            )
     return fx, fy, num("cx", w / 2.0), num("cy", h / 2.0), w, h
 
 
@@ -99,7 +118,9 @@ def load(path: Path) -> PosedDataset:
     data = read_json(j)
     frames = require(data, "frames", j)
     if not isinstance(frames, list) or not frames:
-        raise PipelineError(f"{j}: 'frames' is empty or not a list", "list the frames with file_path and transform_matrix")
+        raise PipelineError(
+            f"{j}: 'frames' is empty or not a list", "list the frames with file_path and transform_matrix"
+        )
 
     split_of = {}
     for s, key in (("train", "train_filenames"), ("val", "val_filenames"), ("test", "test_filenames")):
@@ -112,7 +133,7 @@ def load(path: Path) -> PosedDataset:
         ctx = f"frame {k}"
         fp = str(require(fr, "file_path", j, ctx))
 
-        def get(key, default=None):
+        def get(key, default=None, fr=fr):
             return fr.get(key, data.get(key, default))
 
         c2w = check_rigid(require(fr, "transform_matrix", j, ctx), str(j), f"{k} ({fp})")
@@ -138,34 +159,58 @@ def load(path: Path) -> PosedDataset:
 
     n_all = len(frames)
     if not files:
-        raise PipelineError(f"{j}: none of the {n_all} entries has an image file (first: {skipped[0]})",
-                            "file_path is relative to the json's folder; check the images are there")
+        raise PipelineError(
+            f"{j}: none of the {n_all} entries has an image file (first: {skipped[0]})",
+            "file_path is relative to the json's folder; check the images are there",
+        )
     if skipped:
-        notes.insert(0, f"{len(skipped)} of {n_all} entries have no image file: "
-                        + ", ".join(s.split(":")[0] for s in skipped[:5]) + (" ..." if len(skipped) > 5 else ""))
+        notes.insert(
+            0,
+            f"{len(skipped)} of {n_all} entries have no image file: "
+            + ", ".join(s.split(":")[0] for s in skipped[:5])
+            + (" ..." if len(skipped) > 5 else ""),
+        )
 
     distortion = None
     if any(any(v != 0.0 for v in d.values()) for d in dists):
         model = str(data.get("camera_model", "OPENCV"))
         if all(d == dists[0] for d in dists):
-            distortion = {"model": model, **{key: v for key, v in dists[0].items() if v != 0.0 or key in ("k1", "k2", "p1", "p2")}}
+            distortion = {
+                "model": model,
+                **{key: v for key, v in dists[0].items() if v != 0.0 or key in ("k1", "k2", "p1", "p2")},
+            }
         else:
             distortion = {"model": model, "per_frame": dists}
-        notes.append(f"lens distortion recorded ({model}); the images are NOT undistorted, so a pinhole renderer "
-                     "will be slightly off near the borders")
+        notes.append(
+            f"lens distortion recorded ({model}); the images are NOT undistorted, so a pinhole renderer "
+            "will be slightly off near the borders"
+        )
 
     times_arr = None
     if times and len(times) == len(files):
         t = np.array(times)
         if t.min() < -1e-6 or t.max() > 1 + 1e-6:
-            raise PipelineError(f"{j}: frame 'time' values span [{t.min()}, {t.max()}], expected [0, 1]",
-                                "normalise the times to [0, 1]")
+            raise PipelineError(
+                f"{j}: frame 'time' values span [{t.min()}, {t.max()}], expected [0, 1]",
+                "normalise the times to [0, 1]",
+            )
         times_arr = 2.0 * np.clip(t, 0.0, 1.0) - 1.0
 
     K = np.array(K)
     ws_a, hs_a = np.array(ws), np.array(hs)
     cams = Cameras(np.array(c2ws), K[:, 0], K[:, 1], K[:, 2], K[:, 3], ws_a, hs_a)
     return PosedDataset(
-        format=NAME, names=frame_names(files, base), files=files, cameras=cams, split=splits, times=times_arr,
-        background="white" if any_alpha else "none", aabb=None, near_far=None, distortion=distortion,
-        skipped=skipped, notes=notes + exif_note(orient), source=j)
+        format=NAME,
+        names=frame_names(files, base),
+        files=files,
+        cameras=cams,
+        split=splits,
+        times=times_arr,
+        background="white" if any_alpha else "none",
+        aabb=None,
+        near_far=None,
+        distortion=distortion,
+        skipped=skipped,
+        notes=notes + exif_note(orient),
+        source=j,
+    )

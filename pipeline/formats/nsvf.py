@@ -24,6 +24,7 @@ Temples images are masked to white). near_far None (TensoRF hard-codes (0.01, 6)
 Temples and (0.5, 5) for Synthetic-NSVF; the dataset itself does not define them). Frames sorted
 by image file name; images without a pose file are listed in `skipped`.
 """
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -41,8 +42,9 @@ PREFIX_SPLIT = {"0_": "train", "1_": "val", "2_": "test"}
 
 def detect(path: Path) -> bool:
     path = Path(path)
-    return path.is_dir() and (path / "intrinsics.txt").is_file() and (path / "pose").is_dir() \
-        and (path / "rgb").is_dir()
+    return (
+        path.is_dir() and (path / "intrinsics.txt").is_file() and (path / "pose").is_dir() and (path / "rgb").is_dir()
+    )
 
 
 def read_intrinsics(path: Path) -> tuple[float, float, float, float]:
@@ -57,11 +59,15 @@ def read_intrinsics(path: Path) -> tuple[float, float, float, float]:
         fx = fy = rows[0][0]
         cx, cy = rows[0][1], rows[0][2]
     else:
-        raise PipelineError(f"{path}: neither a 3x3/4x4 matrix nor a first line 'f cx cy 0.'",
-                            "write K as 4 rows of 4 numbers (fx 0 cx 0 / 0 fy cy 0 / 0 0 1 0 / 0 0 0 1)")
+        raise PipelineError(
+            f"{path}: neither a 3x3/4x4 matrix nor a first line 'f cx cy 0.'",
+            "write K as 4 rows of 4 numbers (fx 0 cx 0 / 0 fy cy 0 / 0 0 1 0 / 0 0 0 1)",
+        )
     if not (fx > 0 and fy > 0):
-        raise PipelineError(f"{path}: focal lengths must be positive (got fx={fx}, fy={fy})",
-                            "check the matrix layout: fx at row 1 column 1, fy at row 2 column 2")
+        raise PipelineError(
+            f"{path}: focal lengths must be positive (got fx={fx}, fy={fy})",
+            "check the matrix layout: fx at row 1 column 1, fy at row 2 column 2",
+        )
     return float(fx), float(fy), float(cx), float(cy)
 
 
@@ -72,8 +78,10 @@ def read_poses_file(path: Path) -> np.ndarray:
         rows = [r[:16] for r in rows]
     flat = np.array([v for r in rows for v in r], np.float64)
     if flat.size == 0 or flat.size % 16:
-        raise PipelineError(f"{path}: {flat.size} numbers, not a whole number of 4x4 matrices",
-                            "write each pose as a 4x4 camera-to-world matrix")
+        raise PipelineError(
+            f"{path}: {flat.size} numbers, not a whole number of 4x4 matrices",
+            "write each pose as a 4x4 camera-to-world matrix",
+        )
     return flat.reshape(-1, 4, 4)
 
 
@@ -91,14 +99,16 @@ def load(path: Path) -> PosedDataset:
             continue
         mats = read_poses_file(pose_file)
         if len(mats) != 1:
-            raise PipelineError(f"{pose_file}: holds {len(mats)} matrices, expected one 4x4",
-                                "one camera-to-world matrix per pose file")
+            raise PipelineError(
+                f"{pose_file}: holds {len(mats)} matrices, expected one 4x4", "one camera-to-world matrix per pose file"
+            )
         c2w = check_rigid(mats[0], str(pose_file), img.stem)
         w, h, _, o = image_info(img)
         if not (0 < cx < w and 0 < cy < h):
             raise PipelineError(
                 f"{path / 'intrinsics.txt'}: principal point ({cx}, {cy}) lies outside the {w}x{h} image rgb/{img.name}",
-                "the intrinsics must be for the images as stored; scale them if the images were resized")
+                "the intrinsics must be for the images as stored; scale them if the images were resized",
+            )
         files.append(img.resolve())
         c2ws.append(c2w)
         ws.append(w)
@@ -106,8 +116,9 @@ def load(path: Path) -> PosedDataset:
         orient.append((img, o))
         splits.append(next((s for p, s in PREFIX_SPLIT.items() if img.name.startswith(p)), ""))
     if not files:
-        raise PipelineError(f"{path}: no image in rgb/ has a pose file in pose/",
-                            "pose/<name>.txt must share the image's stem")
+        raise PipelineError(
+            f"{path}: no image in rgb/ has a pose file in pose/", "pose/<name>.txt must share the image's stem"
+        )
     notes: list[str] = []
     aabb = None
     bbox = path / "bbox.txt"
@@ -117,8 +128,10 @@ def load(path: Path) -> PosedDataset:
             raise PipelineError(f"{bbox}: expected 'xmin ymin zmin xmax ymax zmax [voxel_size]'", "fix the file")
         aabb = np.array(vals[:6]).reshape(2, 3)
         if np.any(aabb[1] <= aabb[0]):
-            raise PipelineError(f"{bbox}: max corner {aabb[1].tolist()} is not above min corner {aabb[0].tolist()}",
-                                "order the numbers xmin ymin zmin xmax ymax zmax")
+            raise PipelineError(
+                f"{bbox}: max corner {aabb[1].tolist()} is not above min corner {aabb[0].tolist()}",
+                "order the numbers xmin ymin zmin xmax ymax zmax",
+            )
         if len(vals) > 6:
             notes.append(f"bbox.txt voxel size {vals[6]:g}")
     ws_a, hs_a = np.array(ws), np.array(hs)
@@ -131,6 +144,18 @@ def load(path: Path) -> PosedDataset:
         trajectory = Cameras(mats, fx, fy, cx, cy, ws_a[0], hs_a[0])
         notes.append(f"test_traj.txt: {len(mats)} render poses")
     return PosedDataset(
-        format=NAME, names=frame_names(files, path / "rgb"), files=files, cameras=cams, split=splits, times=None,
-        background="white", aabb=aabb, near_far=None, distortion=None, skipped=skipped, trajectory=trajectory,
-        notes=notes + exif_note(orient), source=path)
+        format=NAME,
+        names=frame_names(files, path / "rgb"),
+        files=files,
+        cameras=cams,
+        split=splits,
+        times=None,
+        background="white",
+        aabb=aabb,
+        near_far=None,
+        distortion=None,
+        skipped=skipped,
+        trajectory=trajectory,
+        notes=notes + exif_note(orient),
+        source=path,
+    )

@@ -32,6 +32,7 @@ are written to ``undistorted_dir`` under their original file names (``undistorte
 same format, JPEG at quality 100), sized as the returned cameras say. Poses are converted to the
 project's convention: c2w = inverse([cam_from_world; 0 0 0 1]), OpenCV axes.
 """
+
 from .ladder import run_sfm
 from .options import PosesConfig, SfmResult
 

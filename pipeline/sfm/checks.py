@@ -1,5 +1,6 @@
 """Self-checks of one attempt's model (none needs ground truth) and the cross-confirmation between
 attempts (`consensus`), camera by camera."""
+
 from __future__ import annotations
 
 import math
@@ -23,13 +24,17 @@ AGREE_DEG = 5.0
 """Two attempts agree when no shared camera's rotation disagreement (`camera_disagreement_deg`)
 exceeds this many degrees; a camera placed wrongly is typically tens of degrees off."""
 
+
 def model_stats(rec) -> dict:
     """Quality numbers of one reconstruction, none of which need ground truth."""
     point_ids = list(rec.point3D_ids())
     xyz = {pid: rec.point3D(pid).xyz for pid in point_ids}
-    stats = {"registered": int(rec.num_reg_images()), "n_points": len(point_ids),
-             "mean_reprojection_error": float(rec.compute_mean_reprojection_error()) if point_ids else math.inf,
-             "mean_track_length": float(rec.compute_mean_track_length()) if point_ids else 0.0}
+    stats = {
+        "registered": int(rec.num_reg_images()),
+        "n_points": len(point_ids),
+        "mean_reprojection_error": float(rec.compute_mean_reprojection_error()) if point_ids else math.inf,
+        "mean_track_length": float(rec.compute_mean_track_length()) if point_ids else 0.0,
+    }
     if not point_ids:
         stats.update(min_fraction_in_front=0.0, fraction_in_front=0.0, fraction_looking_at_centroid=0.0)
         return stats
@@ -55,8 +60,11 @@ def model_stats(rec) -> dict:
         to_centroid = centroid - c2w[:3, 3]
         if float(c2w[:3, 2] @ to_centroid) > 0:
             n_looking += 1
-    stats.update(min_fraction_in_front=float(worst), fraction_in_front=n_front / max(n_obs, 1),
-                 fraction_looking_at_centroid=n_looking / max(len(reg_ids), 1))
+    stats.update(
+        min_fraction_in_front=float(worst),
+        fraction_in_front=n_front / max(n_obs, 1),
+        fraction_looking_at_centroid=n_looking / max(len(reg_ids), 1),
+    )
     return stats
 
 
@@ -66,8 +74,10 @@ def check(stats: dict, needed: int, options: PosesConfig) -> list[str]:
     if stats["registered"] < needed:
         why.append(f"registered {stats['registered']} < {needed} needed")
     if not stats["mean_reprojection_error"] <= options.max_mean_reprojection_px:
-        why.append(f"mean reprojection error {stats['mean_reprojection_error']:.2f} px > "
-                   f"{options.max_mean_reprojection_px:.2f}")
+        why.append(
+            f"mean reprojection error {stats['mean_reprojection_error']:.2f} px > "
+            f"{options.max_mean_reprojection_px:.2f}"
+        )
     if stats["mean_track_length"] < MIN_MEAN_TRACK_LENGTH:
         why.append(f"mean track length {stats['mean_track_length']:.2f} < {MIN_MEAN_TRACK_LENGTH}")
     if stats["n_points"] < MIN_POINTS_PER_IMAGE * stats["registered"]:
@@ -96,8 +106,7 @@ def _camera_residual_ratio(rec) -> dict[str, float]:
     return {n: v / max(median, 1e-9) for n, v in per_image.items()}
 
 
-def consensus(candidates: dict[str, object], voters: dict[str, object],
-               attempts: list[dict]) -> tuple[str, list[str]]:
+def consensus(candidates: dict[str, object], voters: dict[str, object], attempts: list[dict]) -> tuple[str, list[str]]:
     """Choose among attempts that passed their own checks (`candidates`) by how well the attempts
     (`voters`: every model, passed or not) agree camera by camera.
 
@@ -133,9 +142,11 @@ def consensus(candidates: dict[str, object], voters: dict[str, object],
             confirmed[a] |= good
             confirmed[b] |= good
             if len(good) < len(d) and (a in candidates or b in candidates):
-                warnings.append(f"attempts {a} and {b} disagree by more than {AGREE_DEG:g} deg on "
-                                f"{', '.join(sorted(set(d) - good))} (median {median[a, b]:.2f} deg over "
-                                f"{len(d)} shared images)")
+                warnings.append(
+                    f"attempts {a} and {b} disagree by more than {AGREE_DEG:g} deg on "
+                    f"{', '.join(sorted(set(d) - good))} (median {median[a, b]:.2f} deg over "
+                    f"{len(d)} shared images)"
+                )
     for k in candidates:
         by_name[k]["unconfirmed"] = sorted({Path(n).stem for n in cams[k][0]} - confirmed[k])
     backed = [k for k in candidates if not by_name[k]["unconfirmed"]]
@@ -144,10 +155,15 @@ def consensus(candidates: dict[str, object], voters: dict[str, object],
 
     def doubt(k: str) -> tuple:
         ratio = _camera_residual_ratio(candidates[k])
-        return (len(by_name[k]["unconfirmed"]), max(ratio.get(n, math.inf) for n in by_name[k]["unconfirmed"]),
-                -by_name[k]["registered"])
-    best = min(candidates, key=doubt)
-    warnings.append(f"kept {best} (fewest unconfirmed cameras, whose reprojection error stands out least) but "
-                    f"no other attempt confirms {', '.join(by_name[best]['unconfirmed'])}: re-localising them against the confirmed cameras")
-    return best, warnings
+        return (
+            len(by_name[k]["unconfirmed"]),
+            max(ratio.get(n, math.inf) for n in by_name[k]["unconfirmed"]),
+            -by_name[k]["registered"],
+        )
 
+    best = min(candidates, key=doubt)
+    warnings.append(
+        f"kept {best} (fewest unconfirmed cameras, whose reprojection error stands out least) but "
+        f"no other attempt confirms {', '.join(by_name[best]['unconfirmed'])}: re-localising them against the confirmed cameras"
+    )
+    return best, warnings

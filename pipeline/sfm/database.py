@@ -1,6 +1,7 @@
 """The COLMAP database of one feature set: SIFT extraction (one shared camera per group of photos
 from the same camera), matching with two-view verification, and what the database holds
 (keypoints, verified partners, a pair's inlier matches)."""
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -22,17 +23,23 @@ def _extraction_options(pycolmap, options: PosesConfig, sparse: bool):
     return ext
 
 
-def extract(pycolmap, db_path: Path, image_dir: Path, groups: list[list[str]], options: PosesConfig, seed: int,
-             sparse: bool) -> None:
+def extract(
+    pycolmap, db_path: Path, image_dir: Path, groups: list[list[str]], options: PosesConfig, seed: int, sparse: bool
+) -> None:
     """SIFT features of every photo into `db_path`, one shared camera per group (`camera_groups`)."""
     reader = pycolmap.ImageReaderOptions()
     reader.camera_model = options.camera_model
     for group in groups:
         pycolmap.set_random_seed(seed)
         pycolmap.extract_features(
-            database_path=str(db_path), image_path=str(image_dir), image_names=list(group),
-            camera_mode=pycolmap.CameraMode.SINGLE, reader_options=reader,
-            extraction_options=_extraction_options(pycolmap, options, sparse), device=pycolmap.Device.cpu)
+            database_path=str(db_path),
+            image_path=str(image_dir),
+            image_names=list(group),
+            camera_mode=pycolmap.CameraMode.SINGLE,
+            reader_options=reader,
+            extraction_options=_extraction_options(pycolmap, options, sparse),
+            device=pycolmap.Device.cpu,
+        )
 
 
 def match(pycolmap, db_path: Path, options: PosesConfig, seed: int, sparse: bool) -> None:
@@ -45,13 +52,21 @@ def match(pycolmap, db_path: Path, options: PosesConfig, seed: int, sparse: bool
         matching.guided_matching = True
         verification.min_num_inliers = 10
     if options.matcher == "sequential":
-        pycolmap.match_sequential(str(db_path), matching_options=matching,
-                                  pairing_options=pycolmap.SequentialPairingOptions(),
-                                  verification_options=verification, device=pycolmap.Device.cpu)
+        pycolmap.match_sequential(
+            str(db_path),
+            matching_options=matching,
+            pairing_options=pycolmap.SequentialPairingOptions(),
+            verification_options=verification,
+            device=pycolmap.Device.cpu,
+        )
     else:
-        pycolmap.match_exhaustive(str(db_path), matching_options=matching,
-                                  pairing_options=pycolmap.ExhaustivePairingOptions(),
-                                  verification_options=verification, device=pycolmap.Device.cpu)
+        pycolmap.match_exhaustive(
+            str(db_path),
+            matching_options=matching,
+            pairing_options=pycolmap.ExhaustivePairingOptions(),
+            verification_options=verification,
+            device=pycolmap.Device.cpu,
+        )
 
 
 def database_summary(pycolmap, db_path: Path, min_inliers: int) -> tuple[dict[str, int], dict[str, int], int]:
@@ -76,27 +91,33 @@ def database_summary(pycolmap, db_path: Path, min_inliers: int) -> tuple[dict[st
     return keypoints, partners, n_pairs
 
 
-
 def camera_groups(image_dir: Path, names: list[str]) -> list[list[str]]:
     """The photos grouped by the camera that took them: same pixel size and same EXIF make, model
     and focal length (missing EXIF counts as equal). Each group gets one shared COLMAP camera; the
     groups are in order of their first photo, each in input order."""
     from PIL import Image, UnidentifiedImageError
+
     missing = [n for n in names if not (image_dir / n).is_file()]
     if missing:
-        raise PipelineError(f"{len(missing)} photo(s) not found in {image_dir}: {', '.join(missing[:10])}",
-                            "check the image folder and the list of names")
+        raise PipelineError(
+            f"{len(missing)} photo(s) not found in {image_dir}: {', '.join(missing[:10])}",
+            "check the image folder and the list of names",
+        )
     groups: dict[tuple, list[str]] = {}
     for n in names:
         try:
             with Image.open(image_dir / n) as im:
                 exif = im.getexif()
                 focal = exif.get_ifd(0x8769).get(0x920A) if exif else None  # Exif IFD FocalLength
-                key = (im.size, exif.get(0x010F) if exif else None, exif.get(0x0110) if exif else None,
-                       None if focal is None else float(focal))
+                key = (
+                    im.size,
+                    exif.get(0x010F) if exif else None,
+                    exif.get(0x0110) if exif else None,
+                    None if focal is None else float(focal),
+                )
         except (UnidentifiedImageError, OSError) as e:
-            raise PipelineError(f"{image_dir / n} is not a readable image ({e})",
-                                "remove it from the folder or convert it to JPEG/PNG") from e
+            raise PipelineError(
+                f"{image_dir / n} is not a readable image ({e})", "remove it from the folder or convert it to JPEG/PNG"
+            ) from e
         groups.setdefault(key, []).append(n)
     return list(groups.values())
-

@@ -1,4 +1,5 @@
 """`run_sfm`: the attempt ladder (package docstring), from the photos to the kept, checked model."""
+
 from __future__ import annotations
 
 import math
@@ -17,23 +18,37 @@ from .options import PosesConfig, SfmResult
 from .relocalise import relocalise
 from .undistort import undistort
 
-LADDER = (("incremental", "default", "incremental"), ("sparse", "sparse", "sparse"),
-          ("global", "sparse", "global"), ("global-default", "default", "global"))
+LADDER = (
+    ("incremental", "default", "incremental"),
+    ("sparse", "sparse", "sparse"),
+    ("global", "sparse", "global"),
+    ("global-default", "default", "global"),
+)
 """(attempt name, feature set, mapper), in the order they run."""
 MIN_INLIERS = {"default": 15, "sparse": 10}
 """Inlier matches for a pair to count as verified in the logs, per feature set: COLMAP's two-view
 `min_num_inliers` default, and the sparse preset's (`database.match`)."""
-_NO_MODEL = {"registered": 0, "n_points": 0, "mean_reprojection_error": math.inf, "mean_track_length": 0.0,
-             "min_fraction_in_front": 0.0, "fraction_in_front": 0.0, "fraction_looking_at_centroid": 0.0}
+_NO_MODEL = {
+    "registered": 0,
+    "n_points": 0,
+    "mean_reprojection_error": math.inf,
+    "mean_track_length": 0.0,
+    "min_fraction_in_front": 0.0,
+    "fraction_in_front": 0.0,
+    "fraction_looking_at_centroid": 0.0,
+}
 
-_REASON_TEXT = {"no features": "no features: blank, blurred or without texture",
-                "no matches": "matched no other photo",
-                "not registered": "matched other photos but could not be placed with them"}
+_REASON_TEXT = {
+    "no features": "no features: blank, blurred or without texture",
+    "no matches": "matched no other photo",
+    "not registered": "matched other photos but could not be placed with them",
+}
 """What each `SfmResult.unregistered` reason means, as the messages spell it out."""
 
 
-def _unregistered_reasons(names: list[str], registered: set[str], keypoints: dict[str, int],
-                          partners: dict[str, int]) -> dict[str, str]:
+def _unregistered_reasons(
+    names: list[str], registered: set[str], keypoints: dict[str, int], partners: dict[str, int]
+) -> dict[str, str]:
     reasons = {}
     for n in names:
         if n in registered:
@@ -50,8 +65,17 @@ def _unregistered_reasons(names: list[str], registered: set[str], keypoints: dic
 class _Run:
     """One call of `run_sfm`: its inputs, and what the attempts found so far."""
 
-    def __init__(self, pycolmap, image_dir: Path, names: list[str], work_dir: Path, options: PosesConfig,
-                 log: Callable[[str], None], labels: dict[str, str], seed: int):
+    def __init__(
+        self,
+        pycolmap,
+        image_dir: Path,
+        names: list[str],
+        work_dir: Path,
+        options: PosesConfig,
+        log: Callable[[str], None],
+        labels: dict[str, str],
+        seed: int,
+    ):
         self.pycolmap, self.image_dir, self.names, self.work_dir = pycolmap, image_dir, names, work_dir
         self.options, self.log, self.labels, self.seed = options, log, labels, seed
         self.camera_groups = camera_groups(image_dir, names)
@@ -59,9 +83,9 @@ class _Run:
         self.needed = max(MIN_IMAGES, math.ceil(options.min_registered_fraction * len(names) - 1e-9))
         self.timings: dict[str, float] = {}
         self.attempts: list[dict] = []
-        self.models: dict[str, object] = {}           # attempt name -> its chosen reconstruction
+        self.models: dict[str, object] = {}  # attempt name -> its chosen reconstruction
         self.groups: dict[str, list[list[str]]] = {}  # attempt name -> registered names of each model, best first
-        self.summaries: dict[str, tuple] = {}         # feature set -> (keypoints, partners)
+        self.summaries: dict[str, tuple] = {}  # feature set -> (keypoints, partners)
         self.warnings: list[str] = []
 
     def label(self, name: str) -> str:
@@ -82,24 +106,29 @@ class _Run:
         for suffix in ("", "-wal", "-shm"):
             Path(str(db) + suffix).unlink(missing_ok=True)
         t0 = time.perf_counter()
-        extract(self.pycolmap, db, self.image_dir, self.camera_groups, self.options, self.seed,
-                sparse=(kind == "sparse"))
+        extract(
+            self.pycolmap, db, self.image_dir, self.camera_groups, self.options, self.seed, sparse=(kind == "sparse")
+        )
         self.timings[f"features_{kind}"] = time.perf_counter() - t0
         keypoints, _, _ = database_summary(self.pycolmap, db, 0)
         n_groups = len(self.camera_groups)
-        self.log(f"sfm: {kind} features: {len(keypoints)} images, "
-                 f"median {int(np.median(list(keypoints.values()) or [0]))} keypoints "
-                 f"({'one shared camera' if n_groups == 1 else f'{n_groups} cameras, one per photo size and EXIF camera'}), "
-                 f"{self.timings[f'features_{kind}']:.1f} s")
+        self.log(
+            f"sfm: {kind} features: {len(keypoints)} images, "
+            f"median {int(np.median(list(keypoints.values()) or [0]))} keypoints "
+            f"({'one shared camera' if n_groups == 1 else f'{n_groups} cameras, one per photo size and EXIF camera'}), "
+            f"{self.timings[f'features_{kind}']:.1f} s"
+        )
         t0 = time.perf_counter()
         match(self.pycolmap, db, self.options, self.seed, sparse=(kind == "sparse"))
         self.timings[f"matches_{kind}"] = time.perf_counter() - t0
         keypoints, partners, n_pairs = database_summary(self.pycolmap, db, MIN_INLIERS[kind])
         self.summaries[kind] = (keypoints, partners)
         lonely = [n for n in self.names if partners.get(n, 0) == 0]
-        self.log(f"sfm: {kind} {self.options.matcher} matching: {n_pairs} verified pairs"
-                 + (f", no verified pair for {self.label_all(lonely)}" if lonely else "")
-                 + f", {self.timings[f'matches_{kind}']:.1f} s")
+        self.log(
+            f"sfm: {kind} {self.options.matcher} matching: {n_pairs} verified pairs"
+            + (f", no verified pair for {self.label_all(lonely)}" if lonely else "")
+            + f", {self.timings[f'matches_{kind}']:.1f} s"
+        )
         return db
 
     def attempt(self, rung: str, feature_set: str, mapper: str) -> bool:
@@ -109,8 +138,9 @@ class _Run:
         t0 = time.perf_counter()
         record = {"name": rung, "n_images": len(self.names)}
         try:
-            found = run_mapper(self.pycolmap, mapper, db, self.image_dir, self.work_dir / f"sparse_{rung}",
-                               self.names, self.seed)
+            found = run_mapper(
+                self.pycolmap, mapper, db, self.image_dir, self.work_dir / f"sparse_{rung}", self.names, self.seed
+            )
             error = None
         except Exception as e:  # pycolmap raises on degenerate input; treat as a failed attempt
             found, error = {}, f"{type(e).__name__}: {e}"
@@ -123,8 +153,10 @@ class _Run:
             _, stats, rec = candidates[0]
             why = check(stats, self.needed, self.options)
             self.models[rung] = rec
-            self.groups[rung] = [sorted((r.image(i).name for i in r.reg_image_ids()), key=self.order.__getitem__)
-                                 for _, _, r in candidates]
+            self.groups[rung] = [
+                sorted((r.image(i).name for i in r.reg_image_ids()), key=self.order.__getitem__)
+                for _, _, r in candidates
+            ]
         else:
             stats = dict(_NO_MODEL)
             why = [error or ("no model (no good initial image pair)" if mapper != "global" else "no model")]
@@ -133,11 +165,13 @@ class _Run:
         record.update(stats)
         record.update(n_models=len(found), passed=not why, why_not=why, seconds=seconds)
         self.attempts.append(record)
-        self.log(f"sfm: attempt {rung}: {stats['registered']}/{len(self.names)} registered "
-                 f"({len(found)} model(s)), reprojection {stats['mean_reprojection_error']:.2f} px, "
-                 f"track length {stats['mean_track_length']:.2f}, "
-                 f"in front {100 * stats['min_fraction_in_front']:.0f}% (worst camera), "
-                 f"{'passed' if not why else 'failed: ' + '; '.join(why)}, {seconds:.1f} s")
+        self.log(
+            f"sfm: attempt {rung}: {stats['registered']}/{len(self.names)} registered "
+            f"({len(found)} model(s)), reprojection {stats['mean_reprojection_error']:.2f} px, "
+            f"track length {stats['mean_track_length']:.2f}, "
+            f"in front {100 * stats['min_fraction_in_front']:.0f}% (worst camera), "
+            f"{'passed' if not why else 'failed: ' + '; '.join(why)}, {seconds:.1f} s"
+        )
         return not why
 
     def record(self, rung: str) -> dict:
@@ -150,12 +184,14 @@ class _Run:
         if not passed:
             return None
         # the default attempt failed (typically 2-3 images registered): it is no witness
-        kept, found = consensus(passed, {k: v for k, v in self.models.items() if k != "incremental"},
-                                self.attempts)
+        kept, found = consensus(passed, {k: v for k, v in self.models.items() if k != "incremental"}, self.attempts)
         self.warn(found)
         unconfirmed = self.record(kept)["unconfirmed"]
-        self.log(f"sfm: kept attempt {kept} (" + (f"unconfirmed: {', '.join(unconfirmed)}" if unconfirmed
-                                                   else "every camera confirmed by another attempt") + ")")
+        self.log(
+            f"sfm: kept attempt {kept} ("
+            + (f"unconfirmed: {', '.join(unconfirmed)}" if unconfirmed else "every camera confirmed by another attempt")
+            + ")"
+        )
         if unconfirmed:
             self.relocalise_doubted(kept, unconfirmed)
         return kept
@@ -176,19 +212,34 @@ class _Run:
             # The confirmed cameras are the minority: too narrow a reference to re-localise the rest
             # against (they often see another part of the scene), so the model is kept as mapped and
             # every camera it could not check is named.
-            self.warn([f"{len(doubted)} of {rec.num_reg_images()} cameras of attempt {kept} are confirmed by no other "
-                       f"attempt and too few are confirmed to re-localise them against; they are kept as mapped: "
-                       + ", ".join(self.label(n) for n in doubted)])
+            self.warn(
+                [
+                    f"{len(doubted)} of {rec.num_reg_images()} cameras of attempt {kept} are confirmed by no other "
+                    f"attempt and too few are confirmed to re-localise them against; they are kept as mapped: "
+                    + ", ".join(self.label(n) for n in doubted)
+                ]
+            )
             return
         feature_set = next(f for r, f, _ in LADDER if r == kept)
         t0 = time.perf_counter()
-        done = relocalise(self.pycolmap, rec, self.work_dir / f"{feature_set}.db", doubted,
-                          self.options.max_mean_reprojection_px, self.seed)
+        done = relocalise(
+            self.pycolmap,
+            rec,
+            self.work_dir / f"{feature_set}.db",
+            doubted,
+            self.options.max_mean_reprojection_px,
+            self.seed,
+        )
         self.timings["relocalise"] = time.perf_counter() - t0
         for name, how in done.kept.items():
             self.log(f"sfm: {self.label(name)}: no other attempt confirmed its pose; {how}")
-        self.warn([f"{self.label(name)} left out of training: no other attempt confirms its pose and it could "
-                   f"not be re-localised against the confirmed cameras: {why}" for name, why in done.left_out.items()])
+        self.warn(
+            [
+                f"{self.label(name)} left out of training: no other attempt confirms its pose and it could "
+                f"not be re-localised against the confirmed cameras: {why}"
+                for name, why in done.left_out.items()
+            ]
+        )
         record = self.record(kept)
         record.update(relocalised=done.kept, left_out=done.left_out)
         record["registered_after_relocalisation"] = int(rec.num_reg_images())
@@ -199,7 +250,8 @@ class _Run:
                 + "; ".join(f"{self.label(n)}: {why}" for n, why in done.left_out.items())
                 + f"), leaving {rec.num_reg_images()} of {len(self.names)} photos ({self.needed} needed)",
                 "take more photos of the scene with more overlap between neighbours (about 60-80 %, small steps "
-                "around the object), or film the scene and pass the video file as INPUT")
+                "around the object), or film the scene and pass the video file as INPUT",
+            )
 
     def failure(self) -> PipelineError:
         """The error when no attempt passed: what registered at best, and what did not connect."""
@@ -213,50 +265,81 @@ class _Run:
         separate = [g for g in best_groups[1:] if g]
         in_separate = {n for g in separate for n in g}
         lonely = {n: r for n, r in reasons.items() if n not in in_separate}
-        return PipelineError((
-            f"structure from motion failed: at best {best['registered']} of {len(self.names)} photos registered "
-            f"together (attempt {best['name']}; {self.needed} needed). Every attempt failed its checks: "
-            + "; ".join(f"{a['name']}: {', '.join(a['why_not'])}" for a in self.attempts) + ". "
-            + (f"Registered together: {self.label_all(best_groups[0])}. " if best_groups else "")
-            + "".join(f"Did not connect to them (a separate model): {self.label_all(g)}. " for g in separate)
-            + (f"Did not connect: {self.describe(lonely)}." if lonely else "")
-        ).strip(),
+        return PipelineError(
+            (
+                f"structure from motion failed: at best {best['registered']} of {len(self.names)} photos registered "
+                f"together (attempt {best['name']}; {self.needed} needed). Every attempt failed its checks: "
+                + "; ".join(f"{a['name']}: {', '.join(a['why_not'])}" for a in self.attempts)
+                + ". "
+                + (f"Registered together: {self.label_all(best_groups[0])}. " if best_groups else "")
+                + "".join(f"Did not connect to them (a separate model): {self.label_all(g)}. " for g in separate)
+                + (f"Did not connect: {self.describe(lonely)}." if lonely else "")
+            ).strip(),
             "take more photos of one scene with more overlap between neighbours (about 60-80 %, small "
             "steps around the object), remove photos of other scenes, or film the scene and pass the "
-            "video file as INPUT")
+            "video file as INPUT",
+        )
 
     def result(self, kept: str, undistorted_dir: Path) -> SfmResult:
         """Undistort the kept model into `undistorted_dir` and say what was left out and why."""
         rec = self.models[kept]
         t0 = time.perf_counter()
-        reg_names, cams, points, colors, observations = undistort(self.pycolmap, rec, self.image_dir, self.names,
-                                                                  self.work_dir, undistorted_dir)
+        reg_names, cams, points, colors, observations = undistort(
+            self.pycolmap, rec, self.image_dir, self.names, self.work_dir, undistorted_dir
+        )
         self.timings["undistort"] = time.perf_counter() - t0
         sizes = sorted({(int(w), int(h)) for w, h in zip(cams.width, cams.height)}, key=lambda s: s[0] * s[1])
-        self.log(f"sfm: undistorted {len(reg_names)} images to {undistorted_dir} ("
-                 + (f"{sizes[0][0]}x{sizes[0][1]} pinhole" if len(sizes) == 1 else
-                    f"pinhole, {len(sizes)} sizes from {sizes[0][0]}x{sizes[0][1]} to {sizes[-1][0]}x{sizes[-1][1]}")
-                 + f"), {self.timings['undistort']:.1f} s")
+        self.log(
+            f"sfm: undistorted {len(reg_names)} images to {undistorted_dir} ("
+            + (
+                f"{sizes[0][0]}x{sizes[0][1]} pinhole"
+                if len(sizes) == 1
+                else f"pinhole, {len(sizes)} sizes from {sizes[0][0]}x{sizes[0][1]} to {sizes[-1][0]}x{sizes[-1][1]}"
+            )
+            + f"), {self.timings['undistort']:.1f} s"
+        )
         feature_set = next(f for r, f, _ in LADDER if r == kept)
         record = self.record(kept)
         left_out = {n: f"left out: {why}" for n, why in record.get("left_out", {}).items()}
         unregistered = _unregistered_reasons(self.names, set(reg_names) | set(left_out), *self.summaries[feature_set])
         if unregistered:
-            self.log(f"sfm: {len(unregistered)} of {len(self.names)} photos left out, they did not connect to the "
-                     f"others: {self.describe(unregistered)}. If they show this scene, add photos between them and "
-                     "the rest; otherwise remove them")
+            self.log(
+                f"sfm: {len(unregistered)} of {len(self.names)} photos left out, they did not connect to the "
+                f"others: {self.describe(unregistered)}. If they show this scene, add photos between them and "
+                "the rest; otherwise remove them"
+            )
         unregistered.update(left_out)
         unregistered = {n: unregistered[n] for n in self.names if n in unregistered}
-        error = float(rec.compute_mean_reprojection_error()) if "relocalised" in record else \
-            float(record["mean_reprojection_error"])
-        return SfmResult(names=reg_names, cameras=cams, points=points, point_colors=colors, observations=observations,
-                         unregistered=unregistered, rung=kept, attempts=self.attempts,
-                         mean_reprojection_error=error, timings=self.timings, warnings=self.warnings)
+        error = (
+            float(rec.compute_mean_reprojection_error())
+            if "relocalised" in record
+            else float(record["mean_reprojection_error"])
+        )
+        return SfmResult(
+            names=reg_names,
+            cameras=cams,
+            points=points,
+            point_colors=colors,
+            observations=observations,
+            unregistered=unregistered,
+            rung=kept,
+            attempts=self.attempts,
+            mean_reprojection_error=error,
+            timings=self.timings,
+            warnings=self.warnings,
+        )
 
 
-def run_sfm(image_dir: Path, names: list[str], work_dir: Path, undistorted_dir: Path,
-            options: PosesConfig, log: Callable[[str], None] = print,
-            labels: dict[str, str] | None = None, seed: int = 0) -> SfmResult:
+def run_sfm(
+    image_dir: Path,
+    names: list[str],
+    work_dir: Path,
+    undistorted_dir: Path,
+    options: PosesConfig,
+    log: Callable[[str], None] = print,
+    labels: dict[str, str] | None = None,
+    seed: int = 0,
+) -> SfmResult:
     """Poses and sparse points for the photos `names` (file names inside `image_dir`).
 
     `labels` maps a name to what messages call it (the user's own file, when `image_dir` holds
@@ -273,24 +356,27 @@ def run_sfm(image_dir: Path, names: list[str], work_dir: Path, undistorted_dir: 
     import pycolmap
 
     if options.matcher == "auto":
-        raise PipelineError("run_sfm needs an explicit matcher, got 'auto'",
-                            "resolve it for the input with PosesConfig.resolved(kind)")
+        raise PipelineError(
+            "run_sfm needs an explicit matcher, got 'auto'", "resolve it for the input with PosesConfig.resolved(kind)"
+        )
     t_start = time.perf_counter()
     names = list(names)
     if len(set(names)) != len(names):
         raise PipelineError("the list of photos names an image twice", "pass each photo once")
     if len(names) < MIN_IMAGES:
-        raise PipelineError(f"structure from motion needs at least {MIN_IMAGES} photos of the scene, got {len(names)}",
-                            "take more photos around the object, each overlapping its neighbours")
+        raise PipelineError(
+            f"structure from motion needs at least {MIN_IMAGES} photos of the scene, got {len(names)}",
+            "take more photos around the object, each overlapping its neighbours",
+        )
     run = _Run(pycolmap, Path(image_dir), names, Path(work_dir), options, log, labels or {}, seed)
     run.work_dir.mkdir(parents=True, exist_ok=True)
     old_level = pycolmap.logging.minloglevel
-    pycolmap.logging.minloglevel = 2     # COLMAP's INFO/WARNING flood; results are logged here
+    pycolmap.logging.minloglevel = 2  # COLMAP's INFO/WARNING flood; results are logged here
     try:
         kept = None
         for rung, feature_set, mapper in LADDER:
             if run.attempt(rung, feature_set, mapper) and rung == "incremental":
-                kept = rung   # enough overlap for COLMAP's defaults: no cross-check needed
+                kept = rung  # enough overlap for COLMAP's defaults: no cross-check needed
                 break
         if kept is None:
             kept = run.cross_check()

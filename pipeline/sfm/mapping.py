@@ -1,5 +1,6 @@
 """The mappers of the ladder: COLMAP's incremental mapper (default or sparse-set thresholds) and
 the global (GLOMAP) mapper, seeded, each run into its own output folder."""
+
 from __future__ import annotations
 
 import shutil
@@ -7,6 +8,7 @@ from pathlib import Path
 
 MIN_IMAGES = 3
 """Fewer photos than this cannot give a checked reconstruction."""
+
 
 def _incremental_options(pycolmap, seed: int, sparse: bool, n_images: int):
     opts = pycolmap.IncrementalPipelineOptions()
@@ -42,8 +44,7 @@ def _global_options(pycolmap, seed: int):
     return opts
 
 
-def run_mapper(pycolmap, kind: str, db_path: Path, image_dir: Path, out_dir: Path, names: list[str],
-                seed: int) -> dict:
+def run_mapper(pycolmap, kind: str, db_path: Path, image_dir: Path, out_dir: Path, names: list[str], seed: int) -> dict:
     if out_dir.exists():
         shutil.rmtree(out_dir)
     out_dir.mkdir(parents=True)
@@ -57,4 +58,3 @@ def run_mapper(pycolmap, kind: str, db_path: Path, image_dir: Path, out_dir: Pat
         opts.image_names = list(names)
         models = pycolmap.incremental_mapping(str(db_path), str(image_dir), str(out_dir), options=opts)
     return dict(models or {})
-

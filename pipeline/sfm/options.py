@@ -1,5 +1,6 @@
 """Settings and outcome of structure from motion: `PosesConfig` (the `poses` config section) and
 `SfmResult` (what `run_sfm` returns)."""
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
@@ -45,16 +46,21 @@ class PosesConfig:
     def check(self) -> None:
         """PipelineError naming the `poses.` key of a value structure from motion cannot use."""
         if self.camera_model not in CAMERA_MODELS:
-            raise PipelineError(f"config key 'poses.camera_model' is {self.camera_model!r}",
-                                f"use one of: {', '.join(CAMERA_MODELS)}")
+            raise PipelineError(
+                f"config key 'poses.camera_model' is {self.camera_model!r}", f"use one of: {', '.join(CAMERA_MODELS)}"
+            )
         if self.matcher not in MATCHERS:
             raise PipelineError(f"config key 'poses.matcher' is '{self.matcher}'", f"use one of: {', '.join(MATCHERS)}")
         if not 0.0 < self.min_registered_fraction <= 1.0:
-            raise PipelineError(f"config key 'poses.min_registered_fraction' is {self.min_registered_fraction}, "
-                                "not in (0, 1]", "use e.g. 0.8")
+            raise PipelineError(
+                f"config key 'poses.min_registered_fraction' is {self.min_registered_fraction}, not in (0, 1]",
+                "use e.g. 0.8",
+            )
         if self.max_image_size < 64 or self.max_num_features < 64:
-            raise PipelineError("config keys 'poses.max_image_size' and 'poses.max_num_features' must be at least 64",
-                                "use e.g. max_image_size 1000, max_num_features 8192")
+            raise PipelineError(
+                "config keys 'poses.max_image_size' and 'poses.max_num_features' must be at least 64",
+                "use e.g. max_image_size 1000, max_num_features 8192",
+            )
         if not self.max_mean_reprojection_px > 0:
             raise PipelineError("config key 'poses.max_mean_reprojection_px' must be positive", "use e.g. 2.0")
 
@@ -104,5 +110,3 @@ class SfmResult:
     mean_reprojection_error: float
     timings: dict[str, float]
     warnings: list[str] = field(default_factory=list)
-
-

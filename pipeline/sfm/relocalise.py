@@ -20,6 +20,7 @@ way it is not trusted as it is:
 
 A camera taken out is named with the reason (`Relocalisation.left_out`), never used silently.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field
@@ -59,8 +60,9 @@ class Relocalisation:
     left_out: dict[str, str] = field(default_factory=dict)
 
 
-def _pairs(pycolmap, rec, db_path: Path, image_id: int, confirmed: list[int]) -> tuple[np.ndarray, np.ndarray,
-                                                                                       np.ndarray]:
+def _pairs(
+    pycolmap, rec, db_path: Path, image_id: int, confirmed: list[int]
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """2D-3D pairs of image `image_id`: (M,) keypoint indices, (M, 2) their pixel positions,
     (M,) confirmed 3D point ids, from the verified inlier matches with the `confirmed` images."""
     image = rec.image(image_id)
@@ -104,16 +106,29 @@ def _locate(pycolmap, rec, db_path: Path, image_id: int, confirmed: list[int], s
     mask = np.asarray(first["inlier_mask"], bool)
     n_in = int(mask.sum())
     if n_in < MIN_INLIERS or n_in < MIN_INLIER_RATIO * len(xy):
-        return None, None, (f"{n_in} of {len(xy)} matches with the confirmed cameras' points fit one pose "
-                            f"({MIN_INLIERS} and {100 * MIN_INLIER_RATIO:.0f}% needed)")
+        return (
+            None,
+            None,
+            (
+                f"{n_in} of {len(xy)} matches with the confirmed cameras' points fit one pose "
+                f"({MIN_INLIERS} and {100 * MIN_INLIER_RATIO:.0f}% needed)"
+            ),
+        )
     rival = _estimate(pycolmap, rec, camera, xy[~mask], point_ids[~mask], seed)
     if rival is not None:
         r_in = int(np.asarray(rival["inlier_mask"], bool).sum())
-        apart = float(rotation_angle_deg(first["cam_from_world"].rotation.matrix(),
-                                         rival["cam_from_world"].rotation.matrix()))
+        apart = float(
+            rotation_angle_deg(first["cam_from_world"].rotation.matrix(), rival["cam_from_world"].rotation.matrix())
+        )
         if apart > AGREE_DEG and r_in > MAX_RIVAL_SUPPORT * n_in:
-            return None, None, (f"ambiguous: a second pose {apart:.0f} deg away fits {r_in} of the matches, "
-                                f"against {n_in} for the best")
+            return (
+                None,
+                None,
+                (
+                    f"ambiguous: a second pose {apart:.0f} deg away fits {r_in} of the matches, "
+                    f"against {n_in} for the best"
+                ),
+            )
     inliers = [(int(i), int(p)) for i, p in zip(idx[mask], point_ids[mask])]
     return first["cam_from_world"], inliers, None
 
@@ -144,8 +159,11 @@ def _residuals(rec, image_id: int) -> tuple[float, float]:
     xyz = np.array([rec.point3D(p.point3D_id).xyz for p in obs])
     in_cam = xyz @ cam_from_world.rotation.matrix().T + cam_from_world.translation
     front = in_cam[:, 2] > 0
-    errors = [np.linalg.norm(np.asarray(camera.img_from_cam(c)).reshape(-1)[:2] - p.xy)
-              for c, p, f in zip(in_cam, obs, front) if f]
+    errors = [
+        np.linalg.norm(np.asarray(camera.img_from_cam(c)).reshape(-1)[:2] - p.xy)
+        for c, p, f in zip(in_cam, obs, front)
+        if f
+    ]
     return (float(np.mean(errors)) if errors else float("inf")), float(front.mean())
 
 
@@ -167,8 +185,9 @@ def _bundle_adjust(pycolmap, rec, held: list[int]) -> None:
     pycolmap.create_default_bundle_adjuster(opts, config, rec).solve()
 
 
-def relocalise(pycolmap, rec, db_path: Path, doubted: list[str], max_mean_reprojection_px: float,
-               seed: int) -> Relocalisation:
+def relocalise(
+    pycolmap, rec, db_path: Path, doubted: list[str], max_mean_reprojection_px: float, seed: int
+) -> Relocalisation:
     """Re-localise the images named `doubted` (file names in `rec`) against the model's other
     images, in place (module docstring); `db_path`: the database `rec` was mapped from. Returns
     what was kept and what left out, per name."""
@@ -193,17 +212,21 @@ def relocalise(pycolmap, rec, db_path: Path, doubted: list[str], max_mean_reproj
         placed.append((i, len(inliers)))
     if placed:
         _bundle_adjust(pycolmap, rec, confirmed)
-        rec.update_point_3d_errors()   # bundle adjustment leaves the points' stored errors as they were
+        rec.update_point_3d_errors()  # bundle adjustment leaves the points' stored errors as they were
     for i, n_in in placed:
         name = rec.image(i).name
         error, in_front = _residuals(rec, i)
         if error > max_mean_reprojection_px or in_front <= MIN_FRACTION_IN_FRONT:
             rec.deregister_frame(rec.image(i).frame_id)
-            out.left_out[name] = (f"re-localised with {n_in} inliers, but after bundle adjustment it reprojects "
-                                  f"its points {error:.2f} px off on average ({max_mean_reprojection_px:.2f} allowed), "
-                                  f"{100 * in_front:.0f}% in front")
+            out.left_out[name] = (
+                f"re-localised with {n_in} inliers, but after bundle adjustment it reprojects "
+                f"its points {error:.2f} px off on average ({max_mean_reprojection_px:.2f} allowed), "
+                f"{100 * in_front:.0f}% in front"
+            )
             continue
         moved = float(rotation_angle_deg(before[i].rotation.matrix(), rec.image(i).cam_from_world().rotation.matrix()))
-        out.kept[name] = (f"re-localised against {len(confirmed)} confirmed cameras: {n_in} inliers, "
-                          f"{error:.2f} px after bundle adjustment, turned {moved:.1f} deg from the attempt's pose")
+        out.kept[name] = (
+            f"re-localised against {len(confirmed)} confirmed cameras: {n_in} inliers, "
+            f"{error:.2f} px after bundle adjustment, turned {moved:.1f} deg from the attempt's pose"
+        )
     return out

@@ -10,6 +10,7 @@ dependencies, typed configuration and output names); REGISTRY lists them in run 
 is its module and one line in REGISTRY. A stage's cache key includes the digests of its module and
 of the repository modules it imports (`pipeline.code_digest`).
 """
+
 from __future__ import annotations
 
 import importlib

@@ -1,4 +1,5 @@
 """Helpers the field stages share: device choice, images at training resolution, the trained model."""
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -19,6 +20,7 @@ def pick_device(name: str) -> torch.device:
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")
     if name == "cuda" and not torch.cuda.is_available():
         from ..errors import PipelineError
+
         raise PipelineError("train.device is 'cuda' but no CUDA device is available", "use --set train.device=auto")
     return torch.device(name)
 
@@ -60,14 +62,19 @@ def read_image(path: Path, size: tuple[int, int], background: str) -> np.ndarray
     return np.ascontiguousarray(rgba[..., :3] + bg * (1 - rgba[..., 3:]), dtype=np.float32)
 
 
-def load_views(scene: Scene, cams: Cameras, image_entry: Path, index: list[int], max_side: int,
-               background: str | None) -> tuple[Cameras, list[np.ndarray]]:
+def load_views(
+    scene: Scene, cams: Cameras, image_entry: Path, index: list[int], max_side: int, background: str | None
+) -> tuple[Cameras, list[np.ndarray]]:
     """Cameras and images of `index` at longest side `max_side`: (H, W, 3) composited over
     `background`, or (H, W, 4) premultiplied colour and alpha with background None."""
     sub = views_at(cams, index, max_side)
     sizes = [(int(sub.width[k]), int(sub.height[k])) for k in range(len(index))]
-    images = [read_rgba(image_entry / scene.files[i], size) if background is None else
-              read_image(image_entry / scene.files[i], size, background) for i, size in zip(index, sizes)]
+    images = [
+        read_rgba(image_entry / scene.files[i], size)
+        if background is None
+        else read_image(image_entry / scene.files[i], size, background)
+        for i, size in zip(index, sizes)
+    ]
     return sub, images
 
 
@@ -75,4 +82,3 @@ def load_trained(train_entry: Path, device: torch.device) -> tuple[SceneModel, d
     model, extra = load_model(train_entry / "model.pt", device)
     model.eval()
     return model, extra
-

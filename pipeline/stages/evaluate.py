@@ -2,6 +2,7 @@
 
 A dynamic model renders each view at its own time (every test frame of a D-NeRF capture, each
 at its time); its per-view records also carry that capture time in [0, 1] ("time")."""
+
 from __future__ import annotations
 
 import json
@@ -22,7 +23,9 @@ from .common import load_trained, load_views, pick_device
 from .frame import load_scene
 from .spec import Plan, StageSpec, image_entry
 
-LPIPS_NOTE = "unavailable: LPIPS needs pretrained backbone weights, which are not on this machine and are never downloaded"
+LPIPS_NOTE = (
+    "unavailable: LPIPS needs pretrained backbone weights, which are not on this machine and are never downloaded"
+)
 
 
 @dataclass
@@ -41,8 +44,9 @@ class EvaluateStageConfig:
         return dict(asdict(self.evaluate), device=self.device, max_side=self.max_side)
 
 
-def run_evaluate(train_entry: Path, frame_entry: Path, views_entry: Path, image_dir: Path, out: Path,
-                 cfg: EvaluateStageConfig, log) -> dict:
+def run_evaluate(
+    train_entry: Path, frame_entry: Path, views_entry: Path, image_dir: Path, out: Path, cfg: EvaluateStageConfig, log
+) -> dict:
     device = pick_device(cfg.device)
     every = cfg.evaluate.every
     scene, cams = load_scene(frame_entry)
@@ -56,29 +60,50 @@ def run_evaluate(train_entry: Path, frame_entry: Path, views_entry: Path, image_
     dynamic = model.field.dynamic
     for k, i in enumerate(tqdm(index, desc="evaluate", unit="view", dynamic_ncols=True)):
         t1 = time.time()
-        at = float(scene.times[i]) if dynamic else None    # the field time of the view
+        at = float(scene.times[i]) if dynamic else None  # the field time of the view
         rgb = model.render_camera(sub, k, time=at)["rgb"]
         m = image_metrics(rgb, images[k])
         stem = scene.stems[i]
         if cfg.evaluate.save_renders:
             iio.imwrite(renders / f"{stem}.png", (np.clip(rgb, 0, 1) * 255 + 0.5).astype(np.uint8))
-        per_view.append({"name": scene.names[i], "file": f"renders/{stem}.png", **m,
-                         **({"time": round((at + 1) / 2, 6)} if dynamic else {})})
+        per_view.append(
+            {
+                "name": scene.names[i],
+                "file": f"renders/{stem}.png",
+                **m,
+                **({"time": round((at + 1) / 2, 6)} if dynamic else {}),
+            }
+        )
         render_seconds.append(round(time.time() - t1, 3))
     mean = mean_metrics([{k: v for k, v in p.items() if k in ("psnr", "ssim")} for p in per_view])
-    Metrics(mean={"psnr": mean.get("psnr"), "ssim": mean.get("ssim"), "lpips": None}, lpips=LPIPS_NOTE,
-            n_views=len(per_view), every=every,
-            image_size=[int(sub.width[0]), int(sub.height[0])] if len(index) else None,
-            background=model.background_kind, heldout_source=views.heldout_source, views=per_view).save(out)
+    Metrics(
+        mean={"psnr": mean.get("psnr"), "ssim": mean.get("ssim"), "lpips": None},
+        lpips=LPIPS_NOTE,
+        n_views=len(per_view),
+        every=every,
+        image_size=[int(sub.width[0]), int(sub.height[0])] if len(index) else None,
+        background=model.background_kind,
+        heldout_source=views.heldout_source,
+        views=per_view,
+    ).save(out)
     per_view_s = float(np.mean(render_seconds)) if render_seconds else 0.0
     (out / TIMINGS).write_text(json.dumps({"render_seconds": render_seconds, "seconds_per_view": per_view_s}))
-    log(f"{len(per_view)} held-out views: PSNR {mean.get('psnr', float('nan')):.2f} dB, "
-        f"SSIM {mean.get('ssim', float('nan')):.3f} ({per_view_s:.1f} s per view)")
+    log(
+        f"{len(per_view)} held-out views: PSNR {mean.get('psnr', float('nan')):.2f} dB, "
+        f"SSIM {mean.get('ssim', float('nan')):.3f} ({per_view_s:.1f} s per view)"
+    )
     return {"psnr": mean.get("psnr"), "ssim": mean.get("ssim"), "n_views": len(per_view)}
 
 
 SPEC = StageSpec(
-    "evaluate", 1, lambda plan: ["train", "frame", "views", plan.image_stage], EvaluateStageConfig.of,
-    lambda ctx, cfg: run_evaluate(ctx.inputs["train"], ctx.inputs["frame"], ctx.inputs["views"], image_entry(ctx.inputs),
-                                  ctx.out, cfg, ctx.log),
-    outputs=(Metrics.FILE, "renders", TIMINGS), shown=(Metrics.FILE,), libraries=lambda plan: ["torch", "scikit-image"])
+    "evaluate",
+    1,
+    lambda plan: ["train", "frame", "views", plan.image_stage],
+    EvaluateStageConfig.of,
+    lambda ctx, cfg: run_evaluate(
+        ctx.inputs["train"], ctx.inputs["frame"], ctx.inputs["views"], image_entry(ctx.inputs), ctx.out, cfg, ctx.log
+    ),
+    outputs=(Metrics.FILE, "renders", TIMINGS),
+    shown=(Metrics.FILE,),
+    libraries=lambda plan: ["torch", "scikit-image"],
+)

@@ -1,4 +1,5 @@
 """frame: one similarity transform that puts the scene upright, centred and scaled, plus its box."""
+
 from __future__ import annotations
 
 import shutil
@@ -46,7 +47,7 @@ def estimate_up(cameras: Cameras, points: np.ndarray | None = None) -> tuple[np.
     x = cameras.c2w[:, :3, 0]
     y_mean = cameras.c2w[:, :3, 1].mean(0)
     vals, vecs = np.linalg.eigh(x.T @ x / len(x))
-    if vals[0] < MAX_AXIS_UNCERTAINTY ** 2 * vals[1]:
+    if vals[0] < MAX_AXIS_UNCERTAINTY**2 * vals[1]:
         up = vecs[:, 0]
     else:
         x_mean = x.mean(0) / np.linalg.norm(x.mean(0))
@@ -61,8 +62,10 @@ def estimate_up(cameras: Cameras, points: np.ndarray | None = None) -> tuple[np.
     if abs(up @ y_mean) >= SIGN_MIN_AGREEMENT or not by_points:
         sign = by_cameras
         if by_points and by_points != by_cameras:
-            notes.append("up: the camera orientations and the sparse points disagree on its sign; "
-                         "kept the cameras' (most points lie above them)")
+            notes.append(
+                "up: the camera orientations and the sparse points disagree on its sign; "
+                "kept the cameras' (most points lie above them)"
+            )
     else:
         sign = by_points
         notes.append("up: cameras rolled too much to tell its sign; taken from the sparse points")
@@ -80,8 +83,9 @@ def rotation_to_z(up: np.ndarray) -> np.ndarray:
     return np.eye(3) + k + k @ k * (1 / (1 + c))
 
 
-def normalize_scene(cameras: Cameras, points: np.ndarray | None, camera_radius: float,
-                    percentiles: list[float], padding: float) -> tuple[np.ndarray, np.ndarray, list[str]]:
+def normalize_scene(
+    cameras: Cameras, points: np.ndarray | None, camera_radius: float, percentiles: list[float], padding: float
+) -> tuple[np.ndarray, np.ndarray, list[str]]:
     """The similarity normalized_from_capture (4, 4), the box (2, 3) in the normalised frame, notes."""
     up, notes = estimate_up(cameras, points)
     center, conditioning = nearest_to_axes(cameras)
@@ -148,18 +152,32 @@ def run_frame(cameras_entry: Path, out: Path, cfg: FrameConfig, log) -> dict:
         norm = norm.with_bounds(near, far)
         known = near > 0
         if known.any():
-            notes.append(f"near/far from the sparse points for {int(known.sum())} of {len(norm)} cameras: near "
-                         f"{near[known].min():.3g}-{near[known].max():.3g}, far {far[known].min():.3g}-"
-                         f"{far[known].max():.3g} (normalised units)")
+            notes.append(
+                f"near/far from the sparse points for {int(known.sum())} of {len(norm)} cameras: near "
+                f"{near[known].min():.3g}-{near[known].max():.3g}, far {far[known].min():.3g}-"
+                f"{far[known].max():.3g} (normalised units)"
+            )
     names = data.names
-    Scene(names=names, files=data.files, stems=data.stems or [Path(f).stem for f in data.files],
-          split=data.split or [""] * len(names), background=data.background or "none",
-          format=data.format or "photos", times=data.times, aabb=box.tolist(), normalized_from_capture=t.tolist(),
-          up=[0.0, 0.0, 1.0], cameras=norm.to_dicts(), notes=notes).save(out)
+    Scene(
+        names=names,
+        files=data.files,
+        stems=data.stems or [Path(f).stem for f in data.files],
+        split=data.split or [""] * len(names),
+        background=data.background or "none",
+        format=data.format or "photos",
+        times=data.times,
+        aabb=box.tolist(),
+        normalized_from_capture=t.tolist(),
+        up=[0.0, 0.0, 1.0],
+        cameras=norm.to_dicts(),
+        notes=notes,
+    ).save(out)
     for n in notes:
         log(n)
     size = box[1] - box[0]
-    log(f"box {np.round(box[0], 3).tolist()} .. {np.round(box[1], 3).tolist()}, scale {np.cbrt(np.linalg.det(t[:3, :3])):.4g}")
+    log(
+        f"box {np.round(box[0], 3).tolist()} .. {np.round(box[1], 3).tolist()}, scale {np.cbrt(np.linalg.det(t[:3, :3])):.4g}"
+    )
     return {"box_size": size.tolist(), "scale": float(np.cbrt(np.linalg.det(t[:3, :3])))}
 
 
@@ -171,6 +189,10 @@ def load_scene(frame_entry: Path) -> tuple[Scene, Cameras]:
 
 SPEC = StageSpec(
     # version 3: passes observations.npy on
-    "frame", 3, lambda plan: [plan.image_stage], lambda plan: plan.config.frame,
+    "frame",
+    3,
+    lambda plan: [plan.image_stage],
+    lambda plan: plan.config.frame,
     lambda ctx, cfg: run_frame(image_entry(ctx.inputs), ctx.out, cfg, ctx.log),
-    outputs=(Scene.FILE, "points.npy", "observations.npy"))
+    outputs=(Scene.FILE, "points.npy", "observations.npy"),
+)

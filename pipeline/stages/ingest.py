@@ -1,5 +1,6 @@
 """ingest: validate photos (or a posed dataset, or extract frames of a video), apply EXIF orientation,
 downscale, report rejects."""
+
 from __future__ import annotations
 
 import dataclasses
@@ -32,27 +33,35 @@ def _convert(src: Path, dst_dir: Path, stem: str, max_side: int) -> tuple[dict, 
         probe.verify()
     with open_image(src) as img:
         stored = img.size
-        reduce_decode(img, max_side)   # a huge JPEG: decoded at a reduced scale (img.size shrinks)
+        reduce_decode(img, max_side)  # a huge JPEG: decoded at a reduced scale (img.size shrinks)
         img.load()
         exif = img.getexif()
         orientation = int(exif.get(0x0112, 1)) if exif else 1
         oriented = ImageOps.exif_transpose(img)
-        original = stored[::-1] if orientation in (5, 6, 7, 8) else stored   # those EXIF rotations swap W, H
+        original = stored[::-1] if orientation in (5, 6, 7, 8) else stored  # those EXIF rotations swap W, H
         rgb = to_8bit(oriented).convert("RGB")
         digest = hashlib.sha256(repr(rgb.size).encode() + rgb.tobytes()).hexdigest()
         scale = min(1.0, max_side / max(original))
         if scale < 1.0:
-            rgb = rgb.resize((max(1, round(original[0] * scale)), max(1, round(original[1] * scale))),
-                             Image.Resampling.LANCZOS)
+            rgb = rgb.resize(
+                (max(1, round(original[0] * scale)), max(1, round(original[1] * scale))), Image.Resampling.LANCZOS
+            )
         out = dst_dir / f"{stem}.jpg"
         exif_bytes = oriented.getexif().tobytes() if exif else b""
         if src.suffix.lower() in (".jpg", ".jpeg") and scale == 1.0 and orientation == 1 and img.mode == "RGB":
             shutil.copyfile(src, out)  # untouched JPEG: keep its bytes (and EXIF focal) exactly
         else:
             rgb.save(out, quality=95, exif=exif_bytes)
-    return {"name": stem, "file": f"images/{out.name}", "source": src.name, "width": rgb.width,
-            "height": rgb.height, "original_size": list(original), "exif_orientation": orientation,
-            "downscaled": scale < 1.0}, digest
+    return {
+        "name": stem,
+        "file": f"images/{out.name}",
+        "source": src.name,
+        "width": rgb.width,
+        "height": rgb.height,
+        "original_size": list(original),
+        "exif_orientation": orientation,
+        "downscaled": scale < 1.0,
+    }, digest
 
 
 def ingest_photos(source: Path, out: Path, max_side: int, min_images: int, log) -> dict:
@@ -97,7 +106,8 @@ def ingest_photos(source: Path, out: Path, max_side: int, min_images: int, log) 
             f"{source}: {len(accepted)} usable photo(s), at least {min_images} are needed"
             + (f" ({len(rejected)} rejected: {detail})" if rejected else "")
             + (f" ({len(skipped)} non-image files skipped)" if skipped else ""),
-            "add more overlapping photos of the scene (10 or more work best)")
+            "add more overlapping photos of the scene (10 or more work best)",
+        )
     sizes = {(a["width"], a["height"]) for a in accepted}
     if len(sizes) > 1:
         log(f"note: {len(sizes)} different image sizes; structure from motion gives each size its own camera")
@@ -124,53 +134,85 @@ def ingest_video(source: Path, out: Path, fps: float, max_side: int, min_images:
         dst = images_dir / f"{stem}.jpg"
         Image.fromarray(frame.rgb).save(dst, quality=VIDEO_JPEG_QUALITY)
         h, w = frame.rgb.shape[:2]
-        records.append({"name": stem, "file": f"images/{dst.name}", "source": f"{source.name}@{frame.time_s:.2f}s",
-                        "width": w, "height": h, "original_size": list(frame.original_size),
-                        "exif_orientation": 1, "downscaled": (w, h) != tuple(frame.original_size),
-                        "frame_index": frame.index, "time_s": round(frame.time_s, 6),
-                        "sharpness": round(frame.sharpness, 3)})
+        records.append(
+            {
+                "name": stem,
+                "file": f"images/{dst.name}",
+                "source": f"{source.name}@{frame.time_s:.2f}s",
+                "width": w,
+                "height": h,
+                "original_size": list(frame.original_size),
+                "exif_orientation": 1,
+                "downscaled": (w, h) != tuple(frame.original_size),
+                "frame_index": frame.index,
+                "time_s": round(frame.time_s, 6),
+                "sharpness": round(frame.sharpness, 3),
+            }
+        )
 
     stats = extract_sharpest(source, fps, max_side, write)
     rate = f"{stats.container_fps:g} fps" if stats.container_fps else "frame rate not declared"
-    log(f"video {source.name}: read {stats.frames_read} frames ({stats.size[0]}x{stats.size[1]}, {rate}, "
+    log(
+        f"video {source.name}: read {stats.frames_read} frames ({stats.size[0]}x{stats.size[1]}, {rate}, "
         f"{stats.duration_s:.2f} s); kept {stats.frames_kept}, the sharpest of each {1 / fps:.3g} s window "
-        f"(ingest.video_fps = {fps:g})")
-    log(f"sharpness (variance of the Laplacian, grey levels^2, frames at most {max_side} px): kept frames "
+        f"(ingest.video_fps = {fps:g})"
+    )
+    log(
+        f"sharpness (variance of the Laplacian, grey levels^2, frames at most {max_side} px): kept frames "
         f"{stats.sharpness_kept[0]:.1f} to {stats.sharpness_kept[1]:.1f}, all frames "
-        f"{stats.sharpness_all[0]:.1f} to {stats.sharpness_all[1]:.1f}")
+        f"{stats.sharpness_all[0]:.1f} to {stats.sharpness_all[1]:.1f}"
+    )
     if stats.container_fps and fps >= stats.container_fps:
-        log(f"note: ingest.video_fps = {fps:g} is not below the video's {stats.container_fps:g} fps, "
-            f"so every frame is kept and none is chosen for sharpness")
+        log(
+            f"note: ingest.video_fps = {fps:g} is not below the video's {stats.container_fps:g} fps, "
+            f"so every frame is kept and none is chosen for sharpness"
+        )
     if stats.declared_frames and stats.frames_read < 0.9 * stats.declared_frames:
-        log(f"note: the file declares {stats.declared_frames} frames but only {stats.frames_read} could be "
-            f"decoded (a truncated or damaged file?)")
+        log(
+            f"note: the file declares {stats.declared_frames} frames but only {stats.frames_read} could be "
+            f"decoded (a truncated or damaged file?)"
+        )
     median = float(np.median(stats.kept_scores))
     blurry = [r["name"] for r in records if r["sharpness"] < BLURRY_FRACTION * median]
     if blurry:
-        log(f"note: {len(blurry)} kept frame(s) are much blurrier than the others (sharpness below "
-            f"{BLURRY_FRACTION:.0%} of the median {median:.1f}): {', '.join(blurry[:10])}")
+        log(
+            f"note: {len(blurry)} kept frame(s) are much blurrier than the others (sharpness below "
+            f"{BLURRY_FRACTION:.0%} of the median {median:.1f}): {', '.join(blurry[:10])}"
+        )
     if len(records) < min_images:
         if stats.frames_kept >= stats.frames_read:
             hint = "film a longer video (every decoded frame was already kept)"
         else:
             wanted = max(2 * fps, 1.5 * min_images / max(stats.duration_s, 1e-3))
-            hint = (f"raise the rate ingest.video_fps (now {fps:g}; e.g. --set ingest.video_fps={wanted:.3g}) "
-                    "or film a longer video")
+            hint = (
+                f"raise the rate ingest.video_fps (now {fps:g}; e.g. --set ingest.video_fps={wanted:.3g}) "
+                "or film a longer video"
+            )
         raise PipelineError(
             f"{source}: {len(records)} frame(s) kept from {stats.frames_read} read ({stats.duration_s:.2f} s of "
-            f"video at ingest.video_fps = {fps:g}), at least {min_images} are needed", hint)
-    video = {"file": source.name, "frames_read": stats.frames_read, "frames_kept": stats.frames_kept,
-             "video_fps": fps, "container_fps": stats.container_fps, "declared_frames": stats.declared_frames,
-             "duration_s": stats.duration_s, "size": list(stats.size),
-             "sharpness_kept": list(stats.sharpness_kept), "sharpness_all": list(stats.sharpness_all),
-             "blurry": blurry}
+            f"video at ingest.video_fps = {fps:g}), at least {min_images} are needed",
+            hint,
+        )
+    video = {
+        "file": source.name,
+        "frames_read": stats.frames_read,
+        "frames_kept": stats.frames_kept,
+        "video_fps": fps,
+        "container_fps": stats.container_fps,
+        "declared_frames": stats.declared_frames,
+        "duration_s": stats.duration_s,
+        "size": list(stats.size),
+        "sharpness_kept": list(stats.sharpness_kept),
+        "sharpness_all": list(stats.sharpness_all),
+        "blurry": blurry,
+    }
     Ingest("video", records, [], max_side, skipped_non_images=[], video=video).save(out)
-    return {"kind": "video", "accepted": len(records), "frames_read": stats.frames_read, "rejected": 0,
-            "skipped": 0}
+    return {"kind": "video", "accepted": len(records), "frames_read": stats.frames_read, "rejected": 0, "skipped": 0}
 
 
-def _copy_posed(ds: PosedDataset, images_dir: Path, max_side: int) -> tuple[list[int], list[str], list[float],
-                                                                            list[dict]]:
+def _copy_posed(
+    ds: PosedDataset, images_dir: Path, max_side: int
+) -> tuple[list[int], list[str], list[float], list[dict]]:
     """Decode every image of `ds` (a loader reads only headers) and write it to `images_dir`,
     downscaled to `max_side`: (indices of the frames written, their files relative to the entry,
     their scales, a {"file", "reason"} record of each frame whose image does not decode)."""
@@ -205,32 +247,62 @@ def ingest_posed(source: Path, fmt: str, out: Path, max_side: int, min_images: i
     for r in rejected:
         log(f"rejected {r['file']}: {r['reason']}; the frame is left out")
     if len(keep) < min_images:
-        raise PipelineError(f"{source}: {len(keep)} posed images" + (f" with a readable image ({len(rejected)} "
-                            f"unreadable, first {rejected[0]['file']})" if rejected else "")
-                            + f", at least {min_images} are needed",
-                            "replace the damaged image files" if rejected else "add frames to the dataset")
+        raise PipelineError(
+            f"{source}: {len(keep)} posed images"
+            + (f" with a readable image ({len(rejected)} unreadable, first {rejected[0]['file']})" if rejected else "")
+            + f", at least {min_images} are needed",
+            "replace the damaged image files" if rejected else "add frames to the dataset",
+        )
     if rejected:
-        ds = dataclasses.replace(ds, names=[ds.names[i] for i in keep], files=[ds.files[i] for i in keep],
-                                 cameras=ds.cameras.subset(keep), split=[ds.split[i] for i in keep],
-                                 times=None if ds.times is None else ds.times[keep])
+        ds = dataclasses.replace(
+            ds,
+            names=[ds.names[i] for i in keep],
+            files=[ds.files[i] for i in keep],
+            cameras=ds.cameras.subset(keep),
+            split=[ds.split[i] for i in keep],
+            times=None if ds.times is None else ds.times[keep],
+        )
     cams = ds.cameras.resized(np.array(scales))
-    extra = {"format": ds.format, "split": ds.split, "background": ds.background,
-             "aabb": None if ds.aabb is None else ds.aabb.tolist(), "near_far": ds.near_far,
-             "times": None if ds.times is None else ds.times.tolist(),
-             "stems": ds.stems, "skipped": ds.skipped, "notes": ds.notes}
+    extra = {
+        "format": ds.format,
+        "split": ds.split,
+        "background": ds.background,
+        "aabb": None if ds.aabb is None else ds.aabb.tolist(),
+        "near_far": ds.near_far,
+        "times": None if ds.times is None else ds.times.tolist(),
+        "stems": ds.stems,
+        "skipped": ds.skipped,
+        "notes": ds.notes,
+    }
     CamerasFile(ds.names, cams, files, **extra).save(out / CamerasFile.FILE)
     if ds.trajectory is not None:  # the dataset's own render path (NSVF test_traj.txt), same frame and scaling
         traj = ds.trajectory
         traj = traj.resized(np.minimum(1.0, max_side / np.maximum(traj.width, traj.height)))
-        CamerasFile([f"traj_{i:04d}" for i in range(len(traj))], traj, format=ds.format,
-                    source="the dataset's render path", posed=False).save(out / TRAJECTORY_FILE)
+        CamerasFile(
+            [f"traj_{i:04d}" for i in range(len(traj))],
+            traj,
+            format=ds.format,
+            source="the dataset's render path",
+            posed=False,
+        ).save(out / TRAJECTORY_FILE)
     for line in ds.skipped[:5] + ds.notes[:5]:
         log(line)
-    Ingest("posed", [{"name": n, "file": f} for n, f in zip(ds.names, files)], rejected, max_side, format=ds.format,
-           skipped_entries=ds.skipped).save(out)
+    Ingest(
+        "posed",
+        [{"name": n, "file": f} for n, f in zip(ds.names, files)],
+        rejected,
+        max_side,
+        format=ds.format,
+        skipped_entries=ds.skipped,
+    ).save(out)
     log(f"{ds.format} dataset: {len(ds)} posed images ({', '.join(sorted(set(ds.split) - {''})) or 'no split'})")
-    return {"kind": "posed", "format": ds.format, "accepted": len(ds), "skipped": len(ds.skipped),
-            "rejected": len(rejected)}
+    return {
+        "kind": "posed",
+        "format": ds.format,
+        "accepted": len(ds),
+        "skipped": len(ds.skipped),
+        "rejected": len(rejected),
+    }
 
 
 @dataclass
@@ -262,7 +334,12 @@ def run_ingest(ctx: StageContext, cfg: IngestStageConfig) -> dict:
 
 # version 4: 16-bit grey photos scaled to 8 bit (not clipped); a posed dataset's damaged images left out
 SPEC = StageSpec(
-    "ingest", 4, lambda plan: [], IngestStageConfig.of, run_ingest,
+    "ingest",
+    4,
+    lambda plan: [],
+    IngestStageConfig.of,
+    run_ingest,
     outputs=("ingest.json", "images", CamerasFile.FILE, TRAJECTORY_FILE),
     libraries=lambda plan: ["pillow"] + (["opencv-contrib-python-headless"] if plan.kind == "video" else []),
-    hashes_source=True)
+    hashes_source=True,
+)

@@ -1,4 +1,5 @@
 """poses: structure from motion on the ingested photos (skipped for posed datasets)."""
+
 from __future__ import annotations
 
 import json
@@ -65,36 +66,73 @@ def run_poses(ingest_entry: Path, out: Path, work: Path, cfg: PosesStageConfig, 
     images_dir.mkdir()
     sources = {Path(im["file"]).name: im.get("source", im["file"]) for im in ingest.images}
     if cfg.from_auto:
-        log(f"matcher: {cfg.options.matcher} (poses.matcher auto: "
-            f"{'ordered video frames' if ingest.kind == 'video' else 'unordered photos'})")
-    result = run_sfm(ingest_entry / "images", names, work / "sfm", images_dir, cfg.options, log, labels=sources,
-                     seed=cfg.seed)
+        log(
+            f"matcher: {cfg.options.matcher} (poses.matcher auto: "
+            f"{'ordered video frames' if ingest.kind == 'video' else 'unordered photos'})"
+        )
+    result = run_sfm(
+        ingest_entry / "images", names, work / "sfm", images_dir, cfg.options, log, labels=sources, seed=cfg.seed
+    )
     write_colmap_model(work / "sfm" / UNDISTORTED_MODEL, result.names, out / SPARSE_MODEL)
     frame_names = [by_file[n] for n in result.names]
-    CamerasFile(frame_names, result.cameras, [f"images/{n}" for n in result.names], format="photos",
-                background="none", split=[""] * len(frame_names), posed=False).save(out)
+    CamerasFile(
+        frame_names,
+        result.cameras,
+        [f"images/{n}" for n in result.names],
+        format="photos",
+        background="none",
+        split=[""] * len(frame_names),
+        posed=False,
+    ).save(out)
     np.save(out / "points.npy", result.points.astype(np.float64))
     np.save(out / "point_colors.npy", result.point_colors.astype(np.uint8))
     np.save(out / "observations.npy", result.observations)
     attempts = [{k: v for k, v in a.items() if k != "seconds"} for a in result.attempts]
     timings = {"steps": result.timings, "attempts": {a["name"]: a.get("seconds") for a in result.attempts}}
     (out / TIMINGS).write_text(json.dumps(timings, indent=1, default=float))
-    Poses(registered=len(result.names), total=len(names), rung=result.rung,
-          unregistered={by_file[k]: v for k, v in result.unregistered.items()},
-          mean_reprojection_error_px=result.mean_reprojection_error, attempts=attempts,
-          warnings=result.warnings, options=cfg.key(), points=int(len(result.points))).save(out)
+    Poses(
+        registered=len(result.names),
+        total=len(names),
+        rung=result.rung,
+        unregistered={by_file[k]: v for k, v in result.unregistered.items()},
+        mean_reprojection_error_px=result.mean_reprojection_error,
+        attempts=attempts,
+        warnings=result.warnings,
+        options=cfg.key(),
+        points=int(len(result.points)),
+    ).save(out)
     for w in result.warnings:
         log(f"warning: {w}")
-    log(f"registered {len(result.names)} of {len(names)} photos ({result.rung} mapping, "
-        f"reprojection error {result.mean_reprojection_error:.2f} px, {len(result.points)} points)")
-    return {"registered": len(result.names), "total": len(names), "rung": result.rung,
-            "mean_reprojection_error_px": result.mean_reprojection_error}
+    log(
+        f"registered {len(result.names)} of {len(names)} photos ({result.rung} mapping, "
+        f"reprojection error {result.mean_reprojection_error:.2f} px, {len(result.points)} points)"
+    )
+    return {
+        "registered": len(result.names),
+        "total": len(names),
+        "rung": result.rung,
+        "mean_reprojection_error_px": result.mean_reprojection_error,
+    }
 
 
 SPEC = StageSpec(
     # version 4: the kept attempt's unconfirmed cameras re-localised or left out;
     # version 5: sparse/0, the COLMAP binary model
-    "poses", 5, lambda plan: ["ingest"], PosesStageConfig.of,
+    "poses",
+    5,
+    lambda plan: ["ingest"],
+    PosesStageConfig.of,
     lambda ctx, cfg: run_poses(ctx.inputs["ingest"], ctx.out, ctx.work, cfg, ctx.log),
-    outputs=(CamerasFile.FILE, Poses.FILE, "images", SPARSE_MODEL, "points.npy", "point_colors.npy", "observations.npy", TIMINGS),
-    libraries=lambda plan: ["pycolmap"], applies=lambda plan: plan.needs_sfm)
+    outputs=(
+        CamerasFile.FILE,
+        Poses.FILE,
+        "images",
+        SPARSE_MODEL,
+        "points.npy",
+        "point_colors.npy",
+        "observations.npy",
+        TIMINGS,
+    ),
+    libraries=lambda plan: ["pycolmap"],
+    applies=lambda plan: plan.needs_sfm,
+)

@@ -1,4 +1,5 @@
 """report: one self-contained HTML page (images, plots and videos embedded) that explains the run."""
+
 from __future__ import annotations
 
 import base64
@@ -30,8 +31,10 @@ def _fig_png(fig) -> bytes:
 
 def _plt():
     import matplotlib
+
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+
     return plt
 
 
@@ -42,7 +45,9 @@ def error_time_plot(log: list[dict]) -> bytes:
     ax.plot([r["wall_s"] for r in steps], [r["psnr"] for r in steps], label="training batch PSNR", lw=1)
     held = [r for r in log if r.get("heldout_psnr") is not None]
     if held:
-        ax.plot([r["wall_s"] for r in held], [r["heldout_psnr"] for r in held], "o-", label="held-out PSNR (log subset)")
+        ax.plot(
+            [r["wall_s"] for r in held], [r["heldout_psnr"] for r in held], "o-", label="held-out PSNR (log subset)"
+        )
     ax.set_xlabel("training wall time (s)")
     ax.set_ylabel("PSNR (dB)")
     ax.grid(alpha=0.3)
@@ -55,6 +60,7 @@ def error_time_plot(log: list[dict]) -> bytes:
 
 def mesh_preview(ply: Path) -> bytes:
     import trimesh
+
     plt = _plt()
     mesh = trimesh.load(ply, process=False)
     v = np.asarray(mesh.vertices)
@@ -85,22 +91,38 @@ def _fmt(x, nd=2):
 
 def _capture(inputs: dict[str, Path]) -> str:
     ingest = Ingest.load(inputs["ingest"])
-    cap = [f"<p>{len(ingest.images)} images accepted, {len(ingest.rejected)} rejected, "
-           f"{len(ingest.skipped_non_images or [])} non-image files skipped.</p>"]
+    cap = [
+        f"<p>{len(ingest.images)} images accepted, {len(ingest.rejected)} rejected, "
+        f"{len(ingest.skipped_non_images or [])} non-image files skipped.</p>"
+    ]
     if ingest.rejected:
         cap.append(_table([[r["file"], r["reason"]] for r in ingest.rejected], ["file", "reason"]))
     if "poses" in inputs:
         poses = Poses.load(inputs["poses"])
         attempt_s = json.loads((inputs["poses"] / TIMINGS).read_text())["attempts"]
-        cap.append(f"<p>Structure from motion registered <b>{poses.registered} of {poses.total}</b> photos "
-                   f"({poses.rung} mapping, mean reprojection error {poses.mean_reprojection_error_px:.2f} px, "
-                   f"{poses.points} sparse points).</p>")
+        cap.append(
+            f"<p>Structure from motion registered <b>{poses.registered} of {poses.total}</b> photos "
+            f"({poses.rung} mapping, mean reprojection error {poses.mean_reprojection_error_px:.2f} px, "
+            f"{poses.points} sparse points).</p>"
+        )
         if poses.unregistered:
             cap.append(_table([[k, v] for k, v in poses.unregistered.items()], ["photo", "why not registered"]))
-        cap.append(_table([[a.get("name"), a.get("registered"), _fmt(a.get("mean_reprojection_error")),
-                            _fmt(a.get("mean_track_length")), "yes" if a.get("passed") else "; ".join(a.get("why_not", [])),
-                            _fmt(attempt_s.get(a.get("name")), 1)] for a in poses.attempts],
-                          ["attempt", "registered", "reproj. px", "track length", "passed checks", "s"]))
+        cap.append(
+            _table(
+                [
+                    [
+                        a.get("name"),
+                        a.get("registered"),
+                        _fmt(a.get("mean_reprojection_error")),
+                        _fmt(a.get("mean_track_length")),
+                        "yes" if a.get("passed") else "; ".join(a.get("why_not", [])),
+                        _fmt(attempt_s.get(a.get("name")), 1),
+                    ]
+                    for a in poses.attempts
+                ],
+                ["attempt", "registered", "reproj. px", "track length", "passed checks", "s"],
+            )
+        )
         for w in poses.warnings:
             cap.append(f"<p class=warn>{html.escape(w)}</p>")
     else:
@@ -111,47 +133,74 @@ def _capture(inputs: dict[str, Path]) -> str:
 def _mesh_section(entry: Path) -> str:
     m = MeshSummary.load(entry)
     dec = m.decimation
-    dec_text = "" if not dec else (
-        f" (budget {dec['max_faces']:,}: "
-        + (f"decimated from {dec['faces_before']:,}" if dec["faces_after"] < dec["faces_before"] else "not decimated")
-        + ("" if dec["within_budget"] else ", budget not reached") + ")")
+    dec_text = (
+        ""
+        if not dec
+        else (
+            f" (budget {dec['max_faces']:,}: "
+            + (
+                f"decimated from {dec['faces_before']:,}"
+                if dec["faces_after"] < dec["faces_before"]
+                else "not decimated"
+            )
+            + ("" if dec["within_budget"] else ", budget not reached")
+            + ")"
+        )
+    )
     cal = m.level_calibration
     level_text = f"level alpha {m.level:g}" + (
         f" (chosen by agreement with the training views' rendered depth, F-score {cal['fscore']:.2f})"
-        if cal and cal.get("level") is not None else "")
+        if cal and cal.get("level") is not None
+        else ""
+    )
     col = m.colors
-    color_text = (f"vertex colours: {col['from_photos'] / m.vertices:.1%} from the training photos, "
-                  f"{col['from_field'] / m.vertices:.1%} from the field")
+    color_text = (
+        f"vertex colours: {col['from_photos'] / m.vertices:.1%} from the training photos, "
+        f"{col['from_field'] / m.vertices:.1%} from the field"
+    )
     ref = m.refined
     if ref:
         color_text += f", {ref['moved'] / m.vertices:.1%} of the vertices moved to where the training photos agree"
     check = m.heldout_check
     if check and check["mean_abs_error"] is not None:
-        color_text += (f"; its colours differ from {check['photos']} held-out photos by "
-                       f"{check['mean_abs_error']:.3f} on average (0..1)")
-    return (f"<p>{m.vertices:,} vertices, {m.faces:,} faces{dec_text}, watertight: {m.watertight}, "
-            f"{m.components_dropped} floater component(s) dropped, {level_text}, "
-            f"resolution {m.resolution}, {m.frame} frame, {color_text}. Files: mesh.ply, mesh.glb.</p>"
-            + _img_tag(mesh_preview(entry / "mesh.ply"), alt="mesh preview"))
+        color_text += (
+            f"; its colours differ from {check['photos']} held-out photos by "
+            f"{check['mean_abs_error']:.3f} on average (0..1)"
+        )
+    return (
+        f"<p>{m.vertices:,} vertices, {m.faces:,} faces{dec_text}, watertight: {m.watertight}, "
+        f"{m.components_dropped} floater component(s) dropped, {level_text}, "
+        f"resolution {m.resolution}, {m.frame} frame, {color_text}. Files: mesh.ply, mesh.glb.</p>"
+        + _img_tag(mesh_preview(entry / "mesh.ply"), alt="mesh preview")
+    )
 
 
 def run_report(inputs: dict[str, Path], out: Path, params: ReportConfig, log) -> dict:
     sections = [("Capture", _capture(inputs))]
     views = Views.load(inputs["views"])
-    sections.append(("Cameras", f"<p>{len(views.train)} training views ({views.strategy}), "
-                     f"{len(views.heldout)} held out ({html.escape(views.heldout_source)}).</p>"
-                     + _img_tag((inputs["views"] / "cameras_top.png").read_bytes(), alt="cameras from above")))
+    sections.append(
+        (
+            "Cameras",
+            f"<p>{len(views.train)} training views ({views.strategy}), "
+            f"{len(views.heldout)} held out ({html.escape(views.heldout_source)}).</p>"
+            + _img_tag((inputs["views"] / "cameras_top.png").read_bytes(), alt="cameras from above"),
+        )
+    )
 
     train = TrainSummary.load(inputs["train"])
-    log_records = [json.loads(l) for l in (inputs["train"] / "train_log.jsonl").read_text().splitlines()]
+    log_records = [json.loads(line) for line in (inputs["train"] / "train_log.jsonl").read_text().splitlines()]
     events = [r for r in log_records if "event" in r]
-    sections.append(("Error against time",
-                     _img_tag(error_time_plot(log_records), alt="PSNR against training time")
-                     + f"<p>{train.steps} steps in {train.train_seconds:.0f} s on {train.device} "
-                       f"(ended by the {html.escape(train.limit_text())}), "
-                       f"{train.parameters:,} parameters, {_fmt(train.rays_per_s, 0)} rays/s, "
-                       f"{_fmt(train.samples_per_ray, 1)} samples per ray, {train.skipped_steps} skipped steps.</p>"
-                     + _table([[r["step"], r["wall_s"], r["event"]] for r in events], ["step", "s", "event"])))
+    sections.append(
+        (
+            "Error against time",
+            _img_tag(error_time_plot(log_records), alt="PSNR against training time")
+            + f"<p>{train.steps} steps in {train.train_seconds:.0f} s on {train.device} "
+            f"(ended by the {html.escape(train.limit_text())}), "
+            f"{train.parameters:,} parameters, {_fmt(train.rays_per_s, 0)} rays/s, "
+            f"{_fmt(train.samples_per_ray, 1)} samples per ray, {train.skipped_steps} skipped steps.</p>"
+            + _table([[r["step"], r["wall_s"], r["event"]] for r in events], ["step", "s", "event"]),
+        )
+    )
 
     metrics = Metrics.load(inputs["evaluate"])
     rows, thumbs = [], []
@@ -164,17 +213,28 @@ def run_report(inputs: dict[str, Path], out: Path, params: ReportConfig, log) ->
         render = inputs["evaluate"] / v["file"]
         if k in pick and render.exists():
             r = iio.imread(render)
-            gt = read_image(image_entry(inputs) / scene.files[name_to_index[v["name"]]],
-                            (r.shape[1], r.shape[0]), metrics.background)
+            gt = read_image(
+                image_entry(inputs) / scene.files[name_to_index[v["name"]]],
+                (r.shape[1], r.shape[0]),
+                metrics.background,
+            )
             both = np.concatenate([(gt * 255 + 0.5).astype(np.uint8), r[..., :3]], 1)
-            thumbs.append(f"<figure>{_img_tag(iio.imwrite('<bytes>', both, extension='.png'), alt=v['name'], width=min(800, both.shape[1]))}"
-                          f"<figcaption>{html.escape(v['name'])}: ground truth | render, {v['psnr']:.2f} dB</figcaption></figure>")
+            thumbs.append(
+                f"<figure>{_img_tag(iio.imwrite('<bytes>', both, extension='.png'), alt=v['name'], width=min(800, both.shape[1]))}"
+                f"<figcaption>{html.escape(v['name'])}: ground truth | render, {v['psnr']:.2f} dB</figcaption></figure>"
+            )
     mean = metrics.mean
-    sections.append(("Held-out views",
-                     f"<p>Mean over {metrics.n_views} views: <b>PSNR {_fmt(mean['psnr'])} dB</b>, SSIM {_fmt(mean['ssim'], 3)}; "
-                     f"LPIPS {html.escape(metrics.lpips)}. Image size {metrics.image_size}, background {metrics.background}.</p>"
-                     + "".join(thumbs) + _table(rows, ["view", "PSNR (dB)", "SSIM"]
-                                                + (["time"] if any("time" in v for v in metrics.views) else []))))
+    sections.append(
+        (
+            "Held-out views",
+            f"<p>Mean over {metrics.n_views} views: <b>PSNR {_fmt(mean['psnr'])} dB</b>, SSIM {_fmt(mean['ssim'], 3)}; "
+            f"LPIPS {html.escape(metrics.lpips)}. Image size {metrics.image_size}, background {metrics.background}.</p>"
+            + "".join(thumbs)
+            + _table(
+                rows, ["view", "PSNR (dB)", "SSIM"] + (["time"] if any("time" in v for v in metrics.views) else [])
+            ),
+        )
+    )
 
     if "mesh" in inputs:
         sections.append(("Mesh", _mesh_section(inputs["mesh"])))
@@ -182,8 +242,10 @@ def run_report(inputs: dict[str, Path], out: Path, params: ReportConfig, log) ->
         vids = []
         for name in sorted(p.name for p in inputs["video"].glob("*.mp4")):
             data = base64.b64encode((inputs["video"] / name).read_bytes()).decode()
-            vids.append(f'<figure><video controls loop muted width="480" src="data:video/mp4;base64,{data}"></video>'
-                        f"<figcaption>{name}</figcaption></figure>")
+            vids.append(
+                f'<figure><video controls loop muted width="480" src="data:video/mp4;base64,{data}"></video>'
+                f"<figcaption>{name}</figcaption></figure>"
+            )
         sections.append(("Videos", "".join(vids)))
 
     stage_rows = []
@@ -192,7 +254,7 @@ def run_report(inputs: dict[str, Path], out: Path, params: ReportConfig, log) ->
         stage_rows.append([name, _fmt(man.get("seconds"), 1), man.get("created", ""), man.get("key", "")[:12]])
     sections.append(("Stages", _table(stage_rows, ["stage", "seconds (when it ran)", "created", "cache key"])))
     sections.append(("Left out", "<ul>" + "".join(f"<li>{html.escape(x)}</li>" for x in train.left_out) + "</ul>"))
-    if train.kept:   # a dynamic field: what it keeps of time, and why
+    if train.kept:  # a dynamic field: what it keeps of time, and why
         sections.append(("Kept", "<ul>" + "".join(f"<li>{html.escape(x)}</li>" for x in train.kept) + "</ul>"))
 
     body = "\n".join(f'<section id="{t.lower().replace(" ", "-")}"><h2>{t}</h2>\n{c}\n</section>' for t, c in sections)
@@ -200,7 +262,7 @@ def run_report(inputs: dict[str, Path], out: Path, params: ReportConfig, log) ->
 <style>body{{font-family:sans-serif;max-width:1000px;margin:2em auto;color:#222}} table{{border-collapse:collapse;margin:.5em 0}}
 td,th{{border:1px solid #ccc;padding:2px 8px;font-size:13px}} figure{{display:inline-block;margin:4px}} .warn{{color:#a40}}</style>
 </head><body><h1>rtrf-pipeline report</h1>
-<p>Held-out PSNR <b>{_fmt(mean['psnr'])} dB</b> over {metrics.n_views} views, trained {train.steps} steps in {train.train_seconds:.0f} s.</p>
+<p>Held-out PSNR <b>{_fmt(mean["psnr"])} dB</b> over {metrics.n_views} views, trained {train.steps} steps in {train.train_seconds:.0f} s.</p>
 {body}</body></html>"""
     (out / "report.html").write_text(page)
     log(f"report.html: {len(sections)} sections, {len(page) / 1e6:.1f} MB")
@@ -210,7 +272,14 @@ td,th{{border:1px solid #ccc;padding:2px 8px;font-size:13px}} figure{{display:in
 SPEC = StageSpec(
     # version 2: says which limit ended training; version 3: where the mesh's colours came from;
     # version 4: how many vertices the photos moved, and the mesh's held-out check
-    "report", 4,
-    lambda plan: ["ingest"] + (["poses"] if plan.needs_sfm else []) + ["frame", "views", "train", "evaluate", "mesh", "video"],
-    lambda plan: plan.config.report, lambda ctx, cfg: run_report(ctx.inputs, ctx.out, cfg, ctx.log),
-    outputs=("report.html",), shown=("report.html",), libraries=lambda plan: ["matplotlib"])
+    "report",
+    4,
+    lambda plan: (
+        ["ingest"] + (["poses"] if plan.needs_sfm else []) + ["frame", "views", "train", "evaluate", "mesh", "video"]
+    ),
+    lambda plan: plan.config.report,
+    lambda ctx, cfg: run_report(ctx.inputs, ctx.out, cfg, ctx.log),
+    outputs=("report.html",),
+    shown=("report.html",),
+    libraries=lambda plan: ["matplotlib"],
+)

@@ -5,11 +5,12 @@ A stage module exports a `StageSpec`: its name, version, dependencies, its typed
 into its cache key) and the names of the files it writes. `pipeline.stages.build_stages` turns the
 registered specs into the DAG's stages for one plan.
 """
+
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Callable
 
 from ..config import Config
 from ..dag import Stage, StageContext
@@ -24,7 +25,7 @@ class Plan:
 
     config: Config
     source: Path
-    kind: str               # "photos", "video" or a posed-dataset format name
+    kind: str  # "photos", "video" or a posed-dataset format name
 
     @property
     def needs_sfm(self) -> bool:
@@ -74,5 +75,13 @@ class StageSpec:
         """The DAG's stage for `plan`; `code`: the digests of the modules that compute it
         (`pipeline.code_digest.code_digests`), part of its cache key."""
         config = self.config(plan)
-        return Stage(self.name, self.version, self.deps(plan), lambda p: cache_params(config),
-                     lambda ctx: self.run(ctx, config), self.libraries(plan), self.hashes_source, code)
+        return Stage(
+            self.name,
+            self.version,
+            self.deps(plan),
+            lambda p: cache_params(config),
+            lambda ctx: self.run(ctx, config),
+            self.libraries(plan),
+            self.hashes_source,
+            code,
+        )

@@ -1,4 +1,5 @@
 """train: fit the radiance field to the training views; resumable from its checkpoint."""
+
 from __future__ import annotations
 
 import json
@@ -19,7 +20,6 @@ from ..handoffs import Scene, TrainSummary
 from .spec import Plan, StageSpec, image_entry
 from .train_ranks import train_on_ranks
 from .train_setup import setup_training
-
 
 TIME_KEYS = ("time_cells_init", "time_cells_final", "time_smoothness_weight")
 """The `model` keys only the dynamic kinds read."""
@@ -52,8 +52,9 @@ class TrainParams:
         return key if nproc == 1 else dict(key, nproc=nproc)
 
 
-def left_out(field_cfg: FieldConfig, background: str, scene: Scene, train_cfg: TrainConfig,
-             depth: DepthBank | None) -> list[str]:
+def left_out(
+    field_cfg: FieldConfig, background: str, scene: Scene, train_cfg: TrainConfig, depth: DepthBank | None
+) -> list[str]:
     """What this scene's model does without, and why."""
     out = []
     if train_cfg.depth_weight <= 0:
@@ -67,8 +68,10 @@ def left_out(field_cfg: FieldConfig, background: str, scene: Scene, train_cfg: T
     if scene.times is None:
         out.append("time axes: none, the scene is static")
     elif not FIELD_KINDS[field_cfg.kind].dynamic:
-        out.append(f"time axes: none, the {field_cfg.kind!r} field is static, so the times of the views are "
-                   f"ignored (the dynamic default is the rtrf-dynamic preset)")
+        out.append(
+            f"time axes: none, the {field_cfg.kind!r} field is static, so the times of the views are "
+            f"ignored (the dynamic default is the rtrf-dynamic preset)"
+        )
     if not field_cfg.use_planes:
         out.append("plane features: off (coordinate MLP only)")
     return out
@@ -77,31 +80,41 @@ def left_out(field_cfg: FieldConfig, background: str, scene: Scene, train_cfg: T
 def kept_for_time(field_cfg: FieldConfig, times: np.ndarray) -> str:
     """What a dynamic field keeps of time, and why: its time axis against the training times."""
     n = len(np.unique(times))
-    why = ("fewer than the training times, so the planes cannot fit each frame alone" if field_cfg.time_cells_final < n
-           else "not fewer than the training times: the time planes can fit each frame alone")
-    return (f"time axes: HexPlane's space-time planes over {n} training time(s), {field_cfg.time_cells_init} -> "
-            f"{field_cfg.time_cells_final} time vertices ({why}), time smoothness x{field_cfg.time_smoothness_weight:g}")
+    why = (
+        "fewer than the training times, so the planes cannot fit each frame alone"
+        if field_cfg.time_cells_final < n
+        else "not fewer than the training times: the time planes can fit each frame alone"
+    )
+    return (
+        f"time axes: HexPlane's space-time planes over {n} training time(s), {field_cfg.time_cells_init} -> "
+        f"{field_cfg.time_cells_final} time vertices ({why}), time smoothness x{field_cfg.time_smoothness_weight:g}"
+    )
 
 
 def _budget_text(train_cfg: TrainConfig) -> str:
-    """"5000 steps or 1080 s of training, whichever comes first", or the one limit that is set."""
+    """ "5000 steps or 1080 s of training, whichever comes first", or the one limit that is set."""
     limits = ([f"{train_cfg.iters} steps"] if train_cfg.iters > 0 else []) + (
-        [f"{train_cfg.time_budget_s:.0f} s of training"] if train_cfg.time_budget_s > 0 else [])
+        [f"{train_cfg.time_budget_s:.0f} s of training"] if train_cfg.time_budget_s > 0 else []
+    )
     return " or ".join(limits) + (", whichever comes first" if len(limits) == 2 else "")
 
 
-def _log_losses(trainer: Trainer, depth: DepthBank | None, train_cfg: TrainConfig, random_over: str | None,
-                log) -> None:
+def _log_losses(
+    trainer: Trainer, depth: DepthBank | None, train_cfg: TrainConfig, random_over: str | None, log
+) -> None:
     """The depth loss's rays, and the random training background (`random_over`: the evaluation's one)."""
     if trainer.depth is not None:
-        log(f"depth loss: {len(depth.depth):,} rays through the sparse points the training views observed, "
-            f"weight {train_cfg.depth_weight:g}")
+        log(
+            f"depth loss: {len(depth.depth):,} rays through the sparse points the training views observed, "
+            f"weight {train_cfg.depth_weight:g}"
+        )
     if random_over is not None:
         log(f"training background: a random colour per ray (masked images; evaluation over {random_over})")
 
 
-def run_train(frame_entry: Path, views_entry: Path, image_dir: Path, out: Path, work: Path,
-              params: TrainParams, log) -> dict:
+def run_train(
+    frame_entry: Path, views_entry: Path, image_dir: Path, out: Path, work: Path, params: TrainParams, log
+) -> dict:
     su = setup_training(frame_entry, views_entry, image_dir, params)
     field_cfg, train_cfg, model, depth, background = params.model, su.train_cfg, su.model, su.depth, su.background
     train_cams, images, scene, device, random_bg = su.train_cams, su.images, su.scene, su.device, su.random_bg
@@ -113,12 +126,23 @@ def run_train(frame_entry: Path, views_entry: Path, image_dir: Path, out: Path, 
         with open(log_path, "a") as f:
             f.write(json.dumps(rec) + "\n")
 
-    trainer = Trainer(model, train_cfg, RayBank.from_images(train_cams, images, train_times), su.eval_set, ckpt, append,
-                      device, depth, eval_times=su.eval_times)
+    trainer = Trainer(
+        model,
+        train_cfg,
+        RayBank.from_images(train_cams, images, train_times),
+        su.eval_set,
+        ckpt,
+        append,
+        device,
+        depth,
+        eval_times=su.eval_times,
+    )
     resume(trainer, ckpt, log_path, append, log)
     n_params = sum(p.numel() for p in model.parameters())
-    log(f"{len(images)} views at {int(train_cams.width[0])}x{int(train_cams.height[0])}, {_budget_text(train_cfg)}, "
-        f"{n_params:,} parameters, background {background}, device {device}")
+    log(
+        f"{len(images)} views at {int(train_cams.width[0])}x{int(train_cams.height[0])}, {_budget_text(train_cfg)}, "
+        f"{n_params:,} parameters, background {background}, device {device}"
+    )
     for line in left_out(field_cfg, background, scene, train_cfg, depth):
         log(f"left out: {line}")
     if train_times is not None:
@@ -129,7 +153,9 @@ def run_train(frame_entry: Path, views_entry: Path, image_dir: Path, out: Path, 
     try:
         train_on_ranks(trainer, frame_entry, views_entry, image_dir, params, log, progress)
     except TrainingDiverged as e:
-        raise PipelineError(f"training diverged: {e}", "lower train.lr_grid / train.lr_net, or check the poses") from None
+        raise PipelineError(
+            f"training diverged: {e}", "lower train.lr_grid / train.lr_net, or check the poses"
+        ) from None
     finally:
         bar.close()
     save_model(out / "model.pt", model, {"step": trainer.step, "elapsed_s": trainer.elapsed})
@@ -139,21 +165,35 @@ def run_train(frame_entry: Path, views_entry: Path, image_dir: Path, out: Path, 
     last = steps[-1] if steps else {}
     heldout = [r for r in steps if r.get("heldout_psnr") is not None]
     summary = TrainSummary(
-        steps=trainer.step, train_seconds=round(trainer.elapsed, 2), stopped_by=trainer.stopped_by(),
-        step_limit=train_cfg.iters, time_budget_s=train_cfg.time_budget_s,
-        stage_seconds_this_run=round(time.time() - t0, 2), parameters=n_params,
-        final_train_psnr=last.get("psnr"), final_heldout_psnr=heldout[-1]["heldout_psnr"] if heldout else None,
+        steps=trainer.step,
+        train_seconds=round(trainer.elapsed, 2),
+        stopped_by=trainer.stopped_by(),
+        step_limit=train_cfg.iters,
+        time_budget_s=train_cfg.time_budget_s,
+        stage_seconds_this_run=round(time.time() - t0, 2),
+        parameters=n_params,
+        final_train_psnr=last.get("psnr"),
+        final_heldout_psnr=heldout[-1]["heldout_psnr"] if heldout else None,
         rays_per_s=float(np.mean([r["rays_per_s"] for r in steps])) if steps else None,
         samples_per_ray=float(np.mean([r["samples_per_ray"] for r in steps])) if steps else None,
-        skipped_steps=trainer.skipped, background=background,
-        training_background="random per ray" if random_bg else background, device=str(device),
-        resolution=model.resolution, left_out=left_out(field_cfg, background, scene, train_cfg, depth),
+        skipped_steps=trainer.skipped,
+        background=background,
+        training_background="random per ray" if random_bg else background,
+        device=str(device),
+        resolution=model.resolution,
+        left_out=left_out(field_cfg, background, scene, train_cfg, depth),
         image_size=[int(train_cams.width[0]), int(train_cams.height[0])],
-        kept=None if train_times is None else [kept_for_time(field_cfg, train_times)])
+        kept=None if train_times is None else [kept_for_time(field_cfg, train_times)],
+    )
     summary.save(out)
-    log(f"{trainer.step} steps in {trainer.elapsed:.0f} s (ended by the {summary.limit_text()}), train PSNR {summary.final_train_psnr or float('nan'):.2f} dB"
-        + (f", held-out PSNR {summary.final_heldout_psnr:.2f} dB (log subset)" if heldout else ""))
-    return {k: getattr(summary, k) for k in ("steps", "train_seconds", "final_train_psnr", "final_heldout_psnr", "parameters")}
+    log(
+        f"{trainer.step} steps in {trainer.elapsed:.0f} s (ended by the {summary.limit_text()}), train PSNR {summary.final_train_psnr or float('nan'):.2f} dB"
+        + (f", held-out PSNR {summary.final_heldout_psnr:.2f} dB (log subset)" if heldout else "")
+    )
+    return {
+        k: getattr(summary, k)
+        for k in ("steps", "train_seconds", "final_train_psnr", "final_heldout_psnr", "parameters")
+    }
 
 
 def resume(trainer: Trainer, ckpt: Path, log_path: Path, append, log) -> None:
@@ -178,13 +218,22 @@ def progress_bar(trainer: Trainer):
     cfg = trainer.cfg
     by_steps = cfg.time_budget_s <= 0
     total = cfg.iters if by_steps else 1000
-    bar = tqdm(total=total, initial=int(trainer.progress() * total), desc="train", unit="step" if by_steps else "‰",
-               dynamic_ncols=True, mininterval=1.0)
+    bar = tqdm(
+        total=total,
+        initial=int(trainer.progress() * total),
+        desc="train",
+        unit="step" if by_steps else "‰",
+        dynamic_ncols=True,
+        mininterval=1.0,
+    )
 
     def progress(tr: Trainer, rec: dict) -> None:
         bar.n = int(tr.progress() * total)
-        post = {"loss": f"{rec['loss']:.4f}" if rec["loss"] else "-", "psnr": f"{rec['psnr']:.2f}" if rec["psnr"] else "-",
-                "rays/s": f"{rec['rays_per_s']:.0f}"}
+        post = {
+            "loss": f"{rec['loss']:.4f}" if rec["loss"] else "-",
+            "psnr": f"{rec['psnr']:.2f}" if rec["psnr"] else "-",
+            "rays/s": f"{rec['rays_per_s']:.0f}",
+        }
         if rec.get("heldout_psnr"):
             post["heldout"] = f"{rec['heldout_psnr']:.2f}"
         bar.set_postfix(post)
@@ -218,7 +267,13 @@ def read_log(path: Path, log) -> list[dict]:
 
 SPEC = StageSpec(
     # version 3: train.json says which limit (steps or time budget) ended the run
-    "train", 3, lambda plan: ["frame", "views", plan.image_stage], TrainParams.of,
-    lambda ctx, cfg: run_train(ctx.inputs["frame"], ctx.inputs["views"], image_entry(ctx.inputs), ctx.out, ctx.work,
-                               cfg, ctx.log),
-    outputs=("model.pt", TrainSummary.FILE, "train_log.jsonl"), libraries=lambda plan: ["torch"])
+    "train",
+    3,
+    lambda plan: ["frame", "views", plan.image_stage],
+    TrainParams.of,
+    lambda ctx, cfg: run_train(
+        ctx.inputs["frame"], ctx.inputs["views"], image_entry(ctx.inputs), ctx.out, ctx.work, cfg, ctx.log
+    ),
+    outputs=("model.pt", TrainSummary.FILE, "train_log.jsonl"),
+    libraries=lambda plan: ["torch"],
+)

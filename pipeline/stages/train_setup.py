@@ -1,5 +1,6 @@
 """What each training process of the train stage builds from the stage's inputs (rank 0 in the
 stage, ranks 1.. in `train_ranks`): the scene, the training views, the model, the depth rays."""
+
 from __future__ import annotations
 
 import os
@@ -39,8 +40,10 @@ def field_times(field_cfg: FieldConfig, scene: Scene, index: list[int]) -> np.nd
     if not FIELD_KINDS[field_cfg.kind].dynamic:
         return None
     if scene.times is None:
-        raise PipelineError(f"model.kind {field_cfg.kind!r} is a dynamic field, and this scene carries no times",
-                            "use a static preset (rtrf, the default) for a static scene")
+        raise PipelineError(
+            f"model.kind {field_cfg.kind!r} is a dynamic field, and this scene carries no times",
+            "use a static preset (rtrf, the default) for a static scene",
+        )
     return np.asarray([scene.times[i] for i in index], np.float32)
 
 
@@ -59,12 +62,13 @@ class TrainSetup:
     depth: DepthBank | None
     eval_set: tuple | None
     device: torch.device
-    train_times: np.ndarray | None   # (V,) field times of the training views, None for a static field
-    eval_times: np.ndarray | None    # (E,) those of the held-out log subset
+    train_times: np.ndarray | None  # (V,) field times of the training views, None for a static field
+    eval_times: np.ndarray | None  # (E,) those of the held-out log subset
 
 
-def setup_training(frame_entry: Path, views_entry: Path, image_dir: Path, params, rank: int = 0,
-                   with_eval: bool = True) -> TrainSetup:
+def setup_training(
+    frame_entry: Path, views_entry: Path, image_dir: Path, params, rank: int = 0, with_eval: bool = True
+) -> TrainSetup:
     """The model and data of one training process of `params` (the stage's TrainParams; `rank` of
     `params.train.nproc`; its device is
     CUDA device `rank` on a machine with several); `with_eval`: load the held-out log subset."""
@@ -77,22 +81,48 @@ def setup_training(frame_entry: Path, views_entry: Path, image_dir: Path, params
     views = Views.load(views_entry)
     background = background_for(scene, tp.background)
     random_bg = tp.random_background and background != "learned"
-    train_cams, images = load_views(scene, cams, image_dir, views.train_index, tp.max_side,
-                                    None if random_bg else background)
+    train_cams, images = load_views(
+        scene, cams, image_dir, views.train_index, tp.max_side, None if random_bg else background
+    )
     eval_index = views.heldout_index[:: max(1, len(views.heldout_index) // max(1, tp.eval_views))][: tp.eval_views]
-    eval_set = (load_views(scene, cams, image_dir, eval_index, tp.eval_max_side or tp.max_side, background)
-                if eval_index and with_eval else None)
+    eval_set = (
+        load_views(scene, cams, image_dir, eval_index, tp.eval_max_side or tp.max_side, background)
+        if eval_index and with_eval
+        else None
+    )
     train_cfg = tp.trainer_config(params.seed)
     torch.manual_seed(params.seed)
     aabb = torch.tensor(scene.aabb, dtype=torch.float32)
     size = (aabb[1] - aabb[0]).tolist()
     occ = [max(4, round(train_cfg.occupancy_resolution * s / max(size))) for s in size]
-    model = SceneModel(params.model, aabb, resolution_for_voxels(train_cfg.voxels_init, size), background, occ,
-                       train_cfg.step_ratio, train_cfg.max_samples)
+    model = SceneModel(
+        params.model,
+        aabb,
+        resolution_for_voxels(train_cfg.voxels_init, size),
+        background,
+        occ,
+        train_cfg.step_ratio,
+        train_cfg.max_samples,
+    )
     train_times = field_times(params.model, scene, views.train_index)
     eval_times = field_times(params.model, scene, eval_index) if eval_set else None
     # the sparse points of structure from motion hold still; a dynamic scene's do not
-    depth = None if train_times is not None else sparse_depth(frame_entry, train_cams, views.train_index,
-                                                              np.asarray(scene.aabb))
-    return TrainSetup(scene, train_cams, images, background, random_bg, train_cfg, model, depth, eval_set, device,
-                      train_times, eval_times)
+    depth = (
+        None
+        if train_times is not None
+        else sparse_depth(frame_entry, train_cams, views.train_index, np.asarray(scene.aabb))
+    )
+    return TrainSetup(
+        scene,
+        train_cams,
+        images,
+        background,
+        random_bg,
+        train_cfg,
+        model,
+        depth,
+        eval_set,
+        device,
+        train_times,
+        eval_times,
+    )

@@ -18,6 +18,7 @@ frames (video.json says so per path); timesweep and orbit are the default paths 
 Turntable, orbit and fly-through frames inside the scene box are moved out along their view axis
 (logged); the dataset's trajectory is rendered as given.
 """
+
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass, replace
@@ -50,14 +51,17 @@ def check_paths(paths: list[str]) -> None:
     if bad:
         raise PipelineError(f"config key 'video.paths' has unknown path(s) {bad}", f"use some of: {', '.join(PATHS)}")
     if not paths:
-        raise PipelineError("config key 'video.paths' is empty",
-                            f"list at least one of {', '.join(PATHS)}, or leave video out of --outputs")
+        raise PipelineError(
+            "config key 'video.paths' is empty",
+            f"list at least one of {', '.join(PATHS)}, or leave video out of --outputs",
+        )
 
 
 def even_size(cams: Cameras) -> Cameras:
     """The same cameras with width and height rounded down to even (the last column / row dropped)."""
-    return Cameras(cams.c2w, cams.fx, cams.fy, cams.cx, cams.cy, cams.width // 2 * 2, cams.height // 2 * 2,
-                   cams.near, cams.far)
+    return Cameras(
+        cams.c2w, cams.fx, cams.fy, cams.cx, cams.cy, cams.width // 2 * 2, cams.height // 2 * 2, cams.near, cams.far
+    )
 
 
 def look_center(cams: Cameras, aabb: np.ndarray) -> np.ndarray:
@@ -77,7 +81,9 @@ def orbit_for(cams, aabb: np.ndarray, frames: int, max_side: int):
     elevation = float(np.clip(elevation, -80, 80))
     ref = views_at(cams, [0], max_side)
     w, h = int(ref.width[0]) // 2 * 2, int(ref.height[0]) // 2 * 2
-    path = turntable(center, np.array([0.0, 0.0, 1.0]), dist, elevation, frames, w, h, float(ref.fx[0]), float(ref.fy[0]))
+    path = turntable(
+        center, np.array([0.0, 0.0, 1.0]), dist, elevation, frames, w, h, float(ref.fx[0]), float(ref.fy[0])
+    )
     return path, {"center": center.tolist(), "radius": dist, "elevation_deg": elevation, "size": [w, h]}
 
 
@@ -97,8 +103,11 @@ def trajectory_for(scene: Scene, ingest_entry: Path, max_side: int):
     traj = CamerasFile.load(f).cameras
     traj = traj.transformed(np.asarray(scene.normalized_from_capture, np.float64))
     traj = even_size(traj.resized(np.minimum(1.0, max_side / np.maximum(traj.width, traj.height))))
-    return traj, {"poses": len(traj), "size": [int(traj.width[0]), int(traj.height[0])],
-                  "source": f"{scene.format} render path"}
+    return traj, {
+        "poses": len(traj),
+        "size": [int(traj.width[0]), int(traj.height[0])],
+        "source": f"{scene.format} render path",
+    }
 
 
 def frame_times(n: int) -> np.ndarray:
@@ -141,8 +150,9 @@ class VideoStageConfig:
         return dict(asdict(self.video), device=self.device)
 
 
-def run_video(train_entry: Path, frame_entry: Path, views_entry: Path, ingest_entry: Path, out: Path,
-              cfg: VideoStageConfig, log) -> dict:
+def run_video(
+    train_entry: Path, frame_entry: Path, views_entry: Path, ingest_entry: Path, out: Path, cfg: VideoStageConfig, log
+) -> dict:
     params = cfg.video
     check_paths(params.paths)
     device = pick_device(cfg.device)
@@ -193,8 +203,9 @@ def run_video(train_entry: Path, frame_entry: Path, views_entry: Path, ingest_en
             finite = np.concatenate([d[np.isfinite(d)] for d in depths]) if depths else np.array([])
             near, far = (np.percentile(finite, 1), np.percentile(finite, 99)) if finite.size else (0.0, 1.0)
             encode(f"{kind}_depth.mp4", (colorize_depth(d, near, far) for d in depths))
-        summary.paths[kind] = dict(info, frames=len(path), moved_cameras=moved,
-                                   **({"time": [0.0, 1.0]} if dynamic else {}))
+        summary.paths[kind] = dict(
+            info, frames=len(path), moved_cameras=moved, **({"time": [0.0, 1.0]} if dynamic else {})
+        )
         log(f"{kind}: {len(path)} frames at {path.width[0]}x{path.height[0]}")
     if "turntable" in summary.paths:  # the keys video.json had before video.paths
         summary.path = summary.paths["turntable"]
@@ -207,9 +218,15 @@ def run_video(train_entry: Path, frame_entry: Path, views_entry: Path, ingest_en
 
 SPEC = StageSpec(
     # views: the training cameras the fly-through visits; ingest: a posed dataset's render path
-    "video", 2, lambda plan: ["train", "frame", "views", "ingest"], VideoStageConfig.of,
-    lambda ctx, cfg: run_video(ctx.inputs["train"], ctx.inputs["frame"], ctx.inputs["views"], ctx.inputs["ingest"],
-                               ctx.out, cfg, ctx.log),
+    "video",
+    2,
+    lambda plan: ["train", "frame", "views", "ingest"],
+    VideoStageConfig.of,
+    lambda ctx, cfg: run_video(
+        ctx.inputs["train"], ctx.inputs["frame"], ctx.inputs["views"], ctx.inputs["ingest"], ctx.out, cfg, ctx.log
+    ),
     outputs=tuple(f"{p}.mp4" for p in PATHS) + ("turntable_depth.mp4", VideoSummary.FILE),
     shown=("turntable.mp4", "turntable_depth.mp4", "flythrough.mp4", "trajectory.mp4", "timesweep.mp4", "orbit.mp4"),
-    libraries=lambda plan: ["torch", "imageio-ffmpeg"], check=lambda plan: check_paths(plan.config.video.paths))
+    libraries=lambda plan: ["torch", "imageio-ffmpeg"],
+    check=lambda plan: check_paths(plan.config.video.paths),
+)

@@ -1,4 +1,5 @@
 """views: choose the N training views; every other posed view (or the test split) is held out."""
+
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass
@@ -46,8 +47,15 @@ def sequence_positions(m: int, count: int) -> list[int]:
     return [(2 * k * (m - 1) + (count - 1)) // (2 * (count - 1)) for k in range(count)]
 
 
-def choose(cameras: Cameras, candidates: list[int], count: int, strategy: str, indices: list[int],
-           seed: int, times: list[float] | None = None) -> list[int]:
+def choose(
+    cameras: Cameras,
+    candidates: list[int],
+    count: int,
+    strategy: str,
+    indices: list[int],
+    seed: int,
+    times: list[float] | None = None,
+) -> list[int]:
     """Training views among `candidates` (positions into the camera list); `times` (one per
     camera, or None) orders the candidates of the "sequence" strategy (else their file order)."""
     if strategy == "sequence":
@@ -56,8 +64,10 @@ def choose(cameras: Cameras, candidates: list[int], count: int, strategy: str, i
     if strategy == "indices":
         bad = [i for i in indices if not 0 <= i < len(candidates)]
         if bad:
-            raise PipelineError(f"--view-indices {bad} out of range: there are {len(candidates)} candidate views (0..{len(candidates) - 1})",
-                                "give indices into the training candidates")
+            raise PipelineError(
+                f"--view-indices {bad} out of range: there are {len(candidates)} candidate views (0..{len(candidates) - 1})",
+                "give indices into the training candidates",
+            )
         if len(set(indices)) != len(indices):
             raise PipelineError("--view-indices lists a view twice", "give each index once")
         return [candidates[i] for i in indices]
@@ -106,9 +116,11 @@ def run_views(frame_entry: Path, images: Path, out: Path, cfg: ViewsStageConfig,
     if strategy == "indices" and not indices:
         raise PipelineError("view strategy 'indices' needs --view-indices", "e.g. --view-indices 26,86,2,55")
     if count < 2 or count > limit:
-        raise PipelineError(f"--views {count}: the capture has {len(candidates)} posed candidate views, "
-                            f"so use 2..{limit}" + ("" if has_split else " (at least one must be held out)"),
-                            f"pass --views between 2 and {limit}")
+        raise PipelineError(
+            f"--views {count}: the capture has {len(candidates)} posed candidate views, "
+            f"so use 2..{limit}" + ("" if has_split else " (at least one must be held out)"),
+            f"pass --views between 2 and {limit}",
+        )
     notes = []
     pool = candidates
     if strategy in ("spread", "even", "random"):
@@ -121,8 +133,15 @@ def run_views(frame_entry: Path, images: Path, out: Path, cfg: ViewsStageConfig,
     train = choose(cams, pool, count, strategy, indices, cfg.seed, scene.times)
     if heldout is None:
         heldout = [i for i in range(n) if i not in set(train)]
-    Views(train=[names[i] for i in train], heldout=[names[i] for i in heldout], train_index=train,
-          heldout_index=heldout, strategy=strategy, heldout_source=source, notes=notes).save(out)
+    Views(
+        train=[names[i] for i in train],
+        heldout=[names[i] for i in heldout],
+        train_index=train,
+        heldout_index=heldout,
+        strategy=strategy,
+        heldout_source=source,
+        notes=notes,
+    ).save(out)
     plot_cameras(cams, train, heldout, np.asarray(scene.aabb), out / "cameras_top.png")
     for line in notes:
         log(line)
@@ -133,13 +152,15 @@ def run_views(frame_entry: Path, images: Path, out: Path, cfg: ViewsStageConfig,
 def plot_cameras(cams: Cameras, train: list[int], heldout: list[int], aabb: np.ndarray, path: Path) -> None:
     """The cameras seen from above (+z down onto the x-y plane), training views marked."""
     import matplotlib
+
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(5, 5), dpi=100)
     c, f = cams.centers, cams.forward
-    ax.add_patch(plt.Rectangle(aabb[0, :2], *(aabb[1, :2] - aabb[0, :2]), fill=False, ls="--", color="grey",
-                               label="scene box"))
+    ax.add_patch(
+        plt.Rectangle(aabb[0, :2], *(aabb[1, :2] - aabb[0, :2]), fill=False, ls="--", color="grey", label="scene box")
+    )
     for idx, color, label in ((heldout, "tab:blue", "held out"), (train, "tab:red", "training")):
         if idx:
             ax.scatter(c[idx, 0], c[idx, 1], c=color, s=25, label=label, zorder=3)
@@ -153,6 +174,11 @@ def plot_cameras(cams: Cameras, train: list[int], heldout: list[int], aabb: np.n
 
 
 SPEC = StageSpec(
-    "views", 1, lambda plan: ["frame", plan.image_stage], ViewsStageConfig.of,
+    "views",
+    1,
+    lambda plan: ["frame", plan.image_stage],
+    ViewsStageConfig.of,
     lambda ctx, cfg: run_views(ctx.inputs["frame"], image_entry(ctx.inputs), ctx.out, cfg, ctx.log),
-    outputs=(Views.FILE, "cameras_top.png"), libraries=lambda plan: ["opencv-contrib-python-headless"])
+    outputs=(Views.FILE, "cameras_top.png"),
+    libraries=lambda plan: ["opencv-contrib-python-headless"],
+)

@@ -10,6 +10,7 @@ samples whose weight counts, so both are part of the protocol; `density` and `fo
 whole-field views of them at evaluation (no curriculum). A static field (`dynamic = False`) takes
 t=None only and raises a ValueError naming itself when given a time.
 """
+
 from __future__ import annotations
 
 from abc import ABCMeta, abstractmethod
@@ -42,8 +43,9 @@ class Field(nn.Module, metaclass=ABCMeta):
 
     # -- what each kind implements ---------------------------------------------------------------
     @abstractmethod
-    def query(self, x: torch.Tensor, t: torch.Tensor | None = None, *,
-              progress: float | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+    def query(
+        self, x: torch.Tensor, t: torch.Tensor | None = None, *, progress: float | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor]:
         """Density and colour features at world points.
 
         x: (N, 3) world units; t: (N,) in [-1, 1] or None; progress: training progress in [0, 1)
@@ -61,8 +63,9 @@ class Field(nn.Module, metaclass=ABCMeta):
         """sigma (N,) per world unit at world points x (N, 3) and times t (N,) or None, as at evaluation."""
         return self.query(x, t)[0]
 
-    def forward(self, x: torch.Tensor, d: torch.Tensor,
-                t: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+    def forward(
+        self, x: torch.Tensor, d: torch.Tensor, t: torch.Tensor | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor]:
         """sigma (N,) per world unit and RGB (N, 3) in [0, 1] at world points x (N, 3) seen along
         unit directions d (N, 3) at times t (N,) or None, as at evaluation."""
         sigma, features = self.query(x, t)
@@ -80,11 +83,15 @@ class Field(nn.Module, metaclass=ABCMeta):
     def check_time(self, t: torch.Tensor | None) -> None:
         """Raise a ValueError when a static field is given a time or a dynamic one none."""
         if t is not None and not self.dynamic:
-            raise ValueError(f"the {self.config.kind!r} field is static: it takes t=None, not times "
-                             f"(rays with times need a dynamic field)")
+            raise ValueError(
+                f"the {self.config.kind!r} field is static: it takes t=None, not times "
+                f"(rays with times need a dynamic field)"
+            )
         if t is None and self.dynamic:
-            raise ValueError(f"the {self.config.kind!r} field is dynamic: it needs times t (N,) in [-1, 1], "
-                             f"got t=None (give the rays their times)")
+            raise ValueError(
+                f"the {self.config.kind!r} field is dynamic: it needs times t (N,) in [-1, 1], "
+                f"got t=None (give the rays their times)"
+            )
 
     def grid_resolution(self, spatial: list[int], stage: float) -> list[int]:
         """The grid's vertices per axis for `spatial` vertices per spatial axis (3 ints) at `stage`

@@ -5,6 +5,7 @@ grid summed over components and channels through softplus(x + shift) x distance 
 appearance grid (concatenated) through a linear basis into the small shading MLP. No coordinate
 input, no curriculum, no time input to the MLP (the planes carry it).
 """
+
 from __future__ import annotations
 
 from .rtrf_dynamic import SpaceTime

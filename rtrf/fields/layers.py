@@ -1,5 +1,6 @@
 """Building blocks of the fields' networks: initialised linear layers, a linear layer over blocks
 of its input, and CPU evaluation in row blocks."""
+
 from __future__ import annotations
 
 from functools import wraps
@@ -19,20 +20,25 @@ def in_row_blocks(method):
     over blocks of CPU_ROW_BLOCK rows of x and of every tensor argument in rest and kw (the same N
     rows; a non-tensor or None argument is passed whole to each block) and concatenates the results
     (a tensor or a tuple of tensors, N rows each); on other devices, one call."""
+
     @wraps(method)
     def blockwise(self, x: torch.Tensor, *rest, **kw):
         if x.device.type != "cpu" or x.shape[0] <= CPU_ROW_BLOCK:
             return method(self, x, *rest, **kw)
 
         def rows(a, s):
-            return a[s:s + CPU_ROW_BLOCK] if torch.is_tensor(a) else a
+            return a[s : s + CPU_ROW_BLOCK] if torch.is_tensor(a) else a
 
-        parts = [method(self, x[s:s + CPU_ROW_BLOCK], *(rows(r, s) for r in rest),
-                        **{k: rows(v, s) for k, v in kw.items()})
-                 for s in range(0, x.shape[0], CPU_ROW_BLOCK)]
+        parts = [
+            method(
+                self, x[s : s + CPU_ROW_BLOCK], *(rows(r, s) for r in rest), **{k: rows(v, s) for k, v in kw.items()}
+            )
+            for s in range(0, x.shape[0], CPU_ROW_BLOCK)
+        ]
         if isinstance(parts[0], tuple):
             return tuple(torch.cat(p) for p in zip(*parts))
         return torch.cat(parts)
+
     return blockwise
 
 
@@ -55,7 +61,7 @@ def linear_over_blocks(layer: nn.Linear, blocks: list[tuple[torch.Tensor | None,
     out, start = None, 0
     for x, k in blocks:
         if x is not None:
-            w = layer.weight[:, start:start + k]
+            w = layer.weight[:, start : start + k]
             # in-place ops escape autocast: the later blocks join the first's dtype (bfloat16 under it)
             out = F.linear(x, w, layer.bias) if out is None else out.addmm_(x.to(out.dtype), w.t().to(out.dtype))
         start += k

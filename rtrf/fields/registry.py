@@ -5,6 +5,7 @@ Kinds: "rtrf" (`RTRFField`; with use_planes false it is the coord-mlp baseline),
 (`HexPlaneField`), which need times. A new kind is a module in `rtrf/fields/` with a `Field` subclass taking
 (config, aabb, resolution), plus one line here.
 """
+
 from __future__ import annotations
 
 import torch
@@ -16,8 +17,12 @@ from .rtrf import RTRFField
 from .rtrf_dynamic import RTRFDynamicField
 from .tensorf_vm import TensoRFField
 
-FIELD_KINDS: dict[str, type[Field]] = {"rtrf": RTRFField, "tensorf-vm": TensoRFField,
-                                       "rtrf-dynamic": RTRFDynamicField, "hexplane": HexPlaneField}
+FIELD_KINDS: dict[str, type[Field]] = {
+    "rtrf": RTRFField,
+    "tensorf-vm": TensoRFField,
+    "rtrf-dynamic": RTRFDynamicField,
+    "hexplane": HexPlaneField,
+}
 
 
 def field_kinds() -> tuple[str, ...]:

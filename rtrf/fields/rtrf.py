@@ -10,6 +10,7 @@ TensoRF's VM density beside the MLP's: the planes shape density directly from th
 The `coord-mlp` baseline is this field with `use_planes: false` (configs/coord-mlp.yaml): no grid,
 the MLP on the coordinate alone.
 """
+
 from __future__ import annotations
 
 import torch
@@ -47,8 +48,7 @@ class RTRFField(Field):
         self.grid = FactorisedGrid(self.components, c.channels, resolution, c.init_std) if c.use_planes else None
         n_grid = self.grid.out_dim if self.grid is not None else 0
         n_in = n_grid + int(self.dynamic) + (3 if c.use_coords else 0)
-        self.curriculum = ChannelCurriculum(c.curriculum_start, c.curriculum_end, c.channels,
-                                            len(self.components))
+        self.curriculum = ChannelCurriculum(c.curriculum_start, c.curriculum_end, c.channels, len(self.components))
         self.l1 = relu_linear(n_in, c.mlp_width)
         self.l2 = relu_linear(c.mlp_width, c.mlp_width)
         self.l3 = relu_linear(n_in + c.mlp_width, c.mlp_width)
@@ -61,15 +61,16 @@ class RTRFField(Field):
         return xn
 
     @in_row_blocks
-    def query(self, x: torch.Tensor, t: torch.Tensor | None = None, *,
-              progress: float | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+    def query(
+        self, x: torch.Tensor, t: torch.Tensor | None = None, *, progress: float | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor]:
         """Density and colour features at world points (`Field.query`).
 
         sigma = softplus(o0 + shift [+ sum of the weighted plane features, with plane_density]) x scale.
         """
         self.check_time(t)
         xn = self.normalize(x)
-        f = None    # the curriculum-weighted plane features (N, 3C); None where they are all zero
+        f = None  # the curriculum-weighted plane features (N, 3C); None where they are all zero
         if self.grid is not None:
             w = self.curriculum.weights(progress)
             if w is None or bool(w.any()):  # before the curriculum starts the planes are skipped
@@ -77,7 +78,7 @@ class RTRFField(Field):
                 f = f if w is None else f * w.to(f.device, f.dtype)
             elif not self.config.use_coords:  # planes-only MLP before the curriculum: a zero input
                 f = xn.new_zeros(xn.shape[0], self.grid.out_dim)
-        blocks = [(f, self.grid.out_dim)] if self.grid is not None else []   # the MLP input u = [f, t, xn]
+        blocks = [(f, self.grid.out_dim)] if self.grid is not None else []  # the MLP input u = [f, t, xn]
         if self.dynamic:
             blocks.append((t.to(xn.dtype)[:, None], 1))
         if self.config.use_coords:

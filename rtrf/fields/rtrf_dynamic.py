@@ -9,6 +9,7 @@ last upsample, linear in between; its smoothness term weighs `time_smoothness_we
 
 `SpaceTime` is what every dynamic kind shares (the `hexplane` baseline in `hexplane.py` too).
 """
+
 from __future__ import annotations
 
 from typing import ClassVar
@@ -44,7 +45,7 @@ class SpaceTime:
         miss a part that moves more than its own size between them (the demo's body), and the
         occupancy grid would then cull it at the times between."""
         grids = [m for m in self.modules() if isinstance(m, FactorisedGrid)]
-        n = grids[0].resolution[3] if grids else self.config.time_cells_final   # no grid: the finest
+        n = grids[0].resolution[3] if grids else self.config.time_cells_final  # no grid: the finest
         return torch.linspace(-1.0, 1.0, n, device=self.aabb.device)
 
     def occupancy_density(self, x: torch.Tensor) -> torch.Tensor:

@@ -5,6 +5,7 @@ the same softplus(x + shift) x distance scale (no MLP: TensoRF's cheap density).
 grid of `channels` (concatenated), a linear basis (no bias) to `feature_dim` features, and the same
 colour head as RTRF (`rtrf.fields.color`). No coordinate input, no curriculum.
 """
+
 from __future__ import annotations
 
 import torch
@@ -54,17 +55,21 @@ class TensoRFField(Field):
         if len(resolution) == 3:
             resolution = self.grid_resolution(list(resolution), 0.0)
         comps = self.components
-        self.grid = GridSet({
-            "density": FactorisedGrid(comps, c.density_channels, resolution, c.init_std, combine="sum"),
-            "appearance": FactorisedGrid(comps, c.channels, resolution, c.init_std)})
+        self.grid = GridSet(
+            {
+                "density": FactorisedGrid(comps, c.density_channels, resolution, c.init_std, combine="sum"),
+                "appearance": FactorisedGrid(comps, c.channels, resolution, c.init_std),
+            }
+        )
         self.curriculum = ChannelCurriculum(0.0, 0.0, c.channels, len(comps))
         self.basis = nn.Linear(self.grid["appearance"].out_dim, c.feature_dim, bias=False)
         self.c1 = relu_linear(color_input_dim(c), c.color_width)
         self.c2 = relu_linear(c.color_width, 3)
 
     @in_row_blocks
-    def query(self, x: torch.Tensor, t: torch.Tensor | None = None, *,
-              progress: float | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+    def query(
+        self, x: torch.Tensor, t: torch.Tensor | None = None, *, progress: float | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor]:
         """sigma (N,) per world unit and features (N, feature_dim) at world points (`Field.query`);
         `progress` changes nothing (no curriculum)."""
         self.check_time(t)

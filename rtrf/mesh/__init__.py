@@ -20,31 +20,105 @@ One job per module:
   model's density (`occupied_density`);
 - `trained`: the mesh of a trained model from these (`mesh_model`).
 """
-from .color import (DEFAULT_GREY, ColorFn, RenderFn, bilinear, color_vertices, facing_camera, inward_ray_colors,
-                    photo_colors, vertex_colors)
-from .export import DecimationUnavailableError, TAUBIN_ITERATIONS, decimate_mesh, decimation_available, save_mesh
+
+from .color import (
+    DEFAULT_GREY,
+    ColorFn,
+    RenderFn,
+    bilinear,
+    color_vertices,
+    facing_camera,
+    inward_ray_colors,
+    photo_colors,
+    vertex_colors,
+)
+from .export import TAUBIN_ITERATIONS, DecimationUnavailableError, decimate_mesh, decimation_available, save_mesh
 from .extract import EmptyFieldError, FullFieldError, MeshOptions, MeshResult, ViewEvidence, extract_mesh
 from .fill import FILL_LEVEL, enclosed_unseen, fill_interior_, interior
 from .grid import DensityFn, density_grid, density_to_alpha_, grid_predicate, grid_spacing
 from .level import CALIBRATION_RESOLUTION, FALLBACK_LEVEL, LEVEL_CANDIDATES, choose_level
-from .refine import (REFINE_MAX_TURN_DEG, REFINE_MIN_CONTRAST, REFINE_MIN_DIP, REFINE_POOL_RINGS, REFINE_STEPS,
-                     REFINE_UNFOLD_HALVINGS, best_offsets, photo_disagreement, refine_vertices, smooth)
+from .refine import (
+    REFINE_MAX_TURN_DEG,
+    REFINE_MIN_CONTRAST,
+    REFINE_MIN_DIP,
+    REFINE_POOL_RINGS,
+    REFINE_STEPS,
+    REFINE_UNFOLD_HALVINGS,
+    best_offsets,
+    photo_disagreement,
+    refine_vertices,
+    smooth,
+)
 from .score import HELDOUT_CHECK_VIEWS, fscore, heldout_check, photo_agreement, point_fscore
 from .surface import level_surface
 from .trained import ModelMesh, ModelMeshOptions, PhotoReader, mesh_model
-from .views import (CALIBRATION_MAX_SIDE, PHOTO_DEPTH_TOLERANCE, SURFACE_MIN_OPACITY, RenderedViews, occupied_density,
-                    render_depth)
+from .views import (
+    CALIBRATION_MAX_SIDE,
+    PHOTO_DEPTH_TOLERANCE,
+    SURFACE_MIN_OPACITY,
+    RenderedViews,
+    occupied_density,
+    render_depth,
+)
 
 __all__ = [
-    "CALIBRATION_MAX_SIDE", "CALIBRATION_RESOLUTION", "DEFAULT_GREY", "FALLBACK_LEVEL", "FILL_LEVEL",
-    "HELDOUT_CHECK_VIEWS", "LEVEL_CANDIDATES", "PHOTO_DEPTH_TOLERANCE", "REFINE_MAX_TURN_DEG",
-    "REFINE_MIN_CONTRAST", "REFINE_MIN_DIP", "REFINE_POOL_RINGS", "REFINE_STEPS", "REFINE_UNFOLD_HALVINGS",
-    "SURFACE_MIN_OPACITY", "TAUBIN_ITERATIONS", "ColorFn", "DecimationUnavailableError", "DensityFn",
-    "EmptyFieldError", "FullFieldError", "MeshOptions", "MeshResult", "ModelMesh", "ModelMeshOptions",
-    "PhotoReader", "RenderFn", "RenderedViews", "ViewEvidence", "best_offsets", "bilinear", "choose_level", "color_vertices", "decimate_mesh",
-    "decimation_available", "density_grid", "density_to_alpha_", "enclosed_unseen", "extract_mesh",
-    "facing_camera", "fill_interior_", "fscore", "grid_predicate", "grid_spacing", "heldout_check",
-    "inward_ray_colors", "interior", "level_surface", "mesh_model", "occupied_density", "photo_agreement",
-    "photo_colors", "photo_disagreement", "point_fscore", "refine_vertices", "render_depth", "save_mesh",
-    "smooth", "vertex_colors",
+    "CALIBRATION_MAX_SIDE",
+    "CALIBRATION_RESOLUTION",
+    "DEFAULT_GREY",
+    "FALLBACK_LEVEL",
+    "FILL_LEVEL",
+    "HELDOUT_CHECK_VIEWS",
+    "LEVEL_CANDIDATES",
+    "PHOTO_DEPTH_TOLERANCE",
+    "REFINE_MAX_TURN_DEG",
+    "REFINE_MIN_CONTRAST",
+    "REFINE_MIN_DIP",
+    "REFINE_POOL_RINGS",
+    "REFINE_STEPS",
+    "REFINE_UNFOLD_HALVINGS",
+    "SURFACE_MIN_OPACITY",
+    "TAUBIN_ITERATIONS",
+    "ColorFn",
+    "DecimationUnavailableError",
+    "DensityFn",
+    "EmptyFieldError",
+    "FullFieldError",
+    "MeshOptions",
+    "MeshResult",
+    "ModelMesh",
+    "ModelMeshOptions",
+    "PhotoReader",
+    "RenderFn",
+    "RenderedViews",
+    "ViewEvidence",
+    "best_offsets",
+    "bilinear",
+    "choose_level",
+    "color_vertices",
+    "decimate_mesh",
+    "decimation_available",
+    "density_grid",
+    "density_to_alpha_",
+    "enclosed_unseen",
+    "extract_mesh",
+    "facing_camera",
+    "fill_interior_",
+    "fscore",
+    "grid_predicate",
+    "grid_spacing",
+    "heldout_check",
+    "inward_ray_colors",
+    "interior",
+    "level_surface",
+    "mesh_model",
+    "occupied_density",
+    "photo_agreement",
+    "photo_colors",
+    "photo_disagreement",
+    "point_fscore",
+    "refine_vertices",
+    "render_depth",
+    "save_mesh",
+    "smooth",
+    "vertex_colors",
 ]

@@ -14,6 +14,7 @@ Ways to colour vertices (capture-notes, "Mesh from a density field"):
   their full resolution, for the points a photo sees; `color_vertices` does this and keeps the
   field's colour for the points no photo sees.
 """
+
 from __future__ import annotations
 
 from collections.abc import Callable, Iterable
@@ -47,8 +48,13 @@ def _to_numpy(x) -> np.ndarray:
 
 
 @torch.no_grad()
-def vertex_colors(color_fn: ColorFn | None, vertices: np.ndarray, normals: np.ndarray,
-                  chunk: int = 2 ** 18, device: torch.device | str = "cpu") -> np.ndarray:
+def vertex_colors(
+    color_fn: ColorFn | None,
+    vertices: np.ndarray,
+    normals: np.ndarray,
+    chunk: int = 2**18,
+    device: torch.device | str = "cpu",
+) -> np.ndarray:
     """(V, 4) RGBA uint8 colours of vertices (V, 3) with outward normals (V, 3): color_fn called
     with at most `chunk` of them at a time and dirs = -normals (see `ColorFn`), or
     `DEFAULT_GREY` everywhere when color_fn is None."""
@@ -70,8 +76,15 @@ def vertex_colors(color_fn: ColorFn | None, vertices: np.ndarray, normals: np.nd
 
 
 @torch.no_grad()
-def inward_ray_colors(render_fn: RenderFn, vertices, normals, offset: float, length: float,
-                      chunk: int = 2 ** 13, device: torch.device | str = "cpu") -> np.ndarray:
+def inward_ray_colors(
+    render_fn: RenderFn,
+    vertices,
+    normals,
+    offset: float,
+    length: float,
+    chunk: int = 2**13,
+    device: torch.device | str = "cpu",
+) -> np.ndarray:
     """Colour surface points by rendering a short ray that looks at each one from outside.
 
     vertices: (M, 3) world points; normals: (M, 3) directions out of the surface toward the
@@ -112,9 +125,9 @@ def facing_camera(points: torch.Tensor, normals: torch.Tensor, centres: torch.Te
     for a view it was trained on, where the normal itself (straight down onto a floor seen from
     a 25-degree orbit, say) may be a direction no photo had.
     """
-    facing = normals @ centres.T - (normals * points).sum(-1, keepdim=True)     # (M, K): (c - p) . n
-    distance = torch.cdist(points, centres).clamp_min(1e-12)                   # (M, K): |c - p|
-    best = (facing / distance).argmax(dim=1)                                   # (M,)
+    facing = normals @ centres.T - (normals * points).sum(-1, keepdim=True)  # (M, K): (c - p) . n
+    distance = torch.cdist(points, centres).clamp_min(1e-12)  # (M, K): |c - p|
+    best = (facing / distance).argmax(dim=1)  # (M,)
     return torch.nn.functional.normalize(centres[best] - points, dim=-1)
 
 
@@ -128,15 +141,20 @@ def bilinear(image: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
     fx, fy = (x - x0)[:, None], (y - y0)[:, None]
     img = np.asarray(image)
 
-    def at(yy: np.ndarray, xx: np.ndarray) -> np.ndarray:   # gather first, then widen to float64
+    def at(yy: np.ndarray, xx: np.ndarray) -> np.ndarray:  # gather first, then widen to float64
         return img[yy, xx].astype(np.float64)
 
-    return (at(y0, x0) * (1 - fx) * (1 - fy) + at(y0, x1) * fx * (1 - fy)
-            + at(y1, x0) * (1 - fx) * fy + at(y1, x1) * fx * fy)
+    return (
+        at(y0, x0) * (1 - fx) * (1 - fy)
+        + at(y0, x1) * fx * (1 - fy)
+        + at(y1, x0) * (1 - fx) * fy
+        + at(y1, x1) * fx * fy
+    )
 
 
-def _photo_weights(points: np.ndarray, normals: np.ndarray, cameras, k: int,
-                   visible: Callable[[int, np.ndarray], np.ndarray]) -> np.ndarray:
+def _photo_weights(
+    points: np.ndarray, normals: np.ndarray, cameras, k: int, visible: Callable[[int, np.ndarray], np.ndarray]
+) -> np.ndarray:
     """(N,) weight of photo k (camera k at its image's size) for points (N, 3) with unit normals:
     (f_k cos / |c_k - p|)^2, the photo's pixels per unit of surface area there, where it sees the
     point from its front (cos = n . (c_k - p) / |c_k - p| > 0), inside the image and unblocked
@@ -155,8 +173,13 @@ def _unit_rows(x: np.ndarray) -> np.ndarray:
     return x / np.maximum(np.linalg.norm(x, axis=1, keepdims=True), 1e-12)
 
 
-def photo_colors(points: np.ndarray, normals: np.ndarray, cameras, images: Iterable[np.ndarray],
-                 visible: Callable[[int, np.ndarray], np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+def photo_colors(
+    points: np.ndarray,
+    normals: np.ndarray,
+    cameras,
+    images: Iterable[np.ndarray],
+    visible: Callable[[int, np.ndarray], np.ndarray],
+) -> tuple[np.ndarray, np.ndarray]:
     """Colours of surface points read from the photos that see them (projective texturing).
 
     points, normals: (M, 3) world points and their outward normals; cameras: `rtrf.cameras.Cameras`,
@@ -187,8 +210,13 @@ def photo_colors(points: np.ndarray, normals: np.ndarray, cameras, images: Itera
     return rgb, seen
 
 
-def color_vertices(mesh: trimesh.Trimesh, field_color: ColorFn, device: torch.device,
-                   photos: "tuple[Cameras, Iterable[np.ndarray], RenderedViews] | None", tolerance: float) -> dict:
+def color_vertices(
+    mesh: trimesh.Trimesh,
+    field_color: ColorFn,
+    device: torch.device,
+    photos: tuple[Cameras, Iterable[np.ndarray], RenderedViews] | None,
+    tolerance: float,
+) -> dict:
     """Colour the mesh's vertices (model frame) in place: where `photos` (the training cameras at
     their images' size, those images as `photo_colors` takes them, and the same views rendered) has
     a photo that sees a vertex (visibility: the rendered depth + `tolerance`, world units), from the

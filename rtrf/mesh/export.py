@@ -1,4 +1,5 @@
 """Decimation to a face budget, and PLY / GLB export."""
+
 from __future__ import annotations
 
 import os
@@ -30,7 +31,8 @@ def _check_decimation(max_faces: int | None) -> None:
         raise DecimationUnavailableError(
             "max_faces needs mesh decimation, which trimesh does through the optional package "
             "'fast-simplification' (not installed): install it (pip install fast-simplification) "
-            "or leave max_faces unset")
+            "or leave max_faces unset"
+        )
 
 
 TAUBIN_ITERATIONS = 3
@@ -42,8 +44,11 @@ def _quadric(mesh: trimesh.Trimesh, max_faces: int) -> trimesh.Trimesh:
     # that its signature (which changed within trimesh 4) does not matter.
     from fast_simplification import simplify
 
-    vertices, faces = simplify(np.ascontiguousarray(mesh.vertices, np.float64),
-                               np.ascontiguousarray(mesh.faces, np.int64), target_count=int(max_faces))
+    vertices, faces = simplify(
+        np.ascontiguousarray(mesh.vertices, np.float64),
+        np.ascontiguousarray(mesh.faces, np.int64),
+        target_count=int(max_faces),
+    )
     return trimesh.Trimesh(np.asarray(vertices, np.float64), np.asarray(faces, np.int64), process=False)
 
 
@@ -94,8 +99,9 @@ def _atomic_export(mesh: trimesh.Trimesh, path: Path, file_type: str, **kwargs) 
             tmp.unlink()
 
 
-def save_mesh(mesh: trimesh.Trimesh, ply_path: str | Path, glb_path: str | Path | None = None,
-              transform: np.ndarray | None = None) -> trimesh.Trimesh:
+def save_mesh(
+    mesh: trimesh.Trimesh, ply_path: str | Path, glb_path: str | Path | None = None, transform: np.ndarray | None = None
+) -> trimesh.Trimesh:
     """Write a binary PLY (with RGBA uint8 vertex colours) and optionally a GLB.
 
     transform: optional (4, 4) similarity (rotation times uniform scale, plus translation)

@@ -4,6 +4,7 @@ Marching cubes runs on the alpha grid (`rtrf.mesh.grid`) with gradient_direction
 faces wind outward (positive volume). A surface that reaches the box's faces is left open there
 (not watertight).
 """
+
 from __future__ import annotations
 
 import time
@@ -57,7 +58,7 @@ class MeshOptions:
     min_component_fraction: float = 0.02
     max_faces: int | None = None
     fill_radius: float | None = None
-    chunk: int = 2 ** 18
+    chunk: int = 2**18
 
 
 @dataclass
@@ -104,11 +105,11 @@ class MeshResult:
 class _Grid:
     """The alpha grid of one extraction and where it lies."""
 
-    alpha: np.ndarray          # (Rx, Ry, Rz) float32
-    box: np.ndarray            # (2, 3) world units
+    alpha: np.ndarray  # (Rx, Ry, Rz) float32
+    box: np.ndarray  # (2, 3) world units
     res: tuple[int, int, int]
-    spacing: np.ndarray        # (3,) world units
-    step: float                # world units
+    spacing: np.ndarray  # (3,) world units
+    step: float  # world units
     a_min: float
     a_max: float
 
@@ -131,29 +132,41 @@ def _alpha_grid(density_fn: DensityFn, aabb, options: MeshOptions, device) -> _G
     return _Grid(alpha, box, res, spacing, step, float(alpha.min()), float(alpha.max()))
 
 
-def _level(g: _Grid, options: MeshOptions, views: ViewEvidence, seen_grid: np.ndarray | None
-           ) -> tuple[float, dict | None]:
+def _level(
+    g: _Grid, options: MeshOptions, views: ViewEvidence, seen_grid: np.ndarray | None
+) -> tuple[float, dict | None]:
     """(the level, `choose_level`'s result or None), and a level the grid does not cross refused."""
     level, calibration = options.level_alpha, None
     if level is None:
         if views.surface_points is not None and len(views.surface_points):
-            calibration = choose_level(g.alpha, g.box[0], g.spacing, views.surface_points,
-                                       options.min_component_fraction, fill_radius=options.fill_radius,
-                                       free_points=views.free_points, checkable=views.checkable, seen=seen_grid)
+            calibration = choose_level(
+                g.alpha,
+                g.box[0],
+                g.spacing,
+                views.surface_points,
+                options.min_component_fraction,
+                fill_radius=options.fill_radius,
+                free_points=views.free_points,
+                checkable=views.checkable,
+                seen=seen_grid,
+            )
         level = calibration["level"] if calibration and calibration["level"] is not None else FALLBACK_LEVEL
     if g.a_max <= level:
         raise EmptyFieldError(
             f"no surface: the largest alpha {g.where()} is {g.a_max:.4g}, not above the level "
-            f"{level:.4g}; the field is empty there (check the box, or lower level_alpha)")
+            f"{level:.4g}; the field is empty there (check the box, or lower level_alpha)"
+        )
     if g.a_min >= level:
         raise FullFieldError(
             f"no surface: the smallest alpha {g.where()} is {g.a_min:.4g}, not below the level "
-            f"{level:.4g}; the whole box is occupied (enlarge the box, or raise level_alpha)")
+            f"{level:.4g}; the whole box is occupied (enlarge the box, or raise level_alpha)"
+        )
     return level, calibration
 
 
-def _fill(g: _Grid, level: float, options: MeshOptions, views: ViewEvidence, seen_grid: np.ndarray | None
-          ) -> int | None:
+def _fill(
+    g: _Grid, level: float, options: MeshOptions, views: ViewEvidence, seen_grid: np.ndarray | None
+) -> int | None:
     """`fill_interior_` on the grid in place (None without `fill_radius`): the voxels filled."""
     if options.fill_radius is None:
         return None
@@ -162,15 +175,21 @@ def _fill(g: _Grid, level: float, options: MeshOptions, views: ViewEvidence, see
         raise FullFieldError(
             f"no surface: at the level {level:.4g} every grid vertex {g.where()} is solid or enclosed by "
             f"solid once the interior is filled; the whole box is occupied (enlarge the box, raise "
-            f"level_alpha, or fill less)")
+            f"level_alpha, or fill less)"
+        )
     return filled
 
 
 def _marching_cubes(g: _Grid, level: float) -> trimesh.Trimesh:
     from skimage.measure import marching_cubes
 
-    verts, faces, _, _ = marching_cubes(g.alpha, level=float(level), spacing=tuple(float(s) for s in g.spacing),
-                                        gradient_direction="ascent", allow_degenerate=False)
+    verts, faces, _, _ = marching_cubes(
+        g.alpha,
+        level=float(level),
+        spacing=tuple(float(s) for s in g.spacing),
+        gradient_direction="ascent",
+        allow_degenerate=False,
+    )
     if len(faces) == 0:
         raise EmptyFieldError(f"no surface: marching cubes found no faces {g.where()} at level {level:.4g}")
     return trimesh.Trimesh(verts.astype(np.float64) + g.box[0], faces.astype(np.int64), process=False)
@@ -182,12 +201,23 @@ def _budget(mesh: trimesh.Trimesh, max_faces: int | None) -> tuple[trimesh.Trime
         return mesh, None
     before = len(mesh.faces)
     mesh, smoothed = decimate_mesh(mesh, int(max_faces))
-    return mesh, {"max_faces": int(max_faces), "faces_before": int(before), "faces_after": int(len(mesh.faces)),
-                  "smoothed": smoothed, "within_budget": bool(len(mesh.faces) <= int(max_faces))}
+    return mesh, {
+        "max_faces": int(max_faces),
+        "faces_before": int(before),
+        "faces_after": int(len(mesh.faces)),
+        "smoothed": smoothed,
+        "within_budget": bool(len(mesh.faces) <= int(max_faces)),
+    }
 
 
-def extract_mesh(density_fn: DensityFn, color_fn: ColorFn | None, aabb, options: MeshOptions = MeshOptions(),
-                 views: ViewEvidence | None = None, device: torch.device | str = "cpu") -> MeshResult:
+def extract_mesh(
+    density_fn: DensityFn,
+    color_fn: ColorFn | None,
+    aabb,
+    options: MeshOptions = MeshOptions(),
+    views: ViewEvidence | None = None,
+    device: torch.device | str = "cpu",
+) -> MeshResult:
     """Mesh the surface alpha = `options.level_alpha` of a density field inside `aabb`.
 
     density_fn: (M, 3) float32 world points -> (M,) sigma per world unit (`DensityFn`).
@@ -203,12 +233,15 @@ def extract_mesh(density_fn: DensityFn, color_fn: ColorFn | None, aabb, options:
     _check_decimation(max_faces)
     views = views or ViewEvidence()
     g = _alpha_grid(density_fn, aabb, options, device)
-    seen_grid = None if views.seen is None or options.fill_radius is None else grid_predicate(
-        views.seen, g.box[0], g.spacing, g.res, stride=max(1, max(g.res) // CALIBRATION_RESOLUTION))
+    seen_grid = (
+        None
+        if views.seen is None or options.fill_radius is None
+        else grid_predicate(views.seen, g.box[0], g.spacing, g.res, stride=max(1, max(g.res) // CALIBRATION_RESOLUTION))
+    )
     level, calibration = _level(g, options, views, seen_grid)
     filled = _fill(g, level, options, views, seen_grid)
     mesh = _marching_cubes(g, level)
-    del g.alpha   # the grid's memory back before the mesh work
+    del g.alpha  # the grid's memory back before the mesh work
     mesh, kept, dropped, faces_dropped = _drop_floaters(mesh, options.min_component_fraction)
     mesh, decimation = _budget(mesh, max_faces)
 

@@ -8,6 +8,7 @@ outside, and `fill_interior_` fills them, so that the mesh is the outer surface 
 
 Memory: a few boolean grids and one int32 label grid (R^3 bytes each, 4 R^3 for the labels).
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -25,7 +26,7 @@ def _reached(space: np.ndarray, free: np.ndarray | None, offset: int) -> np.ndar
     if free is not None and len(free):
         f = np.asarray(free, np.int64) + offset
         reached[labels[f[:, 0], f[:, 1], f[:, 2]]] = True
-    reached[0] = False   # label 0: not space
+    reached[0] = False  # label 0: not space
     return reached[labels]
 
 
@@ -45,7 +46,7 @@ def interior(solid: np.ndarray, radius: int, free: np.ndarray | None = None) -> 
     from scipy import ndimage
 
     ball = ndimage.generate_binary_structure(3, 1)
-    pad = radius + 1                   # space beyond the grid is open: the closing cannot seal against its border
+    pad = radius + 1  # space beyond the grid is open: the closing cannot seal against its border
     solid = np.pad(solid, pad)
     closed = ndimage.binary_dilation(solid, ball, iterations=radius) if radius > 0 else solid
     outside = _reached(~closed, free, pad)
@@ -74,8 +75,15 @@ no view sees is empty instead, and stays open: a level low enough to take in its
 would swell the object's base into that space."""
 
 
-def fill_interior_(alpha: np.ndarray, level: float, origin, spacing, fill_radius: float,
-                   free_points: np.ndarray | None = None, seen: np.ndarray | None = None) -> int:
+def fill_interior_(
+    alpha: np.ndarray,
+    level: float,
+    origin,
+    spacing,
+    fill_radius: float,
+    free_points: np.ndarray | None = None,
+    seen: np.ndarray | None = None,
+) -> int:
     """Fill the inside of the surface alpha = `level` in place: alpha (Rx, Ry, Rz), vertex [0, 0, 0]
     at world point `origin` (3,), `spacing` (3,) world units between vertices, set to 1 where
     `interior` holds for alpha > level, with gaps closed up to 2 x `fill_radius` (world units; at
@@ -87,8 +95,10 @@ def fill_interior_(alpha: np.ndarray, level: float, origin, spacing, fill_radius
     radius = max(1, int(round(fill_radius / float(np.max(spacing))))) if fill_radius > 0 else 0
     free = None
     if free_points is not None:
-        ijk = np.rint((np.asarray(free_points, np.float64).reshape(-1, 3) - np.asarray(origin, np.float64))
-                      / np.asarray(spacing, np.float64)).astype(np.int64)
+        ijk = np.rint(
+            (np.asarray(free_points, np.float64).reshape(-1, 3) - np.asarray(origin, np.float64))
+            / np.asarray(spacing, np.float64)
+        ).astype(np.int64)
         free = ijk[np.all((ijk >= 0) & (ijk < np.asarray(alpha.shape)), axis=1)]
     solid = alpha > level
     if seen is None:

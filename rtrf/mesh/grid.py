@@ -6,6 +6,7 @@ Grid convention: vertex [i, j, k] of an (Rx, Ry, Rz) grid spanning the box [[min
 Memory: one float32 (R, R, R) grid (512 MB at 512^3), converted to alpha in place; points are
 generated and evaluated in chunks.
 """
+
 from __future__ import annotations
 
 from collections.abc import Callable
@@ -43,8 +44,9 @@ def grid_spacing(aabb, resolution: int | tuple) -> np.ndarray:
 
 
 @torch.no_grad()
-def density_grid(density_fn: DensityFn, aabb, resolution: int | tuple, chunk: int = 2 ** 18,
-                 device: torch.device | str = "cpu") -> np.ndarray:
+def density_grid(
+    density_fn: DensityFn, aabb, resolution: int | tuple, chunk: int = 2**18, device: torch.device | str = "cpu"
+) -> np.ndarray:
     """Density sampled at the vertices of a regular grid spanning `aabb`.
 
     density_fn: (M, 3) float32 tensor of world points on `device` -> (M,) sigma per world unit.
@@ -56,8 +58,10 @@ def density_grid(density_fn: DensityFn, aabb, resolution: int | tuple, chunk: in
     """
     box = _aabb_numpy(aabb)
     res = _resolution3(resolution)
-    axes = [torch.linspace(float(box[0, a]), float(box[1, a]), res[a], dtype=torch.float64,
-                           device=device).to(torch.float32) for a in range(3)]
+    axes = [
+        torch.linspace(float(box[0, a]), float(box[1, a]), res[a], dtype=torch.float64, device=device).to(torch.float32)
+        for a in range(3)
+    ]
     total = res[0] * res[1] * res[2]
     out = np.empty(total, np.float32)
     plane = res[1] * res[2]
@@ -73,7 +77,7 @@ def density_grid(density_fn: DensityFn, aabb, resolution: int | tuple, chunk: in
         sigma = sigma.reshape(-1)
         if sigma.shape[0] != pts.shape[0]:
             raise ValueError(f"density_fn returned {sigma.shape[0]} values for {pts.shape[0]} points")
-        out[start:start + len(idx)] = sigma.detach().to(torch.float32).cpu().numpy()
+        out[start : start + len(idx)] = sigma.detach().to(torch.float32).cpu().numpy()
     return out.reshape(res)
 
 
@@ -90,8 +94,9 @@ def density_to_alpha_(grid: np.ndarray, step: float) -> np.ndarray:
     return grid
 
 
-def grid_predicate(fn: Callable, origin, spacing, shape: tuple[int, int, int], stride: int = 1,
-                   chunk: int = 2 ** 20) -> np.ndarray:
+def grid_predicate(
+    fn: Callable, origin, spacing, shape: tuple[int, int, int], stride: int = 1, chunk: int = 2**20
+) -> np.ndarray:
     """bool `shape`: `fn` (world points (N, 3) -> (N,) bool) on the grid whose vertex
     [i, j, k] lies at origin + [i, j, k] * spacing, evaluated on every `stride`-th vertex (`chunk`
     points a call), every other vertex taking the value of its nearest evaluated one."""
@@ -100,6 +105,6 @@ def grid_predicate(fn: Callable, origin, spacing, shape: tuple[int, int, int], s
     out = np.zeros(int(np.prod(coarse)), bool)
     for start in range(0, len(out), chunk):
         ijk = np.stack(np.unravel_index(np.arange(start, min(start + chunk, len(out))), coarse), axis=1)
-        out[start:start + len(ijk)] = fn(origin + ijk * stride * spacing)
+        out[start : start + len(ijk)] = fn(origin + ijk * stride * spacing)
     nearest = [np.minimum(np.rint(np.arange(n) / stride).astype(np.int64), m - 1) for n, m in zip(shape, coarse)]
     return out.reshape(coarse)[np.ix_(*nearest)]

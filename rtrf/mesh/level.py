@@ -5,6 +5,7 @@ means the same opacity whatever the scene scale. A fixed level suits a clean fie
 leave thin fog that a low level meshes, so `choose_level` picks the level against points known to
 lie on the surface (e.g. where the training views' rendered depth puts it).
 """
+
 from __future__ import annotations
 
 from collections.abc import Callable
@@ -14,7 +15,6 @@ import trimesh
 
 from .score import point_fscore
 from .surface import level_surface
-
 
 LEVEL_CANDIDATES = (0.002, 0.005, 0.01, 0.02, 0.05, 0.1, 0.2, 0.35, 0.5, 0.7)
 """Alpha levels (opacity of one grid step) that `choose_level` tries, TensoRF's 0.005 among them."""
@@ -26,11 +26,20 @@ CALIBRATION_RESOLUTION = 128
 """`choose_level` meshes every k-th grid vertex, k = max(1, R // 128), so a try costs a 128^3 grid at most."""
 
 
-def choose_level(alpha: np.ndarray, origin, spacing, surface_points: np.ndarray,
-                 min_component_fraction: float = 0.02, candidates=LEVEL_CANDIDATES,
-                 n_samples: int = 50000, seed: int = 0, fill_radius: float | None = None,
-                 free_points: np.ndarray | None = None, checkable: Callable | None = None,
-                 seen: np.ndarray | None = None) -> dict:
+def choose_level(
+    alpha: np.ndarray,
+    origin,
+    spacing,
+    surface_points: np.ndarray,
+    min_component_fraction: float = 0.02,
+    candidates=LEVEL_CANDIDATES,
+    n_samples: int = 50000,
+    seed: int = 0,
+    fill_radius: float | None = None,
+    free_points: np.ndarray | None = None,
+    checkable: Callable | None = None,
+    seen: np.ndarray | None = None,
+) -> dict:
     """The alpha level whose surface best agrees with points known to lie on the surface.
 
     alpha: (Rx, Ry, Rz) grid of alpha (the opacity of one grid step); origin (3,): the world
@@ -65,14 +74,33 @@ def choose_level(alpha: np.ndarray, origin, spacing, surface_points: np.ndarray,
     for level in candidates:
         if not lo < level < hi:
             continue
-        mesh = level_surface(coarse, level, origin, coarse_spacing, min_component_fraction, fill_radius, free_points,
-                             None if seen is None else seen[::k, ::k, ::k])
-        if len(mesh.faces) == 0:    # filled solid: no surface at this level
+        mesh = level_surface(
+            coarse,
+            level,
+            origin,
+            coarse_spacing,
+            min_component_fraction,
+            fill_radius,
+            free_points,
+            None if seen is None else seen[::k, ::k, ::k],
+        )
+        if len(mesh.faces) == 0:  # filled solid: no surface at this level
             continue
         samples, _ = trimesh.sample.sample_surface(mesh, int(n_samples), seed=seed)
         checked = None if checkable is None else checkable(samples, tolerance)
-        tried.append({"level": float(level), **point_fscore(samples, points, tolerance, tree, checked),
-                      "faces": int(len(mesh.faces))})
+        tried.append(
+            {
+                "level": float(level),
+                **point_fscore(samples, points, tolerance, tree, checked),
+                "faces": int(len(mesh.faces)),
+            }
+        )
     best = max(tried, key=lambda t: t["fscore"]) if tried else None
-    return {"level": best["level"] if best else None, "fscore": best["fscore"] if best else None,
-            "tolerance": tolerance, "stride": k, "points": int(len(points)), "tried": tried}
+    return {
+        "level": best["level"] if best else None,
+        "fscore": best["fscore"] if best else None,
+        "tolerance": tolerance,
+        "stride": k,
+        "points": int(len(points)),
+        "tried": tried,
+    }

@@ -5,6 +5,7 @@ agree best (`photo_disagreement`, the variance of their colours along the normal
 `best_offsets`, its clear minimum); `smooth` then takes out the roughness the per-vertex offsets
 leave (Taubin passes, volume-preserving).
 """
+
 from __future__ import annotations
 
 import math
@@ -14,7 +15,6 @@ import numpy as np
 import trimesh
 
 from .color import _photo_weights, _unit_rows, bilinear
-
 
 REFINE_STEPS = 41
 """Offsets `photo_disagreement` tries along each normal, evenly spaced over [-max_offset, max_offset]."""
@@ -36,9 +36,15 @@ REFINE_POOL_RINGS = 2
 away (`_pool_rings`): about 19 vertices, a patch a few pixels wide in the photos."""
 
 
-def photo_disagreement(points: np.ndarray, normals: np.ndarray, cameras, images: Iterable[np.ndarray],
-                       visible: Callable[[int, np.ndarray], np.ndarray], max_offset: float,
-                       steps: int = REFINE_STEPS) -> tuple[np.ndarray, np.ndarray]:
+def photo_disagreement(
+    points: np.ndarray,
+    normals: np.ndarray,
+    cameras,
+    images: Iterable[np.ndarray],
+    visible: Callable[[int, np.ndarray], np.ndarray],
+    max_offset: float,
+    steps: int = REFINE_STEPS,
+) -> tuple[np.ndarray, np.ndarray]:
     """How much the photos that see each surface point disagree along its normal line
     (multi-view photo-consistency, one line per point).
 
@@ -76,13 +82,13 @@ def photo_disagreement(points: np.ndarray, normals: np.ndarray, cameras, images:
             u, v, _ = cameras.project(k, pc[sel] + ti * nc[sel])
             rgba = bilinear(image, u, v)
             a = np.maximum(rgba[:, 3], 1e-6)
-            rgb = rgba[:, :3] / a[:, None]               # premultiplied -> colour
+            rgb = rgba[:, :3] / a[:, None]  # premultiplied -> colour
             w = wk * rgba[:, 3]
             s1[i, sel] += w[:, None] * rgb
             s2[i, sel] += w * (rgb * rgb).sum(1)
             sw[i, sel] += w
     with np.errstate(invalid="ignore", divide="ignore"):
-        s1 /= sw[..., None]                                         # the mean colour, in place
+        s1 /= sw[..., None]  # the mean colour, in place
         cost[:, cand] = np.where(sw > 0, s2 / sw - np.einsum("smc,smc->sm", s1, s1), np.nan)
     return t, cost
 
@@ -121,8 +127,9 @@ def _pool_rings(mesh: trimesh.Trimesh, cost: np.ndarray, rings: int) -> np.ndarr
 
     e = np.asarray(mesh.edges_unique)
     v = len(mesh.vertices)
-    a = coo_matrix((np.ones(2 * len(e), np.float32), (np.r_[e[:, 0], e[:, 1]], np.r_[e[:, 1], e[:, 0]])),
-                   shape=(v, v)).tocsr() + identity(v, np.float32, format="csr")
+    a = coo_matrix(
+        (np.ones(2 * len(e), np.float32), (np.r_[e[:, 0], e[:, 1]], np.r_[e[:, 1], e[:, 0]])), shape=(v, v)
+    ).tocsr() + identity(v, np.float32, format="csr")
     reach = a
     for _ in range(rings - 1):
         reach = reach @ a
@@ -168,7 +175,8 @@ def _unfold(faces: np.ndarray, verts: np.ndarray, normals: np.ndarray, offsets: 
     turns by more than `REFINE_MAX_TURN_DEG`: the vertices of a face that would turn further halve
     their offsets, up to `REFINE_UNFOLD_HALVINGS` times, then go back to 0 (a face whose vertices
     all stay does not turn, so this ends)."""
-    def face_normals(v: np.ndarray) -> np.ndarray:   # unnormalised, (F, 3)
+
+    def face_normals(v: np.ndarray) -> np.ndarray:  # unnormalised, (F, 3)
         return np.cross(v[faces[:, 1]] - v[faces[:, 0]], v[faces[:, 2]] - v[faces[:, 0]])
 
     n0 = face_normals(verts)
@@ -186,8 +194,13 @@ def _unfold(faces: np.ndarray, verts: np.ndarray, normals: np.ndarray, offsets: 
         tries += 1
 
 
-def refine_vertices(mesh: trimesh.Trimesh, cameras, images: Iterable[np.ndarray],
-                    visible: Callable[[int, np.ndarray], np.ndarray], max_offset: float) -> dict:
+def refine_vertices(
+    mesh: trimesh.Trimesh,
+    cameras,
+    images: Iterable[np.ndarray],
+    visible: Callable[[int, np.ndarray], np.ndarray],
+    max_offset: float,
+) -> dict:
     """Move the mesh's vertices (in place) along their normals to where the photos agree best.
 
     A field trained on a few views puts its surface a few grid cells from the truth; the photos,

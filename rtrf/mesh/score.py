@@ -1,4 +1,5 @@
 """Measures of a mesh: surface precision / recall / F-score, and colour agreement with photos."""
+
 from __future__ import annotations
 
 from collections.abc import Callable, Iterable
@@ -19,8 +20,9 @@ HELDOUT_CHECK_VIEWS = 10
 among them."""
 
 
-def fscore(pred: trimesh.Trimesh, gt: trimesh.Trimesh, threshold: float, n_samples: int = 100000,
-           seed: int = 0) -> dict[str, float]:
+def fscore(
+    pred: trimesh.Trimesh, gt: trimesh.Trimesh, threshold: float, n_samples: int = 100000, seed: int = 0
+) -> dict[str, float]:
     """Surface precision, recall and F-score at a distance threshold.
 
     n_samples points are sampled uniformly (by area) on each surface; precision is the fraction of
@@ -36,8 +38,9 @@ def fscore(pred: trimesh.Trimesh, gt: trimesh.Trimesh, threshold: float, n_sampl
     return dict(point_fscore(p, g, threshold), threshold=float(threshold), n_samples=int(n_samples))
 
 
-def point_fscore(pred: np.ndarray, truth: np.ndarray, threshold: float,
-                 truth_tree=None, checked: np.ndarray | None = None) -> dict[str, float]:
+def point_fscore(
+    pred: np.ndarray, truth: np.ndarray, threshold: float, truth_tree=None, checked: np.ndarray | None = None
+) -> dict[str, float]:
     """Precision (pred points within `threshold` of a truth point), recall (truth points within
     `threshold` of a pred point) and their harmonic mean, of two (N, 3) point sets in world units.
     truth_tree: a cKDTree of `truth` to reuse. checked: (N,) bool, the pred points precision is
@@ -52,8 +55,14 @@ def point_fscore(pred: np.ndarray, truth: np.ndarray, threshold: float,
     return {"precision": precision, "recall": recall, "fscore": float(f)}
 
 
-def photo_agreement(points: np.ndarray, normals: np.ndarray, colors: np.ndarray, cameras,
-                    images: Iterable[np.ndarray], visible: Callable[[int, np.ndarray], np.ndarray]) -> dict:
+def photo_agreement(
+    points: np.ndarray,
+    normals: np.ndarray,
+    colors: np.ndarray,
+    cameras,
+    images: Iterable[np.ndarray],
+    visible: Callable[[int, np.ndarray], np.ndarray],
+) -> dict:
     """How well the colours of surface points match photos that did not make them (a check against
     held-out views, which needs no ground truth).
 
@@ -75,14 +84,20 @@ def photo_agreement(points: np.ndarray, normals: np.ndarray, colors: np.ndarray,
         u, v, _ = cameras.project(k, p[ok])
         rgba = bilinear(image, u, v)
         a = rgba[:, 3]
-        total += float(np.abs(rgba[:, :3] - a[:, None] * c[ok]).mean(1).sum())   # premultiplied: alpha |photo - c|
+        total += float(np.abs(rgba[:, :3] - a[:, None] * c[ok]).mean(1).sum())  # premultiplied: alpha |photo - c|
         weight += float(a.sum())
         pairs += int((a > 0).sum())
     return {"mean_abs_error": total / weight if weight > 0 else None, "pairs": pairs, "photos": len(cameras)}
 
 
-def heldout_check(mesh: trimesh.Trimesh, model: "SceneModel", cams: Cameras, heldout: list[int],
-                  read: Callable[[int, tuple[int, int]], np.ndarray], tolerance: float) -> dict:
+def heldout_check(
+    mesh: trimesh.Trimesh,
+    model: SceneModel,
+    cams: Cameras,
+    heldout: list[int],
+    read: Callable[[int, tuple[int, int]], np.ndarray],
+    tolerance: float,
+) -> dict:
     """`photo_agreement` of the mesh's vertex colours (model frame) with up to `HELDOUT_CHECK_VIEWS`
     of the held-out views `heldout` (indices into `cams`), evenly spaced: photos that neither shaped
     nor coloured the mesh, so a measure of it that needs no ground truth (a surface in the wrong
@@ -94,6 +109,12 @@ def heldout_check(mesh: trimesh.Trimesh, model: "SceneModel", cams: Cameras, hel
     full = cams.subset(pick)
     images = (read(i, (int(full.width[k]), int(full.height[k]))) for k, i in enumerate(pick))
     colors = np.asarray(mesh.visual.vertex_colors)[:, :3] / 255.0
-    check = photo_agreement(np.asarray(mesh.vertices), np.asarray(mesh.vertex_normals), colors, full, images,
-                            lambda k, p: views.sees(k, p, tolerance))
+    check = photo_agreement(
+        np.asarray(mesh.vertices),
+        np.asarray(mesh.vertex_normals),
+        colors,
+        full,
+        images,
+        lambda k, p: views.sees(k, p, tolerance),
+    )
     return dict(check, views=pick)

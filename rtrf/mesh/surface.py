@@ -1,4 +1,5 @@
 """From an alpha grid to a clean triangle surface: marching cubes and floater removal."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -41,9 +42,16 @@ def _drop_floaters(mesh: trimesh.Trimesh, min_component_fraction: float) -> tupl
     return out, int(keep.sum()), int((~keep).sum()), int(counts[~keep].sum())
 
 
-def level_surface(alpha: np.ndarray, level: float, origin, spacing, min_component_fraction: float = 0.02,
-                  fill_radius: float | None = None, free_points: np.ndarray | None = None,
-                  seen: np.ndarray | None = None) -> trimesh.Trimesh:
+def level_surface(
+    alpha: np.ndarray,
+    level: float,
+    origin,
+    spacing,
+    min_component_fraction: float = 0.02,
+    fill_radius: float | None = None,
+    free_points: np.ndarray | None = None,
+    seen: np.ndarray | None = None,
+) -> trimesh.Trimesh:
     """The floater-free surface alpha = `level` of a grid, uncoloured, as `extract_mesh` makes it:
     the interior filled (`fill_interior_` with `fill_radius` world units, `free_points` and
     `seen`; None: no fill) on a copy, marching cubes (outward winding) on alpha (Rx, Ry, Rz),
@@ -57,7 +65,8 @@ def level_surface(alpha: np.ndarray, level: float, origin, spacing, min_componen
         fill_interior_(alpha, level, origin, spacing, fill_radius, free_points, seen)
         if not alpha.min() < level:
             return trimesh.Trimesh()
-    verts, faces, _, _ = marching_cubes(alpha, level=float(level), spacing=tuple(float(x) for x in spacing),
-                                        gradient_direction="ascent")
+    verts, faces, _, _ = marching_cubes(
+        alpha, level=float(level), spacing=tuple(float(x) for x in spacing), gradient_direction="ascent"
+    )
     mesh = trimesh.Trimesh(verts.astype(np.float64) + np.asarray(origin, np.float64), faces, process=False)
     return _drop_floaters(mesh, min_component_fraction)[0]

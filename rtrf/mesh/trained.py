@@ -28,6 +28,7 @@ downscaled views blurs.
 
 The check: the finished mesh's colours against held-out photos (`heldout_check`).
 """
+
 from __future__ import annotations
 
 import time
@@ -80,8 +81,10 @@ class ModelMeshOptions:
 
     def __post_init__(self) -> None:
         if self.time is not None and (self.colors == "photos" or self.refine > 0):
-            raise ValueError("a mesh at a time (dynamic model) takes colors 'field' and refine 0: "
-                             "the photos show the scene at other times")
+            raise ValueError(
+                "a mesh at a time (dynamic model) takes colors 'field' and refine 0: "
+                "the photos show the scene at other times"
+            )
 
 
 @dataclass
@@ -101,37 +104,62 @@ class ModelMesh:
     timings: dict
 
 
-def _field_color(model: "SceneModel", centres: torch.Tensor, voxel: float, device: torch.device,
-                 time: float | None = None) -> ColorFn:
+def _field_color(
+    model: SceneModel, centres: torch.Tensor, voxel: float, device: torch.device, time: float | None = None
+) -> ColorFn:
     """A short ray through each vertex from the training camera (centres (K, 3)) that faces it best,
     at field time `time` (None: static)."""
+
     def render_fn(o, d, near, far):
         return render_segment(model.field, Rays.make(o, d, near, far, time))
 
     def field_color(p: torch.Tensor, inward: torch.Tensor) -> np.ndarray:
         toward = facing_camera(p, -inward, centres)
         return inward_ray_colors(render_fn, p, toward, offset=2 * voxel, length=4 * voxel, device=device)
+
     return field_color
 
 
-def _extract(model: "SceneModel", cams: Cameras, options: ModelMeshOptions, rendered: RenderedViews | None,
-             fill: float | None, tolerance: float, device: torch.device) -> MeshResult:
+def _extract(
+    model: SceneModel,
+    cams: Cameras,
+    options: ModelMeshOptions,
+    rendered: RenderedViews | None,
+    fill: float | None,
+    tolerance: float,
+    device: torch.device,
+) -> MeshResult:
     """`extract_mesh` on the model's occupied density, uncoloured; decimation (max_faces) runs inside
     it after floater removal and the colours come later, so each kept vertex is coloured where it
     ended up."""
     choose = options.level_alpha is None
-    views = ViewEvidence(surface_points=rendered.points() if choose else None,
-                         checkable=rendered.checkable if choose else None, free_points=cams.centers,
-                         seen=(lambda p: rendered.checkable(p, tolerance)) if fill else None)
-    mesh_options = MeshOptions(resolution=options.resolution, level_alpha=options.level_alpha,
-                               min_component_fraction=options.min_component_fraction,
-                               max_faces=options.max_faces, fill_radius=fill)
-    return extract_mesh(occupied_density(model, options.time), None, model.aabb.cpu(), mesh_options, views,
-                        device=device)
+    views = ViewEvidence(
+        surface_points=rendered.points() if choose else None,
+        checkable=rendered.checkable if choose else None,
+        free_points=cams.centers,
+        seen=(lambda p: rendered.checkable(p, tolerance)) if fill else None,
+    )
+    mesh_options = MeshOptions(
+        resolution=options.resolution,
+        level_alpha=options.level_alpha,
+        min_component_fraction=options.min_component_fraction,
+        max_faces=options.max_faces,
+        fill_radius=fill,
+    )
+    return extract_mesh(
+        occupied_density(model, options.time), None, model.aabb.cpu(), mesh_options, views, device=device
+    )
 
 
-def mesh_model(model: "SceneModel", cams: Cameras, train_index: list[int], heldout_index: list[int],
-               read: PhotoReader, options: ModelMeshOptions, device: torch.device) -> ModelMesh:
+def mesh_model(
+    model: SceneModel,
+    cams: Cameras,
+    train_index: list[int],
+    heldout_index: list[int],
+    read: PhotoReader,
+    options: ModelMeshOptions,
+    device: torch.device,
+) -> ModelMesh:
     """The mesh of a trained model (module doc), in its model frame.
 
     cams: every view of the scene (model frame, at the photos' sizes); train_index, heldout_index:
@@ -140,20 +168,23 @@ def mesh_model(model: "SceneModel", cams: Cameras, train_index: list[int], heldo
     """
     aabb = model.aabb
     voxel = float(((aabb[1] - aabb[0]) / (options.resolution - 1)).max())
-    diagonal = float(torch.linalg.norm(aabb[1] - aabb[0]))   # world units
+    diagonal = float(torch.linalg.norm(aabb[1] - aabb[0]))  # world units
     centres = torch.as_tensor(cams.centers[train_index], dtype=torch.float32, device=device)
     use_photos = options.colors == "photos" or options.refine > 0
     fill = options.fill_radius * diagonal or None
     tolerance = PHOTO_DEPTH_TOLERANCE * voxel
-    rendered = (render_depth(model, cams, train_index, time=options.time)
-                if options.level_alpha is None or use_photos or fill else None)
+    rendered = (
+        render_depth(model, cams, train_index, time=options.time)
+        if options.level_alpha is None or use_photos or fill
+        else None
+    )
     result = _extract(model, cams, options, rendered, fill, tolerance, device)
 
     refined, refine_s, photos = None, 0.0, None
     if use_photos:
         full = cams.subset(train_index)
 
-        def images() -> Iterable[np.ndarray]:   # the training photos at full size, one at a time
+        def images() -> Iterable[np.ndarray]:  # the training photos at full size, one at a time
             return (read(i, (int(full.width[k]), int(full.height[k]))) for k, i in enumerate(train_index))
 
         if options.refine > 0:
@@ -167,12 +198,14 @@ def mesh_model(model: "SceneModel", cams: Cameras, train_index: list[int], heldo
     if options.smooth:
         smooth(result.mesh, options.smooth)
     t0 = time.perf_counter()
-    colored = color_vertices(result.mesh, _field_color(model, centres, voxel, device, options.time), device,
-                             photos, tolerance)
+    colored = color_vertices(
+        result.mesh, _field_color(model, centres, voxel, device, options.time), device, photos, tolerance
+    )
     color_s = time.perf_counter() - t0
     t0 = time.perf_counter()
-    checked = heldout_index if options.time is None else []   # held-out photos are of other times
+    checked = heldout_index if options.time is None else []  # held-out photos are of other times
     check = heldout_check(result.mesh, model, cams, checked, read, tolerance) if checked else None
     check_s = time.perf_counter() - t0
-    return ModelMesh(result, colored, refined, check,
-                     {"refine_s": refine_s, "colors_s": color_s, "heldout_check_s": check_s})
+    return ModelMesh(
+        result, colored, refined, check, {"refine_s": refine_s, "colors_s": color_s, "heldout_check_s": check_s}
+    )

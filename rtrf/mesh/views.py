@@ -1,5 +1,6 @@
 """The training views rendered small: where each sees the surface, for the level choice, the fill,
 and the photos' visibility; and the density a trained model offers the grid."""
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -67,8 +68,14 @@ class RenderedViews:
         return ok
 
 
-def render_depth(model: "SceneModel", cams: Cameras, index: list[int], max_side: int = CALIBRATION_MAX_SIDE,
-                 min_opacity: float = SURFACE_MIN_OPACITY, time: float | None = None) -> RenderedViews:
+def render_depth(
+    model: SceneModel,
+    cams: Cameras,
+    index: list[int],
+    max_side: int = CALIBRATION_MAX_SIDE,
+    min_opacity: float = SURFACE_MIN_OPACITY,
+    time: float | None = None,
+) -> RenderedViews:
     """Views `index` of `cams` rendered at longest side `max_side` and field time `time` (None:
     static): their median depth where the opacity exceeds `min_opacity`."""
     sub = views_at(cams, index, max_side)
@@ -80,11 +87,12 @@ def render_depth(model: "SceneModel", cams: Cameras, index: list[int], max_side:
     return RenderedViews(sub, depth)
 
 
-def occupied_density(model: "SceneModel", time: float | None = None) -> DensityFn:
+def occupied_density(model: SceneModel, time: float | None = None) -> DensityFn:
     """The `density_fn` of `rtrf.mesh.extract_mesh` for a trained model: its field's sigma (at field
     time `time` for a dynamic model, None for a static one), and 0 in the cells the training marked
     empty (a dilated grid, so surfaces keep their neighbours), which hold no density worth
     evaluating the network for."""
+
     @torch.no_grad()
     def density(p: torch.Tensor) -> torch.Tensor:
         sigma = torch.zeros(p.shape[0], device=p.device)
@@ -94,4 +102,5 @@ def occupied_density(model: "SceneModel", time: float | None = None) -> DensityF
             t = None if time is None else q.new_full((q.shape[0],), float(time))
             sigma[occupied] = model.field.density(q, t)
         return sigma
+
     return density
