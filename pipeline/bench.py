@@ -389,6 +389,7 @@ def default_out(source: Path) -> Path:
     return Path(f"{src.stem if src.is_file() else src.name}_bench")
 
 
+# long: the bench verb's sequence (prepare, each preset, collect, write) read top to bottom; ruff's wrapping took it past 80
 def cmd_bench(args) -> int:
     from .stages import SFM_KINDS, STAGE_NAMES
 

@@ -194,6 +194,7 @@ def cmd_export_poses(args) -> int:
     return 0
 
 
+# long: every verb's argparse declaration, one after another
 def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="rtrf-pipeline",

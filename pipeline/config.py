@@ -197,6 +197,7 @@ def _apply(obj, data: dict, prefix: str = "") -> None:
             setattr(obj, key, _coerce(value, hints[key], full))
 
 
+# long: one table of every configuration key's allowed values and ranges
 def _check(cfg: Config) -> None:
     choices = {
         "views.strategy": (cfg.views.strategy, ("spread", "even", "indices", "random", "sequence")),

@@ -1,3 +1,4 @@
+# long: one module of camera paths (turntable, fly-through, tour order, box pushes) sharing its quaternion helpers
 """Camera paths for videos: turntables, fly-throughs through given cameras, keeping out of the box.
 
 All poses are camera-to-world 4x4 matrices with OpenCV camera axes (x right, y down, z forward),

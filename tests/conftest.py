@@ -53,6 +53,11 @@ def tmp_leftovers(out: Path) -> list[Path]:
     return sorted(tmp.iterdir()) if tmp.exists() else []
 
 
+def as_sets(*items: str) -> list[str]:
+    """`--set` before each KEY=VALUE: the command-line form of a list of overrides."""
+    return [arg for item in items for arg in ("--set", item)]
+
+
 class Helpers:
     run_main = staticmethod(run_main)
     stage_actions = staticmethod(stage_actions)

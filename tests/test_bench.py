@@ -12,29 +12,22 @@ import json
 import math
 
 import pytest
+from conftest import as_sets
 
 from pipeline.bench import CSV_COLUMNS, csv_rows, finite, write_csv
 
 PRESETS = ["fast", "coord-mlp"]
 BUDGET_MIN = 0.05
-TINY = [
-    "--set",
+TINY = as_sets(
     "train.batch_rays=256",
-    "--set",
     "train.max_samples=24",
-    "--set",
     "train.upsample_at=[]",
-    "--set",
     "train.occupancy_at=[]",
-    "--set",
     "train.voxels_init=13824",
-    "--set",
     "train.voxels_final=13824",
-    "--set",
     "train.max_side=48",
-    "--set",
     "train.threads=1",
-]
+)
 
 
 def _strict_json(text: str):

@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from conftest import as_sets
 
 from pipeline.video import probe_video
 from rtrf.model import load_model
@@ -55,36 +56,22 @@ def main_argv(cap: Path, out: Path) -> list[str]:
 # Tiny training for the runs whose point is not the field itself: no grid upsampling or occupancy
 # updates (each costs seconds on a CPU), few rays with few samples, learning rates high enough that
 # the density forms a surface within 20 steps, a coarse mesh, a two-frame low-resolution video.
-TINY = [
-    "--set",
+TINY = as_sets(
     "train.batch_rays=256",
-    "--set",
     "train.max_samples=24",
-    "--set",
     "train.upsample_at=[]",
-    "--set",
     "train.occupancy_at=[]",
-    "--set",
     "train.voxels_init=13824",
-    "--set",
     "train.voxels_final=13824",
-    "--set",
     "train.lr_grid=0.1",
-    "--set",
     "train.lr_net=0.01",
-    "--set",
     "train.eval_views=1",
-    "--set",
     "train.max_side=48",
-    "--set",
     "mesh.resolution=16",
-    "--set",
     "video.frames=2",
-    "--set",
     "video.max_side=32",
-    "--set",
     "video.depth=false",
-]
+)
 
 
 @pytest.fixture(scope="session")
@@ -201,7 +188,7 @@ def test_refine_and_smooth_off_rerun_only_the_mesh_and_leave_the_marching_cubes_
     from pipeline.cli import main
 
     out = copy_out(e2e["out"], tmp_path / "out")
-    code = main(main_argv(e2e["cap"], out) + ["--set", "mesh.refine=0", "--set", "mesh.smooth=0"])
+    code = main(main_argv(e2e["cap"], out) + as_sets("mesh.refine=0", "mesh.smooth=0"))
     text = capsys.readouterr().out
     acts = helpers.stage_actions(text)
     assert code == 0 and {k for k, v in acts.items() if v[0] == "ran"} == {"mesh", "report"}

@@ -24,14 +24,7 @@ from .base import PosedDataset, check_cameras
 from .colmap import sparse_points
 from .export import export_colmap, export_nerfstudio
 
-FORMATS = {
-    "dnerf": dnerf,
-    "blender": blender,
-    "nerfstudio": nerfstudio,
-    "nsvf": nsvf,
-    "llff": llff,
-    "colmap": colmap,
-}
+FORMATS = {"dnerf": dnerf, "blender": blender, "nerfstudio": nerfstudio, "nsvf": nsvf, "llff": llff, "colmap": colmap}
 
 __all__ = [
     "FORMATS",

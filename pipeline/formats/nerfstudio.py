@@ -109,6 +109,7 @@ def _intrinsics(get, w_img: int, h_img: int, where: Path, ctx: str) -> tuple[flo
     return fx, fy, num("cx", w / 2.0), num("cy", h / 2.0), w, h
 
 
+# long: one pass over the frames reading each optional nerfstudio key in turn; ruff's wrapping took it past 80
 def load(path: Path) -> PosedDataset:
     j = json_path(path)
     if j is None:

@@ -19,17 +19,7 @@ from ..code_digest import code_digests
 from ..dag import Stage
 from .spec import SFM_KINDS, Plan, StageSpec
 
-REGISTRY = (
-    "ingest",
-    "poses",
-    "frame",
-    "views",
-    "train",
-    "evaluate",
-    "mesh",
-    "video",
-    "report",
-)
+REGISTRY = ("ingest", "poses", "frame", "views", "train", "evaluate", "mesh", "video", "report")
 """The stage modules, in run order; each module's name is its stage's name."""
 STAGE_NAMES = list(REGISTRY)
 

@@ -121,6 +121,7 @@ BLURRY_FRACTION = 0.3
 """A kept video frame whose sharpness is below this fraction of the kept frames' median is named in the log."""
 
 
+# long: decode, score, pick and write the frames in one pass; ruff's wrapping took it past 80
 def ingest_video(source: Path, out: Path, fps: float, max_side: int, min_images: int, log) -> dict:
     """The sharpest frame of each 1 / `fps` seconds of the video `source` (pipeline.frames), downscaled
     to `max_side` pixels, as out/images/frame_NNNNN.jpg (NNNNN: frame number in the video) with

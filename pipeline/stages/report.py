@@ -175,6 +175,7 @@ def _mesh_section(entry: Path) -> str:
     )
 
 
+# long: the report's sections in page order; ruff's wrapping took it past 80
 def run_report(inputs: dict[str, Path], out: Path, params: ReportConfig, log) -> dict:
     sections = [("Capture", _capture(inputs))]
     views = Views.load(inputs["views"])

@@ -112,6 +112,7 @@ def _log_losses(
         log(f"training background: a random colour per ray (masked images; evaluation over {random_over})")
 
 
+# long: setup, train, summary in order; ruff's wrapping took it past 80
 def run_train(
     frame_entry: Path, views_entry: Path, image_dir: Path, out: Path, work: Path, params: TrainParams, log
 ) -> dict:
