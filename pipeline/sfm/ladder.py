@@ -15,7 +15,7 @@ from .checks import check, consensus, model_stats, score
 from .database import camera_groups, database_summary, extract, match
 from .mapping import MIN_IMAGES, run_mapper
 from .options import PosesConfig, SfmResult
-from .relocalise import relocalise
+from .relocalise import TOO_FEW_MATCHES, relocalise
 from .undistort import undistort
 
 LADDER = (
@@ -221,6 +221,7 @@ class _Run:
             )
             return
         feature_set = next(f for r, f, _ in LADDER if r == kept)
+        as_mapped = self.pycolmap.Reconstruction(rec)  # deep copy: relocalise works in place
         t0 = time.perf_counter()
         done = relocalise(
             self.pycolmap,
@@ -231,6 +232,21 @@ class _Run:
             self.seed,
         )
         self.timings["relocalise"] = time.perf_counter() - t0
+        unchecked = all(why.startswith(TOO_FEW_MATCHES) for why in done.left_out.values())
+        if rec.num_reg_images() < self.needed and unchecked:
+            # Nothing refuted these cameras: they see too little of what the confirmed ones see to be
+            # tested. Leaving them out would fail the run, so the model is kept as mapped, and each
+            # unchecked camera is named.
+            self.models[kept] = as_mapped
+            self.warn(
+                [
+                    f"{self.label(name)} is confirmed by no other attempt and could not be checked ({why}); "
+                    f"kept as mapped"
+                    for name, why in done.left_out.items()
+                ]
+            )
+            self.record(kept).update(unchecked=done.left_out)
+            return
         for name, how in done.kept.items():
             self.log(f"sfm: {self.label(name)}: no other attempt confirmed its pose; {how}")
         self.warn(

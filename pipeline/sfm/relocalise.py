@@ -60,6 +60,11 @@ class Relocalisation:
     left_out: dict[str, str] = field(default_factory=dict)
 
 
+TOO_FEW_MATCHES = "only "
+"""How the reason of a camera left out for lack of evidence begins (too few matches to test its pose,
+as against matches that refute it)."""
+
+
 def _pairs(
     pycolmap, rec, db_path: Path, image_id: int, confirmed: list[int]
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -102,7 +107,11 @@ def _locate(pycolmap, rec, db_path: Path, image_id: int, confirmed: list[int], s
     camera = rec.camera(rec.image(image_id).camera_id)
     first = _estimate(pycolmap, rec, camera, xy, point_ids, seed)
     if first is None:
-        return None, None, f"only {len(xy)} matches with the confirmed cameras' points ({MIN_INLIERS} needed)"
+        return (
+            None,
+            None,
+            f"{TOO_FEW_MATCHES}{len(xy)} matches with the confirmed cameras' points ({MIN_INLIERS} needed)",
+        )
     mask = np.asarray(first["inlier_mask"], bool)
     n_in = int(mask.sum())
     if n_in < MIN_INLIERS or n_in < MIN_INLIER_RATIO * len(xy):
