@@ -53,6 +53,27 @@ def tmp_leftovers(out: Path) -> list[Path]:
     return sorted(tmp.iterdir()) if tmp.exists() else []
 
 
+TINY_SETS = (
+    "train.batch_rays=256",
+    "train.max_samples=24",
+    "train.upsample_at=[]",
+    "train.occupancy_at=[]",
+    "train.voxels_init=13824",
+    "train.voxels_final=13824",
+    "train.lr_grid=0.1",
+    "train.lr_net=0.01",
+    "train.eval_views=1",
+    "train.max_side=48",
+    "mesh.resolution=16",
+    "video.frames=2",
+    "video.max_side=32",
+    "video.depth=false",
+)
+"""Tiny training for the runs whose point is not the field itself: no grid upsampling or occupancy
+updates (each costs seconds on a CPU), few rays with few samples, learning rates high enough that
+the density forms a surface within 20 steps, a coarse mesh, a two-frame low-resolution video."""
+
+
 def as_sets(*items: str) -> list[str]:
     """`--set` before each KEY=VALUE: the command-line form of a list of overrides."""
     return [arg for item in items for arg in ("--set", item)]

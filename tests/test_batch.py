@@ -11,31 +11,15 @@ from pathlib import Path
 
 import pytest
 import yaml
+from conftest import TINY_SETS
 
 from pipeline import batch
 from pipeline.cli import main
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
-# Tiny scenes: every stage runs for real, at sizes that take seconds (as test_end_to_end's TINY).
-TINY = [
-    "train.iters=20",
-    "train.batch_rays=256",
-    "train.max_samples=24",
-    "train.upsample_at=[]",
-    "train.occupancy_at=[]",
-    "train.voxels_init=13824",
-    "train.voxels_final=13824",
-    "train.lr_grid=0.1",
-    "train.lr_net=0.01",
-    "train.eval_views=1",
-    "train.max_side=48",
-    "mesh.resolution=16",
-    "video.frames=2",
-    "video.max_side=32",
-    "video.depth=false",
-    "evaluate.every=4",
-]
+# Tiny scenes: every stage runs for real, at sizes that take seconds.
+TINY = ["train.iters=20", *TINY_SETS, "evaluate.every=4"]
 
 
 @pytest.fixture(scope="module")

@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from conftest import as_sets
+from conftest import TINY_SETS, as_sets
 
 from pipeline.video import probe_video
 from rtrf.model import load_model
@@ -53,25 +53,7 @@ def main_argv(cap: Path, out: Path) -> list[str]:
     ]
 
 
-# Tiny training for the runs whose point is not the field itself: no grid upsampling or occupancy
-# updates (each costs seconds on a CPU), few rays with few samples, learning rates high enough that
-# the density forms a surface within 20 steps, a coarse mesh, a two-frame low-resolution video.
-TINY = as_sets(
-    "train.batch_rays=256",
-    "train.max_samples=24",
-    "train.upsample_at=[]",
-    "train.occupancy_at=[]",
-    "train.voxels_init=13824",
-    "train.voxels_final=13824",
-    "train.lr_grid=0.1",
-    "train.lr_net=0.01",
-    "train.eval_views=1",
-    "train.max_side=48",
-    "mesh.resolution=16",
-    "video.frames=2",
-    "video.max_side=32",
-    "video.depth=false",
-)
+TINY = as_sets(*TINY_SETS)
 
 
 @pytest.fixture(scope="session")
