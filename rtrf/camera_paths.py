@@ -1,4 +1,3 @@
-# long: one module of camera paths (turntable, fly-through, tour order, box pushes) sharing its quaternion helpers
 """Camera paths for videos: turntables, fly-throughs through given cameras, keeping out of the box.
 
 All poses are camera-to-world 4x4 matrices with OpenCV camera axes (x right, y down, z forward),
@@ -10,6 +9,7 @@ from __future__ import annotations
 import numpy as np
 
 from .cameras import Cameras
+from .quaternions import matrix_from_quat, nearer, quat_from_matrix, slerp, squad, squad_control
 
 
 def _unit(v: np.ndarray, what: str) -> np.ndarray:
@@ -92,50 +92,6 @@ def turntable(
     return Cameras(c2w, fx, fy, width / 2.0, height / 2.0, width, height)
 
 
-# -- rotations as quaternions (w, x, y, z) -------------------------------------------------
-
-
-def _quat_from_matrix(r: np.ndarray) -> np.ndarray:
-    """Unit quaternion (w, x, y, z) of a 3x3 rotation (Shepperd's method)."""
-    tr = np.trace(r)
-    if tr > 0:
-        s = np.sqrt(tr + 1.0) * 2
-        q = [0.25 * s, (r[2, 1] - r[1, 2]) / s, (r[0, 2] - r[2, 0]) / s, (r[1, 0] - r[0, 1]) / s]
-    elif r[0, 0] > r[1, 1] and r[0, 0] > r[2, 2]:
-        s = np.sqrt(1.0 + r[0, 0] - r[1, 1] - r[2, 2]) * 2
-        q = [(r[2, 1] - r[1, 2]) / s, 0.25 * s, (r[0, 1] + r[1, 0]) / s, (r[0, 2] + r[2, 0]) / s]
-    elif r[1, 1] > r[2, 2]:
-        s = np.sqrt(1.0 + r[1, 1] - r[0, 0] - r[2, 2]) * 2
-        q = [(r[0, 2] - r[2, 0]) / s, (r[0, 1] + r[1, 0]) / s, 0.25 * s, (r[1, 2] + r[2, 1]) / s]
-    else:
-        s = np.sqrt(1.0 + r[2, 2] - r[0, 0] - r[1, 1]) * 2
-        q = [(r[1, 0] - r[0, 1]) / s, (r[0, 2] + r[2, 0]) / s, (r[1, 2] + r[2, 1]) / s, 0.25 * s]
-    q = np.asarray(q)
-    return q / np.linalg.norm(q)
-
-
-def _matrix_from_quat(q: np.ndarray) -> np.ndarray:
-    w, x, y, z = q / np.linalg.norm(q)
-    return np.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-        ]
-    )
-
-
-def _slerp(q0: np.ndarray, q1: np.ndarray, t: float) -> np.ndarray:
-    d = float(q0 @ q1)
-    if d < 0:  # shorter arc
-        q1, d = -q1, -d
-    if d > 0.9995:
-        q = q0 + t * (q1 - q0)
-        return q / np.linalg.norm(q)
-    theta = np.arccos(min(d, 1.0))
-    return (np.sin((1 - t) * theta) * q0 + np.sin(t * theta) * q1) / np.sin(theta)
-
-
 def _catmull_rom(p0, p1, p2, p3, t: float) -> np.ndarray:
     """Uniform Catmull-Rom between p1 (t=0) and p2 (t=1)."""
     t2, t3 = t * t, t * t * t
@@ -160,7 +116,7 @@ def interpolate(cameras: Cameras, n_frames: int, method: str = "catmull_rom") ->
     if k == 0:
         raise ValueError("interpolate needs at least one camera")
     centers = cameras.centers
-    quats = [_quat_from_matrix(cameras.c2w[i, :3, :3]) for i in range(k)]
+    quats = [quat_from_matrix(cameras.c2w[i, :3, :3]) for i in range(k)]
     for i in range(1, k):  # consistent hemisphere so consecutive slerps take the short arc
         if quats[i] @ quats[i - 1] < 0:
             quats[i] = -quats[i]
@@ -178,7 +134,7 @@ def interpolate(cameras: Cameras, n_frames: int, method: str = "catmull_rom") ->
             p0 = centers[max(seg - 1, 0)]
             p3 = centers[min(seg + 2, k - 1)]
             pos = _catmull_rom(p0, centers[seg], centers[seg + 1], p3, t)
-        c2w[j, :3, :3] = _matrix_from_quat(_slerp(quats[seg], quats[seg + 1], t))
+        c2w[j, :3, :3] = matrix_from_quat(slerp(quats[seg], quats[seg + 1], t))
         c2w[j, :3, 3] = pos
     return Cameras(c2w, cameras.fx[0], cameras.fy[0], cameras.cx[0], cameras.cy[0], cameras.width[0], cameras.height[0])
 
@@ -216,61 +172,6 @@ def push_outside_box(cameras: Cameras, aabb, margin: float = 0.0) -> tuple[Camer
 
 
 # -- fly-through: a tour of given cameras --------------------------------------------------
-
-
-def _qmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Hamilton product of quaternions (w, x, y, z)."""
-    w1, x1, y1, z1 = a
-    w2, x2, y2, z2 = b
-    return np.array(
-        [
-            w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
-            w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
-            w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
-            w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
-        ]
-    )
-
-
-def _qconj(q: np.ndarray) -> np.ndarray:
-    return np.array([q[0], -q[1], -q[2], -q[3]])
-
-
-def _qlog(q: np.ndarray) -> np.ndarray:
-    """Logarithm of a unit quaternion: the pure quaternion (0, axis * half angle)."""
-    v = q[1:]
-    n = np.linalg.norm(v)
-    if n < 1e-12:
-        return np.zeros(4)
-    return np.concatenate([[0.0], v / n * np.arctan2(n, np.clip(q[0], -1.0, 1.0))])
-
-
-def _qexp(p: np.ndarray) -> np.ndarray:
-    """Exponential of a pure quaternion (0, v): (cos |v|, sin |v| v / |v|)."""
-    v = p[1:]
-    n = np.linalg.norm(v)
-    if n < 1e-12:
-        return np.array([1.0, *v])
-    return np.concatenate([[np.cos(n)], np.sin(n) * v / n])
-
-
-def _near(q: np.ndarray, ref: np.ndarray) -> np.ndarray:
-    """q or -q, whichever lies in ref's hemisphere (the same rotation, the shorter arc from ref)."""
-    return q if q @ ref >= 0 else -q
-
-
-def _squad_control(q_prev: np.ndarray, q: np.ndarray, q_next: np.ndarray) -> np.ndarray:
-    """Shoemake's inner control quaternion at key q between its neighbours."""
-    qi = _qconj(q)
-    a = _qlog(_qmul(qi, _near(q_next, q)))
-    b = _qlog(_qmul(qi, _near(q_prev, q)))
-    s = _qmul(q, _qexp(-(a + b) / 4.0))
-    return s / np.linalg.norm(s)
-
-
-def _squad(q0, q1, s0, s1, t: float) -> np.ndarray:
-    """Spherical quadrangle interpolation: q0 at t = 0, q1 at t = 1, C1 across keys."""
-    return _slerp(_slerp(q0, q1, t), _slerp(s0, s1, t), 2.0 * t * (1.0 - t))
 
 
 def nearest_to_axes(cameras: Cameras) -> tuple[np.ndarray, float]:
@@ -415,9 +316,9 @@ def _spline_path(cameras: Cameras, ring: list[int], closed: bool, n_frames: int,
     """(F, 4, 4) camera-to-world frames of `flythrough` through cameras[ring] (k >= 2 cameras)."""
     k = len(ring)
     p = cameras.centers[ring]
-    quats = [_quat_from_matrix(cameras.c2w[i, :3, :3]) for i in ring]
+    quats = [quat_from_matrix(cameras.c2w[i, :3, :3]) for i in ring]
     for i in range(1, k):  # consecutive keys in one hemisphere: the short arc between them
-        quats[i] = _near(quats[i], quats[i - 1])
+        quats[i] = nearer(quats[i], quats[i - 1])
     segs = k if closed else k - 1
 
     def nxt(i: int) -> int:
@@ -436,21 +337,21 @@ def _spline_path(cameras: Cameras, ring: list[int], closed: bool, n_frames: int,
     counts = _allocate(chord + radius * angle, max(n_frames - (0 if closed else 1), segs))
     tangent = _knot_tangents(p, chord, closed)
     ctrl = [
-        quats[j] if not closed and j in (0, k - 1) else _squad_control(quats[(j - 1) % k], quats[j], quats[nxt(j)])
+        quats[j] if not closed and j in (0, k - 1) else squad_control(quats[(j - 1) % k], quats[j], quats[nxt(j)])
         for j in range(k)
     ]
 
     frames = []
     for i in range(segs):
         j = nxt(i)
-        q0, q1 = quats[i], _near(quats[j], quats[i])
-        s0, s1 = _near(ctrl[i], q0), _near(ctrl[j], q1)
+        q0, q1 = quats[i], nearer(quats[j], quats[i])
+        s0, s1 = nearer(ctrl[i], q0), nearer(ctrl[j], q1)
         m0, m1 = chord[i] * tangent[i], chord[i] * tangent[j]
         for step in range(counts[i]):
             t = step / counts[i]
             h00, h10, h01, h11 = 2 * t**3 - 3 * t**2 + 1, t**3 - 2 * t**2 + t, -2 * t**3 + 3 * t**2, t**3 - t**2
             m = np.eye(4)
-            m[:3, :3] = _matrix_from_quat(_squad(q0, q1, s0, s1, t))
+            m[:3, :3] = matrix_from_quat(squad(q0, q1, s0, s1, t))
             m[:3, 3] = h00 * p[i] + h10 * m0 + h01 * p[j] + h11 * m1
             frames.append(m)
     if not closed:
