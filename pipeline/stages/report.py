@@ -175,96 +175,119 @@ def _mesh_section(entry: Path) -> str:
     )
 
 
-# long: the report's sections in page order; ruff's wrapping took it past 80
-def run_report(inputs: dict[str, Path], out: Path, params: ReportConfig, log) -> dict:
-    sections = [("Capture", _capture(inputs))]
-    views = Views.load(inputs["views"])
-    sections.append(
-        (
-            "Cameras",
-            f"<p>{len(views.train)} training views ({views.strategy}), "
-            f"{len(views.heldout)} held out ({html.escape(views.heldout_source)}).</p>"
-            + _img_tag((inputs["views"] / "cameras_top.png").read_bytes(), alt="cameras from above"),
-        )
+def _cameras_section(views_entry: Path) -> str:
+    """The training and held-out views and the cameras seen from above."""
+    views = Views.load(views_entry)
+    return (
+        f"<p>{len(views.train)} training views ({views.strategy}), "
+        f"{len(views.heldout)} held out ({html.escape(views.heldout_source)}).</p>"
+        + _img_tag((views_entry / "cameras_top.png").read_bytes(), alt="cameras from above")
     )
 
-    train = TrainSummary.load(inputs["train"])
-    log_records = [json.loads(line) for line in (inputs["train"] / "train_log.jsonl").read_text().splitlines()]
+
+def _training_section(train_entry: Path, train: TrainSummary) -> str:
+    """Held-out PSNR against training time, the run's figures and its logged events."""
+    log_records = [json.loads(line) for line in (train_entry / "train_log.jsonl").read_text().splitlines()]
     events = [r for r in log_records if "event" in r]
-    sections.append(
-        (
-            "Error against time",
-            _img_tag(error_time_plot(log_records), alt="PSNR against training time")
-            + f"<p>{train.steps} steps in {train.train_seconds:.0f} s on {train.device} "
-            f"(ended by the {html.escape(train.limit_text())}), "
-            f"{train.parameters:,} parameters, {_fmt(train.rays_per_s, 0)} rays/s, "
-            f"{_fmt(train.samples_per_ray, 1)} samples per ray, {train.skipped_steps} skipped steps.</p>"
-            + _table([[r["step"], r["wall_s"], r["event"]] for r in events], ["step", "s", "event"]),
-        )
+    return (
+        _img_tag(error_time_plot(log_records), alt="PSNR against training time")
+        + f"<p>{train.steps} steps in {train.train_seconds:.0f} s on {train.device} "
+        f"(ended by the {html.escape(train.limit_text())}), "
+        f"{train.parameters:,} parameters, {_fmt(train.rays_per_s, 0)} rays/s, "
+        f"{_fmt(train.samples_per_ray, 1)} samples per ray, {train.skipped_steps} skipped steps.</p>"
+        + _table([[r["step"], r["wall_s"], r["event"]] for r in events], ["step", "s", "event"])
     )
 
-    metrics = Metrics.load(inputs["evaluate"])
+
+def _thumbnail(inputs: dict[str, Path], scene: Scene, metrics: Metrics, view: dict, render: Path) -> str:
+    """One held-out view's ground truth beside its render, as a captioned figure."""
+    r = iio.imread(render)
+    gt = read_image(
+        image_entry(inputs) / scene.files[scene.names.index(view["name"])], (r.shape[1], r.shape[0]), metrics.background
+    )
+    both = np.concatenate([(gt * 255 + 0.5).astype(np.uint8), r[..., :3]], 1)
+    return (
+        f"<figure>{_img_tag(iio.imwrite('<bytes>', both, extension='.png'), alt=view['name'], width=min(800, both.shape[1]))}"
+        f"<figcaption>{html.escape(view['name'])}: ground truth | render, {view['psnr']:.2f} dB</figcaption></figure>"
+    )
+
+
+def _heldout_section(inputs: dict[str, Path], metrics: Metrics, thumbnails: int) -> str:
+    """The mean held-out error, `thumbnails` views evenly spread shown beside their ground truth,
+    and a table of every view's error."""
     rows, thumbs = [], []
     scene = Scene.load(inputs["frame"])
-    name_to_index = {n: i for i, n in enumerate(scene.names)}
-    n_shown = min(params.thumbnails, len(metrics.views))
+    n_shown = min(thumbnails, len(metrics.views))
     pick = set(np.linspace(0, len(metrics.views) - 1, n_shown).astype(int).tolist()) if metrics.views else set()
     for k, v in enumerate(metrics.views):
         rows.append([v["name"], _fmt(v["psnr"]), _fmt(v["ssim"], 3)] + ([_fmt(v["time"], 3)] if "time" in v else []))
         render = inputs["evaluate"] / v["file"]
         if k in pick and render.exists():
-            r = iio.imread(render)
-            gt = read_image(
-                image_entry(inputs) / scene.files[name_to_index[v["name"]]],
-                (r.shape[1], r.shape[0]),
-                metrics.background,
-            )
-            both = np.concatenate([(gt * 255 + 0.5).astype(np.uint8), r[..., :3]], 1)
-            thumbs.append(
-                f"<figure>{_img_tag(iio.imwrite('<bytes>', both, extension='.png'), alt=v['name'], width=min(800, both.shape[1]))}"
-                f"<figcaption>{html.escape(v['name'])}: ground truth | render, {v['psnr']:.2f} dB</figcaption></figure>"
-            )
+            thumbs.append(_thumbnail(inputs, scene, metrics, v, render))
     mean = metrics.mean
-    sections.append(
-        (
-            "Held-out views",
-            f"<p>Mean over {metrics.n_views} views: <b>PSNR {_fmt(mean['psnr'])} dB</b>, SSIM {_fmt(mean['ssim'], 3)}; "
-            f"LPIPS {html.escape(metrics.lpips)}. Image size {metrics.image_size}, background {metrics.background}.</p>"
-            + "".join(thumbs)
-            + _table(
-                rows, ["view", "PSNR (dB)", "SSIM"] + (["time"] if any("time" in v for v in metrics.views) else [])
-            ),
-        )
+    return (
+        f"<p>Mean over {metrics.n_views} views: <b>PSNR {_fmt(mean['psnr'])} dB</b>, SSIM {_fmt(mean['ssim'], 3)}; "
+        f"LPIPS {html.escape(metrics.lpips)}. Image size {metrics.image_size}, background {metrics.background}.</p>"
+        + "".join(thumbs)
+        + _table(rows, ["view", "PSNR (dB)", "SSIM"] + (["time"] if any("time" in v for v in metrics.views) else []))
     )
 
-    if "mesh" in inputs:
-        sections.append(("Mesh", _mesh_section(inputs["mesh"])))
-    if "video" in inputs:
-        vids = []
-        for name in sorted(p.name for p in inputs["video"].glob("*.mp4")):
-            data = base64.b64encode((inputs["video"] / name).read_bytes()).decode()
-            vids.append(
-                f'<figure><video controls loop muted width="480" src="data:video/mp4;base64,{data}"></video>'
-                f"<figcaption>{name}</figcaption></figure>"
-            )
-        sections.append(("Videos", "".join(vids)))
 
+def _videos_section(video_entry: Path) -> str:
+    """Every video of the run, embedded."""
+    vids = []
+    for name in sorted(p.name for p in video_entry.glob("*.mp4")):
+        data = base64.b64encode((video_entry / name).read_bytes()).decode()
+        vids.append(
+            f'<figure><video controls loop muted width="480" src="data:video/mp4;base64,{data}"></video>'
+            f"<figcaption>{name}</figcaption></figure>"
+        )
+    return "".join(vids)
+
+
+def _stages_section(inputs: dict[str, Path]) -> str:
+    """Each input stage's run time, creation date and cache key, from its manifest."""
     stage_rows = []
     for name, entry in inputs.items():
         man = json.loads((entry / MANIFEST).read_text())
         stage_rows.append([name, _fmt(man.get("seconds"), 1), man.get("created", ""), man.get("key", "")[:12]])
-    sections.append(("Stages", _table(stage_rows, ["stage", "seconds (when it ran)", "created", "cache key"])))
-    sections.append(("Left out", "<ul>" + "".join(f"<li>{html.escape(x)}</li>" for x in train.left_out) + "</ul>"))
-    if train.kept:  # a dynamic field: what it keeps of time, and why
-        sections.append(("Kept", "<ul>" + "".join(f"<li>{html.escape(x)}</li>" for x in train.kept) + "</ul>"))
+    return _table(stage_rows, ["stage", "seconds (when it ran)", "created", "cache key"])
 
+
+def _bullets(items: list[str]) -> str:
+    return "<ul>" + "".join(f"<li>{html.escape(x)}</li>" for x in items) + "</ul>"
+
+
+def _page(sections: list[tuple[str, str]], metrics: Metrics, train: TrainSummary) -> str:
+    """The whole HTML page: a headline figure, then each (title, html) section in order."""
     body = "\n".join(f'<section id="{t.lower().replace(" ", "-")}"><h2>{t}</h2>\n{c}\n</section>' for t, c in sections)
-    page = f"""<!doctype html><html><head><meta charset="utf-8"><title>rtrf-pipeline report</title>
+    return f"""<!doctype html><html><head><meta charset="utf-8"><title>rtrf-pipeline report</title>
 <style>body{{font-family:sans-serif;max-width:1000px;margin:2em auto;color:#222}} table{{border-collapse:collapse;margin:.5em 0}}
 td,th{{border:1px solid #ccc;padding:2px 8px;font-size:13px}} figure{{display:inline-block;margin:4px}} .warn{{color:#a40}}</style>
 </head><body><h1>rtrf-pipeline report</h1>
-<p>Held-out PSNR <b>{_fmt(mean["psnr"])} dB</b> over {metrics.n_views} views, trained {train.steps} steps in {train.train_seconds:.0f} s.</p>
+<p>Held-out PSNR <b>{_fmt(metrics.mean["psnr"])} dB</b> over {metrics.n_views} views, trained {train.steps} steps in {train.train_seconds:.0f} s.</p>
 {body}</body></html>"""
+
+
+def run_report(inputs: dict[str, Path], out: Path, params: ReportConfig, log) -> dict:
+    """report.html: the run's sections in page order, each from the stage entries in `inputs`."""
+    train = TrainSummary.load(inputs["train"])
+    metrics = Metrics.load(inputs["evaluate"])
+    sections = [
+        ("Capture", _capture(inputs)),
+        ("Cameras", _cameras_section(inputs["views"])),
+        ("Error against time", _training_section(inputs["train"], train)),
+        ("Held-out views", _heldout_section(inputs, metrics, params.thumbnails)),
+    ]
+    if "mesh" in inputs:
+        sections.append(("Mesh", _mesh_section(inputs["mesh"])))
+    if "video" in inputs:
+        sections.append(("Videos", _videos_section(inputs["video"])))
+    sections.append(("Stages", _stages_section(inputs)))
+    sections.append(("Left out", _bullets(train.left_out)))
+    if train.kept:  # a dynamic field: what it keeps of time, and why
+        sections.append(("Kept", _bullets(train.kept)))
+    page = _page(sections, metrics, train)
     (out / "report.html").write_text(page)
     log(f"report.html: {len(sections)} sections, {len(page) / 1e6:.1f} MB")
     return {"sections": [t for t, _ in sections]}
