@@ -15,7 +15,7 @@ from PIL import Image, ImageOps, UnidentifiedImageError
 from ..dag import StageContext
 from ..errors import PipelineError
 from ..formats import PosedDataset, load_posed
-from ..frames import KeptFrame, extract_sharpest
+from ..frames import KeptFrame, VideoStats, extract_sharpest
 from ..handoffs import CamerasFile, Ingest
 from ..image_files import ImageTooLarge, open_image, reduce_decode, to_8bit
 from .spec import Plan, StageSpec
@@ -121,37 +121,27 @@ BLURRY_FRACTION = 0.3
 """A kept video frame whose sharpness is below this fraction of the kept frames' median is named in the log."""
 
 
-# long: decode, score, pick and write the frames in one pass; ruff's wrapping took it past 80
-def ingest_video(source: Path, out: Path, fps: float, max_side: int, min_images: int, log) -> dict:
-    """The sharpest frame of each 1 / `fps` seconds of the video `source` (pipeline.frames), downscaled
-    to `max_side` pixels, as out/images/frame_NNNNN.jpg (NNNNN: frame number in the video) with
-    out/ingest.json records like the photos' (plus time_s, frame_index, sharpness)."""
-    images_dir = out / "images"
-    images_dir.mkdir()
-    records: list[dict] = []
+def _frame_record(frame: KeptFrame, file: str, source: Path) -> dict:
+    """ingest.json's record of one kept video frame written to `file` (relative to the entry)."""
+    h, w = frame.rgb.shape[:2]
+    return {
+        "name": Path(file).stem,
+        "file": file,
+        "source": f"{source.name}@{frame.time_s:.2f}s",
+        "width": w,
+        "height": h,
+        "original_size": list(frame.original_size),
+        "exif_orientation": 1,
+        "downscaled": (w, h) != tuple(frame.original_size),
+        "frame_index": frame.index,
+        "time_s": round(frame.time_s, 6),
+        "sharpness": round(frame.sharpness, 3),
+    }
 
-    def write(frame: KeptFrame) -> None:
-        stem = f"frame_{frame.index:05d}"
-        dst = images_dir / f"{stem}.jpg"
-        Image.fromarray(frame.rgb).save(dst, quality=VIDEO_JPEG_QUALITY)
-        h, w = frame.rgb.shape[:2]
-        records.append(
-            {
-                "name": stem,
-                "file": f"images/{dst.name}",
-                "source": f"{source.name}@{frame.time_s:.2f}s",
-                "width": w,
-                "height": h,
-                "original_size": list(frame.original_size),
-                "exif_orientation": 1,
-                "downscaled": (w, h) != tuple(frame.original_size),
-                "frame_index": frame.index,
-                "time_s": round(frame.time_s, 6),
-                "sharpness": round(frame.sharpness, 3),
-            }
-        )
 
-    stats = extract_sharpest(source, fps, max_side, write)
+def _log_video_stats(source: Path, stats: VideoStats, fps: float, max_side: int, log) -> None:
+    """What was read and kept, the sharpness ranges, and notes on a rate that chooses nothing or a
+    file that decodes short."""
     rate = f"{stats.container_fps:g} fps" if stats.container_fps else "frame rate not declared"
     log(
         f"video {source.name}: read {stats.frames_read} frames ({stats.size[0]}x{stats.size[1]}, {rate}, "
@@ -173,27 +163,57 @@ def ingest_video(source: Path, out: Path, fps: float, max_side: int, min_images:
             f"note: the file declares {stats.declared_frames} frames but only {stats.frames_read} could be "
             f"decoded (a truncated or damaged file?)"
         )
-    median = float(np.median(stats.kept_scores))
+
+
+def _blurry_frames(records: list[dict], kept_scores, log) -> list[str]:
+    """The names of the kept frames below BLURRY_FRACTION of the kept frames' median sharpness, logged."""
+    median = float(np.median(kept_scores))
     blurry = [r["name"] for r in records if r["sharpness"] < BLURRY_FRACTION * median]
     if blurry:
         log(
             f"note: {len(blurry)} kept frame(s) are much blurrier than the others (sharpness below "
             f"{BLURRY_FRACTION:.0%} of the median {median:.1f}): {', '.join(blurry[:10])}"
         )
-    if len(records) < min_images:
-        if stats.frames_kept >= stats.frames_read:
-            hint = "film a longer video (every decoded frame was already kept)"
-        else:
-            wanted = max(2 * fps, 1.5 * min_images / max(stats.duration_s, 1e-3))
-            hint = (
-                f"raise the rate ingest.video_fps (now {fps:g}; e.g. --set ingest.video_fps={wanted:.3g}) "
-                "or film a longer video"
-            )
-        raise PipelineError(
-            f"{source}: {len(records)} frame(s) kept from {stats.frames_read} read ({stats.duration_s:.2f} s of "
-            f"video at ingest.video_fps = {fps:g}), at least {min_images} are needed",
-            hint,
+    return blurry
+
+
+def _require_frames(source: Path, n_kept: int, stats: VideoStats, fps: float, min_images: int) -> None:
+    """Raise PipelineError, with the rate or the longer video that would help, when fewer than
+    `min_images` frames were kept."""
+    if n_kept >= min_images:
+        return
+    if stats.frames_kept >= stats.frames_read:
+        hint = "film a longer video (every decoded frame was already kept)"
+    else:
+        wanted = max(2 * fps, 1.5 * min_images / max(stats.duration_s, 1e-3))
+        hint = (
+            f"raise the rate ingest.video_fps (now {fps:g}; e.g. --set ingest.video_fps={wanted:.3g}) "
+            "or film a longer video"
         )
+    raise PipelineError(
+        f"{source}: {n_kept} frame(s) kept from {stats.frames_read} read ({stats.duration_s:.2f} s of "
+        f"video at ingest.video_fps = {fps:g}), at least {min_images} are needed",
+        hint,
+    )
+
+
+def ingest_video(source: Path, out: Path, fps: float, max_side: int, min_images: int, log) -> dict:
+    """The sharpest frame of each 1 / `fps` seconds of the video `source` (pipeline.frames), downscaled
+    to `max_side` pixels, as out/images/frame_NNNNN.jpg (NNNNN: frame number in the video) with
+    out/ingest.json records like the photos' (plus time_s, frame_index, sharpness)."""
+    images_dir = out / "images"
+    images_dir.mkdir()
+    records: list[dict] = []
+
+    def write(frame: KeptFrame) -> None:
+        dst = images_dir / f"frame_{frame.index:05d}.jpg"
+        Image.fromarray(frame.rgb).save(dst, quality=VIDEO_JPEG_QUALITY)
+        records.append(_frame_record(frame, f"images/{dst.name}", source))
+
+    stats = extract_sharpest(source, fps, max_side, write)
+    _log_video_stats(source, stats, fps, max_side, log)
+    blurry = _blurry_frames(records, stats.kept_scores, log)
+    _require_frames(source, len(records), stats, fps, min_images)
     video = {
         "file": source.name,
         "frames_read": stats.frames_read,
