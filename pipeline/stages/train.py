@@ -19,7 +19,7 @@ from ..errors import PipelineError
 from ..handoffs import Scene, TrainSummary
 from .spec import Plan, StageSpec, image_entry
 from .train_ranks import train_on_ranks
-from .train_setup import setup_training
+from .train_setup import TrainSetup, setup_training
 
 TIME_KEYS = ("time_cells_init", "time_cells_final", "time_smoothness_weight")
 """The `model` keys only the dynamic kinds read."""
@@ -112,45 +112,25 @@ def _log_losses(
         log(f"training background: a random colour per ray (masked images; evaluation over {random_over})")
 
 
-# long: setup, train, summary in order; ruff's wrapping took it past 80
-def run_train(
-    frame_entry: Path, views_entry: Path, image_dir: Path, out: Path, work: Path, params: TrainParams, log
-) -> dict:
-    su = setup_training(frame_entry, views_entry, image_dir, params)
-    field_cfg, train_cfg, model, depth, background = params.model, su.train_cfg, su.model, su.depth, su.background
-    train_cams, images, scene, device, random_bg = su.train_cams, su.images, su.scene, su.device, su.random_bg
-    train_times = su.train_times
-    log_path = work / "train_log.jsonl"
-    ckpt = work / "checkpoint.pt"
-
-    def append(rec: dict) -> None:
-        with open(log_path, "a") as f:
-            f.write(json.dumps(rec) + "\n")
-
-    trainer = Trainer(
-        model,
-        train_cfg,
-        RayBank.from_images(train_cams, images, train_times),
-        su.eval_set,
-        ckpt,
-        append,
-        device,
-        depth,
-        eval_times=su.eval_times,
-    )
-    resume(trainer, ckpt, log_path, append, log)
-    n_params = sum(p.numel() for p in model.parameters())
+def _log_setup(su: TrainSetup, field_cfg: FieldConfig, n_params: int, trainer: Trainer, log) -> None:
+    """The views, budget, model size and device; what the run leaves out and keeps; its losses."""
+    cams, train_cfg = su.train_cams, su.train_cfg
     log(
-        f"{len(images)} views at {int(train_cams.width[0])}x{int(train_cams.height[0])}, {_budget_text(train_cfg)}, "
-        f"{n_params:,} parameters, background {background}, device {device}"
+        f"{len(su.images)} views at {int(cams.width[0])}x{int(cams.height[0])}, {_budget_text(train_cfg)}, "
+        f"{n_params:,} parameters, background {su.background}, device {su.device}"
     )
-    for line in left_out(field_cfg, background, scene, train_cfg, depth):
+    for line in left_out(field_cfg, su.background, su.scene, train_cfg, su.depth):
         log(f"left out: {line}")
-    if train_times is not None:
-        log(f"kept: {kept_for_time(field_cfg, train_times)}")
-    _log_losses(trainer, depth, train_cfg, background if random_bg else None, log)
+    if su.train_times is not None:
+        log(f"kept: {kept_for_time(field_cfg, su.train_times)}")
+    _log_losses(trainer, su.depth, train_cfg, su.background if su.random_bg else None, log)
+
+
+def _train_with_bar(
+    trainer: Trainer, frame_entry: Path, views_entry: Path, image_dir: Path, params: TrainParams, log
+) -> None:
+    """Train to the end of the schedule under a progress bar; divergence becomes a PipelineError."""
     bar, progress = progress_bar(trainer)
-    t0 = time.time()
     try:
         train_on_ranks(trainer, frame_entry, views_entry, image_dir, params, log, progress)
     except TrainingDiverged as e:
@@ -159,13 +139,18 @@ def run_train(
         ) from None
     finally:
         bar.close()
-    save_model(out / "model.pt", model, {"step": trainer.step, "elapsed_s": trainer.elapsed})
-    records = read_log(log_path, log)
-    (out / "train_log.jsonl").write_text("".join(json.dumps(rec) + "\n" for rec in records))
+
+
+def _summary(
+    trainer: Trainer, su: TrainSetup, field_cfg: FieldConfig, records: list[dict], n_params: int, t0: float
+) -> TrainSummary:
+    """train.json of a finished run: its limits, speed and last errors from the log `records`,
+    what it left out and kept; `t0`: when this run's training began (time.time())."""
+    train_cfg, background = su.train_cfg, su.background
     steps = [r for r in records if "loss" in r]
     last = steps[-1] if steps else {}
     heldout = [r for r in steps if r.get("heldout_psnr") is not None]
-    summary = TrainSummary(
+    return TrainSummary(
         steps=trainer.step,
         train_seconds=round(trainer.elapsed, 2),
         stopped_by=trainer.stopped_by(),
@@ -179,17 +164,56 @@ def run_train(
         samples_per_ray=float(np.mean([r["samples_per_ray"] for r in steps])) if steps else None,
         skipped_steps=trainer.skipped,
         background=background,
-        training_background="random per ray" if random_bg else background,
-        device=str(device),
-        resolution=model.resolution,
-        left_out=left_out(field_cfg, background, scene, train_cfg, depth),
-        image_size=[int(train_cams.width[0]), int(train_cams.height[0])],
-        kept=None if train_times is None else [kept_for_time(field_cfg, train_times)],
+        training_background="random per ray" if su.random_bg else background,
+        device=str(su.device),
+        resolution=su.model.resolution,
+        left_out=left_out(field_cfg, background, su.scene, train_cfg, su.depth),
+        image_size=[int(su.train_cams.width[0]), int(su.train_cams.height[0])],
+        kept=None if su.train_times is None else [kept_for_time(field_cfg, su.train_times)],
     )
+
+
+def run_train(
+    frame_entry: Path, views_entry: Path, image_dir: Path, out: Path, work: Path, params: TrainParams, log
+) -> dict:
+    """Train the field on the training views, resuming from work/'s checkpoint; write model.pt,
+    train_log.jsonl and train.json to `out`."""
+    su = setup_training(frame_entry, views_entry, image_dir, params)
+    log_path = work / "train_log.jsonl"
+    ckpt = work / "checkpoint.pt"
+
+    def append(rec: dict) -> None:
+        with open(log_path, "a") as f:
+            f.write(json.dumps(rec) + "\n")
+
+    trainer = Trainer(
+        su.model,
+        su.train_cfg,
+        RayBank.from_images(su.train_cams, su.images, su.train_times),
+        su.eval_set,
+        ckpt,
+        append,
+        su.device,
+        su.depth,
+        eval_times=su.eval_times,
+    )
+    resume(trainer, ckpt, log_path, append, log)
+    n_params = sum(p.numel() for p in su.model.parameters())
+    _log_setup(su, params.model, n_params, trainer, log)
+    t0 = time.time()
+    _train_with_bar(trainer, frame_entry, views_entry, image_dir, params, log)
+    save_model(out / "model.pt", su.model, {"step": trainer.step, "elapsed_s": trainer.elapsed})
+    records = read_log(log_path, log)
+    (out / "train_log.jsonl").write_text("".join(json.dumps(rec) + "\n" for rec in records))
+    summary = _summary(trainer, su, params.model, records, n_params, t0)
     summary.save(out)
     log(
         f"{trainer.step} steps in {trainer.elapsed:.0f} s (ended by the {summary.limit_text()}), train PSNR {summary.final_train_psnr or float('nan'):.2f} dB"
-        + (f", held-out PSNR {summary.final_heldout_psnr:.2f} dB (log subset)" if heldout else "")
+        + (
+            f", held-out PSNR {summary.final_heldout_psnr:.2f} dB (log subset)"
+            if summary.final_heldout_psnr is not None
+            else ""
+        )
     )
     return {
         k: getattr(summary, k)
