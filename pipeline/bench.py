@@ -389,15 +389,8 @@ def default_out(source: Path) -> Path:
     return Path(f"{src.stem if src.is_file() else src.name}_bench")
 
 
-# long: the bench verb's sequence (prepare, each preset, collect, write) read top to bottom; ruff's wrapping took it past 80
-def cmd_bench(args) -> int:
-    from .stages import SFM_KINDS, STAGE_NAMES
-
-    if not (math.isfinite(args.budget) and args.budget > 0):
-        raise PipelineError(f"--budget {args.budget}: must be a positive number of minutes", "e.g. --budget 5")
-    source = Path(args.input)
-    kind = runs.input_kind(source)
-    plans, pinned = plan_presets(args)
+def _bench_folder(args, source: Path) -> Path:
+    """The bench's output folder (--out, else next to the input), outside the input and claimed."""
     out = Path(args.out) if args.out else default_out(source)
     if source.is_dir() and out.resolve().is_relative_to(source.resolve()):
         raise PipelineError(
@@ -405,79 +398,48 @@ def cmd_bench(args) -> int:
             "write the bench outside the scene (its files are hashed as the input)",
         )
     runs.claim_output_folder(out)
-    sfm = kind in SFM_KINDS
-    stage_names = [n for n in STAGE_NAMES[: STAGE_NAMES.index("evaluate") + 1] if sfm or n != "poses"]
     out.mkdir(parents=True, exist_ok=True)
-    run_dir = out / "run"
-    source_arg = source.resolve()
-    machine = machine_info()
-    names = [p["name"] for p in plans]
-    print(
-        f"bench: {', '.join(names)} on {source} ({kind}), {args.budget:g} min of training each; "
-        f"{machine['cpu']}, {machine['torch_threads_default']} torch threads"
-        + (f", GPU {machine['gpu']}" if machine["gpu"] else ""),
-        flush=True,
-    )
+    return out
 
-    prepare = None
-    if sfm:
-        print(f"prepare: the shared stages (ingest, poses, frame, views) with {names[0]}'s settings", flush=True)
-        prepare = run_child(_child_argv(source_arg, run_dir, plans[0], ["views"], []), out / "prepare.log", "prepare")
-        if prepare["returncode"] != 0:
-            raise PipelineError(f"prepare failed: {prepare['error']}", f"see {out / 'prepare.log'}")
 
-    results = []
-    for k, plan in enumerate(plans):
-        name = plan["name"]
-        print(f"preset {k + 1}/{len(plans)}: {name}", flush=True)
-        dest = out / "presets" / name
-        dest.mkdir(parents=True, exist_ok=True)
-        child = run_child(
-            _child_argv(source_arg, run_dir, plan, ["evaluate"], ["train", "evaluate"]), dest / "run.log", name
-        )
-        record = {
-            "preset": name,
-            "status": "ok" if child["returncode"] == 0 else "failed",
-            **child,
-            "bench_sets": plan["bench_sets"],
-            "log": str((dest / "run.log").relative_to(out)),
-        }
-        if child["returncode"] == 0:
-            record.update(collect(run_dir, dest, plan["config"], stage_names, child))
-            fin = record["final"]
-            print(
-                f"  {name}: {record['steps']} steps in {record['train_seconds']} s, held-out PSNR "
-                f"{fin['psnr'] if fin['psnr'] is None else round(fin['psnr'], 2)} dB, peak {record['peak_rss_mb']} MB",
-                flush=True,
-            )
-        else:
-            print(f"  {name}: failed ({child['error']}); see {dest / 'run.log'}", flush=True)
-        results.append(record)
+def _prepare(source: Path, run_dir: Path, plan: dict, out: Path) -> dict:
+    """Run the stages every preset shares (ingest, poses, frame, views) once, with `plan`'s settings."""
+    print(f"prepare: the shared stages (ingest, poses, frame, views) with {plan['name']}'s settings", flush=True)
+    prepare = run_child(_child_argv(source, run_dir, plan, ["views"], []), out / "prepare.log", "prepare")
+    if prepare["returncode"] != 0:
+        raise PipelineError(f"prepare failed: {prepare['error']}", f"see {out / 'prepare.log'}")
+    return prepare
 
-    notes = comparability_notes(results, plans)
-    machine["load_average_end"] = load_average()
-    bench = {
-        "format": FORMAT,
-        "scene": str(source_arg),
-        "input_kind": kind,
-        "budget_minutes": float(args.budget),
-        "budget_s": float(args.budget) * 60,
-        "presets": names,
-        "machine": machine,
-        "common": {
-            "views": args.views,
-            "view_strategy": args.view_strategy,
-            "view_indices": args.view_indices,
-            "seed": args.seed,
-            "sets": list(args.set or []),
-            "eval_every": args.eval_every,
-            "pinned": pinned,
-        },
-        "definitions": DEFINITIONS,
-        "prepare": prepare,
-        "results": results,
-        "notes": notes,
+
+def _run_preset(plan: dict, source: Path, run_dir: Path, out: Path, stage_names: list[str]) -> dict:
+    """Train and evaluate one preset in a child process; its bench.json record, printed in a line."""
+    name = plan["name"]
+    dest = out / "presets" / name
+    dest.mkdir(parents=True, exist_ok=True)
+    child = run_child(_child_argv(source, run_dir, plan, ["evaluate"], ["train", "evaluate"]), dest / "run.log", name)
+    record = {
+        "preset": name,
+        "status": "ok" if child["returncode"] == 0 else "failed",
+        **child,
+        "bench_sets": plan["bench_sets"],
+        "log": str((dest / "run.log").relative_to(out)),
     }
+    if child["returncode"] == 0:
+        record.update(collect(run_dir, dest, plan["config"], stage_names, child))
+        fin = record["final"]
+        print(
+            f"  {name}: {record['steps']} steps in {record['train_seconds']} s, held-out PSNR "
+            f"{fin['psnr'] if fin['psnr'] is None else round(fin['psnr'], 2)} dB, peak {record['peak_rss_mb']} MB",
+            flush=True,
+        )
+    else:
+        print(f"  {name}: failed ({child['error']}); see {dest / 'run.log'}", flush=True)
+    return record
+
+
+def _write_bench(out: Path, bench: dict) -> None:
+    """bench.json (non-finite numbers replaced and noted), bench.csv and bench.png; the summary
+    table, the notes and the files printed."""
     nan_notes: list[str] = []
     bench = finite(bench, nan_notes)
     bench["notes"] += nan_notes
@@ -489,6 +451,63 @@ def cmd_bench(args) -> int:
         print(f"  note: {line}")
     for f in ("bench.json", "bench.csv", "bench.png"):
         print(f"  output: {out / f}")
+
+
+def cmd_bench(args) -> int:
+    """Prepare the shared stages once (structure from motion only), train and evaluate each preset
+    for the budget, then write bench.json, bench.csv and bench.png; 1 when a preset failed."""
+    from .stages import SFM_KINDS, STAGE_NAMES
+
+    if not (math.isfinite(args.budget) and args.budget > 0):
+        raise PipelineError(f"--budget {args.budget}: must be a positive number of minutes", "e.g. --budget 5")
+    source = Path(args.input)
+    kind = runs.input_kind(source)
+    plans, pinned = plan_presets(args)
+    out = _bench_folder(args, source)
+    sfm = kind in SFM_KINDS
+    stage_names = [n for n in STAGE_NAMES[: STAGE_NAMES.index("evaluate") + 1] if sfm or n != "poses"]
+    run_dir = out / "run"
+    source_arg = source.resolve()
+    machine = machine_info()
+    names = [p["name"] for p in plans]
+    print(
+        f"bench: {', '.join(names)} on {source} ({kind}), {args.budget:g} min of training each; "
+        f"{machine['cpu']}, {machine['torch_threads_default']} torch threads"
+        + (f", GPU {machine['gpu']}" if machine["gpu"] else ""),
+        flush=True,
+    )
+    prepare = _prepare(source_arg, run_dir, plans[0], out) if sfm else None
+    results = []
+    for k, plan in enumerate(plans):
+        print(f"preset {k + 1}/{len(plans)}: {plan['name']}", flush=True)
+        results.append(_run_preset(plan, source_arg, run_dir, out, stage_names))
+    notes = comparability_notes(results, plans)
+    machine["load_average_end"] = load_average()
+    _write_bench(
+        out,
+        {
+            "format": FORMAT,
+            "scene": str(source_arg),
+            "input_kind": kind,
+            "budget_minutes": float(args.budget),
+            "budget_s": float(args.budget) * 60,
+            "presets": names,
+            "machine": machine,
+            "common": {
+                "views": args.views,
+                "view_strategy": args.view_strategy,
+                "view_indices": args.view_indices,
+                "seed": args.seed,
+                "sets": list(args.set or []),
+                "eval_every": args.eval_every,
+                "pinned": pinned,
+            },
+            "definitions": DEFINITIONS,
+            "prepare": prepare,
+            "results": results,
+            "notes": notes,
+        },
+    )
     failed = [r["preset"] for r in results if r["status"] != "ok"]
     if failed:
         print(f"error: preset(s) failed: {', '.join(failed)}", file=sys.stderr)
