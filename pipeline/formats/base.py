@@ -328,6 +328,13 @@ def fit_intrinsics(fx, fy, cx, cy, ref_w, ref_h, img_w, img_h, where: str, notes
     )
 
 
+def pinhole_cameras(c2ws: list[np.ndarray], intrinsics: list[tuple[float, float, float, float]], ws, hs) -> Cameras:
+    """Cameras from per-frame lists: (4, 4) OpenCV camera-to-world matrices, (fx, fy, cx, cy) and
+    image widths and heights, all in pixels of the images as stored."""
+    k = np.array(intrinsics)
+    return Cameras(np.array(c2ws), k[:, 0], k[:, 1], k[:, 2], k[:, 3], np.array(ws), np.array(hs))
+
+
 def exif_note(files_orient: list[tuple[Path, int]]) -> list[str]:
     rotated = [f for f, o in files_orient if o not in (0, 1)]
     if not rotated:

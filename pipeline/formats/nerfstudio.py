@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from pipeline.errors import PipelineError
-from rtrf.cameras import OPENGL_TO_OPENCV, Cameras
+from rtrf.cameras import OPENGL_TO_OPENCV
 
 from .base import (
     PosedDataset,
@@ -39,6 +39,7 @@ from .base import (
     frame_names,
     image_info,
     number,
+    pinhole_cameras,
     read_json,
     require,
     resolve_image,
@@ -109,25 +110,81 @@ def _intrinsics(get, w_img: int, h_img: int, where: Path, ctx: str) -> tuple[flo
     return fx, fy, num("cx", w / 2.0), num("cy", h / 2.0), w, h
 
 
-# long: one pass over the frames reading each optional nerfstudio key in turn; ruff's wrapping took it past 80
-def load(path: Path) -> PosedDataset:
+def _frames(path: Path) -> tuple[Path, dict, list]:
+    """(the transforms.json, its contents, its non-empty list of frames)."""
     j = json_path(path)
     if j is None:
         raise PipelineError(f"{path}: no transforms.json", "point at a transforms.json file or the folder holding it")
     j = j.resolve()
-    base = j.parent
     data = read_json(j)
     frames = require(data, "frames", j)
     if not isinstance(frames, list) or not frames:
         raise PipelineError(
             f"{j}: 'frames' is empty or not a list", "list the frames with file_path and transform_matrix"
         )
+    return j, data, frames
 
+
+def _split_of(data: dict) -> dict[str, str]:
+    """Normalised file path -> "train" | "val" | "test", from the *_filenames lists."""
     split_of = {}
     for s, key in (("train", "train_filenames"), ("val", "val_filenames"), ("test", "test_filenames")):
         for fp in data.get(key, []) or []:
             split_of[_norm(str(fp))] = s
+    return split_of
 
+
+def _note_skipped(skipped: list[str], n_all: int, j: Path, notes: list[str]) -> None:
+    """No image at all: PipelineError; some missing: a note first in `notes`."""
+    if len(skipped) == n_all:
+        raise PipelineError(
+            f"{j}: none of the {n_all} entries has an image file (first: {skipped[0]})",
+            "file_path is relative to the json's folder; check the images are there",
+        )
+    if skipped:
+        notes.insert(
+            0,
+            f"{len(skipped)} of {n_all} entries have no image file: "
+            + ", ".join(s.split(":")[0] for s in skipped[:5])
+            + (" ..." if len(skipped) > 5 else ""),
+        )
+
+
+def _distortion(dists: list[dict], camera_model: str, notes: list[str]) -> dict | None:
+    """The frames' lens distortion (one set shared, or per frame), noted; None where all are zero."""
+    if not any(any(v != 0.0 for v in d.values()) for d in dists):
+        return None
+    if all(d == dists[0] for d in dists):
+        distortion = {
+            "model": camera_model,
+            **{key: v for key, v in dists[0].items() if v != 0.0 or key in ("k1", "k2", "p1", "p2")},
+        }
+    else:
+        distortion = {"model": camera_model, "per_frame": dists}
+    notes.append(
+        f"lens distortion recorded ({camera_model}); the images are NOT undistorted, so a pinhole renderer "
+        "will be slightly off near the borders"
+    )
+    return distortion
+
+
+def _field_times(times: list[float], n_files: int, j: Path) -> np.ndarray | None:
+    """Frame times in [0, 1] -> field times in [-1, 1], when every kept frame has one."""
+    if not times or len(times) != n_files:
+        return None
+    t = np.array(times)
+    if t.min() < -1e-6 or t.max() > 1 + 1e-6:
+        raise PipelineError(
+            f"{j}: frame 'time' values span [{t.min()}, {t.max()}], expected [0, 1]",
+            "normalise the times to [0, 1]",
+        )
+    return 2.0 * np.clip(t, 0.0, 1.0) - 1.0
+
+
+def load(path: Path) -> PosedDataset:
+    j, data, frames = _frames(path)
+    base = j.parent
+    split_of = _split_of(data)
     files, c2ws, K, ws, hs, splits, skipped, orient, dists, times, notes = ([] for _ in range(11))
     any_alpha = False
     for k, fr in enumerate(frames):
@@ -157,59 +214,16 @@ def load(path: Path) -> PosedDataset:
         ws.append(w_img)
         hs.append(h_img)
         splits.append(split_of.get(_norm(fp), ""))
-
-    n_all = len(frames)
-    if not files:
-        raise PipelineError(
-            f"{j}: none of the {n_all} entries has an image file (first: {skipped[0]})",
-            "file_path is relative to the json's folder; check the images are there",
-        )
-    if skipped:
-        notes.insert(
-            0,
-            f"{len(skipped)} of {n_all} entries have no image file: "
-            + ", ".join(s.split(":")[0] for s in skipped[:5])
-            + (" ..." if len(skipped) > 5 else ""),
-        )
-
-    distortion = None
-    if any(any(v != 0.0 for v in d.values()) for d in dists):
-        model = str(data.get("camera_model", "OPENCV"))
-        if all(d == dists[0] for d in dists):
-            distortion = {
-                "model": model,
-                **{key: v for key, v in dists[0].items() if v != 0.0 or key in ("k1", "k2", "p1", "p2")},
-            }
-        else:
-            distortion = {"model": model, "per_frame": dists}
-        notes.append(
-            f"lens distortion recorded ({model}); the images are NOT undistorted, so a pinhole renderer "
-            "will be slightly off near the borders"
-        )
-
-    times_arr = None
-    if times and len(times) == len(files):
-        t = np.array(times)
-        if t.min() < -1e-6 or t.max() > 1 + 1e-6:
-            raise PipelineError(
-                f"{j}: frame 'time' values span [{t.min()}, {t.max()}], expected [0, 1]",
-                "normalise the times to [0, 1]",
-            )
-        times_arr = 2.0 * np.clip(t, 0.0, 1.0) - 1.0
-
-    K = np.array(K)
-    ws_a, hs_a = np.array(ws), np.array(hs)
-    cams = Cameras(np.array(c2ws), K[:, 0], K[:, 1], K[:, 2], K[:, 3], ws_a, hs_a)
+    _note_skipped(skipped, len(frames), j, notes)
+    distortion = _distortion(dists, str(data.get("camera_model", "OPENCV")), notes)
     return PosedDataset(
         format=NAME,
         names=frame_names(files, base),
         files=files,
-        cameras=cams,
+        cameras=pinhole_cameras(c2ws, K, ws, hs),
         split=splits,
-        times=times_arr,
+        times=_field_times(times, len(files), j),
         background="white" if any_alpha else "none",
-        aabb=None,
-        near_far=None,
         distortion=distortion,
         skipped=skipped,
         notes=notes + exif_note(orient),
