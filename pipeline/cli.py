@@ -194,20 +194,15 @@ def cmd_export_poses(args) -> int:
     return 0
 
 
-# long: every verb's argparse declaration, one after another
-def parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
-        prog="rtrf-pipeline",
-        description="Photos -> poses -> sparse-view radiance field -> mesh, videos, report.",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
-    )
-    sub = p.add_subparsers(dest="verb", required=True)
+def _verb(sub, name: str, help: str, func) -> argparse.ArgumentParser:
+    """A verb's subparser (defaults shown in its --help) that runs `func(args)`."""
+    v = sub.add_parser(name, help=help, formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    v.set_defaults(func=func)
+    return v
 
-    r = sub.add_parser(
-        "run",
-        help="run the pipeline on photos, a video or a posed dataset",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
-    )
+
+def _add_run(sub) -> None:
+    r = _verb(sub, "run", "run the pipeline on photos, a video or a posed dataset", cmd_run)
     r.add_argument(
         "input",
         help="a folder of photos or a video file (.mp4 .mov .avi .mkv .m4v .webm; the "
@@ -224,13 +219,10 @@ def parser() -> argparse.ArgumentParser:
         help="train on N processes, data-parallel over the ray "
         "batch (gloo on CPU, NCCL on CUDA; default: train.nproc, 1)",
     )
-    r.set_defaults(func=cmd_run)
 
-    d = sub.add_parser(
-        "demo",
-        help="render the embedded example capture and run the pipeline on it",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
-    )
+
+def _add_demo(sub) -> None:
+    d = _verb(sub, "demo", "render the embedded example capture and run the pipeline on it", cmd_demo)
     runs.add_run_options(d)
     d.add_argument("--out", default="rtrf-demo", help="output folder (capture/ and run/ go inside)")
     d.add_argument("--photos", type=int, default=30, help="photos rendered on the orbit")
@@ -245,47 +237,36 @@ def parser() -> argparse.ArgumentParser:
         "--test-frames", type=int, default=20, help="--dynamic: test frames rendered (between training times)"
     )
     d.add_argument("--size", type=int, default=200, help="--dynamic: width and height of the frames, pixels")
-    d.set_defaults(func=cmd_demo)
 
-    s = sub.add_parser(
-        "status",
-        help="each stage's state, cache key, run time and files",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
-    )
+
+def _add_status(sub) -> None:
+    s = _verb(sub, "status", "each stage's state, cache key, run time and files", cmd_status)
     s.add_argument("out", help="an output folder of an earlier run")
-    s.set_defaults(func=cmd_status)
-    e = sub.add_parser(
-        "eval-poses",
-        help="pose error of a model against a reference after similarity alignment",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
-    )
+
+
+def _add_eval_poses(sub) -> None:
+    e = _verb(sub, "eval-poses", "pose error of a model against a reference after similarity alignment", cmd_eval_poses)
     e.add_argument("model", help="an output folder, a cameras.json, a COLMAP model folder or a transforms.json")
     e.add_argument("reference", help="the ground truth, in any of the same forms")
     e.add_argument("--json", default=None, help="also write the errors to this JSON file")
-    e.set_defaults(func=cmd_eval_poses)
 
-    x = sub.add_parser(
+
+def _add_export_poses(sub) -> None:
+    x = _verb(
+        sub,
         "export-poses",
-        help="write a run's posed capture as nerfstudio transforms.json or a COLMAP text model",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        "write a run's posed capture as nerfstudio transforms.json or a COLMAP text model",
+        cmd_export_poses,
     )
     x.add_argument("out", help="an output folder of an earlier run")
     x.add_argument("--format", choices=["nerfstudio", "colmap"], default="nerfstudio", help="what to write")
     x.add_argument("--dest", default=None, help="destination folder (default: OUT/export-FORMAT)")
-    x.set_defaults(func=cmd_export_poses)
 
-    from .bench import add_parser as add_bench_parser
-    from .gc import add_parser as add_gc_parser
 
-    add_bench_parser(sub)
-    add_gc_parser(sub)
+def _add_batch(sub) -> None:
     from .batch import cmd_batch
 
-    b = sub.add_parser(
-        "batch",
-        help="run many scenes, each its own DAG, as Ray tasks (or one after another)",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
-    )
+    b = _verb(sub, "batch", "run many scenes, each its own DAG, as Ray tasks (or one after another)", cmd_batch)
     b.add_argument(
         "scenes",
         help="a SCENES.yaml (scenes: [{input, name, views, view_strategy, preset, set}], "
@@ -306,7 +287,22 @@ def parser() -> argparse.ArgumentParser:
     b.add_argument(
         "--address", default=None, help="the Ray cluster to join (default: RAY_ADDRESS, else a local instance)"
     )
-    b.set_defaults(func=cmd_batch)
+
+
+def parser() -> argparse.ArgumentParser:
+    """Every verb's subparser in `--help` order; --debug before or after the verb."""
+    from .bench import add_parser as add_bench_parser
+    from .gc import add_parser as add_gc_parser
+
+    p = argparse.ArgumentParser(
+        prog="rtrf-pipeline",
+        description="Photos -> poses -> sparse-view radiance field -> mesh, videos, report.",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    sub = p.add_subparsers(dest="verb", required=True)
+    verbs = [_add_run, _add_demo, _add_status, _add_eval_poses, _add_export_poses, add_bench_parser, add_gc_parser]
+    for add_verb in verbs + [_add_batch]:
+        add_verb(sub)
     p.add_argument("--debug", action="store_true", help="print the full traceback of an unexpected error")
     for verb in sub.choices.values():  # also accepted after the verb
         verb.add_argument("--debug", action="store_true", default=argparse.SUPPRESS, help=argparse.SUPPRESS)
