@@ -128,7 +128,6 @@ def load_layout(path: Path, fmt: str) -> PosedDataset:
         background="white",
         aabb=np.array([[-1.5, -1.5, -1.5], [1.5, 1.5, 1.5]]),
         near_far=(2.0, 6.0),
-        distortion=None,
         skipped=skipped,
         notes=notes,
         source=path,

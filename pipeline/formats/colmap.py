@@ -31,9 +31,17 @@ from pathlib import Path
 import numpy as np
 
 from pipeline.errors import PipelineError
-from rtrf.cameras import Cameras
 
-from .base import IMAGE_EXTENSIONS, PosedDataset, check_rigid, exif_note, fit_intrinsics, frame_names, image_info
+from .base import (
+    IMAGE_EXTENSIONS,
+    PosedDataset,
+    check_rigid,
+    exif_note,
+    fit_intrinsics,
+    frame_names,
+    image_info,
+    pinhole_cameras,
+)
 
 NAME = "colmap"
 PINHOLE_MODELS = ("SIMPLE_PINHOLE", "PINHOLE")
@@ -217,9 +225,7 @@ def load(path: Path, images: Path | str | None = None, allow_distortion: bool = 
             "lens distortion recorded but NOT removed (allow_distortion=True): fine for poses, "
             "not for training a pinhole radiance field"
         )
-    K = np.array(K)
-    ws_a, hs_a = np.array(ws), np.array(hs)
-    cams = Cameras(np.array(c2ws), K[:, 0], K[:, 1], K[:, 2], K[:, 3], ws_a, hs_a)
+    cams = pinhole_cameras(c2ws, K, ws, hs)
     notes.insert(0, f"model {model}, images {image_dir}")
     return PosedDataset(
         format=NAME,
@@ -227,10 +233,6 @@ def load(path: Path, images: Path | str | None = None, allow_distortion: bool = 
         files=files,
         cameras=cams,
         split=[""] * len(files),
-        times=None,
-        background="none",
-        aabb=None,
-        near_far=None,
         distortion=dist_out,
         skipped=skipped,
         notes=notes + exif_note(orient),

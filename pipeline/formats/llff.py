@@ -20,9 +20,17 @@ from pathlib import Path
 import numpy as np
 
 from pipeline.errors import PipelineError
-from rtrf.cameras import Cameras
 
-from .base import PosedDataset, check_rigid, exif_note, fit_intrinsics, frame_names, image_info, list_images
+from .base import (
+    PosedDataset,
+    check_rigid,
+    exif_note,
+    fit_intrinsics,
+    frame_names,
+    image_info,
+    list_images,
+    pinhole_cameras,
+)
 
 NAME = "llff"
 FILE = "poses_bounds.npy"
@@ -93,9 +101,7 @@ def load(path: Path, images: Path | str | None = None) -> PosedDataset:
         raise PipelineError(
             f"{npy}: depth bounds must satisfy 0 < near < far for every row", "regenerate poses_bounds.npy"
         )
-    K = np.array(K)
-    ws_a, hs_a = np.array(ws), np.array(hs)
-    cams = Cameras(np.array(c2ws), K[:, 0], K[:, 1], K[:, 2], K[:, 3], ws_a, hs_a)
+    cams = pinhole_cameras(c2ws, K, ws, hs)
     files = [f.resolve() for f in files]
     return PosedDataset(
         format=NAME,
@@ -103,12 +109,7 @@ def load(path: Path, images: Path | str | None = None) -> PosedDataset:
         files=files,
         cameras=cams,
         split=[""] * len(files),
-        times=None,
-        background="none",
-        aabb=None,
         near_far=(float(bounds[:, 0].min()), float(bounds[:, 1].max())),
-        distortion=None,
-        skipped=[],
         notes=notes + exif_note(orient),
         source=path,
     )
