@@ -328,13 +328,6 @@ def fit_intrinsics(fx, fy, cx, cy, ref_w, ref_h, img_w, img_h, where: str, notes
     )
 
 
-def pinhole_cameras(c2ws: list[np.ndarray], intrinsics: list[tuple[float, float, float, float]], ws, hs) -> Cameras:
-    """Cameras from per-frame lists: (4, 4) OpenCV camera-to-world matrices, (fx, fy, cx, cy) and
-    image widths and heights, all in pixels of the images as stored."""
-    k = np.array(intrinsics)
-    return Cameras(np.array(c2ws), k[:, 0], k[:, 1], k[:, 2], k[:, 3], np.array(ws), np.array(hs))
-
-
 def exif_note(files_orient: list[tuple[Path, int]]) -> list[str]:
     rotated = [f for f, o in files_orient if o not in (0, 1)]
     if not rotated:
@@ -343,3 +336,48 @@ def exif_note(files_orient: list[tuple[Path, int]]) -> list[str]:
         f"{len(rotated)} image(s) carry an EXIF rotation (e.g. {rotated[0]}); the cameras refer to the "
         "stored pixel grid, so read these images without applying the EXIF orientation"
     ]
+
+
+@dataclass
+class FrameList:
+    """What a loader gathers, one entry per frame it keeps: the image file, its (4, 4) OpenCV
+    camera-to-world, its pinhole intrinsics (fx, fy, cx, cy) and size (width, height) in pixels of
+    the image as stored, its split label and its EXIF orientation tag."""
+
+    files: list[Path] = field(default_factory=list)
+    c2ws: list[np.ndarray] = field(default_factory=list)
+    intrinsics: list[tuple[float, float, float, float]] = field(default_factory=list)
+    sizes: list[tuple[int, int]] = field(default_factory=list)
+    split: list[str] = field(default_factory=list)
+    orientations: list[int] = field(default_factory=list)
+
+    def add(
+        self, file: Path, c2w: np.ndarray, intrinsics, size: tuple[int, int], orientation: int, split: str = ""
+    ) -> None:
+        """One kept frame; intrinsics: (fx, fy, cx, cy), size: (width, height), pixels."""
+        self.files.append(file)
+        self.c2ws.append(c2w)
+        self.intrinsics.append(tuple(intrinsics))
+        self.sizes.append(size)
+        self.split.append(split)
+        self.orientations.append(orientation)
+
+    def __len__(self) -> int:
+        return len(self.files)
+
+    def cameras(self) -> Cameras:
+        k, wh = np.array(self.intrinsics, np.float64), np.array(self.sizes)
+        return Cameras(np.array(self.c2ws), k[:, 0], k[:, 1], k[:, 2], k[:, 3], wh[:, 0], wh[:, 1])
+
+    def dataset(self, format: str, root: Path, notes: list[str], **fields) -> PosedDataset:
+        """The PosedDataset of these frames, named relative to `root` (frame_names), the EXIF note
+        after `notes`; `fields`: its other fields (times, background, aabb, ...)."""
+        return PosedDataset(
+            format=format,
+            names=frame_names(self.files, root),
+            files=self.files,
+            cameras=self.cameras(),
+            split=self.split,
+            notes=notes + exif_note(list(zip(self.files, self.orientations))),
+            **fields,
+        )

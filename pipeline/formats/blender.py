@@ -21,14 +21,13 @@ from pathlib import Path
 import numpy as np
 
 from pipeline.errors import PipelineError
-from rtrf.cameras import OPENGL_TO_OPENCV, Cameras
+from rtrf.cameras import OPENGL_TO_OPENCV
 
 from .base import (
+    FrameList,
     PosedDataset,
     check_rigid,
-    exif_note,
     field_of_view,
-    frame_names,
     image_info,
     number,
     read_json,
@@ -75,7 +74,7 @@ def load_layout(path: Path, fmt: str) -> PosedDataset:
             f"{path}: no transforms_train.json, transforms_val.json or transforms_test.json",
             "point at the folder that holds the Blender-layout json files",
         )
-    files, c2ws, fxs, ws, hs, splits, times, skipped, orient = [], [], [], [], [], [], [], [], []
+    kept, times, skipped = FrameList(), [], []
     any_alpha = False
     for split, jpath in files_by_split.items():
         data = read_json(jpath)
@@ -101,34 +100,24 @@ def load_layout(path: Path, fmt: str) -> PosedDataset:
                 times.append(2.0 * min(max(t, 0.0), 1.0) - 1.0)
             w, h, alpha, o = image_info(img)
             any_alpha |= alpha
-            orient.append((img, o))
-            files.append(img)
-            c2ws.append(c2w @ OPENGL_TO_OPENCV)
-            fxs.append(0.5 * w / math.tan(0.5 * angle))
-            ws.append(w)
-            hs.append(h)
-            splits.append(split)
-    if not files:
+            focal = 0.5 * w / math.tan(0.5 * angle)
+            kept.add(img, c2w @ OPENGL_TO_OPENCV, (focal, focal, w / 2.0, h / 2.0), (w, h), o, split)
+    if not kept:
         raise PipelineError(
             f"{path}: none of the frames has an image file ({len(skipped)} listed)",
             "check the image folders next to the json files",
         )
-    ws_a, hs_a = np.array(ws), np.array(hs)
-    cams = Cameras(np.array(c2ws), np.array(fxs), np.array(fxs), ws_a / 2.0, hs_a / 2.0, ws_a, hs_a)
-    notes = [f"loaded splits: {', '.join(f'{s} {splits.count(s)}' for s in files_by_split)}"] + exif_note(orient)
+    notes = [f"loaded splits: {', '.join(f'{s} {kept.split.count(s)}' for s in files_by_split)}"]
     if not any_alpha:
         notes.append("images have no alpha channel; background 'white' assumes they were rendered over white")
-    return PosedDataset(
-        format=fmt,
-        names=frame_names(files, path),
-        files=files,
-        cameras=cams,
-        split=splits,
+    return kept.dataset(
+        fmt,
+        path,
+        notes,
         times=np.array(times) if fmt == "dnerf" else None,
         background="white",
         aabb=np.array([[-1.5, -1.5, -1.5], [1.5, 1.5, 1.5]]),
         near_far=(2.0, 6.0),
         skipped=skipped,
-        notes=notes,
         source=path,
     )

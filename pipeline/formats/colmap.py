@@ -34,13 +34,11 @@ from pipeline.errors import PipelineError
 
 from .base import (
     IMAGE_EXTENSIONS,
+    FrameList,
     PosedDataset,
     check_rigid,
-    exif_note,
     fit_intrinsics,
-    frame_names,
     image_info,
-    pinhole_cameras,
 )
 
 NAME = "colmap"
@@ -188,7 +186,7 @@ def load(path: Path, images: Path | str | None = None, allow_distortion: bool = 
             distortion[cid] = dist
 
     regs = sorted((rec.images[i] for i in rec.reg_image_ids()), key=lambda im: im.image_id)
-    files, c2ws, K, ws, hs, skipped, orient = [], [], [], [], [], [], []
+    kept, skipped = FrameList(), []
     for im in regs:
         f = image_dir / im.name
         if not f.is_file():
@@ -200,13 +198,8 @@ def load(path: Path, images: Path | str | None = None, allow_distortion: bool = 
         fx, fy, cx, cy, cw, ch = cam_params[im.camera_id]
         w, h, _, o = image_info(f)
         fx, fy, cx, cy = fit_intrinsics(fx, fy, cx, cy, cw, ch, w, h, str(f), notes)
-        files.append(Path(os.path.abspath(f)))
-        orient.append((f, o))
-        c2ws.append(np.linalg.inv(m))
-        K.append((fx, fy, cx, cy))
-        ws.append(w)
-        hs.append(h)
-    if not files:
+        kept.add(Path(os.path.abspath(f)), np.linalg.inv(m), (fx, fy, cx, cy), (w, h), o)
+    if not kept:
         raise PipelineError(
             f"{model}: none of the {len(regs)} registered images is in {image_dir}",
             "pass images=<the folder the COLMAP image names refer to>",
@@ -225,19 +218,8 @@ def load(path: Path, images: Path | str | None = None, allow_distortion: bool = 
             "lens distortion recorded but NOT removed (allow_distortion=True): fine for poses, "
             "not for training a pinhole radiance field"
         )
-    cams = pinhole_cameras(c2ws, K, ws, hs)
     notes.insert(0, f"model {model}, images {image_dir}")
-    return PosedDataset(
-        format=NAME,
-        names=frame_names(files, image_dir),
-        files=files,
-        cameras=cams,
-        split=[""] * len(files),
-        distortion=dist_out,
-        skipped=skipped,
-        notes=notes + exif_note(orient),
-        source=path,
-    )
+    return kept.dataset(NAME, image_dir, notes, distortion=dist_out, skipped=skipped, source=path)
 
 
 def sparse_points(path: Path) -> np.ndarray:

@@ -22,14 +22,12 @@ import numpy as np
 from pipeline.errors import PipelineError
 
 from .base import (
+    FrameList,
     PosedDataset,
     check_rigid,
-    exif_note,
     fit_intrinsics,
-    frame_names,
     image_info,
     list_images,
-    pinhole_cameras,
 )
 
 NAME = "llff"
@@ -84,32 +82,19 @@ def load(path: Path, images: Path | str | None = None) -> PosedDataset:
             "the sorted image files must match the rows one to one; remove extra files",
         )
     notes: list[str] = []
-    c2ws, K, ws, hs, orient = [], [], [], [], []
+    kept = FrameList()
     for i, (row, f) in enumerate(zip(arr, files)):
         p = row[:15].reshape(3, 5)
         c2w = check_rigid(llff_to_opencv(p), str(npy), f"{i} ({f.name})")
         h_ref, w_ref, focal = p[:, 4]
         w, h, _, o = image_info(f)
         fx, fy, cx, cy = fit_intrinsics(focal, focal, w_ref / 2.0, h_ref / 2.0, w_ref, h_ref, w, h, str(f), notes)
-        c2ws.append(c2w)
-        K.append((fx, fy, cx, cy))
-        ws.append(w)
-        hs.append(h)
-        orient.append((f, o))
+        kept.add(f.resolve(), c2w, (fx, fy, cx, cy), (w, h), o)
     bounds = arr[:, 15:17]
     if np.any(bounds <= 0) or np.any(bounds[:, 1] <= bounds[:, 0]):
         raise PipelineError(
             f"{npy}: depth bounds must satisfy 0 < near < far for every row", "regenerate poses_bounds.npy"
         )
-    cams = pinhole_cameras(c2ws, K, ws, hs)
-    files = [f.resolve() for f in files]
-    return PosedDataset(
-        format=NAME,
-        names=frame_names(files, img_dir),
-        files=files,
-        cameras=cams,
-        split=[""] * len(files),
-        near_far=(float(bounds[:, 0].min()), float(bounds[:, 1].max())),
-        notes=notes + exif_note(orient),
-        source=path,
+    return kept.dataset(
+        NAME, img_dir, notes, near_far=(float(bounds[:, 0].min()), float(bounds[:, 1].max())), source=path
     )

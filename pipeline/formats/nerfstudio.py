@@ -31,15 +31,13 @@ from pipeline.errors import PipelineError
 from rtrf.cameras import OPENGL_TO_OPENCV
 
 from .base import (
+    FrameList,
     PosedDataset,
     check_rigid,
-    exif_note,
     field_of_view,
     fit_intrinsics,
-    frame_names,
     image_info,
     number,
-    pinhole_cameras,
     read_json,
     require,
     resolve_image,
@@ -185,7 +183,8 @@ def load(path: Path) -> PosedDataset:
     j, data, frames = _frames(path)
     base = j.parent
     split_of = _split_of(data)
-    files, c2ws, K, ws, hs, splits, skipped, orient, dists, times, notes = ([] for _ in range(11))
+    kept = FrameList()
+    skipped, dists, times, notes = [], [], [], []
     any_alpha = False
     for k, fr in enumerate(frames):
         ctx = f"frame {k}"
@@ -207,25 +206,16 @@ def load(path: Path) -> PosedDataset:
         dists.append(coeffs)
         if "time" in fr:
             times.append(number(fr["time"], "time", j, ctx))
-        files.append(img)
-        orient.append((img, o))
-        c2ws.append(c2w @ OPENGL_TO_OPENCV)
-        K.append((fx, fy, cx, cy))
-        ws.append(w_img)
-        hs.append(h_img)
-        splits.append(split_of.get(_norm(fp), ""))
+        kept.add(img, c2w @ OPENGL_TO_OPENCV, (fx, fy, cx, cy), (w_img, h_img), o, split_of.get(_norm(fp), ""))
     _note_skipped(skipped, len(frames), j, notes)
     distortion = _distortion(dists, str(data.get("camera_model", "OPENCV")), notes)
-    return PosedDataset(
-        format=NAME,
-        names=frame_names(files, base),
-        files=files,
-        cameras=pinhole_cameras(c2ws, K, ws, hs),
-        split=splits,
-        times=_field_times(times, len(files), j),
+    return kept.dataset(
+        NAME,
+        base,
+        notes,
+        times=_field_times(times, len(kept), j),
         background="white" if any_alpha else "none",
         distortion=distortion,
         skipped=skipped,
-        notes=notes + exif_note(orient),
         source=j,
     )

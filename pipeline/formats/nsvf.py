@@ -34,7 +34,7 @@ import numpy as np
 from pipeline.errors import PipelineError
 from rtrf.cameras import Cameras
 
-from .base import PosedDataset, check_rigid, exif_note, frame_names, image_info, list_images, read_numbers
+from .base import FrameList, PosedDataset, check_rigid, image_info, list_images, read_numbers
 
 NAME = "nsvf"
 PREFIX_SPLIT = {"0_": "train", "1_": "val", "2_": "test"}
@@ -91,7 +91,7 @@ def load(path: Path) -> PosedDataset:
     images = list_images(path / "rgb")
     if not images:
         raise PipelineError(f"{path / 'rgb'}: no images", "put the views in rgb/ as 0_xxxx.png / 1_ / 2_")
-    files, c2ws, ws, hs, splits, skipped, orient = [], [], [], [], [], [], []
+    kept, skipped = FrameList(), []
     for img in images:
         pose_file = path / "pose" / (img.stem + ".txt")
         if not pose_file.is_file():
@@ -109,13 +109,9 @@ def load(path: Path) -> PosedDataset:
                 f"{path / 'intrinsics.txt'}: principal point ({cx}, {cy}) lies outside the {w}x{h} image rgb/{img.name}",
                 "the intrinsics must be for the images as stored; scale them if the images were resized",
             )
-        files.append(img.resolve())
-        c2ws.append(c2w)
-        ws.append(w)
-        hs.append(h)
-        orient.append((img, o))
-        splits.append(next((s for p, s in PREFIX_SPLIT.items() if img.name.startswith(p)), ""))
-    if not files:
+        split = next((s for p, s in PREFIX_SPLIT.items() if img.name.startswith(p)), "")
+        kept.add(img.resolve(), c2w, (fx, fy, cx, cy), (w, h), o, split)
+    if not kept:
         raise PipelineError(
             f"{path}: no image in rgb/ has a pose file in pose/", "pose/<name>.txt must share the image's stem"
         )
@@ -134,25 +130,13 @@ def load(path: Path) -> PosedDataset:
             )
         if len(vals) > 6:
             notes.append(f"bbox.txt voxel size {vals[6]:g}")
-    ws_a, hs_a = np.array(ws), np.array(hs)
-    cams = Cameras(np.array(c2ws), fx, fy, cx, cy, ws_a, hs_a)
     trajectory = None
     traj = path / "test_traj.txt"
     if traj.is_file():
         mats = read_poses_file(traj)
         mats = np.array([check_rigid(m, str(traj), str(i)) for i, m in enumerate(mats)])
-        trajectory = Cameras(mats, fx, fy, cx, cy, ws_a[0], hs_a[0])
+        trajectory = Cameras(mats, fx, fy, cx, cy, *kept.sizes[0])
         notes.append(f"test_traj.txt: {len(mats)} render poses")
-    return PosedDataset(
-        format=NAME,
-        names=frame_names(files, path / "rgb"),
-        files=files,
-        cameras=cams,
-        split=splits,
-        background="white",
-        aabb=aabb,
-        skipped=skipped,
-        trajectory=trajectory,
-        notes=notes + exif_note(orient),
-        source=path,
+    return kept.dataset(
+        NAME, path / "rgb", notes, background="white", aabb=aabb, skipped=skipped, trajectory=trajectory, source=path
     )
