@@ -40,15 +40,9 @@ class _Render(nn.Module):
         super().__init__()
         self.model = model
 
-    def forward(
-        self,
-        rays: Rays,
-        sampler: Sampler,
-        progress: float,
-        background_rgb: torch.Tensor | None = None,
-        distortion: bool = False,
-    ) -> RenderOutput:
-        return self.model.render(rays, sampler, progress, background_rgb, distortion)
+    def forward(self, *args, **kwargs) -> RenderOutput:
+        """`model.render(*args, **kwargs)`: called through DDP by `Shard.forward`, which types them."""
+        return self.model.render(*args, **kwargs)
 
 
 @dataclass

@@ -52,21 +52,16 @@ def match(pycolmap, db_path: Path, options: PosesConfig, seed: int, sparse: bool
         matching.guided_matching = True
         verification.min_num_inliers = 10
     if options.matcher == "sequential":
-        pycolmap.match_sequential(
-            str(db_path),
-            matching_options=matching,
-            pairing_options=pycolmap.SequentialPairingOptions(),
-            verification_options=verification,
-            device=pycolmap.Device.cpu,
-        )
+        run, pairing = pycolmap.match_sequential, pycolmap.SequentialPairingOptions()
     else:
-        pycolmap.match_exhaustive(
-            str(db_path),
-            matching_options=matching,
-            pairing_options=pycolmap.ExhaustivePairingOptions(),
-            verification_options=verification,
-            device=pycolmap.Device.cpu,
-        )
+        run, pairing = pycolmap.match_exhaustive, pycolmap.ExhaustivePairingOptions()
+    run(
+        str(db_path),
+        matching_options=matching,
+        pairing_options=pairing,
+        verification_options=verification,
+        device=pycolmap.Device.cpu,
+    )
 
 
 def database_summary(pycolmap, db_path: Path, min_inliers: int) -> tuple[dict[str, int], dict[str, int], int]:
