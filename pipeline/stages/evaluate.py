@@ -21,7 +21,7 @@ from ..config import EvaluateConfig
 from ..handoffs import Metrics, Views
 from .common import load_trained, load_views, pick_device
 from .frame import load_scene
-from .spec import Plan, StageSpec, image_entry
+from .spec import Plan, StageSpec, on_trained_model, trained_model_inputs
 
 LPIPS_NOTE = (
     "unavailable: LPIPS needs pretrained backbone weights, which are not on this machine and are never downloaded"
@@ -98,11 +98,9 @@ def run_evaluate(
 SPEC = StageSpec(
     "evaluate",
     1,
-    lambda plan: ["train", "frame", "views", plan.image_stage],
+    trained_model_inputs,
     EvaluateStageConfig.of,
-    lambda ctx, cfg: run_evaluate(
-        ctx.inputs["train"], ctx.inputs["frame"], ctx.inputs["views"], image_entry(ctx.inputs), ctx.out, cfg, ctx.log
-    ),
+    on_trained_model(run_evaluate),
     outputs=(Metrics.FILE, "renders", TIMINGS),
     shown=(Metrics.FILE,),
     libraries=lambda plan: ["torch", "scikit-image"],

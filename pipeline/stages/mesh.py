@@ -30,7 +30,7 @@ from ..errors import PipelineError
 from ..handoffs import MeshSummary, Views
 from .common import load_trained, pick_device, read_rgba
 from .frame import load_scene
-from .spec import Plan, StageSpec, image_entry
+from .spec import Plan, StageSpec, on_trained_model, trained_model_inputs
 
 LOW_AGREEMENT = 0.5
 """Below this F-score between the chosen level's surface and the depth points, the stage warns."""
@@ -209,11 +209,9 @@ SPEC = StageSpec(
     # version 7: the inside of shells with wide holes filled where no training view sees in
     "mesh",
     7,
-    lambda plan: ["train", "frame", "views", plan.image_stage],
+    trained_model_inputs,
     MeshStageConfig.of,
-    lambda ctx, cfg: run_mesh(
-        ctx.inputs["train"], ctx.inputs["frame"], ctx.inputs["views"], image_entry(ctx.inputs), ctx.out, cfg, ctx.log
-    ),
+    on_trained_model(run_mesh),
     outputs=("mesh.ply", "mesh.glb", MeshSummary.FILE, TIMINGS),
     shown=("mesh.ply", "mesh.glb"),
     libraries=lambda plan: (

@@ -42,6 +42,20 @@ def image_entry(inputs: dict[str, Path]) -> Path:
     return inputs["poses"] if "poses" in inputs else inputs["ingest"]
 
 
+def trained_model_inputs(plan: Plan) -> list[str]:
+    """The inputs of a stage that renders the trained model against the photos: train, frame,
+    views and the image stage."""
+    return ["train", "frame", "views", plan.image_stage]
+
+
+def on_trained_model(run: Callable[..., dict]) -> Callable[[StageContext, object], dict]:
+    """A StageSpec's run calling `run(train, frame, views, images, out, config, log)` with the
+    entries of `trained_model_inputs`."""
+    return lambda ctx, cfg: run(
+        ctx.inputs["train"], ctx.inputs["frame"], ctx.inputs["views"], image_entry(ctx.inputs), ctx.out, cfg, ctx.log
+    )
+
+
 def cache_params(config) -> dict:
     """A stage configuration's part of the cache key: its `key()` where it has one, else all its fields."""
     key = getattr(config, "key", None)
