@@ -32,17 +32,16 @@ colour at both (`static_mask`).
 
 from __future__ import annotations
 
-import argparse
 import json
 import math
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from PIL import Image
 
-from examples.procedural import _Box, _Cylinder, _look_at, _safe, _Sphere, _texture_xyz, to_uint8
-from rtrf.cameras import OPENGL_TO_OPENCV, Cameras, save_cameras_json
+from examples.capture_io import capture_parser, save_rgba, write_ground_truth_cameras, write_transforms
+from examples.procedural import _Box, _Cylinder, _look_at, _safe, _Sphere, _texture_xyz
+from rtrf.cameras import OPENGL_TO_OPENCV, Cameras
 
 SCENE_NAME = "dynamic-v1"
 SCENE_BOUNDS = np.array([[-1.1, -1.1, -0.45], [1.1, 1.1, 0.25]])
@@ -409,13 +408,11 @@ def _write_split(
     """Render frames idx of one split to {split}/r_<k>.png (RGBA, alpha = coverage, transparent
     background) and write transforms_{split}.json; returns the image files relative to out_dir."""
     (out_dir / split).mkdir(parents=True, exist_ok=True)
-    w, h = int(cameras.width[0]), int(cameras.height[0])
     frames, files = [], []
     for k, i in enumerate(idx):
         view = render_view(cameras, i, float(times[i]), supersample)
         rel = f"{split}/r_{k:03d}"
-        rgba = np.concatenate([view.fg, view.alpha[..., None]], axis=-1)
-        Image.fromarray(to_uint8(rgba), mode="RGBA").save(out_dir / f"{rel}.png")
+        save_rgba(out_dir / f"{rel}.png", view.fg, view.alpha)
         files.append(f"{rel}.png")
         frames.append(
             {
@@ -424,17 +421,7 @@ def _write_split(
                 "transform_matrix": (cameras.c2w[i] @ OPENGL_TO_OPENCV).tolist(),
             }
         )
-    meta = {
-        "camera_angle_x": 2.0 * math.atan(w / (2.0 * cameras.fx[0])),
-        "fl_x": float(cameras.fx[0]),
-        "fl_y": float(cameras.fy[0]),
-        "cx": float(cameras.cx[0]),
-        "cy": float(cameras.cy[0]),
-        "w": w,
-        "h": h,
-        "frames": frames,
-    }
-    (out_dir / f"transforms_{split}.json").write_text(json.dumps(meta, indent=1))
+    write_transforms(out_dir / f"transforms_{split}.json", cameras, frames)
     return files
 
 
@@ -465,20 +452,8 @@ def make_dynamic_capture(
         if idx:
             files += _write_split(out_dir, split, cameras, idx, times, supersample)
     names = [f"{s}_{k:03d}" for s in SPLITS for k in range(splits.count(s))]
-    gt = out_dir / "ground_truth"
-    gt.mkdir(exist_ok=True)
-    save_cameras_json(
-        gt / "cameras.json",
-        names,
-        cameras,
-        files,
-        extra={
-            "scene": SCENE_NAME,
-            "up": [0.0, 0.0, 1.0],
-            "look_at": [0.0, 0.0, 0.0],
-            "seed": seed,
-            "time_range": [0.0, 1.0],
-        },
+    gt = write_ground_truth_cameras(
+        out_dir, names, cameras, files, SCENE_NAME, [0.0, 0.0, 0.0], seed, time_range=[0.0, 1.0]
     )
     data = json.loads((gt / "cameras.json").read_text())
     for frame, t, s in zip(data["frames"], times, splits):
@@ -504,14 +479,12 @@ def make_dynamic_capture(
 
 
 def main(argv: list[str] | None = None) -> None:
-    ap = argparse.ArgumentParser(prog="python -m examples.dynamic", description=__doc__.splitlines()[0])
-    ap.add_argument("out", type=Path, help="output folder")
+    ap = capture_parser(
+        "python -m examples.dynamic", __doc__, 200, 200, "0: the fixed camera sequence; other: another start"
+    )
     ap.add_argument("--train", type=int, default=50)
     ap.add_argument("--test", type=int, default=20)
     ap.add_argument("--val", type=int, default=5)
-    ap.add_argument("--width", type=int, default=200)
-    ap.add_argument("--height", type=int, default=200)
-    ap.add_argument("--seed", type=int, default=0, help="0: the fixed camera sequence; other: another start")
     a = ap.parse_args(argv)
     print(make_dynamic_capture(a.out, a.train, a.test, a.val, a.width, a.height, a.seed))
 

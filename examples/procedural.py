@@ -29,8 +29,6 @@ the ground truth (cameras, mesh) and a README common to all layouts.
 
 from __future__ import annotations
 
-import argparse
-import json
 import math
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass
@@ -41,7 +39,8 @@ import numpy as np
 import trimesh
 from PIL import Image
 
-from rtrf.cameras import OPENGL_TO_OPENCV, Cameras, save_cameras_json
+from examples.capture_io import capture_parser, save_rgba, to_uint8, write_ground_truth_cameras, write_transforms
+from rtrf.cameras import OPENGL_TO_OPENCV, Cameras
 
 SCENE_NAME = "procedural-v1"
 SCENE_BOUNDS = np.array([[-1.2, -1.2, -0.1], [1.2, 1.2, 0.75]])
@@ -710,11 +709,6 @@ def register_layout(name: str) -> Callable[[LayoutWriter], LayoutWriter]:
     return deco
 
 
-def to_uint8(x: np.ndarray) -> np.ndarray:
-    """Float image in [0, 1] -> uint8: round(clip(x) * 255)."""
-    return np.round(np.clip(x, 0.0, 1.0) * 255.0).astype(np.uint8)
-
-
 @register_layout("photos")
 def _write_photos(
     out_dir: Path, cameras: Cameras, names: list[str], views: Iterable[RenderedView], **_: object
@@ -752,10 +746,8 @@ def _write_blender(
     files = []
     for i, view in enumerate(views):
         rel = split_of[i][1] + ".png"
-        rgba = np.concatenate([view.fg, view.alpha[..., None]], axis=-1)
-        Image.fromarray(to_uint8(rgba), mode="RGBA").save(out_dir / rel)
+        save_rgba(out_dir / rel, view.fg, view.alpha)
         files.append(rel)
-    w, h = int(cameras.width[0]), int(cameras.height[0])
     for split in ("train", "val", "test"):
         frames = [
             {
@@ -766,17 +758,7 @@ def _write_blender(
             for i in sorted(split_of)
             if split_of[i][0] == split
         ]
-        meta = {
-            "camera_angle_x": 2.0 * math.atan(w / (2.0 * cameras.fx[0])),
-            "fl_x": float(cameras.fx[0]),
-            "fl_y": float(cameras.fy[0]),
-            "cx": float(cameras.cx[0]),
-            "cy": float(cameras.cy[0]),
-            "w": w,
-            "h": h,
-            "frames": frames,
-        }
-        (out_dir / f"transforms_{split}.json").write_text(json.dumps(meta, indent=1))
+        write_transforms(out_dir / f"transforms_{split}.json", cameras, frames)
     return files
 
 
@@ -939,22 +921,17 @@ def make_capture(
     files = LAYOUTS[layout](
         out_dir, cameras, names, render_views(cameras, scale), scale=scale, trajectory_poses=trajectory_poses
     )
-    gt = out_dir / "ground_truth"
-    gt.mkdir(exist_ok=True)
-    save_cameras_json(
-        gt / "cameras.json",
+    gt = write_ground_truth_cameras(
+        out_dir,
         names,
         cameras,
         files,
-        extra={
-            "scale": scale,
-            "up": [0.0, 0.0, 1.0],
-            "scene": SCENE_NAME,
-            "layout": layout,
-            "seed": seed,
-            "look_at": (LOOK_AT * scale).tolist(),
-            "scene_radius": SCENE_RADIUS * scale,
-        },
+        SCENE_NAME,
+        (LOOK_AT * scale).tolist(),
+        seed,
+        scale=scale,
+        layout=layout,
+        scene_radius=SCENE_RADIUS * scale,
     )
     true_mesh(scale).export(gt / "mesh.ply")
     (out_dir / "README.txt").write_text(
@@ -973,11 +950,8 @@ def make_capture(
 
 
 def main(argv: list[str] | None = None) -> None:
-    ap = argparse.ArgumentParser(prog="python -m examples.procedural", description=__doc__.splitlines()[0])
-    ap.add_argument("out", type=Path, help="output folder")
+    ap = capture_parser("python -m examples.procedural", __doc__, 400, 300, "0: exact orbit; other: jittered poses")
     ap.add_argument("--views", type=int, default=30)
-    ap.add_argument("--width", type=int, default=400)
-    ap.add_argument("--height", type=int, default=300)
     ap.add_argument("--scale", type=float, default=1.0)
     ap.add_argument(
         "--elevation",
@@ -987,7 +961,6 @@ def main(argv: list[str] | None = None) -> None:
         help="degrees above the look-at point, one per ring of views (negative: below)",
     )
     ap.add_argument("--arc", type=float, default=360.0, help="degrees of azimuth covered")
-    ap.add_argument("--seed", type=int, default=0, help="0: exact orbit; other: jittered poses")
     ap.add_argument("--layout", default="photos", choices=sorted(LAYOUTS))
     ap.add_argument("--trajectory-poses", type=int, default=60, help="nsvf layout: poses in test_traj.txt (0: none)")
     a = ap.parse_args(argv)
