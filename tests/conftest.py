@@ -53,13 +53,19 @@ def tmp_leftovers(out: Path) -> list[Path]:
     return sorted(tmp.iterdir()) if tmp.exists() else []
 
 
-TINY_SETS = (
+TINY_TRAINING = (
     "train.batch_rays=256",
     "train.max_samples=24",
     "train.upsample_at=[]",
     "train.occupancy_at=[]",
     "train.voxels_init=13824",
     "train.voxels_final=13824",
+)
+"""Cheap training steps: few rays with few samples, one fixed 24^3 grid (no grid upsampling or
+occupancy updates, each of which costs seconds on a CPU)."""
+
+TINY_SETS = (
+    *TINY_TRAINING,
     "train.lr_grid=0.1",
     "train.lr_net=0.01",
     "train.eval_views=1",
@@ -79,11 +85,70 @@ def as_sets(*items: str) -> list[str]:
     return [arg for item in items for arg in ("--set", item)]
 
 
+def fast_run_argv(capture, out, outputs: str, *sets: str) -> list[str]:
+    """`run CAPTURE --out OUT --preset fast --views 4 --outputs OUTPUTS`, then `--set` before each
+    of `sets`."""
+    head = ["run", str(capture), "--out", str(out), "--preset", "fast", "--views", "4", "--outputs", outputs]
+    return head + as_sets(*sets)
+
+
+def run_killed_at(argv, kill_at: int) -> CliResult:
+    """`run_main(argv)` with the Trainer raising KeyboardInterrupt (as Ctrl-C would) when it
+    reaches step `kill_at`."""
+    import pipeline.stages.train as train_mod
+
+    class KilledTrainer(train_mod.Trainer):
+        def _loss(self, progress):
+            if self.step == kill_at:
+                raise KeyboardInterrupt
+            return super()._loss(progress)
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(train_mod, "Trainer", KilledTrainer)
+        return run_main(argv)
+
+
+def arc_cameras(n: int = 2, size: int = 16):
+    """`n` pinhole cameras of size x size pixels (focal length 1.2 size, centred principal point)
+    3 units from the z axis and 1 above the origin, looking at it, spread over a quarter turn."""
+    import numpy as np
+
+    from rtrf.camera_paths import look_at
+    from rtrf.cameras import Cameras
+
+    c2w = [
+        look_at((3 * np.cos(a), 3 * np.sin(a), 1.0), (0.0, 0.0, 0.0), (0.0, 0.0, 1.0))
+        for a in np.linspace(0, np.pi / 2, n)
+    ]
+    return Cameras(np.stack(c2w), size * 1.2, size * 1.2, size / 2, size / 2, size, size)
+
+
+def tiny_train_config(**kw):
+    """Tiny run (8^3 -> 12^3 grid) with the default schedule points unless a test sets its own; the
+    steps alone set the schedule (no time budget) unless a test sets one."""
+    from rtrf.trainer import TrainConfig
+
+    base = dict(
+        iters=40,
+        time_budget_s=0.0,
+        batch_rays=64,
+        voxels_init=8**3,
+        voxels_final=12**3,
+        log_every=1,
+        eval_every=10**9,
+        checkpoint_every=20,
+        seed=3,
+    )
+    base.update(kw)
+    return TrainConfig(**base)
+
+
 class Helpers:
     run_main = staticmethod(run_main)
     stage_actions = staticmethod(stage_actions)
     committed_entries = staticmethod(committed_entries)
     tmp_leftovers = staticmethod(tmp_leftovers)
+    run_killed_at = staticmethod(run_killed_at)
 
 
 @pytest.fixture(scope="session")

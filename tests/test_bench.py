@@ -12,22 +12,13 @@ import json
 import math
 
 import pytest
-from conftest import as_sets
+from conftest import TINY_TRAINING, as_sets
 
 from pipeline.bench import CSV_COLUMNS, csv_rows, finite, write_csv
 
 PRESETS = ["fast", "coord-mlp"]
 BUDGET_MIN = 0.05
-TINY = as_sets(
-    "train.batch_rays=256",
-    "train.max_samples=24",
-    "train.upsample_at=[]",
-    "train.occupancy_at=[]",
-    "train.voxels_init=13824",
-    "train.voxels_final=13824",
-    "train.max_side=48",
-    "train.threads=1",
-)
+TINY = as_sets(*TINY_TRAINING, "train.max_side=48", "train.threads=1")
 
 
 def _strict_json(text: str):

@@ -67,9 +67,8 @@ def _toy(root: Path) -> list[Stage]:
     ]
 
 
-def test_a_code_change_reruns_its_stage_and_the_dependents_only(tmp_path, capsys):
-    """Editing the module of stage a re-runs a and b (whose key chains a's entry), not c; the
-    reason names the changed module."""
+def _toy_run(tmp_path: Path) -> tuple[Path, Path]:
+    """(the toy repository, the output folder) after a first run of the three toy stages."""
     root = tmp_path / "repo"
     (root / "rtrf").mkdir(parents=True)
     (root / "rtrf" / "__init__.py").write_text("")
@@ -77,6 +76,13 @@ def test_a_code_change_reruns_its_stage_and_the_dependents_only(tmp_path, capsys
         (root / "rtrf" / f"toy_{n}.py").write_text(f"X = '{n}'\n")
     out = tmp_path / "out"
     Engine(_toy(root), out, {}, None).run(["b", "c"])
+    return root, out
+
+
+def test_a_code_change_reruns_its_stage_and_the_dependents_only(tmp_path, capsys):
+    """Editing the module of stage a re-runs a and b (whose key chains a's entry), not c; the
+    reason names the changed module."""
+    root, out = _toy_run(tmp_path)
     (root / "rtrf" / "toy_a.py").write_text("X = 'a, edited'\n")
     capsys.readouterr()
     results = Engine(_toy(root), out, {}, None).run(["b", "c"])
@@ -88,13 +94,7 @@ def test_gc_removes_only_entries_nothing_points_to(tmp_path, capsys):
     """After a run with another code version of stage a, the old a and b entries are garbage: gc
     --dry-run lists them and removes nothing; gc removes them and a leftover tmp folder, keeps the
     linked entries and the work folders; the next run reuses everything."""
-    root = tmp_path / "repo"
-    (root / "rtrf").mkdir(parents=True)
-    (root / "rtrf" / "__init__.py").write_text("")
-    for n in "abc":
-        (root / "rtrf" / f"toy_{n}.py").write_text(f"X = '{n}'\n")
-    out = tmp_path / "out"
-    Engine(_toy(root), out, {}, None).run(["b", "c"])
+    root, out = _toy_run(tmp_path)
     old = {n: (out / n).resolve() for n in "ab"}
     (root / "rtrf" / "toy_a.py").write_text("X = 'a2'\n")
     Engine(_toy(root), out, {}, None).run(["b", "c"])

@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from conftest import fast_run_argv
 from test_trainer import BOX, _cameras, _gradient_images
 
 from rtrf.distributed import Launch, Shard, attach
@@ -134,38 +135,22 @@ def test_two_gloo_processes_end_within_a_tenth_of_a_db_of_one(tmp_path):
     from pipeline.cli import main
 
     cap = make_capture(tmp_path / "cap", n_views=10, width=64, height=48, layout="blender")
-    tiny = [
-        "--preset",
-        "fast",
-        "--views",
-        "4",
-        "--outputs",
-        "train",
-        "--set",
+    sets = (
         "train.iters=40",
-        "--set",
         "train.batch_rays=256",
-        "--set",
         "train.max_samples=24",
-        "--set",
         "train.upsample_at=[0.5]",
-        "--set",
         "train.occupancy_at=[0.4]",
-        "--set",
         "train.voxels_init=4096",
-        "--set",
         "train.voxels_final=13824",
-        "--set",
         "train.max_side=48",
-        "--set",
         "train.eval_views=2",
-        "--set",
         "train.checkpoint_every=25",
-    ]
+    )
     psnr = {}
     for n in (1, 2):
         out = tmp_path / f"out{n}"
-        assert main(["run", str(cap), "--out", str(out), "--nproc", str(n)] + tiny) == 0
+        assert main(fast_run_argv(cap, out, "train", *sets) + ["--nproc", str(n)]) == 0
         summary = json.loads((out / "train" / "train.json").read_text())
         assert summary["steps"] == 40
         psnr[n] = summary["final_heldout_psnr"]

@@ -11,9 +11,10 @@ import numpy as np
 import pytest
 import torch
 import torch.nn.functional as F
+from conftest import arc_cameras
+from conftest import tiny_train_config as _cfg
 
 from rtrf.background import ConstantBackground
-from rtrf.camera_paths import look_at
 from rtrf.cameras import Cameras
 from rtrf.encoding import HEXPLANE_COMPONENTS, FactorisedGrid
 from rtrf.fields import FIELD_KINDS, Field, FieldConfig, make_field
@@ -21,7 +22,7 @@ from rtrf.model import SceneModel
 from rtrf.rays import Rays, field_time
 from rtrf.render import render_rays
 from rtrf.sampling import Sampler
-from rtrf.trainer import RayBank, TrainConfig, Trainer
+from rtrf.trainer import RayBank, Trainer
 
 BOX = torch.tensor([[-1.0, -1.0, -1.0], [1.0, 1.0, 1.0]])
 TINY = {
@@ -218,11 +219,7 @@ def test_extreme_all_rays_at_one_time_render_with_finite_gradients(name):
 
 # -- training on rays with times -----------------------------------------------------------------
 def _cameras(n, size=12) -> Cameras:
-    c2w = [
-        look_at((3 * np.cos(a), 3 * np.sin(a), 1.0), (0.0, 0.0, 0.0), (0.0, 0.0, 1.0))
-        for a in np.linspace(0, np.pi / 2, n)
-    ]
-    return Cameras(np.stack(c2w), size * 1.2, size * 1.2, size / 2, size / 2, size, size)
+    return arc_cameras(n, size)
 
 
 def _timed_images(times01, size=12) -> list[np.ndarray]:
@@ -242,22 +239,6 @@ def _dynamic_bank(times01) -> RayBank:
 def _model(kind="rtrf-dynamic", seed=0) -> SceneModel:
     torch.manual_seed(seed)
     return SceneModel(DYNAMIC[kind], BOX, [8, 8, 8], "white", [8, 8, 8], 0.5, 64)
-
-
-def _cfg(**kw) -> TrainConfig:
-    base = dict(
-        iters=40,
-        time_budget_s=0.0,
-        batch_rays=64,
-        voxels_init=8**3,
-        voxels_final=12**3,
-        log_every=1,
-        eval_every=10**9,
-        checkpoint_every=20,
-        seed=3,
-    )
-    base.update(kw)
-    return TrainConfig(**base)
 
 
 def test_raybank_carries_the_times_of_its_images_into_batches():

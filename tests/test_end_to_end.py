@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from conftest import TINY_SETS, as_sets
+from conftest import TINY_SETS, as_sets, fast_run_argv
 
 from pipeline.video import probe_video
 from rtrf.model import load_model
@@ -308,23 +308,7 @@ def test_outputs_mesh_on_a_fresh_folder_runs_no_video(blender_capture, tmp_path,
     """`--outputs mesh` on a fresh output folder runs exactly what the mesh needs (ingest, frame,
     views, train, mesh): no video, evaluate or report stage runs and none has a cache entry."""
     out = tmp_path / "out"
-    res = helpers.run_main(
-        [
-            "run",
-            str(blender_capture),
-            "--out",
-            str(out),
-            "--preset",
-            "fast",
-            "--views",
-            "4",
-            "--outputs",
-            "mesh",
-            "--set",
-            "train.iters=20",
-        ]
-        + TINY
-    )
+    res = helpers.run_main(fast_run_argv(blender_capture, out, "mesh", "train.iters=20") + TINY)
     assert res.code == 0, res.err[-3000:]
     assert list(helpers.stage_actions(res.out)) == ["ingest", "frame", "views", "train", "mesh"]
     assert (out / "mesh" / "mesh.ply").is_file()
@@ -417,37 +401,10 @@ RESUME_AT = KILL_AT - KILL_AT % CHECKPOINT_EVERY  # the last checkpoint before t
 def resumed(blender_capture, tmp_path_factory, helpers):
     """A training run (30 steps, checkpoint every 10) killed after step 15 by a KeyboardInterrupt
     raised inside the Trainer (as Ctrl-C would), then the same command run again."""
-    import pipeline.stages.train as train_mod
-
     out = tmp_path_factory.mktemp("resume") / "out"
-    argv = [
-        "run",
-        str(blender_capture),
-        "--out",
-        str(out),
-        "--preset",
-        "fast",
-        "--views",
-        "4",
-        "--outputs",
-        "train",
-        "--set",
-        f"train.iters={ITERS}",
-        "--set",
-        f"train.checkpoint_every={CHECKPOINT_EVERY}",
-        "--set",
-        "train.log_every=5",
-    ] + TINY
-
-    class KilledTrainer(train_mod.Trainer):
-        def _loss(self, progress):
-            if self.step == KILL_AT:
-                raise KeyboardInterrupt
-            return super()._loss(progress)
-
-    with pytest.MonkeyPatch.context() as mp:
-        mp.setattr(train_mod, "Trainer", KilledTrainer)
-        first = helpers.run_main(argv)
+    sets = (f"train.iters={ITERS}", f"train.checkpoint_every={CHECKPOINT_EVERY}", "train.log_every=5")
+    argv = fast_run_argv(blender_capture, out, "train", *sets) + TINY
+    first = helpers.run_killed_at(argv, KILL_AT)
     after_kill = {
         "work": sorted(p.name for p in (out / "cache" / ".work").glob("train-*/*")),
         "train_entries": sorted((out / "cache" / "train").glob("*/manifest.json")),

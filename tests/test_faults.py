@@ -12,6 +12,7 @@ import time
 from pathlib import Path
 
 import pytest
+from conftest import TINY_SETS, as_sets
 
 from pipeline import cache
 
@@ -19,52 +20,15 @@ ROOT = Path(__file__).resolve().parents[1]
 
 # A tiny posed scene and a tiny training (as test_end_to_end's TINY): every stage runs for real in
 # a few seconds each; 40 steps with a checkpoint every 10 leave room to kill training in the middle.
-TINY = [
-    "--preset",
-    "fast",
-    "--views",
-    "4",
-    "--set",
+TINY = ["--preset", "fast", "--views", "4"] + as_sets(
     "train.iters=40",
-    "--set",
     "train.checkpoint_every=10",
-    "--set",
     "train.log_every=5",
-    "--set",
     "train.eval_every=20",
-    "--set",
-    "train.batch_rays=256",
-    "--set",
-    "train.max_samples=24",
-    "--set",
-    "train.upsample_at=[]",
-    "--set",
-    "train.occupancy_at=[]",
-    "--set",
-    "train.voxels_init=13824",
-    "--set",
-    "train.voxels_final=13824",
-    "--set",
-    "train.lr_grid=0.1",
-    "--set",
-    "train.lr_net=0.01",
-    "--set",
-    "train.eval_views=1",
-    "--set",
-    "train.max_side=48",
-    "--set",
-    "mesh.resolution=16",
-    "--set",
+    *TINY_SETS,
     "mesh.refine=0",
-    "--set",
     "mesh.colors=field",
-    "--set",
-    "video.frames=2",
-    "--set",
-    "video.max_side=32",
-    "--set",
-    "video.depth=false",
-]
+)
 DETERMINISTIC = ["ingest", "frame", "views"]
 """Stages whose outputs are a function of their inputs alone: equal bit for bit after any resume."""
 

@@ -10,44 +10,22 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import TINY_TRAINING, as_sets
 
 from pipeline.video import probe_video
 
 N_VIEWS, TRAJ_POSES = 10, 6
 # fast preset, then only what keeps the run short: tiny training (no upsampling or occupancy
 # updates), a 4-frame low-resolution turntable and fly-through, no depth video
-TINY = [
-    "--preset",
-    "fast",
-    "--views",
-    "4",
-    "--outputs",
-    "video",
-    "--set",
+TINY = ["--preset", "fast", "--views", "4", "--outputs", "video"] + as_sets(
     "train.iters=20",
-    "--set",
-    "train.batch_rays=256",
-    "--set",
-    "train.max_samples=24",
-    "--set",
-    "train.upsample_at=[]",
-    "--set",
-    "train.occupancy_at=[]",
-    "--set",
-    "train.voxels_init=13824",
-    "--set",
-    "train.voxels_final=13824",
-    "--set",
+    *TINY_TRAINING,
     "train.eval_views=1",
-    "--set",
     "train.max_side=48",
-    "--set",
     "video.frames=4",
-    "--set",
     "video.max_side=32",
-    "--set",
     "video.depth=false",
-]
+)
 
 
 @pytest.fixture(scope="module")

@@ -274,39 +274,13 @@ LAST, PREVIOUS = 20, 10  # the checkpoints on disk after the kill: the last one 
 def killed(blender_capture, tmp_path, helpers):
     """A training run (30 steps, checkpoint every 10) interrupted after step 25 (a KeyboardInterrupt
     raised inside the Trainer): (OUT, argv, the train work folder holding the checkpoints and log)."""
+    from conftest import fast_run_argv
     from test_end_to_end import TINY
 
-    import pipeline.stages.train as train_mod
-
     out = tmp_path / "out"
-    argv = [
-        "run",
-        blender_capture,
-        "--out",
-        out,
-        "--preset",
-        "fast",
-        "--views",
-        "4",
-        "--outputs",
-        "train",
-        "--set",
-        f"train.iters={ITERS}",
-        "--set",
-        f"train.checkpoint_every={CHECKPOINT_EVERY}",
-        "--set",
-        "train.log_every=5",
-    ] + TINY
-
-    class KilledTrainer(train_mod.Trainer):
-        def _loss(self, progress):
-            if self.step == KILL_AT:
-                raise KeyboardInterrupt
-            return super()._loss(progress)
-
-    with pytest.MonkeyPatch.context() as mp:
-        mp.setattr(train_mod, "Trainer", KilledTrainer)
-        assert helpers.run_main(argv).code == 130
+    sets = (f"train.iters={ITERS}", f"train.checkpoint_every={CHECKPOINT_EVERY}", "train.log_every=5")
+    argv = fast_run_argv(blender_capture, out, "train", *sets) + TINY
+    assert helpers.run_killed_at(argv, KILL_AT).code == 130
     (work,) = (out / "cache" / ".work").glob("train-*")
     assert (work / "checkpoint.pt").exists() and (work / "train_log.jsonl").exists()
     return out, argv, work
@@ -318,6 +292,19 @@ def resumed_steps(out: Path) -> list[int]:
     return [r["step"] for r in records if str(r.get("event", "")).startswith("resumed at step")]
 
 
+def rerun(helpers, argv):
+    """The killed command run again: it must finish (exit 0)."""
+    res = helpers.run_main(argv)
+    assert res.code == 0, res.err[-3000:]
+    return res
+
+
+def assert_resumed_and_finished(res, out: Path, step: int) -> None:
+    """The rerun resumed from the checkpoint of `step`, logged that resume only, and trained to the end."""
+    assert f"resumed from checkpoint at step {step}" in res.out and resumed_steps(out) == [step]
+    assert json.loads((out / "train" / "train.json").read_text())["steps"] == ITERS
+
+
 def test_torn_last_log_line_does_not_stop_the_resume(killed, helpers):
     """The training log's last line cut in half (a record written partly): the resume drops it, says
     so, continues from the last checkpoint and finishes; before, json.loads failed on every resume."""
@@ -325,11 +312,9 @@ def test_torn_last_log_line_does_not_stop_the_resume(killed, helpers):
     log = work / "train_log.jsonl"
     full = log.read_text()
     log.write_text(full + full.splitlines()[-1][:17])  # a record cut short, no newline
-    res = helpers.run_main(argv)
-    assert res.code == 0, res.err[-3000:]
+    res = rerun(helpers, argv)
     assert "train_log.jsonl: its last line" in res.out and "dropped" in res.out
-    assert f"resumed from checkpoint at step {LAST}" in res.out and resumed_steps(out) == [LAST]
-    assert json.loads((out / "train" / "train.json").read_text())["steps"] == ITERS
+    assert_resumed_and_finished(res, out, LAST)
 
 
 def test_torn_checkpoint_falls_back_to_the_previous_one(killed, helpers):
@@ -340,11 +325,9 @@ def test_torn_checkpoint_falls_back_to_the_previous_one(killed, helpers):
     assert (work / "checkpoint.prev.pt").exists()  # kept when the step-20 checkpoint replaced it
     data = ckpt.read_bytes()
     ckpt.write_bytes(data[: len(data) // 2])
-    res = helpers.run_main(argv)
-    assert res.code == 0, res.err[-3000:]
+    res = rerun(helpers, argv)
     assert "checkpoint checkpoint.pt: unreadable" in res.out and "not used" in res.out
-    assert f"resumed from checkpoint at step {PREVIOUS}" in res.out and resumed_steps(out) == [PREVIOUS]
-    assert json.loads((out / "train" / "train.json").read_text())["steps"] == ITERS
+    assert_resumed_and_finished(res, out, PREVIOUS)
 
 
 def test_every_checkpoint_torn_starts_over_with_a_message(killed, helpers):
@@ -353,8 +336,7 @@ def test_every_checkpoint_torn_starts_over_with_a_message(killed, helpers):
     out, argv, work = killed
     for name in ("checkpoint.pt", "checkpoint.prev.pt"):
         (work / name).write_bytes(b"\x00" * 64)
-    res = helpers.run_main(argv)
-    assert res.code == 0, res.err[-3000:]
+    res = rerun(helpers, argv)
     assert "checkpoint checkpoint.pt: unreadable" in res.out and "checkpoint checkpoint.prev.pt: unreadable" in res.out
     assert "no usable checkpoint: training starts over from step 0" in res.out
     assert resumed_steps(out) == []

@@ -8,26 +8,18 @@ import time
 import numpy as np
 import pytest
 import torch
+from conftest import arc_cameras as _cameras
+from conftest import tiny_train_config as _cfg
 
-from rtrf.camera_paths import look_at
-from rtrf.cameras import Cameras
 from rtrf.fields import FieldConfig
 from rtrf.model import SceneModel, load_model, save_model
 from rtrf.rays import Rays
-from rtrf.trainer import CHECKPOINT_FORMAT, DepthBank, RayBank, TrainConfig, Trainer, depth_loss
+from rtrf.trainer import CHECKPOINT_FORMAT, DepthBank, RayBank, Trainer, depth_loss
 
 BOX = torch.tensor([[-1.0, -1.0, -1.0], [1.0, 1.0, 1.0]])
 
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
-
-
-def _cameras(n=2, size=16) -> Cameras:
-    c2w = [
-        look_at((3 * np.cos(a), 3 * np.sin(a), 1.0), (0.0, 0.0, 0.0), (0.0, 0.0, 1.0))
-        for a in np.linspace(0, np.pi / 2, n)
-    ]
-    return Cameras(np.stack(c2w), size * 1.2, size * 1.2, size / 2, size / 2, size, size)
 
 
 def _gradient_images(n=2, size=16) -> list[np.ndarray]:
@@ -46,24 +38,6 @@ def _model(seed=0, **kw) -> SceneModel:
     torch.manual_seed(seed)
     cfg = FieldConfig(**{"channels": 4, "mlp_width": 16, "color_width": 16, **kw})
     return SceneModel(cfg, BOX, [8, 8, 8], "white", [8, 8, 8], 0.5, 64)
-
-
-def _cfg(**kw) -> TrainConfig:
-    """Tiny run (8^3 -> 12^3 grid) with the default schedule points unless a test sets its own; the
-    steps alone set the schedule (no time budget) unless a test sets one."""
-    base = dict(
-        iters=40,
-        time_budget_s=0.0,
-        batch_rays=64,
-        voxels_init=8**3,
-        voxels_final=12**3,
-        log_every=1,
-        eval_every=10**9,
-        checkpoint_every=20,
-        seed=3,
-    )
-    base.update(kw)
-    return TrainConfig(**base)
 
 
 class _Stop(Exception):
