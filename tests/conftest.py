@@ -123,6 +123,22 @@ def arc_cameras(n: int = 2, size: int = 16):
     return Cameras(np.stack(c2w), size * 1.2, size * 1.2, size / 2, size / 2, size, size)
 
 
+class StopTraining(Exception):
+    pass
+
+
+def train_until(trainer, step: int) -> None:
+    """Run `trainer.train()` and stop it right after step `step`, as a kill would (its progress
+    callback raises StopTraining)."""
+
+    def stop(tr, rec):
+        if tr.step == step:
+            raise StopTraining
+
+    with pytest.raises(StopTraining):
+        trainer.train(progress_bar=stop)
+
+
 def tiny_train_config(**kw):
     """Tiny run (8^3 -> 12^3 grid) with the default schedule points unless a test sets its own; the
     steps alone set the schedule (no time budget) unless a test sets one."""

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 import torch
 import torch.nn.functional as F
-from conftest import arc_cameras
+from conftest import arc_cameras, train_until
 from conftest import tiny_train_config as _cfg
 
 from rtrf.background import ConstantBackground
@@ -294,10 +294,6 @@ def test_extreme_a_single_training_time_trains_finite():
     assert all(bool(torch.isfinite(v).all()) for v in tr.model.state_dict().values() if v.is_floating_point())
 
 
-class _Stop(Exception):
-    pass
-
-
 def test_resume_of_a_dynamic_checkpoint_reproduces_the_model(tmp_path):
     """40 steps in one go vs 20, a checkpoint (its 4-axis resolution), a fresh Trainer on a
     differently seeded model, 20 more: the same parameters, occupancy and resolution."""
@@ -305,13 +301,8 @@ def test_resume_of_a_dynamic_checkpoint_reproduces_the_model(tmp_path):
     model_a = _model()
     Trainer(model_a, _cfg(), bank).train()
 
-    def stop_at_20(tr, rec):
-        if tr.step == 20:
-            raise _Stop
-
     tb = Trainer(_model(), _cfg(), bank)
-    with pytest.raises(_Stop):
-        tb.train(progress_bar=stop_at_20)
+    train_until(tb, 20)
     tb.save_checkpoint(tmp_path / "dyn.pt")
     assert len(tb.model.resolution) == 4
 

@@ -103,6 +103,18 @@ def test_out_of_range_setting_is_refused_before_any_stage(blender_capture, tmp_p
 # -- image files ------------------------------------------------------------------------------
 
 
+def ingest_large_photos(tmp_path: Path, fourth: str) -> tuple[int, Path]:
+    """Three 160x120 JPEG photos and a fourth of the same size named `fourth`, ingested at
+    ingest.max_side=40: (the exit status, the output folder)."""
+    src, out = tmp_path / "big", tmp_path / "out"
+    src.mkdir()
+    for i in range(3):
+        photo(src / f"p{i}.jpg", i, size=(160, 120))
+    photo(src / fourth, 3, size=(160, 120))
+    code = main(["run", str(src), "--out", str(out), "--outputs", "ingest", "--set", "ingest.max_side=40"] + FAST)
+    return code, out
+
+
 def test_photo_over_the_decompression_limit_is_read_downscaled(tmp_path, capsys, monkeypatch):
     """Photos above PIL's decompression-bomb limit (179 M pixels, twice Image.MAX_IMAGE_PIXELS;
     here the limit is lowered so 160x120 photos are above it) are real photos: a JPEG is decoded
@@ -111,12 +123,7 @@ def test_photo_over_the_decompression_limit_is_read_downscaled(tmp_path, capsys,
     from PIL import Image as PILImage
 
     monkeypatch.setattr(PILImage, "MAX_IMAGE_PIXELS", 4000)  # 2 x 4000 < 160 x 120 = 19200 pixels
-    src, out = tmp_path / "big", tmp_path / "out"
-    src.mkdir()
-    for i in range(3):
-        photo(src / f"p{i}.jpg", i, size=(160, 120))
-    photo(src / "p3.png", 3, size=(160, 120))
-    code = main(["run", str(src), "--out", str(out), "--outputs", "ingest", "--set", "ingest.max_side=40"] + FAST)
+    code, out = ingest_large_photos(tmp_path, "p3.png")
     assert code == 0, capsys.readouterr().err
     images = json.loads((out / "ingest" / "ingest.json").read_text())["images"]
     assert len(images) == 4
@@ -135,12 +142,7 @@ def test_non_jpeg_above_the_decode_ceiling_is_rejected_by_name(tmp_path, capsys,
 
     monkeypatch.setattr(PILImage, "MAX_IMAGE_PIXELS", 4000)
     monkeypatch.setattr(image_files, "MAX_DECODE_PIXELS", 10000)
-    src, out = tmp_path / "big", tmp_path / "out"
-    src.mkdir()
-    for i in range(3):
-        photo(src / f"p{i}.jpg", i, size=(160, 120))
-    photo(src / "huge.png", 3, size=(160, 120))
-    code = main(["run", str(src), "--out", str(out), "--outputs", "ingest", "--set", "ingest.max_side=40"] + FAST)
+    code, out = ingest_large_photos(tmp_path, "huge.png")
     captured = capsys.readouterr()
     assert code == 0, captured.err
     line = next(x for x in captured.out.splitlines() if "rejected huge.png" in x)

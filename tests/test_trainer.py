@@ -10,6 +10,7 @@ import pytest
 import torch
 from conftest import arc_cameras as _cameras
 from conftest import tiny_train_config as _cfg
+from conftest import train_until
 
 from rtrf.fields import FieldConfig
 from rtrf.model import SceneModel, load_model, save_model
@@ -40,10 +41,6 @@ def _model(seed=0, **kw) -> SceneModel:
     return SceneModel(cfg, BOX, [8, 8, 8], "white", [8, 8, 8], 0.5, 64)
 
 
-class _Stop(Exception):
-    pass
-
-
 def _losses(logs, after=0):
     return {r["step"]: r["loss"] for r in logs if "loss" in r and r["step"] > after}
 
@@ -60,13 +57,8 @@ def test_exact_resume_matches_uninterrupted_run(bank, tmp_path):
     assert ta.step == 40 and (tmp_path / "auto.pt").exists()
 
     # interrupted run: stop right after step 20, as a kill would
-    def stop_at_20(tr, rec):
-        if tr.step == 20:
-            raise _Stop
-
     tb = Trainer(_model(), _cfg(), bank)
-    with pytest.raises(_Stop):
-        tb.train(progress_bar=stop_at_20)
+    train_until(tb, 20)
     assert tb.step == 20
     tb.save_checkpoint(tmp_path / "manual.pt")
 
