@@ -11,7 +11,7 @@ pycolmap = pytest.importorskip("pycolmap")
 
 from examples.procedural import orbit_cameras  # noqa: E402
 from pipeline.pose_eval import rotation_angle_deg  # noqa: E402
-from pipeline.sfm.relocalise import MIN_INLIER_RATIO, relocalise  # noqa: E402
+from pipeline.sfm.relocalise import MIN_INLIER_RATIO, leave_one_out, relocalise  # noqa: E402
 
 N_VIEWS, N_POINTS, W, H = 8, 400, 320, 240
 NOISE_PX = 0.3
@@ -37,11 +37,12 @@ def _turned(c2w: np.ndarray, deg: float) -> np.ndarray:
     return r @ c2w
 
 
-def _scene(tmp_path, attempt_pose_error_deg: float, scramble_doubted: bool):
+def _scene(tmp_path, attempt_pose_error_deg: float, scramble_doubted: bool, isolate_doubted: bool = False):
     """(reconstruction, database path, true c2w (N_VIEWS, 4, 4)): every image sees every point
     (keypoint k of each image is point k, with pixel noise), every pair is verified with the
     matches k <-> k; image DOUBTED is placed `attempt_pose_error_deg` off in the model and, with
-    `scramble_doubted`, its keypoints are random (its matches then fit no pose)."""
+    `scramble_doubted`, its keypoints are random (its matches then fit no pose); with
+    `isolate_doubted` the database holds no verified pair of image DOUBTED (nothing to test it by)."""
     rng = np.random.default_rng(0)
     cams = orbit_cameras(N_VIEWS, W, H)
     target = cams.c2w[0, :3, 3] + cams.c2w[0, :3, 2] * DISTANCE  # the look-at point
@@ -71,6 +72,8 @@ def _scene(tmp_path, attempt_pose_error_deg: float, scramble_doubted: bool):
     matches = np.stack([np.arange(N_POINTS)] * 2, axis=1).astype(np.uint32)
     for a in range(N_VIEWS):
         for b in range(a + 1, N_VIEWS):
+            if isolate_doubted and DOUBTED in (a, b):
+                continue
             db.write_two_view_geometry(
                 a + 1,
                 b + 1,
@@ -149,3 +152,43 @@ def test_the_ladder_names_a_camera_it_leaves_out_and_fails_when_too_few_remain(t
     rec, db_path, _ = _scene(tmp_path / "again", 15.0, scramble_doubted=True)
     with pytest.raises(PipelineError, match=f"{name}: .*leaving 7 of 8 photos"):
         _run_holding(rec, db_path, N_VIEWS, []).relocalise_doubted("sparse", [f"view_{DOUBTED:03d}"])
+
+
+@pytest.mark.parametrize(
+    "error_deg, scramble, isolate, agrees, untested",
+    [
+        (0.0, False, False, True, False),
+        (15.0, False, False, False, False),
+        (15.0, True, False, False, False),
+        (15.0, False, True, False, True),
+    ],
+)
+def test_leave_one_out_checks_a_camera_where_it_was_placed(tmp_path, error_deg, scramble, isolate, agrees, untested):
+    """Placed rightly it agrees; placed 15 deg off, or with matches that fit no pose, it is refuted;
+    with no verified pair it is untested. The model is left as it was."""
+    rec, db_path, _ = _scene(tmp_path, error_deg, scramble_doubted=scramble, isolate_doubted=isolate)
+    name = f"view_{DOUBTED:03d}.jpg"
+    verdict = leave_one_out(pycolmap, rec, db_path, [name], seed=0)[name]
+    assert (verdict.agrees, verdict.untested) == (agrees, untested), verdict.why
+    assert rec.num_reg_images() == N_VIEWS
+
+
+def test_the_ladder_checks_in_place_when_most_cameras_are_unconfirmed(tmp_path):
+    """Five of eight cameras unconfirmed (too few confirmed to re-localise against): each is checked
+    where it was placed; the one placed 15 deg off is left out and named, the others stay; with all
+    eight needed, structure from motion fails naming it."""
+    from pipeline.errors import PipelineError
+
+    stems = [f"view_{i:03d}" for i in range(DOUBTED, DOUBTED + 5)]
+    rec, db_path, _ = _scene(tmp_path, 15.0, scramble_doubted=False)
+    lines: list[str] = []
+    run = _run_holding(rec, db_path, N_VIEWS - 1, lines)
+    run.relocalise_doubted("sparse", stems)
+    name = f"view_{DOUBTED:03d}.jpg"
+    assert list(run.attempts[0]["left_out"]) == [name] and rec.num_reg_images() == N_VIEWS - 1
+    assert sorted(run.attempts[0]["checked_in_place"]) == [f"{s}.jpg" for s in stems[1:]]
+    assert any(w.startswith(f"{name} left out of training") for w in run.warnings)
+
+    rec, db_path, _ = _scene(tmp_path / "again", 15.0, scramble_doubted=False)
+    with pytest.raises(PipelineError, match=f"{name}: .*leaving 7 of 8 photos"):
+        _run_holding(rec, db_path, N_VIEWS, []).relocalise_doubted("sparse", stems)

@@ -15,7 +15,7 @@ from .checks import check, consensus, model_stats, score
 from .database import camera_groups, database_summary, extract, match
 from .mapping import MIN_IMAGES, run_mapper
 from .options import PosesConfig, SfmResult
-from .relocalise import TOO_FEW_MATCHES, relocalise
+from .relocalise import leave_one_out, relocalise
 from .undistort import undistort
 
 LADDER = (
@@ -203,49 +203,27 @@ class _Run:
 
     def relocalise_doubted(self, kept: str, unconfirmed: list[str]) -> None:
         """Re-localise the kept model's unconfirmed cameras against its confirmed ones; those that
-        fail are left out (named in the log, the warnings and `unregistered`)."""
+        fail are left out (named in the log, the warnings and `unregistered`). Where the confirmed
+        cameras are too few to test them, each is checked in place instead (`check_in_place`)."""
         rec = self.models[kept]
         stems = set(unconfirmed)
         doubted = [rec.image(i).name for i in rec.reg_image_ids() if Path(rec.image(i).name).stem in stems]
         doubted.sort(key=self.order.__getitem__)
+        db_path = self.work_dir / f"{next(f for r, f, _ in LADDER if r == kept)}.db"
         if 2 * len(doubted) > rec.num_reg_images():
             # The confirmed cameras are the minority: too narrow a reference to re-localise the rest
-            # against (they often see another part of the scene), so the model is kept as mapped and
-            # every camera it could not check is named.
-            self.warn(
-                [
-                    f"{len(doubted)} of {rec.num_reg_images()} cameras of attempt {kept} are confirmed by no other "
-                    f"attempt and too few are confirmed to re-localise them against; they are kept as mapped: "
-                    + ", ".join(self.label(n) for n in doubted)
-                ]
-            )
+            # against (they often see another part of the scene).
+            self.check_in_place(kept, db_path, doubted)
             return
-        feature_set = next(f for r, f, _ in LADDER if r == kept)
         as_mapped = self.pycolmap.Reconstruction(rec)  # deep copy: relocalise works in place
         t0 = time.perf_counter()
-        done = relocalise(
-            self.pycolmap,
-            rec,
-            self.work_dir / f"{feature_set}.db",
-            doubted,
-            self.options.max_mean_reprojection_px,
-            self.seed,
-        )
+        done = relocalise(self.pycolmap, rec, db_path, doubted, self.options.max_mean_reprojection_px, self.seed)
         self.timings["relocalise"] = time.perf_counter() - t0
-        unchecked = all(why.startswith(TOO_FEW_MATCHES) for why in done.left_out.values())
-        if rec.num_reg_images() < self.needed and unchecked:
+        if rec.num_reg_images() < self.needed and done.untested == set(done.left_out):
             # Nothing refuted these cameras: they see too little of what the confirmed ones see to be
-            # tested. Leaving them out would fail the run, so the model is kept as mapped, and each
-            # unchecked camera is named.
+            # tested against them, and leaving them out would fail the run.
             self.models[kept] = as_mapped
-            self.warn(
-                [
-                    f"{self.label(name)} is confirmed by no other attempt and could not be checked ({why}); "
-                    f"kept as mapped"
-                    for name, why in done.left_out.items()
-                ]
-            )
-            self.record(kept).update(unchecked=done.left_out)
+            self.check_in_place(kept, db_path, sorted(done.left_out, key=self.order.__getitem__))
             return
         for name, how in done.kept.items():
             self.log(f"sfm: {self.label(name)}: no other attempt confirmed its pose; {how}")
@@ -259,15 +237,56 @@ class _Run:
         record = self.record(kept)
         record.update(relocalised=done.kept, left_out=done.left_out)
         record["registered_after_relocalisation"] = int(rec.num_reg_images())
-        if rec.num_reg_images() < self.needed:
-            raise PipelineError(
-                f"structure from motion failed: attempt {kept} was kept, but of its cameras that no other attempt "
-                f"confirms {len(done.left_out)} could not be re-localised ("
-                + "; ".join(f"{self.label(n)}: {why}" for n, why in done.left_out.items())
-                + f"), leaving {rec.num_reg_images()} of {len(self.names)} photos ({self.needed} needed)",
-                "take more photos of the scene with more overlap between neighbours (about 60-80 %, small steps "
-                "around the object), or film the scene and pass the video file as INPUT",
-            )
+        self.require_enough(kept, done.left_out, "re-localised")
+
+    def check_in_place(self, kept: str, db_path: Path, names: list[str]) -> None:
+        """Each camera of `names` checked where attempt `kept` placed it against the model's other
+        cameras (`leave_one_out`): kept when it agrees, left out when its matches refute the pose,
+        kept as mapped with a warning naming it when they are too few to tell."""
+        rec = self.models[kept]
+        t0 = time.perf_counter()
+        verdicts = leave_one_out(self.pycolmap, rec, db_path, names, self.seed)
+        self.timings["check_in_place"] = time.perf_counter() - t0
+        ids = {rec.image(i).name: i for i in rec.reg_image_ids()}
+        refuted = {n: v.why for n, v in verdicts.items() if not v.agrees and not v.untested}
+        for name in refuted:
+            rec.deregister_frame(rec.image(ids[name]).frame_id)
+        for name, v in verdicts.items():
+            if v.agrees:
+                self.log(f"sfm: {self.label(name)}: no other attempt confirmed its pose; checked in place: {v.why}")
+        self.warn(
+            [
+                f"{self.label(n)} is confirmed by no other attempt and could not be checked ({v.why}); kept as mapped"
+                for n, v in verdicts.items()
+                if v.untested
+            ]
+            + [
+                f"{self.label(n)} left out of training: no other attempt confirms its pose, and {why}"
+                for n, why in refuted.items()
+            ]
+        )
+        record = self.record(kept)
+        record.update(
+            checked_in_place={n: v.why for n, v in verdicts.items() if v.agrees},
+            unchecked={n: v.why for n, v in verdicts.items() if v.untested},
+            left_out=refuted,
+        )
+        record["registered_after_relocalisation"] = int(rec.num_reg_images())
+        self.require_enough(kept, refuted, "checked in place")
+
+    def require_enough(self, kept: str, left_out: dict[str, str], how: str) -> None:
+        """Fail when the cameras `left_out` of attempt `kept` leave fewer photos than needed."""
+        rec = self.models[kept]
+        if rec.num_reg_images() >= self.needed:
+            return
+        raise PipelineError(
+            f"structure from motion failed: attempt {kept} was kept, but of its cameras that no other attempt "
+            f"confirms {len(left_out)} failed when {how} ("
+            + "; ".join(f"{self.label(n)}: {why}" for n, why in left_out.items())
+            + f"), leaving {rec.num_reg_images()} of {len(self.names)} photos ({self.needed} needed)",
+            "take more photos of the scene with more overlap between neighbours (about 60-80 %, small steps "
+            "around the object), or film the scene and pass the video file as INPUT",
+        )
 
     def failure(self) -> PipelineError:
         """The error when no attempt passed: what registered at best, and what did not connect."""

@@ -85,17 +85,19 @@ class SfmResult:
         row of `points`); COLMAP's tracks, so a point is listed only in the images it was matched in.
     unregistered: input name -> reason: "no features", "no matches" (no verified pair with any other
         image), "not registered" (matched, but the mapper did not place it) or "left out: <why>"
-        (placed by the kept attempt, confirmed by no other, and not re-localised: `relocalise`).
+        (placed by the kept attempt, confirmed by no other, and neither re-localised, `relocalise`,
+        nor agreeing where it was placed, `leave_one_out`).
     rung: name of the kept attempt ("incremental", "sparse", "global" or "global-default").
     attempts: one dict per attempt run: name, registered, n_images, n_models, n_points,
         mean_reprojection_error, mean_track_length, min_fraction_in_front (worst camera),
         fraction_in_front (all observations), fraction_looking_at_centroid, passed (bool),
         why_not (list of str, empty when passed), seconds; for attempts compared by `consensus`
         also unconfirmed (camera stems that no other attempt places within `checks.AGREE_DEG`);
-        for a kept attempt with unconfirmed cameras also relocalised and left_out (name ->
-        sentence) and registered_after_relocalisation.
+        for a kept attempt with unconfirmed cameras also left_out and either relocalised or
+        checked_in_place and unchecked (too few matches to test: kept as mapped, with a warning),
+        each name -> sentence, and registered_after_relocalisation.
     mean_reprojection_error: of the kept model (after re-localisation), pixels.
-    timings: seconds per step (features_*, matches_*, mapping_*, relocalise, undistort, total).
+    timings: seconds per step (features_*, matches_*, mapping_*, relocalise, check_in_place, undistort, total).
     warnings: e.g. attempts that disagree.
     """
 

@@ -19,6 +19,12 @@ way it is not trusted as it is:
    that does not is taken out again.
 
 A camera taken out is named with the reason (`Relocalisation.left_out`), never used silently.
+
+When the confirmed cameras are too few or see too little of a doubted camera's view to test it,
+`leave_one_out` checks that camera where the attempt placed it instead: its pose is estimated
+afresh from its matches with the points the *other* cameras of the model triangulate (each point
+seen by at least two of them, so its position does not rest on this camera), and compared with
+the attempt's pose.
 """
 
 from __future__ import annotations
@@ -58,18 +64,17 @@ class Relocalisation:
 
     kept: dict[str, str] = field(default_factory=dict)
     left_out: dict[str, str] = field(default_factory=dict)
-
-
-TOO_FEW_MATCHES = "only "
-"""How the reason of a camera left out for lack of evidence begins (too few matches to test its pose,
-as against matches that refute it)."""
+    untested: set[str] = field(default_factory=set)
+    """The names of `left_out` left out for lack of evidence (too few matches to test the pose), as
+    against matches that refute it."""
 
 
 def _pairs(
-    pycolmap, rec, db_path: Path, image_id: int, confirmed: list[int]
+    pycolmap, rec, db_path: Path, image_id: int, confirmed: list[int], min_views: int = 1
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """2D-3D pairs of image `image_id`: (M,) keypoint indices, (M, 2) their pixel positions,
-    (M,) confirmed 3D point ids, from the verified inlier matches with the `confirmed` images."""
+    (M,) 3D point ids of the `confirmed` images, from the verified inlier matches with them; only
+    points that at least `min_views` images other than `image_id` observe."""
     image = rec.image(image_id)
     found: set[tuple[int, int]] = set()
     db = pycolmap.Database.open(str(db_path))
@@ -84,6 +89,8 @@ def _pairs(
                     found.add((int(i), int(seen[int(j)].point3D_id)))
     finally:
         db.close()
+    if min_views > 1:
+        found = {(i, p) for i, p in found if _other_views(rec, p, image_id) >= min_views}
     pairs = sorted(found)
     idx = np.array([i for i, _ in pairs], np.int64)
     xy = np.array([image.points2D[int(i)].xy for i in idx], np.float64).reshape(-1, 2)
@@ -101,27 +108,38 @@ def _estimate(pycolmap, rec, camera, xy: np.ndarray, point_ids: np.ndarray, seed
     return pycolmap.estimate_and_refine_absolute_pose(xy, xyz, camera, estimation_options=opts)
 
 
-def _locate(pycolmap, rec, db_path: Path, image_id: int, confirmed: list[int], seed: int):
-    """(cam_from_world, [(keypoint index, point id)] inliers, None) or (None, None, why refused)."""
-    idx, xy, point_ids = _pairs(pycolmap, rec, db_path, image_id, confirmed)
+def _other_views(rec, point_id: int, image_id: int) -> int:
+    """How many images other than `image_id` observe point `point_id`."""
+    return len({e.image_id for e in rec.point3D(point_id).track.elements} - {image_id})
+
+
+@dataclass
+class _Fit:
+    """A pose fitted to one image's 2D-3D pairs: `pose` (cam_from_world) with its `inliers`
+    [(keypoint index, point id)], or None with `why`; `untested`: refused for too few pairs, not
+    because the pairs refute a pose."""
+
+    pose: object = None
+    inliers: list[tuple[int, int]] = field(default_factory=list)
+    why: str = ""
+    untested: bool = False
+
+
+def _fit(pycolmap, rec, idx: np.ndarray, xy: np.ndarray, point_ids: np.ndarray, image_id: int, seed: int) -> _Fit:
+    """LO-RANSAC pose of image `image_id` from its pairs, refused with too few inliers, too low an
+    inlier ratio, or a rival pose (module docstring, step 2)."""
     camera = rec.camera(rec.image(image_id).camera_id)
     first = _estimate(pycolmap, rec, camera, xy, point_ids, seed)
     if first is None:
-        return (
-            None,
-            None,
-            f"{TOO_FEW_MATCHES}{len(xy)} matches with the confirmed cameras' points ({MIN_INLIERS} needed)",
-        )
+        return _Fit(why=f"only {len(xy)} matches with the other cameras' points ({MIN_INLIERS} needed)", untested=True)
     mask = np.asarray(first["inlier_mask"], bool)
     n_in = int(mask.sum())
     if n_in < MIN_INLIERS or n_in < MIN_INLIER_RATIO * len(xy):
-        return (
-            None,
-            None,
-            (
-                f"{n_in} of {len(xy)} matches with the confirmed cameras' points fit one pose "
+        return _Fit(
+            why=(
+                f"{n_in} of {len(xy)} matches with the other cameras' points fit one pose "
                 f"({MIN_INLIERS} and {100 * MIN_INLIER_RATIO:.0f}% needed)"
-            ),
+            )
         )
     rival = _estimate(pycolmap, rec, camera, xy[~mask], point_ids[~mask], seed)
     if rival is not None:
@@ -130,16 +148,16 @@ def _locate(pycolmap, rec, db_path: Path, image_id: int, confirmed: list[int], s
             rotation_angle_deg(first["cam_from_world"].rotation.matrix(), rival["cam_from_world"].rotation.matrix())
         )
         if apart > AGREE_DEG and r_in > MAX_RIVAL_SUPPORT * n_in:
-            return (
-                None,
-                None,
-                (
-                    f"ambiguous: a second pose {apart:.0f} deg away fits {r_in} of the matches, "
-                    f"against {n_in} for the best"
-                ),
+            return _Fit(
+                why=f"ambiguous: a second pose {apart:.0f} deg away fits {r_in} of the matches, against {n_in} for the best"
             )
-    inliers = [(int(i), int(p)) for i, p in zip(idx[mask], point_ids[mask])]
-    return first["cam_from_world"], inliers, None
+    return _Fit(first["cam_from_world"], [(int(i), int(p)) for i, p in zip(idx[mask], point_ids[mask])])
+
+
+def _locate(pycolmap, rec, db_path: Path, image_id: int, confirmed: list[int], seed: int) -> _Fit:
+    """The pose of image `image_id` from its matches with the `confirmed` images' points."""
+    idx, xy, point_ids = _pairs(pycolmap, rec, db_path, image_id, confirmed)
+    return _fit(pycolmap, rec, idx, xy, point_ids, image_id, seed)
 
 
 def _put_back(pycolmap, rec, image_id: int, cam_from_world, inliers: list[tuple[int, int]]) -> None:
@@ -209,16 +227,19 @@ def relocalise(
         rec.deregister_frame(rec.image(i).frame_id)
     if len(confirmed) < MIN_IMAGES:
         why = f"only {len(confirmed)} confirmed cameras to re-localise against ({MIN_IMAGES} needed)"
-        return Relocalisation(left_out={rec.image(i).name: why for i in doubted_ids})
+        names = [rec.image(i).name for i in doubted_ids]
+        return Relocalisation(left_out=dict.fromkeys(names, why), untested=set(names))
     _bundle_adjust(pycolmap, rec, confirmed)
     placed = []
     for i in doubted_ids:
-        pose, inliers, why = _locate(pycolmap, rec, db_path, i, confirmed, seed)
-        if pose is None:
-            out.left_out[rec.image(i).name] = why
+        fit = _locate(pycolmap, rec, db_path, i, confirmed, seed)
+        if fit.pose is None:
+            out.left_out[rec.image(i).name] = fit.why
+            if fit.untested:
+                out.untested.add(rec.image(i).name)
             continue
-        _put_back(pycolmap, rec, i, pose, inliers)
-        placed.append((i, len(inliers)))
+        _put_back(pycolmap, rec, i, fit.pose, fit.inliers)
+        placed.append((i, len(fit.inliers)))
     if placed:
         _bundle_adjust(pycolmap, rec, confirmed)
         rec.update_point_3d_errors()  # bundle adjustment leaves the points' stored errors as they were
@@ -239,3 +260,46 @@ def relocalise(
             f"{error:.2f} px after bundle adjustment, turned {moved:.1f} deg from the attempt's pose"
         )
     return out
+
+
+@dataclass
+class InPlace:
+    """What `leave_one_out` found for one camera: `agrees` (its fresh pose is within AGREE_DEG of
+    the attempt's and its centre within the distance that AGREE_DEG subtends at its points),
+    otherwise `why`; `untested`: too few matches to tell."""
+
+    agrees: bool
+    why: str
+    untested: bool = False
+
+
+def leave_one_out(pycolmap, rec, db_path: Path, names: list[str], seed: int) -> dict[str, InPlace]:
+    """Check each camera named in `names` where the attempt placed it (module docstring, last
+    paragraph), `rec` unchanged. Returns name -> InPlace."""
+    ids = {rec.image(i).name: i for i in rec.reg_image_ids()}
+    out = {}
+    for name in names:
+        i = ids[name]
+        others = [j for j in ids.values() if j != i]
+        idx, xy, point_ids = _pairs(pycolmap, rec, db_path, i, others, min_views=2)
+        fit = _fit(pycolmap, rec, idx, xy, point_ids, i, seed)
+        if fit.pose is None:
+            out[name] = InPlace(False, fit.why, fit.untested)
+            continue
+        mapped = rec.image(i).cam_from_world()
+        turned = float(rotation_angle_deg(mapped.rotation.matrix(), fit.pose.rotation.matrix()))
+        moved = float(np.linalg.norm(_centre(mapped) - _centre(fit.pose)))
+        xyz = np.array([rec.point3D(p).xyz for _, p in fit.inliers])
+        depth = float(np.median(np.linalg.norm(xyz - _centre(mapped), axis=1)))
+        allowed = depth * float(np.sin(np.radians(AGREE_DEG)))
+        how = (
+            f"its pose fitted afresh to {len(fit.inliers)} points of the other {len(others)} cameras is "
+            f"{turned:.2f} deg and {moved:.3g} apart ({AGREE_DEG:g} deg and {allowed:.3g} allowed)"
+        )
+        out[name] = InPlace(turned <= AGREE_DEG and moved <= allowed, how)
+    return out
+
+
+def _centre(cam_from_world) -> np.ndarray:
+    """(3,) camera centre in world coordinates."""
+    return -cam_from_world.rotation.matrix().T @ np.asarray(cam_from_world.translation, np.float64)
