@@ -1,23 +1,23 @@
 """Typed configuration: dataclasses, YAML presets in configs/, and `--set key=value` overrides.
 
 An unknown key or a value of the wrong type stops with a PipelineError naming the key and the
-closest valid one. The effective configuration is what the stages hash into their cache keys.
+closest valid one; a value outside the key's allowed range (`config_check.RANGES`) names the range. The effective configuration is what the stages hash into their cache keys.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import difflib
-import math
 import typing
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import yaml
 
-from rtrf.fields import FieldConfig, field_kinds
+from rtrf.fields import FieldConfig
 from rtrf.trainer import TrainConfig, TrainSchedule
 
+from .config_check import check_config
 from .errors import PipelineError
 from .sfm import PosesConfig
 
@@ -197,99 +197,6 @@ def _apply(obj, data: dict, prefix: str = "") -> None:
             setattr(obj, key, _coerce(value, hints[key], full))
 
 
-# long: one table of every configuration key's allowed values and ranges
-def _check(cfg: Config) -> None:
-    choices = {
-        "views.strategy": (cfg.views.strategy, ("spread", "even", "indices", "random", "sequence")),
-        "train.background": (cfg.train.background, ("auto", "white", "black", "learned")),
-        "train.device": (cfg.train.device, ("auto", "cpu", "cuda")),
-        "train.precision": (cfg.train.precision, ("float32", "bf16")),
-        "mesh.frame": (cfg.mesh.frame, ("capture", "normalized")),
-        "mesh.colors": (cfg.mesh.colors, ("photos", "field")),
-        "model.kind": (cfg.model.kind, field_kinds()),
-    }  # the one registry of field kinds
-    for key, (value, options) in choices.items():
-        if value not in options:
-            raise PipelineError(f"config key '{key}' is '{value}'", f"use one of: {', '.join(options)}")
-    cfg.poses.check()
-    try:
-        cfg.model.validate()
-    except ValueError as e:
-        raise PipelineError(f"config key 'model.{str(e).split()[0]}': {e}", "see rtrf/fields/config.py") from None
-    if not 0 <= cfg.mesh.time <= 1:
-        raise PipelineError(f"config key 'mesh.time' is {cfg.mesh.time}", "give a capture time in [0, 1] (default 0.5)")
-    positive = {
-        "train.batch_rays": cfg.train.batch_rays,
-        "train.max_side": cfg.train.max_side,
-        "mesh.resolution": cfg.mesh.resolution,
-        "video.frames": cfg.video.frames,
-        "video.fps": cfg.video.fps,
-        "evaluate.every": cfg.evaluate.every,
-        "model.channels": cfg.model.channels,
-        "model.mlp_width": cfg.model.mlp_width,
-        "ingest.video_fps": cfg.ingest.video_fps,
-        "train.depth_rays": cfg.train.depth_rays,
-        "train.depth_sigma": cfg.train.depth_sigma,
-        "ingest.max_side": cfg.ingest.max_side,
-        "train.log_every": cfg.train.log_every,
-        "train.eval_every": cfg.train.eval_every,
-        "train.checkpoint_every": cfg.train.checkpoint_every,
-        "train.nproc": cfg.train.nproc,
-    }
-    for key, value in positive.items():
-        if not 0 < value < math.inf:  # also refuses NaN
-            raise PipelineError(
-                f"config key '{key}' must be a positive finite number, got {value}", "give a finite value above 0"
-            )
-    limits = {"train.iters": cfg.train.iters, "train.time_budget_s": cfg.train.time_budget_s}
-    for key, value in limits.items():
-        if not 0 <= value < math.inf:
-            raise PipelineError(f"config key '{key}' is {value}", "use 0 (no such limit) or a positive finite value")
-    if not any(limits.values()):
-        raise PipelineError(
-            "config keys 'train.iters' and 'train.time_budget_s' are both 0: training would never end",
-            "set a step limit (train.iters, default 5000) or a time budget (--time-budget MINUTES)",
-        )
-    if not 0 <= cfg.train.depth_weight < math.inf:
-        raise PipelineError(
-            f"config key 'train.depth_weight' is {cfg.train.depth_weight}",
-            "use 0 (no depth loss) or a positive weight (default 0.001)",
-        )
-    if not 0 <= cfg.train.distortion_weight < math.inf:
-        raise PipelineError(
-            f"config key 'train.distortion_weight' is {cfg.train.distortion_weight}",
-            "use 0 (no distortion loss, the default) or a positive weight (0.01 tried)",
-        )
-    if not 0 <= cfg.mesh.fill_radius < 0.5:
-        raise PipelineError(
-            f"config key 'mesh.fill_radius' is {cfg.mesh.fill_radius}",
-            "use 0 (no fill) or a fraction of the box diagonal below 0.5 (default 0.015)",
-        )
-    if not 0 <= cfg.mesh.refine < 0.1:
-        raise PipelineError(
-            f"config key 'mesh.refine' is {cfg.mesh.refine}",
-            "use a fraction of the box diagonal in [0, 0.1) (default 0.006; 0 = no refinement)",
-        )
-    if cfg.mesh.smooth < 0:
-        raise PipelineError(
-            f"config key 'mesh.smooth' is {cfg.mesh.smooth}",
-            "use 0 (no smoothing) or a number of Taubin passes (default 3)",
-        )
-    box = cfg.frame.box_percentiles
-    if len(box) != 2 or not 0 <= box[0] < box[1] <= 100:
-        raise PipelineError(
-            f"config key 'frame.box_percentiles' is {box}",
-            "give two percentiles [low, high] with 0 <= low < high <= 100 (default [1, 99])",
-        )
-    if cfg.mesh.resolution < 8:
-        raise PipelineError(f"config key 'mesh.resolution' is {cfg.mesh.resolution}", "use at least 8 (default 256)")
-    if cfg.mesh.max_faces < 0 or 0 < cfg.mesh.max_faces < 4:
-        raise PipelineError(
-            f"config key 'mesh.max_faces' is {cfg.mesh.max_faces}",
-            "use 0 (keep every face, the default) or a face budget of at least 4",
-        )
-
-
 def available_presets() -> list[str]:
     return sorted(p.stem for p in CONFIG_DIR.glob("*.yaml"))
 
@@ -362,5 +269,5 @@ def load_config(
         _apply(cfg, read_yaml(CONFIG_DIR / f"{DEFAULT_PRESET}.yaml"))
     for key, value in overrides or []:
         _apply(cfg, nest(key, value))
-    _check(cfg)
+    check_config(cfg)
     return cfg

@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -61,8 +62,11 @@ class PosesConfig:
                 "config keys 'poses.max_image_size' and 'poses.max_num_features' must be at least 64",
                 "use e.g. max_image_size 1000, max_num_features 8192",
             )
-        if not self.max_mean_reprojection_px > 0:
-            raise PipelineError("config key 'poses.max_mean_reprojection_px' must be positive", "use e.g. 2.0")
+        if not 0 < self.max_mean_reprojection_px < math.inf:  # also refuses NaN
+            raise PipelineError(
+                f"config key 'poses.max_mean_reprojection_px' is {self.max_mean_reprojection_px}, not in (0, inf)",
+                "use a finite number of pixels above 0, e.g. 2.0",
+            )
 
     def resolved(self, kind: str) -> PosesConfig:
         """These settings with matcher "auto" made "sequential" for a video's frames (ordered in
