@@ -39,8 +39,9 @@ class Range:
         return above and below and math.isfinite(value)  # NaN fails every comparison
 
     def __str__(self) -> str:
-        low = f"({self.lo:g}" if self.lo_open or math.isinf(self.lo) else f"[{self.lo:g}"
-        high = f"{self.hi:g})" if self.hi_open or math.isinf(self.hi) else f"{self.hi:g}]"
+        lo, hi = (f"{x:g}" if math.isinf(x) or not float(x).is_integer() else str(int(x)) for x in (self.lo, self.hi))
+        low = f"({lo}" if self.lo_open or math.isinf(self.lo) else f"[{lo}"
+        high = f"{hi})" if self.hi_open or math.isinf(self.hi) else f"{hi}]"
         return ("0 or " if self.or_zero else "") + f"{low}, {high}"
 
 

@@ -3,11 +3,14 @@
 from __future__ import annotations
 
 import dataclasses
+import math
+import typing
 
 import pytest
 import yaml
 
 from pipeline.config import CONFIG_DIR, Config, available_presets, load_config, parse_set
+from pipeline.config_check import RANGES
 from pipeline.errors import PipelineError
 
 
@@ -338,3 +341,136 @@ def test_training_needs_a_limit():
         load_config(overrides=[parse_set("train.iters=0"), parse_set("train.time_budget_s=0")])
     assert "train.iters" in e.value.message and "train.time_budget_s" in e.value.message
     assert "--time-budget" in e.value.hint
+
+
+# -- every numeric key's range -------------------------------------------------------------------
+
+
+def _numeric_keys() -> list[tuple[str, type, bool]]:
+    """(dotted key, int or float, is a list) of every numeric key of Config, sections walked."""
+    out = []
+
+    def walk(cls, prefix: str) -> None:
+        hints = typing.get_type_hints(cls)
+        for f in dataclasses.fields(cls):
+            tp = hints[f.name]
+            if dataclasses.is_dataclass(tp):
+                walk(tp, f"{prefix}{f.name}.")
+                continue
+            is_list = typing.get_origin(tp) is list
+            item = typing.get_args(tp)[0] if is_list else tp
+            if item in (int, float):
+                out.append((f"{prefix}{f.name}", item, is_list))
+
+    walk(Config, "")
+    return out
+
+
+NUMERIC_KEYS = _numeric_keys()
+
+ALLOWS_MINUS_ONE = {"model.density_shift": "a shift of softplus's input, so any finite number (default -10)"}
+"""The numeric keys for which -1 is a legitimate value, each with why; NaN and inf no float allows."""
+
+
+def _bad_values(key: str, item: type, is_list: bool) -> list:
+    """Clearly out-of-range values for a key: -1 (unless allowed), and NaN, inf and -inf for floats;
+    a list key gets each as its one item."""
+    bad = [] if key in ALLOWS_MINUS_ONE else [-1]
+    if item is float:
+        bad += [math.nan, math.inf, -math.inf]
+    return [[v] for v in bad] if is_list else bad
+
+
+def test_every_numeric_key_has_a_range():
+    """A numeric key added to a config dataclass must get its allowed range in RANGES (the poses
+    section's are checked by `PosesConfig.check`); and RANGES names no key that does not exist."""
+    keys = {k for k, _, _ in NUMERIC_KEYS}
+    assert sorted(k for k in keys if k not in RANGES and not k.startswith("poses.")) == []
+    assert sorted(set(RANGES) - keys) == []
+
+
+@pytest.mark.parametrize(
+    "key, bad",
+    [(key, v) for key, item, is_list in NUMERIC_KEYS for v in _bad_values(key, item, is_list)],
+    ids=str,
+)
+def test_every_numeric_key_refuses_a_clearly_out_of_range_value(key, bad):
+    """-1 (where the key does not allow it), NaN and +-inf set on any numeric key of any section stop
+    load_config with a PipelineError naming the key and, for the keys of RANGES, the allowed range."""
+    with pytest.raises(PipelineError) as e:
+        load_config(overrides=[(key, bad)])
+    assert f"'{key}" in e.value.message, e.value.message
+    if key in RANGES:
+        assert str(RANGES[key]) in e.value.message, e.value.message
+
+
+@pytest.mark.parametrize(
+    "item, key, allowed",
+    [
+        ("train.lr_grid=0", "train.lr_grid", "(0, inf)"),
+        ("train.lr_net=-1e-3", "train.lr_net", "(0, inf)"),
+        ("train.lr_final_factor=1.5", "train.lr_final_factor", "(0, 1]"),
+        ("train.lr_final_factor=0", "train.lr_final_factor", "(0, 1]"),
+        ("train.upsample_at=[0.5,1.5]", "train.upsample_at[1]", "[0, 1]"),
+        ("train.occupancy_threshold=1", "train.occupancy_threshold", "[0, 1)"),
+        ("train.max_bad_steps=0", "train.max_bad_steps", "[1, inf)"),
+        ("train.eval_views=-2", "train.eval_views", "[0, inf)"),
+        ("model.sh_degree=4", "model.sh_degree", "[0, 3]"),
+        ("model.init_std=0", "model.init_std", "(0, inf)"),
+        ("model.curriculum_end=1.5", "model.curriculum_end", "[0, 1]"),
+        ("model.color_width=0", "model.color_width", "[1, inf)"),
+        ("video.crf=52", "video.crf", "[0, 51]"),
+        ("video.max_side=-1", "video.max_side", "[0, inf)"),
+        ("seed=-1", "seed", "[0, 2147483647]"),
+        ("frame.camera_radius=0", "frame.camera_radius", "(0, inf)"),
+        ("frame.box_padding=2", "frame.box_padding", "[0, 1]"),
+        ("frame.box_percentiles=[-5,99]", "frame.box_percentiles[0]", "[0, 100]"),
+        ("mesh.level_alpha=1", "mesh.level_alpha", "[0, 1)"),
+        ("mesh.min_component_fraction=1", "mesh.min_component_fraction", "[0, 1)"),
+        ("mesh.fill_radius=0.5", "mesh.fill_radius", "[0, 0.5)"),
+        ("mesh.max_faces=3", "mesh.max_faces", "0 or [4, inf)"),
+        ("mesh.time=.nan", "mesh.time", "[0, 1]"),
+        ("views.indices=-1,2", "views.indices[0]", "[0, inf)"),
+        ("ingest.min_images=0", "ingest.min_images", "[1, inf)"),
+        ("ingest.video_fps=.inf", "ingest.video_fps", "(0, inf)"),
+        ("report.thumbnails=-1", "report.thumbnails", "[0, inf)"),
+        ("poses.max_mean_reprojection_px=.inf", "poses.max_mean_reprojection_px", "(0, inf)"),
+    ],
+)
+def test_out_of_range_value_names_the_key_and_the_allowed_range(item, key, allowed):
+    """Keys nothing checked before (learning rates, decay, widths, SH degree, crf, the seed, the
+    frame's radius and padding, mesh fractions) and infinite or NaN floats: the message names the
+    key (with the list position for a list item) and the allowed range; the hint gives the default."""
+    with pytest.raises(PipelineError) as e:
+        load_config(overrides=[parse_set(item)])
+    assert f"'{key}'" in e.value.message and allowed in e.value.message, e.value.message
+    assert "default" in e.value.hint
+
+
+@pytest.mark.parametrize(
+    "items, key",
+    [
+        (["train.voxels_init=4096", "train.voxels_final=512"], "train.voxels_final"),
+        (["model.curriculum_start=0.6", "model.curriculum_end=0.5"], "model.curriculum_end"),
+        (["train.upsample_at=[0.5,0.2]"], "train.upsample_at"),
+        (["train.occupancy_at=[0.3,0.1,0.2]"], "train.occupancy_at"),
+        (["train.batch_rays=100", "train.nproc=3"], "train.batch_rays"),
+        (["views.strategy=indices"], "views.indices"),
+        (["views.indices=1,1"], "views.indices"),
+    ],
+)
+def test_keys_out_of_order_with_each_other_are_refused(items, key):
+    """Values each in range but wrong together: a grid that would coarsen, a curriculum that ends
+    before it starts, progress points out of order (their events fire in list order), a batch that
+    does not split over the processes, the indices strategy without indices, an index twice."""
+    with pytest.raises(PipelineError) as e:
+        load_config(overrides=[parse_set(i) for i in items])
+    assert f"'{key}'" in e.value.message, e.value.message
+
+
+def test_the_ends_of_the_ranges_are_accepted():
+    """The closed ends of the ranges load: 0 where a key says 0 switches it off, 1 for fractions."""
+    ends = ["mesh.max_faces=0", "mesh.time=1", "train.lr_final_factor=1", "frame.box_padding=0", "video.crf=0"]
+    ends += ["train.eval_views=0", "model.sh_degree=0", "train.upsample_at=[]", "seed=2147483647"]
+    cfg = load_config(overrides=[parse_set(i) for i in ends])
+    assert cfg.mesh.max_faces == 0 and cfg.train.lr_final_factor == 1 and cfg.seed == 2**31 - 1

@@ -65,7 +65,7 @@ class PosesConfig:
         if not 0 < self.max_mean_reprojection_px < math.inf:  # also refuses NaN
             raise PipelineError(
                 f"config key 'poses.max_mean_reprojection_px' is {self.max_mean_reprojection_px}, not in (0, inf)",
-                "use a finite number of pixels above 0, e.g. 2.0",
+                "use a finite number of pixels above 0 (default 2.0)",
             )
 
     def resolved(self, kind: str) -> PosesConfig:
