@@ -4,9 +4,16 @@ import pytest
 from rtrf.camera_paths import flythrough, interpolate, look_at, push_outside_box, tour_order, turntable
 from rtrf.cameras import Cameras
 
+# Tolerances. The paths are float64 geometry of at most a few hundred operations (rounding ~1e-13),
+# so np.allclose's defaults (rtol 1e-5, atol 1e-8), used without arguments below, sit far above the
+# rounding and far below any real error (a wrong axis or frame is off by order 1). The ratios of
+# step lengths and angles are requirements on smoothness, not measured figures.
+
 
 def _check_rotations(c2w):
     r = c2w[:, :3, :3]
+    # float64 rotations (look-at cross products, or unit quaternions turned back into matrices):
+    # orthonormal to a few eps (1e-15); 1e-9 leaves a margin of 1e6
     assert np.allclose(np.einsum("nji,njk->nik", r, r), np.eye(3), atol=1e-9)
     assert np.allclose(np.linalg.det(r), 1.0)
 
@@ -29,7 +36,9 @@ def test_turntable_geometry(up):
     y = cams.c2w[:, :3, 1]
     x = cams.c2w[:, :3, 0]
     assert np.all(y @ up_u < -0.5)  # image y (down) points against world up
-    assert np.allclose(x @ up_u, 0.0, atol=1e-12)  # no roll
+    assert np.allclose(
+        x @ up_u, 0.0, atol=1e-12
+    )  # no roll: a dot of float64 unit vectors, ~3 eps, exactly 0 in exact arithmetic
     # evenly spaced azimuths, no repeated frame
     horiz = off - np.outer(off @ up_u, up_u)
     horiz /= np.linalg.norm(horiz, axis=1, keepdims=True)
@@ -55,15 +64,17 @@ def test_interpolate_passes_through_keys(method):
     path = interpolate(keys, m * (len(keys) - 1) + 1, method=method)
     assert len(path) == 16
     for k in range(len(keys)):
-        assert np.allclose(path.c2w[k * m], keys.c2w[k], atol=1e-9)
+        assert np.allclose(
+            path.c2w[k * m], keys.c2w[k], atol=1e-9
+        )  # a knot: the key itself, through a float64 quaternion round trip (~1e-15)
     _check_rotations(path.c2w)
     assert np.allclose(path.fx, 40.0)
     # smooth: no jumps bigger than a few times the mean step
     steps = np.linalg.norm(np.diff(path.centers, axis=0), axis=1)
-    assert steps.max() < 2.0 * steps.mean()
+    assert steps.max() < 2.0 * steps.mean()  # a requirement: no step over twice the mean
     # halfway between two keys the rotation is halfway too (slerp)
     mid = path.c2w[m // 2 + 0, :3, 2]
-    assert mid @ keys.forward[0] > np.cos(np.radians(45.0)) - 1e-9
+    assert mid @ keys.forward[0] > np.cos(np.radians(45.0)) - 1e-9  # float64 slack on a cosine of ~1: 1e-9 >> eps
 
 
 def test_interpolate_single_camera():
@@ -82,6 +93,7 @@ def test_push_outside_box():
     assert n == 2
     assert np.allclose(out.c2w[1], cams.c2w[1])  # untouched
     assert np.allclose(out.c2w[:, :3, :3], cams.c2w[:, :3, :3])  # rotations kept
+    # pushed out 1e-6 of the padded box's diagonal (3.8e-6) beyond the padded face, by design: so 1e-5
     assert out.centers[0][0] == pytest.approx(-1.1, abs=1e-5)  # moved backwards along -x
     assert np.allclose(out.centers[0][1:], [0.1, 0.0])
     assert out.centers[2][2] == pytest.approx(-1.1, abs=1e-5)
@@ -110,7 +122,10 @@ def _jittered_orbit(n, seed=0, arc_deg=360.0, radius=3.0):
 
 
 def _knot_frames(path, keys, tol=1e-6):
-    """For each key camera, the index of the path frame equal to it (to tol), asserting one exists."""
+    """For each key camera, the index of the path frame equal to it (to tol), asserting one exists.
+
+    A knot is the key itself after a float64 round trip through a quaternion (~1e-15); tol 1e-6
+    is loose, and far below the 1e-2 that separates neighbouring frames."""
     out = []
     for i in range(len(keys)):
         err = np.abs(path.c2w - keys.c2w[i]).max(axis=(1, 2))
@@ -140,17 +155,23 @@ def test_flythrough_orbit_loop_through_every_camera():
     # smooth: steps (wrap-around included) even in length and in rotation, no jump
     loop = np.concatenate([path.c2w, path.c2w[:1]])
     steps = np.linalg.norm(np.diff(loop[:, :3, 3], axis=0), axis=1)
+    # requirements on even speed: no step over 1.6x the mean, in length and in angle, and at most
+    # 1.6x the circumference per frame of the orbit's largest radius (3 * 1.1 = 3.3)
     assert steps.max() < 1.6 * steps.mean()
     assert steps.max() < 2 * np.pi * 3.3 / 90 * 1.6  # about the orbit's circumference per frame
     ang = _angle_steps(loop)
-    assert ang.max() < 1.6 * ang.mean() and ang.max() < 8.0
+    assert ang.max() < 1.6 * ang.mean() and ang.max() < 8.0  # 360 / 90 = 4 degrees a frame, twice that at most
     # squad: the rotation speed does not jump at a knot (compare the steps either side)
     for k in knots:
         before, after = ang[(k - 1) % 90], ang[k % 90]
-        assert abs(before - after) < 0.5 * max(before, after) + 1e-9
+        assert (
+            abs(before - after) < 0.5 * max(before, after) + 1e-9
+        )  # a requirement; 1e-9: slack for two equal float64 angles
     # positions stay near the orbit: no overshoot of the spline
     d = np.linalg.norm(path.centers - [0, 0, 0.2], axis=1)
-    assert d.min() > 0.85 * 3.0 and d.max() < 1.15 * 3.0
+    assert (
+        d.min() > 0.85 * 3.0 and d.max() < 1.15 * 3.0
+    )  # the cameras lie within 0.9..1.1 of 3: 5 % more for the spline
 
 
 def test_flythrough_open_arc_starts_and_ends_on_the_arc_ends():
@@ -160,12 +181,12 @@ def test_flythrough_open_arc_starts_and_ends_on_the_arc_ends():
     assert [int(perm[i]) for i in order] == list(range(6))  # along the arc, not across the gap
     path = flythrough(keys, 31)
     assert len(path) == 31
-    assert np.allclose(path.c2w[0], keys.c2w[order[0]], atol=1e-6)
+    assert np.allclose(path.c2w[0], keys.c2w[order[0]], atol=1e-6)  # knots: as in _knot_frames
     assert np.allclose(path.c2w[-1], keys.c2w[order[-1]], atol=1e-6)
     _knot_frames(path, keys)
     _check_rotations(path.c2w)
     steps = np.linalg.norm(np.diff(path.centers, axis=0), axis=1)
-    assert steps.max() < 2.0 * steps.mean()
+    assert steps.max() < 2.0 * steps.mean()  # a requirement: no step over twice the mean
     # fewer frames than cameras: raised so that every camera is still a frame
     short = flythrough(keys, 2)
     assert len(short) == 6
@@ -188,7 +209,7 @@ def test_flythrough_forward_facing_nearest_tour():
     x = path.centers[:, 0]
     assert np.all(np.diff(x) > 0) or np.all(np.diff(x) < 0)  # monotone: never turns back
     steps = np.linalg.norm(np.diff(path.centers, axis=0), axis=1)
-    assert steps.max() < 1.5 * steps.mean()
+    assert steps.max() < 1.5 * steps.mean()  # a requirement: even cameras on a line give even steps
 
 
 def test_flythrough_pushes_cameras_out_of_the_box():
@@ -206,7 +227,9 @@ def test_flythrough_pushes_cameras_out_of_the_box():
     assert inside(free).any()
     pushed = flythrough(keys, 21, order="given", aabb=aabb)
     assert not inside(pushed).any()
-    np.testing.assert_allclose(pushed.c2w[:, :3, :3], free.c2w[:, :3, :3])  # rotations kept
+    np.testing.assert_allclose(
+        pushed.c2w[:, :3, :3], free.c2w[:, :3, :3]
+    )  # rotations kept (rtol 1e-7: copied, not recomputed)
     assert np.allclose(pushed.c2w[~inside(free)], free.c2w[~inside(free)])  # the rest untouched
     assert np.allclose(pushed.c2w[0], a) and np.allclose(pushed.c2w[-1], b)
 

@@ -31,6 +31,16 @@ def _orbit(n: int = 8, seed: int = 0) -> Cameras:
     return Cameras(c2w, 500.0, 500.0, 320.0, 240.0, 640, 480)
 
 
+F64_FIT = 1e-9
+"""Float64 fits on these orbits (Umeyama's SVD of a 3x3 covariance with well-separated singular
+values, a few hundred operations): eps 2.2e-16 times ~1e3 -> ~1e-13 relative, so 1e-9 holds with a
+margin of 1e4."""
+
+ARCCOS_SAFE_DEG = 1e-5
+"""A rotation error that should be zero: even an arccos-of-trace angle carries sqrt(2 eps) = 2.1e-8
+rad = 1.2e-6 degrees of float64 rounding near 0, so 1e-5 degrees holds for any angle formula."""
+
+
 def _similarity(seed: int = 1) -> np.ndarray:
     rng = np.random.default_rng(seed)
     t = np.eye(4)
@@ -46,10 +56,12 @@ def test_umeyama_recovers_similarity():
     s, t = 0.37, np.array([1.0, -2.0, 3.5])
     dst = s * src @ rot.T + t
     s_hat, rot_hat, t_hat = umeyama(src, dst)
-    assert abs(s_hat - s) < 1e-9
-    assert np.abs(rot_hat - rot).max() < 1e-9
-    assert np.abs(t_hat - t).max() < 1e-9
-    assert np.linalg.det(rot_hat) == pytest.approx(1.0)
+    assert abs(s_hat - s) < F64_FIT
+    assert np.abs(rot_hat - rot).max() < F64_FIT
+    assert np.abs(t_hat - t).max() < F64_FIT
+    assert np.linalg.det(rot_hat) == pytest.approx(
+        1.0
+    )  # rel 1e-6 (default): an orthonormal float64 matrix, det 1 to a few eps
 
 
 def test_umeyama_rejects_too_few_points():
@@ -64,8 +76,8 @@ def test_compare_poses_similarity_gives_zero_error():
     # reference names are stems, the other set keeps extensions: matched by stem
     err = compare_poses(names, cams, [n[:-4] for n in names], moved)
     assert err.n_shared == len(cams) and err.n_reference == len(cams)
-    assert err.rotation_max_deg < 1e-5
-    assert err.position_median_frac < 1e-9
+    assert err.rotation_max_deg < ARCCOS_SAFE_DEG
+    assert err.position_median_frac < F64_FIT
 
 
 def test_compare_poses_perturbed_camera():
@@ -78,9 +90,10 @@ def test_compare_poses_perturbed_camera():
         Rotation.from_rotvec(np.radians(7.0) * np.array([0.6, 0.0, 0.8])).as_matrix() @ perturbed.c2w[3, :3, :3]
     )
     err = compare_poses(names, perturbed, names, ref)
+    # the 7 degrees come back through the same float64 alignment and an atan2 angle (a few eps): 1e-6 is loose
     assert err.rotation_max_deg == pytest.approx(7.0, abs=1e-6)
-    assert err.rotation_median_deg < 1e-5
-    assert err.position_median_frac < 1e-9
+    assert err.rotation_median_deg < ARCCOS_SAFE_DEG
+    assert err.position_median_frac < F64_FIT
 
 
 def test_compare_poses_subset_and_position_error():
@@ -89,7 +102,7 @@ def test_compare_poses_subset_and_position_error():
     ref = cams.transformed(_similarity())
     err = compare_poses(names[:6], cams.subset(np.arange(6)), names, ref)
     assert err.n_shared == 6 and err.n_reference == 10
-    assert err.position_median_frac < 1e-9
+    assert err.position_median_frac < F64_FIT
     # centres jittered by 1 % of the extent: the median position error is of that order
     rng = np.random.default_rng(5)
     jittered = Cameras(cams.c2w.copy(), cams.fx, cams.fy, cams.cx, cams.cy, cams.width, cams.height)
@@ -97,6 +110,8 @@ def test_compare_poses_subset_and_position_error():
     step = rng.normal(size=(10, 3))
     jittered.c2w[:, :3, 3] += 0.01 * extent * step / np.linalg.norm(step, axis=1, keepdims=True)
     err = compare_poses(names, jittered, names, ref)
+    # each centre moved by exactly 0.01 extent; the alignment (7 dof over 10 centres) absorbs part of it,
+    # so the median residual is below 0.01 and of its order: 0.2x .. 1.2x of the jitter (fixed seed)
     assert 0.002 < err.position_median_frac < 0.012
     with pytest.raises(ValueError):
         compare_poses(names[:2], cams.subset([0, 1]), names, ref)
@@ -116,7 +131,9 @@ def test_load_reference_transforms_json(tmp_path):
     )
     names, ref = load_reference(tmp_path / "transforms.json")
     assert names == ["0000", "0001"]
-    assert np.allclose(ref.c2w, cams.c2w[:2])
+    assert np.allclose(
+        ref.c2w, cams.c2w[:2]
+    )  # defaults (rtol 1e-5, atol 1e-8): JSON keeps float64 exactly, the axis flip is exact
     assert ref.fy[0] == 501.0 and ref.width[0] == 640
     names_dir, _ = load_reference(tmp_path)  # a folder holding transforms.json works too
     assert names_dir == names
@@ -129,11 +146,13 @@ def test_load_reference_transforms_json(tmp_path):
 def test_load_reference_colmap_model():
     names, cams = load_reference(DATA / "lund_door" / "colmap_ground_truth")
     assert names == [f"DSC_{i:04d}" for i in range(1, 13)]
-    assert cams.fx[0] == pytest.approx(2435.38) and cams.width[0] == 1296
+    assert cams.fx[0] == pytest.approx(2435.38) and cams.width[0] == 1296  # rel 1e-6: the model stores this focal
     rot = cams.c2w[:, :3, :3]
+    # rotations from unit quaternions: orthonormal to a few eps; 1e-6 would even hold for quaternions
+    # stored with 7 digits and not renormalised (a norm off by 5e-8 gives R^T R - I ~ 1e-7)
     assert np.abs(np.swapaxes(rot, 1, 2) @ rot - np.eye(3)).max() < 1e-6
     # cameras face the door: viewing directions roughly agree
-    assert (cams.forward @ cams.forward.mean(0)).min() > 0.5
+    assert (cams.forward @ cams.forward.mean(0)).min() > 0.5  # within 60 degrees of the mean: a door's frontal arc
 
 
 @pytest.mark.skipif(
