@@ -13,6 +13,12 @@ from PIL import Image
 from examples import procedural as P
 from rtrf.cameras import OPENGL_TO_OPENCV, Cameras, load_cameras_json
 
+# Tolerances. Cameras and meshes are float64 geometry of a few dozen operations (rounding ~1e-15):
+# 1e-12 on lengths, rotations and unit vectors, 1e-9 on lengths or degrees after arcsin / arctan2 of
+# well-conditioned arguments or a JSON round trip; np.allclose's defaults (rtol 1e-7 for
+# assert_allclose) where a value is copied. The renderer computes in float64 and stores float32:
+# half an ulp is 6e-8 relative, so rel 1e-6 on depths and atol 1e-5 (1e-6) on colours in [0, 1].
+
 
 def _camera(c2w: np.ndarray, width: int, height: int, focal: float) -> Cameras:
     return Cameras(c2w, focal, focal, width / 2.0, height / 2.0, width, height)
@@ -37,12 +43,12 @@ def test_top_down_depth_and_colour_are_exact():
     rgb, depth = rgbs[0], depths[0]
     assert rgb.shape == (21, 31, 3) and rgb.dtype == np.float32
     assert depth.shape == (21, 31) and depth.dtype == np.float32
-    assert depth[10, 15] == pytest.approx(h, rel=1e-6)
+    assert depth[10, 15] == pytest.approx(h, rel=1e-6)  # float32 storage: 6e-8 relative
     np.testing.assert_allclose(rgb[10, 15], P.texture_rgb(np.array([[x0, y0, 0.0]]))[0], atol=1e-5)
     # every pixel sees the slab top (depth h) or something standing on it (nearer)
     assert np.isfinite(depth).all() and (depth <= h * (1 + 1e-6)).all()
     floor = np.abs(depth - h) < 1e-6 * h
-    assert floor.mean() > 0.5
+    assert floor.mean() > 0.5  # most of a top-down view is the slab: the scene's objects cover less
     points = (cams.c2w[0, :3, 3] + h * _pixel_rays(cams))[floor]
     np.testing.assert_allclose(points[:, 2], 0.0, atol=1e-9)
     np.testing.assert_allclose(rgb[floor], P.texture_rgb(points), atol=1e-5)
@@ -54,9 +60,9 @@ def test_texture_is_a_deterministic_solid_texture():
     c = P.texture_rgb(p)
     assert c.shape == (5000, 3) and c.min() >= 0.0 and c.max() <= 1.0
     np.testing.assert_array_equal(c, P.texture_rgb(p.copy()))
-    assert c.std(axis=0).min() > 0.15  # strong contrast in every channel
+    assert c.std(axis=0).min() > 0.15  # strong contrast in every channel (a requirement on the texture)
     # fine detail: points 0.02 apart already differ noticeably on average
-    assert np.abs(P.texture_rgb(p + [0.02, 0.0, 0.0]) - c).mean() > 0.05
+    assert np.abs(P.texture_rgb(p + [0.02, 0.0, 0.0]) - c).mean() > 0.05  # a requirement: 13 grey levels
 
 
 def test_rays_that_miss_get_sky_and_infinite_depth():
@@ -75,12 +81,12 @@ def test_rays_that_miss_get_sky_and_infinite_depth():
     # the sky depends on the direction only
     t, rgb = P.cast_rays(centre + [50.0, -20.0, 3.0], dirs)
     assert np.isinf(t).all()
-    np.testing.assert_allclose(rgb, P.sky_rgb(dirs), atol=1e-12)
+    np.testing.assert_allclose(rgb, P.sky_rgb(dirs), atol=1e-12)  # float64 both, the same formula
     t2, rgb2 = P.cast_rays(np.broadcast_to(centre, dirs.shape), dirs)  # one origin per ray
     assert np.isinf(t2).all()
     np.testing.assert_allclose(rgb2, rgbs[0].reshape(-1, 3), atol=1e-6)
     # the sky is smooth: low texture
-    assert np.abs(np.diff(rgbs[0], axis=1)).max() < 0.02
+    assert np.abs(np.diff(rgbs[0], axis=1)).max() < 0.02  # a requirement: under 5 grey levels a pixel
 
 
 def test_orbit_rings_split_the_views_and_interleave():
@@ -125,7 +131,7 @@ def test_orbit_cameras_geometry():
     plain = P.orbit_cameras(8, 40, 30)
     np.testing.assert_array_equal(a.c2w, b.c2w)
     moved = np.linalg.norm(a.centers - plain.centers, axis=1)
-    assert (moved > 0).all() and (moved < 0.6).all()
+    assert (moved > 0).all() and (moved < 0.6).all()  # jitter: a fifth of the radius 3 at most
     np.testing.assert_allclose(
         a.forward, -(a.centers - P.LOOK_AT) / np.linalg.norm(a.centers - P.LOOK_AT, axis=1, keepdims=True), atol=1e-12
     )
@@ -144,13 +150,19 @@ def test_true_mesh_is_the_closed_union_surface():
         + 0.6 * 0.36 * 0.4
         + math.pi * sphere_cap_h**2 * (3 * P._SPHERE.radius - sphere_cap_h) / 3
     )
+    # 128 segments around: an inscribed polygon falls short of a curved solid's cross-section by
+    # (2 pi / 128)^2 / 6 = 4e-4 of it, and the curved solids are part of the total: below 1e-3
     assert mesh.volume == pytest.approx(volume, rel=1e-3)
     assert mesh.volume < volume
-    assert np.sqrt((np.diff(mesh.vertices[mesh.edges_unique], axis=1) ** 2).sum(-1)).max() <= 0.05 + 1e-12
+    assert (
+        np.sqrt((np.diff(mesh.vertices[mesh.edges_unique], axis=1) ** 2).sum(-1)).max() <= 0.05 + 1e-12
+    )  # max_edge, + float64 slack
     colours = mesh.visual.vertex_colors
     np.testing.assert_array_equal(colours[:, :3], P.to_uint8(P.texture_rgb(mesh.vertices)))
     # sphere vertices lie on the sphere
     c, r = np.array(P._SPHERE.center), P._SPHERE.radius
+    # selects the sphere's vertices: its chord error is below 1e-4 (true_mesh), the other solids are
+    # order 0.1 away
     on_sphere = np.abs(np.linalg.norm(mesh.vertices - c, axis=1) - r) < 1e-3
     assert on_sphere.sum() > 1000
     assert (mesh.vertices[on_sphere, 2] >= -1e-12).all()
@@ -171,12 +183,17 @@ def test_mesh_and_renderer_agree():
     # hidden; never beyond it (that would put the vertex outside the rendered solids)
     centre = cams.centers[0]
     t, _ = P.cast_rays(centre, verts - centre)
+    # the vertices lie on the analytic solids: a float64 ray-surface solve gives t = 1 to ~1e-12, so 1e-6;
+    # a vertex on a solid's rim, where rays graze (a quadratic solved at conditioning 1 / angle), may
+    # land past it: 0.2 % allowed. A quarter visible: a view sees about half of a convex scene
     assert np.mean(t <= 1 + 1e-6) > 0.998
     visible = np.abs(t - 1) < 1e-6
     assert visible.mean() > 0.25
     # visible vertices land on pixels whose rendered depth is the vertex depth
     px = np.floor(u[visible]).astype(int), np.floor(v[visible]).astype(int)
     rendered = depth[px[1], px[0]]
+    # the pixel centre's depth is not the vertex's: half a pixel (3 / 192 / 2 world units at distance 3)
+    # on a surface at 60 degrees changes the depth by 0.5 %; 1 % on 95 % of them
     assert np.mean(np.abs(rendered / cam[visible, 2] - 1) < 0.01) > 0.95
 
 
@@ -194,7 +211,9 @@ def test_make_capture_photos(tmp_path):
     for k, i in enumerate([0, 5]):
         img = np.asarray(Image.open(out / "images" / f"view_{i:03d}.jpg"))
         assert img.shape == (120, 160, 3) and img.dtype == np.uint8
-        assert np.abs(img / 255.0 - rgbs[k]).mean() < 0.03  # the JPEG is the render
+        # the JPEG is the render: quality 95 on a textured image errs by a few grey levels on average,
+        # and 8-bit rounding by 0.5 / 255; 0.03 is 7.6 levels
+        assert np.abs(img / 255.0 - rgbs[k]).mean() < 0.03
     assert len(list((out / "images").glob("*.jpg"))) == 8
     mesh = trimesh.load(out / "ground_truth" / "mesh.ply", process=False)
     ref = P.true_mesh()
@@ -212,7 +231,7 @@ def test_make_capture_blender(tmp_path):
     for split in ("train", "val", "test"):
         meta = json.loads((out / f"transforms_{split}.json").read_text())
         fx = 0.5 * 80 / math.tan(0.5 * meta["camera_angle_x"])
-        assert fx == pytest.approx(cams.fx[0], rel=1e-12)
+        assert fx == pytest.approx(cams.fx[0], rel=1e-12)  # tan(atan(x)) in float64: a few eps
         assert len(meta["frames"]) == len(P.blender_split(8)[split]) > 0
         for k, frame in enumerate(meta["frames"]):
             assert frame["file_path"] == f"./{split}/r_{k}"
@@ -226,7 +245,7 @@ def test_make_capture_blender(tmp_path):
             np.testing.assert_array_equal(rgba[..., 3], P.to_uint8(views[i].alpha))
             background = views[i].alpha == 0
             assert background.any() and (rgba[..., 3][background] == 0).all()
-            assert (rgba[..., 3] == 255).mean() > 0.2
+            assert (rgba[..., 3] == 255).mean() > 0.2  # the scene fills a fifth of the frame at least
     assert sorted(seen) == list(range(8))
     names, gt, data = load_cameras_json(out / "ground_truth" / "cameras.json")
     np.testing.assert_allclose(gt.c2w, cams.c2w, atol=1e-12)
@@ -242,6 +261,8 @@ def test_scale_multiplies_lengths_only(scale):
     rgb0, depth0 = P.render(ref)
     rgb1, depth1 = P.render(cams, scale=scale)
     for a, b, da, db in zip(rgb0, rgb1, depth0, depth1):
+        # float32 colours of float64 hits that differ by ~1e-13 relative: 1e-4 only loose slack for a
+        # texture of steep slope; depths: two float32 roundings (1.2e-7 relative), so rtol 1e-6
         np.testing.assert_allclose(b, a, atol=1e-4)
         np.testing.assert_array_equal(np.isfinite(db), np.isfinite(da))
         finite = np.isfinite(da)
