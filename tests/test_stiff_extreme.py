@@ -75,8 +75,12 @@ def test_stiff_composite_weights_extreme_densities_and_steps():
     assert w.dtype == torch.float32 and w.shape == sigma.shape
     assert not bool(torch.isnan(w).any()) and bool(torch.isfinite(w).all())
     assert bool((w >= 0).all())
+    # w_i = T_i - T_{i+1} in float32: each difference rounds relative to itself (6e-8 of the total 1),
+    # and a sum or cumsum of 15 terms adds at most 15 half-ulps of 1 (9e-7): below 1e-6
     assert bool((w.sum(-1) <= 1 + 1e-6).all())
     assert bool(((1 - torch.cumsum(w, -1)) >= -1e-6).all())
+    # against float64: the cumsum S of 15 taus errs by 15 eps S relative, which moves exp(-S) by at
+    # most 15 eps S e^-S <= 15 x 6e-8 / e = 3.3e-7; the exp and the difference add ~1.2e-7: below 1e-6
     assert torch.allclose(w.double(), _weights_f64(sigma, delta), atol=1e-6, rtol=0)
 
 
@@ -88,7 +92,7 @@ def test_stiff_composite_weights_known_values():
     w = composite_weights(sigma, delta)
     assert w[0].tolist() == [1.0, 0.0, 0.0]
     assert w[1].tolist() == [0.0, 1.0, 0.0]
-    assert w[2, 0].item() == pytest.approx(1 - math.exp(-1), abs=1e-7)
+    assert w[2, 0].item() == pytest.approx(1 - math.exp(-1), abs=1e-7)  # 1 - e^-1 in float32: 1 ulp of exp (6e-8)
     assert w[2, 1].item() == 0.0 and w[2, 2].item() == 0.0
     assert w[3].tolist() == [0.0, 0.0, 0.0]
 
@@ -110,7 +114,7 @@ def test_stiff_composite_weights_gradients_finite():
     composite_weights(s, d)[0, 1].backward()
     s64 = s.detach().double().requires_grad_(True)
     _weights_f64(s64, d)[0, 1].backward()
-    assert torch.allclose(s.grad.double(), s64.grad, atol=1e-6)
+    assert torch.allclose(s.grad.double(), s64.grad, atol=1e-6)  # float32 backward of ~20 ops on O(1) values: ~1e-6
 
 
 # ---------------------------------------------------------------------------------------------
@@ -156,7 +160,7 @@ def test_extreme_render_rays_with_zero_samples():
     out = render_rays(m.field, m.background, Rays.make(o, d), Sampler(m.step))
     assert out.n_samples > 0
     _assert_background_only(type(out)(out.rgb[:2], out.depth[:2], out.acc[:2], 0), torch.ones(3))
-    assert out.acc[2].item() > 0.5
+    assert out.acc[2].item() > 0.5  # bias 12: softplus(2) x 25 over a box of depth 2 is opaque
 
 
 def test_extreme_render_all_samples_culled_by_empty_occupancy():
@@ -223,12 +227,14 @@ def test_extreme_softplus_shift_and_distance_scale(bias):
     assert bool(torch.isfinite(sigma).all()) and bool((sigma >= 0).all())
     pre = min(bias - 10.0, 1e4)
     ref = 25.0 * (math.log1p(math.exp(pre)) if pre < 30 else pre)
+    # float32: the last layer's dot product, softplus and the scale 25 (~20 roundings of 6e-8): rel 1e-5;
+    # abs 1e-30 accepts an underflow to 0 where the float64 value is below float32's range
     assert sigma[0].item() == pytest.approx(ref, rel=1e-5, abs=1e-30)
     sigma.sum().backward()
     g = field.l4.bias.grad[0].item()
     assert math.isfinite(g)
     slope = 0.0 if bias - 10 > 1e4 else 25.0 / (1.0 + math.exp(-pre)) if pre > -700 else 0.0
-    assert g == pytest.approx(8 * slope, rel=1e-5, abs=1e-30)
+    assert g == pytest.approx(8 * slope, rel=1e-5, abs=1e-30)  # as sigma: 8 float32 terms summed
     for p in field.parameters():
         if p.grad is not None:
             assert bool(torch.isfinite(p.grad).all())
@@ -241,9 +247,11 @@ def test_extreme_softplus_field_renders_finite():
     white = ConstantBackground((1.0, 1.0, 1.0))
     full = render_rays(_field_with_bias(1e4), white, Rays.make(o, d), Sampler(0.05))
     empty = render_rays(_field_with_bias(-1e4), white, Rays.make(o, d), Sampler(0.05))
-    assert torch.allclose(full.acc, torch.ones(2), atol=1e-6)
+    assert torch.allclose(full.acc, torch.ones(2), atol=1e-6)  # T = exp(-huge) = 0 exactly: 1 to a few ulp
     assert bool(torch.isfinite(full.rgb).all()) and bool(torch.isfinite(full.depth).all())
-    assert full.depth.tolist() == pytest.approx([2.0 + 0.025, 2.0 + 0.025], abs=1e-5)  # first sample
+    assert full.depth.tolist() == pytest.approx(
+        [2.0 + 0.025, 2.0 + 0.025], abs=1e-5
+    )  # first sample; float32 ulp at 2 is 2.4e-7
     assert bool((empty.acc == 0).all()) and torch.equal(empty.rgb, torch.ones(2, 3))
 
 
@@ -302,6 +310,7 @@ def _check_aabb(rays: dict, near: float) -> None:
         if ref is None:
             assert t_far[i].item() == t_near[i].item(), name
         else:
+            # float32 slab test, (bound - o) / d on t up to ~8: two roundings, 2 x 6e-8 x 8 = 1e-6; 1e-5
             assert t_near[i].item() == pytest.approx(ref[0], abs=1e-5), name
             assert t_far[i].item() == pytest.approx(ref[1], abs=1e-5), name
 
@@ -320,6 +329,7 @@ def test_stiff_ray_aabb_degenerate_rays_vs_analytic(near):
         near,
     )
     i = names.index("along_the_min_edge")
+    # rel 1e-6 (default): axis-aligned, so t is exact but for float32 rounding (1 ulp at 4 is 4.8e-7)
     assert bool(hit[i]) and (t_near[i].item(), t_far[i].item()) == pytest.approx((2.0, 4.0))
     assert t_near[names.index("starts_inside")].item() == near
     assert not bool(hit[names.index("points_away")]) and not bool(hit[names.index("points_away_diagonal")])
@@ -347,6 +357,8 @@ def test_stiff_smoothness_width_one_lines_and_planes(res):
             if f.shape[dim] > 1:
                 ref += f.diff(dim=dim).square().mean().item()
     s = grid.smoothness()
+    # float32 mean of at most a few hundred squares: pairwise summation, log2(n) x 6e-8 ~ 6e-7; rel 1e-5;
+    # abs 1e-12 for the grids whose every axis has extent 1 (ref 0)
     assert math.isfinite(s.item()) and s.item() == pytest.approx(ref, rel=1e-5, abs=1e-12)
     if s.requires_grad:
         s.backward()
@@ -357,10 +369,13 @@ def test_stiff_smoothness_width_one_lines_and_planes(res):
 # ---------------------------------------------------------------------------------------------
 # autocast
 # ---------------------------------------------------------------------------------------------
-# Tolerance: bf16 keeps an 8-bit significand (relative rounding 2^-9 ~ 2e-3 per op); through the
-# two MLPs (6 matmuls) the colour and opacity of a moderately opaque random field differ from float32
-# by ~4e-3 and ~9e-3 at most on this fixture. The test allows 0.02 on colour and 0.03 on opacity
-# (max abs), 5e-3 mean abs on colour, and 0.05 world units on the expected depth.
+# Tolerance: bf16 keeps an 8-bit significand (relative rounding 2^-9 ~ 2e-3 per op). Opacity: o0 ~ 10
+# (the fixture's bias) is rounded to bf16's half ulp at 10, 2^-5 = 0.031; sigma = 25 softplus(o0 - 10)
+# then moves by 0.031 x softplus'(0) / softplus(0) = 0.031 x 0.72 = 2.3 % relative, and the opacity
+# 1 - exp(-tau) by tau e^-tau x 0.023 <= 0.023 / e = 8.4e-3; the hidden layers' 2e-3 relative add a
+# little: 0.03 allowed. Colour: a sigmoid (slope <= 1/4) of a head output of order 1 rounded at three
+# matmuls (~3 x 2e-3 x |x|) plus the weights' change: 0.02 max, 5e-3 mean. Depth: the weights' 8.4e-3
+# times distances up to ~5 world units: 0.05.
 BF16_RGB_ATOL, BF16_ACC_ATOL, BF16_RGB_MEAN, BF16_DEPTH_ATOL = 0.02, 0.03, 5e-3, 0.05
 
 
@@ -400,14 +415,14 @@ def _render_autocast(m, o, d, device_type, dtype, monkeypatch):
 def _check_autocast(ref, out, seen, rgb_atol, acc_atol, rgb_mean, depth_atol):
     assert seen["weights"] == torch.float32  # compositing stays float32 under autocast
     assert out.rgb.dtype == torch.float32 and out.acc.dtype == torch.float32
-    assert 0.2 < ref.acc.mean().item() < 0.99  # the fixture is neither empty nor opaque
+    assert 0.2 < ref.acc.mean().item() < 0.99  # the fixture is neither empty nor opaque (its premise)
     for t in (out.rgb, out.acc, out.depth):
         assert bool(torch.isfinite(t).all())
     assert (out.rgb - ref.rgb).abs().max().item() < rgb_atol
     assert (out.rgb - ref.rgb).abs().mean().item() < rgb_mean
     assert (out.acc - ref.acc).abs().max().item() < acc_atol
     assert (out.depth - ref.depth).abs().max().item() < depth_atol
-    assert bool((out.acc <= 1 + 1e-6).all())
+    assert bool((out.acc <= 1 + 1e-6).all())  # float32 compositing, as in the weights test above
 
 
 def test_stiff_autocast_bf16_cpu_vs_float32(monkeypatch):
@@ -446,6 +461,8 @@ def test_stiff_autocast_bf16_training_matches_float32():
             final[precision] = float(
                 torch.mean((model.render(Rays.make(tr.rays.origins, tr.rays.dirs)).rgb - tr.rays.rgb) ** 2)
             )
+    # the loss is a mean of squared residuals: a render off by ~1 % (above) moves it by ~2 % where the
+    # residuals are of the render's size; the fit after 30 steps is a requirement (0.01 of MSE)
     assert losses["bf16"] == pytest.approx(losses["float32"], rel=0.02)
     assert final["bf16"] < final["float32"] + 0.01 and math.isfinite(final["bf16"])
 
@@ -543,7 +560,9 @@ def test_extreme_injected_nan_skips_restores_and_halves_lr(kind):
     for k, v in snaps["good"].items():
         assert torch.equal(snaps["after"][k], v), k  # restored to the last good state
     for g, lr in zip(trainer.optimizer.param_groups, snaps["lr"]):
-        assert lr == pytest.approx(0.5 * decayed_lr(g["base_lr"], snaps["p"], 0.0, cfg.lr_final_factor))
+        assert lr == pytest.approx(
+            0.5 * decayed_lr(g["base_lr"], snaps["p"], 0.0, cfg.lr_final_factor)
+        )  # the same float64 formula
     assert trainer.step == 20 and _all_finite(m)
     assert [r for r in logs if "skipped" in r][-1]["skipped"] == 1
 
