@@ -36,6 +36,11 @@ from rtrf.mesh import (
 )
 from rtrf.mesh.refine import _pool_rings, _ring_median, _unfold
 
+# Tolerances. Marching cubes places a surface between two grid vertices: on a step density (1e3
+# inside, 0 outside) the 0.005 crossing sits at the first vertex outside, so vertices lie within one
+# voxel of the true surface (two where a level is chosen or a fill closes gaps), half a voxel out on
+# average. Face fractions, F-scores and normal fractions are requirements on the mesh, not measured
+# figures; np.allclose / pytest.approx defaults are used where the same float64 formula is compared.
 R_SPHERE = 0.5
 BOX = torch.tensor([[-0.55, -0.55, -0.55], [0.55, 0.55, 0.55]])
 
@@ -64,7 +69,7 @@ def test_density_grid_vertices_and_chunking():
     assert grid.shape == res and grid.dtype == np.float32
     xs, ys, zs = (np.linspace(box[0, a].item(), box[1, a].item(), res[a]) for a in range(3))
     ref = xs[:, None, None] + 10 * ys[None, :, None] + 100 * zs[None, None, :]
-    assert np.allclose(grid, ref, atol=1e-4)
+    assert np.allclose(grid, ref, atol=1e-4)  # float32 values up to 311 (ulp 3e-5) at float32 positions
     assert np.array_equal(grid, density_grid(f, box, res, chunk=1000))
     assert np.allclose(grid_spacing(box, res), [0.5, 2 / 3, 0.25])
 
@@ -76,6 +81,7 @@ def test_sphere_mesh(sphere):
     assert np.all(np.abs(radius - R_SPHERE) <= voxel)
     true_volume = 4 / 3 * math.pi * R_SPHERE**3
     assert mesh.volume > 0  # outward winding
+    # half a voxel (1.1 / 127 / 2 = 0.0043) outward on average: 3 x 0.0043 / 0.5 = 2.6 % more volume
     assert mesh.volume == pytest.approx(true_volume, rel=0.03)
     assert mesh.is_watertight and stats["watertight"]
     assert stats["faces"] == len(mesh.faces) and stats["vertices"] == len(mesh.vertices)
@@ -85,6 +91,7 @@ def test_sphere_mesh(sphere):
     # outward normals, colours from the colour function
     assert np.mean(np.sum(mesh.vertex_normals * mesh.vertices, axis=1) > 0) > 0.99
     colors = mesh.visual.vertex_colors
+    # 8-bit colours: the same float32 colour rounded to the nearest level, which can flip at a .5: 1 level
     assert colors.dtype == np.uint8 and colors.shape == (len(mesh.vertices), 4)
     expected = np.round(np.clip(position_color(torch.from_numpy(mesh.vertices).float(), None).numpy(), 0, 1) * 255)
     assert np.abs(colors[:, :3].astype(int) - expected).max() <= 1
@@ -102,11 +109,13 @@ def test_level_on_alpha_uses_cell_diagonal_step():
         return sigma_at_level * torch.exp(-(p.norm(dim=-1) - 0.4) / 0.05)
 
     out = extract_mesh(f, None, box, MeshOptions(resolution=res))
+    # linear interpolation of an exponential of scale 0.05 over a voxel h = 0.031 misplaces the crossing
+    # by at most h^2 / (8 x 0.05) = 2.4e-3: 3 x 2.4e-3 / 0.4 = 1.8 % of the volume
     assert out.mesh.volume == pytest.approx(4 / 3 * math.pi * 0.4**3, rel=0.02)
     assert np.all(out.mesh.visual.vertex_colors == [200, 200, 200, 255])
     # an explicit, 10x larger step moves the surface outwards
     bigger = extract_mesh(f, None, box, MeshOptions(resolution=res, step=10 * step))
-    assert bigger.mesh.volume > 1.3 * out.mesh.volume
+    assert bigger.mesh.volume > 1.3 * out.mesh.volume  # r grows by 0.05 ln 10 = 0.115: volume x 2.1
 
 
 def test_floater_removed():
@@ -120,7 +129,7 @@ def test_floater_removed():
     out = extract_mesh(f, None, box, MeshOptions(resolution=48))
     assert out.stats["components_kept"] == 1 and out.stats["components_dropped"] == 1
     assert out.stats["faces_dropped"] > 0
-    assert np.linalg.norm(out.mesh.vertices, axis=1).max() < 0.6
+    assert np.linalg.norm(out.mesh.vertices, axis=1).max() < 0.6  # the sphere plus a voxel; the blob is at 1.39
     kept_all = extract_mesh(f, None, box, MeshOptions(resolution=48, min_component_fraction=0.0))
     assert kept_all.stats["components_kept"] == 2
 
@@ -243,6 +252,8 @@ def test_max_faces_decimates_a_sphere_within_budget_and_recolours():
     }
     assert full.stats["decimation"] is None and not full.stats["decimated"]
     assert mesh.is_watertight and stats["watertight"]
+    # requirements that decimation keep the shape: 2 % of volume is a mean shift of a fifth of a voxel
+    # (0.0035 on r = 0.5); 3 % against the sphere adds marching cubes' own offset (above)
     assert mesh.volume > 0 and mesh.volume == pytest.approx(full.mesh.volume, rel=0.02)
     assert mesh.volume == pytest.approx(4 / 3 * math.pi * R_SPHERE**3, rel=0.03)
     assert np.abs(np.linalg.norm(mesh.vertices, axis=1) - R_SPHERE).max() <= voxel
@@ -423,6 +434,7 @@ def test_inward_ray_colors_builds_rays_in_chunks():
     origins = torch.cat([c[0] for c in calls]).numpy()
     dirs = torch.cat([c[1] for c in calls]).numpy()
     unit = v / np.linalg.norm(v, axis=1, keepdims=True)
+    # float32 rays of float64 inputs of magnitude < 4: half an ulp 2.4e-7, a few ops: 1e-6
     assert np.allclose(origins, v + 0.1 * unit, atol=1e-6)
     assert np.allclose(dirs, -unit, atol=1e-6)
     assert all(c[2] == 0.0 and c[3] == pytest.approx(0.3) for c in calls)
@@ -450,7 +462,7 @@ def test_facing_camera_picks_the_most_frontal_view():
     normals = torch.tensor([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [-0.6, 0.8, 0.0]])
     d = facing_camera(points, normals, centres)
     expect = torch.nn.functional.normalize(centres[[0, 1, 2]] - points, dim=-1)
-    assert torch.allclose(d, expect, atol=1e-6)
+    assert torch.allclose(d, expect, atol=1e-6)  # float32 unit vectors by two code paths: a few ulp (6e-8)
 
 
 def test_ply_round_trip_and_glb(sphere, tmp_path):
@@ -476,9 +488,9 @@ def test_save_mesh_transform(sphere, tmp_path):
     assert np.array_equal(sphere.mesh.vertices, before)  # input untouched
     loaded = trimesh.load(tmp_path / "t.ply")
     expected = before @ t[:3, :3].T + t[:3, 3]
-    assert np.allclose(loaded.vertices, expected, atol=1e-5)
+    assert np.allclose(loaded.vertices, expected, atol=1e-5)  # PLY stores float32: half an ulp at 4 is 2.4e-7
     assert np.allclose(written.vertices, expected)
-    assert loaded.volume == pytest.approx(8 * sphere.mesh.volume, rel=1e-4)
+    assert loaded.volume == pytest.approx(8 * sphere.mesh.volume, rel=1e-4)  # float32 vertices: ~1e-7 relative
     with pytest.raises(ValueError, match="similarity"):
         save_mesh(sphere.mesh, tmp_path / "bad.ply", transform=np.diag([1.0, 2.0, 1.0, 1.0]))
 
@@ -489,7 +501,7 @@ def test_fscore(sphere):
     shifted = sphere.mesh.copy()
     shifted.apply_translation([0.05, 0.0, 0.0])
     moved = fscore(shifted, sphere.mesh, threshold=0.005, n_samples=20000)
-    assert moved["fscore"] < 0.5
+    assert moved["fscore"] < 0.5  # shifted by ten thresholds: few points within one
     assert 0.0 <= moved["precision"] <= 1.0 and 0.0 <= moved["recall"] <= 1.0
 
 
@@ -514,7 +526,7 @@ def test_interior_fills_a_hollow_that_leaks_through_a_small_hole_only():
     holed = _shell(hole=2)
     assert not interior(holed, 0)[centre]
     filled = interior(holed, 2)
-    assert filled[centre] and filled.sum() >= 0.95 * closed.sum()
+    assert filled[centre] and filled.sum() >= 0.95 * closed.sum()  # a requirement: the hole's rim may stay open
     assert not filled[0, 0, 0] and not (filled & holed).any()
     assert not interior(_shell(hole=8), 2)[centre]
     assert not interior(holed, 2, free=np.array([centre]))[centre]
@@ -603,10 +615,13 @@ def test_mesh_of_a_hollow_shell_is_its_outer_surface_only():
 
     voxel = float(grid_spacing(BOX, 64).max())
     plain = extract_mesh(shell, None, BOX, MeshOptions(resolution=64)).mesh
-    assert np.mean(np.linalg.norm(plain.vertices, axis=1) < 0.45) > 0.3  # the inner wall
+    # the inner wall: its share of the area is 0.4^2 / (0.4^2 + 0.5^2) = 0.39, so more than 0.3
+    assert np.mean(np.linalg.norm(plain.vertices, axis=1) < 0.45) > 0.3
     filled = extract_mesh(shell, None, BOX, MeshOptions(resolution=64, fill_radius=3 * voxel))
     radius = np.linalg.norm(filled.mesh.vertices, axis=1)
     assert np.all(np.abs(radius - R_SPHERE) <= 2 * voxel)
+    # a requirement: the filled ball's volume, to two voxels of surface offset (3 x 2 x 0.0087 / 0.5 = 10 %
+    # at worst, half a voxel on average as above): 5 %
     assert filled.mesh.volume == pytest.approx(4 / 3 * math.pi * R_SPHERE**3, rel=0.05)
     assert filled.stats["interior_filled_voxels"] > 0
 
@@ -628,14 +643,14 @@ def test_mesh_of_a_hollow_ball_with_a_wide_hole_is_its_outer_surface_given_what_
         return torch.where((r > 0.4) & (r < R_SPHERE) & ~hole, 1e3, torch.where(r < R_SPHERE, faint, 0.0))
 
     alpha = density_to_alpha_(density_grid(holed_ball, BOX, 64), step)
-    assert FILL_LEVEL < float(np.median(alpha[alpha < 0.5][alpha[alpha < 0.5] > 0])) < 0.5
+    assert FILL_LEVEL < float(np.median(alpha[alpha < 0.5][alpha[alpha < 0.5] > 0])) < 0.5  # the premise
     options = MeshOptions(resolution=64, level_alpha=0.5, fill_radius=3 * voxel)
     plain = extract_mesh(holed_ball, None, BOX, options).mesh
-    assert np.mean(np.linalg.norm(plain.vertices, axis=1) < 0.45) > 0.3  # the inner wall
+    assert np.mean(np.linalg.norm(plain.vertices, axis=1) < 0.45) > 0.3  # the inner wall, as above
     seen = lambda p: np.linalg.norm(p, axis=1) > R_SPHERE + voxel
     filled = extract_mesh(holed_ball, None, BOX, options, ViewEvidence(seen=seen))
     assert np.all(np.abs(np.linalg.norm(filled.mesh.vertices, axis=1) - R_SPHERE) <= 2 * voxel)
-    assert filled.mesh.volume == pytest.approx(4 / 3 * math.pi * R_SPHERE**3, rel=0.05)
+    assert filled.mesh.volume == pytest.approx(4 / 3 * math.pi * R_SPHERE**3, rel=0.05)  # as above
 
 
 def test_precision_counts_only_the_checked_points():
@@ -668,7 +683,7 @@ def test_rendered_views_check_what_the_views_see():
 
     views = render_depth(Model(), cams, [0], max_side=20)
     points, checkable = views.points(), views.checkable
-    assert len(points) == 200 and np.allclose(points[:, 2], 2.0, atol=1e-5)
+    assert len(points) == 200 and np.allclose(points[:, 2], 2.0, atol=1e-5)  # float32 rays: ulp at 2 is 2.4e-7
     ray_left = np.array([-0.3, 0.0, 1.0])  # through the wall half (camera x axis = world x, image u grows with x)
     ray_right = np.array([0.3, 0.0, 1.0])
     probes = np.array([ray_left * 1.5, ray_left * 2.0, ray_left * 2.5, ray_right * 9.0, -ray_left, [5.0, 0.0, 1.0]])
@@ -715,6 +730,7 @@ def test_photo_colors_read_the_pixel_each_point_projects_to():
         np.concatenate([points, between]), normals, cams, [image], lambda k, p: np.ones(len(p), bool)
     )
     assert seen.all()
+    # float32 colours through a bilinear lookup of a few ops: ~1e-7; 1e-6 (here and below)
     np.testing.assert_allclose(rgb[:4], image.reshape(-1, 4)[pick, :3], atol=1e-6)
     np.testing.assert_allclose(rgb[4], [0.5, 0.5, 0.5], atol=1e-6)
 
@@ -789,7 +805,8 @@ def test_photo_offsets_find_the_textured_wall_and_leave_what_they_cannot_judge()
     offsets, moved = photo_offsets(points, normals, cams, iter(photos), EVERYONE, max_offset=0.1)
     assert moved.all()
     step = 0.2 / 40
-    np.testing.assert_allclose(points[:, 2] - offsets, 2.0, atol=0.25 * step)  # p + t n back on z = 2
+    # p + t n back on z = 2 to a quarter of the search step (the docstring's requirement)
+    np.testing.assert_allclose(points[:, 2] - offsets, 2.0, atol=0.25 * step)
     # no texture: no clear minimum
     offsets, moved = photo_offsets(points, normals, cams, _wall_photos(cams, _flat), EVERYONE, max_offset=0.1)
     assert not moved.any() and not offsets.any()
@@ -814,8 +831,10 @@ def test_photo_offsets_ignore_transparent_pixels():
     normals = np.tile([0.0, 0.0, -1.0], (2, 1))
     offsets, moved = photo_offsets(points, normals, cams, photos, EVERYONE, max_offset=0.1)
     assert moved.all()
-    np.testing.assert_allclose(points[:, 2] - offsets, 2.0, atol=0.005)
+    np.testing.assert_allclose(points[:, 2] - offsets, 2.0, atol=0.005)  # one search step (0.2 / 40)
     without_first, _ = photo_offsets(points, normals, cams, photos, lambda k, q: np.full(len(q), k > 0), max_offset=0.1)
+    # the same float64 sums, the transparent photo's terms exactly 0: equal but for reassociation (1e-12);
+    # with a third photo the offset changes by far more than any rounding (1e-6)
     assert offsets[0] == pytest.approx(without_first[0], abs=1e-12)
     assert abs(offsets[1] - without_first[1]) > 1e-6
 
@@ -840,10 +859,11 @@ def test_refine_vertices_puts_a_displaced_wall_back_and_keeps_its_faces():
     wrong = (2.0 - verts[:, 2]) / mesh.vertex_normals[:, 2]  # the offsets along n that reach z = 2
     wrong[40] = 0.5 * wrong[40]
     mended = _ring_median(mesh, wrong, np.ones(n * n, bool))
+    # neighbours' offsets differ by the tilt over one spacing, 0.0333 x 0.075 = 0.0025: 0.003
     assert mended[40] == pytest.approx(wrong[41], abs=0.003)
     stats = refine_vertices(mesh, cams, photos, EVERYONE, max_offset=0.1)
-    assert stats["moved"] == n * n and 0.02 < stats["median_offset"] < 0.04
-    np.testing.assert_allclose(mesh.vertices[:, 2], 2.0, atol=0.004)
+    assert stats["moved"] == n * n and 0.02 < stats["median_offset"] < 0.04  # the push: 0.03 +- 0.01
+    np.testing.assert_allclose(mesh.vertices[:, 2], 2.0, atol=0.004)  # within a search step (0.005)
     np.testing.assert_array_equal(mesh.faces, faces)
 
 
@@ -853,6 +873,7 @@ def test_pool_rings_averages_each_vertex_with_its_neighbours_where_they_have_sam
     mesh = trimesh.Trimesh([[0, 0, 0], [1, 0, 0], [2, 0, 0], [5, 5, 5]], [[0, 1, 2]], process=False)
     cost = np.array([[1.0, 2.0, 6.0, np.nan], [np.nan, 4.0, 8.0, np.nan]], np.float32)
     out = _pool_rings(mesh, cost, 1)
+    # means of small integers: exact in float32, so assert_allclose's rtol 1e-7 (here and below)
     np.testing.assert_allclose(out[:, :3], [[3.0, 3.0, 3.0], [6.0, 6.0, 6.0]])  # a triangle: all neighbours
     assert np.isnan(out[:, 3]).all()
     path = trimesh.Trimesh([[0, 0, 0], [1, 0, 0], [2, 0, 0], [1, 1, 0]], [[0, 1, 3], [1, 2, 3]], process=False)
