@@ -27,6 +27,12 @@ pytestmark = pytest.mark.usefixtures("one_torch_thread")
 # ---------------------------------------------------------------------------------------------
 # channel-wise curriculum (lego: start 0.1, end 0.5, C = 48, 30k iterations)
 # ---------------------------------------------------------------------------------------------
+F32_MLP = 1e-5
+"""Two float32 code paths through the small test MLPs (inputs met block by block, or concatenated):
+a reordered sum of n terms errs like a random walk, sqrt(n) eps sum|w x| (Higham), which for layers
+of up to 58 inputs with sum|w x| ~ 6 is 7.6 x 6e-8 x 6 = 2.7e-6 at a layer's output, carried with gain
+~1 through the rest (a sigmoid's slope is at most 1/4): 1e-5 on outputs of order 1."""
+
 LEGO = ChannelCurriculum(0.1, 0.5, 48)
 ITERS = 30_000
 
@@ -61,6 +67,7 @@ def test_curriculum_matches_float64_formula():
         ref = [(1 - math.cos(math.pi * min(max(alpha - k, 0.0), 1.0))) / 2 for k in range(48)]
         w = LEGO.weights(p)
         assert w.dtype == torch.float32
+        # computed in float64 and cast: half a float32 ulp of a weight <= 1 is 6e-8
         assert torch.allclose(w[:48].double(), torch.tensor(ref, dtype=torch.float64), atol=1e-7)
 
 
@@ -139,7 +146,7 @@ def test_grid_output_shapes_concat_and_sum():
     summed.load_state_dict(cat.state_dict())
     assert summed.out_dim == 5 and summed(x).shape == (17, 5)
     c = cat(x)
-    assert torch.allclose(summed(x), c[:, :5] + c[:, 5:10] + c[:, 10:], atol=1e-6)
+    assert torch.allclose(summed(x), c[:, :5] + c[:, 5:10] + c[:, 10:], atol=1e-6)  # 3 float32 terms ~0.01: ~1e-9
     # storage: plane over (a, b) is (1, C, res_b, res_a), line over (c,) is (1, C, res_c, 1)
     assert [tuple(f.shape) for f in cat.factors] == [
         (1, 5, 7, 6),
@@ -158,7 +165,9 @@ def test_grid_vm_component_is_plane_times_line_manual_bilinear():
     grid = FactorisedGrid(VM_COMPONENTS, 3, [4, 5, 6])
     x = torch.tensor([[0.1, -0.3, 0.77], [-0.99, 0.5, -0.2], [0.0, 0.0, 0.0], [1.0, -1.0, 0.33], [0.61, 0.92, -0.48]])
     got = grid(x).double()
-    assert torch.allclose(got, _manual_features(grid, x.double()), atol=1e-6)
+    assert torch.allclose(
+        got, _manual_features(grid, x.double()), atol=1e-6
+    )  # float32 bilinear x linear of ~0.1 values: ~1e-8
 
 
 def test_grid_vm_reproduces_bilinear_times_linear_functions():
@@ -180,7 +189,7 @@ def test_grid_vm_reproduces_bilinear_times_linear_functions():
     for i, ((a, b), (lc,)) in enumerate(VM_COMPONENTS):
         for c in range(2):
             ref = g(x[:, a], x[:, b], c) * h(x[:, lc], c)
-            assert torch.allclose(out[:, 2 * i + c], ref, atol=1e-12), (i, c)
+            assert torch.allclose(out[:, 2 * i + c], ref, atol=1e-12), (i, c)  # float64, exact in exact arithmetic
 
 
 def _away_from_vertices(n: int, res: list[int], seed: int, margin: float = 1e-3) -> torch.Tensor:
@@ -205,6 +214,8 @@ def test_grid_gradcheck_wrt_factors_and_coordinates():
     def by_factors(*ps):
         return torch.func.functional_call(grid, dict(zip(names, ps)), (coords,))
 
+    # float64 central differences of a function linear within each cell (points kept 1e-3 from the
+    # vertices, beyond eps): no truncation error, rounding 2.2e-16 / 1e-6 = 2e-10, so atol 1e-6 (here and below)
     assert torch.autograd.gradcheck(by_factors, params, eps=1e-6, atol=1e-6)
     x = coords.clone().requires_grad_(True)
     assert torch.autograd.gradcheck(lambda c: grid(c), (x,), eps=1e-6, atol=1e-6)
@@ -226,7 +237,7 @@ def test_grid_upsample_nested_preserves_the_function_everywhere():
     pts = torch.cartesian_prod(*[_vertices(n).float() for n in (3, 4, 5)])  # old grid points
     x = torch.cat([pts, torch.rand(200, 3) * 2 - 1])
     before = grid(x)
-    grid.upsample([5, 7, 9])
+    grid.upsample([5, 7, 9])  # below: float32 re-interpolation of values ~0.1, ~1e-8; atol 1e-6
     assert grid.resolution == [5, 7, 9]
     assert tuple(grid.factors[0].shape) == (1, 4, 7, 5) and tuple(grid.factors[1].shape) == (1, 4, 9, 1)
     assert all(isinstance(p, torch.nn.Parameter) for p in grid.factors)
@@ -254,7 +265,7 @@ def test_grid_smoothness_manual_formula_and_width_one_guard():
             manual += ((f[:, :, 1:] - f[:, :, :-1]) ** 2).mean().item()
         if f.shape[3] > 1:
             manual += ((f[:, :, :, 1:] - f[:, :, :, :-1]) ** 2).mean().item()
-    assert grid.smoothness().item() == pytest.approx(manual, rel=1e-5)
+    assert grid.smoothness().item() == pytest.approx(manual, rel=1e-5)  # float32 means of < 100 squares: < 1e-6
     # a ramp along W (x_a) only: mean squared difference 1 along W, 0 along H, lines constant
     with torch.no_grad():
         for k, f in enumerate(grid.factors):
@@ -262,7 +273,7 @@ def test_grid_smoothness_manual_formula_and_width_one_guard():
                 f.copy_(torch.arange(f.shape[3], dtype=f.dtype).expand_as(f))
             else:
                 f.fill_(0.5)
-    assert grid.smoothness().item() == pytest.approx(3.0)
+    assert grid.smoothness().item() == pytest.approx(3.0)  # small integers: exact
     # width-1 lines and 1x1 planes: no 0/0
     tiny = FactorisedGrid(VM_COMPONENTS, 3, [1, 1, 1])
     s = tiny.smoothness()
@@ -277,7 +288,7 @@ def test_grid_hexplane_4d_is_plane_times_plane():
     x = torch.rand(20, 4) * 2 - 1
     out = grid(x)
     assert out.shape == (20, 6)
-    assert torch.allclose(out.double(), _manual_features(grid, x.double()), atol=1e-6)
+    assert torch.allclose(out.double(), _manual_features(grid, x.double()), atol=1e-6)  # as above
     grid.upsample([5, 7, 9, 11])
     assert torch.allclose(grid(x), out, atol=1e-6)  # nested refinement keeps the function
     assert math.isfinite(grid.smoothness().item())
@@ -323,12 +334,13 @@ def test_field_forward_is_the_method_md_architecture(plane_density):
     o = field.l4(F.relu(field.l3(torch.cat([u, h], -1))))
     sigma_ref = F.softplus(o[:, 0] + (f.sum(-1) if plane_density else 0) - 10) * 25
     sigma, feats = field.query(xyz, progress=p)
+    # softplus(x) ~ e^x at x ~ -10: sigma's relative error is o0's absolute one, F32_MLP's few 1e-6
     assert torch.allclose(sigma, sigma_ref, rtol=1e-5, atol=1e-7)
-    assert torch.allclose(feats, o[:, 1:], atol=1e-6)
+    assert torch.allclose(feats, o[:, 1:], atol=F32_MLP)  # was 1e-6, below the reordering bound
     view = torch.cat([sh_basis(d, 3), feats, d, positional_encoding(d, 2)], -1)
     assert view.shape[1] == 16 + 27 + 3 + 12 == field.c1.in_features
     rgb_ref = torch.sigmoid(field.c2(F.relu(field.c1(view))))
-    assert torch.allclose(field.color(feats, d), rgb_ref, atol=1e-6)
+    assert torch.allclose(field.color(feats, d), rgb_ref, atol=F32_MLP)  # was 1e-6: 58 inputs, see F32_MLP
 
 
 def test_linear_over_blocks_is_the_layer_on_the_concatenation():
@@ -338,6 +350,7 @@ def test_linear_over_blocks_is_the_layer_on_the_concatenation():
     layer = torch.nn.Linear(9, 5)
     a, b = torch.randn(11, 3), torch.randn(4, 11).t()
     ref = layer(torch.cat([a, torch.zeros(11, 2), b], -1))
+    # 9 inputs of ~1 and weights ~0.17: even the worst case n eps sum|w x| = 9 x 6e-8 x 1.2 = 6.5e-7 < 1e-6
     assert torch.allclose(linear_over_blocks(layer, [(a, 3), (None, 2), (b, 4)]), ref, atol=1e-6)
     with pytest.raises(ValueError, match="cover"):
         linear_over_blocks(layer, [(a, 3), (b, 4)])
@@ -348,7 +361,7 @@ def test_linear_over_blocks_is_the_layer_on_the_concatenation():
     for x in w:
         x.grad = None
     layer(torch.cat([w[0], torch.zeros(11, 2), w[1]], -1)).square().sum().backward()
-    assert all(torch.allclose(x.grad, gx, atol=1e-5) for x, gx in zip(w, g))
+    assert all(torch.allclose(x.grad, gx, atol=1e-5) for x, gx in zip(w, g))  # gradients ~10: rtol 1e-5 + F32_MLP
 
 
 @pytest.mark.parametrize("kind", ["rtrf", "tensorf-vm"])
@@ -379,7 +392,7 @@ def test_row_blocks_change_nothing_but_speed(monkeypatch, kind):
     blocks = run()
     assert max(rows) == 7 and 1 in rows  # the colour head saw blocks: 7 x 7 points and 1
     assert len(whole) == len(blocks) > 3
-    assert all(torch.allclose(a, b, atol=1e-5) for a, b in zip(whole, blocks))
+    assert all(torch.allclose(a, b, atol=F32_MLP) for a, b in zip(whole, blocks))  # gradients: sums over 50 points
 
 
 # Parameter count of the lego reference configuration, derived by hand from method.md:
@@ -454,11 +467,17 @@ def test_field_init_xavier_uniform_relu_gain_zero_biases_and_plane_std():
         fan_out, fan_in = layer.weight.shape
         bound = gain * math.sqrt(6.0 / (fan_in + fan_out))
         w = layer.weight.detach()
-        assert w.abs().max().item() <= bound + 1e-6
+        # statistics of n >= 768 draws from U(-bound, bound) (seed 11): all below 0.95 bound has
+        # probability 0.95^768 = 1e-17; the std's relative standard error is sqrt(0.8 / 4n) <= 0.016,
+        # so rel 0.1 is 6 of them; the mean's standard error is bound / sqrt(3n): 5 of them allowed
+        # (was 0.05 bound, 2.4 standard errors for the 3 x 256 colour layer)
+        assert w.abs().max().item() <= bound + 1e-6  # float32 rounding of the bound
         assert w.abs().max().item() > 0.95 * bound  # fills the whole interval
         assert w.std().item() == pytest.approx(bound / math.sqrt(3), rel=0.1)
-        assert abs(w.mean().item()) < 0.05 * bound
+        assert abs(w.mean().item()) < 5 * bound / math.sqrt(3 * w.numel())
     planes = torch.cat([f.detach().flatten() for f in field.grid.factors])
+    # 338,688 normal draws: the std's relative standard error is 1 / sqrt(2n) = 1.2e-3 (0.02 is 16 of
+    # them), the mean's 0.1 / sqrt(n) = 1.7e-4 (0.005 is 29 of them)
     assert planes.std().item() == pytest.approx(0.1, rel=0.02)
     assert abs(planes.mean().item()) < 0.005
 
@@ -497,6 +516,7 @@ def test_tensorf_density_is_the_summed_density_planes_through_the_shifted_softpl
         b = dens._sample(dens.factors[2 * i + 1].double(), xn.double(), comp[1])
         total += (a * b).sum(0)  # _sample gives (C, N)
     ref = F.softplus(total - 10.0) * 25.0
+    # float32 sums of 12 products ~0.01 (error ~1e-8) through softplus ~ e^x: relative error ~1e-8; rtol 1e-5
     assert torch.allclose(sigma.double(), ref, rtol=1e-5, atol=1e-9)
     assert feats.shape == (64, 27) and field.basis.bias is None
     (sigma.sum() + field.color(feats, F.normalize(torch.randn(64, 3), dim=-1)).sum()).backward()
@@ -552,4 +572,5 @@ def test_every_method_preset_builds_trains_a_step_and_round_trips(preset, tmp_pa
     save_model(tmp_path / "m.pt", model)
     again, _ = load_model(tmp_path / "m.pt")
     with torch.no_grad():
+        # the same weights through the same code: equal but for thread scheduling of float32 sums
         assert torch.allclose(again.render(Rays.make(o, d)).rgb, model.render(Rays.make(o, d)).rgb, atol=1e-6)
