@@ -61,6 +61,10 @@ def project(cams: Cameras, i: int, point) -> np.ndarray:
 
 
 def assert_cameras_match(got: Cameras, gt: Cameras, tol: float = 1e-6) -> None:
+    """Every layout stores float64 exactly (JSON, repr in COLMAP text, savetxt's %.18e); reading one
+    back costs a quaternion or tan(atan(.)) round trip, a few eps on values up to ~1e3 (1e-13). So
+    tol 1e-6 (absolute) and 1e-6 pixels on the projections are loose, and far below what a wrong axis
+    convention or a swapped intrinsic gives (order 1)."""
     assert len(got) == len(gt)
     np.testing.assert_allclose(got.c2w, gt.c2w, atol=tol, rtol=0)
     for key in ("fx", "fy", "cx", "cy"):
@@ -148,7 +152,7 @@ def test_blender_synthetic(tmp_path):
     assert ds.names[0] == "train/r_0" and ds.stems[0] == "r_0"  # stems collide across splits
     assert all(f.is_absolute() and f.is_file() for f in ds.files)
     assert ds.background == "white" and ds.near_far == (2.0, 6.0) and ds.times is None
-    np.testing.assert_allclose(ds.aabb, [[-1.5] * 3, [1.5] * 3])
+    np.testing.assert_allclose(ds.aabb, [[-1.5] * 3, [1.5] * 3])  # rtol 1e-7: a constant of the layout
     np.testing.assert_array_equal(ds.indices("val"), [3, 4])
 
 
@@ -160,7 +164,7 @@ def test_dnerf_synthetic(tmp_path):
     ds = load_posed(tmp_path)
     assert ds.format == "dnerf"
     assert_cameras_match(ds.cameras, gt)
-    np.testing.assert_allclose(ds.times, 2 * t - 1)
+    np.testing.assert_allclose(ds.times, 2 * t - 1)  # rtol 1e-7: one float64 affine map
 
 
 def test_nerfstudio_synthetic(tmp_path):
@@ -307,6 +311,7 @@ def test_nsvf_synthetic(tmp_path):
     assert (tmp_path / "bbox.txt").read_text().split() == ["-0.5", "-0.6", "-0.7", "0.5", "0.6", "0.7", "0.01"]
     write_png(tmp_path / "rgb" / "0_0099.png")  # no pose file
     assert detect_format(tmp_path) == "nsvf"
+    # savetxt's %.18e keeps float64 exactly: 1e-12 (here and below) leaves only a few eps
     np.testing.assert_allclose(load_posed(tmp_path).trajectory.c2w, traj, atol=1e-12)  # 4 rows of 4 per pose
     np.savetxt(tmp_path / "test_traj.txt", traj.reshape(3, 16))  # NSVF's other form: one row of 16 per pose
     ds = load_posed(tmp_path)
@@ -351,7 +356,9 @@ def test_export_nerfstudio_roundtrip(tmp_path):
     assert_cameras_match(back.cameras, ds.cameras)
     assert back.names == ds.names and back.split == ds.split
     assert [f.resolve() for f in back.files] == [f.resolve() for f in ds.files]
-    np.testing.assert_allclose(back.times, ds.times, atol=1e-12)
+    np.testing.assert_allclose(
+        back.times, ds.times, atol=1e-12
+    )  # JSON keeps float64 exactly; 1e-12 for the affine map back
     assert back.background == "white"  # RGBA images
 
 
@@ -457,13 +464,15 @@ def test_real_lego():
     assert ds.format == "blender"
     assert [ds.split.count(s) for s in ("train", "val", "test")] == [100, 100, 200]
     assert np.all(ds.cameras.width == 400)
+    # the dataset's known values to the digits written here (fx = 200 / tan(0.3456) = 555.555..., every
+    # camera 4.0311 from the origin): 0.01 is the last digit's size
     np.testing.assert_allclose(ds.cameras.fx, 555.555, atol=0.01)
     r = np.linalg.norm(ds.cameras.centers, axis=1)
     np.testing.assert_allclose(r, 4.031, atol=0.01)
     # every camera looks at the object at the origin: it is in front and near the image centre
     for i in range(0, len(ds), 37):
         u, v, z = project(ds.cameras, i, [0.0, 0.0, 0.0])
-        assert z > 0 and abs(u - 200) < 20 and abs(v - 200) < 20
+        assert z > 0 and abs(u - 200) < 20 and abs(v - 200) < 20  # aimed at the origin: within 5 % of the width
     assert "train/r_26" in ds.names
 
 
@@ -482,6 +491,7 @@ def test_real_fox():
     assert ds.format == "nerfstudio"
     assert len(ds) == 50 and len(ds.skipped) == 17
     assert any("17 of 67 entries have no image file" in n for n in ds.notes)
+    # the values the file stores (rel 1e-6 / rtol 1e-7 defaults: read, not computed)
     assert ds.distortion["model"] == "OPENCV" and ds.distortion["k1"] == pytest.approx(0.0578421)
     assert np.all(ds.cameras.width == 1080) and np.all(ds.cameras.height == 1920)
     np.testing.assert_allclose(ds.cameras.fx, 1375.52)
