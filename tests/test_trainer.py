@@ -109,6 +109,9 @@ def test_exact_resume_matches_uninterrupted_run(bank, tmp_path):
         assert sa.keys() == sc.keys()
         for k in sa:
             if sa[k].is_floating_point():
+                # the resume replays the same float32 operations from the saved state (RNG included):
+                # equal but for the order of threaded reductions, ~1e-7 relative a step, which Adam turns
+                # into ~1e-7 x lr (<= 0.02) per step over 20 steps: far below 1e-6 (and the losses' 1e-6)
                 assert torch.allclose(sa[k], sc[k], atol=1e-6), (ckpt, k)
             else:
                 assert torch.equal(sa[k], sc[k]), (ckpt, k)
@@ -129,7 +132,7 @@ def test_the_limit_reached_first_ends_training(bank):
     assert tr.elapsed >= 0.5 and tr.step < 10**9 and tr.stopped_by() == "time budget"
     tr = Trainer(_model(), _cfg(iters=100, time_budget_s=10.0), bank)
     tr.step, tr.elapsed = 10, 5.0
-    assert tr.progress() == pytest.approx(0.5)  # the clock is further along
+    assert tr.progress() == pytest.approx(0.5)  # the clock is further along (5 / 10: exact)
     tr.elapsed = 0.5
     assert tr.progress() == pytest.approx(0.1)  # the steps are
 
@@ -157,7 +160,9 @@ def test_time_budget_finishes_on_time_with_events_in_order(bank):
     steps = [r for r in logs if "loss" in r]
     assert steps[-1]["progress"] == 1.0 and steps[-1]["step"] == tr.step
     assert steps[-2]["wall_s"] <= 2.0 < tr.elapsed  # it stopped at the first step past the budget
-    assert tr.elapsed < 3.0 and wall < 8.0  # "roughly 2 s" (loose for a shared machine)
+    # "roughly 2 s": the budget plus one step of this 8^3 model (milliseconds; 1 s allowed for a loaded
+    # machine), the wall adding the set-up and the checkpoint writes (6 s allowed)
+    assert tr.elapsed < 3.0 and wall < 8.0
     assert [r["progress"] for r in steps] == sorted(r["progress"] for r in steps)
     events = [r for r in logs if "event" in r]
     occ = [r for r in events if r["event"].startswith("occupancy update")]
@@ -257,7 +262,7 @@ def test_rgba_bank_stores_premultiplied_colour_and_alpha():
     ]
     bank = RayBank.from_images(_cameras(), imgs)
     assert bank.alpha is not None and bank.alpha.shape == (2 * 16 * 16,) and torch.all(bank.alpha == 0.5)
-    assert torch.allclose(bank.rgb, torch.from_numpy(np.stack(imgs)[..., :3].reshape(-1, 3)))
+    assert torch.allclose(bank.rgb, torch.from_numpy(np.stack(imgs)[..., :3].reshape(-1, 3)))  # copied: defaults
     assert RayBank.from_images(_cameras(), _gradient_images()).alpha is None
     assert bank.to("cpu").alpha is not None
 
@@ -279,7 +284,7 @@ def test_random_background_teaches_a_transparent_scene_to_stay_empty():
         bank = RayBank.from_images(_cameras(), images)
         with torch.no_grad():
             start = float(model.render(Rays.make(bank.origins, bank.dirs)).acc.mean())
-        assert start > 0.3
+        assert start > 0.3  # the premise: 0.45 per unit over the box's ~2 units is 1 - e^-0.9 = 0.6
         seen = []
         render = model.render
         model.render = lambda *a, seen=seen, render=render, **kw: (
@@ -291,10 +296,11 @@ def test_random_background_teaches_a_transparent_scene_to_stay_empty():
             acc[name] = float(render(Rays.make(bank.origins, bank.dirs)).acc.mean()) / start
         if name == "random":
             bgs = [b for b in seen if b is not None]
+            # uniform random colours: std 1 / sqrt(12) = 0.29, so above 0.1
             assert len(bgs) == 60 and bgs[0].shape == (64, 3) and float(bgs[0].std()) > 0.1
         else:
             assert all(b is None for b in seen)
-    assert acc["random"] < 0.1 and acc["white"] > 0.5, acc
+    assert acc["random"] < 0.1 and acc["white"] > 0.5, acc  # requirements (the docstring's)
 
 
 def _weights_at(t: torch.Tensor, mass: dict[float, float]) -> torch.Tensor:
@@ -327,7 +333,9 @@ def test_depth_loss_is_lowest_with_the_opacity_at_the_point():
     one[0, 49] = 0.5  # t = 0.99
     g = torch.exp(-0.5 * ((t - 1.0) / 0.03) ** 2) / (0.03 * math.sqrt(2 * math.pi))
     expected = float((-torch.log(one + 1e-5) * g * delta).sum())
-    assert float(depth_loss(one, t, delta, depth, 0.03)) == pytest.approx(expected, rel=1e-6)
+    # the same float32 formula summed over 100 samples in another order: 100 x 6e-8 = 6e-6 at worst,
+    # sqrt(100) x 6e-8 = 6e-7 as a random walk; rel 1e-5 (was 1e-6, at the random-walk estimate itself)
+    assert float(depth_loss(one, t, delta, depth, 0.03)) == pytest.approx(expected, rel=1e-5)
 
 
 def test_depth_bank_rays_end_at_their_points_and_skip_points_outside():
@@ -338,6 +346,7 @@ def test_depth_bank_rays_end_at_their_points_and_skip_points_outside():
     obs = np.array([[0, 0], [1, 0], [1, 1], [0, 2]])
     b = DepthBank.from_points(cams, points, obs, BOX.numpy())
     assert len(b.depth) == 3
+    # float32 unit vectors: a few ulp (6e-8); the ends, o + d t with t up to ~5: ulp 4.8e-7, so 1e-5
     np.testing.assert_allclose(torch.linalg.norm(b.dirs, dim=1).numpy(), 1.0, atol=1e-6)
     ends = (b.origins + b.dirs * b.depth[:, None]).numpy()
     np.testing.assert_allclose(ends, points[[0, 0, 1]], atol=1e-5)
@@ -370,7 +379,7 @@ def test_depth_loss_pulls_the_surface_to_the_sparse_points():
         with torch.no_grad():
             out = model.render(Rays.make(depth.origins, depth.dirs, depth.near, depth.far))
         err[weight] = float((out.depth / out.acc.clamp(min=1e-6) - depth.depth).abs().median())
-    assert err[0.5] < min(0.12, 0.5 * err[0.0]), err
+    assert err[0.5] < min(0.12, 0.5 * err[0.0]), err  # requirements (the docstring's)
 
 
 def test_distortion_loss_gathers_each_rays_weight():
@@ -399,5 +408,5 @@ def test_distortion_loss_gathers_each_rays_weight():
             )
         dist[weight] = float(out.distortion.mean())
         mse[weight] = float(((out.rgb - bank.rgb) ** 2).mean())
-    assert dist[1.0] < 0.5 * dist[0.0], dist
+    assert dist[1.0] < 0.5 * dist[0.0], dist  # requirements (the docstring's)
     assert mse[1.0] < 1.2 * mse[0.0], mse
