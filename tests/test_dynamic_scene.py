@@ -61,7 +61,7 @@ def test_train_times_evenly_spaced_and_test_times_between_them():
         times = D.frame_times(n_train, n_test, n_val)
         train = times["train"]
         assert train[0] == 0.0 and train[-1] == 1.0
-        np.testing.assert_allclose(np.diff(train), 1.0 / (n_train - 1), rtol=1e-12)
+        np.testing.assert_allclose(np.diff(train), 1.0 / (n_train - 1), rtol=1e-12)  # float64 linspace: a few eps
         for split, n in (("test", n_test), ("val", n_val)):
             assert len(times[split]) == n
             k = np.searchsorted(train, times[split])  # train[k - 1] < t <= train[k]
@@ -76,10 +76,12 @@ def test_each_frame_has_its_own_camera_and_the_scene_fits_every_view():
     assert splits.count("train") == 50 and splits.count("test") == 20 and splits.count("val") == 5
     centres = cams.c2w[:, :3, 3]
     gaps = np.linalg.norm(centres[:, None] - centres[None], axis=-1) + np.eye(len(cams)) * 10
-    assert gaps.min() > 0.1  # no two frames share a camera
+    assert gaps.min() > 0.1  # no two frames share a camera (a tenth of a unit: far from rounding)
     for seed in (0, 1):  # another seed: another start of the same sequence, the same band
         c = D.capture_frames(50, 20, 5, 24, 24, seed)[0].c2w[:, :3, 3]
         assert seed == 0 or np.abs(c - centres).max() > 0.5
+        # float64 positions on the sphere: a few eps relative; the band's ends get 1e-9 degrees of slack,
+        # arcsin of a float64 ratio away from +-1 (a few eps times ~60 degrees per radian)
         np.testing.assert_allclose(np.linalg.norm(c, axis=1), D.CAMERA_RADIUS, rtol=1e-12)
         elevation = np.degrees(np.arcsin(c[:, 2] / D.CAMERA_RADIUS))
         assert (elevation >= D.ELEVATION_DEG[0] - 1e-9).all() and (elevation <= D.ELEVATION_DEG[1] + 1e-9).all()
@@ -87,7 +89,7 @@ def test_each_frame_has_its_own_camera_and_the_scene_fits_every_view():
     assert (np.abs(D.SCENE_BOUNDS) <= 1.5).all()
     corners = np.array(np.meshgrid(*D.SCENE_BOUNDS.T, indexing="ij")).reshape(3, -1).T
     dist = np.linalg.norm(centres[:, None] - corners[None], axis=-1)
-    assert dist.min() > 2.0 and dist.max() < 6.0
+    assert dist.min() > 2.0 and dist.max() < 6.0  # D-NeRF's near / far, 2 and 6
     # nothing touches the image border (FOCAL keeps 0.057 of the side, 1.4 pixels here, free)
     for i in range(len(cams)):
         alpha = D.render_view(cams, i, times[i], supersample=1).alpha
@@ -106,6 +108,7 @@ def test_the_body_moves_more_than_its_size_while_the_static_base_stays_identical
     body_a, body_b = pa == D.PART_NAMES.index("body"), pb == D.PART_NAMES.index("body")
     assert body_a.sum() > 10 and body_b.sum() > 10 and not (body_a & body_b).any()  # disjoint: ghosting
     va, vb = D.render_view(cams, 0, a), D.render_view(cams, 0, b)
+    # changed by more than one 8-bit level (1 / 255) on 90 % of the pixels the body left: a requirement
     assert (np.abs(va.rgb - vb.rgb).max(axis=-1)[body_a & (pb == 0)] > 1 / 255).mean() > 0.9
     # where only static parts are seen at both times, the same operations on the same values
     # give the same floats: equal, not close
@@ -123,7 +126,7 @@ def test_static_mask_of_an_orbit_view_matches_the_renders():
     assert 0.05 < still.mean() < 0.95
     np.testing.assert_array_equal(va.rgb[still], vb.rgb[still])
     np.testing.assert_array_equal(va.alpha[still], vb.alpha[still])
-    assert (np.abs(va.rgb - vb.rgb).max(axis=-1)[~still] > 1 / 255).mean() > 0.5
+    assert (np.abs(va.rgb - vb.rgb).max(axis=-1)[~still] > 1 / 255).mean() > 0.5  # one 8-bit level, as above
 
 
 def test_the_popper_is_absent_at_the_ends_and_present_mid_sequence():
@@ -157,9 +160,9 @@ def test_the_pillar_changes_colour_but_not_coverage():
         np.testing.assert_array_equal(v.alpha, views[0].alpha)
         np.testing.assert_array_equal(v.depth, views[0].depth)
         np.testing.assert_array_equal(_parts(cams, v.time), _parts(cams, 0.0))
-        assert (np.abs(v.fg - views[0].fg).max(axis=-1)[pillar] > 0.2).all()
+        assert (np.abs(v.fg - views[0].fg).max(axis=-1)[pillar] > 0.2).all()  # a quarter hue turn or more
     # one hue turn over [0, 1]: the colour at 1 is the colour at 0
-    np.testing.assert_allclose(D.pillar_rgb(1.0), D.pillar_rgb(0.0), atol=1e-12)
+    np.testing.assert_allclose(D.pillar_rgb(1.0), D.pillar_rgb(0.0), atol=1e-12)  # float64 cos(2 pi) = 1 to 1 eps
 
 
 def test_the_turntable_stripes_turn_while_its_shape_stays():
@@ -194,7 +197,7 @@ def test_capture_is_deterministic_and_the_cli_writes_the_same(tmp_path):
 def test_cast_rays_at_gives_exact_hits_and_refuses_times_outside_the_range():
     o, d = np.array([0.0, 0.0, 3.0]), np.array([[0.0, 0.0, -1.0], [0.0, 0.0, 1.0]])
     t, rgb = D.cast_rays_at(o, d, 1.0)  # down onto the slab top; up into nothing
-    assert t[0] == pytest.approx(3.0 - D._TOP, rel=1e-15) and t[1] == math.inf
+    assert t[0] == pytest.approx(3.0 - D._TOP, rel=1e-15) and t[1] == math.inf  # one float64 rounding: 4.5 eps
     np.testing.assert_array_equal(rgb[1], 0.0)
     t, _ = D.cast_rays_at(o, d, 0.5)  # the popper's top, 0.44 above the slab
     assert t[0] == pytest.approx(3.0 - D._TOP - 2 * D._POPPER.half[2], rel=1e-15)
