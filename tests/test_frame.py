@@ -13,7 +13,10 @@ from rtrf.render import ray_aabb
 
 
 def _angle_deg(a: np.ndarray, b: np.ndarray) -> float:
-    return float(np.degrees(np.arccos(np.clip(a @ b / np.linalg.norm(a) / np.linalg.norm(b), -1, 1))))
+    """The angle between two vectors, degrees: atan2(|a x b|, a . b), accurate to a few eps at every
+    angle. (An arccos of the cosine carries sqrt(2 eps) = 2.1e-8 rad = 1.2e-6 degrees near 0, above
+    the 1e-6 degrees the upright cases below allow.)"""
+    return float(np.degrees(np.arctan2(np.linalg.norm(np.cross(a, b)), a @ b)))
 
 
 def _roll(cams: Cameras, degrees: np.ndarray) -> Cameras:
@@ -28,7 +31,7 @@ def _roll(cams: Cameras, degrees: np.ndarray) -> Cameras:
 def test_up_of_an_upright_orbit_is_z():
     """Upright cameras on a 120 degree arc: up within 1e-6 degrees of +z, no note."""
     up, notes = estimate_up(orbit_cameras(8, 320, 240, arc_deg=120.0))
-    assert _angle_deg(up, np.array([0, 0, 1.0])) < 1e-6 and notes == []
+    assert _angle_deg(up, np.array([0, 0, 1.0])) < 1e-6 and notes == []  # float64 up of exact axes: ~1e-13 degrees
 
 
 def test_half_upside_down_cameras_take_the_sign_from_the_points():
@@ -39,7 +42,7 @@ def test_half_upside_down_cameras_take_the_sign_from_the_points():
     rolled = _roll(cams, np.where(np.arange(12) % 2, 180.0, 0.0))
     points = np.random.default_rng(0).uniform(-0.5, 0.5, (500, 3))  # the object, below the cameras
     up, notes = estimate_up(rolled, points)
-    assert _angle_deg(up, np.array([0, 0, 1.0])) < 1.0
+    assert _angle_deg(up, np.array([0, 0, 1.0])) < 1.0  # jittered cameras: a degree, a requirement
     assert any("sparse points" in n for n in notes)
     down, _ = estimate_up(rolled, points + [0, 0, 5.0])  # points above every camera: the other sign
     assert _angle_deg(down, np.array([0, 0, -1.0])) < 1.0
@@ -60,6 +63,7 @@ def test_camera_bounds_bracket_the_points_and_follow_the_similarity():
     cams = orbit_cameras(6, 320, 240, radius=4.0)
     points = np.random.default_rng(1).uniform(-1.0, 1.0, (2000, 3))
     near, far = camera_bounds(cams, points)
+    # the points fill [-1, 1]^3: the nearest lies within the ball of radius sqrt(3) about the centre 4 away
     assert np.all(near > 0) and np.all(near < 4.0 - np.sqrt(3)) and np.all(far > 4.0 + 1.0)
     away = cams.subset([0]).transformed(np.diag([1.0, 1.0, 1.0, 1.0]))
     away.c2w[0, :3, 2] *= -1  # looking away from every point
@@ -68,7 +72,7 @@ def test_camera_bounds_bracket_the_points_and_follow_the_similarity():
     assert n0[0] == 0.0 and np.isinf(f0[0])
     t = np.diag([3.0, 3.0, 3.0, 1.0])
     scaled = cams.with_bounds(near, far).transformed(t)
-    assert np.allclose(scaled.near, 3 * near) and np.allclose(scaled.far, 3 * far)
+    assert np.allclose(scaled.near, 3 * near) and np.allclose(scaled.far, 3 * far)  # float64 x 3: defaults
     back = Cameras.from_dicts(scaled.to_dicts())
     assert np.allclose(back.near, scaled.near) and np.allclose(back.far, scaled.far)
     assert np.all(Cameras.from_dicts(cams.to_dicts()).far == np.inf)
@@ -83,6 +87,7 @@ def test_extreme_per_ray_near_far_clip_the_box_interval():
     near = torch.tensor([0.0, 4.5, 0.0])
     far = torch.tensor([float("inf"), 5.5, 3.0])
     t0, t1, hit = ray_aabb(o, d, aabb, near, far)
+    # axis-aligned, exact in float32: the defaults (rtol 1e-5) hold with room
     assert torch.allclose(t0[:2], torch.tensor([4.0, 4.5])) and torch.allclose(t1[:2], torch.tensor([6.0, 5.5]))
     assert hit.tolist() == [True, True, False] and t1[2] == t0[2]
 
@@ -98,6 +103,9 @@ def test_project_puts_points_on_the_pixels_their_rays_came_from():
     pts = o + d * np.linspace(0.5, 4.0, len(d))[:, None]
     u, v, z = cams.project(0, pts)
     grid_v, grid_u = np.meshgrid(np.arange(10) + 0.5, np.arange(15) + 0.5, indexing="ij")
+    # the rays are float32: directions off by ~6e-8 relative, so a pixel offset of 6e-8 x focal 30 =
+    # 2e-6 px per unit of direction; 1e-4 px. The centre (2, -1, 1.5) is exact in float32, so z is a
+    # float64 dot product of exact inputs: 1e-9
     np.testing.assert_allclose(u, grid_u.ravel(), atol=1e-4)
     np.testing.assert_allclose(v, grid_v.ravel(), atol=1e-4)
     np.testing.assert_allclose(z, (pts - o) @ cams.forward[0], atol=1e-9)
