@@ -34,7 +34,7 @@ def test_eval_poses_against_ground_truth(photos_run, tmp_path):
     assert main(["eval-poses", str(out), str(cap / "ground_truth" / "cameras.json"), "--json", str(report)]) == 0
     err = json.loads(report.read_text())
     assert err["n_shared"] == err["n_reference"] == 20
-    assert err["rotation_median_deg"] < 0.5 and err["position_median_frac"] < 0.01
+    assert err["rotation_median_deg"] < 0.5 and err["position_median_frac"] < 0.01  # requirements (the docstring's)
 
 
 @pytest.mark.parametrize("fmt", ["nerfstudio", "colmap"])
@@ -51,11 +51,15 @@ def test_export_then_read_back_gives_the_same_cameras(photos_run, tmp_path, fmt)
     assert sorted(index) == sorted(names)
     for i, name in enumerate(names):
         j = index[name]
+        # both layouts keep float64 exactly (JSON; COLMAP's binary doubles): a quaternion round trip
+        # and a c2w inversion, ~1e-13, so 1e-6 is loose and far below a wrong convention (order 1)
         assert np.allclose(cams.c2w[i], cams_b.c2w[j], atol=1e-6)
         assert np.allclose([cams.fx[i], cams.cx[i], cams.cy[i]], [cams_b.fx[j], cams_b.cx[j], cams_b.cy[j]], atol=1e-6)
     report = tmp_path / "err.json"
     assert main(["eval-poses", str(out), str(ref), "--json", str(report)]) == 0
     err = json.loads(report.read_text())
+    # zero in exact arithmetic; compare_poses' atan2 angle of float64 rotations ~1e-12 degrees (even an
+    # arccos would give 1.2e-6 degrees): 1e-4 and 1e-6 hold on any machine
     assert err["rotation_max_deg"] < 1e-4 and err["position_median_frac"] < 1e-6
 
 
@@ -81,6 +85,7 @@ def test_sparse_orbit_registers_every_photo_accurately(sparse_orbit):
     names, cams, _ = load_cameras_json(out / "poses" / "cameras.json")
     true_names, true_cams, _ = load_cameras_json(cap / "ground_truth" / "cameras.json")
     err = compare_poses(names, cams, true_names, true_cams)
+    # issue 20's acceptance: every kept camera within 2 degrees of the truth (a requirement)
     assert err.n_shared == 10 and err.rotation_median_deg <= 0.5 and err.rotation_max_deg < 2.0, err
     report = json.loads((out / "poses" / "poses.json").read_text())
     attempts = {a["name"]: a for a in report["attempts"]}
@@ -101,7 +106,9 @@ def test_sparse_orbit_up_vector_within_two_degrees(sparse_orbit):
     up = t[:3, :3].T @ np.array([0.0, 0.0, 1.0])
     _, rot, _ = umeyama(cams.centers, true_cams.centers[[true_names.index(n) for n in names]])
     up_true = rot @ up / np.linalg.norm(up)
-    assert np.degrees(np.arccos(np.clip(up_true[2], -1, 1))) < 2.0
+    assert (
+        np.degrees(np.arccos(np.clip(up_true[2], -1, 1))) < 2.0
+    )  # a requirement; arccos's 1e-6 degrees are nothing here
 
 
 def test_eval_poses_reads_a_renamed_cameras_file_and_refuses_other_json(photos_run, tmp_path, capsys):
@@ -140,6 +147,6 @@ def test_poses_stage_writes_a_colmap_binary_model_pycolmap_reads(photos_run):
     assert all((out / "poses" / "images" / n).is_file() for n in image_names)
     _, read = cameras_from_reconstruction(rec, image_names)
     assert np.abs(read.c2w - cams.c2w).max() < 1e-9
-    assert np.allclose(read.fx, cams.fx) and np.allclose(read.cx, cams.cx)
+    assert np.allclose(read.fx, cams.fx) and np.allclose(read.cx, cams.cx)  # the same doubles: defaults
     assert (read.width == cams.width).all() and (read.height == cams.height).all()
     assert rec.num_points3D() == len(np.load(out / "poses" / "points.npy"))

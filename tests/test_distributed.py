@@ -122,6 +122,8 @@ def test_two_rank_resume_ends_where_the_uninterrupted_run_does(tmp_path):
         with Launch(2, "gloo", _train_job, (tmp_path, resume)):
             _train_job(0, 2, tmp_path, resume)
     a, b = torch.load(tmp_path / "final_False.pt"), torch.load(tmp_path / "final_True.pt")
+    # the same sums in the same order: equal but for float32 rounding of the restored state (a few ulp,
+    # ~1e-7 of the largest parameter) carried through 10 Adam steps: 1e-6 of the largest parameter
     assert torch.allclose(a, b, atol=1e-6 * float(a.abs().max()), rtol=0)
 
 
@@ -169,4 +171,6 @@ def test_two_gloo_processes_end_within_a_tenth_of_a_db_of_one(tmp_path):
         summary = json.loads((out / "train" / "train.json").read_text())
         assert summary["steps"] == 40
         psnr[n] = summary["final_heldout_psnr"]
+    # a requirement (issue 21's "within 0.1 dB"): the runs differ only by rounding of the gradient
+    # average, which 40 steps of a tiny model do not grow to a visible difference
     assert np.isfinite(psnr[1]) and abs(psnr[1] - psnr[2]) < 0.1, psnr
