@@ -63,7 +63,7 @@ def test_each_preset_loads_with_every_yaml_value_applied(preset):
     for key, value in _flatten(data).items():
         got = _get(cfg, key)
         if isinstance(got, float):
-            assert got == pytest.approx(float(value)), key
+            assert got == pytest.approx(float(value)), key  # float() of the YAML number: exact, rel 1e-6 loose
         else:
             assert got == value, key
 
@@ -310,7 +310,7 @@ def test_config_round_trips_through_yaml(tmp_path):
 def test_set_accepts_exponent_notation_for_floats():
     """`--set train.lr_grid=1e-3` (how learning rates are usually written) sets 0.001."""
     cfg = load_config(overrides=[parse_set("train.lr_grid=1e-3")])
-    assert cfg.train.lr_grid == pytest.approx(1e-3)
+    assert cfg.train.lr_grid == pytest.approx(1e-3)  # float("1e-3"): exact
 
 
 def test_malformed_list_value_is_a_pipeline_error():

@@ -146,6 +146,8 @@ def test_space_time_smoothness_against_a_hand_computed_value():
             f.zero_()
         grid.factors[0].copy_(torch.tensor([[0.0, 2.0], [0.0, 2.0]]).view(1, 1, 2, 2))
         grid.factors[1].copy_(torch.tensor([[0.0, 0.0], [1.0, 1.0], [3.0, 3.0]]).view(1, 1, 3, 2))
+    # sums of squared differences of small integers, scaled by binary fractions: exact in float32,
+    # so rel 1e-6 is loose (here and below)
     assert grid.smoothness().item() == pytest.approx(6.5, rel=1e-6)
     assert grid.smoothness({3: 2.5}).item() == pytest.approx(10.25, rel=1e-6)
     assert field.config.time_smoothness_weight == 2.5
@@ -343,7 +345,7 @@ def test_resume_of_a_dynamic_checkpoint_reproduces_the_model(tmp_path):
     assert sa.keys() == sc.keys()
     for k in sa:
         if sa[k].is_floating_point():
-            assert torch.allclose(sa[k], sc[k], atol=1e-6), k
+            assert torch.allclose(sa[k], sc[k], atol=1e-6), k  # a resume replays the same float32 steps: rounding only
         else:
             assert torch.equal(sa[k], sc[k]), k
 

@@ -132,6 +132,7 @@ def test_mesh_has_vertex_colours(e2e):
     # and the finished mesh is checked against the held-out photos
     check = json.loads((e2e["out"] / "mesh" / "mesh.json").read_text())["heldout_check"]
     heldout = json.loads((e2e["out"] / "views" / "views.json").read_text())["heldout_index"]
+    # a mean colour error below half the range: a requirement that the colours are the scene's
     assert check["views"] == heldout and check["pairs"] > 0 and 0 < check["mean_abs_error"] < 0.5
     assert re.search(r"\[mesh\] check: the mesh's colours differ from 4 held-out photos by 0\.\d{3}", e2e["res"].out)
 
@@ -508,6 +509,8 @@ def test_resumed_run_ends_where_the_uninterrupted_run_ends(resumed, tmp_path, he
     sa, sb = straight.state_dict(), again.state_dict()
     assert sa.keys() == sb.keys()
     for k in sa:
+        # float32 training replayed from the checkpoint: threaded-reduction rounding (~1e-7 relative a
+        # step) through Adam's steps (lr <= 0.02) stays far below 1e-5; 0.1 dB is issue 4's criterion
         assert torch.allclose(sa[k].float(), sb[k].float(), atol=1e-5), k
     pa = json.loads((out / "train" / "train.json").read_text())["final_heldout_psnr"]
     pb = json.loads((resumed["out"] / "train" / "train.json").read_text())["final_heldout_psnr"]
@@ -548,7 +551,7 @@ def test_photos_end_to_end_with_sfm(photos_run, helpers):
     acts = helpers.stage_actions(res.out)
     assert list(acts) == ["ingest", "poses", "frame", "views", "train", "evaluate", "mesh", "video", "report"]
     poses = json.loads((out / "poses" / "poses.json").read_text())
-    assert poses["total"] == 12 and poses["registered"] >= 11
+    assert poses["total"] == 12 and poses["registered"] >= 11  # a requirement: at most one photo lost
     state = json.loads((out / "state.json").read_text())
     assert state["poses"]["seconds"] < 60, f"structure from motion took {state['poses']['seconds']} s"
     views = json.loads((out / "views" / "views.json").read_text())
@@ -613,9 +616,9 @@ def test_heldout_psnr_beats_the_best_constant_image_by_1_5_db(e2e):
     photo's variance, computed here from the photos); 1.5 dB is an error of at most 71 % of that
     image's. A field that learned only the average colour, or nothing (a blank white render
     scores lower still), fails."""
-    # The level: this 6-view, 60-step fast run on 100x75 photos lands about 3.5 dB above the
-    # constant image (the photos' variance puts that near 9 dB); 1.5 dB leaves a 2 dB margin, several
-    # times what another seed, CPU or library build changes in so short a training.
+    # The level is a requirement, not a measured figure: 1.5 dB above the constant image is an error
+    # of at most 10^-0.15 = 71 % of that image's, which a field that learned where the scene's
+    # colours lie meets and one that learned only their mean cannot.
     from pipeline.handoffs import Views
     from pipeline.stages.common import load_views
     from pipeline.stages.frame import load_scene

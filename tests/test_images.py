@@ -21,6 +21,8 @@ def test_rgb_file_reads_with_alpha_one_and_composites_to_itself(tmp_path):
     p = _write(tmp_path / "blue.png", bgr)
     rgba = read_rgba(p, (6, 4))
     assert rgba.shape == (4, 6, 4) and np.all(rgba[..., 3] == 1)
+    # 8-bit images read as k / 255 in float32: the defaults (rtol 1e-5, atol 1e-8) hold for exact
+    # values and the compositing of two such values (a few ulp), here and below
     assert np.allclose(rgba[..., :3], [0, 0, 1])
     assert np.allclose(read_image(p, (6, 4), "black"), [0, 0, 1])
 

@@ -27,10 +27,10 @@ def test_psnr_is_per_image_then_mean():
     gt = [np.zeros((4, 4, 3)), np.zeros((4, 4, 3))]
     pred = [np.full((4, 4, 3), 0.1), np.full((4, 4, 3), 0.01)]  # 20 dB and 40 dB
     mean = mean_metrics([{"psnr": psnr(p, g)} for p, g in zip(pred, gt)])
-    assert mean["psnr"] == pytest.approx(30.0)
+    assert mean["psnr"] == pytest.approx(30.0)  # float64 log10 of exact powers of ten: rel 1e-6 (default) is loose
     assert mean["n_views"] == 2
     pooled = -10 * math.log10(np.mean([np.mean((p - g) ** 2) for p, g in zip(pred, gt)]))
-    assert pooled < 23.1  # pooling the error is a different (lower) number
+    assert pooled < 23.1  # pooling the error is a different (lower) number: -10 log10(0.00505) = 22.97
 
 
 def test_ssim_matches_skimage_options_and_bounds():
@@ -40,15 +40,18 @@ def test_ssim_matches_skimage_options_and_bounds():
     ref = structural_similarity(
         a, b, gaussian_weights=True, sigma=1.5, use_sample_covariance=False, data_range=1, channel_axis=-1
     )
+    # the same float64 filters and formula as scikit-image: rel 1e-6 (default) is far above their rounding
     assert ssim(a, b) == pytest.approx(ref)
     assert ssim(a, a) == pytest.approx(1.0)
-    assert ssim(a, _img(2)) < 0.2
+    assert ssim(a, _img(2)) < 0.2  # independent noise images: SSIM near 0
 
 
 def test_torch_inputs_and_shape_checks():
     torch = pytest.importorskip("torch")
     a = _img()
-    assert psnr(torch.from_numpy(a), torch.from_numpy(a * 0.9)) == pytest.approx(psnr(a, a * 0.9))
+    assert psnr(torch.from_numpy(a), torch.from_numpy(a * 0.9)) == pytest.approx(
+        psnr(a, a * 0.9)
+    )  # same float64 values
     with pytest.raises(ValueError):
         psnr(a, a[:-1])
     with pytest.raises(ValueError):

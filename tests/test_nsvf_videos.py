@@ -77,6 +77,8 @@ def test_loader_reads_the_written_layout(nsvf_capture):
     _, gt, data = load_cameras_json(cap / "ground_truth" / "cameras.json")
     gt_index = {(cap / f["file"]).resolve(): i for i, f in enumerate(data["frames"])}
     order = [gt_index[f] for f in ds.files]
+    # the layout's text keeps float64 (savetxt %.18e): a few eps after the axis conversion, so 1e-12;
+    # the intrinsics and the box are read back as written (assert_allclose's rtol 1e-7)
     np.testing.assert_allclose(ds.cameras.c2w, gt.c2w[order], atol=1e-12)
     for key in ("fx", "fy", "cx", "cy", "width", "height"):
         np.testing.assert_allclose(getattr(ds.cameras, key), getattr(gt, key)[order], err_msg=key)
@@ -145,10 +147,11 @@ def test_trajectory_is_moved_into_the_scene_frame(tmp_path):
     t[:3, 3] = [0.1, -0.2, 0.3]
     scene = SimpleNamespace(normalized_from_capture=t.tolist(), format="nsvf")  # the Scene fields it reads
     traj, info = trajectory_for(scene, tmp_path, max_side=50)
+    # one float64 similarity on unit-scale poses: a few eps, so 1e-12 (here and for the rotations)
     np.testing.assert_allclose(traj.centers, cams.centers @ t[:3, :3].T + t[:3, 3], atol=1e-12)
     np.testing.assert_allclose(traj.c2w[:, :3, :3], (t[:3, :3] / 0.5) @ cams.c2w[:, :3, :3], atol=1e-12)
     assert (int(traj.width[0]), int(traj.height[0])) == (50, 24)  # 101x51 -> 50x25 -> even
-    assert traj.fx[0] == pytest.approx(80.0 * 50 / 101) and info["poses"] == 3
+    assert traj.fx[0] == pytest.approx(80.0 * 50 / 101) and info["poses"] == 3  # the same float64 product
     assert trajectory_for(scene, tmp_path / "none", 50)[0] is None
 
 

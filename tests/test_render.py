@@ -30,11 +30,13 @@ def test_marching_matches_dense_rendering(shift):
     with torch.no_grad():
         dense = render_rays(model.field, model.background, Rays.make(o, d), model.sampler)
     march = render_chunked(model.field, model.background, Rays.make(o, d), model.sampler, chunk=128)
+    # the marching renderer stops below transmittance 1e-3: the opacity and the colour (<= 1) behind it
+    # are lost, at most 1e-3 each; 2e-3 adds float32 rounding of the two renderers' sums
     assert torch.allclose(march.rgb, dense.rgb, atol=2e-3)
     assert torch.allclose(march.acc, dense.acc, atol=2e-3)
     assert march.n_samples <= dense.n_samples
     if shift > 0:
-        assert march.n_samples < 0.7 * dense.n_samples
+        assert march.n_samples < 0.7 * dense.n_samples  # a requirement: early termination saves work
 
 
 @pytest.mark.parametrize("shift", [0.0, 4.0])
@@ -55,6 +57,8 @@ def test_median_depth_is_where_the_opacity_reaches_one_half(shift):
     expected = torch.where(reached, t.gather(1, (cum >= 0.5).float().argmax(-1, keepdim=True))[:, 0], 0.0)
     close = (march.median - expected).abs() <= model.step * 1.01  # a crossing at exactly 1/2 may fall either side
     assert reached.any() and bool(close.all())
+    # the same sample's distance t ~ 3 (float32 ulp 2.4e-7) in both: 1e-4 on 95 % of the rays, the rest
+    # where the two renderers' float32 cumsums straddle 1/2; 0.49 keeps 0.01 away from that crossing
     assert float((march.median - expected).abs().le(1e-4).float().mean()) > 0.95
     assert bool((march.median[~reached & (march.acc < 0.49)] == 0).all())
 
@@ -70,6 +74,8 @@ def test_distortion_loss_is_the_double_sum_and_lowest_for_a_surface():
     t = torch.sort(torch.rand(6, 9, generator=g) * 4, -1)[0]
     delta = torch.rand(6, 9, generator=g) * 0.1
     pairs = (w[:, :, None] * w[:, None, :] * (t[:, :, None] - t[:, None, :]).abs()).sum((1, 2))
+    # assert_close's float32 defaults (rtol 1.3e-6, atol 1e-5): the O(S) prefix sums over 9 slots and the
+    # 81-term double sum round by ~sqrt(81) x 6e-8 of totals of ~10 (5e-6), inside the defaults
     torch.testing.assert_close(distortion_loss(w, t, delta), pairs + (w**2 * delta).sum(-1) / 3)
 
     t = (torch.arange(100) * 0.02 + 0.01)[None]
