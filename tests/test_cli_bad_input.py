@@ -570,11 +570,12 @@ def test_mixed_image_sizes_all_register(mixed_sizes_run, helpers):
     assert sorted(names) == sorted(sizes)
     for i, n in enumerate(names):
         w, h = sizes[n]
+        # undistortion crops a few % of each side (a requirement: at most 5 %)
         assert abs(cams.width[i] - w) <= 0.05 * w and abs(cams.height[i] - h) <= 0.05 * h, (n, w, h)
         assert 1.0 < cams.fx[i] / w < 1.3, (n, cams.fx[i], w)  # true focal: 1.2 * width
     true_names, true_cams, _ = load_cameras_json(truth)
     err = compare_poses(names, cams, true_names, true_cams)
-    assert err.n_shared == 10 and err.rotation_median_deg < 2.0, err
+    assert err.n_shared == 10 and err.rotation_median_deg < 2.0, err  # a requirement (issue 20's 2 degrees)
     assert len(helpers.committed_entries(out, "poses")) == 1 and helpers.tmp_leftovers(out) == []
 
 
@@ -586,7 +587,7 @@ def test_mixed_image_sizes_share_one_camera_per_size(mixed_sizes_run):
     names, cams, _ = load_cameras_json(out / "poses" / "cameras.json")
     for size in set(sizes.values()):
         fx = [cams.fx[i] for i, n in enumerate(names) if sizes[n] == size]
-        assert max(fx) - min(fx) < 1e-6 * max(fx), (size, fx)
+        assert max(fx) - min(fx) < 1e-6 * max(fx), (size, fx)  # one shared camera: the same double (0 apart)
 
 
 def test_featureless_and_noise_photos_every_rung_fails(two_scenes, tmp_path, capsys, helpers):

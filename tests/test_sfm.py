@@ -46,6 +46,7 @@ def test_kermit_registers_and_passes_checks(kermit):
     assert set(result.names) | set(result.unregistered) == {f"kermit{i:03d}.jpg" for i in range(11)}
     kept = next(a for a in result.attempts if a["name"] == result.rung)
     assert kept["passed"] and kept["why_not"] == []
+    # the ladder's own pass criteria (PosesConfig's max_mean_reprojection_px 2.0): requirements
     assert kept["min_fraction_in_front"] > 0.5 and kept["fraction_looking_at_centroid"] == 1.0
     assert result.mean_reprojection_error < 2.0
     assert len(result.warnings) == 0
@@ -60,13 +61,16 @@ def test_kermit_cameras_and_outputs(kermit):
     cams = result.cameras
     assert len(cams) == len(result.names)
     rot = cams.c2w[:, :3, :3]
+    # float64 rotations from COLMAP's unit quaternions: orthonormal to a few eps (1e-15); 1e-9 is loose
     assert np.abs(np.swapaxes(rot, 1, 2) @ rot - np.eye(3)).max() < 1e-9
     assert np.allclose(np.linalg.det(rot), 1.0)
     assert np.allclose(cams.c2w[:, 3], [0, 0, 0, 1])
     for k, name in enumerate(result.names):  # undistorted images exist with the cameras' sizes
         with Image.open(undistorted / name) as im:
             assert im.size == (cams.width[k], cams.height[k])
-    assert np.all(np.abs(cams.width - 640) <= 40) and np.all(np.abs(cams.height - 480) <= 40)
+    assert np.all(np.abs(cams.width - 640) <= 40) and np.all(
+        np.abs(cams.height - 480) <= 40
+    )  # undistortion crops a few %
     assert result.points.ndim == 2 and result.points.shape[1] == 3 and len(result.points) > 100
     assert result.points.dtype == np.float64 and result.point_colors.dtype == np.uint8
     assert result.point_colors.shape == result.points.shape

@@ -91,13 +91,14 @@ def test_a_doubted_camera_is_relocalised_onto_the_confirmed_points(tmp_path, att
     """Placed 15 deg off by the attempt, the camera comes back within TOLERANCE_DEG of the truth;
     placed rightly (a camera that is disputed only because the other attempts erred), it stays."""
     rec, db_path, c2w = _scene(tmp_path, attempt_pose_error_deg, scramble_doubted=False)
+    # the model as built: a float64 quaternion round trip and an atan2 angle, ~1e-13 degrees; 1e-6 is loose
     assert _error_deg(rec, DOUBTED + 1, c2w[DOUBTED]) == pytest.approx(attempt_pose_error_deg, abs=1e-6)
     done = relocalise(pycolmap, rec, db_path, [f"view_{DOUBTED:03d}.jpg"], 2.0, seed=0)
     assert list(done.kept) == [f"view_{DOUBTED:03d}.jpg"] and done.left_out == {}
     assert rec.num_reg_images() == N_VIEWS
     assert _error_deg(rec, DOUBTED + 1, c2w[DOUBTED]) < TOLERANCE_DEG
     for i in range(N_VIEWS):  # the confirmed cameras are held where the attempt placed them
-        assert _error_deg(rec, i + 1, c2w[i]) < 1e-6 or i == DOUBTED
+        assert _error_deg(rec, i + 1, c2w[i]) < 1e-6 or i == DOUBTED  # held constant: as built (above)
     assert rec.image(DOUBTED + 1).num_points3D > MIN_INLIER_RATIO * N_POINTS
 
 

@@ -23,7 +23,7 @@ def test_write_and_probe_odd_size(tmp_path, dtype):
     assert info["pix_fmt"] == "yuv420p"
     assert (info["width"], info["height"]) == (64, 48)
     assert info["frames"] == 20
-    assert info["fps"] == pytest.approx(30.0)
+    assert info["fps"] == pytest.approx(30.0)  # ffprobe's r_frame_rate 30/1: exact
     assert [p.name for p in tmp_path.iterdir()] == ["v.mp4"]
 
 

@@ -90,8 +90,9 @@ def test_selector_keeps_the_sharp_frame_of_each_window():
     assert select_sharpest(times, scores, 2.0) == sharp
     # the score itself: grey uint8 and float [0, 1] input agree, blur lowers it
     grey = cv2.cvtColor(frames[sharp[0]], cv2.COLOR_RGB2GRAY)
+    # float input is rounded back to the same uint8 levels: the same numbers, so equal (rel 1e-6 default)
     assert sharpness(grey) == pytest.approx(sharpness(grey.astype(np.float64) / 255.0))
-    assert sharpness(cv2.GaussianBlur(grey, (0, 0), 2.0)) < 0.2 * sharpness(grey)
+    assert sharpness(cv2.GaussianBlur(grey, (0, 0), 2.0)) < 0.2 * sharpness(grey)  # a requirement on the score
     # a rate at the clip's own frame rate keeps every frame; a low one keeps one per window
     assert select_sharpest(times, scores, CLIP_FPS) == list(range(len(frames)))
     assert len(select_sharpest(times, scores, 0.5)) == 2  # 3 s of clip in 2 s windows
@@ -127,7 +128,9 @@ def test_video_run_registers_the_sharp_frames(clip, tmp_path, helpers):
     poses = json.loads((out / "poses" / "poses.json").read_text())
     assert poses["registered"] == poses["total"] == N_VIEWS
     assert poses["options"]["matcher"] == "sequential"
-    assert poses["mean_reprojection_error_px"] < 1.0
+    assert (
+        poses["mean_reprojection_error_px"] < 1.0
+    )  # requirements on rendered frames with exact poses (here and below)
     report = tmp_path / "err.json"
     assert main(["eval-poses", str(out), str(gt / "cameras.json"), "--json", str(report)]) == 0
     err = json.loads(report.read_text())
