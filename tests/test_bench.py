@@ -115,7 +115,9 @@ def test_bench_csv_monotone_seconds(bench):
         mine = [row for row in rows if row["preset"] == r["preset"]]
         assert [row["kind"] for row in mine] == ["log"] * (len(mine) - 1) + ["final"]
         seconds = [float(row["seconds"]) for row in mine]
+        # 0.01 s: slack for minutes x 60 in float64 and the CSV's rounding of seconds, far below a step
         assert seconds == sorted(seconds) and seconds[-1] >= BUDGET_MIN * 60 - 0.01
+        # csv writes str(float), which reads back exactly: rel 1e-6 (default) is loose
         assert float(mine[-1]["heldout_psnr"]) == pytest.approx(r["final"]["psnr"])
         assert sum(1 for row in mine if row["heldout_psnr"]) >= 3
 

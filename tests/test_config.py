@@ -326,6 +326,7 @@ def test_paper_preset_keeps_the_reference_sampling_and_occupancy():
     inherit the CPU-tuned defaults: alpha threshold 1e-4, half-voxel steps and no binding sample
     cap (the reference reaches about 692 samples per diagonal at 200^3), two occupancy updates."""
     cfg = load_config("rtrf-paper")
+    # the preset's literals read back through float(): exact, so the defaults (rel 1e-6) are loose
     assert cfg.train.occupancy_threshold == pytest.approx(1e-4)
     assert cfg.train.step_ratio == 0.5 and cfg.train.max_samples >= 692
     assert cfg.train.occupancy_at == pytest.approx([0.06667, 0.13333])

@@ -103,7 +103,7 @@ def test_metrics_per_heldout_view(e2e):
         assert re.fullmatch(r"renders/r_\d+\.png", v["file"])
         assert (out / "evaluate" / v["file"]).is_file()
         assert math.isfinite(v["psnr"])
-    assert m["mean"]["psnr"] == pytest.approx(sum(v["psnr"] for v in m["views"]) / 4)
+    assert m["mean"]["psnr"] == pytest.approx(sum(v["psnr"] for v in m["views"]) / 4)  # the same float64 mean
     assert not set(views["train"]) & set(views["heldout"])
 
 
@@ -191,7 +191,7 @@ def test_video_exists_with_the_requested_frames(e2e):
     for name in ("turntable.mp4", "flythrough.mp4"):
         info = probe_video(e2e["out"] / "video" / name)
         assert info["codec"] == "h264" and info["pix_fmt"] == "yuv420p"
-        assert info["frames"] == 8 and info["fps"] == pytest.approx(24)
+        assert info["frames"] == 8 and info["fps"] == pytest.approx(24)  # ffprobe's 24/1: exact
     assert not (e2e["out"] / "video" / "trajectory.mp4").exists()
     assert "no trajectory.mp4" in e2e["res"].out
 

@@ -20,7 +20,7 @@ def test_psnr_identical_is_finite_100db():
     img = _img()
     value = psnr(img, img)
     assert math.isfinite(value)
-    assert value == pytest.approx(-10 * math.log10(MSE_FLOOR)) == pytest.approx(100.0)
+    assert value == pytest.approx(-10 * math.log10(MSE_FLOOR)) == pytest.approx(100.0)  # float64 log10 of 1e-10
 
 
 def test_psnr_is_per_image_then_mean():
@@ -60,5 +60,5 @@ def test_torch_inputs_and_shape_checks():
 
 def test_mean_metrics_skips_non_numeric():
     out = mean_metrics([{"psnr": 10.0, "ssim": 0.5, "name": "a"}, {"psnr": 20.0, "ssim": 0.7, "name": "b"}])
-    assert out == pytest.approx({"psnr": 15.0, "ssim": 0.6, "n_views": 2})
+    assert out == pytest.approx({"psnr": 15.0, "ssim": 0.6, "n_views": 2})  # float64 means of two: rel 1e-6 loose
     assert mean_metrics([]) == {"n_views": 0}
