@@ -553,6 +553,8 @@ def test_photos_end_to_end_with_sfm(photos_run, helpers):
     poses = json.loads((out / "poses" / "poses.json").read_text())
     assert poses["total"] == 12 and poses["registered"] >= 11  # a requirement: at most one photo lost
     state = json.loads((out / "state.json").read_text())
+    # a requirement: structure from motion of 12 small photos must not take minutes (a ladder that
+    # retried every rung would)
     assert state["poses"]["seconds"] < 60, f"structure from motion took {state['poses']['seconds']} s"
     views = json.loads((out / "views" / "views.json").read_text())
     assert len(views["train"]) == 6 and len(views["heldout"]) == poses["registered"] - 6

@@ -221,7 +221,7 @@ def test_report_loads_completely_in_headless_chromium(chromium, report, tmp_path
     assert res.resources == []
     assert res.screenshot == shot and shot.is_file()
     assert res.screenshot_size[0] == checker.WIDTH and res.screenshot_size[1] >= res.height > 1000
-    assert res.screenshot_colours > 100 and res.blank_regions == []
+    assert res.screenshot_colours > 100 and res.blank_regions == []  # rendered images and plots, not a blank page
     assert "decimated from 4,000" in path.read_text()
     assert (
         "vertex colours: 93.5% from the training photos, 6.5% from the field, 50.0% of the vertices moved to "
