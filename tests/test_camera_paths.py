@@ -36,9 +36,8 @@ def test_turntable_geometry(up):
     y = cams.c2w[:, :3, 1]
     x = cams.c2w[:, :3, 0]
     assert np.all(y @ up_u < -0.5)  # image y (down) points against world up
-    assert np.allclose(
-        x @ up_u, 0.0, atol=1e-12
-    )  # no roll: a dot of float64 unit vectors, ~3 eps, exactly 0 in exact arithmetic
+    # no roll: a dot of float64 unit vectors, ~3 eps, exactly 0 in exact arithmetic
+    assert np.allclose(x @ up_u, 0.0, atol=1e-12)
     # evenly spaced azimuths, no repeated frame
     horiz = off - np.outer(off @ up_u, up_u)
     horiz /= np.linalg.norm(horiz, axis=1, keepdims=True)
@@ -64,9 +63,8 @@ def test_interpolate_passes_through_keys(method):
     path = interpolate(keys, m * (len(keys) - 1) + 1, method=method)
     assert len(path) == 16
     for k in range(len(keys)):
-        assert np.allclose(
-            path.c2w[k * m], keys.c2w[k], atol=1e-9
-        )  # a knot: the key itself, through a float64 quaternion round trip (~1e-15)
+        # a knot: the key itself, through a float64 quaternion round trip (~1e-15)
+        assert np.allclose(path.c2w[k * m], keys.c2w[k], atol=1e-9)
     _check_rotations(path.c2w)
     assert np.allclose(path.fx, 40.0)
     # smooth: no jumps bigger than a few times the mean step
@@ -164,14 +162,12 @@ def test_flythrough_orbit_loop_through_every_camera():
     # squad: the rotation speed does not jump at a knot (compare the steps either side)
     for k in knots:
         before, after = ang[(k - 1) % 90], ang[k % 90]
-        assert (
-            abs(before - after) < 0.5 * max(before, after) + 1e-9
-        )  # a requirement; 1e-9: slack for two equal float64 angles
+        # a requirement; 1e-9: slack for two equal float64 angles
+        assert abs(before - after) < 0.5 * max(before, after) + 1e-9
     # positions stay near the orbit: no overshoot of the spline
     d = np.linalg.norm(path.centers - [0, 0, 0.2], axis=1)
-    assert (
-        d.min() > 0.85 * 3.0 and d.max() < 1.15 * 3.0
-    )  # the cameras lie within 0.9..1.1 of 3: 5 % more for the spline
+    # the cameras lie within 0.9..1.1 of 3: 5 % more for the spline
+    assert d.min() > 0.85 * 3.0 and d.max() < 1.15 * 3.0
 
 
 def test_flythrough_open_arc_starts_and_ends_on_the_arc_ends():
@@ -227,9 +223,8 @@ def test_flythrough_pushes_cameras_out_of_the_box():
     assert inside(free).any()
     pushed = flythrough(keys, 21, order="given", aabb=aabb)
     assert not inside(pushed).any()
-    np.testing.assert_allclose(
-        pushed.c2w[:, :3, :3], free.c2w[:, :3, :3]
-    )  # rotations kept (rtol 1e-7: copied, not recomputed)
+    # rotations kept (rtol 1e-7: copied, not recomputed)
+    np.testing.assert_allclose(pushed.c2w[:, :3, :3], free.c2w[:, :3, :3])
     assert np.allclose(pushed.c2w[~inside(free)], free.c2w[~inside(free)])  # the rest untouched
     assert np.allclose(pushed.c2w[0], a) and np.allclose(pushed.c2w[-1], b)
 

@@ -106,9 +106,8 @@ def test_sparse_orbit_up_vector_within_two_degrees(sparse_orbit):
     up = t[:3, :3].T @ np.array([0.0, 0.0, 1.0])
     _, rot, _ = umeyama(cams.centers, true_cams.centers[[true_names.index(n) for n in names]])
     up_true = rot @ up / np.linalg.norm(up)
-    assert (
-        np.degrees(np.arccos(np.clip(up_true[2], -1, 1))) < 2.0
-    )  # a requirement; arccos's 1e-6 degrees are nothing here
+    # a requirement; arccos's 1e-6 degrees are nothing here
+    assert np.degrees(np.arccos(np.clip(up_true[2], -1, 1))) < 2.0
 
 
 def test_eval_poses_reads_a_renamed_cameras_file_and_refuses_other_json(photos_run, tmp_path, capsys):

@@ -356,9 +356,8 @@ def test_export_nerfstudio_roundtrip(tmp_path):
     assert_cameras_match(back.cameras, ds.cameras)
     assert back.names == ds.names and back.split == ds.split
     assert [f.resolve() for f in back.files] == [f.resolve() for f in ds.files]
-    np.testing.assert_allclose(
-        back.times, ds.times, atol=1e-12
-    )  # JSON keeps float64 exactly; 1e-12 for the affine map back
+    # JSON keeps float64 exactly; 1e-12 for the affine map back
+    np.testing.assert_allclose(back.times, ds.times, atol=1e-12)
     assert back.background == "white"  # RGBA images
 
 

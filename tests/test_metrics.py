@@ -49,9 +49,8 @@ def test_ssim_matches_skimage_options_and_bounds():
 def test_torch_inputs_and_shape_checks():
     torch = pytest.importorskip("torch")
     a = _img()
-    assert psnr(torch.from_numpy(a), torch.from_numpy(a * 0.9)) == pytest.approx(
-        psnr(a, a * 0.9)
-    )  # same float64 values
+    # same float64 values
+    assert psnr(torch.from_numpy(a), torch.from_numpy(a * 0.9)) == pytest.approx(psnr(a, a * 0.9))
     with pytest.raises(ValueError):
         psnr(a, a[:-1])
     with pytest.raises(ValueError):

@@ -59,9 +59,8 @@ def test_umeyama_recovers_similarity():
     assert abs(s_hat - s) < F64_FIT
     assert np.abs(rot_hat - rot).max() < F64_FIT
     assert np.abs(t_hat - t).max() < F64_FIT
-    assert np.linalg.det(rot_hat) == pytest.approx(
-        1.0
-    )  # rel 1e-6 (default): an orthonormal float64 matrix, det 1 to a few eps
+    # rel 1e-6 (default): an orthonormal float64 matrix, det 1 to a few eps
+    assert np.linalg.det(rot_hat) == pytest.approx(1.0)
 
 
 def test_umeyama_rejects_too_few_points():
@@ -131,9 +130,8 @@ def test_load_reference_transforms_json(tmp_path):
     )
     names, ref = load_reference(tmp_path / "transforms.json")
     assert names == ["0000", "0001"]
-    assert np.allclose(
-        ref.c2w, cams.c2w[:2]
-    )  # defaults (rtol 1e-5, atol 1e-8): JSON keeps float64 exactly, the axis flip is exact
+    # defaults (rtol 1e-5, atol 1e-8): JSON keeps float64 exactly, the axis flip is exact
+    assert np.allclose(ref.c2w, cams.c2w[:2])
     assert ref.fy[0] == 501.0 and ref.width[0] == 640
     names_dir, _ = load_reference(tmp_path)  # a folder holding transforms.json works too
     assert names_dir == names

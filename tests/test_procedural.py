@@ -154,9 +154,8 @@ def test_true_mesh_is_the_closed_union_surface():
     # (2 pi / 128)^2 / 6 = 4e-4 of it, and the curved solids are part of the total: below 1e-3
     assert mesh.volume == pytest.approx(volume, rel=1e-3)
     assert mesh.volume < volume
-    assert (
-        np.sqrt((np.diff(mesh.vertices[mesh.edges_unique], axis=1) ** 2).sum(-1)).max() <= 0.05 + 1e-12
-    )  # max_edge, + float64 slack
+    # max_edge, + float64 slack
+    assert np.sqrt((np.diff(mesh.vertices[mesh.edges_unique], axis=1) ** 2).sum(-1)).max() <= 0.05 + 1e-12
     colours = mesh.visual.vertex_colors
     np.testing.assert_array_equal(colours[:, :3], P.to_uint8(P.texture_rgb(mesh.vertices)))
     # sphere vertices lie on the sphere

@@ -165,9 +165,8 @@ def test_grid_vm_component_is_plane_times_line_manual_bilinear():
     grid = FactorisedGrid(VM_COMPONENTS, 3, [4, 5, 6])
     x = torch.tensor([[0.1, -0.3, 0.77], [-0.99, 0.5, -0.2], [0.0, 0.0, 0.0], [1.0, -1.0, 0.33], [0.61, 0.92, -0.48]])
     got = grid(x).double()
-    assert torch.allclose(
-        got, _manual_features(grid, x.double()), atol=1e-6
-    )  # float32 bilinear x linear of ~0.1 values: ~1e-8
+    # float32 bilinear x linear of ~0.1 values: ~1e-8
+    assert torch.allclose(got, _manual_features(grid, x.double()), atol=1e-6)
 
 
 def test_grid_vm_reproduces_bilinear_times_linear_functions():

@@ -68,9 +68,8 @@ def test_kermit_cameras_and_outputs(kermit):
     for k, name in enumerate(result.names):  # undistorted images exist with the cameras' sizes
         with Image.open(undistorted / name) as im:
             assert im.size == (cams.width[k], cams.height[k])
-    assert np.all(np.abs(cams.width - 640) <= 40) and np.all(
-        np.abs(cams.height - 480) <= 40
-    )  # undistortion crops a few %
+    # undistortion crops a few %
+    assert np.all(np.abs(cams.width - 640) <= 40) and np.all(np.abs(cams.height - 480) <= 40)
     assert result.points.ndim == 2 and result.points.shape[1] == 3 and len(result.points) > 100
     assert result.points.dtype == np.float64 and result.point_colors.dtype == np.uint8
     assert result.point_colors.shape == result.points.shape

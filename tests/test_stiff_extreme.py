@@ -249,9 +249,8 @@ def test_extreme_softplus_field_renders_finite():
     empty = render_rays(_field_with_bias(-1e4), white, Rays.make(o, d), Sampler(0.05))
     assert torch.allclose(full.acc, torch.ones(2), atol=1e-6)  # T = exp(-huge) = 0 exactly: 1 to a few ulp
     assert bool(torch.isfinite(full.rgb).all()) and bool(torch.isfinite(full.depth).all())
-    assert full.depth.tolist() == pytest.approx(
-        [2.0 + 0.025, 2.0 + 0.025], abs=1e-5
-    )  # first sample; float32 ulp at 2 is 2.4e-7
+    # first sample; float32 ulp at 2 is 2.4e-7
+    assert full.depth.tolist() == pytest.approx([2.0 + 0.025, 2.0 + 0.025], abs=1e-5)
     assert bool((empty.acc == 0).all()) and torch.equal(empty.rgb, torch.ones(2, 3))
 
 
@@ -560,9 +559,8 @@ def test_extreme_injected_nan_skips_restores_and_halves_lr(kind):
     for k, v in snaps["good"].items():
         assert torch.equal(snaps["after"][k], v), k  # restored to the last good state
     for g, lr in zip(trainer.optimizer.param_groups, snaps["lr"]):
-        assert lr == pytest.approx(
-            0.5 * decayed_lr(g["base_lr"], snaps["p"], 0.0, cfg.lr_final_factor)
-        )  # the same float64 formula
+        # the same float64 formula
+        assert lr == pytest.approx(0.5 * decayed_lr(g["base_lr"], snaps["p"], 0.0, cfg.lr_final_factor))
     assert trainer.step == 20 and _all_finite(m)
     assert [r for r in logs if "skipped" in r][-1]["skipped"] == 1
 

@@ -128,9 +128,8 @@ def test_video_run_registers_the_sharp_frames(clip, tmp_path, helpers):
     poses = json.loads((out / "poses" / "poses.json").read_text())
     assert poses["registered"] == poses["total"] == N_VIEWS
     assert poses["options"]["matcher"] == "sequential"
-    assert (
-        poses["mean_reprojection_error_px"] < 1.0
-    )  # requirements on rendered frames with exact poses (here and below)
+    # requirements on rendered frames with exact poses (here and below)
+    assert poses["mean_reprojection_error_px"] < 1.0
     report = tmp_path / "err.json"
     assert main(["eval-poses", str(out), str(gt / "cameras.json"), "--json", str(report)]) == 0
     err = json.loads(report.read_text())
