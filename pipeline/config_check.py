@@ -10,14 +10,10 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
 
 from rtrf.fields import field_kinds
 
 from .errors import PipelineError
-
-if TYPE_CHECKING:
-    from .config import Config
 
 
 @dataclass(frozen=True)
@@ -134,8 +130,9 @@ NOT_BELOW = (
 """(low key, high key, why): pairs whose second value may not be below the first."""
 
 
-def choices(cfg: Config) -> dict[str, tuple[str, tuple[str, ...]]]:
-    """Each text key with an allowed set: key -> (its value, the allowed values)."""
+def choices(cfg) -> dict[str, tuple[str, tuple[str, ...]]]:
+    """Each text key of `cfg` (a `pipeline.config.Config`; not imported, which would be a cycle)
+    with an allowed set: key -> (its value, the allowed values)."""
     return {
         "views.strategy": (cfg.views.strategy, ("spread", "even", "indices", "random", "sequence")),
         "train.background": (cfg.train.background, ("auto", "white", "black", "learned")),
@@ -160,8 +157,9 @@ def leaves(obj, prefix: str = "") -> dict[str, tuple[object, object]]:
     return out
 
 
-def check_config(cfg: Config) -> None:
-    """PipelineError naming the first key whose value is outside its allowed values."""
+def check_config(cfg) -> None:
+    """PipelineError naming the first key of `cfg` (a `pipeline.config.Config`) whose value is
+    outside its allowed values."""
     for key, (value, options) in choices(cfg).items():
         if value not in options:
             raise PipelineError(f"config key '{key}' is '{value}'", f"use one of: {', '.join(options)}")
@@ -181,7 +179,7 @@ def check_config(cfg: Config) -> None:
     _check_relations(cfg, values)
 
 
-def _check_relations(cfg: Config, values: dict[str, tuple[object, object]]) -> None:
+def _check_relations(cfg, values: dict[str, tuple[object, object]]) -> None:
     """The rules that tie one key's value to another's (`values`: `leaves(cfg)`)."""
     t = cfg.train
     if not t.iters and not t.time_budget_s:
