@@ -41,8 +41,17 @@ class _Render(nn.Module):
         self.model = model
 
     def forward(self, *args, **kwargs) -> RenderOutput:
-        """`model.render(*args, **kwargs)`: called through DDP by `Shard.forward`, which types them."""
-        return self.model.render(*args, **kwargs)
+        """`model.render(*args, **kwargs)`: called through DDP by `Shard.forward`, which types them.
+
+        Every parameter is tied into the colours with weight 0: the colour network runs only on
+        samples whose weight passes `render.COLOR_THRESHOLD`, so on a step where no sample of a
+        rank's slice does (early, while the field is transparent) it would be missing from that
+        rank's graph, and DDP waits for a gradient of every parameter. The tie gives it a zero one.
+        (DDP's find_unused_parameters is no way out: the smoothness and depth terms use the
+        parameters outside this forward, which it refuses.)"""
+        out = self.model.render(*args, **kwargs)
+        tie = torch.stack([p.reshape(-1)[0] for p in self.model.parameters()]).sum() * 0.0
+        return replace(out, rgb=out.rgb + tie)
 
 
 @dataclass

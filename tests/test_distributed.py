@@ -21,10 +21,10 @@ from rtrf.trainer import RayBank, TrainConfig, Trainer
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
-def _trainer() -> Trainer:
+def _trainer(density_shift: float = FieldConfig.density_shift) -> Trainer:
     torch.manual_seed(0)
     model = SceneModel(
-        FieldConfig(channels=4, mlp_width=16, color_width=16, curriculum_start=1.0),
+        FieldConfig(channels=4, mlp_width=16, color_width=16, curriculum_start=1.0, density_shift=density_shift),
         BOX,
         [8, 8, 8],
         "learned",
@@ -113,6 +113,26 @@ def _train_job(rank: int, world: int, folder: Path, resume: bool) -> None:
     trainer.train()
     if rank == 0:
         torch.save(torch.cat([p.detach().flatten() for p in trainer.model.parameters()]), folder / f"final_{resume}.pt")
+
+
+def _transparent_job(rank: int, world: int, folder: Path) -> None:
+    """3 steps on `world` ranks of a field so transparent (density shift -60: sigma ~ e^-60) that
+    no sample's weight passes the colour threshold, so the colour network is in no rank's graph."""
+    trainer = _trainer(density_shift=-60.0)
+    trainer.cfg.iters = 3
+    attach(trainer, Shard())
+    trainer.train()
+    if rank == 0:
+        (folder / "steps").write_text(str(trainer.step))
+
+
+def test_a_step_that_leaves_the_colour_network_unused_trains_on_two_ranks(tmp_path):
+    """While the field is transparent the colour network runs on no sample (render.COLOR_THRESHOLD):
+    the wrapper must take such steps (the demo capture's first steps on --nproc 2 failed with DDP's
+    'Expected to have finished reduction in the prior iteration')."""
+    with Launch(2, "gloo", _transparent_job, (tmp_path,)):
+        _transparent_job(0, 2, tmp_path)
+    assert (tmp_path / "steps").read_text() == "3"
 
 
 def test_two_rank_resume_ends_where_the_uninterrupted_run_does(tmp_path):
