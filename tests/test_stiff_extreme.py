@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 import torch
 import torch.nn.functional as F
+from conftest import tiny_train_config
 
 import rtrf.render as render_mod
 from rtrf.background import ConstantBackground
@@ -477,17 +478,16 @@ def _constant_bank(n=300, rgb=(0.8, 0.3, 0.1)) -> RayBank:
 
 
 def _tiny_cfg(**kw) -> TrainConfig:
+    """conftest's tiny run at 30 steps to a 10^3 grid, no checkpoints, with TrainConfig's own seed
+    and time budget (these runs check the guards under the default schedule)."""
     base = dict(
         iters=30,
-        batch_rays=64,
-        voxels_init=8**3,
         voxels_final=10**3,
-        log_every=1,
-        eval_every=10**9,
         checkpoint_every=10**9,
+        time_budget_s=TrainConfig.time_budget_s,
+        seed=TrainConfig.seed,
     )
-    base.update(kw)
-    return TrainConfig(**base)
+    return tiny_train_config(**{**base, **kw})
 
 
 def _all_finite(model) -> bool:
