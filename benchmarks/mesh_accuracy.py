@@ -33,7 +33,7 @@ from examples.procedural import cast_rays, texture_rgb
 from pipeline.handoffs import CamerasFile, Scene, Views
 from pipeline.pose_eval import umeyama
 from rtrf.cameras import load_cameras_json
-from rtrf.mesh import fscore
+from rtrf.mesh import Photos, fscore
 from rtrf.mesh import photo_colors as mesh_photo_colors
 
 N_SAMPLES = 100000
@@ -71,7 +71,7 @@ def photo_colors(
     sub = cams.subset(index)
     sub = sub.resized(np.array([im.shape[1] for im in rgb]) / sub.width)  # cameras at the photos' size
     rgba = (np.concatenate([im, np.ones_like(im[..., :1])], -1) for im in rgb)
-    return mesh_photo_colors(points, normals, sub, rgba, lambda k, p: project(p, sub, k, tolerance)[2])
+    return mesh_photo_colors(points, normals, Photos(sub, rgba, lambda k, p: project(p, sub, k, tolerance)[2]))
 
 
 def colour_floor(

@@ -57,13 +57,7 @@ class RayBank:
 
     def batch(self, idx: torch.Tensor) -> Rays:
         """The rays at indices idx (B,) as a Rays batch, with their times when the bank has them."""
-        return Rays(
-            self.origins[idx],
-            self.dirs[idx],
-            self.near[idx],
-            self.far[idx],
-            None if self.times is None else self.times[idx],
-        )
+        return Rays(self.origins, self.dirs, self.near, self.far, self.times)[idx]
 
     def to(self, device) -> RayBank:
         return RayBank(

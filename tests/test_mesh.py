@@ -14,6 +14,7 @@ from rtrf.mesh import (
     FullFieldError,
     MeshOptions,
     MeshResult,
+    Photos,
     ViewEvidence,
     best_offsets,
     choose_level,
@@ -727,7 +728,7 @@ def test_photo_colors_read_the_pixel_each_point_projects_to():
     between = np.array([[0.0, 0.0, 2.0]])  # the image centre: the corner of four pixels
     normals = np.tile([0.0, 0.0, -1.0], (5, 1))  # facing the camera
     rgb, seen = photo_colors(
-        np.concatenate([points, between]), normals, cams, [image], lambda k, p: np.ones(len(p), bool)
+        np.concatenate([points, between]), normals, Photos(cams, [image], lambda k, p: np.ones(len(p), bool))
     )
     assert seen.all()
     # float32 colours through a bilinear lookup of a few ops: ~1e-7; 1e-6 (here and below)
@@ -748,17 +749,17 @@ def test_photo_colors_weigh_views_by_pixels_per_area_and_skip_what_they_cannot_s
     p = np.array([[0.0, 0.0, 2.0]] * 4)
     n = np.array([[0.0, 0.0, -1.0]] * 3 + [[0.0, 0.0, 1.0]])  # the last faces away from both
     everyone = lambda k, q: np.ones(len(q), bool)
-    rgb, seen = photo_colors(p, n, cams, [img_a, img_b], everyone)
+    rgb, seen = photo_colors(p, n, Photos(cams, [img_a, img_b], everyone))
     np.testing.assert_allclose(rgb[0], (8 * a + b) / 9, atol=1e-6)
     assert seen.tolist() == [True, True, True, False] and rgb[3].tolist() == [0, 0, 0]
     # photo B blocked for the first point only
-    rgb, _ = photo_colors(p[:1], n[:1], cams, [img_a, img_b], lambda k, q: np.full(len(q), k == 0))
+    rgb, _ = photo_colors(p[:1], n[:1], Photos(cams, [img_a, img_b], lambda k, q: np.full(len(q), k == 0)))
     np.testing.assert_allclose(rgb[0], a, atol=1e-6)
     # photo A transparent there: B alone, its premultiplied colour divided by its alpha
     clear = img_a.copy()
     clear[..., 3] = 0.0
     clear[..., :3] = 0.0
-    rgb, seen = photo_colors(p[:1], n[:1], cams, [clear, img_b], everyone)
+    rgb, seen = photo_colors(p[:1], n[:1], Photos(cams, [clear, img_b], everyone))
     assert seen[0]
     np.testing.assert_allclose(rgb[0], b, atol=1e-6)
 
@@ -787,9 +788,9 @@ def _flat(x, y):
 EVERYONE = staticmethod(lambda k, q: np.ones(len(q), bool)).__func__
 
 
-def photo_offsets(*args, **kwargs):
+def photo_offsets(points, normals, cams, images, visible, max_offset):
     """Point by point (no mesh to pool over): `best_offsets` of `photo_disagreement`."""
-    return best_offsets(*photo_disagreement(*args, **kwargs))
+    return best_offsets(*photo_disagreement(points, normals, Photos(cams, images, visible), max_offset))
 
 
 def test_photo_offsets_find_the_textured_wall_and_leave_what_they_cannot_judge():
@@ -861,7 +862,7 @@ def test_refine_vertices_puts_a_displaced_wall_back_and_keeps_its_faces():
     mended = _ring_median(mesh, wrong, np.ones(n * n, bool))
     # neighbours' offsets differ by the tilt over one spacing, 0.0333 x 0.075 = 0.0025: 0.003
     assert mended[40] == pytest.approx(wrong[41], abs=0.003)
-    stats = refine_vertices(mesh, cams, photos, EVERYONE, max_offset=0.1)
+    stats = refine_vertices(mesh, Photos(cams, photos, EVERYONE), max_offset=0.1)
     assert stats["moved"] == n * n and 0.02 < stats["median_offset"] < 0.04  # the push: 0.03 +- 0.01
     np.testing.assert_allclose(mesh.vertices[:, 2], 2.0, atol=0.004)  # within a search step (0.005)
     np.testing.assert_array_equal(mesh.faces, faces)

@@ -24,6 +24,7 @@ One job per module:
 from .color import (
     DEFAULT_GREY,
     ColorFn,
+    Photos,
     RenderFn,
     bilinear,
     color_vertices,
@@ -113,6 +114,7 @@ __all__ = [
     "mesh_model",
     "occupied_density",
     "photo_agreement",
+    "Photos",
     "photo_colors",
     "photo_disagreement",
     "point_fscore",

@@ -18,6 +18,7 @@ Ways to colour vertices (capture-notes, "Mesh from a density field"):
 from __future__ import annotations
 
 from collections.abc import Callable, Iterable
+from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -173,19 +174,22 @@ def _unit_rows(x: np.ndarray) -> np.ndarray:
     return x / np.maximum(np.linalg.norm(x, axis=1, keepdims=True), 1e-12)
 
 
-def photo_colors(
-    points: np.ndarray,
-    normals: np.ndarray,
-    cameras,
-    images: Iterable[np.ndarray],
-    visible: Callable[[int, np.ndarray], np.ndarray],
-) -> tuple[np.ndarray, np.ndarray]:
+@dataclass(frozen=True)
+class Photos:
+    """The photos a surface is read from. cameras: `rtrf.cameras.Cameras`, K views at their images'
+    sizes; images: K images in camera order, each (H_k, W_k, 4) float32, colour premultiplied by
+    alpha and alpha, in 0..1 (alpha 1 for an ordinary photo), read once, one at a time (a generator
+    will do); visible(k, points (M, 3)) -> (M,) bool: photo k's view of the point is not blocked."""
+
+    cameras: Cameras
+    images: Iterable[np.ndarray]
+    visible: Callable[[int, np.ndarray], np.ndarray]
+
+
+def photo_colors(points: np.ndarray, normals: np.ndarray, photos: Photos) -> tuple[np.ndarray, np.ndarray]:
     """Colours of surface points read from the photos that see them (projective texturing).
 
-    points, normals: (M, 3) world points and their outward normals; cameras: `rtrf.cameras.Cameras`,
-    K views at their images' sizes; images: K images in camera order, each (H_k, W_k, 4) float32,
-    colour premultiplied by alpha and alpha, in 0..1 (alpha 1 for an ordinary photo), read one at a
-    time; visible(k, points) -> (M,) bool: photo k's view of the point is not blocked.
+    points, normals: (M, 3) world points and their outward normals.
     Each photo that sees a point from its front (the point inside the image) gives its bilinear
     colour, weighted by `_photo_weights`, (f_k cos / |c_k - p|)^2, the number of its pixels per unit
     of surface area there, so the closest and most frontal views dominate, and by the pixel's
@@ -195,12 +199,12 @@ def photo_colors(
     """
     p, n = np.asarray(points, np.float64).reshape(-1, 3), _unit_rows(normals)
     color, weight = np.zeros((len(p), 3)), np.zeros(len(p))
-    for k, image in enumerate(images):
-        wk = _photo_weights(p, n, cameras, k, visible)
+    for k, image in enumerate(photos.images):
+        wk = _photo_weights(p, n, photos.cameras, k, photos.visible)
         ok = wk > 0
         if not ok.any():
             continue
-        u, v, _ = cameras.project(k, p[ok])
+        u, v, _ = photos.cameras.project(k, p[ok])
         rgba = bilinear(image, u, v)
         color[ok] += wk[ok, None] * rgba[:, :3]
         weight[ok] += wk[ok] * rgba[:, 3]
@@ -227,7 +231,7 @@ def color_vertices(
     seen = np.zeros(len(verts), bool)
     if photos is not None:
         cameras, images, views = photos
-        rgb, seen = photo_colors(verts, normals, cameras, images, lambda k, p: views.sees(k, p, tolerance))
+        rgb, seen = photo_colors(verts, normals, Photos(cameras, images, lambda k, p: views.sees(k, p, tolerance)))
         rgba[seen, :3] = np.round(rgb[seen] * 255.0).astype(np.uint8)
     if not seen.all():
         rgba[~seen] = vertex_colors(field_color, verts[~seen], normals[~seen], device=device)

@@ -9,12 +9,11 @@ leave (Taubin passes, volume-preserving).
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Iterable
 
 import numpy as np
 import trimesh
 
-from .color import _photo_weights, _unit_rows, bilinear
+from .color import Photos, _photo_weights, _unit_rows, bilinear
 
 REFINE_STEPS = 41
 """Offsets `photo_disagreement` tries along each normal, evenly spaced over [-max_offset, max_offset]."""
@@ -37,19 +36,13 @@ away (`_pool_rings`): about 19 vertices, a patch a few pixels wide in the photos
 
 
 def photo_disagreement(
-    points: np.ndarray,
-    normals: np.ndarray,
-    cameras,
-    images: Iterable[np.ndarray],
-    visible: Callable[[int, np.ndarray], np.ndarray],
-    max_offset: float,
-    steps: int = REFINE_STEPS,
+    points: np.ndarray, normals: np.ndarray, photos: Photos, max_offset: float, steps: int = REFINE_STEPS
 ) -> tuple[np.ndarray, np.ndarray]:
     """How much the photos that see each surface point disagree along its normal line
     (multi-view photo-consistency, one line per point).
 
-    points, normals: (M, 3) world points and their outward normals; cameras, images, visible: as in
-    `photo_colors` (each image read once); max_offset: world units.
+    points, normals: (M, 3) world points and their outward normals; photos: `Photos`; max_offset:
+    world units.
     The photos that see a point (`_photo_weights`, at the point itself) are read at `steps` points
     p + t n, t evenly over [-max_offset, max_offset]; at each t their disagreement is the weighted
     variance of their colours (weights `_photo_weights` times the pixel's alpha, summed over rgb).
@@ -63,7 +56,10 @@ def photo_disagreement(
         raise ValueError(f"max_offset must be positive and steps at least 3, got {max_offset}, {steps}")
     t = np.linspace(-max_offset, max_offset, steps)
     cost = np.full((steps, len(p)), np.nan, np.float32)
-    weights = np.array([_photo_weights(p, n, cameras, k, visible) for k in range(len(cameras))]).reshape(-1, len(p))
+    cameras = photos.cameras
+    weights = np.array([_photo_weights(p, n, cameras, k, photos.visible) for k in range(len(cameras))]).reshape(
+        -1, len(p)
+    )
     cand = np.flatnonzero((weights > 0).sum(0) >= 2)
     if not len(cand):
         return t, cost
@@ -73,7 +69,7 @@ def photo_disagreement(
     s2 = np.zeros((steps, len(cand)), np.float32)
     sw = np.zeros((steps, len(cand)), np.float32)
     pc, nc = p[cand], n[cand]
-    for k, image in enumerate(images):
+    for k, image in enumerate(photos.images):
         sel = np.flatnonzero(weights[k, cand] > 0)
         if not len(sel):
             continue
@@ -194,19 +190,12 @@ def _unfold(faces: np.ndarray, verts: np.ndarray, normals: np.ndarray, offsets: 
         tries += 1
 
 
-def refine_vertices(
-    mesh: trimesh.Trimesh,
-    cameras,
-    images: Iterable[np.ndarray],
-    visible: Callable[[int, np.ndarray], np.ndarray],
-    max_offset: float,
-) -> dict:
+def refine_vertices(mesh: trimesh.Trimesh, photos: Photos, max_offset: float) -> dict:
     """Move the mesh's vertices (in place) along their normals to where the photos agree best.
 
     A field trained on a few views puts its surface a few grid cells from the truth; the photos,
     at their full resolution, put it within a fraction of a cell where their texture allows.
-    Each vertex's `photo_disagreement` along its normal (cameras, images, visible as there;
-    max_offset world units), averaged over its neighbours up to `REFINE_POOL_RINGS` edges away
+    Each vertex's `photo_disagreement` along its normal (photos, max_offset world units as there), averaged over its neighbours up to `REFINE_POOL_RINGS` edges away
     (`_pool_rings`), gives its offset (`best_offsets`); a median with what each moved vertex's moved
     one-ring neighbours say (`_ring_median`) removes the odd wrong minimum, and offsets that would
     turn a face by more than `REFINE_MAX_TURN_DEG` shrink (`_unfold`). Vertices without a clear
@@ -217,7 +206,7 @@ def refine_vertices(
     median |offset| of those, world units}.
     """
     verts, normals = np.asarray(mesh.vertices), np.asarray(mesh.vertex_normals)
-    t, cost = photo_disagreement(verts, normals, cameras, images, visible, max_offset)
+    t, cost = photo_disagreement(verts, normals, photos, max_offset)
     offsets, moved = best_offsets(t, _pool_rings(mesh, cost, REFINE_POOL_RINGS))
     if moved.any():
         offsets = _unfold(np.asarray(mesh.faces), verts, normals, _ring_median(mesh, offsets, moved))

@@ -42,7 +42,7 @@ import torch
 from ..cameras import Cameras
 from ..rays import Rays
 from ..render import render_segment
-from .color import ColorFn, color_vertices, facing_camera, inward_ray_colors
+from .color import ColorFn, Photos, color_vertices, facing_camera, inward_ray_colors
 from .extract import MeshOptions, MeshResult, ViewEvidence, extract_mesh
 from .refine import refine_vertices, smooth
 from .score import heldout_check
@@ -190,7 +190,9 @@ def mesh_model(
         if options.refine > 0:
             t0 = time.perf_counter()
             reach = options.refine * diagonal
-            refined = refine_vertices(result.mesh, full, images(), lambda k, p: rendered.sees(k, p, tolerance), reach)
+            refined = refine_vertices(
+                result.mesh, Photos(full, images(), lambda k, p: rendered.sees(k, p, tolerance)), reach
+            )
             refined["max_offset"] = reach
             refine_s = time.perf_counter() - t0
         if options.colors == "photos":
