@@ -160,13 +160,14 @@ def test_the_ladder_names_a_camera_it_leaves_out_and_fails_when_too_few_remain(t
     [
         (0.0, False, False, True, False),
         (15.0, False, False, False, False),
-        (15.0, True, False, False, False),
+        (15.0, True, False, False, True),
         (15.0, False, True, False, True),
     ],
 )
 def test_leave_one_out_checks_a_camera_where_it_was_placed(tmp_path, error_deg, scramble, isolate, agrees, untested):
-    """Placed rightly it agrees; placed 15 deg off, or with matches that fit no pose, it is refuted;
-    with no verified pair it is untested. The model is left as it was."""
+    """Placed rightly it agrees; placed 15 deg off it is refuted (its matches support another
+    pose); with matches that fit no pose, or no verified pair, it is untested. The model is left
+    as it was."""
     rec, db_path, _ = _scene(tmp_path, error_deg, scramble_doubted=scramble, isolate_doubted=isolate)
     name = f"view_{DOUBTED:03d}.jpg"
     verdict = leave_one_out(pycolmap, rec, db_path, [name], seed=0)[name]

@@ -266,7 +266,9 @@ def relocalise(
 class InPlace:
     """What `leave_one_out` found for one camera: `agrees` (its fresh pose is within AGREE_DEG of
     the attempt's and its centre within the distance that AGREE_DEG subtends at its points),
-    otherwise `why`; `untested`: too few matches to tell."""
+    otherwise `why`; `untested`: no fresh pose could be fitted (too few matches, too few of them
+    fitting one pose, or two rival poses), so nothing refutes the attempt's. Only a fresh pose that
+    its matches support and that disagrees refutes it."""
 
     agrees: bool
     why: str
@@ -283,8 +285,8 @@ def leave_one_out(pycolmap, rec, db_path: Path, names: list[str], seed: int) -> 
         others = [j for j in ids.values() if j != i]
         idx, xy, point_ids = _pairs(pycolmap, rec, db_path, i, others, min_views=2)
         fit = _fit(pycolmap, rec, idx, xy, point_ids, i, seed)
-        if fit.pose is None:
-            out[name] = InPlace(False, fit.why, fit.untested)
+        if fit.pose is None:  # no fresh pose to compare with (too few, too weak or ambiguous matches)
+            out[name] = InPlace(False, fit.why, untested=True)
             continue
         mapped = rec.image(i).cam_from_world()
         turned = float(rotation_angle_deg(mapped.rotation.matrix(), fit.pose.rotation.matrix()))
