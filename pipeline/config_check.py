@@ -71,6 +71,8 @@ RANGES: dict[str, Range] = {
     "train.occupancy_threshold": ALPHA,
     "train.step_ratio": POSITIVE,
     "train.max_samples": COUNT,
+    "train.outer_samples": OFF_OR_MORE,
+    "train.termination": ALPHA,  # a transmittance; 0 switches early termination off
     "train.tv_weight": OFF_OR_MORE,
     "train.l1_weight": OFF_OR_MORE,
     "train.l1_weight_late": OFF_OR_MORE,
@@ -135,7 +137,7 @@ def choices(cfg) -> dict[str, tuple[str, tuple[str, ...]]]:
     with an allowed set: key -> (its value, the allowed values)."""
     return {
         "views.strategy": (cfg.views.strategy, ("spread", "even", "indices", "random", "sequence")),
-        "train.background": (cfg.train.background, ("auto", "white", "black", "learned")),
+        "train.background": (cfg.train.background, ("auto", "white", "black", "learned", "contracted")),
         "train.device": (cfg.train.device, ("auto", "cpu", "cuda")),
         "train.precision": (cfg.train.precision, ("float32", "bf16")),
         "mesh.frame": (cfg.mesh.frame, ("capture", "normalized")),

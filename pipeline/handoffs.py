@@ -200,7 +200,8 @@ class Views(Handoff):
 class TrainSummary(Handoff):
     """train.json: how training went. stopped_by: "steps" or "time"; *_psnr in dB (None when not
     measured); image_size [W, H] of the training views; parameters at the start of training;
-    kept: what a dynamic field keeps of time and why (None for a static field)."""
+    kept: what this scene's model keeps that another's would leave out, and why: the space outside
+        the box (contracted), a dynamic field's time (None when nothing)."""
 
     FILE: ClassVar[str] = "train.json"
     OPTIONAL: ClassVar[tuple[str, ...]] = ("kept",)

@@ -10,6 +10,9 @@ from .fields.layers import relu_linear
 from .sh import sh_basis
 
 BACKGROUND_COLORS = {"white": (1.0, 1.0, 1.0), "black": (0.0, 0.0, 0.0)}
+CONTRACTED = "contracted"
+"""The background kind of unbounded captures: the field itself covers the space outside the box
+(contracted, `rtrf.contraction`), and a learned colour per direction what lies beyond its reach."""
 
 
 class DirectionalBackground(nn.Module):
@@ -42,9 +45,10 @@ class ConstantBackground(nn.Module):
 
 
 def make_background(kind: str) -> nn.Module:
-    """ "white"/"black": constant (masked data); "learned": a direction MLP (unmasked captures)."""
+    """ "white"/"black": constant (masked data); "learned": a direction MLP (unmasked captures of a
+    bounded scene); "contracted": the same MLP behind a field over all of space (`CONTRACTED`)."""
     if kind in BACKGROUND_COLORS:
         return ConstantBackground(BACKGROUND_COLORS[kind])
-    if kind == "learned":
+    if kind in ("learned", CONTRACTED):
         return DirectionalBackground()
-    raise ValueError(f"unknown background {kind!r}: use white, black or learned")
+    raise ValueError(f"unknown background {kind!r}: use white, black, learned or {CONTRACTED}")

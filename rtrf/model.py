@@ -9,8 +9,9 @@ import numpy as np
 import torch
 from torch import nn
 
-from .background import make_background
+from .background import CONTRACTED, make_background
 from .cameras import Cameras
+from .contraction import CONTRACTED_EXTENT
 from .fields import FieldConfig, make_field
 from .occupancy import OccupancyGrid
 from .rays import Rays
@@ -26,6 +27,11 @@ class SceneModel(nn.Module):
     resolution: grid vertices per spatial axis (3 ints; a dynamic field adds its time axis) or per
         grid axis (`Field.grid_resolution`'s 4 for a dynamic field, as checkpoints store them).
     step_ratio: sample spacing as a fraction of the mean grid cell size (reference: 0.5).
+    max_samples: cap on the samples across the box's diagonal (sets the finest step).
+    background: `rtrf.background.make_background`'s kind; "contracted" also makes the field one over
+        all of space (`Field.contracted`).
+    outer_samples: with a contracted field, the samples of a ray behind
+        the box (`rtrf.sampling.Sampler`); a bounded field samples the box only and ignores it.
     """
 
     def __init__(
@@ -37,14 +43,17 @@ class SceneModel(nn.Module):
         occupancy_resolution: list[int],
         step_ratio: float = 0.5,
         max_samples: int = 1024,
+        outer_samples: int = 0,
     ) -> None:
         super().__init__()
         self.field = make_field(field_config, aabb, resolution)
+        self.field.contracted = background == CONTRACTED
         self.background_kind = background
         self.background = make_background(background)
-        self.occupancy = OccupancyGrid(aabb, occupancy_resolution)
+        self.occupancy = OccupancyGrid(aabb, occupancy_resolution, contracted=self.field.contracted)
         self.step_ratio = step_ratio
         self.max_samples = max_samples
+        self.outer_samples = outer_samples
         self.resolution = (
             self.field.grid_resolution(list(resolution), 0.0) if len(resolution) == 3 else list(resolution)
         )
@@ -55,18 +64,22 @@ class SceneModel(nn.Module):
 
     @property
     def step(self) -> float:
-        """Sample spacing along rays, world units: step_ratio x the mean grid cell size."""
+        """Sample spacing along rays in the box, world units: step_ratio x the mean grid cell size
+        there (a contracted field's grid spans twice the box)."""
         size = (self.aabb[1] - self.aabb[0]).cpu()
-        cells = size / (torch.tensor(self.resolution[:3], dtype=torch.float32) - 1)
+        extent = size * (CONTRACTED_EXTENT if self.field.contracted else 1.0)
+        cells = extent / (torch.tensor(self.resolution[:3], dtype=torch.float32) - 1)
         step = float(cells.mean()) * self.step_ratio
         diag = float(size.norm())
         return max(step, diag / self.max_samples)
 
     @property
     def sampler(self) -> Sampler:
-        """The evaluation sampler: slot centres every `step`, at most `max_samples`, empty cells of
-        the occupancy grid skipped (`.jittered(generator)` for training)."""
-        return Sampler(self.step, self.max_samples, self.occupancy)
+        """The evaluation sampler: slot centres every `step`, at most `max_samples`, behind the box
+        `outer_samples` for a contracted field, empty cells of the occupancy grid skipped
+        (`.jittered(generator)` for training)."""
+        outer = self.outer_samples if self.field.contracted else 0
+        return Sampler(self.step, self.max_samples, self.occupancy, outer_samples=outer)
 
     def set_resolution(self, resolution: list[int]) -> None:
         self.field.upsample(resolution)
@@ -122,6 +135,7 @@ class SceneModel(nn.Module):
             "occupancy_resolution": list(self.occupancy.occupied.shape),
             "step_ratio": self.step_ratio,
             "max_samples": self.max_samples,
+            "outer_samples": self.outer_samples,
         }
 
     @staticmethod

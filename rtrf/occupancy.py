@@ -6,34 +6,63 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from .contraction import CONTRACTED_EXTENT, contract, uncontract
+
 
 class OccupancyGrid(nn.Module):
-    """Cells of the box marked occupied where the field's opacity can be seen.
+    """Cells of the field's domain marked occupied where the field's opacity can be seen.
 
     Args:
         aabb: (2, 3) box, world units.
         resolution: cells per axis (3 ints).
+        contracted: the cells cover the contracted cube of `rtrf.contraction` (all of space, the box
+            in its middle half) instead of the box.
     All cells start occupied; `update` re-marks them from the field's density.
     """
 
-    def __init__(self, aabb: torch.Tensor, resolution: list[int]) -> None:
+    def __init__(self, aabb: torch.Tensor, resolution: list[int], contracted: bool = False) -> None:
         super().__init__()
         self.register_buffer("aabb", torch.as_tensor(aabb, dtype=torch.float32).reshape(2, 3).clone())
         self.register_buffer("occupied", torch.ones(*resolution, dtype=torch.bool))
+        self.contracted = contracted
+
+    def unit(self, xyz: torch.Tensor) -> torch.Tensor:
+        """World points (N, 3) -> the grid's coordinates (N, 3), [0, 1]^3 over its domain."""
+        xn = 2 * (xyz - self.aabb[0]) / (self.aabb[1] - self.aabb[0]) - 1
+        if self.contracted:
+            xn = contract(xn) / CONTRACTED_EXTENT
+        return (xn + 1) / 2
+
+    def world(self, unit: torch.Tensor) -> torch.Tensor:
+        """The inverse of `unit`: grid coordinates (N, 3) in [0, 1)^3 -> world points (N, 3)."""
+        xn = 2 * unit - 1
+        if self.contracted:
+            xn = uncontract(xn * CONTRACTED_EXTENT)
+        return self.aabb[0] + (xn + 1) / 2 * (self.aabb[1] - self.aabb[0])
 
     @property
     def resolution(self) -> torch.Tensor:
         return torch.tensor(self.occupied.shape, device=self.aabb.device)
 
+    def stretch(self, xyz: torch.Tensor) -> torch.Tensor:
+        """(N,) how much longer a sample's segment is at world points (N, 3) than in the box: 1 in
+        the box (and everywhere for a box grid), |x|_inf^2 in box coordinates outside it, since the
+        contraction's spacing there grows as 1 / (its derivative) = |x|_inf^2."""
+        if not self.contracted:
+            return torch.ones(xyz.shape[0], device=xyz.device)
+        xn = 2 * (xyz - self.aabb[0]) / (self.aabb[1] - self.aabb[0]) - 1
+        return xn.abs().amax(-1).clamp(min=1.0) ** 2
+
     def cell_index(self, xyz: torch.Tensor) -> torch.Tensor:
         """World points (N, 3) -> integer cell indices (N, 3), clamped into the grid."""
         res = self.resolution
-        ijk = ((xyz - self.aabb[0]) / (self.aabb[1] - self.aabb[0]) * res).long()
+        ijk = (self.unit(xyz) * res).long()
         return torch.minimum(ijk.clamp(min=0), res - 1)
 
     def query(self, xyz: torch.Tensor) -> torch.Tensor:
-        """Occupancy (N,) bool at world points (N, 3); points outside the box are empty."""
-        inside = ((xyz >= self.aabb[0]) & (xyz <= self.aabb[1])).all(-1)
+        """Occupancy (N,) bool at world points (N, 3); points outside the domain are empty."""
+        u = self.unit(xyz)
+        inside = ((u >= 0) & (u <= 1)).all(-1)
         ijk = self.cell_index(xyz)
         return self.occupied[ijk[:, 0], ijk[:, 1], ijk[:, 2]] & inside
 
@@ -47,21 +76,22 @@ class OccupancyGrid(nn.Module):
         chunk: int = 65536,
         generator: torch.Generator | None = None,
     ) -> float:
-        """Re-mark cells: occupied where alpha = 1 - exp(-sigma * step) > threshold.
+        """Re-mark cells: occupied where alpha = 1 - exp(-sigma * step * stretch) > threshold.
 
-        sigma is taken at one jittered point per cell (density_fn: (M, 3) -> (M,)), then
+        step: the sample spacing in the box, world units; `stretch` lengthens it outside the box as
+        the contraction does. sigma is taken at one jittered point per cell (density_fn: (M, 3) -> (M,)), then
         max-pooled over `dilation`^3 cells so thin surfaces survive. Returns the occupied fraction.
         """
         res = self.occupied.shape
         device = self.aabb.device
         axes = [torch.arange(n, device=device, dtype=torch.float32) for n in res]
         ijk = torch.stack(torch.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)
-        size = (self.aabb[1] - self.aabb[0]) / torch.tensor(res, device=device)
+        cells = torch.tensor(res, device=device, dtype=torch.float32)
         alpha = torch.empty(ijk.shape[0], device=device)
         for s in range(0, ijk.shape[0], chunk):
             jitter = torch.rand(ijk[s : s + chunk].shape, generator=generator, device="cpu").to(device)
-            pts = self.aabb[0] + (ijk[s : s + chunk] + jitter) * size
-            alpha[s : s + chunk] = 1 - torch.exp(-density_fn(pts).float() * step)
+            pts = self.world((ijk[s : s + chunk] + jitter) / cells)
+            alpha[s : s + chunk] = 1 - torch.exp(-density_fn(pts).float() * step * self.stretch(pts))
         grid = alpha.reshape(1, 1, *res)
         if dilation > 1:
             grid = F.max_pool3d(grid, dilation, stride=1, padding=dilation // 2)

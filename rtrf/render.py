@@ -8,7 +8,6 @@ so the weights of a ray sum to at most 1 by construction.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import torch
@@ -16,7 +15,7 @@ from torch import nn
 
 from .fields import Field
 from .rays import Rays
-from .sampling import Sampler, Samples, ray_aabb
+from .sampling import Sampler, Samples
 
 SIGMA_MAX = 1e10
 """Densities are clamped to this (per world unit) before compositing; +inf becomes it."""
@@ -68,7 +67,7 @@ def _weighed_samples(
     """The sampler's samples, the field at them and their volume-rendering weights: (packed Samples,
     features (M, feature_dim), weights (R, S), segment lengths delta (R, S), 0 at empty slots), or
     None when no ray has a sample."""
-    s = sampler.sample(rays, field.aabb)
+    s = sampler.sample(rays, field.aabb, lambda x, t: field.query(x, t, progress=progress)[0])
     if s.ray.numel() == 0:
         return None
     r = len(rays)
@@ -161,24 +160,22 @@ def render_marching(
     """
     if sampler.jitter:
         raise ValueError("render_marching samples slot centres: give it a sampler without jitter")
-    origins, dirs, step = rays.origins, rays.directions, sampler.step
+    origins, dirs = rays.origins, rays.directions
     r = len(rays)
     device = origins.device
-    t_near, t_far, hit = ray_aabb(origins, dirs, field.aabb, rays.near, rays.far)
-    span = float((t_far - t_near).max()) if bool(hit.any()) else 0.0
-    n = int(min(sampler.max_samples, max(1, math.ceil(span / step))))
+    sl = sampler.slots(rays, field.aabb)
+    sampled = sl.valid.any(-1)
     trans = torch.ones(r, device=device)
     rgb = torch.zeros(r, 3, device=device)
     depth = torch.zeros(r, device=device)
     median = torch.zeros(r, device=device)
     n_evaluated = 0
-    for s0 in range(0, n, block):
-        alive = (hit & (trans > stop_transmittance)).nonzero(as_tuple=True)[0]
+    for s0 in range(0, sl.t.shape[1], block):
+        alive = (sampled & (trans > stop_transmittance)).nonzero(as_tuple=True)[0]
         if alive.numel() == 0:
             break
-        slots = torch.arange(s0, min(s0 + block, n), device=device, dtype=origins.dtype) + 0.5
-        t = t_near[alive, None] + slots * step  # (A, B)
-        valid = t < t_far[alive, None]
+        t, delta = sl.t[alive, s0 : s0 + block], sl.delta[alive, s0 : s0 + block]  # (A, B)
+        valid = sl.valid[alive, s0 : s0 + block].clone()
         pts = origins[alive, None] + dirs[alive, None] * t[..., None]  # (A, B, 3)
         if sampler.occupancy is not None:
             valid &= sampler.occupancy.query(pts.reshape(-1, 3)).reshape(valid.shape)
@@ -191,7 +188,7 @@ def render_marching(
         n_evaluated += int(a_idx.numel())
         sigma = torch.zeros(valid.shape, device=device)
         sigma[a_idx, b_idx] = sigma_s.float()
-        w = composite_weights(sigma, torch.full_like(sigma, step)) * trans[alive, None]  # (A, B)
+        w = composite_weights(sigma, torch.where(valid, delta, 0.0)) * trans[alive, None]  # (A, B)
         ws = w[a_idx, b_idx]
         use = ws > COLOR_THRESHOLD
         if bool(use.any()):

@@ -1,4 +1,5 @@
-"""Where rays are sampled: ray-box intersection and stratified samples with empty-space skipping.
+"""Where rays are sampled: ray-box intersection, stratified samples with empty-space skipping, samples
+behind the box for contracted fields, and early termination behind surfaces.
 
 Samples are held as a dense (R, S) layout of slots with a validity mask; the network runs only on
 the valid (packed) samples, so skipped space costs nothing but index bookkeeping.
@@ -68,15 +69,45 @@ class Samples:
     n_slots: int
     times: torch.Tensor | None = None
 
+    def subset(self, keep: torch.Tensor) -> Samples:
+        """The samples where keep (M,) bool is set."""
+        times = None if self.times is None else self.times[keep]
+        return Samples(
+            self.ray[keep], self.slot[keep], self.xyz[keep], self.delta[keep], self.distance[keep], self.n_slots, times
+        )
+
+
+@dataclass
+class Slots:
+    """The dense sample layout of R rays: t (R, S) distances along each ray, delta (R, S) the
+    length of each sample's segment (world units) and valid (R, S) bool; the slots of a ray are in
+    increasing t: those inside the box first, then those behind it."""
+
+    t: torch.Tensor
+    delta: torch.Tensor
+    valid: torch.Tensor
+
+
+OUTER_REACH = 1e3
+"""Outer samples of a ray without a finite far bound end this many box diagonals away."""
+
 
 @dataclass(frozen=True, eq=False)
 class Sampler:
-    """How rays are sampled: every `step` world units inside the field's box.
+    """How rays are sampled: every `step` world units inside the field's box, and (for a field over
+    contracted space) `outer_samples` more behind the box, evenly spaced in inverse distance.
 
-    step: sample spacing along a ray, world units (> 0).
-    max_samples: cap on the sample slots of one ray (>= 1).
+    step: sample spacing along a ray inside the box, world units (> 0).
+    max_samples: cap on the sample slots of one ray inside the box (>= 1).
     occupancy: samples in cells it marks empty are dropped; None keeps every sample.
-    jitter: each ray gets its own uniform offset in [0, step) (per-ray stratified jitter, for
+    outer_samples: slots between where a ray leaves the box (or, for a ray that misses it, its
+        point nearest the box) and its far bound (`OUTER_REACH` box diagonals where that is
+        infinite), spaced evenly in 1/t, as a contraction spaces them evenly; 0: only the box is
+        sampled (a bounded field).
+    termination: in training (`sample` with a density function), a sample is dropped when the
+        transmittance in front of it, from a no-gradient pass of the field, is below this: the
+        space behind a surface costs no gradient pass; 0 keeps every sample.
+    jitter: each ray gets its own uniform offset in [0, 1) of a slot (per-ray stratified jitter, for
         training; the reference shares one offset across the batch); otherwise samples sit at slot
         centres (evaluation).
     generator: the CPU random generator of the jitter (None: torch's global one).
@@ -85,6 +116,8 @@ class Sampler:
     step: float
     max_samples: int = 1024
     occupancy: OccupancyGrid | None = None
+    outer_samples: int = 0
+    termination: float = 0.0
     jitter: bool = False
     generator: torch.Generator | None = None
 
@@ -93,31 +126,82 @@ class Sampler:
             raise ValueError(f"Sampler.step must be a positive finite distance, got {self.step}")
         if self.max_samples < 1:
             raise ValueError(f"Sampler.max_samples must be at least 1, got {self.max_samples}")
+        if self.outer_samples < 0:
+            raise ValueError(f"Sampler.outer_samples must be >= 0, got {self.outer_samples}")
+        if not 0 <= self.termination < 1:
+            raise ValueError(f"Sampler.termination must be a transmittance in [0, 1), got {self.termination}")
 
     def jittered(self, generator: torch.Generator | None) -> Sampler:
         """This sampler with per-ray jitter drawn from `generator` (training)."""
         return replace(self, jitter=True, generator=generator)
 
-    def sample(self, rays: Rays, aabb: torch.Tensor) -> Samples:
-        """Stratified samples of `rays` inside the box aabb (2, 3), empty cells dropped: packed Samples."""
+    def slots(self, rays: Rays, aabb: torch.Tensor) -> Slots:
+        """The dense layout of `rays`' samples (before occupancy): `Slots`."""
         origins, dirs = rays.origins, rays.directions
+        device, r = origins.device, origins.shape[0]
         t_near, t_far, hit = ray_aabb(origins, dirs, aabb, rays.near, rays.far)
         span = (t_far - t_near).max() if hit.any() else torch.zeros(())
         n = int(min(self.max_samples, max(1, int(torch.ceil(span / self.step).item()))))
-        r = origins.shape[0]
         offset = (
-            torch.rand(r, 1, generator=self.generator, device="cpu").to(origins.device)
+            torch.rand(r, 1, generator=self.generator, device="cpu").to(device)
             if self.jitter
-            else torch.full((r, 1), 0.5, device=origins.device)
+            else torch.full((r, 1), 0.5, device=device)
         )
-        t = t_near[:, None] + (torch.arange(n, device=origins.device, dtype=origins.dtype) + offset) * self.step
+        t = t_near[:, None] + (torch.arange(n, device=device, dtype=origins.dtype) + offset) * self.step
         valid = (t < t_far[:, None]) & hit[:, None]
-        ray, slot = valid.nonzero(as_tuple=True)
-        tt = t[ray, slot]
-        xyz = origins[ray] + dirs[ray] * tt[:, None]
+        slots = Slots(t, torch.full_like(t, self.step), valid)
+        if self.outer_samples == 0:
+            return slots
+        return _concat(slots, self._outer(rays, aabb, t_far, hit, offset))
+
+    def _outer(
+        self, rays: Rays, aabb: torch.Tensor, t_exit: torch.Tensor, hit: torch.Tensor, offset: torch.Tensor
+    ) -> Slots:
+        """`outer_samples` slots per ray from behind the box to its far bound, even in 1/t."""
+        origins, dirs = rays.origins, rays.directions
+        diagonal = float(torch.linalg.norm(aabb[1] - aabb[0]))
+        centre = (aabb[0] + aabb[1]) / 2
+        closest = ((centre - origins) * dirs).sum(-1)  # the distance of the ray's point nearest the centre
+        start = torch.where(hit, t_exit, torch.maximum(closest, rays.near)).clamp(min=1e-6 * diagonal)
+        end = torch.minimum(rays.far, start + OUTER_REACH * diagonal)
+        k = torch.arange(self.outer_samples + 1, device=origins.device, dtype=origins.dtype)
+        u = k / self.outer_samples  # (K+1,) bin edges in [0, 1]
+        inv_start, inv_end = 1 / start[:, None], 1 / end[:, None]
+        edges = 1 / (inv_start + (inv_end - inv_start) * u)  # (R, K+1), increasing from start to end
+        at = 1 / (inv_start + (inv_end - inv_start) * (k[:-1] + offset) / self.outer_samples)
+        valid = (end > start)[:, None].expand_as(at)
+        return Slots(at, edges[:, 1:] - edges[:, :-1], valid)
+
+    def sample(self, rays: Rays, aabb: torch.Tensor, density_fn=None) -> Samples:
+        """Samples of `rays` for the box aabb (2, 3), empty cells dropped: packed Samples.
+
+        density_fn: (M, 3) world points, (M,) times or None -> sigma (M,) per world unit, called
+        without gradients to drop the samples behind `termination`; None keeps them."""
+        sl = self.slots(rays, aabb)
+        ray, slot = sl.valid.nonzero(as_tuple=True)
+        tt = sl.t[ray, slot]
+        xyz = rays.origins[ray] + rays.directions[ray] * tt[:, None]
+        keep = None
         if self.occupancy is not None and ray.numel():
             keep = self.occupancy.query(xyz)
-            ray, slot, tt, xyz = ray[keep], slot[keep], tt[keep], xyz[keep]
-        delta = torch.full_like(tt, self.step)
+        delta = sl.delta[ray, slot]
         times = None if rays.times is None else rays.times[ray]
-        return Samples(ray, slot, xyz, delta, tt, n, times)
+        s = Samples(ray, slot, xyz, delta, tt, sl.t.shape[1], times)
+        if keep is not None:
+            s = s.subset(keep)
+        if density_fn is not None and self.termination > 0 and s.ray.numel():
+            s = s.subset(self._visible(s, density_fn, len(rays)))
+        return s
+
+    @torch.no_grad()
+    def _visible(self, s: Samples, density_fn, n_rays: int) -> torch.Tensor:
+        """(M,) bool: the samples whose transmittance in front is at least `termination`."""
+        sigma = density_fn(s.xyz, s.times).float().clamp(min=0.0)
+        tau = torch.zeros(n_rays, s.n_slots, device=sigma.device)
+        tau[s.ray, s.slot] = torch.nan_to_num(sigma, posinf=1e10) * s.delta
+        in_front = torch.cumsum(tau, -1) - tau  # optical depth in front of each slot
+        return torch.exp(-in_front[s.ray, s.slot]) >= self.termination
+
+
+def _concat(a: Slots, b: Slots) -> Slots:
+    return Slots(torch.cat([a.t, b.t], 1), torch.cat([a.delta, b.delta], 1), torch.cat([a.valid, b.valid], 1))

@@ -7,7 +7,7 @@ import math
 import os
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -18,6 +18,7 @@ from .cameras import Cameras
 from .encoding import log_spaced_resolutions, resolution_for_voxels
 from .model import SceneModel, torch_bytes
 from .render import ray_weights
+from .sampling import Sampler
 from .schedule import EventSchedule, decayed_lr
 
 CHECKPOINT_FORMAT = "rtrf-train-checkpoint-v1"
@@ -48,6 +49,9 @@ class TrainSchedule:
     occupancy_threshold: float = 1e-3  # alpha of one sample step below which a cell is empty
     step_ratio: float = 0.5  # sample spacing / grid cell size
     max_samples: int = 160  # cap on samples across the box diagonal (sets the finest step)
+    outer_samples: int = 32  # contracted fields only: samples of a ray behind the box, even in 1/distance
+    termination: float = 1e-4  # a sample behind which less than this transmittance is left (found by a
+    # no-gradient pass of the field) gets no gradient pass; 0 = every sample
     tv_weight: float = 9e-4  # quadratic smoothness on planes and lines
     l1_weight: float = 8e-5  # L1 on planes and lines ...
     l1_weight_late: float = 4e-5  # ... after the first occupancy update
@@ -240,7 +244,7 @@ class Trainer:
             bg = torch.rand(idx.shape[0], 3, generator=self.generator).to(self.device)
             a = self.rays.alpha[idx, None]
             target = target + bg * (1 - a)
-        sampler, render = self.model.sampler.jittered(self.generator), self.model.render
+        sampler, render = self._training_sampler(), self.model.render
         if self.shard is not None:  # distributed hook: this rank's slice, rendered through the DDP wrapper
             idx, target, bg, sampler = self.shard.local(idx, target, bg, sampler)
             render = self.shard.forward
@@ -261,6 +265,10 @@ class Trainer:
             loss = loss + self.cfg.distortion_weight * out.distortion.mean() / self.diagonal
         return loss, float(mse.detach()), out.n_samples
 
+    def _training_sampler(self) -> Sampler:
+        """The model's sampler with this step's jitter and the early termination of training."""
+        return replace(self.model.sampler.jittered(self.generator), termination=self.cfg.termination)
+
     def _autocast(self):
         """bfloat16 autocast around the network with `precision` bf16, a no-op with float32."""
         return torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=self.cfg.precision == "bf16")
@@ -270,7 +278,7 @@ class Trainer:
         j = torch.randint(0, b.depth.shape[0], (self.cfg.depth_rays,), generator=self.generator).to(self.device)
         m = self.model
         with self._autocast():
-            w, t, delta = ray_weights(m.field, b.batch(j), m.sampler.jittered(self.generator), progress)
+            w, t, delta = ray_weights(m.field, b.batch(j), self._training_sampler(), progress)
         return depth_loss(w, t, delta, b.depth[j], self.depth_sigma)
 
     def _finite_grads(self) -> bool:

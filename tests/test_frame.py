@@ -9,7 +9,7 @@ import torch
 from examples.procedural import orbit_cameras
 from pipeline.stages.frame import camera_bounds, estimate_up
 from rtrf.cameras import Cameras
-from rtrf.render import ray_aabb
+from rtrf.sampling import ray_aabb
 
 
 def _angle_deg(a: np.ndarray, b: np.ndarray) -> float:

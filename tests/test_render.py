@@ -1,10 +1,15 @@
-"""Evaluation rendering with early ray termination agrees with the training renderer."""
+"""Evaluation rendering with early ray termination agrees with the training renderer, and the
+default sampling path (occupancy, early termination) with dense sampling."""
+
+from dataclasses import replace
 
 import pytest
 import torch
 
-from rtrf.fields import FieldConfig
+from rtrf.background import ConstantBackground
+from rtrf.fields import Field, FieldConfig
 from rtrf.model import SceneModel
+from rtrf.occupancy import OccupancyGrid
 from rtrf.rays import Rays
 from rtrf.render import render_chunked, render_rays
 from rtrf.sampling import Sampler
@@ -98,3 +103,52 @@ def test_distortion_loss_is_the_double_sum_and_lowest_for_a_surface():
     assert out.distortion.shape == (4,) and bool((out.distortion > 0).all())
     out.distortion.sum().backward()
     assert any(p.grad is not None and bool(p.grad.abs().sum() > 0) for p in model.field.parameters())
+
+
+class _Sphere(Field):
+    """A known field: an opaque ball (sigma 1e3 per world unit) of radius 0.5 about the origin in the
+    box [-1, 1]^3, empty elsewhere, its colour a smooth function of position (the features are the
+    point itself)."""
+
+    def __init__(self) -> None:
+        super().__init__(FieldConfig(), torch.tensor([[-1.0] * 3, [1.0] * 3]))
+        self.grid = None
+
+    def query(self, x, t=None, *, progress=None):
+        return torch.where(x.norm(dim=-1) < 0.5, 1e3, 0.0), x
+
+    def color(self, features, d, t=None):
+        return torch.sigmoid(3 * features + d)
+
+
+def _rays_at_the_ball(n: int, seed: int) -> Rays:
+    g = torch.Generator().manual_seed(seed)
+    target = (torch.rand(n, 3, generator=g) * 2 - 1) * 0.6
+    o = torch.tensor([0.3, -0.2, 3.0]).expand(n, 3)
+    return Rays.make(o, torch.nn.functional.normalize(target - o, dim=-1))
+
+
+def test_the_sampler_agrees_with_dense_sampling_where_the_field_is_opaque():
+    """The default sampling path (an occupancy grid updated from the field, training's early
+    termination at transmittance 1e-4, the marching renderer's at 1e-3) against every sample of the
+    same step, on the known ball: where a ray sees the ball (opacity > 0.999) the colours agree
+    within 1e-3 (the terminated rays' truncated colour is at most their transmittance, 1e-3 and 1e-4
+    times a colour difference <= 1), and the default path evaluates far fewer samples."""
+    field, background = _Sphere(), ConstantBackground((1.0, 1.0, 1.0))
+    rays = _rays_at_the_ball(400, seed=5)
+    dense_sampler = Sampler(0.01)
+    occupancy = OccupancyGrid(field.aabb, [32, 32, 32])
+    occupancy.update(field.density, 0.01, 1e-3, generator=torch.Generator().manual_seed(0))
+    fast = Sampler(0.01, occupancy=occupancy)
+    with torch.no_grad():
+        dense = render_rays(field, background, rays, dense_sampler)
+        trained = render_rays(field, background, rays, replace(fast, termination=1e-4))
+    marched = render_chunked(field, background, rays, fast, chunk=128)
+    opaque = dense.acc > 0.999
+    assert int(opaque.sum()) > 100
+    tol = 1e-3 + 1e-5  # the bound above, plus float32 rounding of sums of ~100 weights
+    assert float((trained.rgb - dense.rgb)[opaque].abs().max()) <= 1e-4 + 1e-5
+    assert float((marched.rgb - dense.rgb)[opaque].abs().max()) <= tol
+    # rays that miss the ball see the background in all three
+    assert float((marched.rgb - dense.rgb)[dense.acc < 1e-6].abs().max()) <= 1e-6
+    assert trained.n_samples < 0.2 * dense.n_samples and marched.n_samples < 0.2 * dense.n_samples

@@ -285,7 +285,7 @@ def run_report(inputs: dict[str, Path], out: Path, params: ReportConfig, log) ->
         sections.append(("Videos", _videos_section(inputs["video"])))
     sections.append(("Stages", _stages_section(inputs)))
     sections.append(("Left out", _bullets(train.left_out)))
-    if train.kept:  # a dynamic field: what it keeps of time, and why
+    if train.kept:  # what this scene needs that another would not (outside space, time), and why
         sections.append(("Kept", _bullets(train.kept)))
     page = _page(sections, metrics, train)
     (out / "report.html").write_text(page)

@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from rtrf.background import BACKGROUND_COLORS, CONTRACTED
 from rtrf.fields import FIELD_KINDS, FieldConfig
 from rtrf.model import save_model
 from rtrf.trainer import DepthBank, RayBank, TrainConfig, Trainer, TrainingDiverged, previous_checkpoint
@@ -53,9 +54,13 @@ class TrainParams:
 
 
 def left_out(
-    field_cfg: FieldConfig, background: str, scene: Scene, train_cfg: TrainConfig, depth: DepthBank | None
+    field_cfg: FieldConfig,
+    background: tuple[str, str],
+    scene: Scene,
+    train_cfg: TrainConfig,
+    depth: DepthBank | None,
 ) -> list[str]:
-    """What this scene's model does without, and why."""
+    """What this scene's model does without, and why; background: `background_for`'s (kind, why)."""
     out = []
     if train_cfg.depth_weight <= 0:
         out.append("depth loss: off (train.depth_weight is 0)")
@@ -63,8 +68,11 @@ def left_out(
         out.append("depth loss: none, the input has no sparse points of structure from motion in the box")
     if field_cfg.curriculum_start == field_cfg.curriculum_end:
         out.append("channel curriculum: off in this configuration (start == end)")
-    if background != "learned":
-        out.append(f"background model: none, the images are masked and composited over {background}")
+    kind, why = background
+    if kind in BACKGROUND_COLORS:
+        out.append(f"background model: none, {why}")
+    elif kind != CONTRACTED:
+        out.append(f"space outside the box: not modelled, {why}")
     if scene.times is None:
         out.append("time axes: none, the scene is static")
     elif not FIELD_KINDS[field_cfg.kind].dynamic:
@@ -89,6 +97,14 @@ def kept_for_time(field_cfg: FieldConfig, times: np.ndarray) -> str:
         f"time axes: HexPlane's space-time planes over {n} training time(s), {field_cfg.time_cells_init} -> "
         f"{field_cfg.time_cells_final} time vertices ({why}), time smoothness x{field_cfg.time_smoothness_weight:g}"
     )
+
+
+def kept(field_cfg: FieldConfig, su: TrainSetup) -> list[str]:
+    """What this scene's model keeps that another scene's would leave out, and why."""
+    out = [f"space outside the box: {su.background_why}"] if su.background == CONTRACTED else []
+    if su.train_times is not None:
+        out.append(kept_for_time(field_cfg, su.train_times))
+    return out
 
 
 def _budget_text(train_cfg: TrainConfig) -> str:
@@ -119,10 +135,10 @@ def _log_setup(su: TrainSetup, field_cfg: FieldConfig, n_params: int, trainer: T
         f"{len(su.images)} views at {int(cams.width[0])}x{int(cams.height[0])}, {_budget_text(train_cfg)}, "
         f"{n_params:,} parameters, background {su.background}, device {su.device}"
     )
-    for line in left_out(field_cfg, su.background, su.scene, train_cfg, su.depth):
+    for line in left_out(field_cfg, (su.background, su.background_why), su.scene, train_cfg, su.depth):
         log(f"left out: {line}")
-    if su.train_times is not None:
-        log(f"kept: {kept_for_time(field_cfg, su.train_times)}")
+    for line in kept(field_cfg, su):
+        log(f"kept: {line}")
     _log_losses(trainer, su.depth, train_cfg, su.background if su.random_bg else None, log)
 
 
@@ -167,9 +183,9 @@ def _summary(
         training_background="random per ray" if su.random_bg else background,
         device=str(su.device),
         resolution=su.model.resolution,
-        left_out=left_out(field_cfg, background, su.scene, train_cfg, su.depth),
+        left_out=left_out(field_cfg, (background, su.background_why), su.scene, train_cfg, su.depth),
         image_size=[int(su.train_cams.width[0]), int(su.train_cams.height[0])],
-        kept=None if su.train_times is None else [kept_for_time(field_cfg, su.train_times)],
+        kept=kept(field_cfg, su) or None,
     )
 
 

@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from rtrf.background import BACKGROUND_COLORS
 from rtrf.encoding import resolution_for_voxels
 from rtrf.fields import FIELD_KINDS, FieldConfig
 from rtrf.model import SceneModel
@@ -56,6 +57,7 @@ class TrainSetup:
     train_cams: object
     images: list
     background: str
+    background_why: str  # the reason for `background` (`background_for`)
     random_bg: bool
     train_cfg: TrainConfig
     model: SceneModel
@@ -79,8 +81,8 @@ def setup_training(
         device = torch.device("cuda", rank % torch.cuda.device_count())
     scene, cams = load_scene(frame_entry)
     views = Views.load(views_entry)
-    background = background_for(scene, tp.background)
-    random_bg = tp.random_background and background != "learned"
+    background, background_why = background_for(scene, tp.background)
+    random_bg = tp.random_background and background in BACKGROUND_COLORS
     train_cams, images = load_views(
         scene, cams, image_dir, views.train_index, tp.max_side, None if random_bg else background
     )
@@ -103,6 +105,7 @@ def setup_training(
         occ,
         train_cfg.step_ratio,
         train_cfg.max_samples,
+        train_cfg.outer_samples,
     )
     train_times = field_times(params.model, scene, views.train_index)
     eval_times = field_times(params.model, scene, eval_index) if eval_set else None
@@ -117,6 +120,7 @@ def setup_training(
         train_cams,
         images,
         background,
+        background_why,
         random_bg,
         train_cfg,
         model,

@@ -19,6 +19,7 @@ from typing import ClassVar
 import torch
 from torch import nn
 
+from ..contraction import CONTRACTED_EXTENT, contract
 from .config import FieldConfig
 
 
@@ -31,9 +32,12 @@ class Field(nn.Module, metaclass=ABCMeta):
         grid: the factorised grids (`FactorisedGrid` or a set of them) or None for a field without
             any: the trainer gives their parameters the grid learning rate.
         dynamic: class flag, True for fields of space and time.
+        contracted: False for a field over its box; True for one over all of space, contracted
+            (`rtrf.contraction`) into a cube twice the box (set by its `SceneModel`).
     """
 
     dynamic: ClassVar[bool] = False
+    contracted: bool = False
     grid: nn.Module | None
 
     def __init__(self, config: FieldConfig, aabb: torch.Tensor) -> None:
@@ -77,8 +81,11 @@ class Field(nn.Module, metaclass=ABCMeta):
         return self.density(x)
 
     def normalize(self, x: torch.Tensor) -> torch.Tensor:
-        """World points (N, 3) -> box coordinates in [-1, 1]^3 (outside points land outside)."""
-        return 2 * (x - self.aabb[0]) / (self.aabb[1] - self.aabb[0]) - 1
+        """World points (N, 3) -> the grid's coordinates, [-1, 1]^3 over the field's domain: the box
+        (outside points land outside), or for a `contracted` field all of space, the box's
+        contraction (`rtrf.contraction`) halved, so that the box fills [-1/2, 1/2]^3."""
+        xn = 2 * (x - self.aabb[0]) / (self.aabb[1] - self.aabb[0]) - 1
+        return contract(xn) / CONTRACTED_EXTENT if self.contracted else xn
 
     def check_time(self, t: torch.Tensor | None) -> None:
         """Raise a ValueError when a static field is given a time or a dynamic one none."""

@@ -1,0 +1,75 @@
+"""The plan's background model: masked data need none, a bounded capture a colour per direction,
+a capture whose cameras stand inside a larger scene a field over all of space (contracted)."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from pipeline.handoffs import Scene
+from pipeline.stages.common import CAMERA_REACH, background_for, camera_reach
+from rtrf.background import CONTRACTED, make_background
+from rtrf.fields import FieldConfig
+from rtrf.model import SceneModel
+
+BOX = [[-1.0, -1.0, -0.5], [1.0, 1.0, 0.5]]
+
+
+def _scene(radius: float, background: str = "none") -> Scene:
+    """Eight cameras on a horizontal circle of `radius` about the box's centre, looking at it."""
+    cams = []
+    for k in range(8):
+        a = 2 * np.pi * k / 8
+        c = np.array([radius * np.cos(a), radius * np.sin(a), 0.0])
+        fwd = -c / np.linalg.norm(c)
+        right = np.cross(fwd, [0.0, 0.0, 1.0])
+        right /= np.linalg.norm(right)
+        c2w = np.eye(4)
+        c2w[:3, :3] = np.stack([right, np.cross(fwd, right), fwd], 1)
+        c2w[:3, 3] = c
+        cams.append({"width": 8, "height": 6, "fx": 8.0, "fy": 8.0, "cx": 4.0, "cy": 3.0, "c2w": c2w.tolist()})
+    n = len(cams)
+    names = [f"v{k}" for k in range(n)]
+    return Scene(
+        names, names, names, [""] * n, background, "photos", None, BOX, np.eye(4).tolist(), [0, 0, 1], cams, []
+    )
+
+
+def test_masked_data_get_their_colour_and_no_background_model():
+    kind, why = background_for(_scene(1.2, background="white"), "auto")
+    assert kind == "white" and "masked" in why
+
+
+def test_an_unmasked_capture_whose_cameras_look_in_from_outside_gets_a_colour_per_direction():
+    scene = _scene(3.0)  # the demo's cameras stand ~1.9 box half-sizes out
+    # on the circle, |c|_inf / half-size (1 in x and y) is 3 max(|cos a|, |sin a|): 3 or 3 / sqrt(2)
+    assert camera_reach(scene) == pytest.approx((3 + 3 / np.sqrt(2)) / 2, rel=1e-12)
+    kind, why = background_for(scene, "auto")
+    assert kind == "learned" and "bounds the scene" in why
+
+
+@pytest.mark.parametrize("radius", [0.8, 1.0, CAMERA_REACH])  # the median reach is at most the radius
+def test_an_unmasked_capture_whose_cameras_stand_in_the_scene_gets_the_contracted_field(radius):
+    kind, why = background_for(_scene(radius), "auto")
+    assert kind == CONTRACTED and "contracted" in why
+
+
+def test_the_configured_background_overrides_the_plan():
+    assert background_for(_scene(0.5), "learned") == ("learned", "train.background is learned")
+
+
+def test_a_contracted_model_is_rebuilt_contracted_from_its_checkpoint_arguments():
+    aabb = torch.tensor(BOX)
+    m = SceneModel(
+        FieldConfig(channels=2, mlp_width=8, color_width=8), aabb, [8, 8, 8], CONTRACTED, [8, 8, 8], outer_samples=4
+    )
+    again = SceneModel.from_args(json.loads(json.dumps(m.constructor_args())))
+    assert again.field.contracted and again.occupancy.contracted and again.sampler.outer_samples == 4
+    bounded = SceneModel(
+        FieldConfig(channels=2, mlp_width=8, color_width=8), aabb, [8, 8, 8], "learned", [8, 8, 8], outer_samples=4
+    )
+    assert not bounded.field.contracted and bounded.sampler.outer_samples == 0
+    assert type(make_background(CONTRACTED)) is type(make_background("learned"))

@@ -1,0 +1,102 @@
+"""The scene contraction, the samples behind the box and the occupancy grid over contracted space."""
+
+from __future__ import annotations
+
+import math
+
+import torch
+
+from rtrf.contraction import CONTRACTED_EXTENT, contract, uncontract
+from rtrf.occupancy import OccupancyGrid
+from rtrf.rays import Rays
+from rtrf.sampling import Sampler
+
+EPS32 = torch.finfo(torch.float32).eps
+BOX = torch.tensor([[-1.0, -2.0, -0.5], [1.0, 2.0, 0.5]])
+
+
+def _points(n: int, scale: float, seed: int = 0) -> torch.Tensor:
+    g = torch.Generator().manual_seed(seed)
+    return (torch.rand(n, 3, generator=g) * 2 - 1) * scale
+
+
+def test_contraction_is_the_identity_inside_the_box():
+    x = _points(10000, 1.0)
+    x[:3] = torch.tensor([[1.0, -1.0, 1.0], [0.0, 0.0, 0.0], [-1.0, 0.3, 0.2]])  # faces, corner, centre
+    assert torch.equal(contract(x), x)  # the inside branch returns its input untouched
+
+
+def test_contraction_is_bounded_and_finite_everywhere():
+    for scale in (1.5, 10.0, 1e3, 1e6, 1e30):
+        c = contract(_points(5000, scale, seed=int(math.log10(scale))))
+        assert bool(torch.isfinite(c).all())
+        # |c| = 2 - 1/s < 2 exactly; in float32 it rounds to 2 once 1/s < eps (s > 2^23)
+        norm = c.abs().amax(-1)
+        assert float(norm.max()) <= CONTRACTED_EXTENT
+        if scale <= 1e6:
+            assert float(norm.max()) < CONTRACTED_EXTENT
+
+
+def test_contraction_is_continuous_across_the_border():
+    """Just outside the box, contract(x) - x = -((s - 1)^2 / s^2) x with s = |x|_inf: the gap closes
+    quadratically as s -> 1 (rounding adds a few eps of |x| ~ 1)."""
+    direction = _points(2000, 1.0, seed=3)
+    direction = direction / direction.abs().amax(-1, keepdim=True)  # on the box's surface, |d|_inf = 1
+    for gap in (1e-1, 1e-2, 1e-3):
+        x = direction * (1 + gap)
+        err = (contract(x) - x).abs().amax(-1)
+        bound = gap**2 / (1 + gap) + 4 * EPS32 * (1 + gap)
+        assert float(err.max()) <= bound
+
+
+def test_uncontract_inverts_contract():
+    """Relative error of the round trip: the inverse's 1 / (2 - u) amplifies u's rounding (eps) by s,
+    so |x'- x| / |x| <= a few eps times s (s = |x|_inf <= 100 here)."""
+    x = _points(5000, 100.0, seed=4)
+    s = x.abs().amax(-1)
+    err = (uncontract(contract(x)) - x).abs().amax(-1) / s
+    assert bool((err <= 8 * EPS32 * s.clamp(min=1)).all())
+
+
+def test_outer_samples_tile_the_ray_behind_the_box_in_increasing_distance():
+    o = torch.tensor([[0.0, -6.0, 0.0], [3.0, 3.0, 3.0]])  # through the box; past it
+    d = torch.nn.functional.normalize(torch.tensor([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0]]), dim=-1)
+    far = 50.0
+    sampler = Sampler(0.1, outer_samples=16)
+    sl = sampler.slots(Rays.make(o, d, 0.0, far), BOX)
+    t_exit = 8.0  # the first ray leaves the box at y = 2
+    for i in range(2):
+        t = sl.t[i][sl.valid[i]]
+        assert bool((t[1:] > t[:-1]).all())
+        assert float(t.max()) < far
+    inner = int((sl.t[0] < t_exit).sum())
+    assert inner == 40  # 4 units of box at step 0.1
+    outer_delta = sl.delta[0, -16:]
+    # the outer bins cover [t_exit, far] exactly; each sample lies in its bin
+    assert math.isclose(float(outer_delta.sum()), far - t_exit, rel_tol=1e-5)
+    assert float(sl.t[0, -16]) > t_exit
+    assert int(sl.valid[1, :-16].sum()) == 0 and bool(sl.valid[1, -16:].all())  # a miss: outer slots only
+
+
+def test_a_bounded_sampler_stays_inside_the_box():
+    o, d = torch.tensor([[0.0, -6.0, 0.0]]), torch.tensor([[0.0, 1.0, 0.0]])
+    s = Sampler(0.1).sample(Rays.make(o, d, 0.0, 50.0), BOX)
+    assert float(s.xyz[:, 1].abs().max()) <= 2.0
+
+
+def test_the_contracted_occupancy_grid_marks_space_outside_the_box():
+    """A shell of density at |x|_inf = 4 box half-sizes: the contracted grid marks cells there and
+    none in the box; a grid over the box sees nothing of it."""
+    centre, half = (BOX[0] + BOX[1]) / 2, (BOX[1] - BOX[0]) / 2
+
+    def shell(x: torch.Tensor) -> torch.Tensor:
+        s = ((x - centre) / half).abs().amax(-1)
+        return torch.where((s > 3.0) & (s < 5.0), 100.0, 0.0)
+
+    grid = OccupancyGrid(BOX, [32, 32, 32], contracted=True)
+    frac = grid.update(shell, 0.05, 1e-3, generator=torch.Generator().manual_seed(0))
+    assert 0 < frac < 1
+    pts = centre + half * torch.tensor([[4.0, 0.0, 0.0], [0.0, -4.0, 0.0], [0.0, 0.0, 0.0], [0.5, 0.5, 0.5]])
+    assert grid.query(pts).tolist() == [True, True, False, False]
+    bounded = OccupancyGrid(BOX, [32, 32, 32])
+    assert bounded.update(shell, 0.05, 1e-3, generator=torch.Generator().manual_seed(0)) == 0.0
