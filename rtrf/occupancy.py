@@ -53,6 +53,23 @@ class OccupancyGrid(nn.Module):
         xn = 2 * (xyz - self.aabb[0]) / (self.aabb[1] - self.aabb[0]) - 1
         return xn.abs().amax(-1).clamp(min=1.0) ** 2
 
+    def occupied_box(self) -> torch.Tensor | None:
+        """(2, 3) the world box around the occupied cells of a grid over the box (None for a
+        contracted grid, whose cells are not a box of world space, and for a grid without any)."""
+        if self.contracted:
+            return None
+        occ = self.occupied
+        spans = []
+        for axis in range(3):
+            other = tuple(a for a in range(3) if a != axis)
+            idx = occ.any(dim=other).nonzero()[:, 0]
+            if idx.numel() == 0:
+                return None
+            spans.append((int(idx[0]), int(idx[-1]) + 1))
+        cells = torch.tensor(spans, dtype=torch.float32, device=self.aabb.device).T  # (2, 3) cell bounds
+        size = self.aabb[1] - self.aabb[0]
+        return self.aabb[0] + cells / torch.tensor(occ.shape, device=self.aabb.device) * size
+
     def cell_index(self, xyz: torch.Tensor) -> torch.Tensor:
         """World points (N, 3) -> integer cell indices (N, 3), clamped into the grid."""
         res = self.resolution

@@ -136,19 +136,31 @@ class Sampler:
         return replace(self, jitter=True, generator=generator)
 
     def slots(self, rays: Rays, aabb: torch.Tensor) -> Slots:
-        """The dense layout of `rays`' samples (before occupancy): `Slots`."""
+        """The dense layout of `rays`' samples (before occupancy): `Slots`.
+
+        Inside the box, slot k of a ray sits at t_near + (k + offset) step, t_near where it enters
+        the box; with an occupancy grid over the box only the slots across the bounding box of its
+        occupied cells are laid out (the same positions, the empty ends left out)."""
         origins, dirs = rays.origins, rays.directions
         device, r = origins.device, origins.shape[0]
         t_near, t_far, hit = ray_aabb(origins, dirs, aabb, rays.near, rays.far)
-        span = (t_far - t_near).max() if hit.any() else torch.zeros(())
-        n = int(min(self.max_samples, max(1, int(torch.ceil(span / self.step).item()))))
+        first, count = torch.zeros_like(t_near), torch.ceil((t_far - t_near) / self.step)
+        tight = None if self.occupancy is None else self.occupancy.occupied_box()
+        if tight is not None:
+            lo, hi, hit_tight = ray_aabb(origins, dirs, tight, rays.near, rays.far)
+            hit = hit & hit_tight
+            first = torch.floor(((lo - t_near) / self.step).clamp(min=0))
+            count = torch.ceil((hi - t_near) / self.step) - first
+        count = torch.where(hit, count, 0.0)
+        n = int(min(self.max_samples, max(1, int(count.max().item()) if r else 1)))
         offset = (
             torch.rand(r, 1, generator=self.generator, device="cpu").to(device)
             if self.jitter
             else torch.full((r, 1), 0.5, device=device)
         )
-        t = t_near[:, None] + (torch.arange(n, device=device, dtype=origins.dtype) + offset) * self.step
-        valid = (t < t_far[:, None]) & hit[:, None]
+        k = torch.arange(n, device=device, dtype=origins.dtype)
+        t = t_near[:, None] + (first[:, None] + k + offset) * self.step
+        valid = (t < t_far[:, None]) & (k < count[:, None])
         slots = Slots(t, torch.full_like(t, self.step), valid)
         if self.outer_samples == 0:
             return slots

@@ -44,7 +44,8 @@ class TrainSchedule:
     voxels_init: int = 32**3  # grid size at the start
     voxels_final: int = 128**3  # ... and after the last upsample
     upsample_at: list[float] = field(default_factory=lambda: [0.12, 0.17, 0.23, 0.3, 0.37, 0.43, 0.5])
-    occupancy_at: list[float] = field(default_factory=lambda: [0.05, 0.1, 0.2, 0.3, 0.45])
+    occupancy_at: list[float] = field(default_factory=lambda: [0.05, 0.1, 0.2, 0.3, 0.45, 0.6, 0.75, 0.9])
+    # through the whole run, so that the grid follows the field as its fog clears
     occupancy_resolution: int = 64  # cells along the longest box side
     occupancy_threshold: float = 1e-3  # alpha of one sample step below which a cell is empty
     step_ratio: float = 0.5  # sample spacing / grid cell size

@@ -1,4 +1,5 @@
-"""The scene contraction, the samples behind the box and the occupancy grid over contracted space."""
+"""The sampler: the scene contraction, the samples behind the box, the occupancy grid over contracted
+space and the occupied box that narrows the slots."""
 
 from __future__ import annotations
 
@@ -100,3 +101,29 @@ def test_the_contracted_occupancy_grid_marks_space_outside_the_box():
     assert grid.query(pts).tolist() == [True, True, False, False]
     bounded = OccupancyGrid(BOX, [32, 32, 32])
     assert bounded.update(shell, 0.05, 1e-3, generator=torch.Generator().manual_seed(0)) == 0.0
+
+
+def test_the_occupied_box_narrows_the_slots_without_moving_a_sample():
+    """With cells occupied only in one corner region, the sampler lays out slots across that region
+    alone: every sample it keeps sits exactly where the sampler without the grid puts one (the same
+    lattice t_near + (k + 1/2) step), and it keeps the same samples there."""
+    grid = OccupancyGrid(BOX, [10, 20, 5])
+    grid.occupied.zero_()
+    grid.occupied[2:5, 8:15, 1:4] = True
+    box = grid.occupied_box()
+    size = BOX[1] - BOX[0]
+    assert torch.allclose(box, BOX[0] + torch.tensor([[0.2, 0.4, 0.2], [0.5, 0.75, 0.8]]) * size)
+    g = torch.Generator().manual_seed(7)
+    o = torch.tensor([0.0, 0.0, 3.0]) + torch.randn(500, 3, generator=g) * 0.3
+    d = torch.nn.functional.normalize(torch.randn(500, 3, generator=g) * 0.4 + torch.tensor([0.0, 0.0, -1.0]), dim=-1)
+    rays = Rays.make(o, d)
+    narrow = Sampler(0.02, occupancy=grid).sample(rays, BOX)
+    everywhere = Sampler(0.02).sample(rays, BOX)
+    inside = grid.query(everywhere.xyz)
+    assert narrow.ray.numel() == int(inside.sum()) > 0
+    key = lambda s: (s.ray * 10**6 + torch.round(s.distance / 0.02 * 2).long()).sort().values  # noqa: E731
+    assert torch.equal(key(narrow), key(everywhere.subset(inside)))
+    assert narrow.n_slots < everywhere.n_slots
+    empty = OccupancyGrid(BOX, [4, 4, 4])
+    empty.occupied.zero_()
+    assert empty.occupied_box() is None and Sampler(0.02, occupancy=empty).sample(rays, BOX).ray.numel() == 0
