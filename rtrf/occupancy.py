@@ -72,16 +72,19 @@ class OccupancyGrid(nn.Module):
 
     def cell_index(self, xyz: torch.Tensor) -> torch.Tensor:
         """World points (N, 3) -> integer cell indices (N, 3), clamped into the grid."""
+        return self._cells(self.unit(xyz))
+
+    def _cells(self, unit: torch.Tensor) -> torch.Tensor:
         res = self.resolution
-        ijk = (self.unit(xyz) * res).long()
-        return torch.minimum(ijk.clamp(min=0), res - 1)
+        return torch.minimum((unit * res).long().clamp(min=0), res - 1)
 
     def query(self, xyz: torch.Tensor) -> torch.Tensor:
         """Occupancy (N,) bool at world points (N, 3); points outside the domain are empty."""
         u = self.unit(xyz)
         inside = ((u >= 0) & (u <= 1)).all(-1)
-        ijk = self.cell_index(xyz)
-        return self.occupied[ijk[:, 0], ijk[:, 1], ijk[:, 2]] & inside
+        ijk = self._cells(u)
+        _, ny, nz = self.occupied.shape
+        return self.occupied.reshape(-1)[(ijk[:, 0] * ny + ijk[:, 1]) * nz + ijk[:, 2]] & inside
 
     @torch.no_grad()
     def update(
