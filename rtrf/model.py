@@ -50,7 +50,7 @@ class SceneModel(nn.Module):
         self.field.contracted = background == CONTRACTED
         self.background_kind = background
         self.background = make_background(background)
-        self.occupancy = OccupancyGrid(aabb, occupancy_resolution, contracted=self.field.contracted)
+        self.occupancy = OccupancyGrid(aabb, occupancy_resolution, outer_samples if self.field.contracted else 0)
         self.step_ratio = step_ratio
         self.max_samples = max_samples
         self.outer_samples = outer_samples

@@ -15,16 +15,21 @@ class OccupancyGrid(nn.Module):
     Args:
         aabb: (2, 3) box, world units.
         resolution: cells per axis (3 ints).
-        contracted: the cells cover the contracted cube of `rtrf.contraction` (all of space, the box
-            in its middle half) instead of the box.
+        outer_samples: 0 for a grid over the box; else the cells cover the contracted cube of
+            `rtrf.contraction` (all of space, the box in its middle half), for a sampler that takes
+            this many samples of a ray behind the box (`rtrf.sampling.Sampler.outer_samples`).
     All cells start occupied; `update` re-marks them from the field's density.
     """
 
-    def __init__(self, aabb: torch.Tensor, resolution: list[int], contracted: bool = False) -> None:
+    def __init__(self, aabb: torch.Tensor, resolution: list[int], outer_samples: int = 0) -> None:
         super().__init__()
         self.register_buffer("aabb", torch.as_tensor(aabb, dtype=torch.float32).reshape(2, 3).clone())
         self.register_buffer("occupied", torch.ones(*resolution, dtype=torch.bool))
-        self.contracted = contracted
+        self.outer_samples = outer_samples
+
+    @property
+    def contracted(self) -> bool:
+        return self.outer_samples > 0
 
     def unit(self, xyz: torch.Tensor) -> torch.Tensor:
         """World points (N, 3) -> the grid's coordinates (N, 3), [0, 1]^3 over its domain."""
@@ -44,14 +49,26 @@ class OccupancyGrid(nn.Module):
     def resolution(self) -> torch.Tensor:
         return torch.tensor(self.occupied.shape, device=self.aabb.device)
 
-    def stretch(self, xyz: torch.Tensor) -> torch.Tensor:
-        """(N,) how much longer a sample's segment is at world points (N, 3) than in the box: 1 in
-        the box (and everywhere for a box grid), |x|_inf^2 in box coordinates outside it, since the
-        contraction's spacing there grows as 1 / (its derivative) = |x|_inf^2."""
+    def spacing(self, xyz: torch.Tensor, step: float) -> torch.Tensor:
+        """(N,) the length of a sample's segment at world points (N, 3), world units: `step` in the box;
+        outside it (a contracted grid) the outer samples' spacing, even in the contracted norm
+        u = 2 - 1/s over `outer_samples` bins, so du = 1 / outer_samples and the world spacing
+        ds / du = s^2 box half-sizes (s = |x|_inf in box coordinates), never below `step`."""
         if not self.contracted:
-            return torch.ones(xyz.shape[0], device=xyz.device)
-        xn = 2 * (xyz - self.aabb[0]) / (self.aabb[1] - self.aabb[0]) - 1
-        return xn.abs().amax(-1).clamp(min=1.0) ** 2
+            return torch.full((xyz.shape[0],), step, device=xyz.device)
+        half = (self.aabb[1] - self.aabb[0]) / 2
+        s = ((xyz - (self.aabb[0] + half)) / half).abs().amax(-1)
+        outer = s**2 * float(half.mean()) / self.outer_samples
+        return torch.where(s > 1, outer.clamp(min=step), step)
+
+    def box_fraction(self) -> float:
+        """The occupied fraction of the cells whose centres lie in the box."""
+        if not self.contracted:
+            return float(self.occupied.float().mean())
+        axes = [(torch.arange(n, device=self.aabb.device) + 0.5) / n for n in self.occupied.shape]
+        u = torch.stack(torch.meshgrid(*axes, indexing="ij"), -1)  # cell centres, [0, 1]^3 of the cube
+        inner = ((u - 0.5).abs() * 2 * CONTRACTED_EXTENT <= 1).all(-1)  # contracted |c|_inf <= 1
+        return float(self.occupied[inner].float().mean())
 
     def occupied_box(self) -> torch.Tensor | None:
         """(2, 3) the world box around the occupied cells of a grid over the box (None for a
@@ -96,10 +113,9 @@ class OccupancyGrid(nn.Module):
         chunk: int = 65536,
         generator: torch.Generator | None = None,
     ) -> float:
-        """Re-mark cells: occupied where alpha = 1 - exp(-sigma * step * stretch) > threshold.
+        """Re-mark cells: occupied where alpha = 1 - exp(-sigma * spacing) > threshold.
 
-        step: the sample spacing in the box, world units; `stretch` lengthens it outside the box as
-        the contraction does. sigma is taken at one jittered point per cell (density_fn: (M, 3) -> (M,)), then
+        step: the sample spacing in the box, world units (`spacing` gives it outside). sigma is taken at one jittered point per cell (density_fn: (M, 3) -> (M,)), then
         max-pooled over `dilation`^3 cells so thin surfaces survive. Returns the occupied fraction.
         """
         res = self.occupied.shape
@@ -111,7 +127,7 @@ class OccupancyGrid(nn.Module):
         for s in range(0, ijk.shape[0], chunk):
             jitter = torch.rand(ijk[s : s + chunk].shape, generator=generator, device="cpu").to(device)
             pts = self.world((ijk[s : s + chunk] + jitter) / cells)
-            alpha[s : s + chunk] = 1 - torch.exp(-density_fn(pts).float() * step * self.stretch(pts))
+            alpha[s : s + chunk] = 1 - torch.exp(-density_fn(pts).float() * self.spacing(pts, step))
         grid = alpha.reshape(1, 1, *res)
         if dilation > 1:
             grid = F.max_pool3d(grid, dilation, stride=1, padding=dilation // 2)

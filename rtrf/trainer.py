@@ -23,7 +23,8 @@ from .schedule import EventSchedule, decayed_lr
 
 CHECKPOINT_FORMAT = "rtrf-train-checkpoint-v1"
 MIN_OCCUPIED_FRACTION = 1e-3
-"""An occupancy update that would leave fewer cells than this fraction occupied is not applied."""
+"""An occupancy update that would leave fewer of the box's cells than this fraction occupied is not
+applied."""
 
 
 @dataclass
@@ -216,10 +217,13 @@ class Trainer:
                 self.cfg.occupancy_threshold,
                 generator=self.generator,
             )  # distributed hook above: a shard's update is rank 0's, broadcast
-            if frac < MIN_OCCUPIED_FRACTION:
-                # A field that has not grown any density yet would leave nothing to sample.
+            in_box = self.model.occupancy.box_fraction()
+            if in_box < MIN_OCCUPIED_FRACTION:
+                # A field that has not grown any density in the box yet would leave nothing there to sample.
                 self.model.occupancy.occupied = previous
-                events.append(f"occupancy update {k + 1} skipped: only {frac:.2%} of cells above the threshold")
+                events.append(
+                    f"occupancy update {k + 1} skipped: only {in_box:.2%} of the box's cells above the threshold"
+                )
                 continue
             self.l1_weight = self.cfg.l1_weight_late
             events.append(f"occupancy update {k + 1}: {frac:.1%} of cells occupied")

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import math
 
+import pytest
 import torch
 
 from rtrf.contraction import CONTRACTED_EXTENT, contract, uncontract
@@ -94,7 +95,7 @@ def test_the_contracted_occupancy_grid_marks_space_outside_the_box():
         s = ((x - centre) / half).abs().amax(-1)
         return torch.where((s > 3.0) & (s < 5.0), 100.0, 0.0)
 
-    grid = OccupancyGrid(BOX, [32, 32, 32], contracted=True)
+    grid = OccupancyGrid(BOX, [32, 32, 32], outer_samples=16)
     frac = grid.update(shell, 0.05, 1e-3, generator=torch.Generator().manual_seed(0))
     assert 0 < frac < 1
     pts = centre + half * torch.tensor([[4.0, 0.0, 0.0], [0.0, -4.0, 0.0], [0.0, 0.0, 0.0], [0.5, 0.5, 0.5]])
@@ -127,3 +128,22 @@ def test_the_occupied_box_narrows_the_slots_without_moving_a_sample():
     empty = OccupancyGrid(BOX, [4, 4, 4])
     empty.occupied.zero_()
     assert empty.occupied_box() is None and Sampler(0.02, occupancy=empty).sample(rays, BOX).ray.numel() == 0
+
+
+def test_an_untrained_field_leaves_the_box_empty_and_the_box_fraction_says_so():
+    """A faint uniform density (an untrained field's, sigma 1e-3 per unit) is below the alpha
+    threshold at the box's step but above it far out, where the outer samples' segments are long
+    (s^2 half-sizes / outer_samples): the grid's occupied fraction is then all outside, and
+    `box_fraction`, what the trainer's guard reads, is 0."""
+    grid = OccupancyGrid(BOX, [32, 32, 32], outer_samples=16)
+    frac = grid.update(
+        lambda x: torch.full((x.shape[0],), 1e-3), 0.05, 1e-3, generator=torch.Generator().manual_seed(0)
+    )
+    assert frac > 0.1 and grid.box_fraction() == 0.0
+    centre, half = (BOX[0] + BOX[1]) / 2, (BOX[1] - BOX[0]) / 2
+    pts = centre + half * torch.tensor([[0.5, 0.0, 0.0], [1.5, 0.0, 0.0], [40.0, 0.0, 0.0]])
+    spacing = grid.spacing(pts, 0.05)
+    h = float(half.mean())
+    assert spacing.tolist() == pytest.approx([0.05, max(0.05, 1.5**2 * h / 16), 40.0**2 * h / 16], rel=1e-6)
+    full = OccupancyGrid(BOX, [8, 8, 8], outer_samples=16)
+    assert full.box_fraction() == 1.0
