@@ -226,7 +226,8 @@ class Trainer:
                 )
                 continue
             self.l1_weight = self.cfg.l1_weight_late
-            events.append(f"occupancy update {k + 1}: {frac:.1%} of cells occupied")
+            where = f" ({in_box:.1%} of the box's)" if self.model.occupancy.contracted else ""
+            events.append(f"occupancy update {k + 1}: {frac:.1%} of cells occupied{where}")
         for k in self.upsamples.due(progress):
             if self.model.field.grid is None:
                 continue
