@@ -57,7 +57,7 @@ def main(run: Path, size: str, camera: int = 0) -> None:
     n = len(rays)
     print(
         f"{int(cam.width[0])}x{int(cam.height[0])}, {torch.get_num_threads()} threads: early termination "
-        f"{t1 - t0:.2f} s ({n_marched / n:.1f} samples per ray), dense {t2 - t1:.2f} s "
+        f"{t1 - t0:.2f} s ({n_marched / n:.1f} samples per ray), without it {t2 - t1:.2f} s "
         f"({sum(o.n_samples for o in out) / n:.1f} samples per ray), max colour difference {float(diff):.4f}"
     )
 
