@@ -63,12 +63,15 @@ class OccupancyGrid(nn.Module):
 
     def box_fraction(self) -> float:
         """The occupied fraction of the cells whose centres lie in the box."""
+        return float(self.occupied[self._box_cells()].float().mean())
+
+    def _box_cells(self) -> torch.Tensor:
+        """(X, Y, Z) bool: the cells whose centres lie in the box (all of a grid over the box)."""
         if not self.contracted:
-            return float(self.occupied.float().mean())
+            return torch.ones_like(self.occupied)
         axes = [(torch.arange(n, device=self.aabb.device) + 0.5) / n for n in self.occupied.shape]
         u = torch.stack(torch.meshgrid(*axes, indexing="ij"), -1)  # cell centres, [0, 1]^3 of the cube
-        inner = ((u - 0.5).abs() * 2 * CONTRACTED_EXTENT <= 1).all(-1)  # contracted |c|_inf <= 1
-        return float(self.occupied[inner].float().mean())
+        return ((u - 0.5).abs() * 2 * CONTRACTED_EXTENT <= 1).all(-1)  # contracted |c|_inf <= 1
 
     def occupied_box(self) -> torch.Tensor | None:
         """(2, 3) the world box around the occupied cells of a grid over the box (None for a
@@ -113,7 +116,11 @@ class OccupancyGrid(nn.Module):
         chunk: int = 65536,
         generator: torch.Generator | None = None,
     ) -> float:
-        """Re-mark cells: occupied where alpha = 1 - exp(-sigma * spacing) > threshold.
+        """Re-mark cells: occupied where alpha = 1 - exp(-sigma * spacing) exceeds `threshold`, or the
+        mean alpha of the box's cells where that is lower (instant-ngp's rule: a field whose density
+        has faded almost everywhere keeps its denser cells, and the samples there that let it
+        recover, instead of losing them and with them their gradients). A field with no cell of the
+        box above `threshold` (untrained) is judged at `threshold` alone: noise marks nothing.
 
         step: the sample spacing in the box, world units (`spacing` gives it outside). sigma is taken at one jittered point per cell (density_fn: (M, 3) -> (M,)), then
         max-pooled over `dilation`^3 cells so thin surfaces survive. Returns the occupied fraction.
@@ -129,7 +136,9 @@ class OccupancyGrid(nn.Module):
             pts = self.world((ijk[s : s + chunk] + jitter) / cells)
             alpha[s : s + chunk] = 1 - torch.exp(-density_fn(pts).float() * self.spacing(pts, step))
         grid = alpha.reshape(1, 1, *res)
+        box = grid[0, 0][self._box_cells()]
+        level = min(threshold, float(box.mean())) if bool((box > threshold).any()) else threshold
         if dilation > 1:
             grid = F.max_pool3d(grid, dilation, stride=1, padding=dilation // 2)
-        self.occupied = grid[0, 0] > threshold
+        self.occupied = grid[0, 0] > level
         return float(self.occupied.float().mean())

@@ -147,3 +147,24 @@ def test_an_untrained_field_leaves_the_box_empty_and_the_box_fraction_says_so():
     assert spacing.tolist() == pytest.approx([0.05, max(0.05, 1.5**2 * h / 16), 40.0**2 * h / 16], rel=1e-6)
     full = OccupancyGrid(BOX, [8, 8, 8], outer_samples=16)
     assert full.box_fraction() == 1.0
+
+
+def test_a_field_that_faded_almost_everywhere_keeps_its_denser_cells():
+    """A few cells above the threshold and a faint gradient of density elsewhere (a fading field):
+    the update keeps the cells above the box's mean alpha, not only the few, so the sampler still
+    reaches the field where it can recover; a field with no cell above the threshold marks nothing
+    (the trainer then skips the update)."""
+    box = torch.tensor([[0.0, 0.0, 0.0], [1.0, 1.0, 1.0]])
+
+    def fading(x: torch.Tensor) -> torch.Tensor:
+        faint = 0.05 * x[:, 0]  # alpha ~ 5e-4 x at step 0.01, below 1e-3
+        return torch.where((x - 0.9).abs().amax(-1) < 0.05, 10.0, faint)
+
+    grid = OccupancyGrid(box, [20, 20, 20])
+    frac = grid.update(fading, 0.01, 1e-3, dilation=1, generator=torch.Generator().manual_seed(0))
+    # mean alpha: 2.5e-4 from the gradient plus 8 bright cells' 0.095 / 8000, 3.4e-4 in all, so the
+    # cells with 5e-4 x above it (x > 0.69, about 31 % of them) stay; the threshold alone keeps 8 (0.1 %)
+    assert 0.2 < frac < 0.45
+    assert grid.query(torch.tensor([[0.95, 0.5, 0.5], [0.05, 0.5, 0.5]])).tolist() == [True, False]
+    faint = OccupancyGrid(box, [20, 20, 20])
+    assert faint.update(lambda x: 1e-3 * x[:, 0], 0.01, 1e-3, generator=torch.Generator().manual_seed(0)) == 0.0
