@@ -1,8 +1,7 @@
 """Fresh NeRF-synthetic scenes for the benchmark panel, rendered as Blender's lego is.
 
-Two objects nobody tunes on, each inside [-1, 1]^3 (Blender coordinates, z up, centred on the
-origin), opaque, with view-independent colours (a procedural albedo times a diffuse term from a
-fixed light, so a surface point has one colour from every view):
+Two objects nobody tunes on, inside [-1, 1]^3 (Blender coordinates, z up, centred on the origin),
+opaque, their colours view-independent (a procedural albedo times a diffuse term, fixed light):
 
 - "rings": thin structures with large empty space. A horizontal torus (major radius 0.72) with
   three upright tori (major radius 0.38) linked through it at 120 degrees, all of tube radius
@@ -12,15 +11,14 @@ fixed light, so a surface point has one colour from every view):
   equator, standing on a disc foot, with two textured balls resting inside; glaze-like bands on
   the bowl, the solid texture of examples/procedural.py on the foot and the balls.
 
-Rendering: sphere tracing of the union of exact signed distance functions (a step never passes a
-surface, so a tube only a pixel wide is never stepped over), 2x2 supersampled; alpha is the
-fraction of subsample rays that hit, the colour the mean over those that hit.
+Rendering: sphere tracing of the union of exact signed distances (no step crosses a surface, so
+no tube a pixel wide is stepped over), 2x2 supersampled; alpha = the fraction of subsample rays
+that hit, colour = the mean over those.
 
-Cameras: Blender-like, `CAMERA_RADIUS` from the origin looking at it, at random places on the
-upper hemisphere (uniform in area between ELEVATION_DEG), one seeded draw per split, the
-horizontal field of view CAMERA_ANGLE_X (lego's). Layout: transforms_{train,val,test}.json and
-{split}/r_<k>.png (RGBA over a transparent background), as examples/procedural.py writes it,
-plus ground_truth/cameras.json (the exact cameras) and ground_truth/scene.json (the parts).
+Cameras as Blender's: CAMERA_RADIUS from the origin looking at it, at random on the upper
+hemisphere (uniform in area over ELEVATION_DEG; one seeded draw per split), lego's field of view.
+Layout: transforms_{train,val,test}.json and {split}/r_<k>.png (RGBA over a transparent
+background) as examples/procedural.py writes it; ground_truth/cameras.json and scene.json.
 
     python -m examples.fresh_scenes OUT --scene rings [--width 400 --height 400 --seed 0]
 """
@@ -49,7 +47,7 @@ ELEVATION_DEG = (5.0, 85.0)
 """Band of camera elevations, degrees above the x-y plane (short of the pole, where the
 horizontal camera axis of a look-at with +z up is undefined)."""
 SPLIT_VIEWS = {"train": 100, "val": 5, "test": 25}
-"""Default views per split (lego's train and a quarter of its test split)."""
+"""Default views per split (lego's 100 training views; 25 test views where lego has 200)."""
 LIGHT = np.array([0.4, -0.3, 0.866]) / np.linalg.norm([0.4, -0.3, 0.866])
 """Unit direction towards the fixed light of the diffuse term."""
 AMBIENT = 0.55
@@ -59,14 +57,13 @@ _EPS = 1e-4  # hit when the distance to the surface falls below this (scene unit
 _MAX_STEPS = 1024  # sphere-tracing steps; rays still marching after this count as misses (grazing rays
 # in the gaps of a few thousandths between the bowl and its balls need several hundred steps)
 _GRAD_H = 1e-4  # central-difference step of the surface normal, scene units
+SUPERSAMPLE = 2  # SUPERSAMPLE x SUPERSAMPLE rays per pixel
 _CHUNK = 1 << 16  # rays per vectorised batch
 
 Paint = Callable[["Shape", np.ndarray, np.ndarray, np.ndarray], np.ndarray]
 
 
-# ------------------------------------------------------------------------------------------
-# shapes: exact signed distances (components (N,) in, (N,) out; scene units)
-# ------------------------------------------------------------------------------------------
+# shapes: exact signed distances (components (N,) in, (N,) out; scene units) --------------
 def _frame(axis: tuple[float, float, float]) -> np.ndarray:
     """(3, 3) rows e1, e2, a: an orthonormal frame whose third vector is the unit `axis`."""
     a = np.asarray(axis, np.float64) / np.linalg.norm(axis)
@@ -110,9 +107,7 @@ class Rod:
 
     def along(self, x, y, z) -> np.ndarray:
         ba = np.subtract(self.b, self.a)
-        return np.clip(
-            ((x - self.a[0]) * ba[0] + (y - self.a[1]) * ba[1] + (z - self.a[2]) * ba[2]) / float(ba @ ba), 0.0, 1.0
-        )
+        return np.clip(sum((c - self.a[k]) * ba[k] for k, c in enumerate((x, y, z))) / float(ba @ ba), 0.0, 1.0)
 
     def sdf(self, x, y, z) -> np.ndarray:
         s, ba = self.along(x, y, z), np.subtract(self.b, self.a)
@@ -173,9 +168,7 @@ class Shell:
 Shape = Torus | Rod | Ball | Disc | Shell
 
 
-# ------------------------------------------------------------------------------------------
-# paints: albedo (N, 3) in [0, 1] at surface points
-# ------------------------------------------------------------------------------------------
+# paints: albedo (N, 3) in [0, 1] at surface points ---------------------------------------
 def banded(phase: float, cycles: float, bands: int) -> Paint:
     """Hue turning `cycles` times along the part (from `phase`, in turns) under `bands` soft
     brightness bands: 0.5 + 0.4 cos(2 pi (cycles s + phase - c / 3)) for channel c at s = along."""
@@ -233,23 +226,27 @@ RINGS = (
 """The rings scene; every part within 1.12 of the origin."""
 
 _BOWL = Shell(0.1, 0.85, 0.2, 0.04)
+
+
+def _resting(direction: tuple[float, float, float], radius: float) -> Ball:
+    """A ball 0.005 clear of the bowl's inner surface, along `direction` from the bowl's centre."""
+    reach = _BOWL.radius - _BOWL.half_thick - radius - 0.005
+    return Ball(tuple(float(c) for c in np.array([0.0, 0.0, _BOWL.centre_z]) + reach * _frame(direction)[2]), radius)
+
+
 BOWL = (
     Part("bowl", _BOWL, glaze),
     Part("foot", Disc(0.32, -0.9, -0.74), solid),
-    # balls resting 0.005 above the inner surface (radius 0.81) in two directions
-    Part("ball_big", Ball(tuple(np.array([0.0, 0.0, 0.1]) + 0.525 * _frame((0.35, 0.1, -0.93))[2]), 0.28), solid),
-    Part("ball_small", Ball(tuple(np.array([0.0, 0.0, 0.1]) + 0.605 * _frame((-0.5, -0.35, -0.79))[2]), 0.2), solid),
+    Part("ball_big", _resting((0.35, 0.1, -0.93), 0.28), solid),
+    Part("ball_small", _resting((-0.5, -0.35, -0.79), 0.2), solid),
 )
 """The bowl scene; every part within 0.99 of the origin."""
 
 SCENES = {"rings": RINGS, "bowl": BOWL}
 
 
-# ------------------------------------------------------------------------------------------
-# sphere tracing and shading
-# ------------------------------------------------------------------------------------------
-MISS = -1
-"""Part index of a ray that hits nothing."""
+# sphere tracing and shading ---------------------------------------------------------------
+MISS = -1  # part index of a ray that hits nothing
 
 
 def scene_radius(parts: tuple[Part, ...]) -> float:
@@ -260,10 +257,9 @@ def scene_radius(parts: tuple[Part, ...]) -> float:
 def trace(parts: tuple[Part, ...], origin: np.ndarray, dirs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """First surface along each ray from `origin` (3,) along `dirs` (N, 3) (any length).
 
-    Returns t (N,), the distance from the origin along the unit direction to a point less than
-    _EPS outside the surface (inf on a miss), and part (N,), the index into `parts` of the
-    surface hit (MISS on a miss). Rays march from where they enter the sphere `scene_radius`
-    by the distance to the union of the parts, the largest step that cannot cross a surface."""
+    Returns t (N,), the distance along the unit direction to a point less than _EPS outside the
+    surface (inf on a miss), and part (N,), the index into `parts` of the surface hit (MISS on a
+    miss). Rays march from the sphere `scene_radius` by the distance to the nearest part."""
     d = dirs / np.linalg.norm(dirs, axis=1, keepdims=True)
     b = d @ origin
     disc = b * b - (origin @ origin - scene_radius(parts) ** 2)
@@ -294,27 +290,18 @@ def _shade(parts: tuple[Part, ...], points: np.ndarray, part: np.ndarray) -> np.
         m = part == k
         if not m.any():
             continue
-        x, y, z = (np.ascontiguousarray(points[m, j]) for j in range(3))
-        grad = np.stack(
-            [
-                p.shape.sdf(*(c + _GRAD_H * (j == a) for j, c in enumerate((x, y, z))))
-                - p.shape.sdf(*(c - _GRAD_H * (j == a) for j, c in enumerate((x, y, z))))
-                for a in range(3)
-            ],
-            axis=1,
-        )
+        xyz, step = np.ascontiguousarray(points[m].T), _GRAD_H * np.eye(3)[:, :, None]
+        grad = np.stack([p.shape.sdf(*(xyz + step[a])) - p.shape.sdf(*(xyz - step[a])) for a in range(3)], axis=1)
+        x, y, z = xyz
         lambert = np.maximum(grad @ LIGHT / np.maximum(np.linalg.norm(grad, axis=1), 1e-300), 0.0)
         rgb[m] = p.paint(p.shape, x, y, z) * (AMBIENT + (1.0 - AMBIENT) * lambert)[:, None]
     return rgb
 
 
-def render_view(
-    parts: tuple[Part, ...], cameras: Cameras, i: int, supersample: int = 2
-) -> tuple[np.ndarray, np.ndarray]:
-    """Camera i of `cameras` with supersample x supersample rays per pixel: (fg (H, W, 3), the
-    mean colour of the subsamples that hit, 0 where none does; alpha (H, W), the fraction that
-    hit), both float32 in [0, 1]."""
-    h, w, s = int(cameras.height[i]), int(cameras.width[i]), int(supersample)
+def render_view(parts: tuple[Part, ...], cameras: Cameras, i: int) -> tuple[np.ndarray, np.ndarray]:
+    """Camera i of `cameras`, SUPERSAMPLE^2 rays per pixel: (fg (H, W, 3), the mean colour of
+    the subsamples that hit, 0 where none does; alpha (H, W), the fraction that hit), float32."""
+    h, w, s = int(cameras.height[i]), int(cameras.width[i]), SUPERSAMPLE
     origin, dirs = _subsample_rays(cameras, i, s)
     rgb, hit = np.zeros((len(dirs), 3)), np.zeros(len(dirs), bool)
     for c in range(0, len(dirs), _CHUNK):
@@ -330,9 +317,7 @@ def render_view(
     return fg.astype(np.float32), alpha.astype(np.float32)
 
 
-# ------------------------------------------------------------------------------------------
-# cameras and the dataset
-# ------------------------------------------------------------------------------------------
+# cameras and the dataset ------------------------------------------------------------------
 def split_cameras(views: dict[str, int], width: int, height: int, seed: int = 0) -> tuple[Cameras, list[str]]:
     """Cameras of every split in file order (`views`: split -> count) and each one's split.
 
@@ -361,16 +346,9 @@ def check_in_view(parts: tuple[Part, ...], width: int, height: int) -> None:
     reach = f * math.tan(math.asin(scene_radius(parts) / CAMERA_RADIUS))
     if reach > min(width, height) / 2.0 - 1.0:
         raise ValueError(
-            f"{width}x{height}: the object reaches {reach:.1f} pixels from the image centre, "
-            f"more than min(W, H) / 2 - 1; use an image at least {2 * reach / width + 2 / width:.3f} W high"
+            f"{width}x{height}: the object reaches {reach:.1f} pixels from the image centre, more than "
+            f"min(W, H) / 2 - 1; use a height of at least {math.ceil(2 * reach + 2)} pixels"
         )
-
-
-def scene_description(name: str) -> dict:
-    """The scene as JSON-ready data: its parts with their shapes and the bounding radius."""
-    parts = SCENES[name]
-    shapes = [{"name": p.name, "shape": type(p.shape).__name__, **asdict(p.shape)} for p in parts]
-    return {"name": f"fresh-{name}-v1", "up": [0.0, 0.0, 1.0], "radius": scene_radius(parts), "parts": shapes}
 
 
 def make_scene(
@@ -380,13 +358,11 @@ def make_scene(
     height: int = 400,
     seed: int = 0,
     views: dict[str, int] = SPLIT_VIEWS,
-    supersample: int = 2,
 ) -> Path:
     """Render `scene` (a key of SCENES) into out_dir in the NeRF-synthetic layout: for each split
     with views, {split}/r_<k>.png (RGBA, alpha = coverage, transparent background) and
-    transforms_{split}.json (camera_angle_x, OpenGL camera-to-world per frame); then
-    ground_truth/cameras.json (names train_000 ...) and ground_truth/scene.json. Cameras:
-    split_cameras. Deterministic. Returns out_dir."""
+    transforms_{split}.json (camera_angle_x, OpenGL camera-to-world per frame); ground_truth/
+    cameras.json (names train_000 ...) and scene.json (the parts). Deterministic; returns out_dir."""
     out_dir, parts = Path(out_dir), SCENES[scene]
     check_in_view(parts, width, height)
     cameras, splits = split_cameras(views, width, height, seed)
@@ -396,21 +372,19 @@ def make_scene(
         frames = []
         for k, i in enumerate(j for j, s in enumerate(splits) if s == split):
             rel = f"{split}/r_{k}"
-            save_rgba(out_dir / f"{rel}.png", *render_view(parts, cameras, i, supersample))
+            save_rgba(out_dir / f"{rel}.png", *render_view(parts, cameras, i))
             frames.append({"file_path": f"./{rel}", "transform_matrix": (cameras.c2w[i] @ OPENGL_TO_OPENCV).tolist()})
             names.append(f"{split}_{k:03d}")
             files.append(f"{rel}.png")
         write_transforms(out_dir / f"transforms_{split}.json", cameras, frames)
-    description = scene_description(scene)
-    gt = write_ground_truth_cameras(out_dir, names, cameras, files, description["name"], [0.0, 0.0, 0.0], seed)
-    (gt / "scene.json").write_text(json.dumps(description, indent=1))
+    gt = write_ground_truth_cameras(out_dir, names, cameras, files, f"fresh-{scene}-v1", [0.0, 0.0, 0.0], seed)
+    shapes = [{"name": p.name, "shape": type(p.shape).__name__, **asdict(p.shape)} for p in parts]
+    (gt / "scene.json").write_text(json.dumps({"radius": scene_radius(parts), "parts": shapes}, indent=1))
     return out_dir
 
 
 def main(argv: list[str] | None = None) -> None:
-    ap = capture_parser(
-        "python -m examples.fresh_scenes", __doc__, 400, 400, "camera draws (each split its own stream from it)"
-    )
+    ap = capture_parser("python -m examples.fresh_scenes", __doc__, 400, 400, "camera draws, one stream per split")
     ap.add_argument("--scene", choices=sorted(SCENES), required=True)
     for split, n in SPLIT_VIEWS.items():
         ap.add_argument(f"--{split}", type=int, default=n, help=f"{split} views (default {n})")
