@@ -1,4 +1,5 @@
-"""`rtrf-pipeline bench`: held-out error against run time for several presets on one scene.
+"""`rtrf-pipeline bench`: held-out error against run time for several presets on one scene (the verb's
+options: pipeline/bench_cli.py; several scenes and budgets in one command: pipeline/bench_panel.py).
 
 Every preset trains on the same views for the same wall-clock budget (`--time-budget`, so each
 run ends with a finished model), then the evaluate stage scores it on every held-out view. Each
@@ -29,7 +30,6 @@ Outputs in OUT (default `./<SCENE name>_bench`):
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import json
 import math
@@ -38,7 +38,7 @@ import shlex
 import subprocess
 import sys
 import time
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 from . import runs
@@ -80,42 +80,7 @@ DEFINITIONS = {
 """What each figure of bench.json is (written into it)."""
 
 
-# -- command line -----------------------------------------------------------------------------------
-def add_parser(sub) -> argparse.ArgumentParser:
-    b = sub.add_parser(
-        "bench",
-        help="train several presets for one wall-clock budget each on the same views; "
-        "held-out error against time, speed, memory (bench.json, bench.csv, bench.png)",
-        description="Writes OUT/bench.json, bench.csv and bench.png; see pipeline/bench.py and the README.",
-    )
-    b.add_argument("input", help="the scene: a posed dataset, a folder of photos or a video file (as for `run`)")
-    b.add_argument(
-        "--presets",
-        default=DEFAULT_PRESETS,
-        help=f"comma-separated presets from configs/, in the order they run (default: {DEFAULT_PRESETS})",
-    )
-    b.add_argument(
-        "--budget",
-        type=float,
-        required=True,
-        metavar="MINUTES",
-        help="wall-clock training budget of every preset (train.time_budget_s, steps unlimited); schedules follow it",
-    )
-    # the views, --set and the seed apply to every preset (every preset gets the first one's views)
-    runs.add_run_options(b, config_file=False, targets=False, time_budget=False)
-    b.add_argument(
-        "--eval-every",
-        type=int,
-        default=DEFAULT_EVAL_EVERY,
-        metavar="STEPS",
-        help="steps between the curve's held-out points (train.eval_every of every preset; "
-        "train.log_every is lowered to divide it where needed; default: %(default)s)",
-    )
-    b.add_argument("--out", default=None, help="output folder (default: ./<SCENE name>_bench)")
-    b.set_defaults(func=cmd_bench)
-    return b
-
-
+# -- the bench's plan ------------------------------------------------------------------------------
 def _presets(text: str) -> list[str]:
     names = [s.strip() for s in (text or "").split(",") if s.strip()]
     if not names:
@@ -126,10 +91,38 @@ def _presets(text: str) -> list[str]:
     return names
 
 
-def base_options(args) -> RunOptions:
-    """The run options every preset shares: the command line's view options, --set items and
-    seed, and the budget as the time budget."""
-    return replace(RunOptions.from_args(args), time_budget=args.budget)
+@dataclass
+class BenchSpec:
+    """One single-scene bench: the scene; the presets in the order they run (the first one's shared
+    settings are every preset's); the training budget in minutes; the run options every preset
+    shares (views, view strategy and indices, seed, --set items; never a preset or a time budget);
+    the steps between the curve's held-out points."""
+
+    source: Path
+    presets: list[str]
+    budget: float
+    options: RunOptions
+    eval_every: int = DEFAULT_EVAL_EVERY
+
+    @classmethod
+    def from_args(cls, args, source: Path, budget: float) -> BenchSpec:
+        return cls(Path(source), _presets(args.presets), budget, RunOptions.from_args(args), args.eval_every)
+
+
+@dataclass
+class BenchPlan:
+    """A checked BenchSpec: the input's kind, each preset's plan (`plan_presets`) and the pins."""
+
+    spec: BenchSpec
+    kind: str
+    plans: list[dict]
+    pinned: dict
+
+
+def base_options(spec: BenchSpec) -> RunOptions:
+    """The run options every preset shares: the spec's view options, --set items and seed, and the
+    budget as the time budget."""
+    return replace(spec.options, time_budget=spec.budget)
 
 
 def _get(cfg, key: str):
@@ -158,16 +151,16 @@ def pins(first, eval_every: int) -> dict:
     return out
 
 
-def plan_presets(args) -> tuple[list[dict], dict]:
+def plan_presets(spec: BenchSpec) -> tuple[list[dict], dict]:
     """Each preset's run options and effective config (the user's --set items, then the pinned keys
     where the preset differs), all validated before anything runs; and the pins."""
-    names = _presets(args.presets)
-    base = base_options(args)
-    if args.eval_every is None or args.eval_every < 1:
+    names = spec.presets
+    base = base_options(spec)
+    if spec.eval_every is None or spec.eval_every < 1:
         raise PipelineError(
-            f"--eval-every {args.eval_every}: must be a whole number of steps, at least 1", "e.g. --eval-every 50"
+            f"--eval-every {spec.eval_every}: must be a whole number of steps, at least 1", "e.g. --eval-every 50"
         )
-    pinned = pins(build_config(replace(base, preset=names[0])), args.eval_every)
+    pinned = pins(build_config(replace(base, preset=names[0])), spec.eval_every)
     plans = []
     for name in names:
         own = build_config(replace(base, preset=name))
@@ -254,9 +247,9 @@ def default_out(source: Path) -> Path:
     return Path(f"{src.stem if src.is_file() else src.name}_bench")
 
 
-def _bench_folder(args, source: Path) -> Path:
-    """The bench's output folder (--out, else next to the input), outside the input and claimed."""
-    out = Path(args.out) if args.out else default_out(source)
+def bench_folder(out: Path | None, source: Path) -> Path:
+    """The bench's output folder (`out`, else next to the input), outside the input and claimed."""
+    out = Path(out) if out else default_out(source)
     if source.is_dir() and out.resolve().is_relative_to(source.resolve()):
         raise PipelineError(
             f"--out {out}: inside the input folder {source}",
@@ -302,9 +295,9 @@ def _run_preset(plan: dict, source: Path, run_dir: Path, out: Path, stage_names:
     return record
 
 
-def _write_bench(out: Path, bench: dict) -> None:
+def _write_bench(out: Path, bench: dict) -> dict:
     """bench.json (non-finite numbers replaced and noted), bench.csv and bench.png; the summary
-    table, the notes and the files printed."""
+    table, the notes and the files printed; the bench as written."""
     nan_notes: list[str] = []
     bench = finite(bench, nan_notes)
     bench["notes"] += nan_notes
@@ -316,56 +309,63 @@ def _write_bench(out: Path, bench: dict) -> None:
         print(f"  note: {line}")
     for f in ("bench.json", "bench.csv", "bench.png"):
         print(f"  output: {out / f}")
+    return bench
 
 
-def cmd_bench(args) -> int:
+def plan_bench(spec: BenchSpec) -> BenchPlan:
+    """Check a bench before anything runs: the budget, the input and every preset's configuration."""
+    if not (math.isfinite(spec.budget) and spec.budget > 0):
+        raise PipelineError(f"--budget {spec.budget}: must be a positive number of minutes", "e.g. --budget 5")
+    kind = runs.input_kind(spec.source)
+    plans, pinned = plan_presets(spec)
+    return BenchPlan(spec, kind, plans, pinned)
+
+
+def run_bench(plan: BenchPlan, out: Path, run_dir: Path | None = None) -> dict:
     """Prepare the shared stages once (structure from motion only), train and evaluate each preset
-    for the budget, then write bench.json, bench.csv and bench.png; 1 when a preset failed."""
+    for the budget, then write bench.json, bench.csv and bench.png into the claimed folder `out`;
+    the pipeline folder is `run_dir` (default out/run). Returns the bench as written."""
     from .stages import SFM_KINDS, STAGE_NAMES
 
-    if not (math.isfinite(args.budget) and args.budget > 0):
-        raise PipelineError(f"--budget {args.budget}: must be a positive number of minutes", "e.g. --budget 5")
-    source = Path(args.input)
-    kind = runs.input_kind(source)
-    plans, pinned = plan_presets(args)
-    out = _bench_folder(args, source)
+    spec, kind, plans = plan.spec, plan.kind, plan.plans
     sfm = kind in SFM_KINDS
     stage_names = [n for n in STAGE_NAMES[: STAGE_NAMES.index("evaluate") + 1] if sfm or n != "poses"]
-    run_dir = out / "run"
-    source_arg = source.resolve()
+    run_dir = run_dir or out / "run"
+    source_arg = spec.source.resolve()
     machine = machine_info()
     names = [p["name"] for p in plans]
     print(
-        f"bench: {', '.join(names)} on {source} ({kind}), {args.budget:g} min of training each; "
+        f"bench: {', '.join(names)} on {spec.source} ({kind}), {spec.budget:g} min of training each; "
         f"{machine['cpu']}, {machine['torch_threads_default']} torch threads"
         + (f", GPU {machine['gpu']}" if machine["gpu"] else ""),
         flush=True,
     )
     prepare = _prepare(source_arg, run_dir, plans[0], out) if sfm else None
     results = []
-    for k, plan in enumerate(plans):
-        print(f"preset {k + 1}/{len(plans)}: {plan['name']}", flush=True)
-        results.append(_run_preset(plan, source_arg, run_dir, out, stage_names))
+    for k, p in enumerate(plans):
+        print(f"preset {k + 1}/{len(plans)}: {p['name']}", flush=True)
+        results.append(_run_preset(p, source_arg, run_dir, out, stage_names))
     notes = comparability_notes(results, plans)
     machine["load_average_end"] = load_average()
-    _write_bench(
+    opts = spec.options
+    return _write_bench(
         out,
         {
             "format": FORMAT,
             "scene": str(source_arg),
             "input_kind": kind,
-            "budget_minutes": float(args.budget),
-            "budget_s": float(args.budget) * 60,
+            "budget_minutes": float(spec.budget),
+            "budget_s": float(spec.budget) * 60,
             "presets": names,
             "machine": machine,
             "common": {
-                "views": args.views,
-                "view_strategy": args.view_strategy,
-                "view_indices": args.view_indices,
-                "seed": args.seed,
-                "sets": list(args.set or []),
-                "eval_every": args.eval_every,
-                "pinned": pinned,
+                "views": opts.views,
+                "view_strategy": opts.view_strategy,
+                "view_indices": ",".join(map(str, opts.view_indices)) or None,
+                "seed": opts.seed,
+                "sets": list(opts.sets),
+                "eval_every": spec.eval_every,
+                "pinned": plan.pinned,
             },
             "definitions": DEFINITIONS,
             "prepare": prepare,
@@ -373,8 +373,7 @@ def cmd_bench(args) -> int:
             "notes": notes,
         },
     )
-    failed = [r["preset"] for r in results if r["status"] != "ok"]
-    if failed:
-        print(f"error: preset(s) failed: {', '.join(failed)}", file=sys.stderr)
-        return 1
-    return 0
+
+
+def failed_presets(bench: dict) -> list[str]:
+    return [r["preset"] for r in bench["results"] if r["status"] != "ok"]

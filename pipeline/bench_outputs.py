@@ -79,14 +79,10 @@ def write_csv(path: Path, rows: list[dict]) -> None:
             w.writerow({k: ("" if row.get(k) is None else row[k]) for k in CSV_COLUMNS})
 
 
-def write_plot(path: Path, bench: dict) -> None:
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-    from matplotlib.lines import Line2D
-
-    fig = Figure(figsize=(11, 5), dpi=110)
-    FigureCanvasAgg(fig)
-    ax = fig.add_subplot(1, 1, 1)
+def plot_curves(ax, bench: dict) -> tuple[str | None, str | None]:
+    """Each finished preset's held-out curve (PSNR, dB, against training seconds) and its final
+    evaluation (a star) on `ax`, coloured by its place in the preset list, with the budget as a
+    dashed line and the axis labels; what the curve and the star measure (None: no preset finished)."""
     colors = [f"C{i}" for i in range(10)]
     curve_desc = final_desc = None
     for i, r in enumerate(bench["results"]):
@@ -112,6 +108,18 @@ def write_plot(path: Path, bench: dict) -> None:
     ax.axvline(bench["budget_s"], color="grey", ls="--", lw=1)
     ax.set_xlabel("training wall time (s)")
     ax.set_ylabel("held-out PSNR (dB)")
+    return curve_desc, final_desc
+
+
+def write_plot(path: Path, bench: dict) -> None:
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+    from matplotlib.lines import Line2D
+
+    fig = Figure(figsize=(11, 5), dpi=110)
+    FigureCanvasAgg(fig)
+    ax = fig.add_subplot(1, 1, 1)
+    curve_desc, final_desc = plot_curves(ax, bench)
     m = bench["machine"]
     threads = sorted({r["torch_threads"] for r in bench["results"] if r["status"] == "ok"}) or [
         m["torch_threads_default"]

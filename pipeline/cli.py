@@ -291,7 +291,7 @@ def _add_batch(sub) -> None:
 
 def parser() -> argparse.ArgumentParser:
     """Every verb's subparser in `--help` order; --debug before or after the verb."""
-    from .bench import add_parser as add_bench_parser
+    from .bench_cli import add_parser as add_bench_parser
     from .gc import add_parser as add_gc_parser
 
     p = argparse.ArgumentParser(
