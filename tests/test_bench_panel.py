@@ -61,6 +61,15 @@ def test_panel_file_entries(tmp_path):
     assert fox.options.sets == ["train.max_side=48"] and common.sets == ["train.max_side=48"]
 
 
+def test_issue18_panel_file_loads():
+    """benchmarks/panel_issue18.yaml is a valid panel: its five scenes, lego with issue 4's views."""
+    path = Path(__file__).resolve().parent.parent / "benchmarks" / "panel_issue18.yaml"
+    scenes = load_panel(path, RunOptions())
+    assert [s.name for s in scenes] == ["lego-8", "demo", "fox", "rings", "bowl"]
+    assert scenes[0].options.view_indices == [26, 86, 2, 55, 75, 93, 16, 73]
+    assert scenes[0].input.resolve() == path.parent.parent.parent / "shared" / "data" / "nerf_synthetic_lego_400"
+
+
 @pytest.mark.parametrize(
     "content, words",
     [
