@@ -39,6 +39,7 @@ import yaml
 
 from . import runs
 from .bench import BenchPlan, BenchSpec, bench_folder, default_out, failed_presets, plan_bench, run_bench
+from .bench_panel_outputs import PANEL_FILES, write_panel
 from .errors import PipelineError
 
 SCENE_KEYS = ("input", "name", "views", "view_strategy", "view_indices", "set")
@@ -114,7 +115,7 @@ def _scene_of(entry, where: str, base: Path, common: runs.RunOptions) -> PanelSc
         opts.sets += sets
     name = entry.get("name")
     name = scene_name(source) if name is None else str(name)
-    if not NAME.match(name):
+    if not NAME.match(name) or name in PANEL_FILES:
         raise PipelineError(
             f"{where}: name {name!r} cannot be a folder name", "use letters, digits, '.', '_' and '-', e.g. lego-8"
         )
@@ -201,8 +202,6 @@ def run_item(item: PanelItem, out: Path) -> dict:
 def cmd_panel(args, budgets: list[float]) -> int:
     """The panel of --panel's scenes (or of INPUT alone) at every budget: plan all, run each, write
     OUT/panel.json, panel.md and panel.png; 1 when a bench or a preset failed."""
-    from .bench_panel_outputs import write_panel
-
     if args.panel and args.input:
         raise PipelineError(
             f"bench: both INPUT ({args.input}) and --panel ({args.panel}) given", "pass one: a scene or a panel"

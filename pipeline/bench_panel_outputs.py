@@ -25,6 +25,8 @@ CELL_IN = (6.5, 4.0)
 TITLE_IN = 0.5
 """Height (inches) of panel.png's title band above the subplots."""
 DPI = 96
+PANEL_FILES = ("panel.json", "panel.md", "panel.png")
+"""The panel's own files in OUT (no scene may take one of these names as its folder)."""
 
 
 def preset_rows(bench: dict | None) -> list[dict]:
@@ -230,6 +232,6 @@ def write_panel(
     (out / "panel.md").write_text(text + "\n")
     write_panel_plot(out / "panel.png", panel, benches)
     print("\n" + "\n".join(summary_table(panel)))
-    for f in ("panel.json", "panel.md", "panel.png"):
+    for f in PANEL_FILES:
         print(f"  output: {out / f}")
     return panel

@@ -85,6 +85,7 @@ def test_issue18_panel_file_loads():
         ({"scenes": [{"input": "a", "view_indices": "26,86"}]}, ["scenes[0]", "view_indices", "list"]),
         ({"scenes": [{"input": "a", "set": "train.iters=5"}]}, ["scenes[0]", "set", "KEY=VALUE"]),
         ({"scenes": [{"input": "a", "name": "../up"}]}, ["scenes[0]", "name", "folder"]),
+        ({"scenes": [{"input": "a", "name": "panel.md"}]}, ["scenes[0]", "name", "folder"]),
     ],
 )
 def test_panel_file_errors_name_the_file_and_the_key(tmp_path, content, words):
@@ -304,3 +305,19 @@ def test_panel_end_to_end(panel_run):
     assert f"| scene | budget (min) | best | {PRESETS[0]} PSNR (dB) | {PRESETS[0]} ≥ {PRESETS[1]} |" in md
     assert _png_size(out / "panel.png") == _expected_png_size(rows=2, cols=1)
     assert "Traceback" not in res.err
+
+
+def test_one_input_at_two_budgets_is_a_panel(blender_capture, tmp_path, helpers, monkeypatch):
+    """`bench INPUT --budget 1,2`: the panel of that one scene (named as bench names its folder),
+    one bench per budget in <name>/<B>min."""
+    calls = []
+    monkeypatch.setattr(bench_panel, "run_bench", lambda plan, out, run_dir: calls.append(out) or _stub_bench(plan))
+    out = tmp_path / "out"
+    res = helpers.run_main(["bench", blender_capture, "--presets", "fast", "--budget", "1,2", "--out", out])
+    assert res.code == 0, res.out + res.err
+    name = Path(blender_capture).name
+    assert [c.relative_to(out) for c in calls] == [Path(name) / "1min", Path(name) / "2min"]
+    data = json.loads((out / "panel.json").read_text())
+    assert data["panel_file"] is None and [s["name"] for s in data["scenes"]] == [name]
+    assert [r["budget_minutes"] for r in data["runs"]] == [1.0, 2.0] and data["runs"][0]["verdict"]["versus"] == []
+    assert _png_size(out / "panel.png") == _expected_png_size(rows=1, cols=2)
