@@ -155,14 +155,16 @@ def load_panel(path: Path, common: runs.RunOptions) -> list[PanelScene]:
     return scenes
 
 
-def plan_panel(scenes: list[PanelScene], spec: BenchSpec, budgets: list[float], out: Path, where: str) -> list:
+def plan_panel(
+    scenes: list[PanelScene], spec: BenchSpec, budgets: list[float], out: Path, where: str
+) -> list[PanelItem]:
     """Every (scene, budget) checked before anything runs, as PanelItems in run order (scene by
     scene, budgets in the given order); `spec` holds the presets and steps every bench shares."""
     items = []
     for scene in scenes:
         if scene.input.is_dir() and out.resolve().is_relative_to(scene.input.resolve()):
             raise PipelineError(
-                f"--out {out}: inside scene '{scene.name}''s input folder {scene.input}",
+                f"--out {out}: inside the input folder {scene.input} of scene '{scene.name}'",
                 "write the panel outside every scene (its files are hashed as the input)",
             )
         for budget in budgets:
@@ -218,7 +220,7 @@ def cmd_panel(args, budgets: list[float]) -> int:
         out = Path(args.out) if args.out else default_out(source)
     else:
         raise PipelineError("bench: no scene given", "pass INPUT (a scene) or --panel PANEL.yaml")
-    spec = BenchSpec.from_args(args, Path("."), budgets[0])
+    spec = BenchSpec.from_args(args, scenes[0].input, budgets[0])  # each item takes its own scene and budget
     items = plan_panel(scenes, spec, budgets, out, where)
     runs.claim_output_folder(out)
     print(
