@@ -5,7 +5,8 @@
 #
 # Relative inputs are read from this file's folder (benchmarks/): ../../shared is the shared/ beside
 # the checkout, ../rtrf-demo the folder `rtrf-pipeline demo` (scripts/demo.sh) writes at the repo root.
-# rings and bowl are scenes rendered for this check and not tuned on; their paths are this machine's.
+# rings and bowl are scenes rendered for this check and not tuned on; their paths are this machine's
+# (render them with `python -m examples.fresh_scenes /work/bq/fresh/rings --scene rings`, and bowl).
 scenes:
   # issue 4's views and test views (every 8th of the 200); the curve's views at 200 px (BENCHMARKS.md)
   - name: lego-8
