@@ -53,7 +53,7 @@ class ViewsConfig:
 class TrainStageConfig(TrainSchedule):
     max_side: int = 400  # training images are downscaled to this longest side (pixels)
     background: str = "auto"  # auto (masked data: their colour; photos: learned, or contracted when the
-    # cameras stand near or inside the box, pipeline.stages.common.CAMERA_REACH) | white | black |
+    # cameras stand near or inside the box, pipeline.stages.needs.CAMERA_REACH) | white | black |
     # learned (a colour per direction) | contracted (a field over all of space, then that colour)
     random_background: bool = True  # masked data: train over a random colour per ray (no floaters
     # faking the background); evaluation uses `background`

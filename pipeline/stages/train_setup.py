@@ -18,8 +18,9 @@ from rtrf.trainer import DepthBank, TrainConfig
 
 from ..errors import PipelineError
 from ..handoffs import Scene, Views
-from .common import background_for, load_views, pick_device, set_threads
+from .common import load_views, pick_device, set_threads
 from .frame import load_scene
+from .needs import background_for
 
 
 def sparse_depth(frame_entry: Path, train_cams, train_index: list[int], aabb: np.ndarray) -> DepthBank | None:

@@ -10,7 +10,7 @@ import pytest
 import torch
 
 from pipeline.handoffs import Scene
-from pipeline.stages.common import CAMERA_REACH, background_for, camera_reach
+from pipeline.stages.needs import CAMERA_REACH, background_for, camera_reach
 from rtrf.background import CONTRACTED, make_background
 from rtrf.fields import FieldConfig
 from rtrf.model import SceneModel
