@@ -1,5 +1,6 @@
-"""The plan's background model: masked data need none, a bounded capture a colour per direction,
-a capture whose cameras stand inside a larger scene a field over all of space (contracted)."""
+"""What the plan gives a run: the background model (masked data need none, a bounded capture a
+colour per direction, a capture whose cameras stand inside a larger scene a field over all of space,
+contracted) and the channel curriculum (only on runs as long as the reference's)."""
 
 from __future__ import annotations
 
@@ -10,7 +11,7 @@ import pytest
 import torch
 
 from pipeline.handoffs import Scene
-from pipeline.stages.needs import CAMERA_REACH, background_for, camera_reach
+from pipeline.stages.needs import CAMERA_REACH, CURRICULUM_MIN_STEPS, background_for, camera_reach, curriculum_for
 from rtrf.background import CONTRACTED, make_background
 from rtrf.fields import FieldConfig
 from rtrf.model import SceneModel
@@ -73,3 +74,28 @@ def test_a_contracted_model_is_rebuilt_contracted_from_its_checkpoint_arguments(
     )
     assert not bounded.field.contracted and bounded.sampler.outer_samples == 0
     assert type(make_background(CONTRACTED)) is type(make_background("learned"))
+
+
+CURRICULAR = FieldConfig(curriculum_start=0.1, curriculum_end=0.5)
+
+
+@pytest.mark.parametrize("steps", [0, 1000, 5000, CURRICULUM_MIN_STEPS - 1])
+def test_a_short_run_leaves_the_curriculum_out_and_says_why(steps):
+    model, why = curriculum_for(CURRICULAR, steps, "auto")
+    assert model.curriculum_start == model.curriculum_end  # every channel on from the first step
+    assert "left out" in why and str(CURRICULUM_MIN_STEPS) in why
+    assert CURRICULAR.curriculum_end == 0.5  # the configured model is not changed in place
+
+
+def test_a_run_as_long_as_the_reference_keeps_the_curriculum():
+    model, why = curriculum_for(CURRICULAR, CURRICULUM_MIN_STEPS, "auto")
+    assert model == CURRICULAR and "0.1-0.5" in why
+
+
+def test_train_curriculum_on_keeps_it_on_a_short_run_and_off_stays_off():
+    assert curriculum_for(CURRICULAR, 1000, "on")[0] == CURRICULAR
+    off = FieldConfig(curriculum_start=0.0, curriculum_end=0.0)
+    assert curriculum_for(off, 10**6, "on") == (
+        off,
+        "off in this configuration (model.curriculum_start == model.curriculum_end)",
+    )

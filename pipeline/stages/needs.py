@@ -1,12 +1,15 @@
-"""What a scene needs, decided from the scene (the plan's "leave out what a given scene does not
-need"): the model of the space outside the box. Each choice comes with its reason, which the train
-stage logs and writes to train.json."""
+"""What a run needs, decided from its scene and schedule (the plan's "leave out what a given scene
+does not need"): the model of the space outside the box, and the channel-wise curriculum. Each
+choice comes with its reason, which the train stage logs and writes to train.json."""
 
 from __future__ import annotations
+
+from dataclasses import replace
 
 import numpy as np
 
 from rtrf.background import BACKGROUND_COLORS, CONTRACTED
+from rtrf.fields import FieldConfig
 
 from ..handoffs import Scene
 
@@ -42,4 +45,35 @@ def background_for(scene: Scene, choice: str) -> tuple[str, str]:
     return "learned", (
         f"the cameras look in from {reach:.2f} box half-sizes (> {CAMERA_REACH:g}): the box bounds the "
         f"scene, a learned colour per direction is what lies outside"
+    )
+
+
+CURRICULUM_MIN_STEPS = 30000
+"""The channel-wise curriculum is kept on runs planned for at least this many steps: the
+reference's 30k, the length at which the paper shows it paying on sparse views. On shorter runs
+its coordinate-network phase and slow fade-in cost more than they give back: in BENCHMARKS.md's
+sparse-view table (3, 4 and 8 views of lego and the fresh rings, equal time) the same field without
+it is ahead on every scene and view count."""
+
+
+def curriculum_for(model: FieldConfig, steps: int, choice: str) -> tuple[FieldConfig, str]:
+    """The field's configuration with or without its curriculum, and why. steps: the run's step
+    limit (train.iters, 0 = none: a run limited by its clock alone); choice: train.curriculum,
+    "auto" (the rule of CURRICULUM_MIN_STEPS) or "on" (as the model section configures it)."""
+    if model.curriculum_start == model.curriculum_end:
+        return model, "off in this configuration (model.curriculum_start == model.curriculum_end)"
+    if choice == "on":
+        return (
+            model,
+            f"train.curriculum is on: channels fade in over {model.curriculum_start:g}-{model.curriculum_end:g}",
+        )
+    if steps >= CURRICULUM_MIN_STEPS:
+        return model, (
+            f"the run is planned for {steps} steps (>= {CURRICULUM_MIN_STEPS}, the reference's length, at which "
+            f"it pays): channels fade in over {model.curriculum_start:g}-{model.curriculum_end:g}"
+        )
+    planned = f"{steps} steps" if steps > 0 else "no step limit (its clock ends it)"
+    return replace(model, curriculum_start=0.0, curriculum_end=0.0), (
+        f"left out on a run of {planned}, under the {CURRICULUM_MIN_STEPS} at which it pays: every plane "
+        f"channel is on from the first step (train.curriculum=on keeps it)"
     )

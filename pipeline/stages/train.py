@@ -56,18 +56,20 @@ class TrainParams:
 def left_out(
     field_cfg: FieldConfig,
     background: tuple[str, str],
+    curriculum_why: str,
     scene: Scene,
     train_cfg: TrainConfig,
     depth: DepthBank | None,
 ) -> list[str]:
-    """What this scene's model does without, and why; background: `background_for`'s (kind, why)."""
+    """What this scene's model does without, and why; background: `background_for`'s (kind, why),
+    curriculum_why: `curriculum_for`'s reason."""
     out = []
     if train_cfg.depth_weight <= 0:
         out.append("depth loss: off (train.depth_weight is 0)")
     elif depth is None:
         out.append("depth loss: none, the input has no sparse points of structure from motion in the box")
     if field_cfg.curriculum_start == field_cfg.curriculum_end:
-        out.append("channel curriculum: off in this configuration (start == end)")
+        out.append(f"channel curriculum: {curriculum_why}")
     kind, why = background
     if kind in BACKGROUND_COLORS:
         out.append(f"background model: none, {why}")
@@ -102,6 +104,8 @@ def kept_for_time(field_cfg: FieldConfig, times: np.ndarray) -> str:
 def kept(field_cfg: FieldConfig, su: TrainSetup) -> list[str]:
     """What this scene's model keeps that another scene's would leave out, and why."""
     out = [f"space outside the box: {su.background_why}"] if su.background == CONTRACTED else []
+    if field_cfg.curriculum_start != field_cfg.curriculum_end:
+        out.append(f"channel curriculum: {su.curriculum_why}")
     if su.train_times is not None:
         out.append(kept_for_time(field_cfg, su.train_times))
     return out
@@ -135,7 +139,9 @@ def _log_setup(su: TrainSetup, field_cfg: FieldConfig, n_params: int, trainer: T
         f"{len(su.images)} views at {int(cams.width[0])}x{int(cams.height[0])}, {_budget_text(train_cfg)}, "
         f"{n_params:,} parameters, background {su.background}, device {su.device}"
     )
-    for line in left_out(field_cfg, (su.background, su.background_why), su.scene, train_cfg, su.depth):
+    for line in left_out(
+        field_cfg, (su.background, su.background_why), su.curriculum_why, su.scene, train_cfg, su.depth
+    ):
         log(f"left out: {line}")
     for line in kept(field_cfg, su):
         log(f"kept: {line}")
@@ -183,7 +189,7 @@ def _summary(
         training_background="random per ray" if su.random_bg else background,
         device=str(su.device),
         resolution=su.model.resolution,
-        left_out=left_out(field_cfg, (background, su.background_why), su.scene, train_cfg, su.depth),
+        left_out=left_out(field_cfg, (background, su.background_why), su.curriculum_why, su.scene, train_cfg, su.depth),
         image_size=[int(su.train_cams.width[0]), int(su.train_cams.height[0])],
         kept=kept(field_cfg, su) or None,
     )
@@ -215,13 +221,13 @@ def run_train(
     )
     resume(trainer, ckpt, log_path, append, log)
     n_params = sum(p.numel() for p in su.model.parameters())
-    _log_setup(su, params.model, n_params, trainer, log)
+    _log_setup(su, su.model.field.config, n_params, trainer, log)
     t0 = time.time()
     _train_with_bar(trainer, frame_entry, views_entry, image_dir, params, log)
     save_model(out / "model.pt", su.model, {"step": trainer.step, "elapsed_s": trainer.elapsed})
     records = read_log(log_path, log)
     (out / "train_log.jsonl").write_text("".join(json.dumps(rec) + "\n" for rec in records))
-    summary = _summary(trainer, su, params.model, records, n_params, t0)
+    summary = _summary(trainer, su, su.model.field.config, records, n_params, t0)
     summary.save(out)
     log(
         f"{trainer.step} steps in {trainer.elapsed:.0f} s (ended by the {summary.limit_text()}), train PSNR {summary.final_train_psnr or float('nan'):.2f} dB"

@@ -20,7 +20,7 @@ from ..errors import PipelineError
 from ..handoffs import Scene, Views
 from .common import load_views, pick_device, set_threads
 from .frame import load_scene
-from .needs import background_for
+from .needs import background_for, curriculum_for
 
 
 def sparse_depth(frame_entry: Path, train_cams, train_index: list[int], aabb: np.ndarray) -> DepthBank | None:
@@ -59,6 +59,7 @@ class TrainSetup:
     images: list
     background: str
     background_why: str  # the reason for `background` (`background_for`)
+    curriculum_why: str  # whether the model keeps its channel curriculum, and why (`curriculum_for`)
     random_bg: bool
     train_cfg: TrainConfig
     model: SceneModel
@@ -98,8 +99,9 @@ def setup_training(
     aabb = torch.tensor(scene.aabb, dtype=torch.float32)
     size = (aabb[1] - aabb[0]).tolist()
     occ = [max(4, round(train_cfg.occupancy_resolution * s / max(size))) for s in size]
+    field_cfg, curriculum_why = curriculum_for(params.model, train_cfg.iters, tp.curriculum)
     model = SceneModel(
-        params.model,
+        field_cfg,
         aabb,
         resolution_for_voxels(train_cfg.voxels_init, size),
         background,
@@ -122,6 +124,7 @@ def setup_training(
         images,
         background,
         background_why,
+        curriculum_why,
         random_bg,
         train_cfg,
         model,
