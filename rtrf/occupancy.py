@@ -122,8 +122,9 @@ class OccupancyGrid(nn.Module):
         recover, instead of losing them and with them their gradients). A field with no cell of the
         box above `threshold` (untrained) is judged at `threshold` alone: noise marks nothing.
 
-        step: the sample spacing in the box, world units (`spacing` gives it outside). sigma is taken at one jittered point per cell (density_fn: (M, 3) -> (M,)), then
-        max-pooled over `dilation`^3 cells so thin surfaces survive. Returns the occupied fraction.
+        step: the sample spacing in the box, world units (`spacing` gives it outside). sigma is
+        taken at one jittered point per cell (density_fn: (M, 3) -> (M,)), then max-pooled over
+        `dilation`^3 cells so thin surfaces survive. Returns the occupied fraction of all cells.
         """
         res = self.occupied.shape
         device = self.aabb.device
