@@ -1,7 +1,7 @@
 # The default preset for data that carries times (D-NeRF, a nerfstudio transforms.json with "time"):
 # the space-time RTRF field (HexPlane's six planes multiplied within a pair and concatenated across
 # pairs, the coordinate MLP on [f, t, xn], t also to the colour head, the channel-wise curriculum,
-# which the plan leaves out of this preset's 3000 steps: train.curriculum auto, `on` keeps it),
+# which the plan leaves out of this preset's 3000 steps: train.curriculum auto, `always` keeps it),
 # with the static default's CPU engineering (configs/rtrf.yaml): 16 channels instead of 48, 64-wide
 # MLPs instead of 256, the plane features' sum added to the density, 2048-ray batches, a 32^3 ->
 # 128^3 grid; two occupancy updates (below). The reference's values are configs/rtrf-dynamic-paper.yaml;

@@ -56,7 +56,7 @@ class TrainStageConfig(TrainSchedule):
     # cameras stand near or inside the box, pipeline.stages.needs.CAMERA_REACH) | white | black |
     # learned (a colour per direction) | contracted (a field over all of space, then that colour)
     curriculum: str = "auto"  # auto: the channel curriculum of `model` only on runs of at least
-    # 30000 steps (pipeline.stages.needs.CURRICULUM_MIN_STEPS) | on: as `model` configures it
+    # 30000 steps (pipeline.stages.needs.CURRICULUM_MIN_STEPS) | always: as `model` configures it
     random_background: bool = True  # masked data: train over a random colour per ray (no floaters
     # faking the background); evaluation uses `background`
     device: str = "auto"  # auto (CUDA when present) | cpu | cuda

@@ -138,7 +138,7 @@ def choices(cfg) -> dict[str, tuple[str, tuple[str, ...]]]:
     return {
         "views.strategy": (cfg.views.strategy, ("spread", "even", "indices", "random", "sequence")),
         "train.background": (cfg.train.background, ("auto", "white", "black", "learned", "contracted")),
-        "train.curriculum": (cfg.train.curriculum, ("auto", "on")),
+        "train.curriculum": (cfg.train.curriculum, ("auto", "always")),
         "train.device": (cfg.train.device, ("auto", "cpu", "cuda")),
         "train.precision": (cfg.train.precision, ("float32", "bf16")),
         "mesh.frame": (cfg.mesh.frame, ("capture", "normalized")),

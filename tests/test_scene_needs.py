@@ -92,10 +92,10 @@ def test_a_run_as_long_as_the_reference_keeps_the_curriculum():
     assert model == CURRICULAR and "0.1-0.5" in why
 
 
-def test_train_curriculum_on_keeps_it_on_a_short_run_and_off_stays_off():
-    assert curriculum_for(CURRICULAR, 1000, "on")[0] == CURRICULAR
+def test_train_curriculum_always_keeps_it_on_a_short_run_and_off_stays_off():
+    assert curriculum_for(CURRICULAR, 1000, "always")[0] == CURRICULAR
     off = FieldConfig(curriculum_start=0.0, curriculum_end=0.0)
-    assert curriculum_for(off, 10**6, "on") == (
+    assert curriculum_for(off, 10**6, "always") == (
         off,
         "off in this configuration (model.curriculum_start == model.curriculum_end)",
     )

@@ -59,13 +59,13 @@ it is ahead on every scene and view count."""
 def curriculum_for(model: FieldConfig, steps: int, choice: str) -> tuple[FieldConfig, str]:
     """The field's configuration with or without its curriculum, and why. steps: the run's step
     limit (train.iters, 0 = none: a run limited by its clock alone); choice: train.curriculum,
-    "auto" (the rule of CURRICULUM_MIN_STEPS) or "on" (as the model section configures it)."""
+    "auto" (the rule of CURRICULUM_MIN_STEPS) or "always" (as the model section configures it, on any run)."""
     if model.curriculum_start == model.curriculum_end:
         return model, "off in this configuration (model.curriculum_start == model.curriculum_end)"
-    if choice == "on":
+    if choice == "always":
         return (
             model,
-            f"train.curriculum is on: channels fade in over {model.curriculum_start:g}-{model.curriculum_end:g}",
+            f"train.curriculum is always: channels fade in over {model.curriculum_start:g}-{model.curriculum_end:g}",
         )
     if steps >= CURRICULUM_MIN_STEPS:
         return model, (
@@ -75,5 +75,5 @@ def curriculum_for(model: FieldConfig, steps: int, choice: str) -> tuple[FieldCo
     planned = f"{steps} steps" if steps > 0 else "no step limit (its clock ends it)"
     return replace(model, curriculum_start=0.0, curriculum_end=0.0), (
         f"left out on a run of {planned}, under the {CURRICULUM_MIN_STEPS} at which it pays: every plane "
-        f"channel is on from the first step (train.curriculum=on keeps it)"
+        f"channel is on from the first step (train.curriculum=always keeps it)"
     )
