@@ -52,8 +52,7 @@ class ViewsConfig:
 @dataclass
 class TrainStageConfig(TrainSchedule):
     max_side: int = 400  # training images are downscaled to this longest side (pixels)
-    background: str = "auto"  # auto (masked data: their colour; photos: learned, or contracted when the
-    # cameras stand near or inside the box, pipeline.stages.needs.CAMERA_REACH) | white | black |
+    background: str = "auto"  # auto (masked data: their colour; photos: learned) | white | black |
     # learned (a colour per direction) | contracted (a field over all of space, then that colour)
     curriculum: str = "auto"  # auto: the channel curriculum of `model` only on runs of at least
     # 30000 steps (pipeline.stages.needs.CURRICULUM_MIN_STEPS) | always: as `model` configures it

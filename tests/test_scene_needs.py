@@ -1,6 +1,6 @@
-"""What the plan gives a run: the background model (masked data need none, a bounded capture a
-colour per direction, a capture whose cameras stand inside a larger scene a field over all of space,
-contracted) and the channel curriculum (only on runs as long as the reference's)."""
+"""What the plan gives a run: the background model (masked data need none, unmasked images a colour
+per direction; a field over all of space, contracted, on request) and the channel curriculum (only on
+runs as long as the reference's)."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ import pytest
 import torch
 
 from pipeline.handoffs import Scene
-from pipeline.stages.needs import CAMERA_REACH, CURRICULUM_MIN_STEPS, background_for, camera_reach, curriculum_for
+from pipeline.stages.needs import CURRICULUM_MIN_STEPS, background_for, curriculum_for
 from rtrf.background import CONTRACTED, make_background
 from rtrf.fields import FieldConfig
 from rtrf.model import SceneModel
@@ -44,18 +44,10 @@ def test_masked_data_get_their_colour_and_no_background_model():
     assert kind == "white" and "masked" in why
 
 
-def test_an_unmasked_capture_whose_cameras_look_in_from_outside_gets_a_colour_per_direction():
-    scene = _scene(3.0)  # the demo's cameras stand ~1.9 box half-sizes out
-    # on the circle, |c|_inf / half-size (1 in x and y) is 3 max(|cos a|, |sin a|): 3 or 3 / sqrt(2)
-    assert camera_reach(scene) == pytest.approx((3 + 3 / np.sqrt(2)) / 2, rel=1e-12)
-    kind, why = background_for(scene, "auto")
-    assert kind == "learned" and "bounds the scene" in why
-
-
-@pytest.mark.parametrize("radius", [0.8, 1.0, CAMERA_REACH])  # the median reach is at most the radius
-def test_an_unmasked_capture_whose_cameras_stand_in_the_scene_gets_the_contracted_field(radius):
+@pytest.mark.parametrize("radius", [0.8, 3.0])  # cameras inside the box and looking in from outside
+def test_unmasked_images_get_a_colour_per_direction_and_the_reason_names_the_alternative(radius):
     kind, why = background_for(_scene(radius), "auto")
-    assert kind == CONTRACTED and "contracted" in why
+    assert kind == "learned" and "unmasked" in why and CONTRACTED in why
 
 
 def test_the_configured_background_overrides_the_plan():
