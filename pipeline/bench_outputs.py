@@ -165,16 +165,18 @@ def comparability_notes(results: list[dict], plans: list[dict]) -> list[str]:
     return notes
 
 
+def number_cell(v, fmt: str) -> str:
+    """`v` in format `fmt`, or "-" where it was not measured (None or not a number)."""
+    return format(v, fmt) if isinstance(v, (int, float)) else "-"
+
+
 def summary_table(results: list[dict]) -> str:
     head = (
         f"  {'preset':20s} {'steps':>6s} {'train s':>8s} {'PSNR dB':>8s} {'SSIM':>6s} {'rays/s':>8s} "
         f"{'smp/ray':>7s} {'params':>11s} {'peak MB':>8s}"
     )
     lines = [head]
-
-    def f(v, fmt):
-        return format(v, fmt) if isinstance(v, (int, float)) else "-"
-
+    f = number_cell
     for r in results:
         if r["status"] != "ok":
             lines.append(f"  {r['preset']:20s} failed: {r['error']}")

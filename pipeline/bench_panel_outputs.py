@@ -16,7 +16,7 @@ from pathlib import Path
 
 from .bench import SECONDS_WHAT
 from .bench_collect import FINAL_WHAT
-from .bench_outputs import finite, plot_curves
+from .bench_outputs import finite, number_cell, plot_curves
 from .machine import machine_info
 
 FORMAT = "rtrf-bench-panel-v1"
@@ -72,10 +72,6 @@ def verdict(rows: list[dict]) -> dict:
     return {"best": best, "default": default["preset"] if default else None, "default_psnr": d, "versus": versus}
 
 
-def _num(v, fmt: str) -> str:
-    return format(v, fmt) if isinstance(v, (int, float)) else "-"
-
-
 def _cell(text: str) -> str:
     """Text safe inside a markdown table cell (one line, no column bars)."""
     return " ".join(str(text).split()).replace("|", "\\|")
@@ -103,8 +99,8 @@ def scene_table(run: dict) -> list[str]:
             lines.append(f"| {r['preset']} | failed: {_cell(r['error'])} | | | | |")
             continue
         lines.append(
-            f"| {r['preset']} | {_num(r['psnr'], '.2f')} | {_num(r['ssim'], '.3f')} | {_num(r['steps'], 'd')} "
-            f"| {_num(r['samples_per_ray'], '.1f')} | {_num(r['train_seconds'], '.1f')} |"
+            f"| {r['preset']} | {number_cell(r['psnr'], '.2f')} | {number_cell(r['ssim'], '.3f')} | {number_cell(r['steps'], 'd')} "
+            f"| {number_cell(r['samples_per_ray'], '.1f')} | {number_cell(r['train_seconds'], '.1f')} |"
         )
     return lines + [""]
 
@@ -125,7 +121,7 @@ def summary_table(panel: dict) -> list[str]:
             lines.append(head + f"failed: {_cell(run['error'])} | " + " | ".join([""] * (1 + len(others))) + " |")
             continue
         v = run["verdict"]
-        cells = [_num(v["default_psnr"], ".2f")] + [_versus_cell(x) for x in v["versus"]]
+        cells = [number_cell(v["default_psnr"], ".2f")] + [_versus_cell(x) for x in v["versus"]]
         lines.append(head + f"{v['best'] or '-'} | " + " | ".join(cells) + " |")
     return lines
 
