@@ -1,10 +1,10 @@
 # The default preset ("rtrf"): the RTRF method (coordinate MLP on raw xyz + concatenated VM planes
 # + channel-wise curriculum, which the plan keeps on runs of 30000 steps or more and leaves out of
-# this preset's 5000: train.curriculum auto) engineered for time-to-quality on a CPU. The values are the defaults
+# this preset's 10000: train.curriculum auto) engineered for time-to-quality on a CPU. The values are the defaults
 # of the typed config (pipeline/config.py, rtrf/fields/config.py, rtrf/trainer.py); the deviations from
 # the reference (configs/rtrf-paper.yaml) and their measured effect are in BENCHMARKS.md:
 # 16 channels instead of 48, 64-wide MLPs instead of 256, the plane features' sum added to the
-# density (TensoRF's VM density beside the MLP's), 2048-ray batches, 5000 steps or 18 minutes of training
+# density (TensoRF's VM density beside the MLP's), 2048-ray batches, 10000 steps or 18 minutes of training
 # (whichever comes first: on 2 CPU cores lego's 8 views do the steps, a real capture stops at the clock), 32^3 -> 128^3 grid,
 # sampling capped at 160 samples across the box diagonal, eight occupancy updates through the run at
 # alpha 1e-3 on a 64^3 grid instead of two at 1e-4, early ray termination in training (1e-4), and masked scenes trained over a random background colour per
@@ -15,7 +15,7 @@ model:
   color_width: 64
   plane_density: true
 train:
-  iters: 5000
+  iters: 10000
   time_budget_s: 1080
   batch_rays: 2048
   voxels_final: 2097152   # 128^3

@@ -31,12 +31,12 @@ applied."""
 class TrainSchedule:
     """Optimisation schedule. Every point in time is a fraction of training progress (0..1)."""
 
-    iters: int = 5000  # step limit (0 = none)
+    iters: int = 10000  # step limit (0 = none)
     time_budget_s: float = 1080.0  # limit on the training clock, seconds (0 = none). Training ends
     # at whichever limit it reaches first, and the schedule follows
     # the one further along. On 2 CPU cores lego's 8 views do their
-    # 5000 steps in 12.5-18 minutes, a real capture stops at the clock
-    # (BENCHMARKS.md, "Fox end to end" and "Lego, 8 views")
+    # 10000 steps in about 15 minutes, a real capture stops at the clock
+    # (BENCHMARKS.md, "The field that wins" and "Fox end to end")
     batch_rays: int = 2048
     lr_grid: float = 0.02  # planes and lines
     lr_net: float = 1e-3  # MLPs and background
