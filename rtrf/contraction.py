@@ -20,6 +20,11 @@ CONTRACTED_EXTENT = 2.0
 """Half the side of the contracted cube: every contracted point has |c|_inf < this."""
 
 
+def box_coords(x: torch.Tensor, aabb: torch.Tensor) -> torch.Tensor:
+    """World points (N, 3) -> box coordinates (N, 3): the box aabb (2, 3) is [-1, 1]^3."""
+    return 2 * (x - aabb[0]) / (aabb[1] - aabb[0]) - 1
+
+
 def contract(x: torch.Tensor) -> torch.Tensor:
     """Box coordinates (N, 3) (the box is [-1, 1]^3, any finite value) -> contracted (N, 3), |c|_inf < 2."""
     s = x.abs().amax(-1, keepdim=True)

@@ -6,7 +6,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from .contraction import CONTRACTED_EXTENT, contract, uncontract
+from .contraction import CONTRACTED_EXTENT, box_coords, contract, uncontract
 
 
 class OccupancyGrid(nn.Module):
@@ -33,7 +33,7 @@ class OccupancyGrid(nn.Module):
 
     def unit(self, xyz: torch.Tensor) -> torch.Tensor:
         """World points (N, 3) -> the grid's coordinates (N, 3), [0, 1]^3 over its domain."""
-        xn = 2 * (xyz - self.aabb[0]) / (self.aabb[1] - self.aabb[0]) - 1
+        xn = box_coords(xyz, self.aabb)
         if self.contracted:
             xn = contract(xn) / CONTRACTED_EXTENT
         return (xn + 1) / 2
@@ -56,9 +56,8 @@ class OccupancyGrid(nn.Module):
         ds / du = s^2 box half-sizes (s = |x|_inf in box coordinates), never below `step`."""
         if not self.contracted:
             return torch.full((xyz.shape[0],), step, device=xyz.device)
-        half = (self.aabb[1] - self.aabb[0]) / 2
-        s = ((xyz - (self.aabb[0] + half)) / half).abs().amax(-1)
-        outer = s**2 * float(half.mean()) / self.outer_samples
+        s = box_coords(xyz, self.aabb).abs().amax(-1)
+        outer = s**2 * float((self.aabb[1] - self.aabb[0]).mean() / 2) / self.outer_samples
         return torch.where(s > 1, outer.clamp(min=step), step)
 
     def box_fraction(self) -> float:

@@ -19,7 +19,7 @@ from typing import ClassVar
 import torch
 from torch import nn
 
-from ..contraction import CONTRACTED_EXTENT, contract
+from ..contraction import CONTRACTED_EXTENT, box_coords, contract
 from .config import FieldConfig
 
 
@@ -84,7 +84,7 @@ class Field(nn.Module, metaclass=ABCMeta):
         """World points (N, 3) -> the grid's coordinates, [-1, 1]^3 over the field's domain: the box
         (outside points land outside), or for a `contracted` field all of space, the box's
         contraction (`rtrf.contraction`) halved, so that the box fills [-1/2, 1/2]^3."""
-        xn = 2 * (x - self.aabb[0]) / (self.aabb[1] - self.aabb[0]) - 1
+        xn = box_coords(x, self.aabb)
         return contract(xn) / CONTRACTED_EXTENT if self.contracted else xn
 
     def check_time(self, t: torch.Tensor | None) -> None:
