@@ -47,7 +47,8 @@ class OccupancyGrid(nn.Module):
 
     @property
     def resolution(self) -> torch.Tensor:
-        return torch.tensor(self.occupied.shape, device=self.aabb.device)
+        """(3,) float32, the cells per axis."""
+        return torch.tensor(self.occupied.shape, dtype=torch.float32, device=self.aabb.device)
 
     def spacing(self, xyz: torch.Tensor, step: float) -> torch.Tensor:
         """(N,) the length of a sample's segment at world points (N, 3), world units: `step` in the box;
@@ -89,21 +90,55 @@ class OccupancyGrid(nn.Module):
         size = self.aabb[1] - self.aabb[0]
         return self.aabb[0] + cells / torch.tensor(occ.shape, device=self.aabb.device) * size
 
-    def cell_index(self, xyz: torch.Tensor) -> torch.Tensor:
-        """World points (N, 3) -> integer cell indices (N, 3), clamped into the grid."""
-        return self._cells(self.unit(xyz))
+    def cell_size(self) -> torch.Tensor:
+        """(3,) the side of a cell along each axis, world units (a grid over the box only)."""
+        return (self.aabb[1] - self.aabb[0]) / self.resolution
 
-    def _cells(self, unit: torch.Tensor) -> torch.Tensor:
-        res = self.resolution
-        return torch.minimum((unit * res).long().clamp(min=0), res - 1)
+    def dilated(self, radius: int) -> OccupancyGrid:
+        """A grid over the same domain whose cells are occupied where a cell within `radius` cells
+        (per axis) of them is occupied here: a point in one of its empty cells has no occupied cell
+        here within `radius` cell sides, per axis."""
+        grid = self.occupied[None, None].float()
+        for axis in range(3):  # the max over a (2 radius + 1)^3 cube, one axis at a time
+            kernel = [1, 1, 1]
+            kernel[axis] = 2 * radius + 1
+            grid = F.max_pool3d(grid, kernel, stride=1, padding=[k // 2 for k in kernel])
+        out = OccupancyGrid(self.aabb, list(self.occupied.shape), self.outer_samples)
+        out.occupied = grid[0, 0] > 0
+        return out
+
+    def cell_index(self, xyz: torch.Tensor) -> torch.Tensor:
+        """World points (N, 3) -> integer cell indices (N, 3) long, clamped into the grid."""
+        return self._clamped(self._cell_coords(xyz)).long()
+
+    def lookup(self, xyz: torch.Tensor) -> torch.Tensor:
+        """(N,) bool: whether the cell nearest each world point (N, 3) is occupied (`query` without
+        its test of the domain: a point outside is judged by the cell it is clamped to)."""
+        return self._at(self._clamped(self._cell_coords(xyz)))
 
     def query(self, xyz: torch.Tensor) -> torch.Tensor:
         """Occupancy (N,) bool at world points (N, 3); points outside the domain are empty."""
-        u = self.unit(xyz)
-        inside = ((u >= 0) & (u <= 1)).all(-1)
-        ijk = self._cells(u)
+        c = self._cell_coords(xyz)
+        inside = (c.amin(-1) >= 0) & ((c - self.resolution).amax(-1) <= 0)
+        return self._at(self._clamped(c)) & inside
+
+    def _cell_coords(self, xyz: torch.Tensor) -> torch.Tensor:
+        """World points (N, 3) -> (N, 3) float, the grid's coordinates in cells: [0, res] per axis
+        over its domain (for a grid over the box one multiply-add: the render's most frequent call)."""
+        if self.contracted:
+            return self.unit(xyz) * self.resolution
+        scale = self.resolution / (self.aabb[1] - self.aabb[0])
+        return torch.addcmul(-self.aabb[0] * scale, xyz, scale)
+
+    def _clamped(self, c: torch.Tensor) -> torch.Tensor:
+        """Cell coordinates (N, 3) -> the indices (N, 3) int32 of the cells they fall in, clamped
+        into the grid (int32: the flat index of any grid here fits, and it gathers faster)."""
+        return torch.minimum(c.clamp(min=0), self.resolution - 1).to(torch.int32)
+
+    def _at(self, ijk: torch.Tensor) -> torch.Tensor:
+        """(N,) bool: the occupancy of cells (N, 3) in the grid."""
         _, ny, nz = self.occupied.shape
-        return self.occupied.reshape(-1)[(ijk[:, 0] * ny + ijk[:, 1]) * nz + ijk[:, 2]] & inside
+        return self.occupied.reshape(-1)[(ijk[:, 0] * ny + ijk[:, 1]) * nz + ijk[:, 2]]
 
     @torch.no_grad()
     def update(

@@ -8,14 +8,16 @@ so the weights of a ray sum to at most 1 by construction.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import torch
 from torch import nn
 
 from .fields import Field
+from .occupancy import OccupancyGrid
 from .rays import Rays
-from .sampling import Sampler, Samples
+from .sampling import Sampler, Samples, Slots
 
 SIGMA_MAX = 1e10
 """Densities are clamped to this (per world unit) before compositing; +inf becomes it."""
@@ -147,16 +149,68 @@ def ray_weights(
     return weights, scatter_dense(s.distance, s, r), delta
 
 
+MARCH_BLOCK = 8
+"""Sample slots `render_marching` marches at a time."""
+
+
+@dataclass(frozen=True)
+class MarchPlan:
+    """What lets `render_marching` skip empty space in blocks of MARCH_BLOCK slots: `near`, the
+    sampler's occupancy grid dilated so that a block whose middle falls in one of its empty cells
+    holds no slot in an occupied cell; None where the slots cannot be judged so (no occupancy grid,
+    or one over contracted space, whose outer slots are not evenly spaced)."""
+
+    near: OccupancyGrid | None
+
+    @staticmethod
+    def of(sampler: Sampler, rays: Rays) -> MarchPlan:
+        """The plan for `rays` (R) sampled by `sampler`: the slots of a block lie within
+        (MARCH_BLOCK - 1) / 2 steps of its middle along the ray, so within that many steps times
+        the largest direction component of it per axis; the grid is dilated by that many cells."""
+        occ = sampler.occupancy
+        if occ is None or occ.contracted or sampler.outer_samples > 0 or len(rays) == 0:
+            return MarchPlan(None)
+        reach = (MARCH_BLOCK - 1) / 2 * sampler.step * float(rays.directions.abs().max())
+        return MarchPlan(occ.dilated(math.ceil(reach / float(occ.cell_size().min()))))
+
+
+def _march_blocks(plan: MarchPlan, sl: Slots, rays: Rays, step: float) -> torch.Tensor:
+    """(R, G) long: for each ray, in increasing order and then -1, the blocks of its slots worth
+    marching (block g holds slots g MARCH_BLOCK .. g MARCH_BLOCK + MARCH_BLOCK - 1): those with a
+    valid slot and, with a plan's `near` grid, a middle in an occupied cell of it. A block left out
+    holds no slot the occupancy grid keeps: leaving it out changes nothing but the work."""
+    r, n = sl.valid.shape
+    n_blocks = -(-n // MARCH_BLOCK)
+    padded = torch.nn.functional.pad(sl.valid, (0, n_blocks * MARCH_BLOCK - n))
+    flags = padded.reshape(r, n_blocks, MARCH_BLOCK).any(-1)  # (R, G)
+    if plan.near is not None and r > 0:
+        # The slots inside the box are evenly spaced: slot k lies at t of slot 0 + k step.
+        k_mid = torch.arange(n_blocks, device=sl.t.device) * MARCH_BLOCK + (MARCH_BLOCK - 1) / 2
+        mid = sl.t[:, :1] + k_mid * step  # (R, G)
+        pts = rays.origins[:, None] + rays.directions[:, None] * mid[..., None]
+        flags &= plan.near.lookup(pts.reshape(-1, 3)).reshape(r, n_blocks)
+    blocks = torch.full((r, int(flags.sum(-1).max()) if r else 0), -1, dtype=torch.long, device=sl.t.device)
+    ray, block = flags.nonzero(as_tuple=True)  # row-major: each ray's blocks in increasing order
+    blocks[ray, (torch.cumsum(flags, -1) - 1)[ray, block]] = block
+    return blocks
+
+
 @torch.no_grad()
 def render_marching(
-    field: Field, background: nn.Module, rays: Rays, sampler: Sampler, block: int = 16, stop_transmittance: float = 1e-3
+    field: Field,
+    background: nn.Module,
+    rays: Rays,
+    sampler: Sampler,
+    stop_transmittance: float = 1e-3,
+    plan: MarchPlan | None = None,
 ) -> RenderOutput:
     """Evaluation rendering with early ray termination (no gradients, no curriculum).
 
-    Marches `block` sample slots at a time (at slot centres: the sampler must not jitter) and
-    drops a ray once its transmittance falls below `stop_transmittance`: the samples behind an
-    opaque surface are never evaluated. Up to that truncation (at most `stop_transmittance` of the
-    ray's colour), the result equals `render_rays`.
+    Marches each ray front to back MARCH_BLOCK sample slots at a time, only through the blocks
+    `plan` (`MarchPlan.of(sampler, rays)` when None) cannot rule out, at slot centres (the sampler
+    must not jitter), and drops a ray once its transmittance falls below `stop_transmittance`:
+    empty space and the samples behind an opaque surface are never evaluated. Up to that
+    truncation (at most `stop_transmittance` of the ray's colour), the result equals `render_rays`.
     """
     if sampler.jitter:
         raise ValueError("render_marching samples slot centres: give it a sampler without jitter")
@@ -164,18 +218,22 @@ def render_marching(
     r = len(rays)
     device = origins.device
     sl = sampler.slots(rays, field.aabb)
-    sampled = sl.valid.any(-1)
+    blocks = _march_blocks(MarchPlan.of(sampler, rays) if plan is None else plan, sl, rays, sampler.step)
+    in_block = torch.arange(MARCH_BLOCK, device=device)
     trans = torch.ones(r, device=device)
     rgb = torch.zeros(r, 3, device=device)
     depth = torch.zeros(r, device=device)
     median = torch.zeros(r, device=device)
     n_evaluated = 0
-    for s0 in range(0, sl.t.shape[1], block):
-        alive = (sampled & (trans > stop_transmittance)).nonzero(as_tuple=True)[0]
+    for j in range(blocks.shape[1]):
+        alive = ((blocks[:, j] >= 0) & (trans > stop_transmittance)).nonzero(as_tuple=True)[0]
         if alive.numel() == 0:
             break
-        t, delta = sl.t[alive, s0 : s0 + block], sl.delta[alive, s0 : s0 + block]  # (A, B)
-        valid = sl.valid[alive, s0 : s0 + block].clone()
+        slot = blocks[alive, j, None] * MARCH_BLOCK + in_block  # (A, B)
+        inside = slot < sl.t.shape[1]
+        slot = slot.clamp(max=sl.t.shape[1] - 1)
+        t, delta = sl.t[alive[:, None], slot], sl.delta[alive[:, None], slot]
+        valid = sl.valid[alive[:, None], slot] & inside
         pts = origins[alive, None] + dirs[alive, None] * t[..., None]  # (A, B, 3)
         if sampler.occupancy is not None:
             valid &= sampler.occupancy.query(pts.reshape(-1, 3)).reshape(valid.shape)
@@ -210,7 +268,10 @@ def render_chunked(
     field: Field, background: nn.Module, rays: Rays, sampler: Sampler, chunk: int = 16384
 ) -> RenderOutput:
     """Evaluation rendering of many rays in memory-bounded chunks of `chunk` rays (`render_marching`)."""
-    outs = [render_marching(field, background, rays[i : i + chunk], sampler) for i in range(0, len(rays), chunk)]
+    plan = MarchPlan.of(sampler, rays)
+    outs = [
+        render_marching(field, background, rays[i : i + chunk], sampler, plan=plan) for i in range(0, len(rays), chunk)
+    ]
     return RenderOutput(
         torch.cat([o.rgb for o in outs]),
         torch.cat([o.depth for o in outs]),

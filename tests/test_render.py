@@ -152,3 +152,40 @@ def test_the_sampler_agrees_with_dense_sampling_where_the_field_is_opaque():
     # rays that miss the ball see the background in all three
     assert float((marched.rgb - dense.rgb)[dense.acc < 1e-6].abs().max()) <= 1e-6
     assert trained.n_samples < 0.2 * dense.n_samples and marched.n_samples < 0.2 * dense.n_samples
+
+
+class _Shell(_Sphere):
+    """A translucent thin shell (sigma 20 per world unit for 0.4 < |x| < 0.45): rays cross it twice
+    and the empty space inside and around it."""
+
+    def query(self, x, t=None, *, progress=None):
+        r = x.norm(dim=-1)
+        return torch.where((r > 0.4) & (r < 0.45), 20.0, 0.0), x
+
+
+def test_marching_skips_the_blocks_far_from_occupied_cells_and_changes_nothing():
+    """The march through the blocks its plan keeps (a block whose middle has no occupied cell
+    within its reach is left out) against the march through every block: the same samples are
+    evaluated in the same order, since a block left out holds no sample the occupancy grid keeps,
+    so the outputs agree to float32 rounding; and the plan leaves out blocks, inside the shell and
+    beside it."""
+    from rtrf.render import MARCH_BLOCK, MarchPlan, _march_blocks, render_marching
+
+    field, background = _Shell(), ConstantBackground((1.0, 1.0, 1.0))
+    rays = _rays_at_the_ball(600, seed=8)
+    occupancy = OccupancyGrid(field.aabb, [32, 32, 32])
+    occupancy.update(field.density, 0.01, 1e-3, generator=torch.Generator().manual_seed(0))
+    sampler = Sampler(0.01, occupancy=occupancy)
+    plan = MarchPlan.of(sampler, rays)
+    skipping = render_marching(field, background, rays, sampler, plan=plan)
+    every = render_marching(field, background, rays, sampler, plan=MarchPlan(None))
+    assert skipping.n_samples == every.n_samples > 0
+    # The same terms summed in the same order; an elementwise exp may still round differently by
+    # where a value falls in a vectorised loop (1 ulp, 6e-8 on values <= 1, 2.4e-7 on depths < 4),
+    # carried through a few products and sums: 1e-6 and 4e-6.
+    for name, tol in (("rgb", 1e-6), ("acc", 1e-6), ("depth", 4e-6), ("median", 0.0)):
+        assert float((getattr(skipping, name) - getattr(every, name)).abs().max()) <= tol, name
+    slots = sampler.slots(rays, field.aabb)
+    kept = int((_march_blocks(plan, slots, rays, sampler.step) >= 0).sum())
+    every_block = int((_march_blocks(MarchPlan(None), slots, rays, sampler.step) >= 0).sum())
+    assert MARCH_BLOCK > 1 and kept < 0.8 * every_block

@@ -168,3 +168,33 @@ def test_a_field_that_faded_almost_everywhere_keeps_its_denser_cells():
     assert grid.query(torch.tensor([[0.95, 0.5, 0.5], [0.05, 0.5, 0.5]])).tolist() == [True, False]
     faint = OccupancyGrid(box, [20, 20, 20])
     assert faint.update(lambda x: 1e-3 * x[:, 0], 0.01, 1e-3, generator=torch.Generator().manual_seed(0)) == 0.0
+
+
+def test_the_dilated_grid_marks_every_cell_within_its_radius_and_the_query_follows_the_cells():
+    """One occupied cell dilated by 2 gives the 5 x 5 x 5 cube of cells around it (cut at the grid's
+    faces) and nothing else; `query` is the occupied cell under each point with points outside the
+    box empty, `lookup` the nearest cell's for any point."""
+    grid = OccupancyGrid(BOX, [10, 12, 8])
+    grid.occupied.zero_()
+    grid.occupied[1, 6, 7] = True
+    near = grid.dilated(2).occupied
+    expected = torch.zeros_like(near)
+    expected[0:4, 4:9, 5:8] = True
+    assert torch.equal(near, expected)
+    size = BOX[1] - BOX[0]
+    centre = BOX[0] + (torch.tensor([1.0, 6.0, 7.0]) + 0.5) / torch.tensor([10.0, 12.0, 8.0]) * size
+    outside = centre + torch.tensor([0.0, 0.0, 1.0]) * size  # beyond the top face, above the occupied cell
+    pts = torch.stack([centre, centre + size / torch.tensor([10.0, 12.0, 8.0]), outside])
+    assert grid.query(pts).tolist() == [True, False, False]
+    assert grid.lookup(pts).tolist() == [True, False, True]
+    g = torch.Generator().manual_seed(3)
+    grid.occupied = torch.rand(10, 12, 8, generator=g) > 0.5
+    x = BOX[0] + (torch.rand(20000, 3, generator=g) * 1.4 - 0.2) * size
+    cells = (x - BOX[0]) / size * torch.tensor([10.0, 12.0, 8.0])  # each point in cells, float64 below
+    # a point within 1e-4 cells of a face may round to either side (float32 cells of ulp <= 1e-6)
+    clear = ((cells.double() - cells.double().round()).abs() > 1e-4).all(-1)
+    ijk = cells.floor().long()
+    inside = ((ijk >= 0) & (ijk < torch.tensor([10, 12, 8]))).all(-1)
+    ijk = torch.minimum(ijk.clamp(min=0), torch.tensor([9, 11, 7]))
+    expected_q = grid.occupied[ijk[:, 0], ijk[:, 1], ijk[:, 2]] & inside
+    assert clear.float().mean() > 0.99 and torch.equal(grid.query(x)[clear], expected_q[clear])

@@ -51,4 +51,4 @@ def color_head(
     """RGB (N, 3) in [0, 1]: sigmoid(c2(ReLU(c1(colour input)))) from features (N, feature_dim),
     unit view directions (N, 3) and times (N,) or None; c1 takes `color_input_dim(c, times is not
     None)` inputs, c2 gives 3."""
-    return torch.sigmoid(c2(F.relu(linear_over_blocks(c1, color_blocks(c, features, dirs, times)))))
+    return torch.sigmoid(c2(F.relu_(linear_over_blocks(c1, color_blocks(c, features, dirs, times)))))

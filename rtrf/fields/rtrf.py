@@ -83,8 +83,8 @@ class RTRFField(Field):
             blocks.append((t.to(xn.dtype)[:, None], 1))
         if self.config.use_coords:
             blocks.append((xn, 3))
-        h = F.relu(self.l2(F.relu(linear_over_blocks(self.l1, blocks))))
-        o = self.l4(F.relu(linear_over_blocks(self.l3, blocks + [(h, self.config.mlp_width)])))
+        h = F.relu_(self.l2(F.relu_(linear_over_blocks(self.l1, blocks))))
+        o = self.l4(F.relu_(linear_over_blocks(self.l3, blocks + [(h, self.config.mlp_width)])))
         pre = o[:, 0].float() + self.config.density_shift
         if self.config.plane_density and f is not None:
             pre = pre + f.sum(-1).float()
