@@ -55,7 +55,9 @@ class FactorisedGrid(nn.Module):
         self.factors = nn.ParameterList()
         for comp in self.components:
             for axes in comp:
-                self.factors.append(nn.Parameter(_channels_last(init_std * torch.randn(self._shape(axes, self.resolution)))))
+                self.factors.append(
+                    nn.Parameter(_channels_last(init_std * torch.randn(self._shape(axes, self.resolution))))
+                )
 
     def _check_resolution(self, resolution: list[int]) -> None:
         if len(resolution) != self.n_axes:
@@ -117,7 +119,9 @@ class FactorisedGrid(nn.Module):
                 k = 2 * i + j
                 shape = self._shape(axes, resolution)
                 self.factors[k] = nn.Parameter(
-                    _channels_last(F.interpolate(self.factors[k].data, size=shape[2:], mode="bilinear", align_corners=True))
+                    _channels_last(
+                        F.interpolate(self.factors[k].data, size=shape[2:], mode="bilinear", align_corners=True)
+                    )
                 )
         self.resolution = list(resolution)
 
