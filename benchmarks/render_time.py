@@ -5,10 +5,12 @@ the camera resized to width W, its image cut to H rows about the principal point
 Blender camera frames a wide view). Renders the frame with early ray termination
 (`SceneModel.render_camera`, what the evaluate and video stages run) and without it (`render_rays`,
 the training renderer, in chunks; the occupancy grid skips empty space in both), and prints both
-times, their largest colour difference and the samples evaluated per ray. Each is timed once,
-after a warm-up render of 64 rows."""
+times, their largest colour difference and the samples evaluated per ray. After a warm-up render of
+64 rows, the frame with early termination is timed REPEATS times and its median printed (a shared
+or throttled CPU moves single timings by a fifth); the one without it once."""
 
 import dataclasses
+import statistics
 import sys
 import time
 from pathlib import Path
@@ -21,6 +23,8 @@ from rtrf.cameras import Cameras, views_at
 from rtrf.model import load_model
 from rtrf.rays import Rays
 from rtrf.render import render_chunked, render_rays
+
+REPEATS = 5
 
 
 def camera_at(cams: Cameras, i: int, size: str) -> Cameras:
@@ -43,8 +47,11 @@ def main(run: Path, size: str, camera: int = 0) -> None:
     rays = Rays.make(o, d, float(cam.near[0]), float(cam.far[0]))
     with torch.no_grad():
         render_chunked(model.field, model.background, rays[: 64 * int(cam.width[0])], model.sampler)  # warm-up
-        t0 = time.perf_counter()
-        marching = model.render_camera(cam, 0)["rgb"].reshape(-1, 3)
+        seconds = []
+        for _ in range(REPEATS):
+            t0 = time.perf_counter()
+            marching = model.render_camera(cam, 0)["rgb"].reshape(-1, 3)
+            seconds.append(time.perf_counter() - t0)
         t1 = time.perf_counter()
         out = [
             render_rays(model.field, model.background, rays[i : i + 8192], model.sampler)
@@ -57,7 +64,8 @@ def main(run: Path, size: str, camera: int = 0) -> None:
     n = len(rays)
     print(
         f"{int(cam.width[0])}x{int(cam.height[0])}, {torch.get_num_threads()} threads: early termination "
-        f"{t1 - t0:.2f} s ({n_marched / n:.1f} samples per ray), without it {t2 - t1:.2f} s "
+        f"{statistics.median(seconds):.2f} s (median of {REPEATS}; {min(seconds):.2f}-{max(seconds):.2f}; "
+        f"{n_marched / n:.1f} samples per ray), without it {t2 - t1:.2f} s "
         f"({sum(o.n_samples for o in out) / n:.1f} samples per ray), max colour difference {float(diff):.4f}"
     )
 

@@ -14,31 +14,15 @@ from dataclasses import dataclass
 import torch
 from torch import nn
 
+from .compositing import SIGMA_MAX, composite_weights  # noqa: F401 - SIGMA_MAX re-exported
 from .fields import Field
 from .occupancy import OccupancyGrid
 from .rays import Rays
 from .sampling import Sampler, Samples, Slots
 
-SIGMA_MAX = 1e10
-"""Densities are clamped to this (per world unit) before compositing; +inf becomes it."""
-
 COLOR_THRESHOLD = 1e-4
 """Colour is evaluated only at samples whose weight exceeds this (the reference's rule; the weights
 are detached for the selection only)."""
-
-
-def composite_weights(sigma: torch.Tensor, delta: torch.Tensor) -> torch.Tensor:
-    """Volume-rendering weights from densities and segment lengths along rays.
-
-    sigma, delta: (R, S), sigma per world unit (>= 0, +inf allowed), delta world units (>= 0).
-    Returns weights (R, S), float32: w_i = T_i - T_{i+1} with T_i = exp(-sum_{j<i} sigma_j delta_j).
-    The weights are non-negative and sum to 1 - T_S <= 1; gradients stay finite.
-    """
-    sigma = torch.nan_to_num(sigma.float(), nan=0.0, posinf=SIGMA_MAX).clamp(0.0, SIGMA_MAX)
-    tau = sigma * delta.float().clamp(min=0.0)
-    cum = torch.cumsum(tau, dim=-1)
-    trans = torch.exp(-torch.cat([torch.zeros_like(cum[:, :1]), cum], -1))  # (R, S+1)
-    return (trans[:, :-1] - trans[:, 1:]).clamp(min=0.0)
 
 
 def scatter_dense(values: torch.Tensor, samples: Samples, n_rays: int) -> torch.Tensor:

@@ -12,6 +12,7 @@ from dataclasses import dataclass, replace
 
 import torch
 
+from .compositing import transmittance
 from .occupancy import OccupancyGrid
 from .rays import Rays
 
@@ -208,11 +209,11 @@ class Sampler:
     @torch.no_grad()
     def _visible(self, s: Samples, density_fn, n_rays: int) -> torch.Tensor:
         """(M,) bool: the samples whose transmittance in front is at least `termination`."""
-        sigma = density_fn(s.xyz, s.times).float().clamp(min=0.0)
-        tau = torch.zeros(n_rays, s.n_slots, device=sigma.device)
-        tau[s.ray, s.slot] = torch.nan_to_num(sigma, posinf=1e10) * s.delta
-        in_front = torch.cumsum(tau, -1) - tau  # optical depth in front of each slot
-        return torch.exp(-in_front[s.ray, s.slot]) >= self.termination
+        sigma = torch.zeros(n_rays, s.n_slots, device=s.xyz.device)
+        sigma[s.ray, s.slot] = density_fn(s.xyz, s.times).float()
+        delta = torch.zeros_like(sigma)
+        delta[s.ray, s.slot] = s.delta
+        return transmittance(sigma, delta)[s.ray, s.slot] >= self.termination
 
 
 def _concat(a: Slots, b: Slots) -> Slots:
