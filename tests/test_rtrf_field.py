@@ -316,12 +316,15 @@ def test_field_shapes_and_ranges():
     assert torch.equal(field.density(xyz), field.query(xyz, None)[0])
 
 
-@pytest.mark.parametrize("plane_density", [False, True], ids=["reference", "plane-density"])
-def test_field_forward_is_the_method_md_architecture(plane_density):
+@pytest.mark.parametrize(
+    "plane_density, mlp_density", [(False, True), (True, True), (True, False)], ids=["reference", "both", "planes"]
+)
+def test_field_forward_is_the_method_md_architecture(plane_density, mlp_density):
     """u = [f * w, xn]; h = ReLU(L2(ReLU(L1 u))); o = L4(ReLU(L3 [u, h])); sigma = softplus(o0 - 10) * 25
-    (the reference), or softplus(o0 + sum(f * w) - 10) * 25 with plane_density (the default);
+    (the reference), or softplus(o0 + sum(f * w) - 10) * 25 with plane_density (the default), or
+    softplus(sum(f * w) - 10) * 25 without mlp_density (the planes' density alone);
     rgb = sigmoid(C2 ReLU(C1 [SH3(d), o1:28, d, PE2(d)]))."""
-    field = _small_field(seed=3, plane_density=plane_density)
+    field = _small_field(seed=3, plane_density=plane_density, mlp_density=mlp_density)
     torch.manual_seed(4)
     xyz = torch.rand(9, 3) * 3 - 1.5
     d = F.normalize(torch.randn(9, 3), dim=-1)
@@ -331,7 +334,7 @@ def test_field_forward_is_the_method_md_architecture(plane_density):
     u = torch.cat([f, xn], -1)
     h = F.relu(field.l2(F.relu(field.l1(u))))
     o = field.l4(F.relu(field.l3(torch.cat([u, h], -1))))
-    sigma_ref = F.softplus(o[:, 0] + (f.sum(-1) if plane_density else 0) - 10) * 25
+    sigma_ref = F.softplus((o[:, 0] if mlp_density else 0) + (f.sum(-1) if plane_density else 0) - 10) * 25
     sigma, feats = field.query(xyz, progress=p)
     # softplus(x) ~ e^x at x ~ -10: sigma's relative error is o0's absolute one, F32_MLP's few 1e-6
     assert torch.allclose(sigma, sigma_ref, rtol=1e-5, atol=1e-7)
@@ -573,3 +576,12 @@ def test_every_method_preset_builds_trains_a_step_and_round_trips(preset, tmp_pa
     with torch.no_grad():
         # the same weights through the same code: equal but for thread scheduling of float32 sums
         assert torch.allclose(again.render(Rays.make(o, d)).rgb, model.render(Rays.make(o, d)).rgb, atol=1e-6)
+
+
+def test_a_field_without_any_density_is_refused_by_name():
+    """mlp_density off needs the planes' density: the config says which keys to set."""
+    with pytest.raises(ValueError, match="mlp_density.*plane_density: true"):
+        FieldConfig(mlp_density=False, plane_density=False).validate()
+    with pytest.raises(ValueError, match="use_planes: true"):
+        FieldConfig(mlp_density=False, use_planes=False).validate()
+    FieldConfig(mlp_density=False).validate()

@@ -28,6 +28,8 @@ class FieldConfig:
     # summed density planes, no MLP) | "rtrf-dynamic" | "hexplane" (their
     # space-time versions, which need times)
     plane_density: bool = True  # rtrf: also add the sum of the (weighted) plane features to o0 (reference: off)
+    mlp_density: bool = True  # rtrf: the mixing MLP's o0 is part of the density (reference: on); off, the
+    # density is the planes' sum alone (TensoRF's), needs plane_density, and the MLP gives colour only
     density_channels: int = 16  # tensorf-vm only: channels of the separate density factors
     init_std: float = 0.1  # planes and lines ~ N(0, init_std^2)
     curriculum_start: float = 0.1  # training progress where channels start fading in
@@ -47,6 +49,10 @@ class FieldConfig:
             raise ValueError(
                 f"time_cells_final ({self.time_cells_final}) must be at least time_cells_init "
                 f"({self.time_cells_init}): upsampling never coarsens the time axis"
+            )
+        if not (self.mlp_density or (self.plane_density and self.use_planes)):
+            raise ValueError(
+                "mlp_density: false leaves the field no density: it needs plane_density: true and use_planes: true"
             )
         if not self.time_smoothness_weight >= 0:
             raise ValueError(f"time_smoothness_weight must be >= 0, got {self.time_smoothness_weight}")

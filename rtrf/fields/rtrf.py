@@ -66,7 +66,8 @@ class RTRFField(Field):
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """Density and colour features at world points (`Field.query`).
 
-        sigma = softplus(o0 + shift [+ sum of the weighted plane features, with plane_density]) x scale.
+        sigma = softplus([o0, with mlp_density] + shift [+ sum of the weighted plane features, with
+        plane_density]) x scale.
         """
         self.check_time(t)
         xn = self.normalize(x)
@@ -85,9 +86,11 @@ class RTRFField(Field):
             blocks.append((xn, 3))
         h = F.relu_(self.l2(F.relu_(linear_over_blocks(self.l1, blocks))))
         o = self.l4(F.relu_(linear_over_blocks(self.l3, blocks + [(h, self.config.mlp_width)])))
-        pre = o[:, 0].float() + self.config.density_shift
+        pre = o[:, 0].float() + self.config.density_shift if self.config.mlp_density else None
         if self.config.plane_density and f is not None:
-            pre = pre + f.sum(-1).float()
+            pre = f.sum(-1).float() + self.config.density_shift if pre is None else pre + f.sum(-1).float()
+        if pre is None:  # density from the planes alone, before the curriculum lets any in
+            pre = xn.new_full((xn.shape[0],), self.config.density_shift)
         pre = pre.clamp(max=1e4)
         sigma = F.softplus(pre) * self.config.distance_scale
         return sigma, o[:, 1:]
