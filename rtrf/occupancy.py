@@ -132,8 +132,10 @@ class OccupancyGrid(nn.Module):
 
     def _clamped(self, c: torch.Tensor) -> torch.Tensor:
         """Cell coordinates (N, 3) -> the indices (N, 3) int32 of the cells they fall in, clamped
-        into the grid (int32: the flat index of any grid here fits, and it gathers faster)."""
-        return torch.minimum(c.clamp(min=0), self.resolution - 1).to(torch.int32)
+        into the grid (int32: the flat index of any grid here fits, and it gathers faster); a NaN
+        coordinate (a ray that is not a ray) falls in cell 0: how clamp and the conversion treat a
+        NaN differs between CPUs, an index outside the grid must not."""
+        return torch.minimum(torch.nan_to_num(c, nan=0.0).clamp(min=0), self.resolution - 1).to(torch.int32)
 
     def _at(self, ijk: torch.Tensor) -> torch.Tensor:
         """(N,) bool: the occupancy of cells (N, 3) in the grid."""

@@ -187,6 +187,8 @@ def test_the_dilated_grid_marks_every_cell_within_its_radius_and_the_query_follo
     pts = torch.stack([centre, centre + size / torch.tensor([10.0, 12.0, 8.0]), outside])
     assert grid.query(pts).tolist() == [True, False, False]
     assert grid.lookup(pts).tolist() == [True, False, True]
+    nan = torch.tensor([[float("nan"), 0.0, 0.0], [float("inf"), -float("inf"), 0.0]])
+    assert grid.query(nan).tolist() == [False, False] and grid.lookup(nan).shape == (2,)
     g = torch.Generator().manual_seed(3)
     grid.occupied = torch.rand(10, 12, 8, generator=g) > 0.5
     x = BOX[0] + (torch.rand(20000, 3, generator=g) * 1.4 - 0.2) * size
