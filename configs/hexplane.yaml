@@ -23,6 +23,7 @@ train:
   voxels_final: 2097152    # 128^3
   occupancy_at: [0.06667, 0.13333]   # two updates (the reference's), not five: each takes the maximum
                                      # over the 16-24 time vertices, as many field evaluations per cell
+  occupancy_threshold: 0.001
   l1_weight: 0.0001
   l1_weight_late: 0.0001
 video:

@@ -5,7 +5,7 @@ model:
   channels: 16
   mlp_width: 64
   color_width: 64
-  plane_density: true
+  density_planes: shared
   curriculum_start: 0.0   # the ablation: all plane channels on from the first step
   curriculum_end: 0.0
   time_cells_init: 16
@@ -20,6 +20,7 @@ train:
   batch_rays: 2048
   voxels_final: 2097152    # 128^3
   occupancy_at: [0.06667, 0.13333]
+  occupancy_threshold: 0.001
   l1_weight: 0.0001        # the reference's L1 on the density planes
   l1_weight_late: 0.0001
 video:

@@ -9,7 +9,7 @@ model:
   channels: 48
   mlp_width: 256
   color_width: 256
-  plane_density: false
+  density_planes: none
   curriculum_start: 0.05
   curriculum_end: 0.95
   time_cells_init: 16

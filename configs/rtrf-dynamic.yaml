@@ -13,7 +13,7 @@ model:
   channels: 16
   mlp_width: 64
   color_width: 64
-  plane_density: true
+  density_planes: shared
   time_cells_init: 16
   time_cells_final: 24
   time_smoothness_weight: 2.5
@@ -27,6 +27,7 @@ train:
   voxels_final: 2097152    # 128^3
   occupancy_at: [0.06667, 0.13333]   # two updates (the reference's), not five: each takes the maximum
                                      # over the 16-24 time vertices, as many field evaluations per cell
+  occupancy_threshold: 0.001
   l1_weight: 0.0001        # the reference's L1 on the density planes
   l1_weight_late: 0.0001
 video:

@@ -7,7 +7,7 @@ model:
   curriculum_start: 0.1
   curriculum_end: 0.5
   feature_frequencies: 2   # the reference's colour head also sees PE_2 of [SH(d), features]
-  plane_density: false     # the reference's density comes from the mixing MLP only
+  density_planes: none     # the reference's density comes from the mixing MLP only
 train:
   iters: 30000
   time_budget_s: 0         # the reference trains every step, however long that takes

@@ -12,6 +12,7 @@ import math
 from dataclasses import dataclass
 
 from rtrf.fields import field_kinds
+from rtrf.fields.config import DENSITY_PLANES
 
 from .errors import PipelineError
 
@@ -144,6 +145,7 @@ def choices(cfg) -> dict[str, tuple[str, tuple[str, ...]]]:
         "mesh.frame": (cfg.mesh.frame, ("capture", "normalized")),
         "mesh.colors": (cfg.mesh.colors, ("photos", "field")),
         "model.kind": (cfg.model.kind, tuple(field_kinds())),  # the one registry of field kinds
+        "model.density_planes": (cfg.model.density_planes, DENSITY_PLANES),
     }
 
 

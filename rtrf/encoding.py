@@ -149,6 +149,20 @@ class FactorisedGrid(nn.Module):
         return sum(f.abs().mean() for f in self.factors) / len(self.factors)
 
 
+class GridSet(nn.ModuleDict):
+    """Several factorised grids upsampled and regularised together (TensoRF's density + appearance)."""
+
+    def upsample(self, resolution: list[int]) -> None:
+        for g in self.values():
+            g.upsample(resolution)
+
+    def smoothness(self, axis_weights: dict[int, float] | None = None) -> torch.Tensor:
+        return sum(g.smoothness(axis_weights) for g in self.values())
+
+    def l1(self) -> torch.Tensor:
+        return sum(g.l1() for g in self.values()) / len(self)
+
+
 def _channels_last(factor: torch.Tensor) -> torch.Tensor:
     """A factor (1, C, H, W) stored with its C channels of a texel side by side (channels-last
     strides, the same values): grid_sample's bilinear lookups then read each corner's channels

@@ -141,7 +141,10 @@ class SceneModel(nn.Module):
     @staticmethod
     def from_args(args: dict) -> SceneModel:
         a = dict(args)
-        a["field_config"] = FieldConfig(**a["field_config"])
+        fc = dict(a["field_config"])
+        if "plane_density" in fc:  # a model saved before density_planes replaced the boolean
+            fc["density_planes"] = "shared" if fc.pop("plane_density") else "none"
+        a["field_config"] = FieldConfig(**fc)
         a["aabb"] = torch.tensor(a["aabb"])
         return SceneModel(**a)
 

@@ -148,7 +148,7 @@ class OccupancyGrid(nn.Module):
         density_fn,
         step: float,
         threshold: float,
-        dilation: int = 3,
+        radius: int = 1,
         chunk: int = 65536,
         generator: torch.Generator | None = None,
     ) -> float:
@@ -159,8 +159,9 @@ class OccupancyGrid(nn.Module):
         box above `threshold` (untrained) is judged at `threshold` alone: noise marks nothing.
 
         step: the sample spacing in the box, world units (`spacing` gives it outside). sigma is
-        taken at one jittered point per cell (density_fn: (M, 3) -> (M,)), then max-pooled over
-        `dilation`^3 cells so thin surfaces survive. Returns the occupied fraction of all cells.
+        taken at one jittered point per cell (density_fn: (M, 3) -> (M,)); the cells within
+        `radius` cells (per axis) of a marked one are marked too, so thin surfaces survive (the
+        reference's 3^3 max-pool of alpha: radius 1). Returns the occupied fraction of all cells.
         """
         res = self.occupied.shape
         device = self.aabb.device
@@ -172,10 +173,10 @@ class OccupancyGrid(nn.Module):
             jitter = torch.rand(ijk[s : s + chunk].shape, generator=generator, device="cpu").to(device)
             pts = self.world((ijk[s : s + chunk] + jitter) / cells)
             alpha[s : s + chunk] = 1 - torch.exp(-density_fn(pts).float() * self.spacing(pts, step))
-        grid = alpha.reshape(1, 1, *res)
-        box = grid[0, 0][self._box_cells()]
+        alpha = alpha.reshape(res)
+        box = alpha[self._box_cells()]
         level = min(threshold, float(box.mean())) if bool((box > threshold).any()) else threshold
-        if dilation > 1:
-            grid = F.max_pool3d(grid, dilation, stride=1, padding=dilation // 2)
-        self.occupied = grid[0, 0] > level
+        self.occupied = alpha > level
+        if radius > 0:
+            self.occupied = self.dilated(radius).occupied
         return float(self.occupied.float().mean())

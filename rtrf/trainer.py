@@ -48,7 +48,8 @@ class TrainSchedule:
     occupancy_at: list[float] = field(default_factory=lambda: [0.05, 0.1, 0.2, 0.3, 0.45, 0.6, 0.75, 0.9])
     # through the whole run, so that the grid follows the field as its fog clears
     occupancy_resolution: int = 64  # cells along the longest box side
-    occupancy_threshold: float = 1e-3  # alpha of one sample step below which a cell is empty
+    occupancy_threshold: float = 1e-2  # alpha of one sample step below which a cell is empty (nerfacc's
+    # default; 1e-3 kept the fox's fog: BENCHMARKS.md, seventeenth session)
     step_ratio: float = 0.5  # sample spacing / grid cell size
     max_samples: int = 160  # cap on samples across the box diagonal (sets the finest step)
     outer_samples: int = 32  # contracted fields only: samples of a ray behind the box, even in 1/distance

@@ -171,13 +171,15 @@ def test_other_wrong_types_name_the_key(item, key):
         ("mesh.refine=0.5", "mesh.refine"),
         ("mesh.smooth=-1", "mesh.smooth"),
         ("train.depth_sigma=0", "train.depth_sigma"),
+        ("model.density_planes=both", "model.density_planes"),
+        ("model.mlp_density=false model.density_planes=none", "model.mlp_density"),
     ],
 )
 def test_out_of_range_values_name_the_key(item, key):
     """Values of the right type but outside what the stages accept (non-positive counts, too small
     a mesh grid or face budget, an unknown choice) are refused with the key named."""
     with pytest.raises(PipelineError) as e:
-        load_config(overrides=[parse_set(item)])
+        load_config(overrides=[parse_set(i) for i in item.split()])
     assert key in e.value.message
 
 

@@ -337,3 +337,26 @@ def test_mesh_of_a_dynamic_model_reads_the_density_at_its_time():
     for bad in (dict(refine=0.0, colors="photos"), dict(refine=0.01, colors="field")):
         with pytest.raises(ValueError, match="colors 'field' and refine 0"):
             ModelMeshOptions(**common, **bad, time=0.0)
+
+
+def test_dynamic_field_with_separate_density_planes_spans_space_and_time():
+    """density_planes: separate on the space-time field: its density planes are HexPlane's too (4 axes,
+    the time vertices of the upsample schedule), the density varies with t through them alone
+    (mlp_density off), and every factor of both grids gets a gradient."""
+    cfg = FieldConfig(
+        kind="rtrf-dynamic", channels=2, density_channels=3, mlp_width=8, color_width=8,
+        density_planes="separate", mlp_density=False, time_cells_init=4, time_cells_final=6,
+    )  # fmt: skip
+    torch.manual_seed(0)
+    field = make_field(cfg, BOX, [5, 5, 5])
+    dens = field.grid["density"]
+    assert dens.components == HEXPLANE_COMPONENTS and dens.resolution == [5, 5, 5, 4] and dens.out_dim == 3
+    x, t = torch.rand(16, 3) * 2 - 1, torch.linspace(-1, 1, 16)
+    with torch.no_grad():  # with mlp_density off the density is the density planes' alone: it moves with t
+        assert not torch.allclose(field.query(x, t, progress=0.5)[0], field.query(x, torch.zeros(16), progress=0.5)[0])
+    field.zero_grad()
+    s, feats = field.query(x, t, progress=0.5)
+    (s.sum() + feats.sum()).backward()
+    assert all(f.grad is not None for name in ("planes", "density") for f in field.grid[name].factors)
+    field.upsample(field.grid_resolution([7, 7, 7], 1.0))
+    assert dens.resolution == [7, 7, 7, 6] and field.grid["planes"].resolution == [7, 7, 7, 6]

@@ -317,24 +317,32 @@ def test_field_shapes_and_ranges():
 
 
 @pytest.mark.parametrize(
-    "plane_density, mlp_density", [(False, True), (True, True), (True, False)], ids=["reference", "both", "planes"]
+    "density_planes, mlp_density",
+    [("none", True), ("shared", True), ("shared", False), ("separate", True), ("separate", False)],
+    ids=["reference", "shared", "shared-planes", "separate", "separate-planes"],
 )
-def test_field_forward_is_the_method_md_architecture(plane_density, mlp_density):
+def test_field_forward_is_the_method_md_architecture(density_planes, mlp_density):
     """u = [f * w, xn]; h = ReLU(L2(ReLU(L1 u))); o = L4(ReLU(L3 [u, h])); sigma = softplus(o0 - 10) * 25
-    (the reference), or softplus(o0 + sum(f * w) - 10) * 25 with plane_density (the default), or
-    softplus(sum(f * w) - 10) * 25 without mlp_density (the planes' density alone);
+    (the reference), or softplus(o0 + sum(f * w) - 10) * 25 with shared density planes, or
+    softplus(o0 + sum(g) - 10) * 25 with separate ones (g their VM features summed over components,
+    no curriculum), o0 left out without mlp_density (the planes' density alone);
     rgb = sigmoid(C2 ReLU(C1 [SH3(d), o1:28, d, PE2(d)]))."""
-    field = _small_field(seed=3, plane_density=plane_density, mlp_density=mlp_density)
+    field = _small_field(seed=3, density_planes=density_planes, mlp_density=mlp_density)
     torch.manual_seed(4)
     xyz = torch.rand(9, 3) * 3 - 1.5
     d = F.normalize(torch.randn(9, 3), dim=-1)
     p = 0.3
     xn = 2 * (xyz - AABB[0]) / (AABB[1] - AABB[0]) - 1
-    f = field.grid(xn) * field.curriculum.weights(p)
+    f = field.planes(xn) * field.curriculum.weights(p)
     u = torch.cat([f, xn], -1)
     h = F.relu(field.l2(F.relu(field.l1(u))))
     o = field.l4(F.relu(field.l3(torch.cat([u, h], -1))))
-    sigma_ref = F.softplus((o[:, 0] if mlp_density else 0) + (f.sum(-1) if plane_density else 0) - 10) * 25
+    planes_sum = {
+        "none": 0,
+        "shared": f.sum(-1),
+        "separate": field.grid["density"](xn).sum(-1) if density_planes == "separate" else None,
+    }[density_planes]
+    sigma_ref = F.softplus((o[:, 0] if mlp_density else 0) + planes_sum - 10) * 25
     sigma, feats = field.query(xyz, progress=p)
     # softplus(x) ~ e^x at x ~ -10: sigma's relative error is o0's absolute one, F32_MLP's few 1e-6
     assert torch.allclose(sigma, sigma_ref, rtol=1e-5, atol=1e-7)
@@ -578,10 +586,26 @@ def test_every_method_preset_builds_trains_a_step_and_round_trips(preset, tmp_pa
         assert torch.allclose(again.render(Rays.make(o, d)).rgb, model.render(Rays.make(o, d)).rgb, atol=1e-6)
 
 
+@pytest.mark.parametrize("old, new", [(True, "shared"), (False, "none")])
+def test_a_model_saved_with_plane_density_loads_as_density_planes(old, new):
+    """Models written before `density_planes` replaced the boolean `plane_density` rebuild the same
+    field: true was the mixing planes' sum (shared), false the MLP's density alone (none)."""
+    from rtrf.model import SceneModel
+
+    model = SceneModel(FieldConfig(channels=2, mlp_width=8, color_width=8), AABB, [4, 4, 4], "white", [4, 4, 4])
+    args = model.constructor_args()
+    fc = {k: v for k, v in args["field_config"].items() if k != "density_planes"}
+    again = SceneModel.from_args({**args, "field_config": {**fc, "plane_density": old}})
+    assert again.field.config.density_planes == new
+    assert again.field.config == FieldConfig(**{**fc, "density_planes": new})
+
+
 def test_a_field_without_any_density_is_refused_by_name():
     """mlp_density off needs the planes' density: the config says which keys to set."""
-    with pytest.raises(ValueError, match="mlp_density.*plane_density: true"):
-        FieldConfig(mlp_density=False, plane_density=False).validate()
+    with pytest.raises(ValueError, match="mlp_density.*density_planes: shared or separate"):
+        FieldConfig(mlp_density=False, density_planes="none").validate()
+    with pytest.raises(ValueError, match="density_planes must be one of shared, separate, none, got 'sepärate'"):
+        FieldConfig(density_planes="sepärate").validate()
     with pytest.raises(ValueError, match="use_planes: true"):
         FieldConfig(mlp_density=False, use_planes=False).validate()
     FieldConfig(mlp_density=False).validate()

@@ -161,7 +161,7 @@ def test_a_field_that_faded_almost_everywhere_keeps_its_denser_cells():
         return torch.where((x - 0.9).abs().amax(-1) < 0.05, 10.0, faint)
 
     grid = OccupancyGrid(box, [20, 20, 20])
-    frac = grid.update(fading, 0.01, 1e-3, dilation=1, generator=torch.Generator().manual_seed(0))
+    frac = grid.update(fading, 0.01, 1e-3, radius=0, generator=torch.Generator().manual_seed(0))
     # mean alpha: 2.5e-4 from the gradient plus 8 bright cells' 0.095 / 8000, 3.4e-4 in all, so the
     # cells with 5e-4 x above it (x > 0.69, about 31 % of them) stay; the threshold alone keeps 8 (0.1 %)
     assert 0.2 < frac < 0.45

@@ -210,7 +210,7 @@ def test_extreme_all_culled_batch_does_not_crash_coord_mlp_training():
 def _field_with_bias(b: float) -> RTRFField:
     """A field whose density pre-activation is exactly b (o0 = b: L4's weights zero, no plane density)."""
     torch.manual_seed(0)
-    field = RTRFField(FieldConfig(channels=4, mlp_width=16, color_width=16, plane_density=False), BOX, [6, 6, 6])
+    field = RTRFField(FieldConfig(channels=4, mlp_width=16, color_width=16, density_planes="none"), BOX, [6, 6, 6])
     with torch.no_grad():
         field.l4.weight.zero_()
         field.l4.bias.zero_()

@@ -4,6 +4,9 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass
 
+DENSITY_PLANES = ("shared", "separate", "none")
+"""`FieldConfig.density_planes`: which planes' summed features join the RTRF density."""
+
 
 @dataclass
 class FieldConfig:
@@ -27,10 +30,13 @@ class FieldConfig:
     kind: str = "rtrf"  # a key of FIELD_KINDS: "rtrf" (mixing MLP) | "tensorf-vm" (TensoRF's
     # summed density planes, no MLP) | "rtrf-dynamic" | "hexplane" (their
     # space-time versions, which need times)
-    plane_density: bool = True  # rtrf: also add the sum of the (weighted) plane features to o0 (reference: off)
+    density_planes: str = "shared"  # rtrf: planes whose summed features join the density: "shared" (the
+    # mixing planes' weighted features), "separate" (TensoRF's: VM factors of density_channels of their
+    # own, outside the curriculum) or "none" (the reference: the MLP's o0 alone); no planes without
+    # use_planes
     mlp_density: bool = True  # rtrf: the mixing MLP's o0 is part of the density (reference: on); off, the
-    # density is the planes' sum alone (TensoRF's), needs plane_density, and the MLP gives colour only
-    density_channels: int = 16  # tensorf-vm only: channels of the separate density factors
+    # density is the planes' sum alone (TensoRF's), needs density_planes, and the MLP gives colour only
+    density_channels: int = 16  # tensorf-vm, and rtrf with density_planes "separate": channels of the density factors
     init_std: float = 0.1  # planes and lines ~ N(0, init_std^2)
     curriculum_start: float = 0.1  # training progress where channels start fading in
     curriculum_end: float = 0.5  # ... and where all are on; equal values switch the curriculum off
@@ -50,9 +56,12 @@ class FieldConfig:
                 f"time_cells_final ({self.time_cells_final}) must be at least time_cells_init "
                 f"({self.time_cells_init}): upsampling never coarsens the time axis"
             )
-        if not (self.mlp_density or (self.plane_density and self.use_planes)):
+        if self.density_planes not in DENSITY_PLANES:
+            raise ValueError(f"density_planes must be one of {', '.join(DENSITY_PLANES)}, got {self.density_planes!r}")
+        if not (self.mlp_density or (self.density_planes != "none" and self.use_planes)):
             raise ValueError(
-                "mlp_density: false leaves the field no density: it needs plane_density: true and use_planes: true"
+                "mlp_density: false leaves the field no density: it needs density_planes: shared or separate, "
+                "and use_planes: true"
             )
         if not self.time_smoothness_weight >= 0:
             raise ValueError(f"time_smoothness_weight must be >= 0, got {self.time_smoothness_weight}")

@@ -3,9 +3,10 @@
 Static field of method.md: VM features (3 plane x line products, concatenated), weighted by the
 channel-wise curriculum, concatenated with the normalised coordinate and fed to a mixing MLP with
 a concatenation skip; density softplus(o0 + shift) (times the distance scale, so it is per world
-unit), colour from an SH + positional-encoding head on the remaining outputs. With `plane_density`
-(this project's default, not the reference's) the sum of the weighted plane features is added to o0,
-TensoRF's VM density beside the MLP's: the planes shape density directly from their first step.
+unit), colour from an SH + positional-encoding head on the remaining outputs. `density_planes` (not
+the reference's) adds a sum of plane features to o0, TensoRF's VM density beside the MLP's: "shared"
+the mixing planes' weighted features, "separate" a VM grid of its own (`density_channels`, outside
+the curriculum, so the density has planes from the first step, as TensoRF's).
 
 The `coord-mlp` baseline is this field with `use_planes: false` (configs/coord-mlp.yaml): no grid,
 the MLP on the coordinate alone.
@@ -17,7 +18,7 @@ import torch
 import torch.nn.functional as F
 
 from ..curriculum import ChannelCurriculum
-from ..encoding import VM_COMPONENTS, Component, FactorisedGrid
+from ..encoding import VM_COMPONENTS, Component, FactorisedGrid, GridSet
 from .base import Field
 from .color import color_head, color_input_dim
 from .config import FieldConfig
@@ -45,9 +46,12 @@ class RTRFField(Field):
         c = config
         if len(resolution) == 3:
             resolution = self.grid_resolution(list(resolution), 0.0)
-        self.grid = FactorisedGrid(self.components, c.channels, resolution, c.init_std) if c.use_planes else None
-        n_grid = self.grid.out_dim if self.grid is not None else 0
-        n_in = n_grid + int(self.dynamic) + (3 if c.use_coords else 0)
+        planes = FactorisedGrid(self.components, c.channels, resolution, c.init_std) if c.use_planes else None
+        self.grid = planes
+        if c.density_planes == "separate" and planes is not None:
+            dens = FactorisedGrid(self.components, c.density_channels, resolution, c.init_std, combine="sum")
+            self.grid = GridSet({"planes": planes, "density": dens})
+        n_in = (planes.out_dim if planes is not None else 0) + int(self.dynamic) + (3 if c.use_coords else 0)
         self.curriculum = ChannelCurriculum(c.curriculum_start, c.curriculum_end, c.channels, len(self.components))
         self.l1 = relu_linear(n_in, c.mlp_width)
         self.l2 = relu_linear(c.mlp_width, c.mlp_width)
@@ -55,6 +59,11 @@ class RTRFField(Field):
         self.l4 = relu_linear(c.mlp_width, 1 + c.feature_dim)
         self.c1 = relu_linear(color_input_dim(c, self.dynamic), c.color_width)
         self.c2 = relu_linear(c.color_width, 3)
+
+    @property
+    def planes(self) -> FactorisedGrid | None:
+        """The mixing MLP's planes (None for the coordinate MLP)."""
+        return self.grid["planes"] if isinstance(self.grid, GridSet) else self.grid
 
     def grid_coords(self, xn: torch.Tensor, t: torch.Tensor | None) -> torch.Tensor:
         """The grid's input from box coordinates xn (N, 3) and times t (N,) or None: xn (static)."""
@@ -66,33 +75,34 @@ class RTRFField(Field):
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """Density and colour features at world points (`Field.query`).
 
-        sigma = softplus([o0, with mlp_density] + shift [+ sum of the weighted plane features, with
-        plane_density]) x scale.
+        sigma = softplus(shift [+ o0, with mlp_density] [+ the density planes' summed features]) x scale.
         """
         self.check_time(t)
         xn = self.normalize(x)
+        planes, c = self.planes, self.config
         f = None  # the curriculum-weighted plane features (N, 3C); None where they are all zero
-        if self.grid is not None:
-            w = self.curriculum.weights(progress)
+        pre = xn.new_full((xn.shape[0],), c.density_shift)  # the density's pre-activation (N,)
+        if planes is not None:
+            u, w = self.grid_coords(xn, t), self.curriculum.weights(progress)
             if w is None or bool(w.any()):  # before the curriculum starts the planes are skipped
-                f = self.grid(self.grid_coords(xn, t))
+                f = planes(u)
                 f = f if w is None else f * w.to(f.device, f.dtype)
-            elif not self.config.use_coords:  # planes-only MLP before the curriculum: a zero input
-                f = xn.new_zeros(xn.shape[0], self.grid.out_dim)
-        blocks = [(f, self.grid.out_dim)] if self.grid is not None else []  # the MLP input u = [f, t, xn]
+            elif not c.use_coords:  # planes-only MLP before the curriculum: a zero input
+                f = xn.new_zeros(xn.shape[0], planes.out_dim)
+            if c.density_planes == "separate":
+                pre = pre + self.grid["density"](u).sum(-1).float()
+        blocks = [(f, planes.out_dim)] if planes is not None else []  # the MLP input u = [f, t, xn]
         if self.dynamic:
             blocks.append((t.to(xn.dtype)[:, None], 1))
-        if self.config.use_coords:
+        if c.use_coords:
             blocks.append((xn, 3))
         h = F.relu_(self.l2(F.relu_(linear_over_blocks(self.l1, blocks))))
-        o = self.l4(F.relu_(linear_over_blocks(self.l3, blocks + [(h, self.config.mlp_width)])))
-        pre = o[:, 0].float() + self.config.density_shift if self.config.mlp_density else None
-        if self.config.plane_density and f is not None:
-            pre = f.sum(-1).float() + self.config.density_shift if pre is None else pre + f.sum(-1).float()
-        if pre is None:  # density from the planes alone, before the curriculum lets any in
-            pre = xn.new_full((xn.shape[0],), self.config.density_shift)
-        pre = pre.clamp(max=1e4)
-        sigma = F.softplus(pre) * self.config.distance_scale
+        o = self.l4(F.relu_(linear_over_blocks(self.l3, blocks + [(h, c.mlp_width)])))
+        if c.mlp_density:
+            pre = pre + o[:, 0].float()
+        if c.density_planes == "shared" and f is not None:
+            pre = pre + f.sum(-1).float()
+        sigma = F.softplus(pre.clamp(max=1e4)) * c.distance_scale
         return sigma, o[:, 1:]
 
     @in_row_blocks

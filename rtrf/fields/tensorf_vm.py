@@ -13,25 +13,11 @@ import torch.nn.functional as F
 from torch import nn
 
 from ..curriculum import ChannelCurriculum
-from ..encoding import VM_COMPONENTS, Component, FactorisedGrid
+from ..encoding import VM_COMPONENTS, Component, FactorisedGrid, GridSet
 from .base import Field
 from .color import color_head, color_input_dim
 from .config import FieldConfig
 from .layers import in_row_blocks, relu_linear
-
-
-class GridSet(nn.ModuleDict):
-    """Several factorised grids upsampled and regularised together (TensoRF's density + appearance)."""
-
-    def upsample(self, resolution: list[int]) -> None:
-        for g in self.values():
-            g.upsample(resolution)
-
-    def smoothness(self, axis_weights: dict[int, float] | None = None) -> torch.Tensor:
-        return sum(g.smoothness(axis_weights) for g in self.values())
-
-    def l1(self) -> torch.Tensor:
-        return sum(g.l1() for g in self.values()) / len(self)
 
 
 class TensoRFField(Field):
