@@ -337,11 +337,11 @@ def test_field_forward_is_the_method_md_architecture(density_planes, mlp_density
     u = torch.cat([f, xn], -1)
     h = F.relu(field.l2(F.relu(field.l1(u))))
     o = field.l4(F.relu(field.l3(torch.cat([u, h], -1))))
-    planes_sum = {
-        "none": 0,
-        "shared": f.sum(-1),
-        "separate": field.grid["density"](xn).sum(-1) if density_planes == "separate" else None,
-    }[density_planes]
+    planes_sum = 0
+    if density_planes == "shared":
+        planes_sum = f.sum(-1)
+    elif density_planes == "separate":
+        planes_sum = field.grid["density"](xn).sum(-1)
     sigma_ref = F.softplus((o[:, 0] if mlp_density else 0) + planes_sum - 10) * 25
     sigma, feats = field.query(xyz, progress=p)
     # softplus(x) ~ e^x at x ~ -10: sigma's relative error is o0's absolute one, F32_MLP's few 1e-6

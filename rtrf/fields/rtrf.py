@@ -83,14 +83,14 @@ class RTRFField(Field):
         f = None  # the curriculum-weighted plane features (N, 3C); None where they are all zero
         pre = xn.new_full((xn.shape[0],), c.density_shift)  # the density's pre-activation (N,)
         if planes is not None:
-            u, w = self.grid_coords(xn, t), self.curriculum.weights(progress)
+            coords, w = self.grid_coords(xn, t), self.curriculum.weights(progress)
             if w is None or bool(w.any()):  # before the curriculum starts the planes are skipped
-                f = planes(u)
+                f = planes(coords)
                 f = f if w is None else f * w.to(f.device, f.dtype)
             elif not c.use_coords:  # planes-only MLP before the curriculum: a zero input
                 f = xn.new_zeros(xn.shape[0], planes.out_dim)
             if c.density_planes == "separate":
-                pre = pre + self.grid["density"](u).sum(-1).float()
+                pre = pre + self.grid["density"](coords).sum(-1).float()
         blocks = [(f, planes.out_dim)] if planes is not None else []  # the MLP input u = [f, t, xn]
         if self.dynamic:
             blocks.append((t.to(xn.dtype)[:, None], 1))
