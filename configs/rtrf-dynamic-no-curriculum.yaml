@@ -21,6 +21,7 @@ train:
   voxels_final: 2097152    # 128^3
   occupancy_at: [0.06667, 0.13333]
   occupancy_threshold: 0.001
+  distortion_weight: 0.0    # as the dynamic presets' figures were measured (BENCHMARKS.md)
   l1_weight: 0.0001        # the reference's L1 on the density planes
   l1_weight_late: 0.0001
 video:

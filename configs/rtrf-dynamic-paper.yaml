@@ -31,6 +31,7 @@ train:
   occupancy_at: [0.06667, 0.13333]
   occupancy_resolution: 200
   occupancy_threshold: 0.001
+  distortion_weight: 0.0    # the reference has no distortion loss
   max_samples: 1024
   tv_weight: 0.005
   l1_weight: 0.0001

@@ -28,6 +28,7 @@ train:
   occupancy_at: [0.06667, 0.13333]   # two updates (the reference's), not five: each takes the maximum
                                      # over the 16-24 time vertices, as many field evaluations per cell
   occupancy_threshold: 0.001
+  distortion_weight: 0.0    # as the dynamic presets' figures were measured (BENCHMARKS.md)
   l1_weight: 0.0001        # the reference's L1 on the density planes
   l1_weight_late: 0.0001
 video:

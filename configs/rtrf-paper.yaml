@@ -21,6 +21,7 @@ train:
   occupancy_at: [0.06667, 0.13333]
   occupancy_resolution: 200
   occupancy_threshold: 0.0001
+  distortion_weight: 0.0    # the reference has no distortion loss
   step_ratio: 0.5
   max_samples: 1024        # no cap in practice: 0.5 voxel at 200^3 is about 692 samples per diagonal
   tv_weight: 0.0009

@@ -67,9 +67,10 @@ class TrainSchedule:
     # 1e-2 fills the demo's sky with fog, 1e-3 does not
     depth_rays: int = 256  # such rays per step
     depth_sigma: float = 0.01  # std of the loss's Gaussian about each point, fraction of the box diagonal
-    distortion_weight: float = 0.0  # mip-NeRF 360's distortion loss on the colour rays, distances
-    # in box diagonals (0 = off). 0.01: fox +0.11 dB, lego +0.29 dB;
-    # the demo's PSNR unchanged, its mesh F-score lower (BENCHMARKS.md)
+    distortion_weight: float = 0.01  # mip-NeRF 360's distortion loss on the colour rays, distances
+    # in box diagonals (0 = off). At 5 minutes: fox +1.05 dB with a
+    # quarter fewer samples per rendered ray, lego and the demo level
+    # (BENCHMARKS.md, eighteenth session)
     precision: str = "float32"  # float32 | bf16: the network's matmuls under bfloat16 autocast
     # (grid lookups, compositing and the loss stay float32)
 

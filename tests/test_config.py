@@ -335,6 +335,16 @@ def test_paper_preset_keeps_the_reference_sampling_and_occupancy():
     assert cfg.train.voxels_final == 200**3 and cfg.model.channels == 48 and cfg.model.mlp_width == 256
 
 
+def test_distortion_loss_is_on_in_the_static_presets_and_off_where_figures_were_measured_without():
+    """mip-NeRF 360's distortion loss is a default of the static schedule (0.01, shared by the
+    baselines so that presets compare at equal schedule); the reference presets (which have none)
+    and the dynamic presets (whose figures were measured without it) state 0."""
+    for name in ("rtrf", "rtrf-no-curriculum", "tensorf-vm", "coord-mlp", "demo", "fast"):
+        assert load_config(name).train.distortion_weight == pytest.approx(0.01), name
+    for name in ("rtrf-paper", "rtrf-dynamic", "rtrf-dynamic-paper", "rtrf-dynamic-no-curriculum", "hexplane"):
+        assert load_config(name).train.distortion_weight == 0.0, name
+
+
 def test_training_needs_a_limit():
     """train.iters = 0 (no step limit) is fine with a time budget, and refused without one: the
     message names both keys and how to set either."""

@@ -238,7 +238,8 @@ def test_random_background_teaches_a_transparent_scene_to_stay_empty():
     ray, which the render also gets as its background. A field that starts half opaque and white
     (which would match a white background exactly) must clear itself: after 60 steps the mean
     opacity of the training rays is below a tenth of its start. The same start trained on the white
-    composite keeps more than half of it (nothing tells it the white is background)."""
+    composite keeps more than half of it (nothing tells it the white is background). The
+    distortion loss, which clears uniform fog on its own, is off: this pins the background alone."""
     clear = [np.zeros((16, 16, 4), np.float32) for _ in range(2)]
     white = [np.ones((16, 16, 3), np.float32) for _ in range(2)]
     acc = {}
@@ -257,7 +258,9 @@ def test_random_background_teaches_a_transparent_scene_to_stay_empty():
             seen.append(kw.get("background_rgb")),
             render(*a, **kw),
         )[1]
-        Trainer(model, _cfg(iters=60, occupancy_at=[], upsample_at=[], lr_net=1e-2), bank).train()
+        Trainer(
+            model, _cfg(iters=60, occupancy_at=[], upsample_at=[], lr_net=1e-2, distortion_weight=0.0), bank
+        ).train()
         with torch.no_grad():
             acc[name] = float(render(Rays.make(bank.origins, bank.dirs)).acc.mean()) / start
         if name == "random":
