@@ -81,6 +81,25 @@ class SceneModel(nn.Module):
         outer = self.outer_samples if self.field.contracted else 0
         return Sampler(self.step, self.max_samples, self.occupancy, outer_samples=outer)
 
+    def refine_occupancy(self, threshold: float) -> str:
+        """Replace the occupancy grid by its `OccupancyGrid.refined` one (after training, for
+        rendering), judged at alpha `threshold`; what was done, in words. Two grids are kept: a
+        dynamic field's (its cells are judged at every vertex of the time axis, 16 to 24 of them,
+        so refining would cost that many times a static field's refinement) and one the training
+        never updated (every cell occupied: it knows nothing of the field, and refining it would
+        evaluate the field all over the box)."""
+        before = self.occupancy
+        if self.field.dynamic:
+            return "kept as trained (a dynamic field's is judged at every time vertex)"
+        if bool(before.occupied.all()):
+            return "kept as trained (never updated: every cell occupied)"
+        self.occupancy = before.refined(self.field.occupancy_density, self.step, threshold)
+        shape = "x".join(str(n) for n in self.occupancy.occupied.shape)
+        return (
+            f"refined to {shape} cells for rendering: {self.occupancy.box_fraction():.1%} of the box "
+            f"occupied (the training grid's {before.box_fraction():.1%})"
+        )
+
     def set_resolution(self, resolution: list[int]) -> None:
         self.field.upsample(resolution)
         self.resolution = list(resolution)

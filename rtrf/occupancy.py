@@ -8,6 +8,10 @@ from torch import nn
 
 from .contraction import CONTRACTED_EXTENT, box_coords, contract, uncontract
 
+REFINE_POINTS = 2
+"""Points per axis at which `OccupancyGrid.refined` tests each of its cells (2: a lattice of four
+points per cell side of the grid it refines)."""
+
 
 class OccupancyGrid(nn.Module):
     """Cells of the field's domain marked occupied where the field's opacity can be seen.
@@ -26,6 +30,7 @@ class OccupancyGrid(nn.Module):
         self.register_buffer("aabb", torch.as_tensor(aabb, dtype=torch.float32).reshape(2, 3).clone())
         self.register_buffer("occupied", torch.ones(*resolution, dtype=torch.bool))
         self.outer_samples = outer_samples
+        self._dilation: tuple | None = None  # (occupied, its _version, radius, the dilated grid)
 
     @property
     def contracted(self) -> bool:
@@ -97,7 +102,11 @@ class OccupancyGrid(nn.Module):
     def dilated(self, radius: int) -> OccupancyGrid:
         """A grid over the same domain whose cells are occupied where a cell within `radius` cells
         (per axis) of them is occupied here: a point in one of its empty cells has no occupied cell
-        here within `radius` cell sides, per axis."""
+        here within `radius` cell sides, per axis. Remembered for the grid's current cells (every
+        rendered frame asks for the same one), recomputed once they change."""
+        memo = self._dilation
+        if memo is not None and memo[0] is self.occupied and memo[1:3] == (self.occupied._version, radius):
+            return memo[3]
         grid = self.occupied[None, None].float()
         for axis in range(3):  # the max over a (2 radius + 1)^3 cube, one axis at a time
             kernel = [1, 1, 1]
@@ -105,6 +114,7 @@ class OccupancyGrid(nn.Module):
             grid = F.max_pool3d(grid, kernel, stride=1, padding=[k // 2 for k in kernel])
         out = OccupancyGrid(self.aabb, list(self.occupied.shape), self.outer_samples)
         out.occupied = grid[0, 0] > 0
+        self._dilation = (self.occupied, self.occupied._version, radius, out)
         return out
 
     def cell_index(self, xyz: torch.Tensor) -> torch.Tensor:
@@ -174,9 +184,48 @@ class OccupancyGrid(nn.Module):
             pts = self.world((ijk[s : s + chunk] + jitter) / cells)
             alpha[s : s + chunk] = 1 - torch.exp(-density_fn(pts).float() * self.spacing(pts, step))
         alpha = alpha.reshape(res)
-        box = alpha[self._box_cells()]
-        level = min(threshold, float(box.mean())) if bool((box > threshold).any()) else threshold
-        self.occupied = alpha > level
+        self.occupied = alpha > self._level(alpha, threshold)
         if radius > 0:
             self.occupied = self.dilated(radius).occupied
         return float(self.occupied.float().mean())
+
+    def _level(self, alpha: torch.Tensor, threshold: float) -> float:
+        """The alpha above which a cell is occupied (`update`'s rule), from alpha (X, Y, Z) of every cell."""
+        box = alpha[self._box_cells()]
+        return min(threshold, float(box.mean())) if bool((box > threshold).any()) else threshold
+
+    @torch.no_grad()
+    def refined(self, density_fn, step: float, threshold: float, chunk: int = 65536) -> OccupancyGrid:
+        """A grid of twice the cells per axis over the same domain, for rendering (after training):
+        a cell of it is occupied where its parent cell here is and the field can be seen there.
+
+        Each child of an occupied cell takes the largest alpha at REFINE_POINTS^3 evenly spread points
+        in it (a lattice twice as fine as its cells), judged by `update`'s rule; the children within
+        one child cell of a marked one are marked too (what lies between the lattice's points, as
+        `update` dilates). Children of empty cells stay empty and are not evaluated, so this grid
+        keeps a subset of this one's space: a surface's margin becomes one fine cell instead of one
+        coarse one, and a frame evaluates fewer samples where the field is empty.
+
+        density_fn: (M, 3) world points -> sigma (M,); step: the sample spacing in the box, world
+        units; threshold: `update`'s.
+        """
+        parent = self.occupied
+        for axis in range(3):
+            parent = parent.repeat_interleave(2, axis)
+        cells = parent.nonzero().to(torch.float32)  # (M, 3) the children of occupied cells
+        device = self.aabb.device
+        res = torch.tensor(parent.shape, device=device, dtype=torch.float32)
+        k = (torch.arange(REFINE_POINTS, device=device, dtype=torch.float32) + 0.5) / REFINE_POINTS
+        offsets = torch.stack(torch.meshgrid(k, k, k, indexing="ij"), -1).reshape(-1, 3)
+        alpha = torch.zeros(cells.shape[0], device=device)
+        for s in range(0, cells.shape[0], chunk):
+            for offset in offsets:
+                pts = self.world((cells[s : s + chunk] + offset) / res)
+                a = 1 - torch.exp(-density_fn(pts).float() * self.spacing(pts, step))
+                alpha[s : s + chunk] = torch.maximum(alpha[s : s + chunk], a)
+        fine = OccupancyGrid(self.aabb, list(parent.shape), self.outer_samples).to(device)
+        full = torch.zeros(parent.shape, device=device)
+        full[parent] = alpha
+        fine.occupied = full > fine._level(full, threshold)
+        fine.occupied = fine.dilated(1).occupied & parent
+        return fine

@@ -18,7 +18,7 @@ from .compositing import SIGMA_MAX, composite_weights  # noqa: F401 - SIGMA_MAX 
 from .fields import Field
 from .occupancy import OccupancyGrid
 from .rays import Rays
-from .sampling import Sampler, Samples, Slots
+from .sampling import BoxSlots, Sampler, Samples, Slots
 
 COLOR_THRESHOLD = 1e-4
 """Colour is evaluated only at samples whose weight exceeds this (the reference's rule; the weights
@@ -158,22 +158,27 @@ class MarchPlan:
         return MarchPlan(occ.dilated(math.ceil(reach / float(occ.cell_size().min()))))
 
 
-def _march_blocks(plan: MarchPlan, sl: Slots, rays: Rays, step: float) -> torch.Tensor:
+def _march_blocks(plan: MarchPlan, sl: Slots | BoxSlots, rays: Rays) -> torch.Tensor:
     """(R, G) long: for each ray, in increasing order and then -1, the blocks of its slots worth
     marching (block g holds slots g MARCH_BLOCK .. g MARCH_BLOCK + MARCH_BLOCK - 1): those with a
-    valid slot and, with a plan's `near` grid, a middle in an occupied cell of it. A block left out
-    holds no slot the occupancy grid keeps: leaving it out changes nothing but the work."""
-    r, n = sl.valid.shape
+    valid slot and, with a plan's `near` grid (whose sampler lays its slots out as `BoxSlots`), a
+    middle in an occupied cell of it. A block left out holds no slot the occupancy grid keeps:
+    leaving it out changes nothing but the work."""
+    r, n = len(rays), sl.width
     n_blocks = -(-n // MARCH_BLOCK)
-    padded = torch.nn.functional.pad(sl.valid, (0, n_blocks * MARCH_BLOCK - n))
-    flags = padded.reshape(r, n_blocks, MARCH_BLOCK).any(-1)  # (R, G)
+    device = rays.origins.device
+    if isinstance(sl, BoxSlots):  # the slots of a ray are valid up to its last one: test each block's first
+        start = torch.arange(n_blocks, device=device) * MARCH_BLOCK
+        flags = sl.at(torch.arange(r, device=device), start.expand(r, n_blocks))[2]  # (R, G)
+    else:
+        padded = torch.nn.functional.pad(sl.valid, (0, n_blocks * MARCH_BLOCK - n))
+        flags = padded.reshape(r, n_blocks, MARCH_BLOCK).any(-1)  # (R, G)
     if plan.near is not None and r > 0:
-        # The slots inside the box are evenly spaced: slot k lies at t of slot 0 + k step.
-        k_mid = torch.arange(n_blocks, device=sl.t.device) * MARCH_BLOCK + (MARCH_BLOCK - 1) / 2
-        mid = sl.t[:, :1] + k_mid * step  # (R, G)
+        k_mid = torch.arange(n_blocks, device=device) * MARCH_BLOCK + (MARCH_BLOCK - 1) / 2
+        mid = sl.t_near[:, None] + (sl.first[:, None] + k_mid + sl.offset[:, None]) * sl.step  # (R, G)
         pts = rays.origins[:, None] + rays.directions[:, None] * mid[..., None]
         flags &= plan.near.lookup(pts.reshape(-1, 3)).reshape(r, n_blocks)
-    blocks = torch.full((r, int(flags.sum(-1).max()) if r else 0), -1, dtype=torch.long, device=sl.t.device)
+    blocks = torch.full((r, int(flags.sum(-1).max()) if r else 0), -1, dtype=torch.long, device=device)
     ray, block = flags.nonzero(as_tuple=True)  # row-major: each ray's blocks in increasing order
     blocks[ray, (torch.cumsum(flags, -1) - 1)[ray, block]] = block
     return blocks
@@ -201,8 +206,8 @@ def render_marching(
     origins, dirs = rays.origins, rays.directions
     r = len(rays)
     device = origins.device
-    sl = sampler.slots(rays, field.aabb)
-    blocks = _march_blocks(MarchPlan.of(sampler, rays) if plan is None else plan, sl, rays, sampler.step)
+    sl = sampler.box_slots(rays, field.aabb) if sampler.outer_samples == 0 else sampler.slots(rays, field.aabb)
+    blocks = _march_blocks(MarchPlan.of(sampler, rays) if plan is None else plan, sl, rays)
     in_block = torch.arange(MARCH_BLOCK, device=device)
     trans = torch.ones(r, device=device)
     rgb = torch.zeros(r, 3, device=device)
@@ -214,10 +219,9 @@ def render_marching(
         if alive.numel() == 0:
             break
         slot = blocks[alive, j, None] * MARCH_BLOCK + in_block  # (A, B)
-        inside = slot < sl.t.shape[1]
-        slot = slot.clamp(max=sl.t.shape[1] - 1)
-        t, delta = sl.t[alive[:, None], slot], sl.delta[alive[:, None], slot]
-        valid = sl.valid[alive[:, None], slot] & inside
+        inside = slot < sl.width
+        t, delta, valid = sl.at(alive, slot.clamp(max=sl.width - 1))
+        valid &= inside
         pts = origins[alive, None] + dirs[alive, None] * t[..., None]  # (A, B, 3)
         if sampler.occupancy is not None:
             valid &= sampler.occupancy.query(pts.reshape(-1, 3)).reshape(valid.shape)

@@ -88,6 +88,50 @@ class Slots:
     delta: torch.Tensor
     valid: torch.Tensor
 
+    @property
+    def width(self) -> int:
+        """S, the slots per ray."""
+        return self.t.shape[1]
+
+    def at(self, rows: torch.Tensor, slot: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """t, delta, valid (A, B) of slots `slot` (A, B) long (in [0, S)) of rays `rows` (A,) long."""
+        return self.t[rows[:, None], slot], self.delta[rows[:, None], slot], self.valid[rows[:, None], slot]
+
+
+@dataclass
+class BoxSlots:
+    """The evenly spaced slots of R rays inside the box, held per ray instead of per slot: slot k of
+    ray r lies at t_near[r] + (first[r] + k + offset[r]) step and holds a sample while k < count[r]
+    and it lies before t_far[r]; every slot's segment is `step` long.
+
+    t_near, t_far: (R,) where each ray enters and leaves the box, world units; first: (R,) float,
+    the slots skipped before the occupied cells' bounding box; offset: (R,) the jitter in [0, 1) of
+    a slot (0.5: slot centres); count: (R,) float, the slots laid out (0 for a ray that misses);
+    step: world units; width: S, the slots per ray of the dense layout (`dense`).
+    """
+
+    t_near: torch.Tensor
+    t_far: torch.Tensor
+    first: torch.Tensor
+    offset: torch.Tensor
+    count: torch.Tensor
+    step: float
+    width: int
+
+    def at(self, rows: torch.Tensor, slot: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """t, delta, valid (A, B) of slots `slot` (A, B) long of rays `rows` (A,) long, as `dense`
+        lays them out (the same arithmetic, so the same values); slots at or past `width` are not valid."""
+        k = slot.to(self.t_near.dtype)
+        t = self.t_near[rows, None] + (self.first[rows, None] + k + self.offset[rows, None]) * self.step
+        valid = (t < self.t_far[rows, None]) & (k < self.count[rows, None]) & (slot < self.width)
+        return t, torch.full_like(t, self.step), valid
+
+    def dense(self) -> Slots:
+        """The (R, width) layout of every slot."""
+        r = self.t_near.shape[0]
+        slot = torch.arange(self.width, device=self.t_near.device).expand(r, self.width)
+        return Slots(*self.at(torch.arange(r, device=self.t_near.device), slot))
+
 
 OUTER_REACH = 1e3
 """Outer samples of a ray without a finite far bound end this many box diagonals away."""
@@ -137,11 +181,21 @@ class Sampler:
         return replace(self, jitter=True, generator=generator)
 
     def slots(self, rays: Rays, aabb: torch.Tensor) -> Slots:
-        """The dense layout of `rays`' samples (before occupancy): `Slots`.
+        """The dense layout of `rays`' samples (before occupancy): `Slots`, those in the box
+        (`box_slots`) and, for a contracted field, those behind it."""
+        box = self.box_slots(rays, aabb)
+        slots = box.dense()
+        if self.outer_samples == 0:
+            return slots
+        hit = box.t_far > box.t_near  # ray_aabb's t_far is t_near for a ray that misses
+        return _concat(slots, self._outer(rays, aabb, box.t_far, hit, box.offset[:, None]))
 
-        Inside the box, slot k of a ray sits at t_near + (k + offset) step, t_near where it enters
-        the box; with an occupancy grid over the box only the slots across the bounding box of its
-        occupied cells are laid out (the same positions, the empty ends left out)."""
+    def box_slots(self, rays: Rays, aabb: torch.Tensor) -> BoxSlots:
+        """The slots of `rays` inside the box aabb (2, 3): `BoxSlots`.
+
+        Slot k of a ray sits at t_near + (k + offset) step, t_near where it enters the box; with an
+        occupancy grid over the box only the slots across the bounding box of its occupied cells
+        are laid out (the same positions, the empty ends left out); at most `max_samples`."""
         origins, dirs = rays.origins, rays.directions
         device, r = origins.device, origins.shape[0]
         t_near, t_far, hit = ray_aabb(origins, dirs, aabb, rays.near, rays.far)
@@ -155,17 +209,11 @@ class Sampler:
         count = torch.where(hit, count, 0.0)
         n = int(min(self.max_samples, max(1, int(count.max().item()) if r else 1)))
         offset = (
-            torch.rand(r, 1, generator=self.generator, device="cpu").to(device)
+            torch.rand(r, generator=self.generator, device="cpu").to(device)
             if self.jitter
-            else torch.full((r, 1), 0.5, device=device)
+            else torch.full((r,), 0.5, device=device)
         )
-        k = torch.arange(n, device=device, dtype=origins.dtype)
-        t = t_near[:, None] + (first[:, None] + k + offset) * self.step
-        valid = (t < t_far[:, None]) & (k < count[:, None])
-        slots = Slots(t, torch.full_like(t, self.step), valid)
-        if self.outer_samples == 0:
-            return slots
-        return _concat(slots, self._outer(rays, aabb, t_far, hit, offset))
+        return BoxSlots(t_near, t_far, first, offset, count, self.step, n)
 
     def _outer(
         self, rays: Rays, aabb: torch.Tensor, t_exit: torch.Tensor, hit: torch.Tensor, offset: torch.Tensor

@@ -360,3 +360,19 @@ def test_dynamic_field_with_separate_density_planes_spans_space_and_time():
     assert all(f.grad is not None for name in ("planes", "density") for f in field.grid[name].factors)
     field.upsample(field.grid_resolution([7, 7, 7], 1.0))
     assert dens.resolution == [7, 7, 7, 6] and field.grid["planes"].resolution == [7, 7, 7, 6]
+
+
+def test_a_dynamic_model_keeps_its_training_grid_and_a_static_one_is_refined():
+    """`refine_occupancy` leaves a dynamic model's grid (judged at every time vertex, refining would
+    cost that many static refinements) and a grid never updated (all occupied), and doubles the
+    cells per axis of a static one's that was."""
+    dynamic = _model()
+    dynamic.occupancy.occupied[0] = False
+    grid = dynamic.occupancy
+    assert "kept" in dynamic.refine_occupancy(1e-2) and dynamic.occupancy is grid
+    static = SceneModel(FieldConfig(channels=2, mlp_width=8, color_width=8), BOX, [8, 8, 8], "white", [8, 8, 8])
+    grid = static.occupancy
+    assert "never updated" in static.refine_occupancy(1e-2) and static.occupancy is grid
+    static.occupancy.occupied[0] = False
+    assert "refined to 16x16x16" in static.refine_occupancy(1e-2)
+    assert list(static.occupancy.occupied.shape) == [16, 16, 16]

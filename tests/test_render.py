@@ -185,7 +185,34 @@ def test_marching_skips_the_blocks_far_from_occupied_cells_and_changes_nothing()
     # carried through a few products and sums: 1e-6 and 4e-6.
     for name, tol in (("rgb", 1e-6), ("acc", 1e-6), ("depth", 4e-6), ("median", 0.0)):
         assert float((getattr(skipping, name) - getattr(every, name)).abs().max()) <= tol, name
-    slots = sampler.slots(rays, field.aabb)
-    kept = int((_march_blocks(plan, slots, rays, sampler.step) >= 0).sum())
-    every_block = int((_march_blocks(MarchPlan(None), slots, rays, sampler.step) >= 0).sum())
+    slots = sampler.box_slots(rays, field.aabb)
+    kept = int((_march_blocks(plan, slots, rays) >= 0).sum())
+    every_block = int((_march_blocks(MarchPlan(None), slots, rays) >= 0).sum())
     assert MARCH_BLOCK > 1 and kept < 0.8 * every_block
+
+
+def test_the_refined_grid_keeps_what_the_field_shows_and_drops_the_margins():
+    """The shell's training grid (32^3, dilated by one cell) refined for rendering: twice the cells
+    per axis, a subset of the training grid's space, under 3/4 of its volume (the margins a coarse
+    dilation leaves beside a thin surface: the shell's 0.05 grows by about three coarse cells of 1/16
+    in the training grid, 0.24, and by three fine ones in the refined grid, 0.14, so about 0.6 of
+    the volume, 0.75 with room for the cells a sphere cuts); the marching renderer with it evaluates fewer samples
+    and draws the same image: the samples it drops are ones where the field is empty, so the
+    images differ only where a ray is cut (a tighter occupied box moves the blocks along a ray, and
+    with them where a ray found opaque is dropped), by at most that transmittance, 1e-3, times a
+    colour difference <= 1, plus float32 rounding."""
+    field, background = _Shell(), ConstantBackground((1.0, 1.0, 1.0))
+    coarse = OccupancyGrid(field.aabb, [32, 32, 32])
+    coarse.update(field.density, 0.01, 1e-2, generator=torch.Generator().manual_seed(0))
+    fine = coarse.refined(field.density, 0.01, 1e-2)
+    assert list(fine.occupied.shape) == [64, 64, 64]
+    under = coarse.occupied.repeat_interleave(2, 0).repeat_interleave(2, 1).repeat_interleave(2, 2)
+    assert not bool((fine.occupied & ~under).any())
+    assert 0 < int(fine.occupied.sum()) < 0.75 * int(under.sum())
+    rays = _rays_at_the_ball(800, seed=11)
+    before = render_chunked(field, background, rays, Sampler(0.01, occupancy=coarse), chunk=256)
+    after = render_chunked(field, background, rays, Sampler(0.01, occupancy=fine), chunk=256)
+    assert after.n_samples < 0.8 * before.n_samples
+    assert float(before.acc.max()) > 0.5  # the rays cross the shell
+    for name in ("rgb", "acc"):
+        assert float((getattr(after, name) - getattr(before, name)).abs().max()) <= 1e-3 + 1e-5, name

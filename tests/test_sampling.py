@@ -170,6 +170,46 @@ def test_a_field_that_faded_almost_everywhere_keeps_its_denser_cells():
     assert faint.update(lambda x: 1e-3 * x[:, 0], 0.01, 1e-3, generator=torch.Generator().manual_seed(0)) == 0.0
 
 
+def test_the_remembered_dilation_follows_every_change_of_the_cells():
+    """`dilated` is computed once per grid state: asked again it is the same grid; after the cells
+    change in place, are replaced, or another radius is asked for, it is computed afresh."""
+    grid = OccupancyGrid(BOX, [6, 6, 6])
+    grid.occupied.zero_()
+    grid.occupied[0, 0, 0] = True
+    first = grid.dilated(1)
+    assert grid.dilated(1) is first and int(first.occupied.sum()) == 8
+    grid.occupied[5, 5, 5] = True  # in place
+    assert int(grid.dilated(1).occupied.sum()) == 16
+    assert int(grid.dilated(2).occupied.sum()) == 2 * 27
+    grid.occupied = torch.zeros(6, 6, 6, dtype=torch.bool)  # replaced
+    assert int(grid.dilated(1).occupied.sum()) == 0
+
+
+def test_the_box_slots_give_the_dense_layout_slot_for_slot():
+    """`BoxSlots.at` computes a slot's distance and validity per ray with the dense layout's own
+    arithmetic, so they agree exactly, jittered or not, with an occupied box narrowing the slots;
+    a slot at or past the layout's width holds no sample."""
+    grid = OccupancyGrid(BOX, [10, 20, 5])
+    grid.occupied.zero_()
+    grid.occupied[2:7, 3:15, 1:4] = True
+    g = torch.Generator().manual_seed(5)
+    o = torch.tensor([0.0, 0.0, 3.0]) + torch.randn(300, 3, generator=g) * 0.5
+    d = torch.nn.functional.normalize(torch.randn(300, 3, generator=g) * 0.5 + torch.tensor([0.0, 0.0, -1.0]), dim=-1)
+    rays = Rays.make(o, d)
+    samplers = (
+        lambda: Sampler(0.03, occupancy=grid),
+        lambda: Sampler(0.03).jittered(torch.Generator().manual_seed(1)),  # the same draws each time
+    )
+    for make in samplers:
+        box, dense = make().box_slots(rays, BOX), make().slots(rays, BOX)
+        assert dense.width == box.width
+        rows = torch.randint(0, 300, (400,), generator=g)
+        slot = torch.randint(0, box.width, (400, 4), generator=g)
+        for a, b in zip(box.at(rows, slot), dense.at(rows, slot)):
+            assert torch.equal(a, b)
+        assert not bool(box.at(rows, slot + box.width)[2].any())
+
+
 def test_the_dilated_grid_marks_every_cell_within_its_radius_and_the_query_follows_the_cells():
     """One occupied cell dilated by 2 gives the 5 x 5 x 5 cube of cells around it (cut at the grid's
     faces) and nothing else; `query` is the occupied cell under each point with points outside the
