@@ -7,7 +7,7 @@
 # density (TensoRF's VM density beside the MLP's), 2048-ray batches, 10000 steps or 18 minutes of training
 # (whichever comes first: on 2 CPU cores lego's 8 views do the steps, a real capture stops at the clock), 32^3 -> 128^3 grid,
 # sampling capped at 160 samples across the box diagonal, eight occupancy updates through the run at
-# alpha 1e-2 on a 64^3 grid instead of two at 1e-4, early ray termination in training (1e-4), mip-NeRF 360's distortion loss (0.01), and masked scenes trained over a random background colour per
+# alpha 1e-2 on a 64^3 grid instead of two at 1e-4, early ray termination in training (1e-4), mip-NeRF 360's distortion loss (0.05, unmasked images only), and masked scenes trained over a random background colour per
 # ray (train.random_background, a TrainStageConfig default).
 model:
   channels: 16

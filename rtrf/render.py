@@ -167,15 +167,14 @@ def _march_blocks(plan: MarchPlan, sl: Slots | BoxSlots, rays: Rays) -> torch.Te
     r, n = len(rays), sl.width
     n_blocks = -(-n // MARCH_BLOCK)
     device = rays.origins.device
+    rows, start = torch.arange(r, device=device), torch.arange(n_blocks, device=device) * MARCH_BLOCK
     if isinstance(sl, BoxSlots):  # the slots of a ray are valid up to its last one: test each block's first
-        start = torch.arange(n_blocks, device=device) * MARCH_BLOCK
-        flags = sl.at(torch.arange(r, device=device), start.expand(r, n_blocks))[2]  # (R, G)
+        flags = sl.at(rows, start.expand(r, n_blocks))[2]  # (R, G)
     else:
         padded = torch.nn.functional.pad(sl.valid, (0, n_blocks * MARCH_BLOCK - n))
         flags = padded.reshape(r, n_blocks, MARCH_BLOCK).any(-1)  # (R, G)
     if plan.near is not None and r > 0:
-        k_mid = torch.arange(n_blocks, device=device) * MARCH_BLOCK + (MARCH_BLOCK - 1) / 2
-        mid = sl.t_near[:, None] + (sl.first[:, None] + k_mid + sl.offset[:, None]) * sl.step  # (R, G)
+        mid = sl.distance(rows, (start + (MARCH_BLOCK - 1) / 2).expand(r, n_blocks))  # (R, G)
         pts = rays.origins[:, None] + rays.directions[:, None] * mid[..., None]
         flags &= plan.near.lookup(pts.reshape(-1, 3)).reshape(r, n_blocks)
     blocks = torch.full((r, int(flags.sum(-1).max()) if r else 0), -1, dtype=torch.long, device=device)
@@ -219,9 +218,7 @@ def render_marching(
         if alive.numel() == 0:
             break
         slot = blocks[alive, j, None] * MARCH_BLOCK + in_block  # (A, B)
-        inside = slot < sl.width
-        t, delta, valid = sl.at(alive, slot.clamp(max=sl.width - 1))
-        valid &= inside
+        t, delta, valid = sl.at(alive, slot)
         pts = origins[alive, None] + dirs[alive, None] * t[..., None]  # (A, B, 3)
         if sampler.occupancy is not None:
             valid &= sampler.occupancy.query(pts.reshape(-1, 3)).reshape(valid.shape)

@@ -94,8 +94,10 @@ class Slots:
         return self.t.shape[1]
 
     def at(self, rows: torch.Tensor, slot: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """t, delta, valid (A, B) of slots `slot` (A, B) long (in [0, S)) of rays `rows` (A,) long."""
-        return self.t[rows[:, None], slot], self.delta[rows[:, None], slot], self.valid[rows[:, None], slot]
+        """t, delta, valid (A, B) of slots `slot` (A, B) long (>= 0) of rays `rows` (A,) long; slots at
+        or past S are not valid."""
+        at = (rows[:, None], slot.clamp(max=self.width - 1))
+        return self.t[at], self.delta[at], self.valid[at] & (slot < self.width)
 
 
 @dataclass
@@ -118,11 +120,16 @@ class BoxSlots:
     step: float
     width: int
 
+    def distance(self, rows: torch.Tensor, k: torch.Tensor) -> torch.Tensor:
+        """(A, B) the distance along rays `rows` (A,) long of slot positions k (A, B) float (a
+        fractional k lies between two slots)."""
+        return self.t_near[rows, None] + (self.first[rows, None] + k + self.offset[rows, None]) * self.step
+
     def at(self, rows: torch.Tensor, slot: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """t, delta, valid (A, B) of slots `slot` (A, B) long of rays `rows` (A,) long, as `dense`
         lays them out (the same arithmetic, so the same values); slots at or past `width` are not valid."""
         k = slot.to(self.t_near.dtype)
-        t = self.t_near[rows, None] + (self.first[rows, None] + k + self.offset[rows, None]) * self.step
+        t = self.distance(rows, k)
         valid = (t < self.t_far[rows, None]) & (k < self.count[rows, None]) & (slot < self.width)
         return t, torch.full_like(t, self.step), valid
 

@@ -67,10 +67,10 @@ class TrainSchedule:
     # 1e-2 fills the demo's sky with fog, 1e-3 does not
     depth_rays: int = 256  # such rays per step
     depth_sigma: float = 0.01  # std of the loss's Gaussian about each point, fraction of the box diagonal
-    distortion_weight: float = 0.01  # mip-NeRF 360's distortion loss on the colour rays, distances
-    # in box diagonals (0 = off). At 5 minutes: fox +1.05 dB with a
-    # quarter fewer samples per rendered ray, lego and the demo level
-    # (BENCHMARKS.md, eighteenth session)
+    distortion_weight: float = 0.05  # mip-NeRF 360's distortion loss on the colour rays, distances
+    # in box diagonals (0 = off); the pipeline leaves it out for masked images trained over random
+    # colours (pipeline.stages.needs.distortion_for). At 5 minutes against 0.01: the fox +1.25 dB
+    # with 30 % fewer samples per ray, the demo +0.16, lego -0.19 (BENCHMARKS.md, nineteenth session)
     precision: str = "float32"  # float32 | bf16: the network's matmuls under bfloat16 autocast
     # (grid lookups, compositing and the loss stay float32)
 

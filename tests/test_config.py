@@ -336,11 +336,12 @@ def test_paper_preset_keeps_the_reference_sampling_and_occupancy():
 
 
 def test_distortion_loss_is_on_in_the_static_presets_and_off_where_figures_were_measured_without():
-    """mip-NeRF 360's distortion loss is a default of the static schedule (0.01, shared by the
-    baselines so that presets compare at equal schedule); the reference presets (which have none)
-    and the dynamic presets (whose figures were measured without it) state 0."""
+    """mip-NeRF 360's distortion loss is a default of the static schedule (0.05, shared by the
+    baselines so that presets compare at equal schedule; the plan leaves it out for masked images,
+    tests/test_scene_needs.py); the reference presets (which have none) and the dynamic presets
+    (whose figures were measured without it) state 0."""
     for name in ("rtrf", "rtrf-no-curriculum", "tensorf-vm", "coord-mlp", "demo", "fast"):
-        assert load_config(name).train.distortion_weight == pytest.approx(0.01), name
+        assert load_config(name).train.distortion_weight == pytest.approx(0.05), name
     for name in ("rtrf-paper", "rtrf-dynamic", "rtrf-dynamic-paper", "rtrf-dynamic-no-curriculum", "hexplane"):
         assert load_config(name).train.distortion_weight == 0.0, name
 

@@ -84,6 +84,8 @@ def test_run_exits_zero_and_runs_every_stage(e2e, helpers):
     assert "60 steps or 1080 s of training, whichever comes first" in res.out
     assert "60 steps in" in res.out and "(ended by the 60-step limit)" in res.out
     assert "depth loss: none, the input has no sparse points of structure from motion in the box" in train["left_out"]
+    # masked images trained over random colours: the plan leaves the distortion loss out and says why
+    assert any(x.startswith("distortion loss: none, the masked images") for x in train["left_out"])
 
 
 def test_metrics_per_heldout_view(e2e):
@@ -528,6 +530,8 @@ def test_photos_end_to_end_with_sfm(photos_run, helpers):
     assert not any(
         x.startswith("depth loss") for x in json.loads((out / "train" / "train.json").read_text())["left_out"]
     )
+    # unmasked photos keep the distortion loss, and the log says why
+    assert "kept: distortion loss: weight 0.05, the images are unmasked" in res.out
 
 
 @pytest.mark.parametrize("run", ["e2e", "photos_run"])

@@ -11,7 +11,7 @@ import pytest
 import torch
 
 from pipeline.handoffs import Scene
-from pipeline.stages.needs import CURRICULUM_MIN_STEPS, background_for, curriculum_for
+from pipeline.stages.needs import CURRICULUM_MIN_STEPS, background_for, curriculum_for, distortion_for
 from rtrf.background import CONTRACTED, make_background
 from rtrf.fields import FieldConfig
 from rtrf.model import SceneModel
@@ -91,3 +91,14 @@ def test_train_curriculum_always_keeps_it_on_a_short_run_and_off_stays_off():
         off,
         "off in this configuration (model.curriculum_start == model.curriculum_end)",
     )
+
+
+def test_the_distortion_loss_is_left_out_for_masked_images_trained_over_random_colours():
+    """Masked images trained over a random colour per ray get no distortion loss (the random
+    colour already clears floaters), and the reason says so; unmasked images keep the configured
+    weight; a weight of 0 is off for both."""
+    weight, why = distortion_for(0.05, random_background=True)
+    assert weight == 0.0 and "masked" in why and "random colour" in why
+    weight, why = distortion_for(0.05, random_background=False)
+    assert weight == 0.05 and "unmasked" in why
+    assert distortion_for(0.0, random_background=False) == (0.0, "off (train.distortion_weight is 0)")

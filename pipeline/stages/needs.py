@@ -1,5 +1,6 @@
 """What a run needs, decided from its scene and schedule (the plan's "leave out what a given scene
-does not need"): the model of the space outside the box, and the channel-wise curriculum. Each
+does not need"): the model of the space outside the box, the channel-wise curriculum, and the
+distortion loss. Each
 choice comes with its reason, which the train stage logs and writes to train.json."""
 
 from __future__ import annotations
@@ -56,4 +57,23 @@ def curriculum_for(model: FieldConfig, steps: int, choice: str) -> tuple[FieldCo
     return replace(model, curriculum_start=0.0, curriculum_end=0.0), (
         f"left out on a run of {planned}, under the {CURRICULUM_MIN_STEPS} at which it pays: every plane "
         f"channel is on from the first step (train.curriculum=always keeps it)"
+    )
+
+
+def distortion_for(weight: float, random_background: bool) -> tuple[float, str]:
+    """The distortion loss's weight for this scene, and why. Masked images trained over a random
+    colour per ray leave it out: a floater there shows against a colour it cannot predict, so the
+    random background already clears the fog the loss is for, and the loss only costs detail (lego,
+    8 views, 5 minutes: 24.53 dB at 0.01 and 24.34 at 0.05; 24.40 without it and 24.36 at 0.01 in the
+    eighteenth session). Unmasked images keep
+    `weight` (train.distortion_weight): nothing else stops a veil of floaters standing in for the
+    unmodelled world (the fox +1.25 dB at 0.05 against 0.01, the demo +0.16; BENCHMARKS.md,
+    nineteenth session)."""
+    if weight <= 0:
+        return 0.0, "off (train.distortion_weight is 0)"
+    if random_background:
+        return 0.0, "none, the masked images are trained over a random colour per ray, which already clears floaters"
+    return (
+        weight,
+        f"weight {weight:g}, the images are unmasked: it clears the floaters that would stand in for the world outside",
     )

@@ -57,12 +57,13 @@ def left_out(
     field_cfg: FieldConfig,
     background: tuple[str, str],
     curriculum_why: str,
+    distortion_why: str,
     scene: Scene,
     train_cfg: TrainConfig,
     depth: DepthBank | None,
 ) -> list[str]:
     """What this scene's model does without, and why; background: `background_for`'s (kind, why),
-    curriculum_why: `curriculum_for`'s reason."""
+    curriculum_why and distortion_why: `curriculum_for`'s and `distortion_for`'s reasons."""
     out = []
     if train_cfg.depth_weight <= 0:
         out.append("depth loss: off (train.depth_weight is 0)")
@@ -70,6 +71,8 @@ def left_out(
         out.append("depth loss: none, the input has no sparse points of structure from motion in the box")
     if field_cfg.curriculum_start == field_cfg.curriculum_end:
         out.append(f"channel curriculum: {curriculum_why}")
+    if train_cfg.distortion_weight <= 0:
+        out.append(f"distortion loss: {distortion_why}")
     kind, why = background
     if kind in BACKGROUND_COLORS:
         out.append(f"background model: none, {why}")
@@ -106,6 +109,8 @@ def kept(field_cfg: FieldConfig, su: TrainSetup) -> list[str]:
     out = [f"space outside the box: {su.background_why}"] if su.background == CONTRACTED else []
     if field_cfg.curriculum_start != field_cfg.curriculum_end:
         out.append(f"channel curriculum: {su.curriculum_why}")
+    if su.train_cfg.distortion_weight > 0:
+        out.append(f"distortion loss: {su.distortion_why}")
     if su.train_times is not None:
         out.append(kept_for_time(field_cfg, su.train_times))
     return out
@@ -140,7 +145,13 @@ def _log_setup(su: TrainSetup, field_cfg: FieldConfig, n_params: int, trainer: T
         f"{n_params:,} parameters, background {su.background}, device {su.device}"
     )
     for line in left_out(
-        field_cfg, (su.background, su.background_why), su.curriculum_why, su.scene, train_cfg, su.depth
+        field_cfg,
+        (su.background, su.background_why),
+        su.curriculum_why,
+        su.distortion_why,
+        su.scene,
+        train_cfg,
+        su.depth,
     ):
         log(f"left out: {line}")
     for line in kept(field_cfg, su):
@@ -189,7 +200,15 @@ def _summary(
         training_background="random per ray" if su.random_bg else background,
         device=str(su.device),
         resolution=su.model.resolution,
-        left_out=left_out(field_cfg, (background, su.background_why), su.curriculum_why, su.scene, train_cfg, su.depth),
+        left_out=left_out(
+            field_cfg,
+            (background, su.background_why),
+            su.curriculum_why,
+            su.distortion_why,
+            su.scene,
+            train_cfg,
+            su.depth,
+        ),
         image_size=[int(su.train_cams.width[0]), int(su.train_cams.height[0])],
         kept=kept(field_cfg, su) or None,
     )

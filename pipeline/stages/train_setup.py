@@ -4,7 +4,7 @@ stage, ranks 1.. in `train_ranks`): the scene, the training views, the model, th
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -20,7 +20,7 @@ from ..errors import PipelineError
 from ..handoffs import Scene, Views
 from .common import load_views, pick_device, set_threads
 from .frame import load_scene
-from .needs import background_for, curriculum_for
+from .needs import background_for, curriculum_for, distortion_for
 
 
 def sparse_depth(frame_entry: Path, train_cams, train_index: list[int], aabb: np.ndarray) -> DepthBank | None:
@@ -60,6 +60,7 @@ class TrainSetup:
     background: str
     background_why: str  # the reason for `background` (`background_for`)
     curriculum_why: str  # whether the model keeps its channel curriculum, and why (`curriculum_for`)
+    distortion_why: str  # the distortion loss's weight, and why (`distortion_for`)
     random_bg: bool
     train_cfg: TrainConfig
     model: SceneModel
@@ -95,6 +96,8 @@ def setup_training(
         else None
     )
     train_cfg = tp.trainer_config(params.seed)
+    distortion, distortion_why = distortion_for(train_cfg.distortion_weight, random_bg)
+    train_cfg = replace(train_cfg, distortion_weight=distortion)
     torch.manual_seed(params.seed)
     aabb = torch.tensor(scene.aabb, dtype=torch.float32)
     size = (aabb[1] - aabb[0]).tolist()
@@ -125,6 +128,7 @@ def setup_training(
         background,
         background_why,
         curriculum_why,
+        distortion_why,
         random_bg,
         train_cfg,
         model,
