@@ -104,6 +104,25 @@ def test_the_contracted_occupancy_grid_marks_space_outside_the_box():
     assert bounded.update(shell, 0.05, 1e-3, generator=torch.Generator().manual_seed(0)) == 0.0
 
 
+def test_a_refined_contracted_grid_keeps_the_shell_outside_the_box_and_nothing_new():
+    """The contracted grid of the shell at 4 box half-sizes, refined: twice the cells per axis, a
+    subset of the coarse grid's space that still marks the shell's points and not the box."""
+    centre, half = (BOX[0] + BOX[1]) / 2, (BOX[1] - BOX[0]) / 2
+
+    def shell(x: torch.Tensor) -> torch.Tensor:
+        s = ((x - centre) / half).abs().amax(-1)
+        return torch.where((s > 3.0) & (s < 5.0), 100.0, 0.0)
+
+    grid = OccupancyGrid(BOX, [16, 16, 16], outer_samples=16)
+    grid.update(shell, 0.05, 1e-3, generator=torch.Generator().manual_seed(0))
+    fine = grid.refined(shell, 0.05, 1e-3)
+    under = grid.occupied.repeat_interleave(2, 0).repeat_interleave(2, 1).repeat_interleave(2, 2)
+    assert list(fine.occupied.shape) == [32, 32, 32] and fine.contracted
+    assert not bool((fine.occupied & ~under).any()) and int(fine.occupied.sum()) < int(under.sum())
+    pts = centre + half * torch.tensor([[4.0, 0.0, 0.0], [0.0, -4.0, 0.0], [0.0, 0.0, 0.0], [0.5, 0.5, 0.5]])
+    assert fine.query(pts).tolist() == [True, True, False, False]
+
+
 def test_the_occupied_box_narrows_the_slots_without_moving_a_sample():
     """With cells occupied only in one corner region, the sampler lays out slots across that region
     alone: every sample it keeps sits exactly where the sampler without the grid puts one (the same
