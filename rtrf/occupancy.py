@@ -182,12 +182,16 @@ class OccupancyGrid(nn.Module):
         for s in range(0, ijk.shape[0], chunk):
             jitter = torch.rand(ijk[s : s + chunk].shape, generator=generator, device="cpu").to(device)
             pts = self.world((ijk[s : s + chunk] + jitter) / cells)
-            alpha[s : s + chunk] = 1 - torch.exp(-density_fn(pts).float() * self.spacing(pts, step))
+            alpha[s : s + chunk] = self._alpha(density_fn, pts, step)
         alpha = alpha.reshape(res)
         self.occupied = alpha > self._level(alpha, threshold)
         if radius > 0:
             self.occupied = self.dilated(radius).occupied
         return float(self.occupied.float().mean())
+
+    def _alpha(self, density_fn, pts: torch.Tensor, step: float) -> torch.Tensor:
+        """(M,) the opacity of one sample's segment (`spacing`) at world points pts (M, 3)."""
+        return 1 - torch.exp(-density_fn(pts).float() * self.spacing(pts, step))
 
     def _level(self, alpha: torch.Tensor, threshold: float) -> float:
         """The alpha above which a cell is occupied (`update`'s rule), from alpha (X, Y, Z) of every cell."""
@@ -221,8 +225,7 @@ class OccupancyGrid(nn.Module):
         for s in range(0, cells.shape[0], chunk):
             for offset in offsets:
                 pts = self.world((cells[s : s + chunk] + offset) / res)
-                a = 1 - torch.exp(-density_fn(pts).float() * self.spacing(pts, step))
-                alpha[s : s + chunk] = torch.maximum(alpha[s : s + chunk], a)
+                alpha[s : s + chunk] = torch.maximum(alpha[s : s + chunk], self._alpha(density_fn, pts, step))
         fine = OccupancyGrid(self.aabb, list(parent.shape), self.outer_samples).to(device)
         full = torch.zeros(parent.shape, device=device)
         full[parent] = alpha
