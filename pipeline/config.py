@@ -62,6 +62,9 @@ class TrainStageConfig(TrainSchedule):
     threads: int = 0  # CPU threads for torch; 0 = all cores
     eval_views: int = 3  # held-out views in the training log's PSNR ...
     eval_max_side: int = 0  # ... rendered at this longest side; 0 = max_side, as the evaluate stage
+    command_budget_s: float = 900.0  # wall-clock target of the whole command, seconds (0 = none):
+    # training ends early enough for the stages after it to fit, from their work and the trained
+    # field's measured render rate (pipeline.stages.budget); never before a third of it
     nproc: int = 1  # processes training one scene data-parallel (--nproc); each renders
     # batch_rays / nproc rays per step, the gradients averaged
 
@@ -100,9 +103,8 @@ class MeshConfig:
 class VideoConfig:
     frames: int = 72
     fps: int = 24
-    max_side: int = 200  # longest side of the frames, pixels; 0 = the training resolution.
-    # A real capture's three videos take 7 minutes at 320 and 13 at
-    # 400 on 2 CPU cores (BENCHMARKS.md, "Fox end to end")
+    max_side: int = 400  # longest side of the frames, pixels; 0 = the training resolution
+    # (train.command_budget_s keeps their render time from the training clock)
     crf: int = 18
     depth: bool = True  # also write the colour-mapped depth video (of the turntable)
     paths: list[str] = field(default_factory=lambda: ["turntable", "flythrough", "trajectory"])

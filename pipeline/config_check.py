@@ -60,6 +60,7 @@ RANGES: dict[str, Range] = {
     "views.indices": OFF_OR_MORE,  # indices into the candidates (their upper end is the data's)
     "train.iters": OFF_OR_MORE,
     "train.time_budget_s": OFF_OR_MORE,
+    "train.command_budget_s": OFF_OR_MORE,
     "train.batch_rays": COUNT,
     "train.lr_grid": POSITIVE,
     "train.lr_net": POSITIVE,

@@ -9,8 +9,9 @@ from __future__ import annotations
 
 import argparse
 import os
+import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import yaml
@@ -105,6 +106,7 @@ class RunOptions:
             out.append(("seed", self.seed))
         if self.time_budget is not None:  # the clock alone ends training and sets its schedule
             out += [("train.time_budget_s", float(self.time_budget) * 60), ("train.iters", 0)]
+            out.append(("train.command_budget_s", 0))
         return out
 
     def targets(self) -> list[str]:
@@ -160,8 +162,9 @@ def add_run_options(
             type=float,
             default=None,
             metavar="MINUTES",
-            help="train for this wall-clock budget, steps unlimited; schedules follow it (default: "
-            "train.iters steps or train.time_budget_s seconds, whichever comes first)",
+            help="train for this wall-clock budget, steps unlimited, whatever the stages after it take; "
+            "schedules follow it (default: train.iters steps or train.time_budget_s seconds, whichever "
+            "comes first, and sooner where the whole command would exceed train.command_budget_s)",
         )
 
 
@@ -291,8 +294,10 @@ def run_pipeline(
     returns the DAG's StageResult per stage."""
     from .dag import Engine
 
+    started = time.monotonic()
     kind = input_kind(source)
-    plan = registry.Plan(cfg, source.resolve(), kind)
+    plan = registry.Plan(cfg, source.resolve(), kind, started)
+    plan = replace(plan, produces=registry.needed(plan, [plan.image_stage if t == "poses" else t for t in targets]))
     stages = registry.build_stages(plan)
     claim_output_folder(out)
     names = {s.name for s in stages}

@@ -124,6 +124,8 @@ class Trainer:
     eval_times: (len(images),) field times in [-1, 1] each eval view renders at (dynamic), or None.
     depth: rays through the sparse points for the depth loss (`TrainConfig.depth_weight`), or None.
     log_fn: receives each log record (a dict) — the caller appends it as a JSON line.
+    clock: called after each occupancy update, returns (a training clock in seconds, why): the clock
+    then becomes the smaller of it and `time_budget_s` (`set_clock`), or None to keep it.
     """
 
     def __init__(
@@ -137,6 +139,7 @@ class Trainer:
         device: torch.device | str = "cpu",
         depth: DepthBank | None = None,
         eval_times: np.ndarray | None = None,
+        clock: Callable[[Trainer], tuple[float, str]] | None = None,
     ) -> None:
         dynamic = model.field.dynamic
         if dynamic != (rays.times is not None):
@@ -164,6 +167,9 @@ class Trainer:
         self.voxel_steps = log_spaced_resolutions(config.voxels_init, config.voxels_final, n_up)
         self.upsamples = EventSchedule(list(config.upsample_at))
         self.occupancy_updates = EventSchedule(list(config.occupancy_at))
+        self.clock = clock
+        self.clock_s = config.time_budget_s if config.time_budget_s > 0 else math.inf  # the clock's limit
+        self.clock_from = (0.0, 0.0)  # (progress, elapsed) where the clock's limit was last set
         self.step = 0
         self.elapsed = 0.0  # training seconds (the clock of a time budget)
         self.eval_seconds = 0.0  # seconds spent on the log's held-out PSNR, not in `elapsed`
@@ -178,15 +184,33 @@ class Trainer:
 
     # -- schedule ------------------------------------------------------------------------
     def progress(self) -> float:
-        """Training progress in [0, 1]: the larger of step / iters and elapsed / time_budget_s (of
-        the limits that are set)."""
+        """Training progress in [0, 1]: the larger of step / iters and the clock's progress, which
+        runs linearly from `clock_from` to 1 at `clock_s` seconds (of the limits that are set)."""
         by_steps = self.step / self.cfg.iters if self.cfg.iters > 0 else 0.0
-        by_clock = self.elapsed / self.cfg.time_budget_s if self.cfg.time_budget_s > 0 else 0.0
+        p0, e0 = self.clock_from
+        by_clock = p0 + (1 - p0) * (self.elapsed - e0) / (self.clock_s - e0) if self.clock_s > e0 else 1.0
         return min(1.0, max(by_steps, by_clock))
+
+    def set_clock(self, seconds: float) -> None:
+        """End training at `seconds` of the training clock (at most `time_budget_s` where set). The
+        schedule goes on from where it is, so nothing fires twice or is skipped: from here on
+        progress runs linearly to 1 at the new limit."""
+        cap = self.cfg.time_budget_s if self.cfg.time_budget_s > 0 else math.inf
+        self.clock_from = (self.progress(), self.elapsed)
+        self.clock_s = min(seconds, cap)
 
     def stopped_by(self) -> str:
         """Which limit ended (or ends) the run: "steps" or "time budget"."""
         return "steps" if self.cfg.iters > 0 and self.step >= self.cfg.iters else "time budget"
+
+    def _reclock(self) -> list[str]:
+        """Ask `clock` for the training clock's limit and set it; the log line saying so."""
+        seconds, why = self.clock(self)
+        before = self.clock_s
+        self.set_clock(seconds)
+        if round(self.clock_s) == round(before):
+            return []
+        return [f"training clock {self.clock_s:.0f} s (was {before:.0f}): {why}"]
 
     def done(self) -> bool:
         return self.progress() >= 1.0
@@ -230,6 +254,10 @@ class Trainer:
             self.l1_weight = self.cfg.l1_weight_late
             where = f" ({in_box:.1%} of the box's)" if self.model.occupancy.contracted else ""
             events.append(f"occupancy update {k + 1}: {frac:.1%} of cells occupied{where}")
+            if self.clock is not None:
+                t1 = time.perf_counter()  # off the training clock, as the log's held-out PSNR
+                events += self._reclock()
+                self.eval_seconds += time.perf_counter() - t1
         for k in self.upsamples.due(progress):
             if self.model.field.grid is None:
                 continue
@@ -403,6 +431,8 @@ class Trainer:
             "l1_weight": self.l1_weight,
             "upsample_next": self.upsamples.next_index,
             "occupancy_next": self.occupancy_updates.next_index,
+            "clock_s": self.clock_s,
+            "clock_from": list(self.clock_from),
         }
 
     def save_checkpoint(self, path: Path) -> None:
@@ -463,6 +493,8 @@ class Trainer:
         self.eval_seconds = s.get("eval_seconds", 0.0)
         self.lr_mult, self.skipped, self.l1_weight = s["lr_mult"], s["skipped"], s["l1_weight"]
         self.upsamples.next_index, self.occupancy_updates.next_index = s["upsample_next"], s["occupancy_next"]
+        if "clock_s" in s:  # a checkpoint from before the clock could be set keeps time_budget_s
+            self.clock_s, self.clock_from = float(s["clock_s"]), tuple(s["clock_from"])
         self.optimizer = self._make_optimizer()
         self.optimizer.load_state_dict(data["optimizer"])
         self.generator.set_state(data["generator"])

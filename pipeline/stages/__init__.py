@@ -23,7 +23,7 @@ REGISTRY = ("ingest", "poses", "frame", "views", "train", "evaluate", "mesh", "v
 """The stage modules, in run order; each module's name is its stage's name."""
 STAGE_NAMES = list(REGISTRY)
 
-__all__ = ["REGISTRY", "SFM_KINDS", "STAGE_NAMES", "Plan", "StageSpec", "build_stages", "specs"]
+__all__ = ["REGISTRY", "SFM_KINDS", "STAGE_NAMES", "Plan", "StageSpec", "build_stages", "needed", "specs"]
 
 
 def specs() -> list[StageSpec]:
@@ -35,6 +35,18 @@ def specs() -> list[StageSpec]:
             raise RuntimeError(f"pipeline/stages/{name}.py exports the spec of stage '{spec.name}'")
         out.append(spec)
     return out
+
+
+def needed(plan: Plan, targets: list[str]) -> frozenset[str]:
+    """The stages of `plan` that producing `targets` runs: those and their dependencies."""
+    deps = {s.name: s.deps(plan) for s in specs() if s.applies(plan)}
+    out, todo = set(), list(targets)
+    while todo:
+        name = todo.pop()
+        if name in deps and name not in out:
+            out.add(name)
+            todo += deps[name]
+    return frozenset(out)
 
 
 def build_stages(plan: Plan) -> list[Stage]:

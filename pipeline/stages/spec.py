@@ -21,11 +21,15 @@ SFM_KINDS = ("photos", "video")
 
 @dataclass
 class Plan:
-    """What one `run` works on: the effective configuration, the input and its kind."""
+    """What one `run` works on: the effective configuration, the input and its kind; when the
+    command began (a time.monotonic() value, None: no command clock) and the stages it produces
+    (None: all of them). Neither of the last two is part of any cache key."""
 
     config: Config
     source: Path
     kind: str  # "photos", "video" or a posed-dataset format name
+    started: float | None = None
+    produces: frozenset[str] | None = None
 
     @property
     def needs_sfm(self) -> bool:

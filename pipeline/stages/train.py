@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -17,11 +18,15 @@ from rtrf.trainer import DepthBank, RayBank, TrainConfig, Trainer, TrainingDiver
 
 from ..config import TrainStageConfig
 from ..errors import PipelineError
-from ..handoffs import Scene, TrainSummary
+from ..handoffs import Scene, TrainSummary, Views
+from .budget import CommandClock, later_work
+from .frame import load_scene
 from .spec import Plan, StageSpec, image_entry
 from .train_ranks import train_on_ranks
 from .train_setup import TrainSetup, setup_training
 
+LATER_STAGES = frozenset({"evaluate", "mesh", "video"})
+"""The stages after training that render the trained field: the command budget keeps their time."""
 TIME_KEYS = ("time_cells_init", "time_cells_final", "time_smoothness_weight")
 """The `model` keys only the dynamic kinds read."""
 
@@ -35,10 +40,11 @@ class TrainParams:
     model: FieldConfig
     train: TrainStageConfig
     seed: int
+    plan: Plan | None = None  # for the command budget: its start, later stages and their settings
 
     @classmethod
     def of(cls, plan: Plan) -> TrainParams:
-        return cls(plan.config.model, plan.config.train, plan.config.seed)
+        return cls(plan.config.model, plan.config.train, plan.config.seed, plan)
 
     def key(self) -> dict:
         # "train" holds the settings as the trainer runs them, its seed included; a static field's
@@ -188,7 +194,7 @@ def _summary(
         train_seconds=round(trainer.elapsed, 2),
         stopped_by=trainer.stopped_by(),
         step_limit=train_cfg.iters,
-        time_budget_s=train_cfg.time_budget_s,
+        time_budget_s=round(trainer.clock_s, 1) if math.isfinite(trainer.clock_s) else 0.0,
         stage_seconds_this_run=round(time.time() - t0, 2),
         parameters=n_params,
         final_train_psnr=last.get("psnr"),
@@ -239,6 +245,7 @@ def run_train(
         eval_times=su.eval_times,
     )
     resume(trainer, ckpt, log_path, append, log)
+    trainer.clock = command_clock(params, trainer, frame_entry, views_entry, image_dir, log)
     n_params = sum(p.numel() for p in su.model.parameters())
     _log_setup(su, su.model.field.config, n_params, trainer, log)
     t0 = time.time()
@@ -263,6 +270,27 @@ def run_train(
         k: getattr(summary, k)
         for k in ("steps", "train_seconds", "final_train_psnr", "final_heldout_psnr", "parameters")
     }
+
+
+def command_clock(params: TrainParams, trainer: Trainer, frame_entry: Path, views_entry: Path, image_dir: Path, log):
+    """The trainer's `clock` that keeps the whole command within train.command_budget_s
+    (`budget.CommandClock`), or None where there is no such target: it is 0, the run has no start
+    time, or training runs on several processes (each would measure its own rates and the ranks'
+    schedules would part)."""
+    plan, target = params.plan, params.train.command_budget_s
+    if target <= 0 or plan is None or plan.started is None:
+        return None
+    if params.train.nproc > 1:
+        log("command budget: not applied on several training processes (train.nproc > 1)")
+        return None
+    later = LATER_STAGES if plan.produces is None else plan.produces & LATER_STAGES
+    scene, cams = load_scene(frame_entry)
+    work = later_work(plan.config, later, scene, cams, Views.load(views_entry), image_dir, trainer.model.field.dynamic)
+    log(
+        f"command budget {target:.0f} s: training ends in time for "
+        + (", ".join(f"{name} ({w.rays / 1e6:.1f}M rays)" for name, w in work.items()) or "the stages after it")
+    )
+    return CommandClock(plan.started + target, target, work, trainer.model, trainer.rays)
 
 
 def resume(trainer: Trainer, ckpt: Path, log_path: Path, append, log) -> None:

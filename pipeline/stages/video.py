@@ -122,6 +122,39 @@ def timesweep_for(cams: Cameras, aabb: np.ndarray, frames: int, max_side: int):
     return still, dict(info, camera="the orbit's first")
 
 
+def path_for(
+    kind: str, params: VideoConfig, scene: Scene, cams: Cameras, views: Views, ingest_entry: Path, dynamic: bool
+) -> tuple[Cameras | None, dict, str]:
+    """(the cameras of path `kind` at video resolution, what video.json says of it, "") for the
+    scene's cameras `cams`, or (None, {}, why there is none): a path through time of a static model,
+    a trajectory the dataset does not ship."""
+    aabb = np.asarray(scene.aabb)
+    if kind in TIMED_PATHS and not dynamic:
+        return None, {}, f"{kind}: the model is static (no times), so no {kind}.mp4"
+    if kind in ("turntable", "orbit"):
+        return (*orbit_for(cams, aabb, params.frames, params.max_side), "")
+    if kind == "timesweep":
+        return (*timesweep_for(cams, aabb, params.frames, params.max_side), "")
+    if kind == "flythrough":
+        return (*flythrough_for(cams, views.train_index, aabb, params.frames, params.max_side), "")
+    path, info = trajectory_for(scene, ingest_entry, params.max_side)
+    if path is None:
+        return None, {}, "trajectory: the dataset ships no render path (NSVF test_traj.txt), so no trajectory.mp4"
+    return path, info, ""
+
+
+def video_rays(
+    params: VideoConfig, scene: Scene, cams: Cameras, views: Views, ingest_entry: Path, dynamic: bool
+) -> int:
+    """The rays the video stage renders: every frame's pixels over the paths of `params.paths`
+    the scene has (the depth video comes from the turntable's render)."""
+    total = 0
+    for kind in dict.fromkeys(params.paths):
+        path = path_for(kind, params, scene, cams, views, ingest_entry, dynamic)[0]
+        total += 0 if path is None else int(np.sum(path.width.astype(np.int64) * path.height))
+    return total
+
+
 def _render(model, path: Cameras, desc: str, depth: bool, times: np.ndarray | None = None):
     """rgb frames (and depth where asked) of `path`, frame i at capture time times[i] (None: static)."""
     rgb, depths = [], []
@@ -169,22 +202,11 @@ def run_video(
 
     dynamic = model.field.dynamic
     for kind in dict.fromkeys(params.paths):  # listed order, duplicates once
-        if kind in TIMED_PATHS and not dynamic:
-            log(f"{kind}: the model is static (no times), so no {kind}.mp4")
+        path, info, absent = path_for(kind, params, scene, cams, views, ingest_entry, dynamic)
+        if path is None:
+            log(absent)
             summary.paths[kind] = {"absent": True}
             continue
-        if kind in ("turntable", "orbit"):
-            path, info = orbit_for(cams, aabb, params.frames, params.max_side)
-        elif kind == "timesweep":
-            path, info = timesweep_for(cams, aabb, params.frames, params.max_side)
-        elif kind == "flythrough":
-            path, info = flythrough_for(cams, views.train_index, aabb, params.frames, params.max_side)
-        else:
-            path, info = trajectory_for(scene, ingest_entry, params.max_side)
-            if path is None:
-                log("trajectory: the dataset ships no render path (NSVF test_traj.txt), so no trajectory.mp4")
-                summary.paths["trajectory"] = {"absent": True}
-                continue
         moved = 0
         if kind != "trajectory":
             path, moved = push_outside_box(path, aabb, margin=0.0)

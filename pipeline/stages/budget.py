@@ -1,0 +1,130 @@
+"""The whole command's wall-clock target (`train.command_budget_s`), met by ending training early.
+
+What runs after training is counted before it starts (`later_work`): the rays the evaluate and video
+stages render, and the mesh stage's calibration rays and grid points. After each occupancy update
+the trainer's field is timed on a fixed probe of training rays and box points (`Rates.measure`),
+and the training clock is set so that the stages after it fit in what is left of the target
+(`CommandClock`). A slower machine measures slower rates and so trains for less, but never for less
+than MIN_TRAIN_SHARE of the target: there the command runs over rather than train a useless field.
+What the count leaves out (image metrics, video encoding, marching cubes, the mesh's photo colours,
+the report) is the estimate's error; BENCHMARKS.md compares it with the stages' measured times.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, replace
+
+import numpy as np
+import torch
+
+from rtrf.cameras import Cameras, views_at
+from rtrf.mesh.views import CALIBRATION_MAX_SIDE
+from rtrf.model import SceneModel
+from rtrf.rays import Rays
+from rtrf.render import render_chunked
+
+from ..config import Config
+from ..handoffs import Scene, Views
+from .video import video_rays
+
+MIN_TRAIN_SHARE = 1 / 3
+"""The command budget never cuts the training clock below this share of the budget."""
+PROBE_RAYS = 4096
+"""Training rays, evenly strided through the bank, the render rate is measured on."""
+PROBE_POINTS = 65536
+"""Points drawn uniformly in the box the density rate is measured on."""
+
+
+@dataclass(frozen=True)
+class Work:
+    """What one stage after training asks of the field: rays rendered, and density queries over a
+    grid (the mesh's; only those in occupied cells evaluate the field)."""
+
+    rays: int = 0
+    points: int = 0
+
+
+def pixels(cams: Cameras) -> int:
+    return int(np.sum(cams.width.astype(np.int64) * cams.height))
+
+
+def later_work(
+    config: Config, stages: frozenset[str], scene: Scene, cams: Cameras, views: Views, image_dir, dynamic: bool
+) -> dict[str, Work]:
+    """The work of the stages among `stages` that render the trained field: evaluate (the held-out
+    views it scores), mesh (its calibration views and grid), video (its paths' frames);
+    `image_dir`: the image stage's entry (a posed dataset's render path lies there)."""
+    work = {}
+    if "evaluate" in stages:
+        work["evaluate"] = Work(
+            pixels(views_at(cams, views.heldout_index[:: config.evaluate.every], config.train.max_side))
+        )
+    if "mesh" in stages:
+        calibration = pixels(views_at(cams, views.train_index, CALIBRATION_MAX_SIDE))
+        work["mesh"] = Work(calibration, config.mesh.resolution**3)
+    if "video" in stages:
+        video = replace(config.video, max_side=config.video.max_side or config.train.max_side)
+        work["video"] = Work(video_rays(video, scene, cams, views, image_dir, dynamic))
+    return work
+
+
+def _synchronize(device: torch.device) -> None:
+    if device.type == "cuda":
+        torch.cuda.synchronize(device)
+
+
+@dataclass(frozen=True)
+class Rates:
+    """A field's measured costs: seconds per rendered ray (its evaluation sampler) and per density
+    query, and the box fraction its occupancy grid marks occupied."""
+
+    per_ray: float
+    per_point: float
+    occupied: float
+
+    @staticmethod
+    @torch.no_grad()
+    def measure(model: SceneModel, rays: Rays, points: torch.Tensor) -> Rates:
+        device = model.aabb.device
+        _synchronize(device)
+        t0 = time.perf_counter()
+        render_chunked(model.field, model.background, rays, model.sampler)
+        _synchronize(device)
+        t1 = time.perf_counter()
+        model.field.occupancy_density(points)
+        _synchronize(device)
+        t2 = time.perf_counter()
+        return Rates((t1 - t0) / len(rays), (t2 - t1) / len(points), model.occupancy.box_fraction())
+
+    def seconds(self, work: Work) -> float:
+        return work.rays * self.per_ray + work.points * self.occupied * self.per_point
+
+
+class CommandClock:
+    """The Trainer's `clock`: the training clock that leaves the stages after training their
+    estimated time before `deadline` (a time.monotonic() value, `target_s` after the command began)."""
+
+    def __init__(self, deadline: float, target_s: float, work: dict[str, Work], model: SceneModel, rays) -> None:
+        self.deadline, self.target_s, self.work = deadline, target_s, work
+        device = model.aabb.device
+        idx = torch.linspace(0, len(rays.rgb) - 1, min(PROBE_RAYS, len(rays.rgb))).long().to(device)
+        self.rays = rays.batch(idx)
+        lo, hi = model.aabb
+        u = torch.rand(PROBE_POINTS, 3, generator=torch.Generator().manual_seed(0)).to(device)
+        self.points = lo + u * (hi - lo)
+
+    def __call__(self, trainer) -> tuple[float, str]:
+        rates = Rates.measure(trainer.model, self.rays, self.points)
+        reserve = {name: rates.seconds(w) for name, w in self.work.items()}
+        left = self.deadline - time.monotonic()
+        floor = MIN_TRAIN_SHARE * self.target_s
+        clock = max(trainer.elapsed + left - sum(reserve.values()), floor)
+        kept = ", ".join(f"{name} {s:.0f} s" for name, s in reserve.items()) or "nothing"
+        why = (
+            f"{left:.0f} s left of the command's {self.target_s:.0f} s budget, kept for {kept} "
+            f"({rates.per_ray * 1e6:.0f} us per ray)"
+        )
+        if clock == floor:
+            why += f"; never below {MIN_TRAIN_SHARE:.0%} of the budget, so the command will run over"
+        return clock, why
