@@ -124,8 +124,9 @@ class Trainer:
     eval_times: (len(images),) field times in [-1, 1] each eval view renders at (dynamic), or None.
     depth: rays through the sparse points for the depth loss (`TrainConfig.depth_weight`), or None.
     log_fn: receives each log record (a dict) — the caller appends it as a JSON line.
-    clock: called after each occupancy update, returns (a training clock in seconds, why): the clock
-    then becomes the smaller of it and `time_budget_s` (`set_clock`), or None to keep it.
+    clock: None, or called at each occupancy update's point (applied or skipped) to return (a
+    training clock's limit in seconds, why); the limit then becomes the smaller of it and
+    `time_budget_s` (`set_clock`). The pipeline's keeps a whole command on its time target.
     """
 
     def __init__(
@@ -204,13 +205,12 @@ class Trainer:
         return "steps" if self.cfg.iters > 0 and self.step >= self.cfg.iters else "time budget"
 
     def _reclock(self) -> list[str]:
-        """Ask `clock` for the training clock's limit and set it; the log line saying so."""
+        """Ask `clock` for the training clock's limit and set it; the log line saying so and why."""
         seconds, why = self.clock(self)
         before = self.clock_s
         self.set_clock(seconds)
-        if round(self.clock_s) == round(before):
-            return []
-        return [f"training clock {self.clock_s:.0f} s (was {before:.0f}): {why}"]
+        was = "" if round(self.clock_s) == round(before) else f" (was {before:.0f})"
+        return [f"training clock {self.clock_s:.0f} s{was}: {why}"]
 
     def done(self) -> bool:
         return self.progress() >= 1.0
@@ -232,7 +232,8 @@ class Trainer:
 
     def _apply_events(self, progress: float) -> list[str]:
         events = []
-        for k in self.occupancy_updates.due(progress):
+        updates = self.occupancy_updates.due(progress)
+        for k in updates:
             previous = self.model.occupancy.occupied.clone()
             update = (
                 self.model.occupancy.update if self.shard is None else self.shard.occupancy_update(self.model.occupancy)
@@ -254,10 +255,10 @@ class Trainer:
             self.l1_weight = self.cfg.l1_weight_late
             where = f" ({in_box:.1%} of the box's)" if self.model.occupancy.contracted else ""
             events.append(f"occupancy update {k + 1}: {frac:.1%} of cells occupied{where}")
-            if self.clock is not None:
-                t1 = time.perf_counter()  # off the training clock, as the log's held-out PSNR
-                events += self._reclock()
-                self.eval_seconds += time.perf_counter() - t1
+        if updates and self.clock is not None:
+            t1 = time.perf_counter()  # off the training clock, as the log's held-out PSNR
+            events += self._reclock()
+            self.eval_seconds += time.perf_counter() - t1
         for k in self.upsamples.due(progress):
             if self.model.field.grid is None:
                 continue

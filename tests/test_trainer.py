@@ -379,3 +379,53 @@ def test_distortion_loss_gathers_each_rays_weight():
         mse[weight] = float(((out.rgb - bank.rgb) ** 2).mean())
     assert dist[1.0] < 0.5 * dist[0.0], dist  # requirements (the docstring's)
     assert mse[1.0] < 1.2 * mse[0.0], mse
+
+
+def test_set_clock_keeps_the_schedule_continuous_and_ends_at_the_new_limit(bank):
+    """Setting the clock's limit mid-run leaves progress where it was (nothing fires twice or is
+    skipped) and runs it linearly to 1 at the new limit; a limit above time_budget_s is cut to it,
+    and one already passed ends training; a checkpoint keeps the limit and where it was set."""
+    tr = Trainer(_model(), _cfg(iters=0, time_budget_s=100.0), bank)
+    tr.elapsed = 10.0
+    assert tr.progress() == pytest.approx(0.1)
+    tr.set_clock(50.0)
+    assert tr.progress() == pytest.approx(0.1) and tr.clock_s == 50.0
+    tr.elapsed = 30.0  # half way from 10 s to 50 s: 0.1 + 0.9 / 2
+    assert tr.progress() == pytest.approx(0.55)
+    tr.elapsed = 50.0
+    assert tr.progress() == 1.0 and tr.done()
+    tr.elapsed = 20.0
+    tr.set_clock(1e6)
+    assert tr.clock_s == 100.0  # time_budget_s caps it
+    tr.set_clock(5.0)
+    assert tr.done()
+    tr = Trainer(_model(), _cfg(iters=40, time_budget_s=0.0), bank)  # steps only: an infinite clock
+    tr.step = 10
+    assert tr.progress() == pytest.approx(0.25) and math.isinf(tr.clock_s)
+    tr.elapsed = 3.0
+    tr.set_clock(13.0)  # from 0.25 at 3 s (the steps' progress) to 1 at 13 s
+    tr.elapsed = 8.0
+    assert tr.progress() == pytest.approx(0.625)
+    state = tr.state()
+    assert state["clock_s"] == 13.0 and state["clock_from"] == [pytest.approx(0.25), 3.0]
+
+
+def test_the_clock_callback_runs_after_each_occupancy_update_and_ends_training(bank, tmp_path):
+    """`clock` is asked at every occupancy update; its limit ends the run on the clock, the log
+    says so with its reason, and a resumed run keeps the limit its checkpoint saved."""
+    asked, logs = [], []
+
+    def clock(trainer):
+        asked.append(trainer.step)
+        return 2.0, "a test's reason"
+
+    # the first update within the first steps, the second half way to the new limit (a second in)
+    cfg = _cfg(iters=10**9, time_budget_s=60.0, occupancy_at=[1e-4, 0.5], checkpoint_every=10**9)
+    tr = Trainer(_model(), cfg, bank, log_fn=logs.append, clock=clock)
+    tr.train()
+    assert len(asked) == 2 and tr.stopped_by() == "time budget" and 2.0 <= tr.elapsed < 60.0
+    lines = [r["event"] for r in logs if "training clock" in r.get("event", "")]
+    assert lines == ["training clock 2 s (was 60): a test's reason", "training clock 2 s: a test's reason"]
+    tr.save_checkpoint(tmp_path / "c.pt")
+    again = Trainer(_model(), cfg, bank)
+    assert again.load_checkpoint(tmp_path / "c.pt") and again.clock_s == 2.0 and again.done()

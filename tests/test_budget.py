@@ -1,0 +1,111 @@
+"""The whole command's time target: what the stages after training are counted to render, the rates
+measured on a field, the training clock they give, and the plan's stages of a run."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+import torch
+from conftest import arc_cameras
+
+from pipeline import stages as registry
+from pipeline.config import Config
+from pipeline.handoffs import Scene, Views
+from pipeline.runs import RunOptions
+from pipeline.stages import budget
+from pipeline.stages.budget import MIN_TRAIN_SHARE, CommandClock, Rates, Work, later_work
+from rtrf.fields import FieldConfig
+from rtrf.model import SceneModel
+from rtrf.trainer import RayBank
+
+BOX = torch.tensor([[-1.0, -1.0, -1.0], [1.0, 1.0, 1.0]])
+
+
+def _scene(n: int, width: int, height: int) -> tuple[Scene, Views]:
+    """n cameras of width x height pixels on a quarter arc; views 0, 2, .. train, 1, 3, .. are held out."""
+    cams = arc_cameras(n, 16).to_dicts()
+    for c in cams:
+        c.update(width=width, height=height)
+    names = [f"v{k}" for k in range(n)]
+    scene = Scene(
+        names, names, names, [""] * n, "none", "photos", None, BOX.tolist(), np.eye(4).tolist(), [0, 0, 1], cams, []
+    )
+    train, held = list(range(0, n, 2)), list(range(1, n, 2))
+    views = Views([names[i] for i in train], [names[i] for i in held], train, held, "spread", "rest")
+    return scene, views
+
+
+def test_later_work_counts_the_pixels_each_stage_renders(tmp_path):
+    """800x600 views, train.max_side 400 and every 2nd of 4 held-out views: 2 x 400x300 rays to
+    evaluate; the mesh's training views at 100 px and its 64^3 grid; the default video paths of a
+    photo capture (turntable and fly-through, no trajectory file) at 200 px: 2 x frames x 200x150."""
+    scene, views = _scene(8, 800, 600)
+    cfg = Config()
+    cfg.train.max_side, cfg.evaluate.every, cfg.mesh.resolution = 400, 2, 64
+    cfg.video.max_side, cfg.video.frames = 200, 10
+    cams = scene.camera_set()
+    work = later_work(cfg, frozenset({"evaluate", "mesh", "video"}), scene, cams, views, tmp_path, False)
+    assert work["evaluate"] == Work(2 * 400 * 300)
+    assert work["mesh"] == Work(4 * 100 * 75, 64**3)
+    assert work["video"] == Work(2 * 10 * 200 * 150)
+    assert later_work(cfg, frozenset({"evaluate"}), scene, cams, views, tmp_path, False).keys() == {"evaluate"}
+    cfg.video.max_side = 0  # 0: the training resolution
+    assert later_work(cfg, frozenset({"video"}), scene, cams, views, tmp_path, False)["video"] == Work(
+        2 * 10 * 400 * 300
+    )
+
+
+def _model() -> SceneModel:
+    torch.manual_seed(0)
+    return SceneModel(FieldConfig(channels=4, mlp_width=16, color_width=16), BOX, [8, 8, 8], "white", [8, 8, 8])
+
+
+def _bank() -> RayBank:
+    return RayBank.from_images(arc_cameras(2, 16), [np.full((16, 16, 3), 0.5, np.float32)] * 2)
+
+
+def test_rates_are_measured_on_the_field():
+    model = _model()
+    bank = _bank()
+    clock = CommandClock(0.0, 1.0, {}, model, bank)
+    assert len(clock.rays) == 512 and len(clock.points) == budget.PROBE_POINTS  # 512 rays: all of them
+    assert bool(((clock.points >= BOX[0]) & (clock.points <= BOX[1])).all())
+    r = Rates.measure(model, clock.rays, clock.points)
+    assert r.per_ray > 0 and r.per_point > 0 and math.isfinite(r.per_ray + r.per_point) and r.occupied == 1.0
+    assert r.seconds(Work(1000, 8000)) == pytest.approx(1000 * r.per_ray + 8000 * r.per_point)
+
+
+def test_the_clock_leaves_the_later_stages_their_time_and_never_drops_below_its_floor(monkeypatch):
+    """1e-5 s per ray and 1e-6 per point with half the box occupied: 10**6 video rays keep 10 s and
+    a mesh grid of 8 * 10**6 points 4 s; with 100 s left and 5 s trained, the clock is 5 + 100 - 14.
+    With 10 s left the floor, a third of the target, holds and the reason says the command runs over."""
+    monkeypatch.setattr(Rates, "measure", staticmethod(lambda model, rays, points: Rates(1e-5, 1e-6, 0.5)))
+    now = [1000.0]
+    monkeypatch.setattr(budget.time, "monotonic", lambda: now[0])
+    work = {"video": Work(10**6), "mesh": Work(0, 8 * 10**6)}
+    clock = CommandClock(1100.0, 150.0, work, _model(), _bank())
+    trainer = SimpleNamespace(model=None, elapsed=5.0)
+    seconds, why = clock(trainer)
+    assert seconds == pytest.approx(91.0) and "video 10 s, mesh 4 s" in why and "100 s left" in why
+    now[0] = 1090.0
+    seconds, why = clock(trainer)
+    assert seconds == pytest.approx(MIN_TRAIN_SHARE * 150.0) and "run over" in why
+
+
+def test_a_run_names_the_stages_its_targets_need():
+    posed = registry.Plan(Config(), Path("."), "blender")
+    assert registry.needed(posed, ["evaluate"]) == {"ingest", "frame", "views", "train", "evaluate"}
+    photos = registry.Plan(Config(), Path("."), "photos")
+    assert registry.needed(photos, ["report"]) == set(registry.STAGE_NAMES)
+    assert registry.needed(photos, ["poses"]) == {"ingest", "poses"}
+
+
+def test_a_training_time_budget_turns_the_command_budget_off():
+    """--time-budget asks for that much training whatever the stages after it take."""
+    sets = dict(RunOptions(time_budget=5).overrides())
+    assert sets["train.time_budget_s"] == 300.0 and sets["train.command_budget_s"] == 0
+    assert "train.command_budget_s" not in dict(RunOptions().overrides())
