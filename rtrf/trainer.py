@@ -124,9 +124,8 @@ class Trainer:
     eval_times: (len(images),) field times in [-1, 1] each eval view renders at (dynamic), or None.
     depth: rays through the sparse points for the depth loss (`TrainConfig.depth_weight`), or None.
     log_fn: receives each log record (a dict) — the caller appends it as a JSON line.
-    clock: None, or called at each occupancy update's point (applied or skipped) to return (a
-    training clock's limit in seconds, why); the limit then becomes the smaller of it and
-    `time_budget_s` (`set_clock`). The pipeline's keeps a whole command on its time target.
+    clock: None, or called at each occupancy update's point (applied or skipped) to return (the
+    training clock's new limit in seconds, why): `set_clock`; the pipeline's keeps a command on time.
     """
 
     def __init__(
@@ -169,7 +168,7 @@ class Trainer:
         self.upsamples = EventSchedule(list(config.upsample_at))
         self.occupancy_updates = EventSchedule(list(config.occupancy_at))
         self.clock = clock
-        self.clock_s = config.time_budget_s if config.time_budget_s > 0 else math.inf  # the clock's limit
+        self.clock_s = config.time_budget_s or math.inf  # the clock's limit (0: none)
         self.clock_from = (0.0, 0.0)  # (progress, elapsed) where the clock's limit was last set
         self.step = 0
         self.elapsed = 0.0  # training seconds (the clock of a time budget)
@@ -196,9 +195,8 @@ class Trainer:
         """End training at `seconds` of the training clock (at most `time_budget_s` where set). The
         schedule goes on from where it is, so nothing fires twice or is skipped: from here on
         progress runs linearly to 1 at the new limit."""
-        cap = self.cfg.time_budget_s if self.cfg.time_budget_s > 0 else math.inf
         self.clock_from = (self.progress(), self.elapsed)
-        self.clock_s = min(seconds, cap)
+        self.clock_s = min(seconds, self.cfg.time_budget_s or math.inf)
 
     def stopped_by(self) -> str:
         """Which limit ended (or ends) the run: "steps" or "time budget"."""
@@ -207,9 +205,9 @@ class Trainer:
     def _reclock(self) -> list[str]:
         """Ask `clock` for the training clock's limit and set it; the log line saying so and why."""
         seconds, why = self.clock(self)
-        before = self.clock_s
+        before = f"{self.clock_s:.0f}"  # "inf" for a run the steps alone limited
         self.set_clock(seconds)
-        was = "" if round(self.clock_s) == round(before) else f" (was {before:.0f})"
+        was = "" if f"{self.clock_s:.0f}" == before else f" (was {before})"
         return [f"training clock {self.clock_s:.0f} s{was}: {why}"]
 
     def done(self) -> bool:

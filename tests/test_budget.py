@@ -72,18 +72,18 @@ def test_rates_are_measured_on_the_field():
     model = _model()
     bank = _bank()
     clock = CommandClock(0.0, 1.0, {}, model, bank)
-    assert len(clock.rays) == 512 and len(clock.points) == budget.PROBE_POINTS  # 512 rays: all of them
+    assert len(clock.rays) == 512 and len(clock.points) == budget.PROBE_POINTS  # the bank has 512 rays: all of them
     assert bool(((clock.points >= BOX[0]) & (clock.points <= BOX[1])).all())
     r = Rates.measure(model, clock.rays, clock.points)
-    assert r.per_ray > 0 and r.per_point > 0 and math.isfinite(r.per_ray + r.per_point) and r.occupied == 1.0
+    assert r.per_ray > 0 and r.per_point > 0 and math.isfinite(r.per_ray + r.per_point)
     assert r.seconds(Work(1000, 8000)) == pytest.approx(1000 * r.per_ray + 8000 * r.per_point)
 
 
 def test_the_clock_leaves_the_later_stages_their_time_and_never_drops_below_its_floor(monkeypatch):
-    """1e-5 s per ray and 1e-6 per point with half the box occupied: 10**6 video rays keep 10 s and
-    a mesh grid of 8 * 10**6 points 4 s; with 100 s left and 5 s trained, the clock is 5 + 100 - 14.
+    """1e-5 s per ray and 5e-7 per point: 10**6 video rays keep 10 s and a mesh grid of 8 * 10**6
+    points 4 s; with 100 s left and 5 s trained, the clock is 5 + 100 - 14.
     With 10 s left the floor, a third of the target, holds and the reason says the command runs over."""
-    monkeypatch.setattr(Rates, "measure", staticmethod(lambda model, rays, points: Rates(1e-5, 1e-6, 0.5)))
+    monkeypatch.setattr(Rates, "measure", staticmethod(lambda model, rays, points: Rates(1e-5, 5e-7)))
     now = [1000.0]
     monkeypatch.setattr(budget.time, "monotonic", lambda: now[0])
     work = {"video": Work(10**6), "mesh": Work(0, 8 * 10**6)}

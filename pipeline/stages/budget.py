@@ -1,13 +1,13 @@
 """The whole command's wall-clock target (`train.command_budget_s`), met by ending training early.
 
 What runs after training is counted before it starts (`later_work`): the rays the evaluate and video
-stages render, and the mesh stage's calibration rays and grid points. After each occupancy update
+stages render, and the mesh stage's calibration rays and grid vertices. At each occupancy update
 the trainer's field is timed on a fixed probe of training rays and box points (`Rates.measure`),
 and the training clock is set so that the stages after it fit in what is left of the target
 (`CommandClock`). A slower machine measures slower rates and so trains for less, but never for less
 than MIN_TRAIN_SHARE of the target: there the command runs over rather than train a useless field.
-What the count leaves out (image metrics, video encoding, marching cubes, the mesh's photo colours,
-the report) is the estimate's error; BENCHMARKS.md compares it with the stages' measured times.
+What the count leaves out (image metrics, video encoding, the mesh's photo colours, the report) is
+the estimate's error; BENCHMARKS.md compares it with the stages' measured times.
 """
 
 from __future__ import annotations
@@ -30,16 +30,23 @@ from .video import video_rays
 
 MIN_TRAIN_SHARE = 1 / 3
 """The command budget never cuts the training clock below this share of the budget."""
-PROBE_RAYS = 4096
-"""Training rays, evenly strided through the bank, the render rate is measured on."""
+PROBE_RAYS = 16384
+"""Training rays the render rate is measured on: one chunk of `rtrf.model.SceneModel.render_camera`,
+so that its fixed costs per chunk count as in a render ..."""
+PROBE_RUNS = 8
+"""... in this many runs of consecutive pixels spread evenly through the bank: rows of the images, as
+coherent as a camera's rays (rays strided one by one through the bank measure 1.5 times slower on
+the fox than its held-out views render)."""
 PROBE_POINTS = 65536
 """Points drawn uniformly in the box the density rate is measured on."""
 
 
 @dataclass(frozen=True)
 class Work:
-    """What one stage after training asks of the field: rays rendered, and density queries over a
-    grid (the mesh's; only those in occupied cells evaluate the field)."""
+    """What one stage after training asks of the field: rays rendered, and the vertices of a grid
+    (the mesh's), each counted as a density query: the field is queried only in the occupied cells,
+    but the fill, marching cubes and smoothing pass over the whole grid (on the fox this estimates
+    about half the stage's time: BENCHMARKS.md, twentieth session)."""
 
     rays: int = 0
     points: int = 0
@@ -77,28 +84,31 @@ def _synchronize(device: torch.device) -> None:
 @dataclass(frozen=True)
 class Rates:
     """A field's measured costs: seconds per rendered ray (its evaluation sampler) and per density
-    query, and the box fraction its occupancy grid marks occupied."""
+    query."""
 
     per_ray: float
     per_point: float
-    occupied: float
 
     @staticmethod
     @torch.no_grad()
     def measure(model: SceneModel, rays: Rays, points: torch.Tensor) -> Rates:
-        device = model.aabb.device
-        _synchronize(device)
-        t0 = time.perf_counter()
-        render_chunked(model.field, model.background, rays, model.sampler)
-        _synchronize(device)
-        t1 = time.perf_counter()
-        model.field.occupancy_density(points)
-        _synchronize(device)
-        t2 = time.perf_counter()
-        return Rates((t1 - t0) / len(rays), (t2 - t1) / len(points), model.occupancy.box_fraction())
+        """Each timed on its second run: the first pays what a stage pays once (the grid's dilation
+        for the marching renderer, memoised until the grid changes; first calls of the kernels)."""
+
+        def seconds(work) -> float:
+            work()
+            _synchronize(model.aabb.device)
+            t0 = time.perf_counter()
+            work()
+            _synchronize(model.aabb.device)
+            return time.perf_counter() - t0
+
+        per_ray = seconds(lambda: render_chunked(model.field, model.background, rays, model.sampler)) / len(rays)
+        per_point = seconds(lambda: model.field.occupancy_density(points)) / len(points)
+        return Rates(per_ray, per_point)
 
     def seconds(self, work: Work) -> float:
-        return work.rays * self.per_ray + work.points * self.occupied * self.per_point
+        return work.rays * self.per_ray + work.points * self.per_point
 
 
 class CommandClock:
@@ -108,8 +118,10 @@ class CommandClock:
     def __init__(self, deadline: float, target_s: float, work: dict[str, Work], model: SceneModel, rays) -> None:
         self.deadline, self.target_s, self.work = deadline, target_s, work
         device = model.aabb.device
-        idx = torch.linspace(0, len(rays.rgb) - 1, min(PROBE_RAYS, len(rays.rgb))).long().to(device)
-        self.rays = rays.batch(idx)
+        n, run = len(rays.rgb), PROBE_RAYS // PROBE_RUNS
+        starts = torch.linspace(0, max(n - run, 0), PROBE_RUNS).long()
+        idx = torch.unique(starts[:, None] + torch.arange(min(run, n)))  # sorted, each ray once
+        self.rays = rays.batch(idx.to(device))
         lo, hi = model.aabb
         u = torch.rand(PROBE_POINTS, 3, generator=torch.Generator().manual_seed(0)).to(device)
         self.points = lo + u * (hi - lo)
