@@ -9,5 +9,6 @@ train:
   eval_every: 250        # four points on the report's error-against-time curve
 video:
   frames: 60
+  max_side: 200          # as the demo's figures were measured (the default is 400)
 mesh:
   resolution: 160

@@ -106,10 +106,11 @@ class VideoConfig:
     max_side: int = 400  # longest side of the frames, pixels; 0 = the training resolution
     # (train.command_budget_s keeps their render time from the training clock)
     crf: int = 18
-    depth: bool = True  # also write the colour-mapped depth video (of the turntable)
+    depth: bool = True  # also write the colour-mapped depth video (of the turntable, else the fly-through)
     paths: list[str] = field(default_factory=lambda: ["turntable", "flythrough", "trajectory"])
     # (dynamic data: timesweep, a fixed camera through time 0 -> 1 | orbit, a turntable with time advancing)
-    # turntable: orbit about the up axis | flythrough: through the training cameras |
+    # turntable: orbit about the up axis (left out where the photos leave more than a quarter of
+    # the turn unseen) | flythrough: through the training cameras |
     # trajectory: the dataset's own render path (NSVF test_traj.txt), only where it ships one
 
 

@@ -18,6 +18,9 @@ from pipeline.handoffs import Scene, Views
 from pipeline.runs import RunOptions
 from pipeline.stages import budget
 from pipeline.stages.budget import MIN_TRAIN_SHARE, CommandClock, Rates, Work, later_work
+from pipeline.stages.video import path_for
+from rtrf.camera_paths import look_at
+from rtrf.cameras import Cameras
 from rtrf.fields import FieldConfig
 from rtrf.model import SceneModel
 from rtrf.trainer import RayBank
@@ -25,11 +28,14 @@ from rtrf.trainer import RayBank
 BOX = torch.tensor([[-1.0, -1.0, -1.0], [1.0, 1.0, 1.0]])
 
 
-def _scene(n: int, width: int, height: int) -> tuple[Scene, Views]:
-    """n cameras of width x height pixels on a quarter arc; views 0, 2, .. train, 1, 3, .. are held out."""
-    cams = arc_cameras(n, 16).to_dicts()
-    for c in cams:
-        c.update(width=width, height=height)
+def _scene(n: int, width: int, height: int, turn: float = 2 * np.pi) -> tuple[Scene, Views]:
+    """n cameras of width x height pixels spread over `turn` radians about the z axis (the last one
+    short of a whole turn), 3 units out, looking at the origin; views 0, 2, .. train, 1, 3, .. are
+    held out."""
+    c2w = [
+        look_at((3 * np.cos(a), 3 * np.sin(a), 1.0), (0.0, 0.0, 0.0), (0.0, 0.0, 1.0)) for a in np.arange(n) * turn / n
+    ]
+    cams = Cameras(np.stack(c2w), 19.2, 19.2, width / 2, height / 2, width, height).to_dicts()
     names = [f"v{k}" for k in range(n)]
     scene = Scene(
         names, names, names, [""] * n, "none", "photos", None, BOX.tolist(), np.eye(4).tolist(), [0, 0, 1], cams, []
@@ -59,6 +65,18 @@ def test_later_work_counts_the_pixels_each_stage_renders(tmp_path):
     )
 
 
+def test_a_capture_seen_from_one_side_renders_no_turntable(tmp_path):
+    """8 cameras a sixteenth of a turn apart span 78.75 degrees and leave 281.25 unseen: the video
+    counts the fly-through alone."""
+    scene, views = _scene(8, 800, 600, turn=np.pi / 2)
+    cfg = Config()
+    cfg.video.max_side, cfg.video.frames = 200, 10
+    work = later_work(cfg, frozenset({"video"}), scene, scene.camera_set(), views, tmp_path, False)
+    assert work["video"] == Work(10 * 200 * 150)
+    path, _, why = path_for("turntable", cfg.video, scene, scene.camera_set(), views, tmp_path, False)
+    assert path is None and "281 degrees" in why and "fly-through" in why
+
+
 def _model() -> SceneModel:
     torch.manual_seed(0)
     return SceneModel(FieldConfig(channels=4, mlp_width=16, color_width=16), BOX, [8, 8, 8], "white", [8, 8, 8])
@@ -81,7 +99,8 @@ def test_rates_are_measured_on_the_field():
 
 def test_the_clock_leaves_the_later_stages_their_time_and_never_drops_below_its_floor(monkeypatch):
     """1e-5 s per ray and 5e-7 per point: 10**6 video rays keep 10 s and a mesh grid of 8 * 10**6
-    points 4 s; with 100 s left and 5 s trained, the clock is 5 + 100 - 14.
+    points 4 s, and the uncounted rest its share of the 150 s target; with 100 s left and 5 s
+    trained, the clock is 5 + 100 - 14 - that share.
     With 10 s left the floor, a third of the target, holds and the reason says the command runs over."""
     monkeypatch.setattr(Rates, "measure", staticmethod(lambda model, rays, points: Rates(1e-5, 5e-7)))
     now = [1000.0]
@@ -90,7 +109,8 @@ def test_the_clock_leaves_the_later_stages_their_time_and_never_drops_below_its_
     clock = CommandClock(1100.0, 150.0, work, _model(), _bank())
     trainer = SimpleNamespace(model=None, elapsed=5.0)
     seconds, why = clock(trainer)
-    assert seconds == pytest.approx(91.0) and "video 10 s, mesh 4 s" in why and "100 s left" in why
+    rest = budget.UNCOUNTED_SHARE * 150.0
+    assert seconds == pytest.approx(91.0 - rest) and "video 10 s, mesh 4 s, the rest" in why and "100 s left" in why
     now[0] = 1090.0
     seconds, why = clock(trainer)
     assert seconds == pytest.approx(MIN_TRAIN_SHARE * 150.0) and "run over" in why

@@ -6,8 +6,9 @@ the trainer's field is timed on a fixed probe of training rays and box points (`
 and the training clock is set so that the stages after it fit in what is left of the target
 (`CommandClock`). A slower machine measures slower rates and so trains for less, but never for less
 than MIN_TRAIN_SHARE of the target: there the command runs over rather than train a useless field.
-What the count leaves out (image metrics, video encoding, the mesh's photo colours, the report) is
-the estimate's error; BENCHMARKS.md compares it with the stages' measured times.
+What the count leaves out (image metrics, video encoding, the mesh's photo colours, the report,
+the estimate's own error) gets UNCOUNTED_SHARE of the target; BENCHMARKS.md compares the estimates
+with the stages' measured times.
 """
 
 from __future__ import annotations
@@ -30,6 +31,10 @@ from .video import video_rays
 
 MIN_TRAIN_SHARE = 1 / 3
 """The command budget never cuts the training clock below this share of the budget."""
+UNCOUNTED_SHARE = 0.05
+"""The share of the target held back for the work the count leaves out (what the module's docstring
+lists): on the fox's default command that came to 30-70 s of its 900 (BENCHMARKS.md, twentieth
+session)."""
 PROBE_RAYS = 16384
 """Training rays the render rate is measured on: one chunk of `rtrf.model.SceneModel.render_camera`,
 so that its fixed costs per chunk count as in a render ..."""
@@ -129,10 +134,11 @@ class CommandClock:
     def __call__(self, trainer) -> tuple[float, str]:
         rates = Rates.measure(trainer.model, self.rays, self.points)
         reserve = {name: rates.seconds(w) for name, w in self.work.items()}
+        reserve["the rest"] = UNCOUNTED_SHARE * self.target_s
         left = self.deadline - time.monotonic()
         floor = MIN_TRAIN_SHARE * self.target_s
         clock = max(trainer.elapsed + left - sum(reserve.values()), floor)
-        kept = ", ".join(f"{name} {s:.0f} s" for name, s in reserve.items()) or "nothing"
+        kept = ", ".join(f"{name} {s:.0f} s" for name, s in reserve.items())
         why = (
             f"{left:.0f} s left of the command's {self.target_s:.0f} s budget, kept for {kept} "
             f"({rates.per_ray * 1e6:.0f} us per ray)"

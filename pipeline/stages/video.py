@@ -1,7 +1,9 @@
 """video: camera paths rendered to H.264 MP4 (yuv420p, even size, +faststart), `video.paths` of:
 
 - turntable: an orbit about the scene's up axis at the capture's mean elevation and distance
-  (`turntable.mp4`, and its colour-mapped depth `turntable_depth.mp4` with `video.depth`);
+  (`turntable.mp4`, and its colour-mapped depth `turntable_depth.mp4` with `video.depth`), left out
+  where the photos leave more than a quarter of the turn unseen (TURNTABLE_MAX_GAP_DEG; the
+  fly-through's depth `flythrough_depth.mp4` is written instead);
 - flythrough: a smooth path through the training cameras (`rtrf.camera_paths.flythrough`, in
   the order of a tour about the up axis), intrinsics of the first training view (`flythrough.mp4`);
 - trajectory: the dataset's own render path where it ships one (NSVF / Tanks and Temples
@@ -40,6 +42,9 @@ from .ingest import TRAJECTORY_FILE
 from .spec import Plan, StageSpec
 
 PATHS = ("turntable", "flythrough", "trajectory", "timesweep", "orbit")
+TURNTABLE_MAX_GAP_DEG = 90.0
+"""The turntable (and orbit) is left out where the cameras leave a wider gap about the up axis: more
+than a quarter of its frames would look at sides no photo saw (the fox's 50 photos leave 268)."""
 TIMED_PATHS = ("timesweep", "orbit")
 """The paths that show a dynamic scene through time; a static model has none of them."""
 """The camera paths `video.paths` may list; each writes `<path>.mp4`."""
@@ -62,6 +67,14 @@ def even_size(cams: Cameras) -> Cameras:
     return Cameras(
         cams.c2w, cams.fx, cams.fy, cams.cx, cams.cy, cams.width // 2 * 2, cams.height // 2 * 2, cams.near, cams.far
     )
+
+
+def azimuth_gap(cams: Cameras, center: np.ndarray) -> float:
+    """The widest angle about the up axis (z) through `center`, in degrees, in which no camera
+    stands: 360 for one camera, small for cameras all around the scene."""
+    rel = cams.centers - center
+    azimuth = np.sort(np.degrees(np.arctan2(rel[:, 1], rel[:, 0])))
+    return float(np.max(np.diff(np.concatenate([azimuth, azimuth[:1] + 360.0]))))
 
 
 def look_center(cams: Cameras, aabb: np.ndarray) -> np.ndarray:
@@ -132,6 +145,17 @@ def path_for(
     if kind in TIMED_PATHS and not dynamic:
         return None, {}, f"{kind}: the model is static (no times), so no {kind}.mp4"
     if kind in ("turntable", "orbit"):
+        gap = azimuth_gap(cams, look_center(cams, aabb))
+        if gap > TURNTABLE_MAX_GAP_DEG:
+            return (
+                None,
+                {},
+                (
+                    f"{kind}: left out, the photos leave {gap:.0f} degrees about the up axis unseen (more than "
+                    f"{TURNTABLE_MAX_GAP_DEG:.0f}): most of a turn would show sides no photo saw; the fly-through "
+                    "shows the captured side"
+                ),
+            )
         return (*orbit_for(cams, aabb, params.frames, params.max_side), "")
     if kind == "timesweep":
         return (*timesweep_for(cams, aabb, params.frames, params.max_side), "")
@@ -201,8 +225,10 @@ def run_video(
         videos[name] = probe_video(out / name)
 
     dynamic = model.field.dynamic
-    for kind in dict.fromkeys(params.paths):  # listed order, duplicates once
-        path, info, absent = path_for(kind, params, scene, cams, views, ingest_entry, dynamic)
+    planned = {kind: path_for(kind, params, scene, cams, views, ingest_entry, dynamic) for kind in params.paths}
+    # the depth video: the turntable's, or the fly-through's where the plan leaves the turntable out
+    with_depth = next((k for k in ("turntable", "flythrough") if planned.get(k, (None,))[0] is not None), None)
+    for kind, (path, info, absent) in planned.items():  # listed order, duplicates once
         if path is None:
             log(absent)
             summary.paths[kind] = {"absent": True}
@@ -217,7 +243,7 @@ def run_video(
             inside = int(np.sum(np.all((path.centers > lo) & (path.centers < hi), axis=1)))
             if inside:
                 log(f"trajectory: {inside} of {len(path)} poses lie inside the scene box (rendered as given)")
-        depth = kind == "turntable" and params.depth
+        depth = kind == with_depth and params.depth
         times = frame_times(len(path)) if dynamic else None
         rgb, depths = _render(model, path, kind, depth, times)
         encode(f"{kind}.mp4", rgb)
@@ -247,7 +273,7 @@ SPEC = StageSpec(
     lambda ctx, cfg: run_video(
         ctx.inputs["train"], ctx.inputs["frame"], ctx.inputs["views"], ctx.inputs["ingest"], ctx.out, cfg, ctx.log
     ),
-    outputs=tuple(f"{p}.mp4" for p in PATHS) + ("turntable_depth.mp4", VideoSummary.FILE),
+    outputs=tuple(f"{p}.mp4" for p in PATHS) + ("turntable_depth.mp4", "flythrough_depth.mp4", VideoSummary.FILE),
     shown=("turntable.mp4", "turntable_depth.mp4", "flythrough.mp4", "trajectory.mp4", "timesweep.mp4", "orbit.mp4"),
     libraries=lambda plan: ["torch", "imageio-ffmpeg"],
     check=lambda plan: check_paths(plan.config.video.paths),
