@@ -107,6 +107,22 @@ def test_nsvf_run_writes_turntable_flythrough_and_trajectory(nsvf_capture, tmp_p
     assert sorted(p.name for p in (tmp_path / "out2" / "video").glob("*.mp4")) == ["turntable.mp4"]
 
 
+def test_a_capture_from_one_side_gets_no_turntable_and_the_fly_throughs_depth(tmp_path, helpers):
+    """Cameras over 60 degrees leave 300 unseen: the video stage leaves the turntable out, says why,
+    and writes the fly-through's depth video instead of the turntable's."""
+    from examples.procedural import make_capture
+
+    cap = make_capture(tmp_path / "side", n_views=N_VIEWS, width=64, height=36, arc_deg=60.0, layout="nsvf")
+    out = tmp_path / "out"
+    res = helpers.run_main(["run", cap, "--out", out] + TINY + ["--set", "video.depth=true"])
+    assert res.code == 0, res.err[-3000:]
+    assert "turntable: left out, the photos leave" in res.out
+    written = sorted(p.name for p in (out / "video").glob("*.mp4"))
+    assert written == ["flythrough.mp4", "flythrough_depth.mp4", "trajectory.mp4"]
+    summary = json.loads((out / "video" / "video.json").read_text())
+    assert summary["paths"]["turntable"] == {"absent": True} and "moved_cameras" not in summary
+
+
 def test_trajectory_is_moved_into_the_scene_frame(tmp_path):
     """The video stage takes ingest's trajectory.json (dataset frame) through the frame stage's
     similarity and renders it at video resolution, even sized."""

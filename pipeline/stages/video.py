@@ -255,7 +255,7 @@ def run_video(
             info, frames=len(path), moved_cameras=moved, **({"time": [0.0, 1.0]} if dynamic else {})
         )
         log(f"{kind}: {len(path)} frames at {path.width[0]}x{path.height[0]}")
-    if "turntable" in summary.paths:  # the keys video.json had before video.paths
+    if "moved_cameras" in summary.paths.get("turntable", {}):  # the keys video.json had before video.paths
         summary.path = summary.paths["turntable"]
         summary.moved_cameras = summary.paths["turntable"]["moved_cameras"]
     summary.videos = videos
