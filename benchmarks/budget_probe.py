@@ -1,0 +1,46 @@
+"""The command budget's render rate against a real render: `python benchmarks/budget_probe.py RUN`.
+
+RUN is a finished `rtrf-pipeline run` folder (its train, frame, views and image stage entries).
+Prints the seconds per ray that `pipeline.stages.budget.Rates.measure` reads from the training
+rays of the trained model (twice: the first run of this process also pays its kernels' first
+calls), and the seconds per ray of three held-out views rendered at the training resolution
+through `SceneModel.render_camera`, as the evaluate stage renders them."""
+
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from pipeline.handoffs import TrainSummary, Views
+from pipeline.stages.budget import CommandClock, Rates
+from pipeline.stages.common import load_views
+from pipeline.stages.frame import load_scene
+from rtrf.cameras import views_at
+from rtrf.model import load_model
+from rtrf.trainer import RayBank
+
+
+def main(run: Path) -> None:
+    model, _ = load_model(run / "train" / "model.pt")
+    scene, cams = load_scene(run / "frame")
+    views = Views.load(run / "views")
+    image_dir = run / ("poses" if (run / "poses").is_dir() else "ingest")
+    side = max(TrainSummary.load(run / "train").image_size)
+    sub, images = load_views(scene, cams, image_dir, views.train_index, side, model.background_kind)
+    bank = RayBank.from_images(sub, [im[..., :3] for im in images])
+    probe = CommandClock(0.0, 0.0, {}, model, bank)
+    for k in range(2):
+        rates = Rates.measure(model, probe.rays, probe.points)
+        print(f"probe {k + 1}: {rates.per_ray * 1e6:.1f} us per ray, {rates.per_point * 1e6:.2f} us per point")
+    held = views.heldout_index[:3]
+    shown = views_at(cams, held, side)
+    t0 = time.perf_counter()
+    for i in range(len(held)):
+        model.render_camera(shown, i)
+    rays = float(np.sum(shown.width * shown.height))
+    print(f"{len(held)} held-out views: {(time.perf_counter() - t0) / rays * 1e6:.1f} us per ray")
+
+
+if __name__ == "__main__":
+    main(Path(sys.argv[1]))
