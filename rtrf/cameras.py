@@ -169,6 +169,11 @@ class Cameras:
         )
 
 
+def pixel_count(cams: Cameras) -> int:
+    """The pixels of all of `cams`' images: the rays that rendering them all casts."""
+    return int(np.sum(cams.width.astype(np.int64) * cams.height))
+
+
 def views_at(cams: Cameras, index: list[int], max_side: int) -> Cameras:
     """Cameras `index` resized so that each image's longest side is at most `max_side` pixels."""
     sub = cams.subset(index)

@@ -16,10 +16,9 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass, replace
 
-import numpy as np
 import torch
 
-from rtrf.cameras import Cameras, views_at
+from rtrf.cameras import Cameras, pixel_count, views_at
 from rtrf.mesh.views import CALIBRATION_MAX_SIDE
 from rtrf.model import SceneModel
 from rtrf.rays import Rays
@@ -35,13 +34,11 @@ UNCOUNTED_SHARE = 0.05
 """The share of the target held back for the work the count leaves out (what the module's docstring
 lists): on the fox's default command that came to 30-70 s of its 900 (BENCHMARKS.md, twentieth
 session)."""
-PROBE_RAYS = 16384
-"""Training rays the render rate is measured on: one chunk of `rtrf.model.SceneModel.render_camera`,
-so that its fixed costs per chunk count as in a render ..."""
-PROBE_RUNS = 8
-"""... in this many runs of consecutive pixels spread evenly through the bank: rows of the images, as
-coherent as a camera's rays (rays strided one by one through the bank measure 1.5 times slower on
-the fox than its held-out views render)."""
+PROBE_RAYS, PROBE_RUNS = 16384, 8
+"""The render rate is measured on PROBE_RAYS training rays, one chunk of `SceneModel.render_camera`
+(so that its fixed costs per chunk count as in a render), in PROBE_RUNS runs of consecutive pixels
+spread evenly through the bank: rows of the images, as coherent as a camera's rays (rays strided
+one by one through the bank measured 1.5 times slower on the fox than its held-out views render)."""
 PROBE_POINTS = 65536
 """Points drawn uniformly in the box the density rate is measured on."""
 
@@ -57,10 +54,6 @@ class Work:
     points: int = 0
 
 
-def pixels(cams: Cameras) -> int:
-    return int(np.sum(cams.width.astype(np.int64) * cams.height))
-
-
 def later_work(
     config: Config, stages: frozenset[str], scene: Scene, cams: Cameras, views: Views, image_dir, dynamic: bool
 ) -> dict[str, Work]:
@@ -70,10 +63,10 @@ def later_work(
     work = {}
     if "evaluate" in stages:
         work["evaluate"] = Work(
-            pixels(views_at(cams, views.heldout_index[:: config.evaluate.every], config.train.max_side))
+            pixel_count(views_at(cams, views.heldout_index[:: config.evaluate.every], config.train.max_side))
         )
     if "mesh" in stages:
-        calibration = pixels(views_at(cams, views.train_index, CALIBRATION_MAX_SIDE))
+        calibration = pixel_count(views_at(cams, views.train_index, CALIBRATION_MAX_SIDE))
         work["mesh"] = Work(calibration, config.mesh.resolution**3)
     if "video" in stages:
         video = replace(config.video, max_side=config.video.max_side or config.train.max_side)

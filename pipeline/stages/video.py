@@ -30,7 +30,7 @@ import numpy as np
 from tqdm import tqdm
 
 from rtrf.camera_paths import flythrough, nearest_to_axes, push_outside_box, turntable
-from rtrf.cameras import Cameras
+from rtrf.cameras import Cameras, pixel_count
 
 from ..config import VideoConfig
 from ..errors import PipelineError
@@ -140,22 +140,19 @@ def path_for(
 ) -> tuple[Cameras | None, dict, str]:
     """(the cameras of path `kind` at video resolution, what video.json says of it, "") for the
     scene's cameras `cams`, or (None, {}, why there is none): a path through time of a static model,
-    a trajectory the dataset does not ship."""
+    a turntable of photos taken from one side, a trajectory the dataset does not ship."""
     aabb = np.asarray(scene.aabb)
     if kind in TIMED_PATHS and not dynamic:
         return None, {}, f"{kind}: the model is static (no times), so no {kind}.mp4"
     if kind in ("turntable", "orbit"):
         gap = azimuth_gap(cams, look_center(cams, aabb))
         if gap > TURNTABLE_MAX_GAP_DEG:
-            return (
-                None,
-                {},
-                (
-                    f"{kind}: left out, the photos leave {gap:.0f} degrees about the up axis unseen (more than "
-                    f"{TURNTABLE_MAX_GAP_DEG:.0f}): most of a turn would show sides no photo saw; the fly-through "
-                    "shows the captured side"
-                ),
+            why = (
+                f"{kind}: left out, the photos leave {gap:.0f} degrees about the up axis unseen (more than "
+                f"{TURNTABLE_MAX_GAP_DEG:.0f}): most of a turn would show sides no photo saw; the fly-through "
+                "shows the captured side"
             )
+            return None, {}, why
         return (*orbit_for(cams, aabb, params.frames, params.max_side), "")
     if kind == "timesweep":
         return (*timesweep_for(cams, aabb, params.frames, params.max_side), "")
@@ -171,12 +168,11 @@ def video_rays(
     params: VideoConfig, scene: Scene, cams: Cameras, views: Views, ingest_entry: Path, dynamic: bool
 ) -> int:
     """The rays the video stage renders: every frame's pixels over the paths of `params.paths`
-    the scene has (the depth video comes from the turntable's render)."""
-    total = 0
-    for kind in dict.fromkeys(params.paths):
-        path = path_for(kind, params, scene, cams, views, ingest_entry, dynamic)[0]
-        total += 0 if path is None else int(np.sum(path.width.astype(np.int64) * path.height))
-    return total
+    the scene has (a depth video comes from the same render)."""
+    paths = [
+        path_for(kind, params, scene, cams, views, ingest_entry, dynamic)[0] for kind in dict.fromkeys(params.paths)
+    ]
+    return sum(pixel_count(p) for p in paths if p is not None)
 
 
 def _render(model, path: Cameras, desc: str, depth: bool, times: np.ndarray | None = None):
