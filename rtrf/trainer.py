@@ -172,7 +172,7 @@ class Trainer:
         self.clock_from = (0.0, 0.0)  # (progress, elapsed) where the clock's limit was last set
         self.step = 0
         self.elapsed = 0.0  # training seconds (the clock of a time budget)
-        self.eval_seconds = 0.0  # seconds spent on the log's held-out PSNR, not in `elapsed`
+        self.eval_seconds = 0.0  # on the log's held-out PSNR and the clock's probes, not in `elapsed`
         self.lr_since = 0.0
         self.lr_mult = 1.0
         self.skipped = 0
