@@ -297,13 +297,15 @@ def run_pipeline(
     started = time.monotonic()
     kind = input_kind(source)
     plan = registry.Plan(cfg, source.resolve(), kind, started)
-    plan = replace(plan, produces=registry.needed(plan, [plan.image_stage if t == "poses" else t for t in targets]))
+    own_poses = "poses" in targets and not plan.needs_sfm
+    if own_poses:
+        targets = [plan.image_stage if t == "poses" else t for t in targets]
+    plan = replace(plan, produces=registry.needed(plan, targets))
     stages = registry.build_stages(plan)
     claim_output_folder(out)
     names = {s.name for s in stages}
-    if "poses" in targets and "poses" not in names:
+    if own_poses:
         echo("poses: the input carries its own poses, so structure from motion is not needed (ingest reads them)")
-        targets = [plan.image_stage if t == "poses" else t for t in targets]
     echo(f"input: {source} ({describe_input(kind, cfg)})")
     engine = Engine(stages, out, plan, plan.source, echo)
     return engine.run(

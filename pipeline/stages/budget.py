@@ -93,7 +93,8 @@ class Rates:
         """Each timed on its second run: the first pays what a stage pays once (the grid's dilation
         for the marching renderer, memoised until the grid changes; first calls of the kernels)."""
 
-        def seconds(work) -> float:
+        def second_run(work) -> float:
+            """Seconds `work()` takes when called a second time."""
             work()
             _synchronize(model.aabb.device)
             t0 = time.perf_counter()
@@ -101,8 +102,8 @@ class Rates:
             _synchronize(model.aabb.device)
             return time.perf_counter() - t0
 
-        per_ray = seconds(lambda: render_chunked(model.field, model.background, rays, model.sampler)) / len(rays)
-        per_point = seconds(lambda: model.field.occupancy_density(points)) / len(points)
+        per_ray = second_run(lambda: render_chunked(model.field, model.background, rays, model.sampler)) / len(rays)
+        per_point = second_run(lambda: model.field.occupancy_density(points)) / len(points)
         return Rates(per_ray, per_point)
 
     def seconds(self, work: Work) -> float:

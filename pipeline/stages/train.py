@@ -20,7 +20,6 @@ from ..config import TrainStageConfig
 from ..errors import PipelineError
 from ..handoffs import Scene, TrainSummary, Views
 from .budget import CommandClock, later_work
-from .frame import load_scene
 from .spec import Plan, StageSpec, image_entry
 from .train_ranks import train_on_ranks
 from .train_setup import TrainSetup, setup_training
@@ -245,7 +244,7 @@ def run_train(
         eval_times=su.eval_times,
     )
     resume(trainer, ckpt, log_path, append, log)
-    trainer.clock = command_clock(params, trainer, frame_entry, views_entry, image_dir, log)
+    trainer.clock = command_clock(params, trainer, su.scene, views_entry, image_dir, log)
     n_params = sum(p.numel() for p in su.model.parameters())
     _log_setup(su, su.model.field.config, n_params, trainer, log)
     t0 = time.time()
@@ -272,7 +271,7 @@ def run_train(
     }
 
 
-def command_clock(params: TrainParams, trainer: Trainer, frame_entry: Path, views_entry: Path, image_dir: Path, log):
+def command_clock(params: TrainParams, trainer: Trainer, scene: Scene, views_entry: Path, image_dir: Path, log):
     """The trainer's `clock` that keeps the whole command within train.command_budget_s
     (`budget.CommandClock`), or None where there is no such target: it is 0, the run has no start
     time, or training runs on several processes (each would measure its own rates and the ranks'
@@ -284,8 +283,8 @@ def command_clock(params: TrainParams, trainer: Trainer, frame_entry: Path, view
         log("command budget: not applied on several training processes (train.nproc > 1)")
         return None
     later = LATER_STAGES if plan.produces is None else plan.produces & LATER_STAGES
-    scene, cams = load_scene(frame_entry)
-    work = later_work(plan.config, later, scene, cams, Views.load(views_entry), image_dir, trainer.model.field.dynamic)
+    views, dynamic = Views.load(views_entry), trainer.model.field.dynamic
+    work = later_work(plan.config, later, scene, scene.camera_set(), views, image_dir, dynamic)
     log(
         f"command budget {target:.0f} s: training ends in time for "
         + (", ".join(f"{name} ({w.rays / 1e6:.1f}M rays)" for name, w in work.items()) or "the stages after it")
