@@ -53,8 +53,9 @@ class TrainSchedule:
     step_ratio: float = 0.5  # sample spacing / grid cell size
     max_samples: int = 160  # cap on samples across the box diagonal (sets the finest step)
     outer_samples: int = 32  # contracted fields only: samples of a ray behind the box, even in 1/distance
-    termination: float = 1e-4  # a sample behind which less than this transmittance is left (found by a
-    # no-gradient pass of the field) gets no gradient pass; 0 = every sample
+    termination: float = 1e-2  # a sample behind which less than this transmittance is left (found by a
+    # no-gradient pass of the field) gets no gradient pass; 0 = every sample. 1e-2 (not nerfacc's 1e-4)
+    # drops the fox's samples behind its surfaces, a fifth of them, at no cost in PSNR (BENCHMARKS.md)
     tv_weight: float = 9e-4  # quadratic smoothness on planes and lines
     l1_weight: float = 8e-5  # L1 on planes and lines ...
     l1_weight_late: float = 4e-5  # ... after the first occupancy update

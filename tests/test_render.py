@@ -13,6 +13,7 @@ from rtrf.occupancy import OccupancyGrid
 from rtrf.rays import Rays
 from rtrf.render import render_chunked, render_rays
 from rtrf.sampling import Sampler
+from rtrf.trainer import TrainConfig
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
@@ -130,10 +131,11 @@ def _rays_at_the_ball(n: int, seed: int) -> Rays:
 
 def test_the_sampler_agrees_with_dense_sampling_where_the_field_is_opaque():
     """The default sampling path (an occupancy grid updated from the field, training's early
-    termination at transmittance 1e-4, the marching renderer's at 1e-3) against every sample of the
-    same step, on the known ball: where a ray sees the ball (opacity > 0.999) the colours agree
-    within 1e-3 (the terminated rays' truncated colour is at most their transmittance, 1e-3 and 1e-4
-    times a colour difference <= 1), and the default path evaluates far fewer samples."""
+    termination at `TrainConfig().termination`, the marching renderer's at 1e-3) against every
+    sample of the same step, on the known ball: where a ray sees the ball (opacity > 0.999) the
+    marched colours agree within 1e-3 and the trained ones within the training termination (a
+    terminated ray's truncated colour is at most its transmittance times a colour difference <= 1),
+    and the default path evaluates far fewer samples."""
     field, background = _Sphere(), ConstantBackground((1.0, 1.0, 1.0))
     rays = _rays_at_the_ball(400, seed=5)
     dense_sampler = Sampler(0.01)
@@ -142,12 +144,12 @@ def test_the_sampler_agrees_with_dense_sampling_where_the_field_is_opaque():
     fast = Sampler(0.01, occupancy=occupancy)
     with torch.no_grad():
         dense = render_rays(field, background, rays, dense_sampler)
-        trained = render_rays(field, background, rays, replace(fast, termination=1e-4))
+        trained = render_rays(field, background, rays, replace(fast, termination=TrainConfig().termination))
     marched = render_chunked(field, background, rays, fast, chunk=128)
     opaque = dense.acc > 0.999
     assert int(opaque.sum()) > 100
     tol = 1e-3 + 1e-5  # the bound above, plus float32 rounding of sums of ~100 weights
-    assert float((trained.rgb - dense.rgb)[opaque].abs().max()) <= 1e-4 + 1e-5
+    assert float((trained.rgb - dense.rgb)[opaque].abs().max()) <= TrainConfig().termination + 1e-5
     assert float((marched.rgb - dense.rgb)[opaque].abs().max()) <= tol
     # rays that miss the ball see the background in all three
     assert float((marched.rgb - dense.rgb)[dense.acc < 1e-6].abs().max()) <= 1e-6
