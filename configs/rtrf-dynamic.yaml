@@ -27,6 +27,7 @@ train:
   voxels_final: 2097152    # 128^3
   occupancy_at: [0.06667, 0.13333]   # two updates (the reference's), not five: each takes the maximum
                                      # over the 16-24 time vertices, as many field evaluations per cell
+  occupancy_resolution: 64       # not the static 96: each cell is judged at every time vertex
   occupancy_threshold: 0.001
   distortion_weight: 0.0    # as the dynamic presets' figures were measured (BENCHMARKS.md)
   l1_weight: 0.0001        # the reference's L1 on the density planes

@@ -47,7 +47,8 @@ class TrainSchedule:
     upsample_at: list[float] = field(default_factory=lambda: [0.12, 0.17, 0.23, 0.3, 0.37, 0.43, 0.5])
     occupancy_at: list[float] = field(default_factory=lambda: [0.05, 0.1, 0.2, 0.3, 0.45, 0.6, 0.75, 0.9])
     # through the whole run, so that the grid follows the field as its fog clears
-    occupancy_resolution: int = 64  # cells along the longest box side
+    occupancy_resolution: int = 96  # cells along the longest box side (64 kept a fifth more samples per
+    # ray on the fox at equal PSNR: BENCHMARKS.md, twenty-first session)
     occupancy_threshold: float = 1e-2  # alpha of one sample step below which a cell is empty (nerfacc's
     # default; 1e-3 kept the fox's fog: BENCHMARKS.md, seventeenth session)
     step_ratio: float = 0.5  # sample spacing / grid cell size

@@ -55,11 +55,12 @@ class Work:
 
 
 def later_work(
-    config: Config, stages: frozenset[str], scene: Scene, cams: Cameras, views: Views, image_dir, dynamic: bool
+    config: Config, stages: frozenset[str] | None, scene: Scene, cams: Cameras, views: Views, image_dir, dynamic: bool
 ) -> dict[str, Work]:
-    """The work of the stages among `stages` that render the trained field: evaluate (the held-out
-    views it scores), mesh (its calibration views and grid), video (its paths' frames);
-    `image_dir`: the image stage's entry (a posed dataset's render path lies there)."""
+    """The work of the stages among `stages` (None: every stage) that render the trained field:
+    evaluate (the held-out views it scores), mesh (its calibration views and grid), video (its
+    paths' frames); `image_dir`: the image stage's entry (a posed dataset's render path lies there)."""
+    stages = frozenset({"evaluate", "mesh", "video"}) if stages is None else stages
     work = {}
     if "evaluate" in stages:
         work["evaluate"] = Work(

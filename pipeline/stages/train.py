@@ -24,8 +24,6 @@ from .spec import Plan, StageSpec, image_entry
 from .train_ranks import train_on_ranks
 from .train_setup import TrainSetup, setup_training
 
-LATER_STAGES = frozenset({"evaluate", "mesh", "video"})
-"""The stages after training that render the trained field: the command budget keeps their time."""
 TIME_KEYS = ("time_cells_init", "time_cells_final", "time_smoothness_weight")
 """The `model` keys only the dynamic kinds read."""
 
@@ -282,9 +280,8 @@ def command_clock(params: TrainParams, trainer: Trainer, scene: Scene, views_ent
     if params.train.nproc > 1:
         log("command budget: not applied on several training processes (train.nproc > 1)")
         return None
-    later = LATER_STAGES if plan.produces is None else plan.produces & LATER_STAGES
     views, dynamic = Views.load(views_entry), trainer.model.field.dynamic
-    work = later_work(plan.config, later, scene, scene.camera_set(), views, image_dir, dynamic)
+    work = later_work(plan.config, plan.produces, scene, scene.camera_set(), views, image_dir, dynamic)
     log(
         f"command budget {target:.0f} s: training ends in time for "
         + (", ".join(f"{name} ({w.rays / 1e6:.1f}M rays)" for name, w in work.items()) or "the stages after it")
