@@ -6,7 +6,7 @@
 # 16 channels instead of 48, 64-wide MLPs instead of 256, the plane features' sum added to the
 # density (TensoRF's VM density beside the MLP's), 2048-ray batches, 10000 steps or 18 minutes of training
 # (whichever comes first), sooner where the whole command would exceed 15 minutes (train.command_budget_s:
-# on 2 CPU cores the fox's default command trains for 5 minutes), 32^3 -> 128^3 grid,
+# on 2 CPU cores the fox's default command trains for about 8.5 minutes), 32^3 -> 128^3 grid,
 # sampling capped at 160 samples across the box diagonal, eight occupancy updates through the run at
 # alpha 1e-2 on a grid of 96 cells along the box's longest side instead of two at 1e-4, early ray termination in training (1e-2), mip-NeRF 360's distortion loss (0.05, unmasked images only), and masked scenes trained over a random background colour per
 # ray (train.random_background, a TrainStageConfig default).
