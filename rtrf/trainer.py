@@ -47,16 +47,14 @@ class TrainSchedule:
     upsample_at: list[float] = field(default_factory=lambda: [0.12, 0.17, 0.23, 0.3, 0.37, 0.43, 0.5])
     occupancy_at: list[float] = field(default_factory=lambda: [0.05, 0.1, 0.2, 0.3, 0.45, 0.6, 0.75, 0.9])
     # through the whole run, so that the grid follows the field as its fog clears
-    occupancy_resolution: int = 96  # cells along the longest box side (64 kept a fifth more samples per
-    # ray on the fox at equal PSNR: BENCHMARKS.md, twenty-first session)
+    occupancy_resolution: int = 96  # cells along the longest box side (64: a fifth more samples, BENCHMARKS.md)
     occupancy_threshold: float = 1e-2  # alpha of one sample step below which a cell is empty (nerfacc's
     # default; 1e-3 kept the fox's fog: BENCHMARKS.md, seventeenth session)
     step_ratio: float = 0.5  # sample spacing / grid cell size
     max_samples: int = 160  # cap on samples across the box diagonal (sets the finest step)
     outer_samples: int = 32  # contracted fields only: samples of a ray behind the box, even in 1/distance
-    termination: float = 1e-2  # a sample behind which less than this transmittance is left (found by a
-    # no-gradient pass of the field) gets no gradient pass; 0 = every sample. 1e-2 (not nerfacc's 1e-4)
-    # drops the fox's samples behind its surfaces, a fifth of them, at no cost in PSNR (BENCHMARKS.md)
+    termination: float = 1e-2  # a sample behind which less than this transmittance is left (a no-gradient
+    # pass finds it) gets no gradient pass; 0 = every sample (nerfacc's 1e-4 kept a fifth more on the fox)
     tv_weight: float = 9e-4  # quadratic smoothness on planes and lines
     l1_weight: float = 8e-5  # L1 on planes and lines ...
     l1_weight_late: float = 4e-5  # ... after the first occupancy update
