@@ -11,25 +11,16 @@ import time
 from pathlib import Path
 
 import numpy as np
+from finished_run import load_run
 
-from pipeline.handoffs import TrainSummary, Views
 from pipeline.stages.budget import CommandClock, Rates
-from pipeline.stages.common import load_views
-from pipeline.stages.frame import load_scene
 from rtrf.cameras import views_at
-from rtrf.model import load_model
-from rtrf.trainer import RayBank
 
 
 def main(run: Path) -> None:
-    model, _ = load_model(run / "train" / "model.pt")
-    scene, cams = load_scene(run / "frame")
-    views = Views.load(run / "views")
-    image_dir = run / ("poses" if (run / "poses").is_dir() else "ingest")
-    side = max(TrainSummary.load(run / "train").image_size)
-    sub, images = load_views(scene, cams, image_dir, views.train_index, side, model.background_kind)
-    bank = RayBank.from_images(sub, [im[..., :3] for im in images])
-    probe = CommandClock(0.0, 0.0, {}, model, bank)
+    loaded = load_run(run)
+    model, cams, views, side = loaded.model, loaded.cams, loaded.views, loaded.side
+    probe = CommandClock(0.0, 0.0, {}, model, loaded.bank)
     for k in range(2):
         rates = Rates.measure(model, probe.rays, probe.points)
         print(f"probe {k + 1}: {rates.per_ray * 1e6:.1f} us per ray, {rates.per_point * 1e6:.2f} us per point")

@@ -12,24 +12,15 @@ from dataclasses import replace
 from pathlib import Path
 
 import torch
+from finished_run import load_run
 
-from pipeline.handoffs import TrainSummary, Views
-from pipeline.stages.common import load_views
-from pipeline.stages.frame import load_scene
-from rtrf.banks import RayBank
-from rtrf.model import load_model
 from rtrf.render import ray_weights
 from rtrf.trainer import TrainConfig
 
 
 def main(run: Path, termination: float) -> None:
-    model, _ = load_model(run / "train" / "model.pt")
-    scene, cams = load_scene(run / "frame")
-    views = Views.load(run / "views")
-    image_dir = run / ("poses" if (run / "poses").is_dir() else "ingest")
-    side = max(TrainSummary.load(run / "train").image_size)
-    sub, images = load_views(scene, cams, image_dir, views.train_index, side, model.background_kind)
-    bank = RayBank.from_images(sub, [im[..., :3] for im in images])
+    loaded = load_run(run)
+    model, bank = loaded.model, loaded.bank
     idx = torch.randint(0, bank.origins.shape[0], (8192,), generator=torch.Generator().manual_seed(0))
     sampler = replace(model.sampler.jittered(torch.Generator().manual_seed(0)), termination=termination)
     with torch.no_grad():
