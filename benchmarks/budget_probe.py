@@ -10,11 +10,10 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
 from finished_run import load_run
 
 from pipeline.stages.budget import CommandClock, Rates
-from rtrf.cameras import views_at
+from rtrf.cameras import pixel_count, views_at
 
 
 def main(run: Path) -> None:
@@ -29,7 +28,7 @@ def main(run: Path) -> None:
     t0 = time.perf_counter()
     for i in range(len(held)):
         model.render_camera(shown, i)
-    rays = float(np.sum(shown.width * shown.height))
+    rays = pixel_count(shown)
     print(f"{len(held)} held-out views: {(time.perf_counter() - t0) / rays * 1e6:.1f} us per ray")
 
 
