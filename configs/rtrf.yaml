@@ -1,10 +1,10 @@
 # The default preset ("rtrf"): the RTRF method (coordinate MLP on raw xyz + concatenated VM planes
 # + channel-wise curriculum, which the plan keeps on runs of 30000 steps or more and leaves out of
-# this preset's 10000: train.curriculum auto) engineered for time-to-quality on a CPU. The values are the defaults
+# this preset's 15000: train.curriculum auto) engineered for time-to-quality on a CPU. The values are the defaults
 # of the typed config (pipeline/config.py, rtrf/fields/config.py, rtrf/trainer.py); the deviations from
 # the reference (configs/rtrf-paper.yaml) and their measured effect are in BENCHMARKS.md:
 # 16 channels instead of 48, 64-wide MLPs instead of 256, the plane features' sum added to the
-# density (TensoRF's VM density beside the MLP's), 2048-ray batches, 10000 steps or 18 minutes of training
+# density (TensoRF's VM density beside the MLP's), 2048-ray batches, 15000 steps or 18 minutes of training
 # (whichever comes first), sooner where the whole command would exceed 15 minutes (train.command_budget_s:
 # on 2 CPU cores the fox's default command trains for about 8.5 minutes), 32^3 -> 128^3 grid,
 # sampling capped at 160 samples across the box diagonal, eight occupancy updates through the run at
@@ -16,7 +16,7 @@ model:
   color_width: 64
   density_planes: shared
 train:
-  iters: 10000
+  iters: 15000
   time_budget_s: 1080
   batch_rays: 2048
   voxels_final: 2097152   # 128^3

@@ -191,7 +191,7 @@ def _check_relations(cfg, values: dict[str, tuple[object, object]]) -> None:
     if not t.iters and not t.time_budget_s:
         raise PipelineError(
             "config keys 'train.iters' and 'train.time_budget_s' are both 0: training would never end",
-            "set a step limit (train.iters, default 10000) or a time budget (--time-budget MINUTES)",
+            "set a step limit (train.iters, default 15000) or a time budget (--time-budget MINUTES)",
         )
     box = cfg.frame.box_percentiles
     if len(box) != 2 or not box[0] < box[1]:

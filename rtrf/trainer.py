@@ -31,12 +31,12 @@ applied."""
 class TrainSchedule:
     """Optimisation schedule. Every point in time is a fraction of training progress (0..1)."""
 
-    iters: int = 10000  # step limit (0 = none)
+    iters: int = 15000  # step limit (0 = none)
     time_budget_s: float = 1080.0  # limit on the training clock, seconds (0 = none). Training ends
     # at whichever limit it reaches first, and the schedule follows
-    # the one further along. On 2 CPU cores lego's 8 views do their
-    # 10000 steps in about 15 minutes, a real capture stops at the clock
-    # (BENCHMARKS.md, "The field that wins" and "Fox end to end")
+    # the one further along. On 2 CPU cores every scene stops at the
+    # clock, lego's 8 views after about 12000 steps; a GPU reaches the
+    # step limit (BENCHMARKS.md, "The field that wins")
     batch_rays: int = 2048
     lr_grid: float = 0.02  # planes and lines
     lr_net: float = 1e-3  # MLPs and background

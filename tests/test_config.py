@@ -41,7 +41,7 @@ def test_defaults_are_the_dataclass_defaults_plus_default_yaml():
     for key, value in _flatten(cfg.to_dict()).items():
         expected = overridden.get(key, _get(base, key))
         assert value == expected, key
-    assert isinstance(cfg.train.iters, int) and cfg.train.iters == 10000
+    assert isinstance(cfg.train.iters, int) and cfg.train.iters == 15000
     assert isinstance(cfg.train.lr_grid, float)
     assert cfg.views.count == 10 and cfg.views.strategy == "spread"
 
