@@ -12,7 +12,10 @@ Every preset takes the first preset's ingest, poses, frame and views settings, s
 measurement settings (SHARED_SECTIONS, PINNED_KEYS; its own model and training settings stay), so
 all use the same images, poses and views, and structure from motion runs once. For photos and video
 the shared stages run first in a process of their own ("prepare"), so that structure from motion is
-neither timed nor counted in the first preset's peak memory.
+neither timed nor counted in the first preset's peak memory. A preset whose run would train exactly
+as an earlier one's (`trained_as`: at a time budget the plan leaves the channel curriculum out, so
+`rtrf-no-curriculum` trains as `rtrf`) is not trained again: its record is the earlier one's under
+its own name, marked `same_as`, with a note saying why.
 
 Outputs in OUT (default `./<SCENE name>_bench`):
 
@@ -47,6 +50,7 @@ from .bench_outputs import CSV_COLUMNS, comparability_notes, csv_rows, finite, s
 from .errors import PipelineError
 from .machine import load_average, machine_info
 from .runs import RunOptions, build_config
+from .stages.needs import curriculum_for
 
 FORMAT = "rtrf-bench-v1"
 DEFAULT_PRESETS = "rtrf,rtrf-paper,coord-mlp"
@@ -175,15 +179,29 @@ def plan_presets(spec: BenchSpec) -> tuple[list[dict], dict]:
                 f"preset {name}: cannot set {wrong[0]} to {pinned[wrong[0]]!r} like the first preset",
                 f"pass --set {wrong[0]}=VALUE",
             )
+        trains, why = trained_as(cfg)
+        twin = next((p for p in plans if p["trains"] == trains), None)
         plans.append(
             {
                 "name": name,
                 "config": cfg,
                 "options": replace(base, preset=name, sets=base.sets + extra),
                 "bench_sets": extra,
+                "trains": trains,
+                "same_as": twin["name"] if twin else None,
+                "curriculum": why,
             }
         )
     return plans, pinned
+
+
+def trained_as(cfg) -> tuple[dict, str]:
+    """What a run of `cfg` trains and evaluates with once the plan has made the one choice it makes
+    from the configuration alone, the channel curriculum (pipeline/stages/needs.py): the config as a
+    dict, and that choice's reason. Two presets with equal dicts run the same method on the bench
+    (under the curriculum rule, at a time budget, `rtrf` and `rtrf-no-curriculum`)."""
+    model, why = curriculum_for(cfg.model, cfg.train.iters, cfg.train.curriculum)
+    return replace(cfg, model=model).to_dict(), why
 
 
 def _child_argv(source: Path, run_dir: Path, plan: dict, outputs: list[str], force: list[str]) -> list[str]:
@@ -295,6 +313,17 @@ def _run_preset(plan: dict, source: Path, run_dir: Path, out: Path, stage_names:
     return record
 
 
+def _twin_record(plan: dict, twin: dict) -> dict:
+    """The record of a preset that trains exactly as an earlier one on this bench (`plan_presets`'
+    same_as): not trained again, the earlier preset's figures under its own name, marked same_as."""
+    print(
+        f"  {plan['name']}: the same configuration as {twin['preset']} on this bench (channel curriculum: "
+        f"{plan['curriculum']}); not trained again, its figures are {twin['preset']}'s",
+        flush=True,
+    )
+    return {**twin, "preset": plan["name"], "same_as": twin["preset"], "bench_sets": plan["bench_sets"]}
+
+
 def _write_bench(out: Path, bench: dict) -> dict:
     """bench.json (non-finite numbers replaced and noted), bench.csv and bench.png; the summary
     table, the notes and the files printed; the bench as written."""
@@ -344,6 +373,9 @@ def run_bench(plan: BenchPlan, out: Path, run_dir: Path | None = None) -> dict:
     results = []
     for k, p in enumerate(plans):
         print(f"preset {k + 1}/{len(plans)}: {p['name']}", flush=True)
+        if p["same_as"]:
+            results.append(_twin_record(p, next(r for r in results if r["preset"] == p["same_as"])))
+            continue
         results.append(_run_preset(p, source_arg, run_dir, out, stage_names))
     notes = comparability_notes(results, plans)
     machine["load_average_end"] = load_average()

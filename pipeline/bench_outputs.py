@@ -86,7 +86,7 @@ def plot_curves(ax, bench: dict) -> tuple[str | None, str | None]:
     colors = [f"C{i}" for i in range(10)]
     curve_desc = final_desc = None
     for i, r in enumerate(bench["results"]):
-        if r["status"] != "ok":
+        if r["status"] != "ok" or r.get("same_as"):  # a twin's curve is its earlier preset's
             continue
         c = colors[i % len(colors)]
         pts = [
@@ -95,7 +95,10 @@ def plot_curves(ax, bench: dict) -> tuple[str | None, str | None]:
             if p["seconds"] is not None and p["heldout_psnr"] is not None
         ]
         final = r["final"]["psnr"]
-        label = r["preset"] + (f" (final {final:.2f} dB)" if final is not None else " (final: not measured)")
+        twins = [q["preset"] for q in bench["results"] if q.get("same_as") == r["preset"]]
+        label = " = ".join([r["preset"], *twins]) + (
+            f" (final {final:.2f} dB)" if final is not None else " (final: not measured)"
+        )
         if pts:
             ax.plot(*zip(*pts), "-o", color=c, ms=4, label=label)
             label = None
@@ -162,6 +165,12 @@ def comparability_notes(results: list[dict], plans: list[dict]) -> list[str]:
     devices = {r["device"] for r in ok}
     if len(devices) > 1:
         notes.append(f"the presets ran on different devices: {sorted(map(str, devices))}")
+    notes += [
+        f"{p['name']} trains exactly as {p['same_as']} on this bench (channel curriculum: {p['curriculum']}): "
+        f"not trained again, its figures are {p['same_as']}'s"
+        for p in plans
+        if p["same_as"]
+    ]
     return notes
 
 
@@ -180,6 +189,9 @@ def summary_table(results: list[dict]) -> str:
     for r in results:
         if r["status"] != "ok":
             lines.append(f"  {r['preset']:20s} failed: {r['error']}")
+            continue
+        if r.get("same_as"):
+            lines.append(f"  {r['preset']:20s} the same configuration as {r['same_as']}: its figures")
             continue
         lines.append(
             f"  {r['preset']:20s} {f(r['steps'], '6d')} {f(r['train_seconds'], '8.1f')} "

@@ -5,7 +5,8 @@ PSNR-against-time subplot per scene and budget).
 The verdict of a (scene, budget): the best preset (highest final held-out PSNR; a tie goes to the
 preset listed first), and for every other preset X whether the first preset (the default under
 test) is at least as good as X, with the gap default - X in dB; a gap is not measured where either
-preset failed or has no final PSNR.
+preset failed or has no final PSNR. A preset that trains exactly as an earlier one on the bench
+(`bench.trained_as`) carries that one's figures and says so in both tables.
 """
 
 from __future__ import annotations
@@ -44,6 +45,7 @@ def preset_rows(bench: dict | None) -> list[dict]:
                 "steps": r.get("steps") if ok else None,
                 "samples_per_ray": r.get("samples_per_ray") if ok else None,
                 "train_seconds": r.get("train_seconds") if ok else None,
+                "same_as": r.get("same_as"),
             }
         )
     return rows
@@ -67,6 +69,7 @@ def verdict(rows: list[dict]) -> dict:
                 "gap_db": None if missing else d - x,
                 "at_least_as_good": None if missing else d >= x,
                 "not_measured": missing,
+                "same_as": r.get("same_as"),
             }
         )
     return {"best": best, "default": default["preset"] if default else None, "default_psnr": d, "versus": versus}
@@ -80,6 +83,8 @@ def _cell(text: str) -> str:
 def _versus_cell(v: dict) -> str:
     if v["at_least_as_good"] is None:
         return f"not measured ({', '.join(v['not_measured'])} failed or has no PSNR)"
+    if v["same_as"]:
+        return f"the same configuration as {v['same_as']}"
     return f"{'yes' if v['at_least_as_good'] else '**no**'}, {v['gap_db']:+.2f} dB"
 
 
@@ -98,8 +103,9 @@ def scene_table(run: dict) -> list[str]:
         if r["status"] != "ok":
             lines.append(f"| {r['preset']} | failed: {_cell(r['error'])} | | | | |")
             continue
+        name = r["preset"] + (f" (the same configuration as {r['same_as']}: its figures)" if r.get("same_as") else "")
         lines.append(
-            f"| {r['preset']} | {number_cell(r['psnr'], '.2f')} | {number_cell(r['ssim'], '.3f')} | {number_cell(r['steps'], 'd')} "
+            f"| {name} | {number_cell(r['psnr'], '.2f')} | {number_cell(r['ssim'], '.3f')} | {number_cell(r['steps'], 'd')} "
             f"| {number_cell(r['samples_per_ray'], '.1f')} | {number_cell(r['train_seconds'], '.1f')} |"
         )
     return lines + [""]

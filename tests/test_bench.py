@@ -1,4 +1,6 @@
-"""`rtrf-pipeline bench`: two presets on the 16-view Blender capture, a 3 s budget each.
+"""`rtrf-pipeline bench`: three presets on the 16-view Blender capture, a 3 s budget each; the
+third trains exactly as the second (the plan leaves the curriculum out at a time budget), so the
+bench trains two.
 
 One bench run (module fixture) feeds the output checks; the bad-argument checks stop before
 anything runs. The --set items only keep the run short on 2 shared CPU cores: no grid upsamples or
@@ -10,13 +12,16 @@ from __future__ import annotations
 import csv
 import json
 import math
+from pathlib import Path
 
 import pytest
 from conftest import TINY_TRAINING, as_sets
 
-from pipeline.bench import CSV_COLUMNS, csv_rows, finite, write_csv
+from pipeline.bench import CSV_COLUMNS, BenchSpec, csv_rows, finite, plan_presets, write_csv
+from pipeline.runs import RunOptions
 
-PRESETS = ["fast", "coord-mlp"]
+PRESETS = ["fast", "rtrf", "rtrf-no-curriculum"]
+TRAINED = PRESETS[:2]
 BUDGET_MIN = 0.05
 TINY = as_sets(*TINY_TRAINING, "train.max_side=48", "train.threads=1")
 
@@ -61,7 +66,7 @@ def test_bench_writes_json_csv_png(bench):
     assert (out / "bench.png").stat().st_size > 10_000
     with open(out / "bench.csv", newline="") as f:
         assert next(csv.reader(f)) == CSV_COLUMNS
-    for name in PRESETS:
+    for name in TRAINED:
         assert (out / "presets" / name / "run.log").is_file()
         assert (out / "presets" / name / "train_log.jsonl").is_file()
 
@@ -94,6 +99,37 @@ def test_bench_every_preset_measured(bench):
         assert set(r["stages"]) == {"ingest", "frame", "views", "train", "evaluate"}
     assert results[0]["views"] == results[1]["views"] and len(results[0]["views"]["train"]) == 6
     assert results[0]["parameters"]["final"] != results[1]["parameters"]["final"]
+
+
+def test_bench_does_not_train_a_twin_again(bench):
+    """rtrf-no-curriculum trains as rtrf at a time budget: its record is rtrf's figures under its own
+    name, marked same_as, with a note; no process of its own ran, and the summary names the twin."""
+    data = _strict_json((bench["out"] / "bench.json").read_text())
+    fast, rtrf, twin = data["results"]
+    assert twin["same_as"] == "rtrf" and "same_as" not in rtrf and "same_as" not in fast
+    assert {k: v for k, v in twin.items() if k not in ("preset", "same_as")} == {
+        k: v for k, v in rtrf.items() if k != "preset"
+    }
+    assert any(n.startswith("rtrf-no-curriculum trains exactly as rtrf") and "curriculum" in n for n in data["notes"])
+    assert not (bench["out"] / "presets" / "rtrf-no-curriculum").exists()
+    assert f"{'rtrf-no-curriculum':20s} the same configuration as rtrf" in bench["res"].out
+
+
+@pytest.mark.parametrize(
+    "sets, twins",
+    [
+        ([], [None, "rtrf", None]),
+        (["train.curriculum=always"], [None, None, None]),
+        (["model.channels=8"], [None, "rtrf", None]),
+    ],
+)
+def test_plan_finds_presets_that_train_alike(sets, twins):
+    """At a time budget the plan leaves the curriculum out, so rtrf-no-curriculum trains as rtrf
+    (with any --set both share); train.curriculum=always keeps rtrf's, and the two differ;
+    tensorf-vm trains as neither."""
+    spec = BenchSpec(Path("scene"), ["rtrf", "rtrf-no-curriculum", "tensorf-vm"], 5, RunOptions(sets=sets))
+    plans, _ = plan_presets(spec)
+    assert [p["same_as"] for p in plans] == twins
 
 
 def test_bench_csv_monotone_seconds(bench):

@@ -15,7 +15,7 @@ from test_bench import BUDGET_MIN, PRESETS, TINY
 
 from pipeline import bench_panel
 from pipeline.bench_panel import load_panel
-from pipeline.bench_panel_outputs import CELL_IN, DPI, TITLE_IN, summary_table, verdict
+from pipeline.bench_panel_outputs import CELL_IN, DPI, TITLE_IN, scene_table, summary_table, verdict
 from pipeline.errors import PipelineError
 from pipeline.runs import RunOptions
 
@@ -185,6 +185,22 @@ def test_summary_table_lines():
     assert lines[2] == "| lego | 5 | tensorf-vm | 24.00 | **no**, -0.70 dB |"
     assert lines[3].startswith("| fox | 20 | failed: prepare \\| failed |")
     assert all(line.count("|") - line.count("\\|") == lines[0].count("|") for line in lines)
+
+
+def test_a_twin_preset_is_named_in_both_tables():
+    """A preset that trained as the default (same_as) carries its figures: the verdict says it is the
+    same configuration instead of a gap, and the scene table names the preset it stands for."""
+    twin = {**_row("rtrf", 24.0), "preset": "rtrf-no-curriculum", "same_as": "rtrf"}
+    rows = [_row("rtrf", 24.0), twin, _row("tensorf-vm", 24.7)]
+    v = verdict(rows)
+    assert [x["same_as"] for x in v["versus"]] == ["rtrf", None] and v["best"] == "tensorf-vm"
+    run = {"scene": "lego", "budget_minutes": 5.0, "status": "ok", "error": None, "verdict": v}
+    line = summary_table({"presets": ["rtrf", "rtrf-no-curriculum", "tensorf-vm"], "runs": [run]})[2]
+    assert line == "| lego | 5 | tensorf-vm | 24.00 | the same configuration as rtrf | **no**, -0.70 dB |"
+    table = scene_table({**run, "out": "lego_5min", "presets": rows})
+    assert any(
+        t.startswith("| rtrf-no-curriculum (the same configuration as rtrf: its figures) | 24.00 |") for t in table
+    )
 
 
 # -- a failing scene --------------------------------------------------------------------------------------
