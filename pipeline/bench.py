@@ -46,7 +46,16 @@ from pathlib import Path
 
 from . import runs
 from .bench_collect import CURVE_WHAT, FINAL_WHAT, collect
-from .bench_outputs import CSV_COLUMNS, comparability_notes, csv_rows, finite, summary_table, write_csv, write_plot
+from .bench_outputs import (
+    CSV_COLUMNS,
+    comparability_notes,
+    csv_rows,
+    finite,
+    summary_table,
+    twin_note,
+    write_csv,
+    write_plot,
+)
 from .errors import PipelineError
 from .machine import load_average, machine_info
 from .runs import RunOptions, build_config
@@ -188,8 +197,9 @@ def plan_presets(spec: BenchSpec) -> tuple[list[dict], dict]:
                 "options": replace(base, preset=name, sets=base.sets + extra),
                 "bench_sets": extra,
                 "trains": trains,
-                "same_as": twin["name"] if twin else None,
                 "curriculum": why,
+                "same_as": twin["name"] if twin else None,
+                "same_why": twin["curriculum"] if twin else None,
             }
         )
     return plans, pinned
@@ -316,11 +326,7 @@ def _run_preset(plan: dict, source: Path, run_dir: Path, out: Path, stage_names:
 def _twin_record(plan: dict, twin: dict) -> dict:
     """The record of a preset that trains exactly as an earlier one on this bench (`plan_presets`'
     same_as): not trained again, the earlier preset's figures under its own name, marked same_as."""
-    print(
-        f"  {plan['name']}: the same configuration as {twin['preset']} on this bench (channel curriculum: "
-        f"{plan['curriculum']}); not trained again, its figures are {twin['preset']}'s",
-        flush=True,
-    )
+    print(f"  {twin_note(plan)}", flush=True)
     return {**twin, "preset": plan["name"], "same_as": twin["preset"], "bench_sets": plan["bench_sets"]}
 
 

@@ -165,13 +165,16 @@ def comparability_notes(results: list[dict], plans: list[dict]) -> list[str]:
     devices = {r["device"] for r in ok}
     if len(devices) > 1:
         notes.append(f"the presets ran on different devices: {sorted(map(str, devices))}")
-    notes += [
-        f"{p['name']} trains exactly as {p['same_as']} on this bench (channel curriculum: {p['curriculum']}): "
-        f"not trained again, its figures are {p['same_as']}'s"
-        for p in plans
-        if p["same_as"]
-    ]
-    return notes
+    return notes + [twin_note(p) for p in plans if p["same_as"]]
+
+
+def twin_note(plan: dict) -> str:
+    """Why a preset of the bench's plan (bench.plan_presets) was not trained: it trains as `same_as`,
+    whose channel curriculum the plan decided as `same_why` says."""
+    return (
+        f"{plan['name']} trains exactly as {plan['same_as']} on this bench ({plan['same_as']}'s channel "
+        f"curriculum: {plan['same_why']}): not trained again, its figures are {plan['same_as']}'s"
+    )
 
 
 def number_cell(v, fmt: str) -> str:

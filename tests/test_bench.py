@@ -110,7 +110,8 @@ def test_bench_does_not_train_a_twin_again(bench):
     assert {k: v for k, v in twin.items() if k not in ("preset", "same_as")} == {
         k: v for k, v in rtrf.items() if k != "preset"
     }
-    assert any(n.startswith("rtrf-no-curriculum trains exactly as rtrf") and "curriculum" in n for n in data["notes"])
+    note = "rtrf-no-curriculum trains exactly as rtrf on this bench (rtrf's channel curriculum: left out on a run of"
+    assert any(n.startswith(note) for n in data["notes"]), data["notes"]
     assert not (bench["out"] / "presets" / "rtrf-no-curriculum").exists()
     assert f"{'rtrf-no-curriculum':20s} the same configuration as rtrf" in bench["res"].out
 
