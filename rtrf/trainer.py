@@ -35,7 +35,7 @@ class TrainSchedule:
     time_budget_s: float = 1080.0  # limit on the training clock, seconds (0 = none). Training ends
     # at whichever limit it reaches first, and the schedule follows
     # the one further along. On 2 CPU cores every scene stops at the
-    # clock, lego's 8 views after about 12000 steps; a GPU reaches the
+    # clock, lego's 8 views after about 11000 steps; a GPU reaches the
     # step limit (BENCHMARKS.md, "The field that wins")
     batch_rays: int = 2048
     lr_grid: float = 0.02  # planes and lines
