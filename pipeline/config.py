@@ -56,6 +56,8 @@ class TrainStageConfig(TrainSchedule):
     # learned (a colour per direction) | contracted (a field over all of space, then that colour)
     curriculum: str = "auto"  # auto: the channel curriculum of `model` only on runs of at least
     # 30000 steps (pipeline.stages.needs.CURRICULUM_MIN_STEPS) | always: as `model` configures it
+    sparse_views: int = 4  # at this many training views or fewer the density of an rtrf field is its
+    # planes' sum alone, without the mixing MLP's o0 (pipeline.stages.needs.density_for); 0: never
     random_background: bool = True  # masked data: train over a random colour per ray (no floaters
     # faking the background); evaluation uses `background`
     device: str = "auto"  # auto (CUDA when present) | cpu | cuda

@@ -91,6 +91,7 @@ RANGES: dict[str, Range] = {
     "train.eval_views": OFF_OR_MORE,
     "train.eval_max_side": OFF_OR_MORE,
     "train.nproc": COUNT,
+    "train.sparse_views": OFF_OR_MORE,
     "evaluate.every": COUNT,
     "model.channels": COUNT,
     "model.mlp_width": COUNT,

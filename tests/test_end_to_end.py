@@ -86,6 +86,8 @@ def test_run_exits_zero_and_runs_every_stage(e2e, helpers):
     assert "depth loss: none, the input has no sparse points of structure from motion in the box" in train["left_out"]
     # masked images trained over random colours: the plan leaves the distortion loss out and says why
     assert any(x.startswith("distortion loss: none, the masked images") for x in train["left_out"])
+    # 6 views, more than train.sparse_views: the mixing MLP's o0 stays in the density, and the plan says why
+    assert "the mixing MLP's density: 6 training views, more than train.sparse_views (4)" in " ".join(train["kept"])
 
 
 def test_metrics_per_heldout_view(e2e):
@@ -311,7 +313,7 @@ def test_outputs_mesh_on_a_fresh_folder_runs_no_video(blender_capture, tmp_path,
     """`--outputs mesh` on a fresh output folder runs exactly what the mesh needs (ingest, frame,
     views, train, mesh): no video, evaluate or report stage runs and none has a cache entry."""
     out = tmp_path / "out"
-    res = helpers.run_main(fast_run_argv(blender_capture, out, "mesh", "train.iters=20") + TINY)
+    res = helpers.run_main(fast_run_argv(blender_capture, out, "mesh", "train.iters=60") + TINY)
     assert res.code == 0, res.err[-3000:]
     assert list(helpers.stage_actions(res.out)) == ["ingest", "frame", "views", "train", "mesh"]
     assert (out / "mesh" / "mesh.ply").is_file()

@@ -5,13 +5,14 @@ runs as long as the reference's)."""
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 
 import numpy as np
 import pytest
 import torch
 
 from pipeline.handoffs import Scene
-from pipeline.stages.needs import CURRICULUM_MIN_STEPS, background_for, curriculum_for, distortion_for
+from pipeline.stages.needs import CURRICULUM_MIN_STEPS, background_for, curriculum_for, density_for, distortion_for
 from rtrf.background import CONTRACTED, make_background
 from rtrf.fields import FieldConfig
 from rtrf.model import SceneModel
@@ -91,6 +92,40 @@ def test_train_curriculum_always_keeps_it_on_a_short_run_and_off_stays_off():
         off,
         "off in this configuration (model.curriculum_start == model.curriculum_end)",
     )
+
+
+NO_CURRICULUM = FieldConfig(curriculum_start=0.0, curriculum_end=0.0)
+
+
+@pytest.mark.parametrize("views", [1, 3, 4])
+def test_sparse_views_leave_the_mlps_density_out_and_say_why(views):
+    model, why = density_for(NO_CURRICULUM, views, 4)
+    assert not model.mlp_density and model == replace(NO_CURRICULUM, mlp_density=False)
+    assert f"{views} training views, at most train.sparse_views (4)" in why
+    assert NO_CURRICULUM.mlp_density  # the configured model is not changed in place
+
+
+@pytest.mark.parametrize(
+    "model, views, sparse_views, says",
+    [
+        (NO_CURRICULUM, 5, 4, "more than train.sparse_views (4)"),
+        (NO_CURRICULUM, 2, 0, "more than train.sparse_views (0)"),  # 0: never
+        # before its channels fade in the curriculum zeroes the shared planes: o0 is all the density
+        (FieldConfig(curriculum_start=0.1, curriculum_end=0.5), 4, 4, "channel curriculum"),
+        (replace(NO_CURRICULUM, density_planes="none"), 4, 4, "the planes give none"),
+        (replace(NO_CURRICULUM, use_planes=False), 4, 4, "the planes give none"),
+        (replace(NO_CURRICULUM, mlp_density=False, density_planes="separate"), 8, 4, "model.mlp_density is false"),
+    ],
+)
+def test_the_mlps_density_stays_as_configured_where_views_or_the_field_need_it(model, views, sparse_views, says):
+    kept, why = density_for(model, views, sparse_views)
+    assert kept == model and says in why
+
+
+@pytest.mark.parametrize("kind", ["tensorf-vm", "rtrf-dynamic"])
+def test_only_the_static_rtrf_field_has_the_choice(kind):
+    other = replace(NO_CURRICULUM, kind=kind)
+    assert density_for(other, 3, 4) == (other, None)
 
 
 def test_the_distortion_loss_is_left_out_for_masked_images_trained_over_random_colours():

@@ -1,6 +1,6 @@
 """What a run needs, decided from its scene and schedule (the plan's "leave out what a given scene
-does not need"): the model of the space outside the box, the channel-wise curriculum, and the
-distortion loss. Each
+does not need"): the model of the space outside the box, the channel-wise curriculum, the mixing
+MLP's share of the density at sparse views, and the distortion loss. Each
 choice comes with its reason, which the train stage logs and writes to train.json."""
 
 from __future__ import annotations
@@ -8,7 +8,8 @@ from __future__ import annotations
 from dataclasses import replace
 
 from rtrf.background import BACKGROUND_COLORS, CONTRACTED
-from rtrf.fields import FieldConfig
+from rtrf.fields import FIELD_KINDS, FieldConfig
+from rtrf.fields.rtrf import RTRFField
 
 from ..handoffs import Scene
 
@@ -57,6 +58,41 @@ def curriculum_for(model: FieldConfig, steps: int, choice: str) -> tuple[FieldCo
     return replace(model, curriculum_start=0.0, curriculum_end=0.0), (
         f"left out on a run of {planned}, under the {CURRICULUM_MIN_STEPS} at which it pays: every plane "
         f"channel is on from the first step (train.curriculum=always keeps it)"
+    )
+
+
+def density_for(model: FieldConfig, views: int, sparse_views: int) -> tuple[FieldConfig, str | None]:
+    """The field's configuration with or without the mixing MLP's o0 in its density, and why (None
+    for a kind without that choice: the static rtrf field has it; tensorf-vm has no MLP density, and
+    the dynamic kinds keep theirs as configured, unmeasured at so few frames). views: the run's
+    training views; sparse_views: train.sparse_views, at or below which o0 is left out.
+
+    The planes' summed density is held empty by L1 and TV wherever no photo asks otherwise; the
+    MLP's o0 has no such term, so with few views it can put density wherever only one view looks
+    and explain that view's pixels with it (floaters). At equal time (5 minutes, BENCHMARKS.md,
+    twenty-third session), the density without o0: 4 views, the fresh rings +2.09 dB and lego
+    +0.16; 8 views, lego -0.45, the fresh rings -0.53 and bowl -0.33; 10 photos, the fox +0.08 and
+    the demo -0.04."""
+    kind = FIELD_KINDS[model.kind]
+    if kind.dynamic or not issubclass(kind, RTRFField):
+        return model, None
+    if not model.mlp_density:
+        return model, "off in this configuration (model.mlp_density is false)"
+    if not model.use_planes or model.density_planes == "none":
+        return model, "the whole density: the planes give none in this configuration"
+    if sparse_views <= 0 or views > sparse_views:
+        return model, (
+            f"{views} training views, more than train.sparse_views ({sparse_views}): there o0 adds detail "
+            "beside the planes' sum"
+        )
+    if model.density_planes == "shared" and model.curriculum_start != model.curriculum_end:
+        return model, (
+            f"{views} training views, at most train.sparse_views ({sparse_views}), but the channel curriculum "
+            "zeroes the shared planes until they fade in, and their density with them"
+        )
+    return replace(model, mlp_density=False), (
+        f"{views} training views, at most train.sparse_views ({sparse_views}): the density is the planes' "
+        "sum alone, which L1 and TV keep empty where only one view looks"
     )
 
 

@@ -56,27 +56,21 @@ class TrainParams:
         return key if nproc == 1 else dict(key, nproc=nproc)
 
 
-def left_out(
-    field_cfg: FieldConfig,
-    background: tuple[str, str],
-    curriculum_why: str,
-    distortion_why: str,
-    scene: Scene,
-    train_cfg: TrainConfig,
-    depth: DepthBank | None,
-) -> list[str]:
-    """What this scene's model does without, and why; background: `background_for`'s (kind, why),
-    curriculum_why and distortion_why: `curriculum_for`'s and `distortion_for`'s reasons."""
+def left_out(field_cfg: FieldConfig, su: TrainSetup) -> list[str]:
+    """What this scene's model does without, and why (the plan's reasons are in `su`)."""
+    scene, train_cfg, depth = su.scene, su.train_cfg, su.depth
     out = []
     if train_cfg.depth_weight <= 0:
         out.append("depth loss: off (train.depth_weight is 0)")
     elif depth is None:
         out.append("depth loss: none, the input has no sparse points of structure from motion in the box")
     if field_cfg.curriculum_start == field_cfg.curriculum_end:
-        out.append(f"channel curriculum: {curriculum_why}")
+        out.append(f"channel curriculum: {su.curriculum_why}")
+    if su.density_why is not None and not field_cfg.mlp_density:
+        out.append(f"the mixing MLP's density: {su.density_why}")
     if train_cfg.distortion_weight <= 0:
-        out.append(f"distortion loss: {distortion_why}")
-    kind, why = background
+        out.append(f"distortion loss: {su.distortion_why}")
+    kind, why = su.background, su.background_why
     if kind in BACKGROUND_COLORS:
         out.append(f"background model: none, {why}")
     elif kind != CONTRACTED:
@@ -112,6 +106,8 @@ def kept(field_cfg: FieldConfig, su: TrainSetup) -> list[str]:
     out = [f"space outside the box: {su.background_why}"] if su.background == CONTRACTED else []
     if field_cfg.curriculum_start != field_cfg.curriculum_end:
         out.append(f"channel curriculum: {su.curriculum_why}")
+    if su.density_why is not None and field_cfg.mlp_density:
+        out.append(f"the mixing MLP's density: {su.density_why}")
     if su.train_cfg.distortion_weight > 0:
         out.append(f"distortion loss: {su.distortion_why}")
     if su.train_times is not None:
@@ -147,15 +143,7 @@ def _log_setup(su: TrainSetup, field_cfg: FieldConfig, n_params: int, trainer: T
         f"{len(su.images)} views at {int(cams.width[0])}x{int(cams.height[0])}, {_budget_text(train_cfg)}, "
         f"{n_params:,} parameters, background {su.background}, device {su.device}"
     )
-    for line in left_out(
-        field_cfg,
-        (su.background, su.background_why),
-        su.curriculum_why,
-        su.distortion_why,
-        su.scene,
-        train_cfg,
-        su.depth,
-    ):
+    for line in left_out(field_cfg, su):
         log(f"left out: {line}")
     for line in kept(field_cfg, su):
         log(f"kept: {line}")
@@ -203,15 +191,7 @@ def _summary(
         training_background="random per ray" if su.random_bg else background,
         device=str(su.device),
         resolution=su.model.resolution,
-        left_out=left_out(
-            field_cfg,
-            (background, su.background_why),
-            su.curriculum_why,
-            su.distortion_why,
-            su.scene,
-            train_cfg,
-            su.depth,
-        ),
+        left_out=left_out(field_cfg, su),
         image_size=[int(su.train_cams.width[0]), int(su.train_cams.height[0])],
         kept=kept(field_cfg, su) or None,
     )

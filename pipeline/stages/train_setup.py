@@ -20,7 +20,7 @@ from ..errors import PipelineError
 from ..handoffs import Scene, Views
 from .common import load_views, pick_device, set_threads
 from .frame import load_scene
-from .needs import background_for, curriculum_for, distortion_for
+from .needs import background_for, curriculum_for, density_for, distortion_for
 
 
 def sparse_depth(frame_entry: Path, train_cams, train_index: list[int], aabb: np.ndarray) -> DepthBank | None:
@@ -60,6 +60,8 @@ class TrainSetup:
     background: str
     background_why: str  # the reason for `background` (`background_for`)
     curriculum_why: str  # whether the model keeps its channel curriculum, and why (`curriculum_for`)
+    density_why: str | None  # whether the mixing MLP's o0 joins the density, and why (`density_for`;
+    # None for a field whose density has no such choice)
     distortion_why: str  # the distortion loss's weight, and why (`distortion_for`)
     random_bg: bool
     train_cfg: TrainConfig
@@ -103,6 +105,7 @@ def setup_training(
     size = (aabb[1] - aabb[0]).tolist()
     occ = [max(4, round(train_cfg.occupancy_resolution * s / max(size))) for s in size]
     field_cfg, curriculum_why = curriculum_for(params.model, train_cfg.iters, tp.curriculum)
+    field_cfg, density_why = density_for(field_cfg, len(views.train_index), tp.sparse_views)
     model = SceneModel(
         field_cfg,
         aabb,
@@ -128,6 +131,7 @@ def setup_training(
         background,
         background_why,
         curriculum_why,
+        density_why,
         distortion_why,
         random_bg,
         train_cfg,

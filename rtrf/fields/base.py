@@ -41,6 +41,8 @@ class Field(nn.Module, metaclass=ABCMeta):
     grid: nn.Module | None
 
     def __init__(self, config: FieldConfig, aabb: torch.Tensor) -> None:
+        """Raises `FieldConfig.validate`'s ValueError for a configuration no field can use."""
+        config.validate()
         super().__init__()
         self.config = config
         self.register_buffer("aabb", torch.as_tensor(aabb, dtype=torch.float32).reshape(2, 3).clone())

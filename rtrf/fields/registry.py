@@ -36,5 +36,4 @@ def make_field(config: FieldConfig, aabb: torch.Tensor, resolution: list[int]) -
     grid axis (`Field.grid_resolution`'s, as a checkpoint stores them). A ValueError names a bad key."""
     if config.kind not in FIELD_KINDS:
         raise ValueError(f"unknown field kind {config.kind!r}: use one of {', '.join(FIELD_KINDS)}")
-    config.validate()
     return FIELD_KINDS[config.kind](config, aabb, resolution)
