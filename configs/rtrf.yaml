@@ -1,6 +1,7 @@
 # The default preset ("rtrf"): the RTRF method (coordinate MLP on raw xyz + concatenated VM planes
 # + channel-wise curriculum, which the plan keeps on runs of 30000 steps or more and leaves out of
-# this preset's 15000: train.curriculum auto) engineered for time-to-quality on a CPU. The values are the defaults
+# this preset's 15000: train.curriculum auto; at 4 training views or fewer the plan also leaves the
+# MLP's o0 out of the density: train.sparse_views) engineered for time-to-quality on a CPU. The values are the defaults
 # of the typed config (pipeline/config.py, rtrf/fields/config.py, rtrf/trainer.py); the deviations from
 # the reference (configs/rtrf-paper.yaml) and their measured effect are in BENCHMARKS.md:
 # 16 channels instead of 48, 64-wide MLPs instead of 256, the plane features' sum added to the

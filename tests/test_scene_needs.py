@@ -112,8 +112,6 @@ def test_sparse_views_leave_the_mlps_density_out_and_say_why(views):
         (NO_CURRICULUM, 2, 0, "more than train.sparse_views (0)"),  # 0: never
         # before its channels fade in the curriculum zeroes the shared planes: o0 is all the density
         (FieldConfig(curriculum_start=0.1, curriculum_end=0.5), 4, 4, "channel curriculum"),
-        (replace(NO_CURRICULUM, density_planes="none"), 4, 4, "the planes give none"),
-        (replace(NO_CURRICULUM, use_planes=False), 4, 4, "the planes give none"),
         (replace(NO_CURRICULUM, mlp_density=False, density_planes="separate"), 8, 4, "model.mlp_density is false"),
     ],
 )
@@ -122,9 +120,16 @@ def test_the_mlps_density_stays_as_configured_where_views_or_the_field_need_it(m
     assert kept == model and says in why
 
 
-@pytest.mark.parametrize("kind", ["tensorf-vm", "rtrf-dynamic"])
-def test_only_the_static_rtrf_field_has_the_choice(kind):
-    other = replace(NO_CURRICULUM, kind=kind)
+@pytest.mark.parametrize(
+    "other",
+    [
+        replace(NO_CURRICULUM, kind="tensorf-vm"),  # no MLP density
+        replace(NO_CURRICULUM, kind="rtrf-dynamic"),  # as configured: unmeasured at so few frames
+        replace(NO_CURRICULUM, density_planes="none"),  # o0 is the whole density (rtrf-paper) ...
+        replace(NO_CURRICULUM, use_planes=False),  # ... and coord-mlp's
+    ],
+)
+def test_only_the_static_rtrf_field_with_plane_density_has_the_choice(other):
     assert density_for(other, 3, 4) == (other, None)
 
 

@@ -63,9 +63,10 @@ def curriculum_for(model: FieldConfig, steps: int, choice: str) -> tuple[FieldCo
 
 def density_for(model: FieldConfig, views: int, sparse_views: int) -> tuple[FieldConfig, str | None]:
     """The field's configuration with or without the mixing MLP's o0 in its density, and why (None
-    for a kind without that choice: the static rtrf field has it; tensorf-vm has no MLP density, and
-    the dynamic kinds keep theirs as configured, unmeasured at so few frames). views: the run's
-    training views; sparse_views: train.sparse_views, at or below which o0 is left out.
+    where there is no choice: only the static rtrf field with planes in its density has it;
+    tensorf-vm has no MLP density, without such planes o0 is the whole density, and the dynamic
+    kinds keep theirs as configured, unmeasured at so few frames). views: the run's training views;
+    sparse_views: train.sparse_views, at or below which o0 is left out.
 
     The planes' summed density is held empty by L1 and TV wherever no photo asks otherwise; the
     MLP's o0 has no such term, so with few views it can put density wherever only one view looks
@@ -74,12 +75,10 @@ def density_for(model: FieldConfig, views: int, sparse_views: int) -> tuple[Fiel
     +0.16; 8 views, lego -0.45, the fresh rings -0.53 and bowl -0.33; 10 photos, the fox +0.08 and
     the demo -0.04."""
     kind = FIELD_KINDS[model.kind]
-    if kind.dynamic or not issubclass(kind, RTRFField):
+    if kind.dynamic or not issubclass(kind, RTRFField) or not model.use_planes or model.density_planes == "none":
         return model, None
     if not model.mlp_density:
         return model, "off in this configuration (model.mlp_density is false)"
-    if not model.use_planes or model.density_planes == "none":
-        return model, "the whole density: the planes give none in this configuration"
     if sparse_views <= 0 or views > sparse_views:
         return model, (
             f"{views} training views, more than train.sparse_views ({sparse_views}): there o0 adds detail "
