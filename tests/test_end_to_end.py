@@ -313,6 +313,8 @@ def test_outputs_mesh_on_a_fresh_folder_runs_no_video(blender_capture, tmp_path,
     """`--outputs mesh` on a fresh output folder runs exactly what the mesh needs (ingest, frame,
     views, train, mesh): no video, evaluate or report stage runs and none has a cache entry."""
     out = tmp_path / "out"
+    # 60 steps, not 20: at these 4 views the density is the planes' sum alone (train.sparse_views),
+    # which after 20 tiny steps has no surface for the mesh yet
     res = helpers.run_main(fast_run_argv(blender_capture, out, "mesh", "train.iters=60") + TINY)
     assert res.code == 0, res.err[-3000:]
     assert list(helpers.stage_actions(res.out)) == ["ingest", "frame", "views", "train", "mesh"]
