@@ -149,3 +149,20 @@ def test_poses_stage_writes_a_colmap_binary_model_pycolmap_reads(photos_run):
     assert np.allclose(read.fx, cams.fx) and np.allclose(read.cx, cams.cx)  # the same doubles: defaults
     assert (read.width == cams.width).all() and (read.height == cams.height).all()
     assert rec.num_points3D() == len(np.load(out / "poses" / "points.npy"))
+
+
+def test_the_poses_stage_model_as_input_gives_the_photos_run_its_box_and_depth_rays(photos_run, tmp_path):
+    """poses/ of a photos run, read back as a COLMAP input: the ingest stage passes its sparse points
+    and their observations on (the same count as the poses stage's), so the frame stage bounds the
+    scene from the same points as the photos run did. The box's corners are percentiles of the same
+    points under the same similarity, computed from the cameras in another order: equal to ~1e-12 of
+    the box, bound 1e-9."""
+    cap, out = photos_run
+    assert main(["run", str(cap / "images"), "--out", str(out), "--outputs", "frame"]) == 0  # poses reused
+    again = tmp_path / "again"
+    assert main(["run", str(out / "poses"), "--out", str(again), "--outputs", "frame"]) == 0
+    ingest = next((again / "cache" / "ingest").iterdir())
+    assert len(np.load(ingest / "observations.npy")) == len(np.load(out / "poses" / "observations.npy"))
+    box = np.array(json.loads((again / "frame" / "scene.json").read_text())["aabb"])
+    want = np.array(json.loads((out / "frame" / "scene.json").read_text())["aabb"])
+    assert np.abs(box - want).max() < 1e-9 * np.abs(want).max()

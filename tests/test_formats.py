@@ -18,7 +18,6 @@ from pipeline.formats import (
     export_colmap,
     export_nerfstudio,
     load_posed,
-    sparse_points,
 )
 from rtrf.camera_paths import look_at
 from rtrf.cameras import OPENGL_TO_OPENCV, Cameras
@@ -130,12 +129,14 @@ def write_colmap_model(model: Path, gt: Cameras, names: list[str]) -> None:
         f"1 PINHOLE {W} {H} " + " ".join(repr(float(v)) for v in [gt.fx[0], gt.fy[0], gt.cx[0], gt.cy[0]]) + "\n"
     )
     lines = []
-    for i, name in enumerate(names):
+    for i, name in enumerate(names):  # every image sees point 1 (its keypoint 0); the second also point 2
         w2c = np.linalg.inv(gt.c2w[i])
         q = qvec_xyzw_to_wxyz(pycolmap.Rotation3d(w2c[:3, :3]).quat)
-        lines += [f"{i + 1} " + " ".join(repr(float(v)) for v in (*q, *w2c[:3, 3])) + f" 1 {name}", ""]
+        seen = "5.0 5.0 1" + (" 7.0 6.0 2" if i == 1 else "")
+        lines += [f"{i + 1} " + " ".join(repr(float(v)) for v in (*q, *w2c[:3, 3])) + f" 1 {name}", seen]
     (model / "images.txt").write_text("\n".join(lines) + "\n")
-    (model / "points3D.txt").write_text("1 0.1 0.2 0.3 255 0 0 0.5\n2 -0.1 0.0 0.4 0 255 0 0.5\n")
+    track1 = " ".join(f"{i + 1} 0" for i in range(len(names)))
+    (model / "points3D.txt").write_text(f"1 0.1 0.2 0.3 255 0 0 0.5 {track1}\n2 -0.1 0.0 0.4 0 255 0 0.5 2 1\n")
 
 
 # -- loaders on synthetic scenes -------------------------------------------------------------------
@@ -249,7 +250,12 @@ def test_colmap_synthetic_picks_largest_model(tmp_path):
     assert ds.names == ["im0", "im1", "im2", "im3"]
     assert ds.skipped == ["unregistered.png: not registered in 1"]
     assert any("using 1" in n for n in ds.notes)
-    np.testing.assert_allclose(sparse_points(tmp_path), [[0.1, 0.2, 0.3], [-0.1, 0.0, 0.4]])
+    np.testing.assert_allclose(ds.points, [[0.1, 0.2, 0.3], [-0.1, 0.0, 0.4]])  # read from text, not computed
+    np.testing.assert_array_equal(ds.observations, [[0, 0], [1, 0], [1, 1], [2, 0], [3, 0]])
+    # a frame left out (ingest does so for an unreadable image) takes its observations with it
+    sub = ds.subset([0, 2, 3])
+    assert sub.names == ["im0", "im2", "im3"]
+    np.testing.assert_array_equal(sub.observations, [[0, 0], [1, 0], [2, 0]])
     # the model folder itself also loads (images found beside sparse/)
     ds0 = load_posed(tmp_path / "sparse" / "0")
     assert len(ds0) == 2
@@ -504,11 +510,11 @@ def test_real_lund_door():
     assert ds.format == "colmap" and len(ds) == 12
     assert ds.files[0].parent == (DATA / "lund_door" / "images").resolve()
     assert ds.distortion["model"] == "SIMPLE_RADIAL"
-    pts = sparse_points(root)
-    assert pts.shape == (11384, 3)
-    # the sparse points lie in front of the cameras that see them (OpenCV z forward)
-    z = [
-        (np.linalg.inv(ds.cameras.c2w[i])[:3, :3] @ pts.T + np.linalg.inv(ds.cameras.c2w[i])[:3, 3:])[2]
-        for i in range(len(ds))
-    ]
-    assert np.median(np.concatenate(z)) > 0
+    assert ds.points.shape == (11384, 3)
+    # every observed point lies in front of the camera that sees it (OpenCV z forward; COLMAP's
+    # triangulation keeps no point behind a camera of its track)
+    frame, row = ds.observations.T
+    assert len(frame) >= 2 * len(ds.points) and set(frame) == set(range(len(ds)))
+    w2c = np.linalg.inv(ds.cameras.c2w)[frame]
+    z = np.einsum("nj,nj->n", w2c[:, 2, :3], ds.points[row]) + w2c[:, 2, 3]
+    assert (z > 0).all()

@@ -21,7 +21,6 @@ from pipeline.errors import PipelineError
 
 from . import blender, colmap, dnerf, llff, nerfstudio, nsvf
 from .base import PosedDataset, check_cameras
-from .colmap import sparse_points
 from .export import export_colmap, export_nerfstudio
 
 FORMATS = {"dnerf": dnerf, "blender": blender, "nerfstudio": nerfstudio, "nsvf": nsvf, "llff": llff, "colmap": colmap}
@@ -33,7 +32,6 @@ __all__ = [
     "load_posed",
     "export_colmap",
     "export_nerfstudio",
-    "sparse_points",
 ]
 
 

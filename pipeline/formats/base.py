@@ -21,7 +21,7 @@ from __future__ import annotations
 import json
 import math
 import os
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -51,6 +51,8 @@ class PosedDataset:
         distortion (recorded only: no loader undistorts), else None.
     skipped: one human-readable line per entry that was left out and why.
     trajectory: a render path the dataset ships (NSVF test_traj.txt), else None.
+    points: (P, 3) float64 sparse points in the world frame where the format has them (COLMAP), else None.
+    observations: with points, (K, 2) int64 rows (frame index, row of `points`): which frame saw which point.
     notes: other human-readable remarks from the loader (choices made, conversions applied).
     source: the path the dataset was loaded from.
     """
@@ -67,6 +69,8 @@ class PosedDataset:
     distortion: dict | None = None
     skipped: list[str] = field(default_factory=list)
     trajectory: Cameras | None = None
+    points: np.ndarray | None = None
+    observations: np.ndarray | None = None
     notes: list[str] = field(default_factory=list)
     source: Path | None = None
 
@@ -87,9 +91,37 @@ class PosedDataset:
             self.aabb = np.asarray(self.aabb, np.float64).reshape(2, 3)
         if self.near_far is not None:
             self.near_far = (float(self.near_far[0]), float(self.near_far[1]))
+        if (self.points is None) != (self.observations is None):
+            raise ValueError("PosedDataset: points and observations come together")
+        if self.points is not None:
+            self.points = np.asarray(self.points, np.float64).reshape(-1, 3)
+            self.observations = np.asarray(self.observations, np.int64).reshape(-1, 2)
+            frames, rows = self.observations.T
+            if len(frames) and not (
+                frames.min() >= 0 and frames.max() < n and rows.min() >= 0 and rows.max() < len(self.points)
+            ):
+                raise ValueError("PosedDataset: an observation names a frame or point that is not there")
 
     def __len__(self) -> int:
         return len(self.cameras)
+
+    def subset(self, keep: list[int]) -> PosedDataset:
+        """The dataset of frames `keep` (indices, increasing), their observations renumbered."""
+        observations = None
+        if self.observations is not None:
+            position = np.full(len(self), -1)
+            position[keep] = np.arange(len(keep))
+            k = position[self.observations[:, 0]]
+            observations = np.column_stack([k, self.observations[:, 1]])[k >= 0]
+        return replace(
+            self,
+            names=[self.names[i] for i in keep],
+            files=[self.files[i] for i in keep],
+            cameras=self.cameras.subset(keep),
+            split=[self.split[i] for i in keep],
+            times=None if self.times is None else self.times[keep],
+            observations=observations,
+        )
 
     @property
     def stems(self) -> list[str]:

@@ -21,6 +21,9 @@ the SfM stage instead) unless `allow_distortion=True`, which keeps the pinhole p
 coefficients in `distortion` (for pose-only uses such as comparing against ground truth).
 Frames are in image-id order (COLMAP assigns ids in feature-extraction order; `export_colmap` in
 dataset order, so an export loads back in the same order); split "" for all; background "none"; no box or near/far.
+The model's sparse points come with the dataset (`points`, in point-id order) and so do their
+observations in the frames kept (`observations`): the frame stage bounds the scene with them and the
+train stage's depth loss uses them, as for photos through structure from motion.
 """
 
 from __future__ import annotations
@@ -186,12 +189,13 @@ def load(path: Path, images: Path | str | None = None, allow_distortion: bool = 
             distortion[cid] = dist
 
     regs = sorted((rec.images[i] for i in rec.reg_image_ids()), key=lambda im: im.image_id)
-    kept, skipped = FrameList(), []
+    kept, kept_images, skipped = FrameList(), [], []
     for im in regs:
         f = image_dir / im.name
         if not f.is_file():
             skipped.append(f"{im.name}: file missing in {image_dir}")
             continue
+        kept_images.append(im)
         m = np.eye(4)
         m[:3, :] = im.cam_from_world().matrix()
         m = check_rigid(m, where, f"{im.image_id} ({im.name})")
@@ -219,11 +223,27 @@ def load(path: Path, images: Path | str | None = None, allow_distortion: bool = 
             "not for training a pinhole radiance field"
         )
     notes.insert(0, f"model {model}, images {image_dir}")
-    return kept.dataset(NAME, image_dir, notes, distortion=dist_out, skipped=skipped, source=path)
+    points, observations = _sparse(rec, kept_images)
+    return kept.dataset(
+        NAME,
+        image_dir,
+        notes,
+        distortion=dist_out,
+        skipped=skipped,
+        source=path,
+        points=points,
+        observations=observations,
+    )
 
 
-def sparse_points(path: Path) -> np.ndarray:
-    """(P, 3) float64 world positions of the sparse points of the model `load` would use, by point id."""
-    _, rec = choose_model(Path(path))
-    pts = [rec.points3D[i].xyz for i in sorted(rec.points3D.keys())]
-    return np.asarray(pts, np.float64).reshape(-1, 3)
+def _sparse(rec, images: list) -> tuple[np.ndarray, np.ndarray]:
+    """The model's sparse points, (P, 3) float64 world positions in point-id order, and their
+    observations in `images` (the frames kept, pycolmap images in frame order): (K, 2) int64 rows
+    (frame index, row of the point)."""
+    ids = sorted(rec.points3D.keys())
+    row = {pid: k for k, pid in enumerate(ids)}
+    points = np.asarray([rec.points3D[i].xyz for i in ids], np.float64).reshape(-1, 3)
+    observations = np.asarray(
+        [(k, row[p.point3D_id]) for k, im in enumerate(images) for p in im.points2D if p.has_point3D()], np.int64
+    ).reshape(-1, 2)
+    return points, observations

@@ -3,7 +3,6 @@ downscale, report rejects."""
 
 from __future__ import annotations
 
-import dataclasses
 import hashlib
 import shutil
 from dataclasses import asdict, dataclass
@@ -21,6 +20,10 @@ from ..image_files import ImageTooLarge, open_image, reduce_decode, to_8bit
 from .spec import Plan, StageSpec
 
 PHOTO_EXTENSIONS = {".jpg", ".jpeg", ".png", ".tif", ".tiff", ".bmp", ".webp"}
+POINTS_FILE, OBSERVATIONS_FILE = "points.npy", "observations.npy"
+"""A posed dataset's sparse points (P, 3) in its world frame and their observations (K, 2), (frame
+index, point row), written only where the format has them (COLMAP): the names the poses stage gives
+its own, which the frame stage reads from either."""
 TRAJECTORY_FILE = "trajectory.json"
 """A posed dataset's own render path (NSVF test_traj.txt), in the dataset's frame, cameras at the
 ingest scale (rtrf.cameras format); written only where the dataset ships one."""
@@ -275,14 +278,7 @@ def ingest_posed(source: Path, fmt: str, out: Path, max_side: int, min_images: i
             "replace the damaged image files" if rejected else "add frames to the dataset",
         )
     if rejected:
-        ds = dataclasses.replace(
-            ds,
-            names=[ds.names[i] for i in keep],
-            files=[ds.files[i] for i in keep],
-            cameras=ds.cameras.subset(keep),
-            split=[ds.split[i] for i in keep],
-            times=None if ds.times is None else ds.times[keep],
-        )
+        ds = ds.subset(keep)
     cams = ds.cameras.resized(np.array(scales))
     extra = {
         "format": ds.format,
@@ -296,6 +292,10 @@ def ingest_posed(source: Path, fmt: str, out: Path, max_side: int, min_images: i
         "notes": ds.notes,
     }
     CamerasFile(ds.names, cams, files, **extra).save(out / CamerasFile.FILE)
+    if ds.points is not None and len(ds.points):  # the frame stage's box and the depth loss, as for photos
+        np.save(out / POINTS_FILE, ds.points)
+        np.save(out / OBSERVATIONS_FILE, ds.observations)
+        log(f"{len(ds.points)} sparse points, {len(ds.observations)} observations in the kept frames")
     if ds.trajectory is not None:  # the dataset's own render path (NSVF test_traj.txt), same frame and scaling
         traj = ds.trajectory
         traj = traj.resized(np.minimum(1.0, max_side / np.maximum(traj.width, traj.height)))
@@ -354,13 +354,14 @@ def run_ingest(ctx: StageContext, cfg: IngestStageConfig) -> dict:
 
 
 # version 4: 16-bit grey photos scaled to 8 bit (not clipped); a posed dataset's damaged images left out
+# version 5: a posed dataset's sparse points and observations (COLMAP)
 SPEC = StageSpec(
     "ingest",
-    4,
+    5,
     lambda plan: [],
     IngestStageConfig.of,
     run_ingest,
-    outputs=("ingest.json", "images", CamerasFile.FILE, TRAJECTORY_FILE),
+    outputs=("ingest.json", "images", CamerasFile.FILE, TRAJECTORY_FILE, POINTS_FILE, OBSERVATIONS_FILE),
     libraries=lambda plan: ["pillow"] + (["opencv-contrib-python-headless"] if plan.kind == "video" else []),
     hashes_source=True,
 )
