@@ -25,7 +25,7 @@ from .needs import background_for, curriculum_for, density_for, distortion_for
 
 def sparse_depth(frame_entry: Path, train_cams, train_index: list[int], aabb: np.ndarray) -> DepthBank | None:
     """Rays of the training views through the sparse points they observed (frame's points.npy and
-    observations.npy, written for photos), or None for an input without them."""
+    observations.npy, written for photos and COLMAP models), or None for an input without them."""
     points, observations = frame_entry / "points.npy", frame_entry / "observations.npy"
     if not (points.exists() and observations.exists()):
         return None
