@@ -897,6 +897,7 @@ def make_capture(
     seed: int = 0,
     layout: str = "photos",
     trajectory_poses: int = 60,
+    radius: float = 4.0,
 ) -> Path:
     """Render an orbit capture of the scene into out_dir with its ground truth.
 
@@ -908,14 +909,22 @@ def make_capture(
     (true_mesh, binary PLY, vertex colours) and README.txt. Lengths in scene units times
     `scale`. seed 0: the exact orbit; another seed jitters the camera poses
     (orbit_cameras(jitter_seed=seed)); the scene and its texture never change. Deterministic.
-    Returns out_dir.
+    radius: the cameras' distance from the look-at point, scene units (below SCENE_RADIUS, low
+    enough, they stand inside the scene, as a phone does in a room). Returns out_dir.
     """
     if layout not in LAYOUTS:
         raise ValueError(f"unknown layout {layout!r}; known: {sorted(LAYOUTS)}")
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     cameras = orbit_cameras(
-        n_views, width, height, elevation_deg=elevation_deg, arc_deg=arc_deg, scale=scale, jitter_seed=seed
+        n_views,
+        width,
+        height,
+        radius=radius,
+        elevation_deg=elevation_deg,
+        arc_deg=arc_deg,
+        scale=scale,
+        jitter_seed=seed,
     )
     names = [f"view_{i:03d}" for i in range(n_views)]
     files = LAYOUTS[layout](
@@ -961,11 +970,17 @@ def main(argv: list[str] | None = None) -> None:
         help="degrees above the look-at point, one per ring of views (negative: below)",
     )
     ap.add_argument("--arc", type=float, default=360.0, help="degrees of azimuth covered")
+    ap.add_argument(
+        "--radius",
+        type=float,
+        default=4.0,
+        help="camera distance from the look-at point (below 1.71: inside the scene)",
+    )
     ap.add_argument("--layout", default="photos", choices=sorted(LAYOUTS))
     ap.add_argument("--trajectory-poses", type=int, default=60, help="nsvf layout: poses in test_traj.txt (0: none)")
     a = ap.parse_args(argv)
     out = make_capture(
-        a.out, a.views, a.width, a.height, a.scale, a.elevation, a.arc, a.seed, a.layout, a.trajectory_poses
+        a.out, a.views, a.width, a.height, a.scale, a.elevation, a.arc, a.seed, a.layout, a.trajectory_poses, a.radius
     )
     print(out)
 

@@ -275,3 +275,19 @@ def test_command_line(tmp_path):
     P.main([str(tmp_path / "c"), "--views", "3", "--width", "40", "--height", "30", "--layout", "photos"])
     assert len(list((tmp_path / "c" / "images").glob("view_*.jpg"))) == 3
     assert (tmp_path / "c" / "ground_truth" / "cameras.json").exists()
+
+
+def test_command_line_radius_puts_the_cameras_inside_the_scene(tmp_path):
+    """--radius 1.3: every camera at 1.3 from the look-at point (the ground truth's c2w, float64
+    through JSON: ~1e-15, bound 1e-9), inside the scene: within its radius of the z axis and between
+    the slab and the tallest primitive."""
+    from rtrf.cameras import load_cameras_json
+
+    P.main(
+        [str(tmp_path / "c"), "--views", "4", "--width", "40", "--height", "30", "--radius", "1.3", "--elevation", "20"]
+    )
+    _, cams, _ = load_cameras_json(tmp_path / "c" / "ground_truth" / "cameras.json")
+    centres = cams.c2w[:, :3, 3]
+    assert np.abs(np.linalg.norm(centres - P.LOOK_AT, axis=1) - 1.3).max() < 1e-9
+    assert (np.linalg.norm(centres[:, :2], axis=1) < P.SCENE_RADIUS).all()
+    assert ((centres[:, 2] > P.SCENE_BOUNDS[0, 2]) & (centres[:, 2] < P.SCENE_BOUNDS[1, 2])).all()
