@@ -33,6 +33,16 @@ IMAGE_EXTENSIONS = (".png", ".jpg", ".jpeg", ".JPG", ".JPEG", ".PNG", ".exr", ".
 SPLITS = ("train", "val", "test", "")
 
 
+def observations_in(observations: np.ndarray, keep: list[int]) -> np.ndarray:
+    """The rows of `observations` ((K, 2) int: frame index, point row) whose frame is in `keep`
+    (frame indices), each frame renumbered to its position in `keep`."""
+    size = max(max(keep, default=-1), int(observations[:, 0].max(initial=-1))) + 1
+    position = np.full(size, -1)
+    position[keep] = np.arange(len(keep))
+    k = position[observations[:, 0]]
+    return np.column_stack([k, observations[:, 1]])[k >= 0]
+
+
 @dataclass
 class PosedDataset:
     """Images with known cameras, in the project's one convention (see the module docstring).
@@ -107,12 +117,7 @@ class PosedDataset:
 
     def subset(self, keep: list[int]) -> PosedDataset:
         """The dataset of frames `keep` (indices, increasing), their observations renumbered."""
-        observations = None
-        if self.observations is not None:
-            position = np.full(len(self), -1)
-            position[keep] = np.arange(len(keep))
-            k = position[self.observations[:, 0]]
-            observations = np.column_stack([k, self.observations[:, 1]])[k >= 0]
+        observations = None if self.observations is None else observations_in(self.observations, keep)
         return replace(
             self,
             names=[self.names[i] for i in keep],

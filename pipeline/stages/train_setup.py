@@ -17,6 +17,7 @@ from rtrf.model import SceneModel
 from rtrf.trainer import DepthBank, TrainConfig
 
 from ..errors import PipelineError
+from ..formats.base import observations_in
 from ..handoffs import Scene, Views
 from .common import load_views, pick_device, set_threads
 from .frame import load_scene
@@ -29,11 +30,8 @@ def sparse_depth(frame_entry: Path, train_cams, train_index: list[int], aabb: np
     points, observations = frame_entry / "points.npy", frame_entry / "observations.npy"
     if not (points.exists() and observations.exists()):
         return None
-    obs = np.load(observations)
-    position = np.full(max(max(train_index, default=0), int(obs[:, 0].max(initial=0))) + 1, -1)  # scene index -> view
-    position[train_index] = np.arange(len(train_index))
-    k = position[obs[:, 0]]
-    return DepthBank.from_points(train_cams, np.load(points), np.column_stack([k, obs[:, 1]])[k >= 0], aabb)
+    seen = observations_in(np.load(observations), train_index)  # (training view, point row)
+    return DepthBank.from_points(train_cams, np.load(points), seen, aabb)
 
 
 def field_times(field_cfg: FieldConfig, scene: Scene, index: list[int]) -> np.ndarray | None:
