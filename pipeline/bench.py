@@ -67,7 +67,7 @@ DEFAULT_EVAL_EVERY = 50
 SHARED_SECTIONS = ("ingest", "poses", "frame", "views")
 """Config sections every preset takes from the first one (after --set and the view options): the same
 images, poses, scene frame and training views for all, and one structure from motion to share."""
-PINNED_KEYS = ("seed", "train.eval_views", "train.eval_max_side", "evaluate.every")
+PINNED_KEYS = ("seed", "train.eval_views", "train.eval_max_side", "train.eval_stride", "evaluate.every")
 """... and these keys, so that every preset is measured on the same held-out views."""
 PACKAGE_ROOT = Path(__file__).resolve().parent.parent
 SECONDS_WHAT = (

@@ -12,8 +12,8 @@ from .machine import default_threads
 
 CURVE_WHAT = (
     "held-out PSNR during training, from train_log.jsonl: mean over train.eval_views held-out "
-    "views rendered at train.eval_max_side pixels (longest side; 0: train.max_side), every train.eval_every steps "
-    "and at the last step"
+    "views rendered at train.eval_max_side pixels (longest side; 0: train.max_side), at every train.eval_stride-th "
+    "pixel of each row and column, every train.eval_every steps and at the last step"
 )
 FINAL_WHAT = (
     "evaluate stage (evaluate/metrics.json): mean PSNR and SSIM over every evaluate.every-th "
@@ -125,6 +125,7 @@ def collect(run_dir: Path, dest: Path, cfg, stage_names: list[str], child: dict)
             "what": CURVE_WHAT,
             "n_views": cfg.train.eval_views,
             "max_side": cfg.train.eval_max_side or cfg.train.max_side,
+            "pixel_stride": cfg.train.eval_stride,
             "eval_every": cfg.train.eval_every,
             "points": points,
         },

@@ -63,7 +63,9 @@ class TrainStageConfig(TrainSchedule):
     device: str = "auto"  # auto (CUDA when present) | cpu | cuda
     threads: int = 0  # CPU threads for torch; 0 = all cores
     eval_views: int = 3  # held-out views in the training log's PSNR ...
-    eval_max_side: int = 0  # ... rendered at this longest side; 0 = max_side, as the evaluate stage
+    eval_max_side: int = 0  # ... rendered at this longest side; 0 = max_side, as the evaluate stage ...
+    eval_stride: int = 2  # ... at every eval_stride-th pixel of each row and column: a regular
+    # quarter of the pixels, whose mean error estimates the whole views' (1 = every pixel)
     command_budget_s: float = 900.0  # wall-clock target of the whole command, seconds (0 = none):
     # training ends early enough for the stages after it to fit, from their work and the trained
     # field's measured render rate (pipeline.stages.budget); never before a third of it

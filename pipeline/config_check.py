@@ -90,6 +90,7 @@ RANGES: dict[str, Range] = {
     "train.threads": OFF_OR_MORE,
     "train.eval_views": OFF_OR_MORE,
     "train.eval_max_side": OFF_OR_MORE,
+    "train.eval_stride": COUNT,
     "train.nproc": COUNT,
     "train.sparse_views": OFF_OR_MORE,
     "evaluate.every": COUNT,

@@ -82,6 +82,17 @@ class Cameras:
         sx, sy = w / self.width, h / self.height
         return Cameras(self.c2w, self.fx * sx, self.fy * sy, self.cx * sx, self.cy * sy, w, h, self.near, self.far)
 
+    def strided(self, stride: int) -> Cameras:
+        """Cameras whose pixels are every `stride`-th pixel of each row and column of these: pixel
+        (u, v) is pixel (stride u, stride v) here, its ray unchanged, so an image's [::stride,
+        ::stride] is what they see. Size ceil(W / stride) x ceil(H / stride), focal lengths / stride,
+        principal point (c - 1/2) / stride + 1/2 (pixel centres at +1/2)."""
+        if stride < 1:
+            raise ValueError(f"a pixel stride must be at least 1, got {stride}")
+        w, h = -(-self.width // stride), -(-self.height // stride)
+        cx, cy = (self.cx - 0.5) / stride + 0.5, (self.cy - 0.5) / stride + 0.5
+        return Cameras(self.c2w, self.fx / stride, self.fy / stride, cx, cy, w, h, self.near, self.far)
+
     def transformed(self, world_from_old: np.ndarray) -> Cameras:
         """Apply a similarity transform (4x4, rotation times uniform scale plus translation).
 

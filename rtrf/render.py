@@ -104,9 +104,8 @@ def render_rays(
     use = w.detach() > COLOR_THRESHOLD
     rgb_s = torch.zeros(s.ray.shape[0], 3, device=dirs.device, dtype=torch.float32)
     if bool(use.any()):
-        times = None if s.times is None else s.times[use]
         rgb_s = rgb_s.index_put(
-            (use.nonzero(as_tuple=True)[0],), field.color(feats[use], dirs[s.ray[use]], times).float()
+            (use.nonzero(as_tuple=True)[0],), field.color(feats[use], dirs, rays.times, s.ray[use]).float()
         )
     acc = weights.sum(-1)
     rgb = torch.zeros(r, 3, device=dirs.device).index_add(0, s.ray, w[:, None] * rgb_s)
@@ -213,6 +212,7 @@ def render_marching(
     depth = torch.zeros(r, device=device)
     median = torch.zeros(r, device=device)
     n_evaluated = 0
+    coloured = []  # (features, ray, weight) of the samples whose weight counts, coloured after the march
     for j in range(blocks.shape[1]):
         alive = ((blocks[:, j] >= 0) & (trans > stop_transmittance)).nonzero(as_tuple=True)[0]
         if alive.numel() == 0:
@@ -234,15 +234,16 @@ def render_marching(
         w = composite_weights(sigma, torch.where(valid, delta, 0.0)) * trans[alive, None]  # (A, B)
         ws = w[a_idx, b_idx]
         use = ws > COLOR_THRESHOLD
-        if bool(use.any()):
-            c = field.color(feats[use], dirs[ray_of[use]], None if times is None else times[use]).float()
-            rgb.index_add_(0, ray_of[use], ws[use, None] * c)
+        coloured.append((feats[use], ray_of[use], ws[use]))
         depth.index_add_(0, alive, (w * t).sum(-1))
         after = trans[alive, None] - torch.cumsum(w, -1)  # transmittance behind each sample
         halved = after <= 0.5
         crossing = halved.any(-1) & (trans[alive] > 0.5)
         median[alive[crossing]] = t[crossing, halved[crossing].float().argmax(-1)]
         trans[alive] = (trans[alive] - w.sum(-1)).clamp(min=0.0)
+    if coloured:
+        feats, ray_of, ws = (torch.cat(parts) for parts in zip(*coloured))
+        rgb.index_add_(0, ray_of, ws[:, None] * field.color(feats, dirs, rays.times, ray_of).float())
     acc = 1 - trans
     rgb = rgb + trans[:, None] * background(dirs)
     return RenderOutput(rgb, depth, acc, n_evaluated, median)
@@ -250,10 +251,16 @@ def render_marching(
 
 @torch.no_grad()
 def render_chunked(
-    field: Field, background: nn.Module, rays: Rays, sampler: Sampler, chunk: int = 16384
+    field: Field,
+    background: nn.Module,
+    rays: Rays,
+    sampler: Sampler,
+    chunk: int = 16384,
+    plan: MarchPlan | None = None,
 ) -> RenderOutput:
-    """Evaluation rendering of many rays in memory-bounded chunks of `chunk` rays (`render_marching`)."""
-    plan = MarchPlan.of(sampler, rays)
+    """Evaluation rendering of many rays in memory-bounded chunks of `chunk` rays (`render_marching`,
+    with `plan`, or `MarchPlan.of(sampler, rays)` when None)."""
+    plan = MarchPlan.of(sampler, rays) if plan is None else plan
     outs = [
         render_marching(field, background, rays[i : i + chunk], sampler, plan=plan) for i in range(0, len(rays), chunk)
     ]
@@ -281,8 +288,8 @@ def render_segment(field: Field, rays: Rays, n_samples: int = 32) -> torch.Tenso
     xyz = (rays.origins[:, None] + rays.directions[:, None] * t[..., None]).reshape(-1, 3)
     times = None if rays.times is None else rays.times[:, None].expand(r, n_samples).reshape(-1)
     sigma, feats = field.query(xyz, times)
-    d = rays.directions[:, None].expand(r, n_samples, 3).reshape(-1, 3)
-    rgb = field.color(feats, d, times).float().reshape(r, n_samples, 3)
+    ray = torch.arange(r, device=xyz.device).repeat_interleave(n_samples)
+    rgb = field.color(feats, rays.directions, rays.times, ray).float().reshape(r, n_samples, 3)
     weights = composite_weights(sigma.reshape(r, n_samples), delta[:, None].expand(r, n_samples))
     acc = weights.sum(-1, keepdim=True)
     out = (weights[..., None] * rgb).sum(1)

@@ -148,7 +148,8 @@ class _TimeField(Field):
         assert t is not None and t.shape == (x.shape[0],)
         return 1 + t, torch.zeros(x.shape[0], 1)
 
-    def color(self, features, d, t=None):
+    def color(self, features, d, t=None, ray=None):
+        t = t if ray is None else t[ray]  # the rays' times, at their samples
         return ((1 + t) / 2)[:, None].expand(-1, 3)
 
 

@@ -3,6 +3,7 @@ default sampling path (occupancy, early termination) with dense sampling."""
 
 from dataclasses import replace
 
+import numpy as np
 import pytest
 import torch
 
@@ -118,8 +119,8 @@ class _Sphere(Field):
     def query(self, x, t=None, *, progress=None):
         return torch.where(x.norm(dim=-1) < 0.5, 1e3, 0.0), x
 
-    def color(self, features, d, t=None):
-        return torch.sigmoid(3 * features + d)
+    def color(self, features, d, t=None, ray=None):
+        return torch.sigmoid(3 * features + (d if ray is None else d[ray]))
 
 
 def _rays_at_the_ball(n: int, seed: int) -> Rays:
@@ -218,3 +219,22 @@ def test_the_refined_grid_keeps_what_the_field_shows_and_drops_the_margins():
     assert float(before.acc.max()) > 0.5  # the rays cross the shell
     for name in ("rgb", "acc"):
         assert float((getattr(after, name) - getattr(before, name)).abs().max()) <= 1e-3 + 1e-5, name
+
+
+@pytest.mark.parametrize("stride", [1, 2, 3])
+def test_strided_cameras_see_every_strided_pixel(stride):
+    """`Cameras.strided(s)`: pixel (u, v) is pixel (s u, s v) of the full camera, ray for ray (both
+    from the same float64 arithmetic, rounded to float32 once: 1e-6), over an odd-sized image with
+    an off-centre principal point, so its size is ceil(W / s) x ceil(H / s)."""
+    from rtrf.cameras import Cameras
+
+    c2w = np.eye(4)[None].copy()
+    c2w[0, :3, :3] = np.linalg.qr(np.random.default_rng(3).normal(size=(3, 3)))[0]
+    c2w[0, :3, 3] = [0.3, -1.0, 2.0]
+    cam = Cameras(c2w, np.array([9.0]), np.array([7.5]), np.array([3.1]), np.array([2.2]), np.array([7]), np.array([5]))
+    sub = cam.strided(stride)
+    assert (int(sub.width[0]), int(sub.height[0])) == (-(-7 // stride), -(-5 // stride))
+    o, d = cam.rays(0)
+    o_s, d_s = sub.rays(0)
+    keep = d.reshape(5, 7, 3)[::stride, ::stride].reshape(-1, 3)
+    assert torch.allclose(d_s, keep, atol=1e-6) and torch.equal(o_s, o[: len(o_s)])

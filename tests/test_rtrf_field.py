@@ -405,6 +405,53 @@ def test_row_blocks_change_nothing_but_speed(monkeypatch, kind):
     assert all(torch.allclose(a, b, atol=F32_MLP) for a, b in zip(whole, blocks))  # gradients: sums over 50 points
 
 
+@pytest.mark.parametrize(
+    "kind, extra",
+    [("rtrf", {}), ("rtrf", {"feature_frequencies": 2}), ("tensorf-vm", {}), ("rtrf-dynamic", {})],
+    ids=["rtrf", "rtrf-feature-pe", "tensorf-vm", "rtrf-dynamic"],
+)
+@pytest.mark.parametrize("block", [None, 7])
+def test_color_of_samples_along_rays_is_the_head_on_each_samples_input(monkeypatch, kind, extra, block):
+    """Samples given with their rays (R = 6 directions and times, each sample's ray index) get the
+    colour of the whole input per sample, sigmoid(C2 ReLU(C1 [SH3(d), f, d, PE2(d)(, PE2([SH3(d), f]))
+    (, t)])) with d and t their ray's, and the same gradients; with CPU blocks of 7 of the 40 samples
+    too. The head forms C1's share of the ray's columns once per ray; the two sums differ in order
+    only (F32_MLP, gradients summed over 40 samples: 1e-4)."""
+    if block is not None:
+        monkeypatch.setattr(rtrf.fields.layers, "CPU_ROW_BLOCK", block)
+    torch.manual_seed(5)
+    if kind == "tensorf-vm":
+        extra = {"curriculum_start": 0.0, "curriculum_end": 0.0}
+    field = make_field(FieldConfig(channels=4, mlp_width=16, color_width=16, kind=kind, **extra), AABB, [8, 8, 8])
+    c = field.config
+    d = F.normalize(torch.randn(6, 3), dim=-1)
+    t = torch.rand(6) * 2 - 1 if field.dynamic else None
+    ray = torch.tensor([0, 0, 1, 2, 2, 2, 5, 3] * 5)
+    feats = torch.randn(40, c.feature_dim, requires_grad=True)
+
+    def reference():
+        dr, sh = d[ray], sh_basis(d[ray], 3)
+        cols = [sh, feats, dr, positional_encoding(dr, 2)]
+        if c.feature_frequencies:
+            cols.append(positional_encoding(torch.cat([sh, feats], -1), 2))
+        if t is not None:
+            cols.append(t[ray, None])
+        return torch.sigmoid(field.c2(F.relu(field.c1(torch.cat(cols, -1)))))
+
+    def grads(rgb):
+        field.zero_grad()
+        feats.grad = None
+        rgb.square().sum().backward()
+        return [feats.grad.clone()] + [p.grad.clone() for p in (field.c1.weight, field.c1.bias, field.c2.weight)]
+
+    rgb_ref = reference()
+    g_ref = grads(rgb_ref)
+    rgb = field.color(feats, d, t, ray)
+    assert rgb.shape == (40, 3) and torch.allclose(rgb, rgb_ref, atol=F32_MLP)
+    assert all(torch.allclose(a, b, atol=1e-4) for a, b in zip(grads(rgb), g_ref))
+    assert torch.allclose(field.color(feats, d[ray], None if t is None else t[ray]), rgb_ref, atol=F32_MLP)
+
+
 # Parameter count of the lego reference configuration, derived by hand from method.md:
 #   VM grid, C = 48 at 48^3: 3 planes 48 x 48 x 48 = 331,776, 3 lines 48 x 48 = 6,912  -> 338,688
 #   mixing MLP, u = 3C + 3 = 147 inputs, width 256, 1 + 27 outputs:

@@ -22,7 +22,7 @@ from rtrf.cameras import Cameras, pixel_count, views_at
 from rtrf.mesh.views import CALIBRATION_MAX_SIDE
 from rtrf.model import SceneModel
 from rtrf.rays import Rays
-from rtrf.render import render_chunked
+from rtrf.render import MarchPlan, render_chunked
 
 from ..config import Config
 from ..handoffs import Scene, Views
@@ -91,20 +91,21 @@ class Rates:
     @staticmethod
     @torch.no_grad()
     def measure(model: SceneModel, rays: Rays, points: torch.Tensor) -> Rates:
-        """Each timed on its second run: the first pays what a stage pays once (the grid's dilation
-        for the marching renderer, memoised until the grid changes; first calls of the kernels)."""
+        """Each timed on one run, once what a stage pays once is paid: the dilation of the
+        occupancy grid that the marching renderer skips empty space with (memoised until the grid
+        changes, so every frame of a stage finds it made)."""
 
-        def second_run(work) -> float:
-            """Seconds `work()` takes when called a second time."""
-            work()
+        def seconds(work) -> float:
             _synchronize(model.aabb.device)
             t0 = time.perf_counter()
             work()
             _synchronize(model.aabb.device)
             return time.perf_counter() - t0
 
-        per_ray = second_run(lambda: render_chunked(model.field, model.background, rays, model.sampler)) / len(rays)
-        per_point = second_run(lambda: model.field.occupancy_density(points)) / len(points)
+        sampler = model.sampler
+        plan = MarchPlan.of(sampler, rays)
+        per_ray = seconds(lambda: render_chunked(model.field, model.background, rays, sampler, plan=plan)) / len(rays)
+        per_point = seconds(lambda: model.field.occupancy_density(points)) / len(points)
         return Rates(per_ray, per_point)
 
     def seconds(self, work: Work) -> float:

@@ -90,11 +90,11 @@ def setup_training(
         scene, cams, image_dir, views.train_index, tp.max_side, None if random_bg else background
     )
     eval_index = views.heldout_index[:: max(1, len(views.heldout_index) // max(1, tp.eval_views))][: tp.eval_views]
-    eval_set = (
-        load_views(scene, cams, image_dir, eval_index, tp.eval_max_side or tp.max_side, background)
-        if eval_index and with_eval
-        else None
-    )
+    eval_set = None
+    if eval_index and with_eval:
+        eval_cams, eval_images = load_views(scene, cams, image_dir, eval_index, tp.eval_max_side or tp.max_side, background)
+        stride = tp.eval_stride
+        eval_set = (eval_cams.strided(stride), [np.ascontiguousarray(im[::stride, ::stride]) for im in eval_images])
     train_cfg = tp.trainer_config(params.seed)
     distortion, distortion_why = distortion_for(train_cfg.distortion_weight, random_bg)
     train_cfg = replace(train_cfg, distortion_weight=distortion)

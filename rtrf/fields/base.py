@@ -60,9 +60,13 @@ class Field(nn.Module, metaclass=ABCMeta):
         """
 
     @abstractmethod
-    def color(self, features: torch.Tensor, d: torch.Tensor, t: torch.Tensor | None = None) -> torch.Tensor:
-        """RGB (N, 3) in [0, 1] from `query`'s features (N, feature_dim), unit view directions
-        d (N, 3) and the same times t (N,) or None."""
+    def color(
+        self, features: torch.Tensor, d: torch.Tensor, t: torch.Tensor | None = None, ray: torch.Tensor | None = None
+    ) -> torch.Tensor:
+        """RGB (M, 3) in [0, 1] from `query`'s features (M, feature_dim) at M samples, seen along
+        rays with unit view directions d (R, 3) at times t (R,) or None: ray (M,) long is the row of
+        d and t of each sample, or None when each sample has its own (R = M). The renderers pass the
+        rays and their samples' rays, so what depends on the ray alone is formed once per ray."""
 
     # -- the protocol built on them --------------------------------------------------------------
     def density(self, x: torch.Tensor, t: torch.Tensor | None = None) -> torch.Tensor:

@@ -1,4 +1,10 @@
-"""The colour head the fields share: an MLP on [SH(d), features, d, PE(d)] (method.md, "Colour")."""
+"""The colour head the fields share: an MLP on [SH(d), features, d, PE(d)] (method.md, "Colour").
+
+Every column of that input but the features depends on the ray alone (with feature_frequencies 0,
+the default), so `color_head` forms the first layer's share of them once per ray and adds it to
+each sample's share of its features: the same layer, without the view encoding and its columns of
+the product at every sample (BENCHMARKS.md, twenty-fifth session).
+"""
 
 from __future__ import annotations
 
@@ -8,11 +14,13 @@ from torch import nn
 
 from ..sh import positional_encoding, sh_basis
 from .config import FieldConfig
-from .layers import linear_over_blocks
+from .layers import linear_over_blocks, row_slices
 
 
 def color_input_dim(c: FieldConfig, timed: bool = False) -> int:
-    """Width of the colour head's input (`color_blocks`) for a config; timed: it also takes t."""
+    """Width of the colour head's input for a config; timed: it also takes t. Its columns, in
+    order: SH(d), features, d, PE(d), PE([SH(d), features]) (with feature_frequencies > 0, the
+    reference's colour input) and t raw (timed: the dynamic field's colour input)."""
     n_sh = (c.sh_degree + 1) ** 2
     return (
         n_sh
@@ -24,20 +32,21 @@ def color_input_dim(c: FieldConfig, timed: bool = False) -> int:
     )
 
 
-def color_blocks(
-    c: FieldConfig, features: torch.Tensor, dirs: torch.Tensor, times: torch.Tensor | None = None
-) -> list[tuple[torch.Tensor, int]]:
-    """The colour head's input, as (block (N, k), k) in order: [SH(d), features, d, PE(d)] and, with
-    feature_frequencies > 0, PE of [SH(d), features] (the reference's colour input); with times
-    (N,) in [-1, 1], t raw as the last column (the dynamic field's colour input)."""
-    sh = sh_basis(dirs, c.sh_degree)
-    feats = features.to(dirs.dtype)
-    blocks = [sh, feats, dirs, positional_encoding(dirs, c.view_frequencies)]
-    if c.feature_frequencies:
-        blocks.append(positional_encoding(torch.cat([sh, feats], -1), c.feature_frequencies))
+def _ray_share(c1: nn.Linear, c: FieldConfig, dirs: torch.Tensor, times: torch.Tensor | None) -> torch.Tensor:
+    """c1's bias plus its product with the columns of the input that depend on the ray alone
+    (SH(d), d, PE(d) and t): (R, c1.out_features) from unit directions dirs (R, 3) and times (R,)
+    or None."""
+    n_sh = (c.sh_degree + 1) ** 2
+    blocks = [
+        (sh_basis(dirs, c.sh_degree), n_sh),
+        (None, c.feature_dim),
+        (dirs, 3),
+        (positional_encoding(dirs, c.view_frequencies), 6 * c.view_frequencies),
+        (None, 2 * c.feature_frequencies * (n_sh + c.feature_dim)),
+    ]
     if times is not None:
-        blocks.append(times.to(dirs.dtype)[:, None])
-    return [(b, b.shape[-1]) for b in blocks]
+        blocks.append((times.to(dirs.dtype)[:, None], 1))
+    return linear_over_blocks(c1, blocks)
 
 
 def color_head(
@@ -47,8 +56,33 @@ def color_head(
     features: torch.Tensor,
     dirs: torch.Tensor,
     times: torch.Tensor | None = None,
+    ray: torch.Tensor | None = None,
 ) -> torch.Tensor:
-    """RGB (N, 3) in [0, 1]: sigmoid(c2(ReLU(c1(colour input)))) from features (N, feature_dim),
-    unit view directions (N, 3) and times (N,) or None; c1 takes `color_input_dim(c, times is not
-    None)` inputs, c2 gives 3."""
-    return torch.sigmoid(c2(F.relu_(linear_over_blocks(c1, color_blocks(c, features, dirs, times)))))
+    """RGB (M, 3) in [0, 1]: sigmoid(c2(ReLU(c1(colour input)))) at M samples.
+
+    features: (M, feature_dim); dirs: (R, 3) unit view directions and times: (R,) in [-1, 1] or
+    None, one per ray; ray: (M,) long, the ray (row of dirs) of each sample, or None when each
+    sample has a ray of its own (R = M). c1 takes `color_input_dim(c, times is not None)` inputs,
+    c2 gives 3. On the CPU the samples are taken in blocks of `row_slices`.
+    """
+    n_sh = (c.sh_degree + 1) ** 2
+    pe_start, n_pe = n_sh + c.feature_dim + 3 + 6 * c.view_frequencies, 2 * c.feature_frequencies * (n_sh + c.feature_dim)
+    w_feat, w_pe = c1.weight[:, n_sh : n_sh + c.feature_dim], c1.weight[:, pe_start : pe_start + n_pe]
+    shares = None
+    if ray is not None:
+        shares = torch.cat(
+            [_ray_share(c1, c, dirs[s], None if times is None else times[s]) for s in row_slices(len(dirs), dirs.device)]
+        )
+    out = []
+    for s in row_slices(features.shape[0], features.device):
+        if ray is None:
+            d, h = dirs[s], _ray_share(c1, c, dirs[s], None if times is None else times[s])
+        else:
+            d, h = (dirs[ray[s]] if c.feature_frequencies else None), shares[ray[s]]
+        feats = features[s].to(h.dtype)
+        h = torch.addmm(h, feats, w_feat.t().to(h.dtype))
+        if c.feature_frequencies:
+            sh_feats = torch.cat([sh_basis(d, c.sh_degree).to(h.dtype), feats], -1)
+            h = h.addmm_(positional_encoding(sh_feats, c.feature_frequencies), w_pe.t().to(h.dtype))
+        out.append(torch.sigmoid(c2(F.relu_(h))))
+    return out[0] if len(out) == 1 else torch.cat(out)

@@ -15,6 +15,14 @@ in the cache, which makes whole frames render faster than one call over all poin
 "Evaluation in row blocks")."""
 
 
+def row_slices(n: int, device: torch.device) -> list[slice]:
+    """The row ranges a CPU evaluation of n rows takes at a time: blocks of CPU_ROW_BLOCK rows on
+    the CPU, all n rows at once on other devices (and for n <= CPU_ROW_BLOCK)."""
+    if torch.device(device).type != "cpu" or n <= CPU_ROW_BLOCK:
+        return [slice(0, n)]
+    return [slice(s, s + CPU_ROW_BLOCK) for s in range(0, n, CPU_ROW_BLOCK)]
+
+
 def in_row_blocks(method):
     """Decorator for a field's `method(self, x, *rest, **kw)` on points x (N, ...): on the CPU it runs
     over blocks of CPU_ROW_BLOCK rows of x and of every tensor argument in rest and kw (the same N
@@ -23,18 +31,14 @@ def in_row_blocks(method):
 
     @wraps(method)
     def blockwise(self, x: torch.Tensor, *rest, **kw):
-        if x.device.type != "cpu" or x.shape[0] <= CPU_ROW_BLOCK:
+        slices = row_slices(x.shape[0], x.device)
+        if len(slices) == 1:
             return method(self, x, *rest, **kw)
 
         def rows(a, s):
-            return a[s : s + CPU_ROW_BLOCK] if torch.is_tensor(a) else a
+            return a[s] if torch.is_tensor(a) else a
 
-        parts = [
-            method(
-                self, x[s : s + CPU_ROW_BLOCK], *(rows(r, s) for r in rest), **{k: rows(v, s) for k, v in kw.items()}
-            )
-            for s in range(0, x.shape[0], CPU_ROW_BLOCK)
-        ]
+        parts = [method(self, x[s], *(rows(r, s) for r in rest), **{k: rows(v, s) for k, v in kw.items()}) for s in slices]
         if isinstance(parts[0], tuple):
             return tuple(torch.cat(p) for p in zip(*parts))
         return torch.cat(parts)

@@ -105,9 +105,10 @@ class RTRFField(Field):
         sigma = F.softplus(pre.clamp(max=1e4)) * c.distance_scale
         return sigma, o[:, 1:]
 
-    @in_row_blocks
-    def color(self, features: torch.Tensor, d: torch.Tensor, t: torch.Tensor | None = None) -> torch.Tensor:
-        """RGB (N, 3) in [0, 1] from features (N, feature_dim), unit view directions d (N, 3) and
-        (dynamic) the times t (N,)."""
+    def color(
+        self, features: torch.Tensor, d: torch.Tensor, t: torch.Tensor | None = None, ray: torch.Tensor | None = None
+    ) -> torch.Tensor:
+        """RGB (M, 3) in [0, 1] from features (M, feature_dim), the rays' unit view directions d (R, 3)
+        and (dynamic) times t (R,), and the ray (M,) of each sample or None (`Field.color`)."""
         self.check_time(t)
-        return color_head(self.c1, self.c2, self.config, features, d, t)
+        return color_head(self.c1, self.c2, self.config, features, d, t, ray)

@@ -68,8 +68,10 @@ class TensoRFField(Field):
         """The grids' input from box coordinates xn (N, 3) and times t (N,) or None: xn (static)."""
         return xn
 
-    @in_row_blocks
-    def color(self, features: torch.Tensor, d: torch.Tensor, t: torch.Tensor | None = None) -> torch.Tensor:
-        """RGB (N, 3) in [0, 1] from features (N, feature_dim) and unit view directions d (N, 3)."""
+    def color(
+        self, features: torch.Tensor, d: torch.Tensor, t: torch.Tensor | None = None, ray: torch.Tensor | None = None
+    ) -> torch.Tensor:
+        """RGB (M, 3) in [0, 1] from features (M, feature_dim), the rays' unit view directions d (R, 3)
+        and the ray (M,) of each sample or None (`Field.color`)."""
         self.check_time(t)
-        return color_head(self.c1, self.c2, self.config, features, d)
+        return color_head(self.c1, self.c2, self.config, features, d, ray=ray)
