@@ -30,10 +30,11 @@ from .video import video_rays
 
 MIN_TRAIN_SHARE = 1 / 3
 """The command budget never cuts the training clock below this share of the budget."""
-UNCOUNTED_SHARE = 0.05
+UNCOUNTED_SHARE = 0.08
 """The share of the target held back for the work the count leaves out (what the module's docstring
 lists): on the fox's default command that came to 30-70 s of its 900 (BENCHMARKS.md, twentieth
-session)."""
+session), and with 45 s held back the command ended 12 s inside its 900 (twenty-fifth session): 72 s
+covers the most measured."""
 PROBE_RAYS, PROBE_RUNS = 16384, 8
 """The render rate is measured on PROBE_RAYS training rays, one chunk of `SceneModel.render_camera`
 (so that its fixed costs per chunk count as in a render), in PROBE_RUNS runs of consecutive pixels

@@ -92,7 +92,8 @@ def setup_training(
     eval_index = views.heldout_index[:: max(1, len(views.heldout_index) // max(1, tp.eval_views))][: tp.eval_views]
     eval_set = None
     if eval_index and with_eval:
-        eval_cams, eval_images = load_views(scene, cams, image_dir, eval_index, tp.eval_max_side or tp.max_side, background)
+        side = tp.eval_max_side or tp.max_side
+        eval_cams, eval_images = load_views(scene, cams, image_dir, eval_index, side, background)
         stride = tp.eval_stride
         eval_set = (eval_cams.strided(stride), [np.ascontiguousarray(im[::stride, ::stride]) for im in eval_images])
     train_cfg = tp.trainer_config(params.seed)

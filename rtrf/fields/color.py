@@ -66,23 +66,23 @@ def color_head(
     c2 gives 3. On the CPU the samples are taken in blocks of `row_slices`.
     """
     n_sh = (c.sh_degree + 1) ** 2
-    pe_start, n_pe = n_sh + c.feature_dim + 3 + 6 * c.view_frequencies, 2 * c.feature_frequencies * (n_sh + c.feature_dim)
+    pe_start = n_sh + c.feature_dim + 3 + 6 * c.view_frequencies
+    n_pe = 2 * c.feature_frequencies * (n_sh + c.feature_dim)
     w_feat, w_pe = c1.weight[:, n_sh : n_sh + c.feature_dim], c1.weight[:, pe_start : pe_start + n_pe]
-    shares = None
+    shares = None  # (R, c1.out_features) with the samples' rays given
     if ray is not None:
-        shares = torch.cat(
-            [_ray_share(c1, c, dirs[s], None if times is None else times[s]) for s in row_slices(len(dirs), dirs.device)]
-        )
+        parts = [
+            _ray_share(c1, c, dirs[s], None if times is None else times[s]) for s in row_slices(len(dirs), dirs.device)
+        ]
+        shares = torch.cat(parts)
     out = []
     for s in row_slices(features.shape[0], features.device):
-        if ray is None:
-            d, h = dirs[s], _ray_share(c1, c, dirs[s], None if times is None else times[s])
-        else:
-            d, h = (dirs[ray[s]] if c.feature_frequencies else None), shares[ray[s]]
+        rows = s if ray is None else ray[s]  # the rows of dirs and times of these samples
+        h = _ray_share(c1, c, dirs[s], None if times is None else times[s]) if ray is None else shares[rows]
         feats = features[s].to(h.dtype)
         h = torch.addmm(h, feats, w_feat.t().to(h.dtype))
         if c.feature_frequencies:
-            sh_feats = torch.cat([sh_basis(d, c.sh_degree).to(h.dtype), feats], -1)
+            sh_feats = torch.cat([sh_basis(dirs[rows], c.sh_degree).to(h.dtype), feats], -1)
             h = h.addmm_(positional_encoding(sh_feats, c.feature_frequencies), w_pe.t().to(h.dtype))
         out.append(torch.sigmoid(c2(F.relu_(h))))
     return out[0] if len(out) == 1 else torch.cat(out)

@@ -38,7 +38,9 @@ def in_row_blocks(method):
         def rows(a, s):
             return a[s] if torch.is_tensor(a) else a
 
-        parts = [method(self, x[s], *(rows(r, s) for r in rest), **{k: rows(v, s) for k, v in kw.items()}) for s in slices]
+        parts = [
+            method(self, x[s], *(rows(r, s) for r in rest), **{k: rows(v, s) for k, v in kw.items()}) for s in slices
+        ]
         if isinstance(parts[0], tuple):
             return tuple(torch.cat(p) for p in zip(*parts))
         return torch.cat(parts)
