@@ -251,16 +251,10 @@ def render_marching(
 
 @torch.no_grad()
 def render_chunked(
-    field: Field,
-    background: nn.Module,
-    rays: Rays,
-    sampler: Sampler,
-    chunk: int = 16384,
-    plan: MarchPlan | None = None,
+    field: Field, background: nn.Module, rays: Rays, sampler: Sampler, chunk: int = 16384
 ) -> RenderOutput:
-    """Evaluation rendering of many rays in memory-bounded chunks of `chunk` rays (`render_marching`,
-    with `plan`, or `MarchPlan.of(sampler, rays)` when None)."""
-    plan = MarchPlan.of(sampler, rays) if plan is None else plan
+    """Evaluation rendering of many rays in memory-bounded chunks of `chunk` rays (`render_marching`)."""
+    plan = MarchPlan.of(sampler, rays)
     outs = [
         render_marching(field, background, rays[i : i + chunk], sampler, plan=plan) for i in range(0, len(rays), chunk)
     ]

@@ -104,8 +104,8 @@ class Rates:
             return time.perf_counter() - t0
 
         sampler = model.sampler
-        plan = MarchPlan.of(sampler, rays)
-        per_ray = seconds(lambda: render_chunked(model.field, model.background, rays, sampler, plan=plan)) / len(rays)
+        MarchPlan.of(sampler, rays)  # makes the dilated grid, which the render below then finds memoised
+        per_ray = seconds(lambda: render_chunked(model.field, model.background, rays, sampler)) / len(rays)
         per_point = seconds(lambda: model.field.occupancy_density(points)) / len(points)
         return Rates(per_ray, per_point)
 
