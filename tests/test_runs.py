@@ -87,7 +87,7 @@ def test_one_set_of_pose_defaults():
     assert isinstance(Config().poses, PosesConfig) and Config().poses == PosesConfig()
     assert PosesConfig().max_image_size == 1000 and PosesConfig().matcher == "auto"
     assert PosesConfig().resolved("video").matcher == "sequential"
-    assert PosesConfig().resolved("photos").matcher == "exhaustive"
+    assert PosesConfig().resolved("photos").matcher == "retrieval"
     assert PosesConfig(matcher="sequential").resolved("photos").matcher == "sequential"
     for name in available_presets():
         assert isinstance(load_config(name).poses, PosesConfig)

@@ -88,6 +88,8 @@ def test_missing_photo_and_bad_options(tmp_path):
         run_sfm(tmp_path, ["a.jpg", "b.jpg", "c.jpg"], tmp_path / "w", tmp_path / "u", SFM_OPTIONS, log=lambda s: None)
     with pytest.raises(PipelineError, match="matcher"):
         PosesConfig(matcher="vocab_tree")
+    with pytest.raises(PipelineError, match="poses.retrieval_neighbours"):
+        PosesConfig(retrieval_neighbours=1)
 
 
 @needs_data

@@ -141,7 +141,7 @@ def test_video_run_registers_the_sharp_frames(clip, tmp_path, helpers):
 
 
 def test_matcher_auto_and_cache_keys_follow_the_input_kind():
-    """poses.matcher auto resolves to sequential for video and exhaustive for photos in the poses
+    """poses.matcher auto resolves to sequential for video and retrieval for photos in the poses
     stage's parameters (its cache key); an explicit value is kept for either kind; photo runs'
     ingest parameters do not carry the video-only rate, so their cache keys did not change."""
     from pipeline.config import load_config
@@ -153,7 +153,7 @@ def test_matcher_auto_and_cache_keys_follow_the_input_kind():
         return stages["ingest"].params(plan), stages["poses"].params(plan)
 
     assert params("video")[1]["matcher"] == "sequential"
-    assert params("photos")[1]["matcher"] == "exhaustive"
+    assert params("photos")[1]["matcher"] == "retrieval"
     assert params("video", ("poses.matcher", "exhaustive"))[1]["matcher"] == "exhaustive"
     assert params("photos", ("poses.matcher", "sequential"))[1]["matcher"] == "sequential"
     assert "video_fps" not in params("photos")[0] and params("video")[0]["video_fps"] == 2.0

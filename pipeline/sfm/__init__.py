@@ -1,17 +1,18 @@
 """Structure from motion with pycolmap (4.2.x): photos -> undistorted pinhole cameras + sparse points.
 
-Modules: ``options`` (settings, result), ``database`` (features, matches), ``mapping`` (the
-mappers), ``checks`` (self-checks, cross-confirmation), ``relocalise`` (doubted cameras),
-``undistort`` (the kept model to PINHOLE images) and ``ladder`` (``run_sfm``).
+Modules: ``options`` (settings, result), ``database`` (features, matches), ``retrieval`` (which
+pairs to match: each photo's most similar), ``mapping`` (the mappers), ``checks`` (self-checks,
+cross-confirmation), ``relocalise`` (doubted cameras), ``undistort`` (the kept model to PINHOLE
+images) and ``ladder`` (``run_sfm``).
 
 A ladder of attempts:
 
-1. ``incremental``: default SIFT features, default matching, default incremental mapper. When it
-   registers enough images and passes its self-checks it is kept: COLMAP's defaults are reliable
-   when the photos overlap well.
+1. ``incremental``: default SIFT features, default matching of the pairs ``options.matcher`` chooses,
+   default incremental mapper. When it registers enough images and passes its self-checks it is
+   kept: COLMAP's defaults are reliable when the photos overlap well.
 2. ``sparse``: the sparse-set preset (COLMAP FAQ): SIFT with affine shape estimation, domain size
-   pooling and peak threshold 0.004 (its own feature extraction), guided matching, relaxed two-view
-   and initial-pair thresholds, registration thresholds that still refuse weak poses.
+   pooling and peak threshold 0.004 (its own feature extraction), guided matching of every pair,
+   relaxed two-view and initial-pair thresholds, registration thresholds that still refuse weak poses.
 3. ``global``: the global (GLOMAP) mapper on the sparse preset's features and matches.
 4. ``global-default``: the global mapper on the default features, a third, independent opinion.
 

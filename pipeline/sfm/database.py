@@ -9,6 +9,7 @@ from pathlib import Path
 from pipeline.errors import PipelineError
 
 from .options import PosesConfig
+from .retrieval import write_retrieval_pairs
 
 
 def _extraction_options(pycolmap, options: PosesConfig, sparse: bool):
@@ -42,7 +43,10 @@ def extract(
         )
 
 
-def match(pycolmap, db_path: Path, options: PosesConfig, seed: int, sparse: bool) -> None:
+def match(pycolmap, db_path: Path, options: PosesConfig, seed: int, sparse: bool) -> str:
+    """Match the photos of `db_path` and verify each pair's two-view geometry; returns the matcher
+    and the pairs it tried, in words for the log. The sparse feature set is matched exhaustively whatever
+    `options.matcher` says: it runs when COLMAP's defaults failed, when every pair may count."""
     pycolmap.set_random_seed(seed)
     matching = pycolmap.FeatureMatchingOptions()
     matching.use_gpu = False
@@ -51,10 +55,25 @@ def match(pycolmap, db_path: Path, options: PosesConfig, seed: int, sparse: bool
     if sparse:
         matching.guided_matching = True
         verification.min_num_inliers = 10
+    db = pycolmap.Database.open(str(db_path))
+    try:
+        n = db.num_images()
+    finally:
+        db.close()
+    run, pairing = pycolmap.match_exhaustive, pycolmap.ExhaustivePairingOptions()
+    tried = f"exhaustive matching of every pair ({n * (n - 1) // 2})"
     if options.matcher == "sequential":
         run, pairing = pycolmap.match_sequential, pycolmap.SequentialPairingOptions()
-    else:
-        run, pairing = pycolmap.match_exhaustive, pycolmap.ExhaustivePairingOptions()
+        tried = "sequential matching of each photo with the next ones in name order"
+    elif options.matcher == "retrieval" and not sparse and options.retrieval_neighbours < n - 1:
+        pairing = pycolmap.ImportedPairingOptions()
+        pairing.match_list_path = str(db_path.with_suffix(".pairs.txt"))
+        listed = write_retrieval_pairs(pycolmap, db_path, options.retrieval_neighbours, Path(pairing.match_list_path))
+        run = pycolmap.match_image_pairs
+        tried = (
+            f"retrieval matching of {listed} of {n * (n - 1) // 2} pairs "
+            f"(each photo with its {options.retrieval_neighbours} most similar)"
+        )
     run(
         str(db_path),
         matching_options=matching,
@@ -62,6 +81,7 @@ def match(pycolmap, db_path: Path, options: PosesConfig, seed: int, sparse: bool
         verification_options=verification,
         device=pycolmap.Device.cpu,
     )
+    return tried
 
 
 def database_summary(pycolmap, db_path: Path, min_inliers: int) -> tuple[dict[str, int], dict[str, int], int]:

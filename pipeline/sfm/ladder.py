@@ -119,13 +119,13 @@ class _Run:
             f"{self.timings[f'features_{kind}']:.1f} s"
         )
         t0 = time.perf_counter()
-        match(self.pycolmap, db, self.options, self.seed, sparse=(kind == "sparse"))
+        tried = match(self.pycolmap, db, self.options, self.seed, sparse=(kind == "sparse"))
         self.timings[f"matches_{kind}"] = time.perf_counter() - t0
         keypoints, partners, n_pairs = database_summary(self.pycolmap, db, MIN_INLIERS[kind])
         self.summaries[kind] = (keypoints, partners)
         lonely = [n for n in self.names if partners.get(n, 0) == 0]
         self.log(
-            f"sfm: {kind} {self.options.matcher} matching: {n_pairs} verified pairs"
+            f"sfm: {kind} {tried}: {n_pairs} verified pairs"
             + (f", no verified pair for {self.label_all(lonely)}" if lonely else "")
             + f", {self.timings[f'matches_{kind}']:.1f} s"
         )

@@ -12,7 +12,7 @@ from pipeline.errors import PipelineError
 from rtrf.cameras import Cameras
 
 CAMERA_MODELS = ("SIMPLE_PINHOLE", "PINHOLE", "SIMPLE_RADIAL", "RADIAL", "OPENCV", "FULL_OPENCV")
-MATCHERS = ("auto", "exhaustive", "sequential")
+MATCHERS = ("auto", "exhaustive", "retrieval", "sequential")
 
 
 @dataclass
@@ -26,9 +26,15 @@ class PosesConfig:
     max_image_size: SIFT extraction works on images resized so their longer side is at most this many
         pixels (keypoints are mapped back to full resolution; outputs stay full size).
     max_num_features: most SIFT features kept per image.
-    matcher: "exhaustive" (every pair; photo sets), "sequential" (each image against the next ones
-        in file-name order; ordered video frames) or "auto" (`resolved`: sequential for video frames,
-        exhaustive for photos); `run_sfm` needs one of the first two.
+    matcher: "exhaustive" (every pair), "retrieval" (each photo with its `retrieval_neighbours` most
+        similar by a coarse match of its strongest features, `retrieval.py`: unordered photo sets,
+        every pair for sets of at most retrieval_neighbours + 1), "sequential" (each image against
+        the next ones in file-name order; ordered video frames) or "auto" (`resolved`: sequential for
+        video frames, retrieval for photos); `run_sfm` needs one of the first three. The sparse
+        feature set, which runs when COLMAP's defaults fail, is matched exhaustively (`database.match`).
+    retrieval_neighbours: with matcher "retrieval", the partners each photo is matched with at least
+        (20: on the fox's 50 photos 615 of the 1225 pairs, poses as the exhaustive match's to 0.01
+        degrees against the dataset's, BENCHMARKS.md).
     min_registered_fraction: an attempt passes only if at least this fraction of the input images
         (and at least 3) is registered.
     max_mean_reprojection_px: an attempt passes only if its mean reprojection error (pixels) is at most this.
@@ -38,6 +44,7 @@ class PosesConfig:
     max_image_size: int = 1000
     max_num_features: int = 8192
     matcher: str = "auto"
+    retrieval_neighbours: int = 20
     min_registered_fraction: float = 0.8
     max_mean_reprojection_px: float = 2.0
 
@@ -52,6 +59,11 @@ class PosesConfig:
             )
         if self.matcher not in MATCHERS:
             raise PipelineError(f"config key 'poses.matcher' is '{self.matcher}'", f"use one of: {', '.join(MATCHERS)}")
+        if self.retrieval_neighbours < 2:
+            raise PipelineError(
+                f"config key 'poses.retrieval_neighbours' is {self.retrieval_neighbours}, below 2",
+                "use at least 2 (default 20): each photo needs partners on both sides to join the model",
+            )
         if not 0.0 < self.min_registered_fraction <= 1.0:
             raise PipelineError(
                 f"config key 'poses.min_registered_fraction' is {self.min_registered_fraction}, not in (0, 1]",
@@ -70,10 +82,10 @@ class PosesConfig:
 
     def resolved(self, kind: str) -> PosesConfig:
         """These settings with matcher "auto" made "sequential" for a video's frames (ordered in
-        time) and "exhaustive" for photos (`kind`: the input kind); an explicit matcher is kept."""
+        time) and "retrieval" for photos (`kind`: the input kind); an explicit matcher is kept."""
         if self.matcher != "auto":
             return self
-        return replace(self, matcher="sequential" if kind == "video" else "exhaustive")
+        return replace(self, matcher="sequential" if kind == "video" else "retrieval")
 
 
 @dataclass
