@@ -116,6 +116,20 @@ def test_the_clock_leaves_the_later_stages_their_time_and_never_drops_below_its_
     assert seconds == pytest.approx(MIN_TRAIN_SHARE * 150.0) and "run over" in why
 
 
+def test_the_clock_counts_the_median_of_its_last_probes(monkeypatch):
+    """Probes measuring 1e-5, 3e-5 (a busy moment), 1e-5, 2e-5 s per ray: the clock counts the
+    median of the last RATE_WINDOW (3), so 10**6 video rays keep 10 s, then 20 s (two probes: their
+    mean), then 10 s (the spike outvoted), then 20 s (the median of 3e-5, 1e-5, 2e-5)."""
+    assert budget.RATE_WINDOW == 3
+    probes = iter([1e-5, 3e-5, 1e-5, 2e-5])
+    monkeypatch.setattr(Rates, "measure", staticmethod(lambda model, rays, points: Rates(next(probes), 0.0)))
+    monkeypatch.setattr(budget.time, "monotonic", lambda: 1000.0)
+    clock = CommandClock(2000.0, 1000.0, {"video": Work(10**6)}, _model(), _bank())
+    trainer = SimpleNamespace(model=None, elapsed=0.0)
+    reserves = [clock(trainer)[1].split("video ")[1].split(" s")[0] for _ in range(4)]
+    assert reserves == ["10", "20", "10", "20"]
+
+
 def test_a_run_names_the_stages_its_targets_need():
     posed = registry.Plan(Config(), Path("."), "blender")
     assert registry.needed(posed, ["evaluate"]) == {"ingest", "frame", "views", "train", "evaluate"}

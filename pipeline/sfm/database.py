@@ -45,8 +45,8 @@ def extract(
 
 def match(pycolmap, db_path: Path, options: PosesConfig, seed: int, sparse: bool) -> str:
     """Match the photos of `db_path` and verify each pair's two-view geometry; returns the matcher
-    and the pairs it tried, in words for the log. The sparse feature set is matched exhaustively whatever
-    `options.matcher` says: it runs when COLMAP's defaults failed, when every pair may count."""
+    and the pairs it tried, in words for the log. The sparse feature set is matched exhaustively
+    whatever `options.matcher` says: it runs when COLMAP's defaults failed, when every pair may count."""
     pycolmap.set_random_seed(seed)
     matching = pycolmap.FeatureMatchingOptions()
     matching.use_gpu = False

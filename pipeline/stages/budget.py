@@ -2,8 +2,8 @@
 
 What runs after training is counted before it starts (`later_work`): the rays the evaluate and video
 stages render, and the mesh stage's calibration rays and grid vertices. At each occupancy update
-the trainer's field is timed on a fixed probe of training rays and box points (`Rates.measure`),
-and the training clock is set so that the stages after it fit in what is left of the target
+the trainer's field is timed on a fixed probe of training rays and box points (`Rates.measure`;
+the median of the last RATE_WINDOW probes counts), and the training clock is set so that the stages after it fit in what is left of the target
 (`CommandClock`). A slower machine measures slower rates and so trains for less, but never for less
 than MIN_TRAIN_SHARE of the target: there the command runs over rather than train a useless field.
 What the count leaves out (image metrics, video encoding, the mesh's photo colours, the report,
@@ -16,6 +16,7 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass, replace
 
+import numpy as np
 import torch
 
 from rtrf.cameras import Cameras, pixel_count, views_at
@@ -42,6 +43,11 @@ spread evenly through the bank: rows of the images, as coherent as a camera's ra
 one by one through the bank measured 1.5 times slower on the fox than its held-out views render)."""
 PROBE_POINTS = 65536
 """Points drawn uniformly in the box the density rate is measured on."""
+RATE_WINDOW = 3
+"""The clock uses the median of the rates its last RATE_WINDOW probes measured: one probe's time
+swings by a third on a busy machine (the fox's command, twenty-sixth session: 17-24 us per ray at
+its last three updates, where the stages after it then rendered at 18-21), and the field's cost
+changes little between updates once the grid has shed its fog."""
 
 
 @dataclass(frozen=True)
@@ -112,6 +118,11 @@ class Rates:
     def seconds(self, work: Work) -> float:
         return work.rays * self.per_ray + work.points * self.per_point
 
+    @staticmethod
+    def median(rates: list[Rates]) -> Rates:
+        """Each cost's median over `rates` (at least one)."""
+        return Rates(*(float(np.median([getattr(r, k) for r in rates])) for k in ("per_ray", "per_point")))
+
 
 class CommandClock:
     """The Trainer's `clock`: the training clock that leaves the stages after training their
@@ -127,9 +138,11 @@ class CommandClock:
         lo, hi = model.aabb
         u = torch.rand(PROBE_POINTS, 3, generator=torch.Generator().manual_seed(0)).to(device)
         self.points = lo + u * (hi - lo)
+        self.measured: list[Rates] = []  # the last RATE_WINDOW probes' rates, newest last
 
     def __call__(self, trainer) -> tuple[float, str]:
-        rates = Rates.measure(trainer.model, self.rays, self.points)
+        self.measured = (self.measured + [Rates.measure(trainer.model, self.rays, self.points)])[-RATE_WINDOW:]
+        rates = Rates.median(self.measured)
         reserve = {name: rates.seconds(w) for name, w in self.work.items()}
         reserve["the rest"] = UNCOUNTED_SHARE * self.target_s
         left = self.deadline - time.monotonic()
@@ -138,7 +151,7 @@ class CommandClock:
         kept = ", ".join(f"{name} {s:.0f} s" for name, s in reserve.items())
         why = (
             f"{left:.0f} s left of the command's {self.target_s:.0f} s budget, kept for {kept} "
-            f"({rates.per_ray * 1e6:.0f} us per ray)"
+            f"({rates.per_ray * 1e6:.0f} us per ray, the median of the last {len(self.measured)} probes)"
         )
         if clock == floor:
             why += f"; never below {MIN_TRAIN_SHARE:.0%} of the budget, so the command will run over"
