@@ -26,8 +26,8 @@ RATIO = 0.8
 
 def strongest_descriptors(keypoints: list[np.ndarray], descriptors: list[np.ndarray]) -> torch.Tensor:
     """(n, K, 128) float32 unit descriptors of each photo's K = RETRIEVAL_FEATURES largest-scale
-    keypoints (scale: sqrt|det| of COLMAP's affine shape, keypoint columns x, y, a11, a12, a21, a22);
-    a photo with fewer keypoints has zero rows for the rest (they match nothing).
+    keypoints (ranked by |det| of COLMAP's affine shape, the scale squared; keypoint columns x, y,
+    a11, a12, a21, a22); a photo with fewer keypoints has zero rows for the rest (they match nothing).
 
     keypoints[i]: (N_i, 6) float32; descriptors[i]: (N_i, 128) uint8, as COLMAP's database holds them.
     """
