@@ -3,8 +3,8 @@
 What runs after training is counted before it starts (`later_work`): the rays the evaluate and video
 stages render, and the mesh stage's calibration rays and grid vertices. At each occupancy update
 the trainer's field is timed on a fixed probe of training rays and box points (`Rates.measure`;
-the median of the last RATE_WINDOW probes counts), and the training clock is set so that the stages after it fit in what is left of the target
-(`CommandClock`). A slower machine measures slower rates and so trains for less, but never for less
+the median of the last RATE_WINDOW probes counts), and the training clock is set so that the
+stages after it fit in what is left of the target (`CommandClock`). A slower machine measures slower rates and so trains for less, but never for less
 than MIN_TRAIN_SHARE of the target: there the command runs over rather than train a useless field.
 What the count leaves out (image metrics, video encoding, the mesh's photo colours, the report,
 the estimate's own error) gets UNCOUNTED_SHARE of the target; BENCHMARKS.md compares the estimates
@@ -45,9 +45,9 @@ PROBE_POINTS = 65536
 """Points drawn uniformly in the box the density rate is measured on."""
 RATE_WINDOW = 3
 """The clock uses the median of the rates its last RATE_WINDOW probes measured: one probe's time
-swings by a third on a busy machine (the fox's command, twenty-sixth session: 17-24 us per ray at
-its last three updates, where the stages after it then rendered at 18-21), and the field's cost
-changes little between updates once the grid has shed its fog."""
+swings by a third on a busy machine (the fox's command, twenty-sixth session: 24 us per ray at its
+last update against 18-21 at the three before, which cut its training by 65 s), and the field's
+cost changes little between updates once the grid has shed its fog."""
 
 
 @dataclass(frozen=True)
