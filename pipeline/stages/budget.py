@@ -4,8 +4,9 @@ What runs after training is counted before it starts (`later_work`): the rays th
 stages render, and the mesh stage's calibration rays and grid vertices. At each occupancy update
 the trainer's field is timed on a fixed probe of training rays and box points (`Rates.measure`;
 the median of the last RATE_WINDOW probes counts), and the training clock is set so that the
-stages after it fit in what is left of the target (`CommandClock`). A slower machine measures slower rates and so trains for less, but never for less
-than MIN_TRAIN_SHARE of the target: there the command runs over rather than train a useless field.
+stages after it fit in what is left of the target (`CommandClock`). A slower machine measures
+slower rates and so trains for less, but never for less than MIN_TRAIN_SHARE of the target: there
+the command runs over rather than train a useless field.
 What the count leaves out (image metrics, video encoding, the mesh's photo colours, the report,
 the estimate's own error) gets UNCOUNTED_SHARE of the target; BENCHMARKS.md compares the estimates
 with the stages' measured times.
