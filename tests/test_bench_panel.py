@@ -67,7 +67,9 @@ def test_issue18_panel_file_loads():
     scenes = load_panel(path, RunOptions())
     assert [s.name for s in scenes] == ["lego-8", "demo", "fox", "rings", "bowl"]
     assert scenes[0].options.view_indices == [26, 86, 2, 55, 75, 93, 16, 73]
-    assert scenes[0].input.resolve() == path.parent.parent.parent / "shared" / "data" / "nerf_synthetic_lego_400"
+    # both sides resolved: ../shared may be a link (to the data's real folder) on another machine
+    lego = path.parent.parent.parent / "shared" / "data" / "nerf_synthetic_lego_400"
+    assert scenes[0].input.resolve() == lego.resolve()
 
 
 @pytest.mark.parametrize(
