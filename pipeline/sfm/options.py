@@ -33,8 +33,8 @@ class PosesConfig:
         video frames, retrieval for photos); `run_sfm` needs one of the first three. The sparse
         feature set, which runs when COLMAP's defaults fail, is matched exhaustively (`database.match`).
     retrieval_neighbours: with matcher "retrieval", the partners each photo is matched with at least
-        (20: on the fox's 50 photos 617 of the 1225 pairs, poses as the exhaustive match's to 0.01
-        degrees against the dataset's, BENCHMARKS.md).
+        (20: on the fox's 50 photos 617 of the 1225 pairs, and cameras within 0.012 degrees (median)
+        of the exhaustive match's, BENCHMARKS.md).
     min_registered_fraction: an attempt passes only if at least this fraction of the input images
         (and at least 3) is registered.
     max_mean_reprojection_px: an attempt passes only if its mean reprojection error (pixels) is at most this.

@@ -5,8 +5,8 @@ downloaded).
 Exhaustive matching costs n(n-1)/2 full SIFT matches: 1225 pairs and 48 s for the fox's 50 photos
 on 2 cores, 20 minutes for 300. The coarse match compares RETRIEVAL_FEATURES descriptors per photo
 instead of thousands (under a second for the fox), ranks every photo's partners by it, and the full
-match runs only on each photo's `neighbours` best (BENCHMARKS.md, "Structure from motion for many
-photos").
+match runs only on each photo's `neighbours` best (BENCHMARKS.md, twenty-sixth session,
+"Structure from motion: each photo matched with its 20 most similar").
 """
 
 from __future__ import annotations

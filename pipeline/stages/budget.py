@@ -122,7 +122,7 @@ class Rates:
     @staticmethod
     def median(rates: list[Rates]) -> Rates:
         """Each cost's median over `rates` (at least one)."""
-        return Rates(*(float(np.median([getattr(r, k) for r in rates])) for k in ("per_ray", "per_point")))
+        return Rates(float(np.median([r.per_ray for r in rates])), float(np.median([r.per_point for r in rates])))
 
 
 class CommandClock:
