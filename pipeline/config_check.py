@@ -83,6 +83,7 @@ RANGES: dict[str, Range] = {
     "train.checkpoint_every": COUNT,
     "train.max_bad_steps": COUNT,
     "train.depth_weight": OFF_OR_MORE,
+    "train.depth_weight_final": POSITIVE,
     "train.depth_rays": COUNT,
     "train.depth_sigma": POSITIVE,
     "train.distortion_weight": OFF_OR_MORE,

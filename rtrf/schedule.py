@@ -24,3 +24,11 @@ class EventSchedule:
 def decayed_lr(base: float, progress: float, since: float, final_factor: float) -> float:
     """Exponential decay to `final_factor` over a whole run, restarted at progress `since`."""
     return base * final_factor ** max(0.0, progress - since)
+
+
+def faded(start: float, end: float, progress: float) -> float:
+    """A weight falling (or rising) geometrically from `start` at progress 0 to `end` at 1, both
+    above 0 (`start` itself when the two are equal, 0 included): start * (end / start) ** progress."""
+    if start == end:
+        return start
+    return start * (end / start) ** min(max(progress, 0.0), 1.0)

@@ -19,7 +19,7 @@ from .encoding import log_spaced_resolutions, resolution_for_voxels
 from .model import SceneModel, torch_bytes
 from .render import ray_weights
 from .sampling import Sampler
-from .schedule import EventSchedule, decayed_lr
+from .schedule import EventSchedule, decayed_lr, faded
 
 CHECKPOINT_FORMAT = "rtrf-train-checkpoint-v1"
 MIN_OCCUPIED_FRACTION = 1e-3
@@ -62,9 +62,9 @@ class TrainSchedule:
     eval_every: int = 500  # held-out PSNR on a small fixed subset
     checkpoint_every: int = 250
     max_bad_steps: int = 20  # consecutive non-finite steps before giving up
-    depth_weight: float = 1e-3  # weight of the depth loss on rays through the sparse points of
-    # structure from motion (photos only; 0 = off). BENCHMARKS.md:
-    # 1e-2 fills the demo's sky with fog, 1e-3 does not
+    depth_weight: float = 3e-2  # the depth loss's weight at the start, on rays through the sparse points of
+    # structure from motion (photos only; 0 = off), falling geometrically (`faded`) to ...
+    depth_weight_final: float = 1e-4  # ... this at the end: the fox's seeds and the demo (BENCHMARKS.md, 27th)
     depth_rays: int = 256  # such rays per step
     depth_sigma: float = 0.01  # std of the loss's Gaussian about each point, fraction of the box diagonal
     distortion_weight: float = 0.05  # mip-NeRF 360's distortion loss on the colour rays, distances
@@ -163,8 +163,7 @@ class Trainer:
         self.log_fn = log_fn or (lambda rec: None)
         self.device = torch.device(device)
         self.generator = torch.Generator().manual_seed(config.seed)
-        n_up = len(config.upsample_at)
-        self.voxel_steps = log_spaced_resolutions(config.voxels_init, config.voxels_final, n_up)
+        self.voxel_steps = log_spaced_resolutions(config.voxels_init, config.voxels_final, len(config.upsample_at))
         self.upsamples = EventSchedule(list(config.upsample_at))
         self.occupancy_updates = EventSchedule(list(config.occupancy_at))
         self.clock = clock
@@ -295,7 +294,7 @@ class Trainer:
         if self.l1_weight > 0 and (l1 := field.l1_penalty()) is not None:
             loss = loss + self.l1_weight * l1
         if self.depth is not None:
-            loss = loss + self.cfg.depth_weight * self._depth_term(progress)
+            loss = loss + self._depth_term(progress)
         if out.distortion is not None:
             loss = loss + self.cfg.distortion_weight * out.distortion.mean() / self.diagonal
         return loss, float(mse.detach()), out.n_samples
@@ -309,12 +308,13 @@ class Trainer:
         return torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=self.cfg.precision == "bf16")
 
     def _depth_term(self, progress: float) -> torch.Tensor:
+        """The depth loss at this progress's weight (`faded` from depth_weight to depth_weight_final)."""
         b = self.depth
         j = torch.randint(0, b.depth.shape[0], (self.cfg.depth_rays,), generator=self.generator).to(self.device)
-        m = self.model
         with self._autocast():
-            w, t, delta = ray_weights(m.field, b.batch(j), self._training_sampler(), progress)
-        return depth_loss(w, t, delta, b.depth[j], self.depth_sigma)
+            w, t, delta = ray_weights(self.model.field, b.batch(j), self._training_sampler(), progress)
+        weight = faded(self.cfg.depth_weight, self.cfg.depth_weight_final, progress)
+        return weight * depth_loss(w, t, delta, b.depth[j], self.depth_sigma)
 
     def _finite_grads(self) -> bool:
         grads = [p.grad for p in self.model.parameters() if p.grad is not None]

@@ -165,6 +165,7 @@ def test_other_wrong_types_name_the_key(item, key):
         ("views.strategy=best", "views.strategy"),
         ("train.device=tpu", "train.device"),
         ("train.depth_weight=-1", "train.depth_weight"),
+        ("train.depth_weight_final=0", "train.depth_weight_final"),  # a geometric fade cannot reach 0
         ("train.distortion_weight=-0.01", "train.distortion_weight"),
         ("mesh.colors=texture", "mesh.colors"),
         ("mesh.refine=-0.01", "mesh.refine"),

@@ -341,7 +341,15 @@ def test_depth_loss_pulls_the_surface_to_the_sparse_points():
         model = _model(seed=2)
         Trainer(
             model,
-            _cfg(iters=200, occupancy_at=[], upsample_at=[], lr_net=1e-2, depth_weight=weight, depth_rays=64),
+            _cfg(
+                iters=200,
+                occupancy_at=[],
+                upsample_at=[],
+                lr_net=1e-2,
+                depth_weight=weight,
+                depth_weight_final=0.5,  # a constant weight (0: the loss is off)
+                depth_rays=64,
+            ),
             bank,
             depth=depth,
         ).train()
@@ -349,6 +357,31 @@ def test_depth_loss_pulls_the_surface_to_the_sparse_points():
             out = model.render(Rays.make(depth.origins, depth.dirs, depth.near, depth.far))
         err[weight] = float((out.depth / out.acc.clamp(min=1e-6) - depth.depth).abs().median())
     assert err[0.5] < min(0.12, 0.5 * err[0.0]), err  # requirements (the docstring's)
+
+
+def test_the_depth_weight_fades_geometrically(monkeypatch):
+    """`faded` runs from its start at progress 0 to its end at 1 through their geometric mean at 0.5,
+    holds outside [0, 1], and is its start when the two are equal (0: off); the trainer's depth term
+    is that weight times the loss (here 1). Tolerances: a few ulp of the float64 power."""
+    from rtrf.schedule import faded
+
+    assert faded(3e-2, 1e-4, 0.0) == pytest.approx(3e-2, rel=1e-12)
+    assert faded(3e-2, 1e-4, 1.0) == pytest.approx(1e-4, rel=1e-12)
+    assert faded(3e-2, 1e-4, 0.5) == pytest.approx(math.sqrt(3e-2 * 1e-4), rel=1e-12)
+    assert faded(3e-2, 1e-4, -1.0) == faded(3e-2, 1e-4, 0.0) and faded(3e-2, 1e-4, 2.0) == faded(3e-2, 1e-4, 1.0)
+    assert faded(0.0, 0.0, 0.5) == 0.0 and faded(2e-3, 2e-3, 0.7) == 2e-3
+    p = np.linspace(0, 1, 11)
+    assert np.all(np.diff([faded(3e-2, 1e-4, x) for x in p]) < 0)
+
+    cams = _cameras().with_bounds(np.array([1.0, 1.0]), np.array([6.0, 6.0]))
+    bank = RayBank.from_images(cams, [np.full((16, 16, 3), 0.5, np.float32) for _ in range(2)])
+    points = np.array([[0.3, 0.0, 0.0], [0.3, 0.2, -0.1]])
+    depth = DepthBank.from_points(cams, points, np.array([[0, 0], [1, 1]]), BOX.numpy())
+    cfg = _cfg(iters=10, depth_weight=3e-2, depth_weight_final=1e-4, depth_rays=4)
+    trainer = Trainer(_model(), cfg, bank, depth=depth)
+    monkeypatch.setattr("rtrf.trainer.depth_loss", lambda *args: torch.tensor(1.0, dtype=torch.float64))
+    for progress in (0.0, 0.3, 1.0):
+        assert float(trainer._depth_term(progress)) == pytest.approx(faded(3e-2, 1e-4, progress), rel=1e-12)
 
 
 def test_distortion_loss_gathers_each_rays_weight():

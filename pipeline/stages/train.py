@@ -130,7 +130,7 @@ def _log_losses(
     if trainer.depth is not None:
         log(
             f"depth loss: {len(depth.depth):,} rays through the sparse points the training views observed, "
-            f"weight {train_cfg.depth_weight:g}"
+            f"weight {train_cfg.depth_weight:g} falling to {train_cfg.depth_weight_final:g} by the end"
         )
     if random_over is not None:
         log(f"training background: a random colour per ray (masked images; evaluation over {random_over})")
