@@ -64,7 +64,7 @@ class TrainSchedule:
     max_bad_steps: int = 20  # consecutive non-finite steps before giving up
     depth_weight: float = 3e-2  # the depth loss's weight at the start, on rays through the sparse points of
     # structure from motion (photos only; 0 = off), falling geometrically (`faded`) to ...
-    depth_weight_final: float = 1e-4  # ... this at the end: the fox's seeds and the demo (BENCHMARKS.md, 27th)
+    depth_weight_final: float = 1e-4  # ... this at the end (BENCHMARKS.md, twenty-seventh session)
     depth_rays: int = 256  # such rays per step
     depth_sigma: float = 0.01  # std of the loss's Gaussian about each point, fraction of the box diagonal
     distortion_weight: float = 0.05  # mip-NeRF 360's distortion loss on the colour rays, distances
