@@ -29,6 +29,4 @@ def decayed_lr(base: float, progress: float, since: float, final_factor: float) 
 def faded(start: float, end: float, progress: float) -> float:
     """A weight falling (or rising) geometrically from `start` at progress 0 to `end` at 1, both
     above 0 (`start` itself when the two are equal, 0 included): start * (end / start) ** progress."""
-    if start == end:
-        return start
-    return start * (end / start) ** min(max(progress, 0.0), 1.0)
+    return start if start == end else decayed_lr(start, min(progress, 1.0), 0.0, end / start)
