@@ -383,6 +383,11 @@ def test_the_depth_weight_fades_geometrically(monkeypatch):
     for progress in (0.0, 0.3, 1.0):
         assert float(trainer._depth_term(progress)) == pytest.approx(faded(3e-2, 1e-4, progress), rel=1e-12)
 
+    from pipeline.stages.train import depth_weight_text  # what the train stage's log says of the fade
+
+    assert depth_weight_text(cfg) == "weight 0.03 falling to 0.0001 by the end"
+    assert depth_weight_text(_cfg(depth_weight=2e-3, depth_weight_final=2e-3)) == "weight 0.002 throughout"
+
 
 def test_distortion_loss_gathers_each_rays_weight():
     """Grey images from 2 cameras (fog anywhere explains grey): after 300 steps with the distortion

@@ -123,6 +123,13 @@ def _budget_text(train_cfg: TrainConfig) -> str:
     return " or ".join(limits) + (", whichever comes first" if len(limits) == 2 else "")
 
 
+def depth_weight_text(train_cfg: TrainConfig) -> str:
+    """The depth loss's weight over the run (`rtrf.schedule.faded`): "weight W throughout" where the two
+    keys are equal, else "weight W0 falling to W1 by the end"."""
+    start, end = train_cfg.depth_weight, train_cfg.depth_weight_final
+    return f"weight {start:g} throughout" if start == end else f"weight {start:g} falling to {end:g} by the end"
+
+
 def _log_losses(
     trainer: Trainer, depth: DepthBank | None, train_cfg: TrainConfig, random_over: str | None, log
 ) -> None:
@@ -130,7 +137,7 @@ def _log_losses(
     if trainer.depth is not None:
         log(
             f"depth loss: {len(depth.depth):,} rays through the sparse points the training views observed, "
-            f"weight {train_cfg.depth_weight:g} falling to {train_cfg.depth_weight_final:g} by the end"
+            f"{depth_weight_text(train_cfg)}"
         )
     if random_over is not None:
         log(f"training background: a random colour per ray (masked images; evaluation over {random_over})")
