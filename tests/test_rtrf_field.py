@@ -353,6 +353,28 @@ def test_field_forward_is_the_method_md_architecture(density_planes, mlp_density
     assert torch.allclose(field.color(feats, d), rgb_ref, atol=F32_MLP)  # was 1e-6: 58 inputs, see F32_MLP
 
 
+def test_shared_density_sums_the_first_density_channels_of_each_product():
+    """density_planes shared with density_channels k < channels: the density is softplus(sum over the
+    three plane x line products of their first k channels - 10) * 25 (mlp_density off), so the other
+    channels carry appearance alone: changing them moves the features, never the density."""
+    field = _small_field(seed=5, density_planes="shared", mlp_density=False, density_channels=1)
+    torch.manual_seed(6)
+    xyz = torch.rand(11, 3) * 3 - 1.5
+    xn = 2 * (xyz - AABB[0]) / (AABB[1] - AABB[0]) - 1
+    f = field.planes(xn).view(11, 3, 4)  # the products' channels: components first (concatenated)
+    sigma, feats = field.query(xyz)
+    assert torch.allclose(sigma, F.softplus(f[:, :, 0].sum(-1) - 10) * 25, rtol=1e-5, atol=1e-7)
+    with torch.no_grad():
+        for factor in field.planes.factors:  # every plane and line: channels 1-3 only
+            factor[:, 1:] += 1.0
+    sigma2, feats2 = field.query(xyz)
+    assert torch.equal(sigma2, sigma)
+    assert not torch.allclose(feats2, feats)
+    # density_channels >= channels: every channel joins it, as the default's sum
+    every = _small_field(seed=5, density_planes="shared", mlp_density=False, density_channels=9)
+    assert torch.allclose(every.query(xyz)[0], F.softplus(f.sum((1, 2)) - 10) * 25, rtol=1e-5, atol=1e-7)
+
+
 def test_linear_over_blocks_is_the_layer_on_the_concatenation():
     """Blocks meet their own weight columns: equal to layer(cat) (a zero block given as None, a
     column-major block as the grid returns it), and blocks that do not cover the inputs are refused."""

@@ -36,7 +36,9 @@ class FieldConfig:
     # use_planes
     mlp_density: bool = True  # rtrf: the mixing MLP's o0 is part of the density (reference: on); off, the
     # density is the planes' sum alone (TensoRF's), needs density_planes, and the MLP gives colour only
-    density_channels: int = 16  # tensorf-vm, and rtrf with density_planes "separate": channels of the density factors
+    density_channels: int = 16  # channels of the density: tensorf-vm's and "separate"'s density factors; with
+    # density_planes "shared", the first density_channels of each plane x line product's channels join the density
+    # (all of them where density_channels >= channels), the others are the MLP's alone
     init_std: float = 0.1  # planes and lines ~ N(0, init_std^2)
     curriculum_start: float = 0.1  # training progress where channels start fading in
     curriculum_end: float = 0.5  # ... and where all are on; equal values switch the curriculum off

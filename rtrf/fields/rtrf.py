@@ -5,8 +5,9 @@ channel-wise curriculum, concatenated with the normalised coordinate and fed to 
 a concatenation skip; density softplus(o0 + shift) (times the distance scale, so it is per world
 unit), colour from an SH + positional-encoding head on the remaining outputs. `density_planes` (not
 the reference's) adds a sum of plane features to o0, TensoRF's VM density beside the MLP's: "shared"
-the mixing planes' weighted features, "separate" a VM grid of its own (`density_channels`, outside
-the curriculum, so the density has planes from the first step, as TensoRF's).
+the mixing planes' weighted features (the first `density_channels` of each product's channels; the
+others carry appearance alone), "separate" a VM grid of its own (`density_channels`, outside the
+curriculum, so the density has planes from the first step, as TensoRF's).
 
 The `coord-mlp` baseline is this field with `use_planes: false` (configs/coord-mlp.yaml): no grid,
 the MLP on the coordinate alone.
@@ -75,7 +76,8 @@ class RTRFField(Field):
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """Density and colour features at world points (`Field.query`).
 
-        sigma = softplus(shift [+ o0, with mlp_density] [+ the density planes' summed features]) x scale.
+        sigma = softplus(shift [+ o0, with mlp_density] [+ the density planes' summed features]) x scale;
+        "shared" density planes sum the first density_channels channels of each plane x line product.
         """
         self.check_time(t)
         xn = self.normalize(x)
@@ -101,7 +103,9 @@ class RTRFField(Field):
         if c.mlp_density:
             pre = pre + o[:, 0].float()
         if c.density_planes == "shared" and f is not None:
-            pre = pre + f.sum(-1).float()
+            # (products, C, N): the grid's channels-first layout, whose rows the slice keeps contiguous
+            per_product = f.t().reshape(-1, c.channels, f.shape[0])
+            pre = pre + per_product[:, : c.density_channels].sum((0, 1)).float()
         sigma = F.softplus(pre.clamp(max=1e4)) * c.distance_scale
         return sigma, o[:, 1:]
 
