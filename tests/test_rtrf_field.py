@@ -360,8 +360,7 @@ def test_shared_density_sums_the_first_density_channels_of_each_product():
     field = _small_field(seed=5, density_planes="shared", mlp_density=False, density_channels=1)
     torch.manual_seed(6)
     xyz = torch.rand(11, 3) * 3 - 1.5
-    xn = 2 * (xyz - AABB[0]) / (AABB[1] - AABB[0]) - 1
-    f = field.planes(xn).view(11, 3, 4)  # the products' channels: components first (concatenated)
+    f = field.planes(field.normalize(xyz)).view(11, 3, 4)  # the products' channels: components first (concatenated)
     sigma, feats = field.query(xyz)
     assert torch.allclose(sigma, F.softplus(f[:, :, 0].sum(-1) - 10) * 25, rtol=1e-5, atol=1e-7)
     with torch.no_grad():
