@@ -33,9 +33,9 @@ CURRICULUM_MIN_STEPS = 30000
 """The channel-wise curriculum is kept on runs planned for at least this many steps: the
 reference's 30k, the length at which the paper shows it paying on sparse views. On shorter runs
 its coordinate-network phase and slow fade-in cost more than they give back: in BENCHMARKS.md's
-sparse-view table (3, 4 and 8 views of lego and of the fresh rings, equal time) the same field
-without it is ahead on lego's 3, 4 and 8 views and the rings' 4 and 8, by 0.6 to 6.7 dB; at the
-rings' 3 views, where both stay below a blank image, it is 0.8 dB behind."""
+sparse-view table (3, 4 and 8 views of lego and of freshly rendered rings, 4 minutes each, thirty-first
+session) the same field without it is ahead on all six, by 4.5 to 9.1 dB on lego and 0.2 to 2.6 dB
+on the rings."""
 
 
 def curriculum_for(model: FieldConfig, steps: int, choice: str) -> tuple[FieldConfig, str]:
